@@ -1,0 +1,39 @@
+//! The command-line application: argument parsing and one module per subcommand.
+//! Everything here is glue; the algorithms live in the library modules.
+
+pub mod panoptic;
+pub mod rig;
+pub mod world;
+
+use clap::{Parser, Subcommand};
+
+/// active-pose: fly one camera to the viewpoints that estimate a 3D human pose best.
+#[derive(Debug, Parser)]
+#[command(name = "active-pose", version, about, long_about = None)]
+pub struct Cli {
+    /// The subcommand to run.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Print the summary of a camera rig read from a Panoptic calibration file.
+    Rig(rig::RigArgs),
+    /// Inspect real Panoptic data files (skeletons).
+    #[command(subcommand)]
+    Panoptic(panoptic::PanopticCommand),
+    /// The synthetic Panoptic world: statistics of its simulated estimator.
+    #[command(subcommand)]
+    World(world::WorldCommand),
+}
+
+/// Runs the parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Rig(args) => rig::run(&args),
+        Command::Panoptic(cmd) => panoptic::run(&cmd),
+        Command::World(cmd) => world::run(&cmd),
+    }
+}

@@ -1,0 +1,17 @@
+//! active-pose: a real-time Pose-DRL controller that flies one camera to the viewpoints
+//! from which a 3D human pose is estimated best, plus the world it is tested in.
+//!
+//! Layers (arrows point down only):
+//! - application: the `active-pose` binary (`src/main.rs`, [`cli`]);
+//! - adapters that touch the outside: [`panoptic`] (data files), [`config`] (TOML),
+//!   [`plot`] (SVG output);
+//! - pure algorithms: [`skeleton`], [`rig`], [`fusion`], [`world`].
+
+pub mod cli;
+pub mod config;
+pub mod fusion;
+pub mod panoptic;
+pub mod plot;
+pub mod rig;
+pub mod skeleton;
+pub mod world;

@@ -1,0 +1,75 @@
+//! The synthetic world shows the paper's qualitative facts (DESIGN.md, POSE_DRL.md) on
+//! several seeds of every scene kind. Without them an agent would have nothing to learn.
+
+use active_pose::rig::Rig;
+use active_pose::world::stats::{StatsConfig, WorldStats, world_stats};
+use active_pose::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
+
+const SEEDS: u32 = 3;
+
+fn stats(kind: SceneKind, split: Split, seed: u32) -> WorldStats {
+    let rig = Rig::panoptic_hd();
+    let scene = Scene::generate(kind, split, seed, &rig);
+    let est = Estimator::new(&scene, EstimatorParams::default());
+    let cfg = StatsConfig {
+        instants: 6,
+        random_draws: 12,
+        ..StatsConfig::default()
+    };
+    world_stats(&scene, &rig, &est, &cfg)
+}
+
+fn check_kind(kind: SceneKind) {
+    for (split, seed) in
+        (0..SEEDS).map(|s| ([Split::Train, Split::Val, Split::Test][s as usize % 3], s))
+    {
+        let s = stats(kind, split, seed);
+        let tag = format!("{} {split:?} #{seed}", kind.name());
+        let med = s.single_view.median;
+        assert!(
+            (100.0..=250.0).contains(&med),
+            "{tag}: single-view median {med:.1} mm outside 100..250"
+        );
+        if kind != SceneKind::Pose {
+            let r = s.best_worst_ratio.median;
+            assert!(
+                r >= 2.0,
+                "{tag}: best view only {r:.2}x better than the worst"
+            );
+        }
+        assert!(
+            s.less_is_more(0.02),
+            "{tag}: oracle-sorted curve does not fall then rise: min at k = {} ({:.1} mm), k = 31 {:.1} mm",
+            s.sorted_best_k,
+            s.curve[s.sorted_best_k - 1].sorted_mm,
+            s.curve.last().map_or(f64::NAN, |p| p.sorted_mm)
+        );
+        assert!(
+            s.random_above_sorted(),
+            "{tag}: random curve dips below the sorted one: {:?}",
+            s.curve
+        );
+    }
+}
+
+#[test]
+fn mafia_scenes_show_the_papers_facts() {
+    check_kind(SceneKind::Mafia);
+}
+
+#[test]
+fn ultimatum_scenes_show_the_papers_facts() {
+    check_kind(SceneKind::Ultimatum);
+}
+
+#[test]
+fn pose_scenes_show_the_papers_facts() {
+    check_kind(SceneKind::Pose);
+}
+
+#[test]
+fn stats_are_deterministic_for_a_seed() {
+    let a = serde_json::to_string(&stats(SceneKind::Ultimatum, Split::Test, 4)).unwrap();
+    let b = serde_json::to_string(&stats(SceneKind::Ultimatum, Split::Test, 4)).unwrap();
+    assert_eq!(a, b);
+}
