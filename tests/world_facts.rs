@@ -5,7 +5,7 @@ use active_pose::rig::Rig;
 use active_pose::world::stats::{StatsConfig, WorldStats, world_stats};
 use active_pose::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
 
-const SEEDS: u32 = 3;
+const SEEDS: u32 = 6;
 
 fn stats(kind: SceneKind, split: Split, seed: u32) -> WorldStats {
     let rig = Rig::panoptic_hd();

@@ -571,3 +571,243 @@ impl Estimator {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rig::{Rig, ViewAngles};
+    use crate::world::scene::{SceneKind, Split};
+
+    fn setup(kind: SceneKind, index: u32) -> (Rig, Scene, Estimator) {
+        let rig = Rig::panoptic_hd();
+        let scene = Scene::generate(kind, Split::Train, index, &rig);
+        let est = Estimator::new(&scene, EstimatorParams::default());
+        (rig, scene, est)
+    }
+
+    /// A free camera on the rig's sphere at an angle relative to where `body` faces.
+    fn camera_facing(rig: &Rig, body: &Body, rel_azimuth: f64, elevation: f64) -> Camera {
+        let f = body.facing;
+        let heading = f.z.atan2(f.x) + rel_azimuth;
+        let centre = rig.point_on_sphere(ViewAngles {
+            azimuth: heading,
+            elevation,
+        });
+        let target = body.pose.joints[ROOT].cast::<f64>();
+        Camera::look_at(
+            "free",
+            centre,
+            target,
+            Vector3::new(0.0, -1.0, 0.0),
+            &rig.cameras()[0],
+        )
+    }
+
+    #[test]
+    fn views_from_behind_err_more_than_views_from_the_front() {
+        let (rig, scene, est) = setup(SceneKind::Pose, 1);
+        let (mut front, mut back) = (0.0, 0.0);
+        let mut bodies = Vec::new();
+        for i in 0..200 {
+            let t = i as f64 * 0.5;
+            scene.bodies_at(t, &mut bodies);
+            let truth = bodies[0].pose;
+            for (acc, rel) in [(&mut front, 0.0), (&mut back, std::f64::consts::PI)] {
+                let cam = camera_facing(&rig, &bodies[0], rel, 0.2);
+                let e = est.estimate(&cam, &bodies, 0, t, &scene.ground);
+                let err = if e.detected {
+                    e.pose.mpjpe_root_aligned(&truth).unwrap()
+                } else {
+                    0.0
+                };
+                *acc += err;
+            }
+        }
+        assert!(back > 1.25 * front, "back {back:.0} vs front {front:.0}");
+    }
+
+    #[test]
+    fn joints_hidden_by_other_people_err_more_than_visible_ones() {
+        let (rig, scene, est) = setup(SceneKind::Mafia, 2);
+        let mut bodies = Vec::new();
+        let (mut hid, mut nh, mut vis, mut nv) = (0.0, 0, 0.0, 0);
+        for i in 0..10 {
+            let t = 1.0 + i as f64;
+            scene.bodies_at(t, &mut bodies);
+            for cam in rig.cameras() {
+                for target in 0..bodies.len() {
+                    let e = est.estimate(cam, &bodies, target, t, &scene.ground);
+                    if !e.detected {
+                        continue;
+                    }
+                    let truth = &bodies[target].pose;
+                    let shift = truth.joints[ROOT] - e.pose.joints[ROOT];
+                    for j in 0..JOINTS {
+                        let d = (e.pose.joints[j] + shift - truth.joints[j]).norm() as f64;
+                        if e.occluded & (1 << j) != 0 {
+                            hid += d;
+                            nh += 1;
+                        } else {
+                            vis += d;
+                            nv += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert!(
+            nh > 100,
+            "too few occluded joints ({nh}) for the test to mean anything"
+        );
+        let (hid, vis) = (hid / nh as f64, vis / nv as f64);
+        assert!(
+            hid > 1.5 * vis,
+            "occluded {hid:.0} mm vs visible {vis:.0} mm"
+        );
+    }
+
+    #[test]
+    fn nearby_views_err_alike_and_distant_views_do_not() {
+        let (rig, scene, est) = setup(SceneKind::Pose, 3);
+        let mut bodies = Vec::new();
+        let (mut near, mut far) = (0.0, 0.0);
+        for i in 0..100 {
+            let t = i as f64 * 0.7;
+            scene.bodies_at(t, &mut bodies);
+            let rel = |a: f64| {
+                let e = est.estimate(
+                    &camera_facing(&rig, &bodies[0], a, 0.1),
+                    &bodies,
+                    0,
+                    t,
+                    &scene.ground,
+                );
+                e.detected.then_some(e.pose)
+            };
+            let (Some(a), Some(b), Some(c)) = (rel(0.5), rel(0.55), rel(0.5 + 1.6)) else {
+                continue;
+            };
+            let diff = |p: &Pose, q: &Pose| {
+                let (rp, rq) = (p.joints[ROOT], q.joints[ROOT]);
+                (0..JOINTS)
+                    .map(|j| ((p.joints[j] - rp) - (q.joints[j] - rq)).norm() as f64)
+                    .sum::<f64>()
+            };
+            near += diff(&a, &b);
+            far += diff(&a, &c);
+        }
+        assert!(far > 1.5 * near, "near {near:.0} far {far:.0}");
+    }
+
+    #[test]
+    fn a_free_camera_anywhere_on_the_sphere_sees_the_person() {
+        let (rig, scene, est) = setup(SceneKind::Pose, 0);
+        let mut bodies = Vec::new();
+        scene.bodies_at(2.0, &mut bodies);
+        let (lo, hi) = rig.elevation_range();
+        let mut seen = 0;
+        let mut total = 0;
+        for a in 0..36 {
+            for e in 0..5 {
+                let angles = ViewAngles {
+                    azimuth: -std::f64::consts::PI + a as f64 * 10f64.to_radians(),
+                    elevation: lo + (hi - lo) * e as f64 / 4.0,
+                };
+                let centre = rig.point_on_sphere(angles);
+                let cam = Camera::look_at(
+                    "free",
+                    centre,
+                    rig.sphere().centre_mm,
+                    Vector3::new(0.0, -1.0, 0.0),
+                    &rig.cameras()[0],
+                );
+                let v = est.estimate(&cam, &bodies, 0, 2.0, &scene.ground);
+                total += 1;
+                if v.detected {
+                    seen += 1;
+                    assert!(v.pose.present() == JOINTS);
+                }
+            }
+        }
+        assert!(
+            seen * 10 >= total * 9,
+            "seen from only {seen} of {total} free viewpoints"
+        );
+    }
+
+    #[test]
+    fn estimates_are_deterministic_finite_and_carry_unit_features() {
+        let (rig, scene, est) = setup(SceneKind::Ultimatum, 5);
+        let mut bodies = Vec::new();
+        scene.bodies_at(3.3, &mut bodies);
+        for cam in rig.cameras() {
+            for target in 0..bodies.len() {
+                let a = est.estimate(cam, &bodies, target, 3.3, &scene.ground);
+                let b = est.estimate(cam, &bodies, target, 3.3, &scene.ground);
+                assert_eq!(a.detected, b.detected);
+                assert_eq!(format!("{:?}", a.pose), format!("{:?}", b.pose));
+                assert_eq!(a.feature, b.feature);
+                if a.detected {
+                    assert_eq!(a.pose.present(), JOINTS);
+                    let n: f32 = a.feature.iter().map(|x| x * x).sum();
+                    assert!((n - 1.0).abs() < 1e-4);
+                    assert!(a.bbox[0] < a.bbox[2] && a.bbox[1] < a.bbox[3]);
+                    assert!((0.0..=1.0).contains(&a.confidence));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn appearance_features_are_closest_to_their_own_person() {
+        let (rig, scene, est) = setup(SceneKind::Ultimatum, 6);
+        let mut bodies = Vec::new();
+        let (mut own, mut other, mut n) = (0.0, 0.0, 0);
+        for i in 0..5 {
+            let t = i as f64 * 2.0;
+            scene.bodies_at(t, &mut bodies);
+            for cam in rig.cameras() {
+                let views: Vec<_> = (0..bodies.len())
+                    .map(|p| est.estimate(cam, &bodies, p, t, &scene.ground))
+                    .collect();
+                for (p, v) in views.iter().enumerate() {
+                    if !v.detected || v.occluded != 0 {
+                        continue;
+                    }
+                    let m = &est.people[p].appearance_front;
+                    own += v
+                        .feature
+                        .iter()
+                        .zip(m)
+                        .map(|(a, b)| (a - b).powi(2))
+                        .sum::<f32>() as f64;
+                    let q = (p + 1) % bodies.len();
+                    let m = &est.people[q].appearance_front;
+                    other += v
+                        .feature
+                        .iter()
+                        .zip(m)
+                        .map(|(a, b)| (a - b).powi(2))
+                        .sum::<f32>() as f64;
+                    n += 1;
+                }
+            }
+        }
+        let (own, other) = (own / n as f64, other / n as f64);
+        assert!(
+            own < 0.5 && other > 1.0,
+            "own {own:.3} other {other:.3} (matching threshold 0.5)"
+        );
+    }
+
+    #[test]
+    fn parameters_out_of_range_or_nan_are_rejected_by_name() {
+        assert!(EstimatorParams::default().validate().is_ok());
+        let mut p = EstimatorParams::default();
+        p.depth_ratio = f64::NAN;
+        assert_eq!(p.validate().unwrap_err().field, "depth_ratio");
+        let mut p = EstimatorParams::default();
+        p.miss_base = -0.1;
+        assert_eq!(p.validate().unwrap_err().field, "miss_base");
+    }
+}

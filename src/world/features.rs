@@ -210,3 +210,94 @@ pub fn render(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rig::Rig;
+    use crate::world::scene::{Scene, SceneKind, Split};
+    use crate::world::{Estimator, EstimatorParams};
+
+    fn views(kind: SceneKind) -> (Rig, Vec<ViewEstimate>, usize) {
+        let rig = Rig::panoptic_hd();
+        let scene = Scene::generate(kind, Split::Train, 1, &rig);
+        let est = Estimator::new(&scene, EstimatorParams::default());
+        let mut bodies = Vec::new();
+        scene.bodies_at(2.0, &mut bodies);
+        for cam in 0..rig.cameras().len() {
+            let v: Vec<_> = (0..bodies.len())
+                .map(|t| est.estimate(&rig.cameras()[cam], &bodies, t, 2.0, &scene.ground))
+                .collect();
+            if v.iter().any(|e| e.detected && e.occluded != 0)
+                || (kind == SceneKind::Pose && v[0].detected)
+            {
+                return (rig, v, cam);
+            }
+        }
+        panic!("no camera with an occluded detection");
+    }
+
+    #[test]
+    fn joint_maps_peak_at_the_projected_joints() {
+        let (rig, v, cam) = views(SceneKind::Pose);
+        let cam = &rig.cameras()[cam];
+        let mut map = vec![0f32; FEATURE_C * FEATURE_H * FEATURE_W];
+        render(cam, &v, Crop::Person(0), &mut map).unwrap();
+        let frame = CropFrame::new(cam, Crop::Person(0), &v).unwrap();
+        let plane = FEATURE_H * FEATURE_W;
+        for j in 0..JOINTS {
+            if v[0].joint_confidence[j] < 0.3 {
+                continue;
+            }
+            let ch = &map[j * plane..(j + 1) * plane];
+            let (best, _) = ch
+                .iter()
+                .enumerate()
+                .fold((0, f32::MIN), |a, (i, &x)| if x > a.1 { (i, x) } else { a });
+            let px = cam.project(&v[0].pose.joints[j].cast::<f64>()).unwrap();
+            let (u, w) = frame.to_cell(px.x, px.y);
+            if !(0.0..FEATURE_W as f64 - 1.0).contains(&u)
+                || !(0.0..FEATURE_H as f64 - 1.0).contains(&w)
+            {
+                continue;
+            }
+            let (bu, bw) = ((best % FEATURE_W) as f64, (best / FEATURE_W) as f64);
+            assert!(
+                (bu - u).abs() <= 1.0 && (bw - w).abs() <= 1.0,
+                "joint {j}: peak ({bu},{bw}) vs ({u:.1},{w:.1})"
+            );
+        }
+    }
+
+    #[test]
+    fn occlusion_channel_lights_up_only_for_occluded_people() {
+        let (rig, v, cam) = views(SceneKind::Mafia);
+        let cam = &rig.cameras()[cam];
+        let plane = FEATURE_H * FEATURE_W;
+        let mut map = vec![0f32; FEATURE_C * plane];
+        for (i, e) in v.iter().enumerate().filter(|(_, e)| e.detected) {
+            render(cam, &v, Crop::Person(i), &mut map).unwrap();
+            let occ: f32 = map[OCCLUSION_CHANNEL * plane..(OCCLUSION_CHANNEL + 1) * plane]
+                .iter()
+                .sum();
+            assert_eq!(occ > 0.0, e.occluded != 0, "person {i}");
+            assert!(map.iter().all(|x| x.is_finite() && *x >= 0.0));
+        }
+    }
+
+    #[test]
+    fn bad_buffers_and_missing_targets_are_errors() {
+        let (rig, v, cam) = views(SceneKind::Pose);
+        let cam = &rig.cameras()[cam];
+        let mut small = vec![0f32; 10];
+        assert_eq!(
+            render(cam, &v, Crop::WholeImage, &mut small),
+            Err(FeatureError::BadLength { len: 10 })
+        );
+        let mut map = vec![0f32; FEATURE_C * FEATURE_H * FEATURE_W];
+        assert_eq!(
+            render(cam, &v, Crop::Person(7), &mut map),
+            Err(FeatureError::NoTarget(7))
+        );
+    }
+}

@@ -197,14 +197,32 @@ pub fn world_stats(
                 subset.clear();
                 subset.extend(sorted[..k].iter().map(|v| v.1));
                 sorted_sum[k - 1] += err(&fuse(None, &subset));
+                // The expectation over random k-subsets: exact where there are few
+                // subsets (k >= n - 1), else a mean over `random_draws` samples.
                 let mut acc = 0.0;
-                for _ in 0..cfg.random_draws {
-                    order.shuffle(&mut rng);
+                let draws = if k == n_cam {
+                    1
+                } else if k + 1 == n_cam {
+                    n_cam
+                } else {
+                    cfg.random_draws.max(1)
+                };
+                for d in 0..draws {
                     subset.clear();
-                    subset.extend(order[..k].iter().map(|&c| views[c].1));
+                    if k + 1 >= n_cam {
+                        // Leave out view d (k = n - 1) or nothing (k = n).
+                        subset.extend(
+                            (0..n_cam)
+                                .filter(|&c| k == n_cam || c != d)
+                                .map(|c| views[c].1),
+                        );
+                    } else {
+                        order.shuffle(&mut rng);
+                        subset.extend(order[..k].iter().map(|&c| views[c].1));
+                    }
                     acc += err(&fuse(None, &subset));
                 }
-                random_sum[k - 1] += acc / cfg.random_draws.max(1) as f64;
+                random_sum[k - 1] += acc / draws as f64;
             }
         }
     }
