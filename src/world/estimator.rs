@@ -803,11 +803,15 @@ mod tests {
     #[test]
     fn parameters_out_of_range_or_nan_are_rejected_by_name() {
         assert!(EstimatorParams::default().validate().is_ok());
-        let mut p = EstimatorParams::default();
-        p.depth_ratio = f64::NAN;
+        let p = EstimatorParams {
+            depth_ratio: f64::NAN,
+            ..EstimatorParams::default()
+        };
         assert_eq!(p.validate().unwrap_err().field, "depth_ratio");
-        let mut p = EstimatorParams::default();
-        p.miss_base = -0.1;
+        let p = EstimatorParams {
+            miss_base: -0.1,
+            ..EstimatorParams::default()
+        };
         assert_eq!(p.validate().unwrap_err().field, "miss_base");
     }
 }
