@@ -8,12 +8,12 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// The file could not be read.
-    #[error("reading config {path}: {source}")]
+    #[error("reading config {path}: {error}")]
     Io {
         /// The file.
         path: PathBuf,
         /// The OS error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The file is not valid TOML or does not match the schema (unknown key, wrong type).
     #[error("config {path}: {message}")]
@@ -24,14 +24,14 @@ pub enum ConfigError {
         message: String,
     },
     /// A value is outside its range.
-    #[error("config {path}: [{table}] {source}")]
+    #[error("config {path}: [{table}] {problem}")]
     Range {
         /// The file.
         path: PathBuf,
         /// The TOML table holding the value.
         table: &'static str,
         /// What is wrong.
-        source: crate::world::estimator::ParamError,
+        problem: crate::world::estimator::ParamError,
     },
 }
 
@@ -46,9 +46,9 @@ pub struct WorldConfig {
 impl WorldConfig {
     /// Reads and validates a world config file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Io {
             path: path.to_path_buf(),
-            source,
+            error,
         })?;
         Self::parse(&text, path)
     }
@@ -61,10 +61,10 @@ impl WorldConfig {
         })?;
         cfg.estimator
             .validate()
-            .map_err(|source| ConfigError::Range {
+            .map_err(|problem| ConfigError::Range {
                 path: path.to_path_buf(),
                 table: "estimator",
-                source,
+                problem,
             })?;
         Ok(cfg)
     }

@@ -8,10 +8,18 @@
 //! - pure algorithms: [`skeleton`], [`rig`], [`fusion`], [`world`].
 
 pub mod cli;
+pub mod clock;
 pub mod config;
+pub mod control_loop;
 pub mod fusion;
+pub mod matching;
+pub mod messages;
+pub mod motion;
 pub mod panoptic;
 pub mod plot;
+pub mod policy;
 pub mod rig;
 pub mod skeleton;
+pub mod transport;
+pub mod virtual_camera;
 pub mod world;

@@ -211,7 +211,8 @@ pub struct ViewEstimate {
 }
 
 impl ViewEstimate {
-    fn missed() -> Self {
+    /// The record of a person the detector missed.
+    pub fn missed() -> Self {
         Self {
             detected: false,
             pose: Pose::missing(),

@@ -1,0 +1,151 @@
+//! Injected time. Algorithms never read a clock: the application passes time in. The
+//! loop and the simulator read one of these clocks, so the same code runs in real time
+//! or faster than real time (`--time-scale`).
+//!
+//! A [`ScaledClock`] reads `CLOCK_MONOTONIC` (system-wide) and multiplies it by the
+//! scale, so two processes started with the same scale agree on the time without
+//! sharing an epoch.
+
+use std::time::Duration;
+
+/// A source of monotonic time in nanoseconds.
+pub trait Clock: Send + Sync {
+    /// Current time, ns. Never decreases.
+    fn now_ns(&self) -> u64;
+
+    /// Blocks the calling thread until `deadline_ns` (this clock's time) has passed.
+    /// Called only between cycles, never inside one.
+    fn sleep_until(&self, deadline_ns: u64);
+}
+
+/// Raw `CLOCK_MONOTONIC` in nanoseconds.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC is always available
+    // on Linux, so the call cannot fail.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// The real monotonic clock scaled by a factor: `now = monotonic * scale`. Scale 1 is
+/// real time; 10 runs ten times faster.
+#[derive(Clone, Copy, Debug)]
+pub struct ScaledClock {
+    scale: f64,
+}
+
+/// A time scale outside (0, 1000].
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("time scale {0}: expected a finite value in (0, 1000]")]
+pub struct ScaleError(pub f64);
+
+impl ScaledClock {
+    /// A clock running `scale` times faster than real time.
+    pub fn new(scale: f64) -> Result<Self, ScaleError> {
+        if scale.is_finite() && scale > 0.0 && scale <= 1000.0 {
+            Ok(Self { scale })
+        } else {
+            Err(ScaleError(scale))
+        }
+    }
+
+    /// The real-time clock (scale 1).
+    pub fn real_time() -> Self {
+        Self { scale: 1.0 }
+    }
+
+    /// The scale factor.
+    pub fn scale(&self) -> f64 {
+        self.scale
+    }
+}
+
+impl Clock for ScaledClock {
+    fn now_ns(&self) -> u64 {
+        if self.scale == 1.0 {
+            monotonic_ns()
+        } else {
+            (monotonic_ns() as f64 * self.scale) as u64
+        }
+    }
+
+    fn sleep_until(&self, deadline_ns: u64) {
+        loop {
+            let now = self.now_ns();
+            if now >= deadline_ns {
+                return;
+            }
+            let real = ((deadline_ns - now) as f64 / self.scale) as u64;
+            std::thread::sleep(Duration::from_nanos(real.max(1)));
+        }
+    }
+}
+
+/// A clock that only moves when told to: `sleep_until` jumps to the deadline. For tests
+/// and offline replays that run as fast as the CPU allows, deterministically.
+#[derive(Debug, Default)]
+pub struct ManualClock {
+    now: std::sync::atomic::AtomicU64,
+}
+
+impl ManualClock {
+    /// A clock at `start_ns`.
+    pub fn new(start_ns: u64) -> Self {
+        Self {
+            now: std::sync::atomic::AtomicU64::new(start_ns),
+        }
+    }
+
+    /// Moves the clock forward by `ns`.
+    pub fn advance(&self, ns: u64) {
+        self.now.fetch_add(ns, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
+impl Clock for ManualClock {
+    fn now_ns(&self) -> u64 {
+        self.now.load(std::sync::atomic::Ordering::SeqCst)
+    }
+
+    fn sleep_until(&self, deadline_ns: u64) {
+        self.now
+            .fetch_max(deadline_ns, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scaled_clock_runs_faster_by_its_scale() {
+        let c = ScaledClock::new(50.0).unwrap();
+        let (r0, s0) = (monotonic_ns(), c.now_ns());
+        c.sleep_until(s0 + 100_000_000); // 0.1 s of scaled time = 2 ms real
+        let (r1, s1) = (monotonic_ns(), c.now_ns());
+        assert!(s1 >= s0 + 100_000_000);
+        let ratio = (s1 - s0) as f64 / (r1 - r0) as f64;
+        assert!((ratio - 50.0).abs() < 1.0, "{ratio}");
+    }
+
+    #[test]
+    fn manual_clock_jumps_to_deadlines_and_never_goes_back() {
+        let c = ManualClock::new(5);
+        c.sleep_until(100);
+        assert_eq!(c.now_ns(), 100);
+        c.sleep_until(50);
+        assert_eq!(c.now_ns(), 100);
+        c.advance(7);
+        assert_eq!(c.now_ns(), 107);
+    }
+
+    #[test]
+    fn bad_scales_are_rejected() {
+        for s in [0.0, -1.0, f64::NAN, f64::INFINITY, 1e6] {
+            assert!(ScaledClock::new(s).is_err(), "{s}");
+        }
+    }
+}

@@ -1,0 +1,629 @@
+//! The fixed-period control loop (DESIGN.md, "The control loop"): the application layer
+//! that wires vehicle I/O, observations, the policy and the trajectory.
+//!
+//! Each cycle, in order and with bounded work: read telemetry; take the newest
+//! observation; if a view is due (a frame captured after the camera settled at the
+//! target), match -> fuse -> ask the policy; advance the jerk-limited trajectory and send
+//! the setpoint; record stage timings. Deadlines are absolute (`start + k * period`); a
+//! late cycle never tries to catch up: missed deadlines are skipped and counted, and the
+//! next cycle holds the current target instead of deciding. No allocation after
+//! [`ControlLoop::new`].
+
+use crate::clock::Clock;
+use crate::fusion::fuse;
+use crate::matching::{COST_THRESHOLD, assign, cost};
+use crate::messages::{FusedEstimate, MAX_VIEWS, Observation, STAGES, StageTimings};
+use crate::policy::{Decision, Policy, ViewState};
+use crate::rig::{Rig, ViewAngles};
+use crate::skeleton::{JOINTS, MAX_PEOPLE, Pose};
+use crate::world::estimator::FEATURE_DIM;
+use nalgebra::Vector3;
+
+/// Loop settings (from the `[loop]` table of the controller config).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoopConfig {
+    /// Cycle rate, Hz (1..=1000).
+    pub rate_hz: f64,
+    /// Budget of each stage, us, in `messages::STAGE_NAMES` order.
+    pub stage_budget_us: [u32; STAGES],
+    /// Budget of a whole cycle's work, us.
+    pub cycle_budget_us: u32,
+    /// The camera counts as settled within this angle of the target, rad.
+    pub settle_angle_rad: f64,
+    /// ... and with both axis rates below this, rad/s.
+    pub settle_rate_rad_s: f64,
+    /// No fresh observation for this long -> hold position and report, s.
+    pub observation_timeout_s: f64,
+    /// Most views per active-view (Pose-DRL: 8 single-target, 10 multi-target).
+    pub max_views: usize,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 100.0,
+            stage_budget_us: [200, 300, 1000, 200, 200, 100],
+            cycle_budget_us: 2000,
+            settle_angle_rad: 0.01,
+            settle_rate_rad_s: 0.02,
+            observation_timeout_s: 1.0,
+            max_views: 10,
+        }
+    }
+}
+
+/// A loop setting out of range.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("[loop] {field} = {value}: expected {expected}")]
+pub struct LoopConfigError {
+    /// Key name.
+    pub field: &'static str,
+    /// Value found.
+    pub value: f64,
+    /// Allowed range.
+    pub expected: &'static str,
+}
+
+impl LoopConfig {
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), LoopConfigError> {
+        let err = |field, value: f64, expected| {
+            Err(LoopConfigError {
+                field,
+                value,
+                expected,
+            })
+        };
+        if !(1.0..=1000.0).contains(&self.rate_hz) {
+            return err("rate_hz", self.rate_hz, "1..=1000");
+        }
+        if !(self.settle_angle_rad > 0.0 && self.settle_angle_rad < 0.5) {
+            return err("settle_angle_rad", self.settle_angle_rad, "(0, 0.5)");
+        }
+        if !(self.settle_rate_rad_s > 0.0 && self.settle_rate_rad_s < 5.0) {
+            return err("settle_rate_rad_s", self.settle_rate_rad_s, "(0, 5)");
+        }
+        if !(self.observation_timeout_s > 0.0 && self.observation_timeout_s <= 60.0) {
+            return err(
+                "observation_timeout_s",
+                self.observation_timeout_s,
+                "(0, 60]",
+            );
+        }
+        if !(1..=MAX_VIEWS).contains(&self.max_views) {
+            return err("max_views", self.max_views as f64, "1..=16");
+        }
+        let period_us = 1e6 / self.rate_hz;
+        if f64::from(self.cycle_budget_us) > period_us || self.cycle_budget_us == 0 {
+            return err(
+                "cycle_budget_us",
+                f64::from(self.cycle_budget_us),
+                "1..=the period",
+            );
+        }
+        Ok(())
+    }
+}
+
+/// What the vehicle reports, as the loop needs it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Telemetry {
+    /// Current camera viewpoint about the rig centre, if known.
+    pub angles: Option<ViewAngles>,
+    /// Current (azimuth, elevation) rates, rad/s.
+    pub rates: [f64; 2],
+    /// Whether the vehicle's heartbeat is fresh (within T_hb).
+    pub alive: bool,
+}
+
+/// The setpoint the loop commands: a viewpoint and its rates (from the trajectory).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OrbitSetpoint {
+    /// Viewpoint angles, rad.
+    pub angles: ViewAngles,
+    /// (azimuth, elevation) rates, rad/s.
+    pub rates: [f64; 2],
+}
+
+/// The vehicle side: MAVLink in the product, an in-process model in tests.
+pub trait VehicleIo {
+    /// Reads telemetry without blocking.
+    fn poll(&mut self, now_ns: u64) -> Telemetry;
+    /// Sends a setpoint without blocking; the implementation enforces limits and the
+    /// geofence and returns false (sending nothing) for a setpoint it must refuse.
+    fn send(&mut self, now_ns: u64, sp: &OrbitSetpoint) -> bool;
+}
+
+/// The observation side: iceoryx2 in the product.
+pub trait ObservationIo {
+    /// Takes in everything pending and keeps only the newest; true if a new one
+    /// arrived since the last call. Never blocks.
+    fn receive(&mut self) -> bool;
+    /// The newest observation received so far, read in place.
+    fn current(&self) -> Option<&Observation>;
+}
+
+/// The output side: iceoryx2 publishers in the product.
+pub trait OutputIo {
+    /// A finished active-view.
+    fn fused(&mut self, estimate: &FusedEstimate);
+    /// One cycle's timings.
+    fn timings(&mut self, timings: &StageTimings);
+}
+
+/// The jerk-limited trajectory toward the target viewpoint.
+pub trait Trajectory {
+    /// Starts at rest at `at`.
+    fn reset(&mut self, at: ViewAngles);
+    /// Advances by `dt_s` toward `target` and returns the new setpoint.
+    fn step(&mut self, target: ViewAngles, dt_s: f64) -> OrbitSetpoint;
+}
+
+/// Counters the loop keeps (all visible in status and reports).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct LoopCounters {
+    /// Cycles run.
+    pub cycles: u64,
+    /// Cycles whose work exceeded the cycle budget.
+    pub cycle_overruns: u64,
+    /// Stage budget overruns, per stage.
+    pub stage_overruns: [u64; STAGES],
+    /// Deadlines skipped because a cycle ended after the next deadline.
+    pub missed_deadlines: u64,
+    /// Observations taken in.
+    pub observations: u64,
+    /// Observations dropped as invalid.
+    pub invalid_observations: u64,
+    /// Frames ignored because the camera had not settled when they were captured.
+    pub frames_in_motion: u64,
+    /// Views taken (fused).
+    pub views: u64,
+    /// Active-views finished.
+    pub active_views: u64,
+    /// Cycles spent holding because observations were stale.
+    pub stale_hold_cycles: u64,
+    /// Cycles in which no setpoint was sent (vehicle lost or setpoint refused).
+    pub setpoints_withheld: u64,
+}
+
+/// One tracked person: appearance model and views of the current active-view.
+#[derive(Clone, Copy, Debug)]
+struct Track {
+    active: bool,
+    model: [f32; FEATURE_DIM],
+    model_samples: u32,
+    fused: Pose,
+    views: [Pose; MAX_VIEWS],
+    n_views: usize,
+}
+
+impl Track {
+    fn empty() -> Self {
+        Self {
+            active: false,
+            model: [0.0; FEATURE_DIM],
+            model_samples: 0,
+            fused: Pose::missing(),
+            views: [Pose::missing(); MAX_VIEWS],
+            n_views: 0,
+        }
+    }
+}
+
+/// Appearance samples averaged into a track's model (POSE_DRL.md: L = 10).
+const MODEL_SAMPLES: u32 = 10;
+
+/// Where the active-view is.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Phase {
+    /// Waiting for the first frame of a new scene frame at the current camera.
+    AwaitFirst {
+        /// Frame number the new active-view must be later than.
+        after_frame: Option<u64>,
+    },
+    /// Flying to (or settled at) the next view's target.
+    Moving {
+        /// Time the camera settled at the target, if it has.
+        settled_ns: Option<u64>,
+    },
+}
+
+/// The loop's three I/O sides.
+#[derive(Debug)]
+pub struct LoopIo<V, O, S> {
+    /// Telemetry in, setpoints out.
+    pub vehicle: V,
+    /// Observations in.
+    pub observations: O,
+    /// Fused estimates and timings out.
+    pub outputs: S,
+}
+
+/// The loop's state. Generic over its I/O so the product and the tests run the same code.
+pub struct ControlLoop<V, O, S, P, T> {
+    cfg: LoopConfig,
+    rig: Rig,
+    vehicle: V,
+    observations: O,
+    outputs: S,
+    policy: P,
+    trajectory: T,
+    counters: LoopCounters,
+    target: ViewAngles,
+    phase: Phase,
+    tracks: [Track; MAX_PEOPLE],
+    visited: heapless::Vec<usize, MAX_VIEWS>,
+    frame: u64,
+    active_view_start_ns: u64,
+    travel_ns: u64,
+    last_observation_ns: Option<u64>,
+    hold_next: bool,
+    fused: FusedEstimate,
+    timings: StageTimings,
+}
+
+impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
+    ControlLoop<V, O, S, P, T>
+{
+    /// Builds the loop; every buffer is allocated here. `start` is the viewpoint the
+    /// camera starts from.
+    pub fn new(
+        cfg: LoopConfig,
+        rig: Rig,
+        io: LoopIo<V, O, S>,
+        policy: P,
+        mut trajectory: T,
+        start: ViewAngles,
+    ) -> Self {
+        trajectory.reset(start);
+        Self {
+            cfg,
+            rig,
+            vehicle: io.vehicle,
+            observations: io.observations,
+            outputs: io.outputs,
+            policy,
+            trajectory,
+            counters: LoopCounters::default(),
+            target: start,
+            phase: Phase::AwaitFirst { after_frame: None },
+            tracks: [Track::empty(); MAX_PEOPLE],
+            visited: heapless::Vec::new(),
+            frame: 0,
+            active_view_start_ns: 0,
+            travel_ns: 0,
+            last_observation_ns: None,
+            hold_next: false,
+            fused: FusedEstimate {
+                active_view: 0,
+                frame: 0,
+                start_ns: 0,
+                done_ns: 0,
+                travel_ns: 0,
+                views: 0,
+                people: 0,
+                view_cameras: [0; MAX_VIEWS],
+                view_angles: [[0.0; 2]; MAX_VIEWS],
+                poses: [[[f32::NAN; 3]; JOINTS]; MAX_PEOPLE],
+            },
+            timings: StageTimings {
+                cycle: 0,
+                deadline_ns: 0,
+                start_ns: 0,
+                stage_ns: [0; STAGES],
+                overruns: 0,
+                observation_capture_ns: 0,
+            },
+        }
+    }
+
+    /// The counters so far.
+    pub fn counters(&self) -> &LoopCounters {
+        &self.counters
+    }
+
+    /// The outputs (e.g. to read what a test recorder collected).
+    pub fn outputs(&self) -> &S {
+        &self.outputs
+    }
+
+    /// The vehicle I/O.
+    pub fn vehicle(&self) -> &V {
+        &self.vehicle
+    }
+
+    /// Runs cycles on absolute deadlines until `stop` returns true (checked between
+    /// cycles). The only blocking call is the sleep between cycles.
+    pub fn run(&mut self, clock: &dyn Clock, mut stop: impl FnMut(&LoopCounters) -> bool) {
+        let period = (1e9 / self.cfg.rate_hz) as u64;
+        let mut deadline = clock.now_ns();
+        while !stop(&self.counters) {
+            clock.sleep_until(deadline);
+            self.cycle(clock, deadline);
+            deadline += period;
+            let now = clock.now_ns();
+            if now > deadline {
+                // Never catch up: skip to the next deadline in the future.
+                let missed = (now - deadline) / period + 1;
+                self.counters.missed_deadlines += missed;
+                deadline += missed * period;
+                self.hold_next = true;
+            }
+        }
+    }
+
+    /// One cycle at `deadline_ns` (public for tests that drive time themselves).
+    pub fn cycle(&mut self, clock: &dyn Clock, deadline_ns: u64) {
+        let start = clock.now_ns();
+        let dt = 1.0 / self.cfg.rate_hz;
+        let mut marks = [0u64; STAGES + 1];
+        marks[0] = start;
+        // 1. Telemetry.
+        let tel = self.vehicle.poll(start);
+        marks[1] = clock.now_ns();
+        // 2. Newest observation; 3. decision when a view is due.
+        let holding = std::mem::take(&mut self.hold_next);
+        let mut capture_ns = 0;
+        let now = marks[1];
+        let settled = self.update_settled(&tel, now);
+        let rig_len = self.rig.len();
+        let fresh = self.observations.receive();
+        let seen = self
+            .observations
+            .current()
+            .filter(|_| fresh)
+            .map(|obs| (obs.validate(rig_len).is_ok(), obs.capture_ns, obs.frame));
+        let mut take_view = false;
+        if let Some((valid, cap, frame)) = seen {
+            self.counters.observations += 1;
+            if !valid {
+                self.counters.invalid_observations += 1;
+            } else {
+                capture_ns = cap;
+                self.last_observation_ns = Some(now);
+                take_view = match self.phase {
+                    Phase::AwaitFirst { after_frame } => {
+                        settled.is_some() && after_frame.is_none_or(|f| frame > f)
+                    }
+                    Phase::Moving {
+                        settled_ns: Some(s),
+                    } => cap >= s,
+                    Phase::Moving { settled_ns: None } => {
+                        self.counters.frames_in_motion += 1;
+                        false
+                    }
+                };
+            }
+        }
+        marks[2] = clock.now_ns();
+        let stale = self
+            .last_observation_ns
+            .is_none_or(|t| now.saturating_sub(t) as f64 > self.cfg.observation_timeout_s * 1e9);
+        if stale {
+            self.counters.stale_hold_cycles += 1;
+        }
+        if take_view && !holding && !stale {
+            self.take_view(now);
+        }
+        marks[3] = clock.now_ns();
+        // 4. Trajectory (hold = keep the current target).
+        let sp = self.trajectory.step(self.target, dt);
+        if !matches!(
+            self.phase,
+            Phase::Moving {
+                settled_ns: Some(_)
+            }
+        ) && matches!(self.phase, Phase::Moving { .. })
+        {
+            self.travel_ns += (dt * 1e9) as u64;
+        }
+        marks[4] = clock.now_ns();
+        // 5. Setpoint out (never while the vehicle is lost).
+        if !(tel.alive && self.vehicle.send(marks[4], &sp)) {
+            self.counters.setpoints_withheld += 1;
+        }
+        marks[5] = clock.now_ns();
+        // 6. Timings.
+        self.counters.cycles += 1;
+        self.timings.cycle = self.counters.cycles - 1;
+        self.timings.deadline_ns = deadline_ns;
+        self.timings.start_ns = start;
+        self.timings.observation_capture_ns = capture_ns;
+        let mut overruns = 0u32;
+        for s in 0..STAGES - 1 {
+            let d = marks[s + 1].saturating_sub(marks[s]);
+            self.timings.stage_ns[s] = d.min(u64::from(u32::MAX)) as u32;
+            if d > u64::from(self.cfg.stage_budget_us[s]) * 1000 {
+                overruns |= 1 << s;
+                self.counters.stage_overruns[s] += 1;
+            }
+        }
+        let before_publish = clock.now_ns();
+        self.timings.overruns = overruns;
+        self.outputs.timings(&self.timings);
+        let end = clock.now_ns();
+        let publish = end.saturating_sub(before_publish);
+        self.timings.stage_ns[STAGES - 1] = publish.min(u64::from(u32::MAX)) as u32;
+        if publish > u64::from(self.cfg.stage_budget_us[STAGES - 1]) * 1000 {
+            self.counters.stage_overruns[STAGES - 1] += 1;
+        }
+        if end.saturating_sub(start) > u64::from(self.cfg.cycle_budget_us) * 1000 {
+            self.counters.cycle_overruns += 1;
+            self.hold_next = true;
+        }
+    }
+
+    /// Updates the settled state from telemetry; returns when the camera settled.
+    fn update_settled(&mut self, tel: &Telemetry, now: u64) -> Option<u64> {
+        let at_target = tel.angles.is_some_and(|a| {
+            let d_az = (a.azimuth - self.target.azimuth + std::f64::consts::PI)
+                .rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            d_az.abs() < self.cfg.settle_angle_rad
+                && (a.elevation - self.target.elevation).abs() < self.cfg.settle_angle_rad
+                && tel
+                    .rates
+                    .iter()
+                    .all(|r| r.abs() < self.cfg.settle_rate_rad_s)
+        });
+        match &mut self.phase {
+            Phase::Moving { settled_ns } => {
+                if at_target {
+                    settled_ns.get_or_insert(now);
+                } else {
+                    *settled_ns = None;
+                }
+                *settled_ns
+            }
+            Phase::AwaitFirst { .. } => at_target.then_some(now),
+        }
+    }
+
+    /// Fuses the newest observation into the active-view and asks the policy.
+    fn take_view(&mut self, now: u64) {
+        let Some(obs) = self.observations.current() else {
+            return;
+        };
+        let rig = &self.rig;
+        let cam = if obs.camera_index >= 0 {
+            obs.camera_index as usize
+        } else {
+            let p = obs.camera_position_mm;
+            rig.nearest_camera_to_point(&Vector3::new(p[0], p[1], p[2]))
+        };
+        if matches!(self.phase, Phase::AwaitFirst { .. }) {
+            self.visited.clear();
+            for t in self.tracks.iter_mut() {
+                t.n_views = 0;
+            }
+            self.frame = obs.frame;
+            self.active_view_start_ns = now;
+            self.travel_ns = 0;
+            self.policy.start_active_view(rig, cam);
+        }
+        let full = self.visited.push(cam).is_err();
+        self.counters.views += 1;
+        // Match this view's detections to the tracked people by appearance.
+        let rows = (obs.people as usize).min(MAX_PEOPLE);
+        let cols = self.tracks.iter().take_while(|t| t.active).count();
+        let mut c = [[f32::INFINITY; MAX_PEOPLE]; MAX_PEOPLE];
+        for (r, d) in obs.detections[..rows].iter().enumerate() {
+            for (j, t) in self.tracks[..cols].iter().enumerate() {
+                c[r][j] = cost(&d.feature, &t.model);
+            }
+        }
+        let assigned = assign(&c, rows, cols, COST_THRESHOLD);
+        let mut used = [false; MAX_PEOPLE];
+        for (j, a) in assigned[..cols].iter().enumerate() {
+            if let Some(r) = *a {
+                used[r] = true;
+                add_view(&mut self.tracks[j], &obs.detections[r]);
+            }
+        }
+        // Detections like nobody tracked start new tracks while slots last.
+        let mut n_active = cols;
+        for r in 0..rows {
+            let new = !used[r] && c[r][..cols].iter().all(|&v| v > COST_THRESHOLD);
+            if new && n_active < MAX_PEOPLE {
+                let t = &mut self.tracks[n_active];
+                *t = Track::empty();
+                t.active = true;
+                add_view(t, &obs.detections[r]);
+                n_active += 1;
+            }
+        }
+        let decision = if full || self.visited.len() >= self.cfg.max_views {
+            Decision::Stop
+        } else {
+            self.policy.decide(&ViewState {
+                rig,
+                current: cam,
+                visited: &self.visited,
+            })
+        };
+        match decision {
+            Decision::Next(a) => {
+                self.target = a;
+                self.phase = Phase::Moving { settled_ns: None };
+            }
+            Decision::Stop => self.finish(now),
+        }
+    }
+
+    /// Closes the active-view: fuses every track and publishes the estimate.
+    fn finish(&mut self, now: u64) {
+        let f = &mut self.fused;
+        f.active_view = self.counters.active_views;
+        f.frame = self.frame;
+        f.start_ns = self.active_view_start_ns;
+        f.done_ns = now;
+        f.travel_ns = self.travel_ns;
+        f.views = self.visited.len() as u32;
+        for (k, &cam) in self.visited.iter().enumerate() {
+            let a = self.rig.angles(cam);
+            f.view_cameras[k] = cam as i32;
+            f.view_angles[k] = [a.azimuth as f32, a.elevation as f32];
+        }
+        let mut people = 0;
+        for (j, t) in self.tracks.iter_mut().enumerate() {
+            if !t.active {
+                f.poses[j] = [[f32::NAN; 3]; JOINTS];
+                continue;
+            }
+            let prev = (t.fused.present() > 0).then_some(t.fused);
+            t.fused = fuse(prev.as_ref(), &t.views[..t.n_views]);
+            for (d, s) in f.poses[j].iter_mut().zip(t.fused.joints.iter()) {
+                *d = [s.x, s.y, s.z];
+            }
+            people = j + 1;
+        }
+        f.people = people as u32;
+        self.outputs.fused(&self.fused);
+        self.counters.active_views += 1;
+        self.phase = Phase::AwaitFirst {
+            after_frame: Some(self.frame),
+        };
+    }
+}
+
+/// Adds a detection's pose to a track's views and its feature to the track's model.
+fn add_view(t: &mut Track, d: &crate::messages::Detection) {
+    if t.n_views < MAX_VIEWS {
+        let mut p = Pose::missing();
+        for (dst, src) in p.joints.iter_mut().zip(d.pose_mm.iter()) {
+            *dst = Vector3::new(src[0], src[1], src[2]);
+        }
+        t.views[t.n_views] = p;
+        t.n_views += 1;
+    }
+    if t.model_samples < MODEL_SAMPLES {
+        let n = t.model_samples as f32;
+        for (m, u) in t.model.iter_mut().zip(d.feature.iter()) {
+            *m = (*m * n + u) / (n + 1.0);
+        }
+        t.model_samples += 1;
+    }
+}
+
+impl Trajectory for crate::motion::OrbitPlanner {
+    fn reset(&mut self, at: ViewAngles) {
+        // A non-finite start is refused by the planner, which keeps its state.
+        let _ = crate::motion::OrbitPlanner::reset(self, at);
+    }
+
+    fn step(&mut self, target: ViewAngles, dt_s: f64) -> OrbitSetpoint {
+        let mut out = crate::motion::OrbitOutput::at_rest(self.position());
+        match self.update(&crate::motion::OrbitInput { target }, dt_s, &mut out) {
+            Ok(_) => OrbitSetpoint {
+                angles: out.position,
+                rates: out.velocity,
+            },
+            // A target the planner refuses: hold where the camera is.
+            Err(_) => OrbitSetpoint {
+                angles: self.position(),
+                rates: [0.0; 2],
+            },
+        }
+    }
+}
