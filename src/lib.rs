@@ -16,6 +16,7 @@ pub mod matching;
 pub mod messages;
 pub mod motion;
 pub mod panoptic;
+pub mod pipeline;
 pub mod plot;
 pub mod policy;
 pub mod rig;

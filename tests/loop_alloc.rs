@@ -1,0 +1,229 @@
+//! Proof of the loop rule "no heap allocation inside a cycle after start-up": the real
+//! control loop over real iceoryx2 shared memory (observations in, fused estimates and
+//! timings out), with agent steps, runs 10,000 cycles after warm-up under a counting
+//! global allocator that counts every allocation, reallocation and free made by the
+//! loop's thread. The virtual camera publishing the frames runs on another thread.
+
+use active_pose::clock::{Clock, ManualClock};
+use active_pose::control_loop::{
+    ControlLoop, LoopConfig, LoopIo, OrbitSetpoint, Telemetry, VehicleIo,
+};
+use active_pose::messages::{FusedEstimate, Observation};
+use active_pose::motion::{AxisLimits, OrbitLimits, OrbitPlanner};
+use active_pose::pipeline::{IceoryxObservations, OutputThread};
+use active_pose::policy::RandomPolicy;
+use active_pose::rig::{Rig, ViewAngles};
+use active_pose::transport::{Transport, topic};
+use active_pose::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
+use active_pose::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+struct Counting;
+static EVENTS: AtomicU64 = AtomicU64::new(0);
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+fn note() {
+    if COUNTING.with(|c| c.get()) {
+        EVENTS.fetch_add(1, Ordering::SeqCst);
+    }
+}
+// SAFETY: forwards every call to the system allocator unchanged; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        note();
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        note();
+        unsafe { System.realloc(p, l, n) }
+    }
+    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc_zeroed(l) }
+    }
+}
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// The camera pose shared with the publisher thread (atomics: no lock in the cycle).
+#[derive(Default)]
+struct SharedPose {
+    azimuth: AtomicU64,
+    elevation: AtomicU64,
+}
+
+struct Vehicle(Arc<SharedPose>, ViewAngles, [f64; 2]);
+
+impl VehicleIo for Vehicle {
+    fn poll(&mut self, _now: u64) -> Telemetry {
+        Telemetry {
+            angles: Some(self.1),
+            rates: self.2,
+            alive: true,
+        }
+    }
+    fn send(&mut self, _now: u64, sp: &OrbitSetpoint) -> bool {
+        self.1 = sp.angles;
+        self.2 = sp.rates;
+        self.0
+            .azimuth
+            .store(sp.angles.azimuth.to_bits(), Ordering::SeqCst);
+        self.0
+            .elevation
+            .store(sp.angles.elevation.to_bits(), Ordering::SeqCst);
+        true
+    }
+}
+
+/// A manual clock whose between-cycle sleep waits until the camera thread has published
+/// every frame due by the deadline, so the run is deterministic and as fast as the CPU.
+struct Lockstep {
+    clock: Arc<ManualClock>,
+    published_until: Arc<AtomicU64>,
+}
+
+impl Clock for Lockstep {
+    fn now_ns(&self) -> u64 {
+        self.clock.now_ns()
+    }
+    fn sleep_until(&self, deadline_ns: u64) {
+        self.clock.sleep_until(deadline_ns);
+        let t0 = Instant::now();
+        while self.published_until.load(Ordering::SeqCst) < deadline_ns {
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "camera thread stalled"
+            );
+            std::thread::yield_now();
+        }
+    }
+}
+
+#[test]
+fn ten_thousand_cycles_with_agent_steps_allocate_nothing() {
+    let prefix = format!("ap-alloc-test-{}", std::process::id());
+    let rig = Rig::panoptic_hd();
+    let start = rig.angles(0);
+    let clock = Arc::new(ManualClock::new(1_000_000_000));
+    let published_until = Arc::new(AtomicU64::new(0));
+    let pose = Arc::new(SharedPose::default());
+    pose.azimuth
+        .store(start.azimuth.to_bits(), Ordering::SeqCst);
+    pose.elevation
+        .store(start.elevation.to_bits(), Ordering::SeqCst);
+    let done = Arc::new(AtomicBool::new(false));
+    let ready = Arc::new(AtomicBool::new(false));
+
+    let camera = {
+        let (prefix, rig, clock, published_until, pose, done, ready) = (
+            prefix.clone(),
+            rig.clone(),
+            clock.clone(),
+            published_until.clone(),
+            pose.clone(),
+            done.clone(),
+            ready.clone(),
+        );
+        std::thread::spawn(move || {
+            let transport = Transport::new(&prefix, "camera").unwrap();
+            let publisher = transport
+                .publisher::<Observation>(topic::OBSERVATION)
+                .unwrap();
+            let fused = transport
+                .subscriber::<FusedEstimate>(topic::FUSED_ESTIMATE)
+                .unwrap();
+            let scene = Scene::generate(SceneKind::Ultimatum, Split::Test, 2, &rig);
+            let est = Estimator::new(&scene, EstimatorParams::default());
+            let mut vc = VirtualCamera::new(rig, scene, est, &CameraConfig::default());
+            ready.store(true, Ordering::SeqCst);
+            let mut next_frame = 0u64;
+            while !done.load(Ordering::SeqCst) {
+                let now = clock.now_ns();
+                while let Ok(Some(_)) = fused.receive() {
+                    vc.advance();
+                }
+                if now >= next_frame {
+                    let a = ViewAngles {
+                        azimuth: f64::from_bits(pose.azimuth.load(Ordering::SeqCst)),
+                        elevation: f64::from_bits(pose.elevation.load(Ordering::SeqCst)),
+                    };
+                    let mut sample = publisher.loan_uninit().unwrap();
+                    let obs = Observation::init_in_place(sample.payload_mut());
+                    vc.render(&CameraPose::Orbit(a), now, obs);
+                    // SAFETY: init_in_place initialised every byte of the payload.
+                    unsafe { sample.assume_init() }.send().unwrap();
+                    next_frame = now + 33_333_333;
+                }
+                published_until.store(now, Ordering::SeqCst);
+                std::thread::yield_now();
+            }
+        })
+    };
+    while !ready.load(Ordering::SeqCst) {
+        std::thread::yield_now();
+    }
+
+    let transport = Transport::new(&prefix, "controller").unwrap();
+    let (output_thread, queued) = OutputThread::start(&prefix).unwrap();
+    let io = LoopIo {
+        vehicle: Vehicle(pose.clone(), start, [0.0; 2]),
+        observations: IceoryxObservations::new(&transport).unwrap(),
+        outputs: queued,
+    };
+    let axis = AxisLimits {
+        max_velocity: 1.5,
+        max_acceleration: 3.0,
+        max_jerk: 20.0,
+    };
+    let (lo, hi) = rig.elevation_range();
+    let limits = OrbitLimits {
+        azimuth: axis,
+        elevation: axis,
+        elevation_min: lo - 0.05,
+        elevation_max: hi + 0.05,
+    };
+    let planner = OrbitPlanner::new(limits, start).unwrap();
+    let mut lp = ControlLoop::new(
+        LoopConfig::default(),
+        rig,
+        io,
+        RandomPolicy::new(4, 9),
+        planner,
+        start,
+    );
+    let lockstep = Lockstep {
+        clock,
+        published_until,
+    };
+
+    lp.run(&lockstep, |c| c.cycles >= 2_000);
+    let before = *lp.counters();
+    COUNTING.with(|c| c.set(true));
+    lp.run(&lockstep, |c| c.cycles >= 12_000);
+    COUNTING.with(|c| c.set(false));
+    let after = *lp.counters();
+    done.store(true, Ordering::SeqCst);
+    camera.join().unwrap();
+    assert_eq!(output_thread.stop(), 0, "publish errors");
+
+    let events = EVENTS.load(Ordering::SeqCst);
+    assert!(
+        after.views - before.views >= 20,
+        "too few agent steps in the counted window: {after:?}"
+    );
+    assert!(after.active_views > before.active_views);
+    assert_eq!(after.invalid_observations, 0);
+    assert_eq!(
+        events, 0,
+        "the loop thread allocated or freed {events} times in 10,000 cycles"
+    );
+}
