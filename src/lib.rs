@@ -11,6 +11,7 @@ pub mod cli;
 pub mod clock;
 pub mod config;
 pub mod control_loop;
+pub mod evaluation;
 pub mod fusion;
 pub mod matching;
 pub mod messages;

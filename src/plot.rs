@@ -10,6 +10,28 @@ pub struct Series {
     pub name: String,
     /// (x, y) points, drawn in order.
     pub points: Vec<(f64, f64)>,
+    /// Join the points with a line (else markers only).
+    pub lines: bool,
+}
+
+impl Series {
+    /// A line through `points`.
+    pub fn line(name: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            name: name.into(),
+            points,
+            lines: true,
+        }
+    }
+
+    /// Markers at `points`, no line.
+    pub fn markers(name: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            name: name.into(),
+            points,
+            lines: false,
+        }
+    }
 }
 
 /// A line chart: title, axis labels and the lines.
@@ -145,14 +167,8 @@ mod tests {
             x_label: "k".into(),
             y_label: "mm".into(),
             series: vec![
-                Series {
-                    name: "random".into(),
-                    points: vec![(1.0, 3.0), (2.0, 2.0)],
-                },
-                Series {
-                    name: "sorted".into(),
-                    points: vec![(1.0, 2.0), (2.0, f64::NAN)],
-                },
+                Series::line("random", vec![(1.0, 3.0), (2.0, 2.0)]),
+                Series::markers("sorted", vec![(1.0, 2.0), (2.0, f64::NAN)]),
             ],
         };
         chart.write_svg(&path).unwrap();

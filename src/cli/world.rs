@@ -110,14 +110,14 @@ fn write_plot(s: &WorldStats, args: &StatsArgs) -> anyhow::Result<()> {
         x_label: "views fused (k)".into(),
         y_label: "root-aligned MPJPE (mm)".into(),
         series: vec![
-            Series {
-                name: "random views".into(),
-                points: s.curve.iter().map(|p| (p.k as f64, p.random_mm)).collect(),
-            },
-            Series {
-                name: "oracle-sorted views".into(),
-                points: s.curve.iter().map(|p| (p.k as f64, p.sorted_mm)).collect(),
-            },
+            Series::line(
+                "random views",
+                s.curve.iter().map(|p| (p.k as f64, p.random_mm)).collect(),
+            ),
+            Series::line(
+                "oracle-sorted views",
+                s.curve.iter().map(|p| (p.k as f64, p.sorted_mm)).collect(),
+            ),
         ],
     };
     chart.write_svg(&args.svg)?;
