@@ -112,3 +112,266 @@ mod tests {
         assert!(msg.contains("bias_mm"), "{msg}");
     }
 }
+
+/// Which vehicle carries the camera.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum VehicleKind {
+    /// An orbital pan-tilt rig over the MAVLink gimbal protocol v2.
+    #[default]
+    Gimbal,
+    /// A multicopter in offboard mode orbiting the subject.
+    Drone,
+}
+
+/// Which policy picks the viewpoints.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum PolicyKind {
+    /// k distinct random cameras per active-view.
+    Random,
+    /// k views equally spaced in azimuth.
+    #[default]
+    MaxAzim,
+}
+
+/// `[transport]`: the iceoryx2 services.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TransportConfig {
+    /// Service name prefix (`<prefix>/observation`, ...); distinct per vehicle on a host.
+    pub prefix: String,
+}
+
+impl Default for TransportConfig {
+    fn default() -> Self {
+        Self {
+            prefix: "active-pose".into(),
+        }
+    }
+}
+
+/// `[motion]`: trajectory limits and the vehicle.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotionConfig {
+    /// The vehicle kind.
+    pub vehicle: VehicleKind,
+    /// Azimuth axis limits (rad/s, rad/s^2, rad/s^3).
+    pub azimuth: crate::motion::AxisLimits,
+    /// Elevation axis limits (rad/s, rad/s^2, rad/s^3).
+    pub elevation: crate::motion::AxisLimits,
+    /// Drone only: orbit radius about the subject centre, m.
+    pub radius_m: f64,
+    /// Drone only: the geofence every setpoint must satisfy.
+    pub geofence: crate::motion::Geofence,
+    /// Drone only: most speed a setpoint may ask for, m/s.
+    pub max_speed_m_s: f64,
+    /// Drone only: switch to offboard mode at start (never done unless true).
+    pub allow_offboard: bool,
+    /// Drone only: arm at start (never done unless true).
+    pub allow_arm: bool,
+}
+
+impl Default for MotionConfig {
+    fn default() -> Self {
+        let axis = crate::motion::AxisLimits {
+            max_velocity: 1.0,
+            max_acceleration: 2.0,
+            max_jerk: 10.0,
+        };
+        Self {
+            vehicle: VehicleKind::Gimbal,
+            azimuth: axis,
+            elevation: axis,
+            radius_m: 2.75,
+            geofence: crate::motion::Geofence {
+                min_altitude_m: 0.5,
+                max_altitude_m: 4.5,
+                min_distance_m: 1.5,
+            },
+            max_speed_m_s: 3.0,
+            allow_offboard: false,
+            allow_arm: false,
+        }
+    }
+}
+
+/// `[policy]`: the viewpoint policy.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyConfig {
+    /// Which policy.
+    pub kind: PolicyKind,
+    /// Views per active-view for the fixed-k baselines (1..=16).
+    pub views: usize,
+    /// Seed of the policy's randomness.
+    pub seed: u64,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        Self {
+            kind: PolicyKind::MaxAzim,
+            views: 4,
+            seed: 0,
+        }
+    }
+}
+
+/// The controller's config file (`config/gimbal.toml`, `config/drone.toml`).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    /// iceoryx2 services.
+    pub transport: TransportConfig,
+    /// The MAVLink link to the vehicle.
+    pub mavlink: crate::mavlink_link::LinkConfig,
+    /// The control loop.
+    #[serde(rename = "loop")]
+    pub control: crate::control_loop::LoopConfig,
+    /// Trajectory limits and the vehicle.
+    pub motion: MotionConfig,
+    /// The viewpoint policy.
+    pub policy: PolicyConfig,
+}
+
+/// A controller config value that is out of range or contradicts another.
+#[derive(Debug, thiserror::Error)]
+#[error("config {path}: {problem}")]
+pub struct ControllerConfigError {
+    /// The file.
+    pub path: PathBuf,
+    /// What is wrong, naming the key.
+    pub problem: String,
+}
+
+impl ControllerConfig {
+    /// Reads and validates a controller config file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Io {
+            path: path.to_path_buf(),
+            error,
+        })?;
+        let cfg: Self = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        cfg.validate().map_err(|problem| ConfigError::Parse {
+            path: path.to_path_buf(),
+            message: problem,
+        })?;
+        Ok(cfg)
+    }
+
+    /// Checks every table; the message names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.transport.prefix.is_empty() || self.transport.prefix.len() > 64 {
+            return Err(format!(
+                "[transport] prefix = {:?}: expected 1..=64 characters",
+                self.transport.prefix
+            ));
+        }
+        self.mavlink.validate().map_err(|e| e.to_string())?;
+        self.control.validate().map_err(|e| e.to_string())?;
+        let m = &self.motion;
+        m.azimuth
+            .validate()
+            .map_err(|e| format!("[motion] azimuth: {e}"))?;
+        m.elevation
+            .validate()
+            .map_err(|e| format!("[motion] elevation: {e}"))?;
+        m.geofence
+            .validate()
+            .map_err(|e| format!("[motion] geofence: {e}"))?;
+        if !(m.radius_m > 0.0 && m.radius_m < 100.0) {
+            return Err(format!(
+                "[motion] radius_m = {}: expected (0, 100)",
+                m.radius_m
+            ));
+        }
+        if m.radius_m < m.geofence.min_distance_m {
+            return Err(format!(
+                "[motion] radius_m = {} is inside geofence.min_distance_m = {}: every orbit setpoint would be refused",
+                m.radius_m, m.geofence.min_distance_m
+            ));
+        }
+        if !(m.max_speed_m_s > 0.0 && m.max_speed_m_s <= 30.0) {
+            return Err(format!(
+                "[motion] max_speed_m_s = {}: expected (0, 30]",
+                m.max_speed_m_s
+            ));
+        }
+        if !(1..=crate::messages::MAX_VIEWS).contains(&self.policy.views) {
+            return Err(format!(
+                "[policy] views = {}: expected 1..=16",
+                self.policy.views
+            ));
+        }
+        if self.policy.views > self.control.max_views {
+            return Err(format!(
+                "[policy] views = {} exceeds [loop] max_views = {}",
+                self.policy.views, self.control.max_views
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod controller_tests {
+    use super::*;
+
+    #[test]
+    fn shipped_gimbal_config_equals_the_defaults() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gimbal.toml");
+        assert_eq!(
+            ControllerConfig::load(&path).unwrap(),
+            ControllerConfig::default()
+        );
+    }
+
+    #[test]
+    fn contradictions_are_named() {
+        let mut c = ControllerConfig::default();
+        c.motion.radius_m = 1.0;
+        assert!(c.validate().unwrap_err().contains("min_distance_m"));
+        let mut c = ControllerConfig::default();
+        c.policy.views = 12;
+        assert!(c.validate().unwrap_err().contains("max_views"));
+        let mut c = ControllerConfig::default();
+        c.control.cycle_budget_us = 20_000;
+        assert!(c.validate().unwrap_err().contains("cycle_budget_us"));
+    }
+
+    #[test]
+    fn unknown_keys_in_any_table_are_named_with_the_file() {
+        let dir = std::env::temp_dir().join(format!("ap-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("c.toml");
+        std::fs::write(&p, "[loop]\nrate_hz = 100.0\nrate = 5\n").unwrap();
+        let msg = ControllerConfig::load(&p).unwrap_err().to_string();
+        assert!(msg.contains("c.toml") && msg.contains("rate"), "{msg}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -179,6 +179,9 @@ pub struct LoopCounters {
     pub frames_in_motion: u64,
     /// Views taken (fused).
     pub views: u64,
+    /// Views whose frame came from a free camera rather than a rig camera (for an
+    /// orbital rig replay this means the camera was not at a target).
+    pub free_camera_views: u64,
     /// Active-views finished.
     pub active_views: u64,
     /// Cycles spent holding because observations were stale.
@@ -267,7 +270,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
     ControlLoop<V, O, S, P, T>
 {
     /// Builds the loop; every buffer is allocated here. `start` is the viewpoint the
-    /// camera starts from.
+    /// camera is at; the first view is taken at rig camera `first_camera` (Pose-DRL:
+    /// the very first view of a sequence is random, so callers draw it).
     pub fn new(
         cfg: LoopConfig,
         rig: Rig,
@@ -275,8 +279,10 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
         policy: P,
         mut trajectory: T,
         start: ViewAngles,
+        first_camera: usize,
     ) -> Self {
         trajectory.reset(start);
+        let target = rig.angles(first_camera.min(rig.len().saturating_sub(1)));
         Self {
             cfg,
             rig,
@@ -286,7 +292,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
             policy,
             trajectory,
             counters: LoopCounters::default(),
-            target: start,
+            target,
             phase: Phase::AwaitFirst { after_frame: None },
             tracks: [Track::empty(); MAX_PEOPLE],
             visited: heapless::Vec::new(),
@@ -333,6 +339,16 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
         &self.vehicle
     }
 
+    /// The vehicle I/O, for commands outside the cycle (e.g. releasing control).
+    pub fn vehicle_mut(&mut self) -> &mut V {
+        &mut self.vehicle
+    }
+
+    /// The observation side.
+    pub fn observations(&self) -> &O {
+        &self.observations
+    }
+
     /// Runs cycles on absolute deadlines until `stop` returns true (checked between
     /// cycles). The only blocking call is the sleep between cycles.
     pub fn run(&mut self, clock: &dyn Clock, mut stop: impl FnMut(&LoopCounters) -> bool) {
@@ -354,18 +370,21 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
     }
 
     /// One cycle at `deadline_ns` (public for tests that drive time themselves).
+    /// Decisions use `clock`'s time; stage durations are measured on the real
+    /// monotonic clock (work time, whatever the time scale).
     pub fn cycle(&mut self, clock: &dyn Clock, deadline_ns: u64) {
+        let work = crate::clock::monotonic_ns;
         let start = clock.now_ns();
         let dt = 1.0 / self.cfg.rate_hz;
         let mut marks = [0u64; STAGES + 1];
-        marks[0] = start;
+        marks[0] = work();
         // 1. Telemetry.
         let tel = self.vehicle.poll(start);
-        marks[1] = clock.now_ns();
+        marks[1] = work();
         // 2. Newest observation; 3. decision when a view is due.
         let holding = std::mem::take(&mut self.hold_next);
         let mut capture_ns = 0;
-        let now = marks[1];
+        let now = clock.now_ns();
         let settled = self.update_settled(&tel, now);
         let rig_len = self.rig.len();
         let fresh = self.observations.receive();
@@ -396,7 +415,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
                 };
             }
         }
-        marks[2] = clock.now_ns();
+        marks[2] = work();
         let stale = self
             .last_observation_ns
             .is_none_or(|t| now.saturating_sub(t) as f64 > self.cfg.observation_timeout_s * 1e9);
@@ -406,7 +425,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
         if take_view && !holding && !stale {
             self.take_view(now);
         }
-        marks[3] = clock.now_ns();
+        marks[3] = work();
         // 4. Trajectory (hold = keep the current target).
         let sp = self.trajectory.step(self.target, dt);
         if !matches!(
@@ -418,12 +437,12 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
         {
             self.travel_ns += (dt * 1e9) as u64;
         }
-        marks[4] = clock.now_ns();
+        marks[4] = work();
         // 5. Setpoint out (never while the vehicle is lost).
-        if !(tel.alive && self.vehicle.send(marks[4], &sp)) {
+        if !(tel.alive && self.vehicle.send(clock.now_ns(), &sp)) {
             self.counters.setpoints_withheld += 1;
         }
-        marks[5] = clock.now_ns();
+        marks[5] = work();
         // 6. Timings.
         self.counters.cycles += 1;
         self.timings.cycle = self.counters.cycles - 1;
@@ -439,16 +458,16 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
                 self.counters.stage_overruns[s] += 1;
             }
         }
-        let before_publish = clock.now_ns();
+        let before_publish = work();
         self.timings.overruns = overruns;
         self.outputs.timings(&self.timings);
-        let end = clock.now_ns();
+        let end = work();
         let publish = end.saturating_sub(before_publish);
         self.timings.stage_ns[STAGES - 1] = publish.min(u64::from(u32::MAX)) as u32;
         if publish > u64::from(self.cfg.stage_budget_us[STAGES - 1]) * 1000 {
             self.counters.stage_overruns[STAGES - 1] += 1;
         }
-        if end.saturating_sub(start) > u64::from(self.cfg.cycle_budget_us) * 1000 {
+        if end.saturating_sub(marks[0]) > u64::from(self.cfg.cycle_budget_us) * 1000 {
             self.counters.cycle_overruns += 1;
             self.hold_next = true;
         }
@@ -489,6 +508,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
         let cam = if obs.camera_index >= 0 {
             obs.camera_index as usize
         } else {
+            self.counters.free_camera_views += 1;
             let p = obs.camera_position_mm;
             rig.nearest_camera_to_point(&Vector3::new(p[0], p[1], p[2]))
         };

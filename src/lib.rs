@@ -14,6 +14,7 @@ pub mod control_loop;
 pub mod evaluation;
 pub mod fusion;
 pub mod matching;
+pub mod mavlink_link;
 pub mod messages;
 pub mod motion;
 pub mod panoptic;

@@ -11,6 +11,8 @@ fn main() -> ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
+    // iceoryx2 logs to stderr on its own; keep only its errors.
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let cli = active_pose::cli::Cli::parse();
     match active_pose::cli::run(cli) {
         Ok(()) => ExitCode::SUCCESS,

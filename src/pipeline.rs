@@ -271,3 +271,95 @@ impl Drop for OutputThread {
         self.join();
     }
 }
+
+/// The gimbal (orbital rig) over MAVLink gimbal protocol v2: telemetry from
+/// GIMBAL_DEVICE_ATTITUDE_STATUS, setpoints as GIMBAL_MANAGER_SET_PITCHYAW angles,
+/// our HEARTBEAT at 1 Hz. Azimuth is the yaw axis, elevation the pitch axis.
+pub struct MavlinkGimbal {
+    link: crate::mavlink_link::MavlinkLink,
+    state: crate::mavlink_link::VehicleState,
+    heartbeat_timeout_ns: u64,
+    next_heartbeat_ns: u64,
+    refused: u64,
+    send_errors: u64,
+}
+
+impl MavlinkGimbal {
+    /// Wraps an open link.
+    pub fn new(link: crate::mavlink_link::MavlinkLink) -> Self {
+        let state = crate::mavlink_link::VehicleState::new(link.ids());
+        let heartbeat_timeout_ns = link.config().heartbeat_timeout_ns();
+        Self {
+            link,
+            state,
+            heartbeat_timeout_ns,
+            next_heartbeat_ns: 0,
+            refused: 0,
+            send_errors: 0,
+        }
+    }
+
+    /// The vehicle state as last polled.
+    pub fn state(&self) -> &crate::mavlink_link::VehicleState {
+        &self.state
+    }
+
+    /// The link (for start-up and shutdown commands outside the loop).
+    pub fn link_mut(&mut self) -> &mut crate::mavlink_link::MavlinkLink {
+        &mut self.link
+    }
+
+    /// Setpoints refused before sending (outside the gimbal manager's limits or NaN).
+    pub fn refused(&self) -> u64 {
+        self.refused
+    }
+
+    /// Setpoints the socket did not take.
+    pub fn send_errors(&self) -> u64 {
+        self.send_errors
+    }
+
+    /// Polls the link and sends the heartbeat when due (also usable outside the loop).
+    pub fn service(&mut self, now_ns: u64) {
+        self.link.poll(now_ns, &mut self.state);
+        if now_ns >= self.next_heartbeat_ns {
+            if self.link.send_heartbeat().is_err() {
+                self.send_errors += 1;
+            }
+            self.next_heartbeat_ns = now_ns + 1_000_000_000;
+        }
+    }
+}
+
+impl crate::control_loop::VehicleIo for MavlinkGimbal {
+    fn poll(&mut self, now_ns: u64) -> crate::control_loop::Telemetry {
+        self.service(now_ns);
+        let att = self.state.gimbal_attitude;
+        crate::control_loop::Telemetry {
+            angles: att.map(|a| crate::motion::angles_from_gimbal(a.yaw_rad, a.pitch_rad)),
+            rates: att.map_or([0.0; 2], |a| [a.yaw_rate_rad_s, a.pitch_rate_rad_s]),
+            alive: self.state.vehicle_alive(now_ns, self.heartbeat_timeout_ns)
+                && self.state.in_gimbal_control(),
+        }
+    }
+
+    fn send(&mut self, _now_ns: u64, sp: &crate::control_loop::OrbitSetpoint) -> bool {
+        let (yaw, pitch) = crate::motion::gimbal_angles(sp.angles);
+        let within = self.state.gimbal_manager.is_some_and(|g| {
+            (g.pitch_min_rad..=g.pitch_max_rad).contains(&pitch)
+                && (g.yaw_min_rad..=g.yaw_max_rad).contains(&yaw)
+        });
+        if !within {
+            self.refused += 1;
+            if self.refused <= 3 {
+                tracing::warn!(yaw, pitch, limits = ?self.state.gimbal_manager, "setpoint outside the gimbal manager's limits: not sent");
+            }
+            return false;
+        }
+        if self.link.send_gimbal_pitch_yaw(pitch, yaw).is_err() {
+            self.send_errors += 1;
+            return false;
+        }
+        true
+    }
+}

@@ -131,16 +131,22 @@ impl LineChart {
                 .copied()
                 .filter(|p| p.0.is_finite() && p.1.is_finite())
                 .collect();
-            chart
-                .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
-                .map_err(|e| draw_err(&e))?
-                .label(&s.name)
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                });
-            chart
-                .draw_series(pts.iter().map(|&p| Circle::new(p, 3, color.filled())))
+            let radius = if s.lines { 3 } else { 5 };
+            let dots = chart
+                .draw_series(pts.iter().map(|&p| Circle::new(p, radius, color.filled())))
                 .map_err(|e| draw_err(&e))?;
+            if s.lines {
+                chart
+                    .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                    .map_err(|e| draw_err(&e))?
+                    .label(&s.name)
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                    });
+            } else {
+                dots.label(&s.name)
+                    .legend(move |(x, y)| Circle::new((x + 10, y), 5, color.filled()));
+            }
         }
         chart
             .configure_series_labels()

@@ -38,6 +38,20 @@ pub trait Policy: Send {
     fn decide(&mut self, state: &ViewState) -> Decision;
 }
 
+impl Policy for Box<dyn Policy> {
+    fn name(&self) -> &'static str {
+        self.as_ref().name()
+    }
+
+    fn start_active_view(&mut self, rig: &Rig, first: usize) {
+        self.as_mut().start_active_view(rig, first);
+    }
+
+    fn decide(&mut self, state: &ViewState) -> Decision {
+        self.as_mut().decide(state)
+    }
+}
+
 /// Baseline: k distinct random cameras per active-view.
 #[derive(Clone, Debug)]
 pub struct RandomPolicy {

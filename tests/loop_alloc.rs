@@ -199,6 +199,7 @@ fn ten_thousand_cycles_with_agent_steps_allocate_nothing() {
         RandomPolicy::new(4, 9),
         planner,
         start,
+        0,
     );
     let lockstep = Lockstep {
         clock,

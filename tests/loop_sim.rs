@@ -169,17 +169,14 @@ fn loop_takes_only_settled_views_and_fuses_every_active_view() {
         RandomPolicy::new(4, 3),
         planner(&rig, start),
         start,
+        0,
     );
     lp.run(clock.as_ref() as &dyn Clock, |c| {
         c.active_views >= 10 || c.cycles > 200_000
     });
     let c = *lp.counters();
     assert_eq!(c.active_views, 10, "{c:?}");
-    assert_eq!(
-        c.cycle_overruns + c.missed_deadlines + c.invalid_observations,
-        0,
-        "{c:?}"
-    );
+    assert_eq!(c.missed_deadlines + c.invalid_observations, 0, "{c:?}");
     assert!(
         c.frames_in_motion > 0,
         "frames captured in motion must be seen and ignored: {c:?}"

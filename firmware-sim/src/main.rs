@@ -1,34 +1,213 @@
-//! `firmware-sim`: the hardware-in-the-loop world of active-pose. It will play the
-//! vehicle (gimbal or drone) over MAVLink and the camera over iceoryx2 shared memory,
-//! replaying CMU Panoptic time-freezes or the built-in synthetic Panoptic world.
+//! `firmware-sim`: the hardware-in-the-loop world of active-pose. It plays the vehicle
+//! over MAVLink 2 like a PX4 autopilot with a gimbal manager and device: an orbital
+//! pan-tilt rig (`kind = "gimbal"`) or a multicopter with a camera gimbal
+//! (`kind = "drone"`), and records every setpoint it receives, flagging those that break
+//! the vehicle's limits or geofence.
 //!
-//! Status: the vehicle and camera emulation are not built yet (issue 4). Until then
-//! this binary only says so and exits with status 2, so no script mistakes it for a
-//! running simulator.
+//! Layers: `main` (CLI, signals, files) -> `sim` (the loop) -> `transport` (UDP) and
+//! `firmware` (MAVLink behaviour) -> `gimbal`, `multicopter`, `axis`, `record` (pure).
+//! The virtual camera plugs in through [`pose::CameraSink`] (see `sim.rs`).
 
+mod axis;
+mod camera;
+mod config;
+mod firmware;
+mod gimbal;
+mod multicopter;
+mod pose;
+mod record;
+mod sim;
+mod transport;
+
+use active_pose::clock::ScaledClock;
+use clap::Parser;
+use serde::Serialize;
+use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// The vehicle half of the active-pose hardware-in-the-loop world: a PX4-like
+/// autopilot with a gimbal (orbital rig or drone) over MAVLink 2 on UDP.
+///
+/// It answers any ground station: HEARTBEAT from the autopilot (component 1) and the
+/// gimbal (154), COMMAND_ACK, requested messages, gimbal protocol v2, PX4 offboard with
+/// its failsafe. On SIGINT or SIGTERM it stops, writes the record (--record) and prints
+/// a one-line summary on stderr.
+#[derive(Debug, Parser)]
+#[command(name = "firmware-sim", version)]
+struct Cli {
+    /// The vehicle's TOML config (config/sim-gimbal.toml or config/sim-drone.toml).
+    #[arg(long, value_name = "FILE")]
+    config: PathBuf,
+
+    /// Simulated seconds per wall-clock second, in (0, 1000]. The controller must run
+    /// with the same scale.
+    #[arg(long, value_name = "X", default_value_t = 1.0)]
+    time_scale: f64,
+
+    /// Overrides [mavlink] endpoint: udpin:ADDR:PORT (listen) or udpout:HOST:PORT.
+    #[arg(long, value_name = "ENDPOINT")]
+    endpoint: Option<String>,
+
+    /// Writes every setpoint received, with its violations, as JSON to FILE on exit.
+    #[arg(long, value_name = "FILE.json")]
+    record: Option<PathBuf>,
+
+    /// Turns the virtual camera on: publishes observations and ground truth on the
+    /// iceoryx2 services `<PREFIX>/...` (the controller's [transport] prefix).
+    #[arg(long, value_name = "PREFIX")]
+    prefix: Option<String>,
+
+    /// Scene kind of the synthetic world the camera shows.
+    #[arg(long, value_enum, default_value_t = active_pose::world::SceneKind::Mafia)]
+    scene: active_pose::world::SceneKind,
+
+    /// Seed stream of the scene.
+    #[arg(long, value_enum, default_value_t = active_pose::world::Split::Test)]
+    split: active_pose::world::Split,
+
+    /// Scene index in the seed stream.
+    #[arg(long, default_value_t = 0)]
+    seed: u32,
+
+    /// Time-freeze (the scene waits while the camera moves) or real time.
+    #[arg(long, value_enum, default_value_t = active_pose::virtual_camera::ClockMode::TimeFreeze)]
+    clock: active_pose::virtual_camera::ClockMode,
+
+    /// World config (TOML) with the simulated estimator's parameters.
+    #[arg(long, value_name = "FILE")]
+    world_config: Option<PathBuf>,
+}
+
+/// The summary written into the record.
+#[derive(Serialize)]
+struct Summary<'a> {
+    config: &'a std::path::Path,
+    kind: config::VehicleKind,
+    endpoint: &'a str,
+    time_scale: f64,
+    run: sim::LoopStats,
+    firmware: firmware::FirmwareCounters,
+    transport: transport::TransportCounters,
+}
 
 fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let about = "firmware-sim: the active-pose hardware-in-the-loop world (vehicle over MAVLink, \
-                 camera over iceoryx2).";
-    if args.iter().any(|a| a == "--help" || a == "-h") {
-        println!(
-            "{about}\n\nNOT BUILT YET: the MAVLink vehicle and the virtual camera arrive with the \
-                  real-time pipeline (issue 4).\n\nUsage: firmware-sim --config <FILE>"
-        );
-        return ExitCode::SUCCESS;
+    let cli = Cli::parse();
+    // iceoryx2 logs to stderr on its own; keep only its errors.
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+    let mut cfg = match config::SimConfig::load(&cli.config) {
+        Ok(c) => c,
+        Err(e) => return fail(2, &e),
+    };
+    if let Some(endpoint) = &cli.endpoint {
+        cfg.mavlink.endpoint.clone_from(endpoint);
+        if let Err(e) = cfg.validate(&cli.config) {
+            return fail(2, &format!("--endpoint: {e}"));
+        }
     }
-    if args.iter().any(|a| a == "--version" || a == "-V") {
-        println!("firmware-sim {}", env!("CARGO_PKG_VERSION"));
-        return ExitCode::SUCCESS;
+    let clock = match ScaledClock::new(cli.time_scale) {
+        Ok(c) => c,
+        Err(e) => return fail(2, &format!("--time-scale: {e}")),
+    };
+    let m = &cfg.mavlink;
+    let mut transport = match transport::UdpTransport::open(&m.endpoint, m.system_id, m.max_peers) {
+        Ok(t) => t,
+        Err(e) => return fail(1, &e),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        if let Err(e) = ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed)) {
+            return fail(1, &format!("installing the SIGINT/SIGTERM handler: {e}"));
+        }
     }
+    let bound = transport
+        .local_addr()
+        .map_or_else(|_| "?".to_string(), |a| a.to_string());
+    let kind = match cfg.vehicle.kind {
+        config::VehicleKind::Gimbal => "gimbal rig",
+        config::VehicleKind::Drone => "drone",
+    };
     eprintln!(
-        "firmware-sim: not built yet: the vehicle and camera emulation arrive with the real-time \
-         pipeline (issue 4); world statistics are available now via `active-pose world stats`"
+        "firmware-sim: {kind}, system {}, on {} (bound {bound}), time scale {}",
+        m.system_id, m.endpoint, cli.time_scale
     );
-    // The world it will play is the one in the library; referencing it here keeps the
-    // dependency real and checked by the compiler.
-    let _ = active_pose::world::SceneKind::ALL;
-    ExitCode::from(2)
+
+    let (firmware, stats, frames) = match &cli.prefix {
+        None => {
+            let (f, s) = sim::run(&cfg, &clock, &mut transport, &mut pose::NoCamera, &stop);
+            (f, s, None)
+        }
+        Some(prefix) => {
+            let world = match &cli.world_config {
+                Some(p) => match active_pose::config::WorldConfig::load(p) {
+                    Ok(w) => w,
+                    Err(e) => return fail(2, &e),
+                },
+                None => active_pose::config::WorldConfig::default(),
+            };
+            let camera_cfg = active_pose::virtual_camera::CameraConfig {
+                mode: cli.clock,
+                ..Default::default()
+            };
+            let scene = camera::SceneChoice {
+                kind: cli.scene,
+                split: cli.split,
+                index: cli.seed,
+            };
+            let rig = active_pose::rig::Rig::panoptic_hd();
+            let mut cam = match camera::CameraPublisher::new(
+                prefix,
+                rig,
+                scene,
+                world.estimator,
+                &camera_cfg,
+                clock,
+            ) {
+                Ok(c) => c,
+                Err(e) => return fail(1, &e),
+            };
+            let (f, s) = sim::run(&cfg, &clock, &mut transport, &mut cam, &stop);
+            (f, s, Some(cam.counters()))
+        }
+    };
+
+    let totals = firmware.recorder().totals();
+    let mut line = format!(
+        "firmware-sim: {} setpoints received ({} obeyed, {} ignored), {} violations, {:.1} s simulated",
+        totals.setpoints, totals.obeyed, totals.ignored, totals.violations, stats.sim_time_s
+    );
+    if let Some(c) = frames {
+        line.push_str(&format!(
+            "; camera: {} frames, {} dropped, {} time-freezes",
+            c.frames, c.dropped, c.advances
+        ));
+    }
+    let mut code = ExitCode::SUCCESS;
+    if let Some(path) = &cli.record {
+        let summary = Summary {
+            config: &cli.config,
+            kind: cfg.vehicle.kind,
+            endpoint: &cfg.mavlink.endpoint,
+            time_scale: cli.time_scale,
+            run: stats,
+            firmware: firmware.counters(),
+            transport: transport.counters(),
+        };
+        match firmware.recorder().write_json(path, &summary) {
+            Ok(()) => line.push_str(&format!("; record {}", path.display())),
+            Err(e) => {
+                line.push_str(&format!("; {e}"));
+                code = ExitCode::FAILURE;
+            }
+        }
+    }
+    eprintln!("{line}");
+    code
+}
+
+fn fail(code: u8, error: &dyn std::fmt::Display) -> ExitCode {
+    eprintln!("firmware-sim: {error}");
+    ExitCode::from(code)
 }

@@ -1,6 +1,7 @@
 //! The command-line application: argument parsing and one module per subcommand.
 //! Everything here is glue; the algorithms live in the library modules.
 
+pub mod demo;
 pub mod panoptic;
 pub mod rig;
 pub mod world;
@@ -19,6 +20,9 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// The main job on the built-in world: firmware-sim as a child (vehicle over MAVLink,
+    /// camera over iceoryx2), the controller flying it, every active-view scored.
+    Demo(demo::DemoArgs),
     /// Print the summary of a camera rig read from a Panoptic calibration file.
     Rig(rig::RigArgs),
     /// Inspect real Panoptic data files (skeletons).
@@ -32,6 +36,7 @@ pub enum Command {
 /// Runs the parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Demo(args) => demo::run(&args),
         Command::Rig(args) => rig::run(&args),
         Command::Panoptic(cmd) => panoptic::run(&cmd),
         Command::World(cmd) => world::run(&cmd),

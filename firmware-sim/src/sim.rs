@@ -1,0 +1,85 @@
+//! The simulation loop: one thread, absolute deadlines on the injected clock, a fixed
+//! physics step and bounded work per wake-up.
+//!
+//! Each wake-up, in order: read at most [`MAX_DATAGRAMS_PER_WAKE`] datagrams from the
+//! non-blocking socket and handle their messages; run the physics steps that are due
+//! (at most [`MAX_STEPS_PER_WAKE`]; if the loop fell further behind, the missed steps
+//! are skipped and counted, so it never spirals); hand the pose to the camera after
+//! every step; send the telemetry that is due; sleep until the next step.
+//!
+//! One thread with a non-blocking socket rather than a receive thread and a queue:
+//! everything the firmware touches lives in this thread, so there are no locks and the
+//! order "messages, then physics, then telemetry" is the same on every run; the
+//! kernel's socket buffer already is the queue, and the wake-up period (one physics
+//! step) bounds how long a message waits.
+
+use crate::config::SimConfig;
+use crate::firmware::Firmware;
+use crate::pose::CameraSink;
+use crate::transport::UdpTransport;
+use active_pose::clock::Clock;
+use serde::Serialize;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Datagrams read per wake-up at most (a 10,000 frames/s flood needs 50 at 200 Hz).
+pub const MAX_DATAGRAMS_PER_WAKE: usize = 256;
+
+/// Physics steps run per wake-up at most.
+pub const MAX_STEPS_PER_WAKE: u64 = 50;
+
+/// What the loop counted.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct LoopStats {
+    /// Simulated time run, s.
+    pub sim_time_s: f64,
+    /// Physics steps run.
+    pub physics_steps: u64,
+    /// Physics steps skipped because the loop fell behind.
+    pub skipped_steps: u64,
+    /// Wake-ups.
+    pub wakeups: u64,
+}
+
+/// Runs the vehicle until `stop` is set; returns the firmware (with its record) and the
+/// loop's counters.
+pub fn run<C: CameraSink>(
+    cfg: &SimConfig,
+    clock: &impl Clock,
+    transport: &mut UdpTransport,
+    camera: &mut C,
+    stop: &AtomicBool,
+) -> (Firmware, LoopStats) {
+    let boot_ns = clock.now_ns();
+    let mut firmware = Firmware::new(cfg, boot_ns);
+    let step_ns = ((cfg.vehicle.physics_step_s * 1e9).round() as u64).max(1);
+    let dt = step_ns as f64 * 1e-9;
+    let mut next_step_ns = boot_ns + step_ns;
+    let mut stats = LoopStats::default();
+    while !stop.load(Ordering::Relaxed) {
+        stats.wakeups += 1;
+        let now = clock.now_ns();
+        let mut budget = MAX_DATAGRAMS_PER_WAKE;
+        while let Some((header, msg)) = transport.next_message(&mut budget) {
+            firmware.handle(now, &header, &msg, transport);
+        }
+        let now = clock.now_ns();
+        let mut steps = 0;
+        while next_step_ns <= now && steps < MAX_STEPS_PER_WAKE {
+            firmware.step(dt, next_step_ns, transport);
+            // CAMERA HOOK: the virtual camera sees the pose after every physics step.
+            camera.on_tick(next_step_ns, &firmware.pose(next_step_ns));
+            next_step_ns += step_ns;
+            steps += 1;
+        }
+        stats.physics_steps += steps;
+        if next_step_ns <= now {
+            let behind = (now - next_step_ns) / step_ns + 1;
+            stats.skipped_steps += behind;
+            next_step_ns += behind * step_ns;
+        }
+        firmware.telemetry(now, transport);
+        clock.sleep_until(next_step_ns);
+    }
+    stats.sim_time_s = clock.now_ns().saturating_sub(boot_ns) as f64 * 1e-9;
+    (firmware, stats)
+}

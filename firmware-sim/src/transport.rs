@@ -1,0 +1,260 @@
+//! The simulator's UDP link: one non-blocking socket, the peers heard from (answered
+//! all at once, as an autopilot's MAVLink router does), frames decoded and encoded by
+//! the `mavlink` crate (MAVLink 1 or 2 in, MAVLink 2 out).
+//!
+//! The crate's own `udpin` connection answers only the last sender, which would starve
+//! one of two clients; so the socket is ours and the crate does the framing:
+//! `MavlinkReader` over each datagram, `MAVLinkV2MessageRaw::serialize_message` for
+//! each outgoing message.
+
+use crate::firmware::Outbox;
+use mavlink::dialects::common::MavMessage;
+use mavlink::error::MessageReadError;
+use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkReader};
+use serde::Serialize;
+use std::io::{self, Read};
+use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
+
+/// Largest datagram read; a MAVLink 2 frame is at most 280 bytes.
+const DATAGRAM_BYTES: usize = 2048;
+
+/// Opening the link failed.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    /// The endpoint is not `udpin:ADDR:PORT` or `udpout:HOST:PORT`.
+    #[error("endpoint {endpoint:?}: expected udpin:ADDR:PORT or udpout:HOST:PORT")]
+    Syntax {
+        /// The endpoint.
+        endpoint: String,
+    },
+    /// The address could not be resolved.
+    #[error("endpoint {endpoint}: cannot resolve the address: {source}")]
+    Resolve {
+        /// The endpoint.
+        endpoint: String,
+        /// The resolver's error.
+        source: io::Error,
+    },
+    /// The socket could not be bound or configured.
+    #[error("endpoint {endpoint}: {source}")]
+    Socket {
+        /// The endpoint.
+        endpoint: String,
+        /// The OS error.
+        source: io::Error,
+    },
+}
+
+/// What the link counted.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct TransportCounters {
+    /// Datagrams read.
+    pub datagrams: u64,
+    /// Frames decoded into messages.
+    pub frames: u64,
+    /// Frames the crate could not parse (unknown id, bad enum value, bad payload);
+    /// frames with a bad CRC are skipped inside the crate without a report.
+    pub parse_errors: u64,
+    /// Messages sent (one per peer).
+    pub sent: u64,
+    /// Sends that failed (socket buffer full, unreachable peer).
+    pub send_errors: u64,
+    /// Peers replaced because the peer table was full.
+    pub peers_replaced: u64,
+}
+
+/// One datagram as a byte source for the crate's reader.
+struct Datagram {
+    bytes: [u8; DATAGRAM_BYTES],
+    len: usize,
+    pos: usize,
+}
+
+impl Read for Datagram {
+    fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
+        let n = out.len().min(self.len - self.pos);
+        out[..n].copy_from_slice(&self.bytes[self.pos..self.pos + n]);
+        self.pos += n;
+        Ok(n)
+    }
+}
+
+/// A peer and when it was last heard from (in datagrams read).
+#[derive(Clone, Copy, Debug)]
+struct Peer {
+    addr: SocketAddr,
+    last_heard: u64,
+}
+
+/// The link.
+pub struct UdpTransport {
+    socket: UdpSocket,
+    fixed_peer: Option<SocketAddr>,
+    peers: Vec<Peer>,
+    max_peers: usize,
+    reader: MavlinkReader<Datagram>,
+    /// Whether the current datagram may hold more frames.
+    in_datagram: bool,
+    /// Whether the current datagram held a frame (its sender is a MAVLink peer).
+    sender: Option<SocketAddr>,
+    sender_spoke: bool,
+    system_id: u8,
+    sequence: [u8; 256],
+    counters: TransportCounters,
+}
+
+impl UdpTransport {
+    /// Binds the endpoint (`udpin:ADDR:PORT`, or `udpout:HOST:PORT` from an ephemeral
+    /// port) for vehicle `system_id`, answering at most `max_peers` peers.
+    pub fn open(endpoint: &str, system_id: u8, max_peers: usize) -> Result<Self, TransportError> {
+        let syntax = || TransportError::Syntax {
+            endpoint: endpoint.to_string(),
+        };
+        let (scheme, address) = endpoint.split_once(':').ok_or_else(syntax)?;
+        let resolve = |a: &str| {
+            a.to_socket_addrs()
+                .and_then(|mut it| it.next().ok_or_else(|| io::Error::other("no address")))
+                .map_err(|source| TransportError::Resolve {
+                    endpoint: endpoint.to_string(),
+                    source,
+                })
+        };
+        let (bind, fixed_peer) = match scheme {
+            "udpin" => (resolve(address)?, None),
+            "udpout" => {
+                let peer = resolve(address)?;
+                let any: SocketAddr = if peer.is_ipv4() {
+                    ([0, 0, 0, 0], 0).into()
+                } else {
+                    ([0u16; 8], 0).into()
+                };
+                (any, Some(peer))
+            }
+            _ => return Err(syntax()),
+        };
+        let socket_error = |source| TransportError::Socket {
+            endpoint: endpoint.to_string(),
+            source,
+        };
+        let socket = UdpSocket::bind(bind).map_err(socket_error)?;
+        socket.set_nonblocking(true).map_err(socket_error)?;
+        Ok(Self {
+            socket,
+            fixed_peer,
+            peers: Vec::with_capacity(max_peers),
+            max_peers,
+            reader: MavlinkReader::new(Datagram {
+                bytes: [0; DATAGRAM_BYTES],
+                len: 0,
+                pos: 0,
+            }),
+            in_datagram: false,
+            sender: None,
+            sender_spoke: false,
+            system_id,
+            sequence: [0; 256],
+            counters: TransportCounters::default(),
+        })
+    }
+
+    /// The bound address.
+    pub fn local_addr(&self) -> io::Result<SocketAddr> {
+        self.socket.local_addr()
+    }
+
+    /// The counters.
+    pub fn counters(&self) -> TransportCounters {
+        self.counters
+    }
+
+    /// The next received message, reading at most `budget` more datagrams (decremented);
+    /// None when the socket is drained or the budget is spent. Never blocks.
+    pub fn next_message(&mut self, budget: &mut usize) -> Option<(MavHeader, MavMessage)> {
+        loop {
+            if self.in_datagram {
+                match self.reader.read_any_message::<MavMessage>() {
+                    Ok(message) => {
+                        self.counters.frames += 1;
+                        self.sender_spoke = true;
+                        return Some(message);
+                    }
+                    Err(MessageReadError::Parse(_)) => {
+                        self.counters.parse_errors += 1;
+                        self.sender_spoke = true;
+                        continue;
+                    }
+                    // The datagram is used up (the crate reports end of input).
+                    Err(MessageReadError::Io(_)) => {
+                        self.in_datagram = false;
+                        if let (Some(addr), true) = (self.sender, self.sender_spoke) {
+                            self.learn_peer(addr);
+                        }
+                    }
+                }
+            }
+            if *budget == 0 {
+                return None;
+            }
+            let d = self.reader.get_mut();
+            match self.socket.recv_from(&mut d.bytes) {
+                Ok((len, addr)) => {
+                    *budget -= 1;
+                    d.len = len;
+                    d.pos = 0;
+                    self.counters.datagrams += 1;
+                    self.in_datagram = true;
+                    self.sender = Some(addr);
+                    self.sender_spoke = false;
+                }
+                // Drained (WouldBlock), or an ICMP error surfaced on the socket: either
+                // way nothing more to read now.
+                Err(_) => return None,
+            }
+        }
+    }
+
+    fn learn_peer(&mut self, addr: SocketAddr) {
+        if Some(addr) == self.fixed_peer {
+            return;
+        }
+        let now = self.counters.datagrams;
+        if let Some(p) = self.peers.iter_mut().find(|p| p.addr == addr) {
+            p.last_heard = now;
+        } else if self.peers.len() < self.max_peers {
+            self.peers.push(Peer {
+                addr,
+                last_heard: now,
+            });
+        } else if let Some(oldest) = self.peers.iter_mut().min_by_key(|p| p.last_heard) {
+            *oldest = Peer {
+                addr,
+                last_heard: now,
+            };
+            self.counters.peers_replaced += 1;
+        }
+    }
+}
+
+impl Outbox for UdpTransport {
+    fn send(&mut self, component: u8, msg: &MavMessage) {
+        let seq = &mut self.sequence[usize::from(component)];
+        let header = MavHeader {
+            system_id: u32::from(self.system_id),
+            component_id: component,
+            sequence: *seq,
+        };
+        *seq = seq.wrapping_add(1);
+        let mut frame = MAVLinkV2MessageRaw::new();
+        frame.serialize_message(header, msg);
+        let peers = self
+            .fixed_peer
+            .into_iter()
+            .chain(self.peers.iter().map(|p| p.addr));
+        for addr in peers {
+            match self.socket.send_to(frame.raw_bytes(), addr) {
+                Ok(_) => self.counters.sent += 1,
+                Err(_) => self.counters.send_errors += 1,
+            }
+        }
+    }
+}

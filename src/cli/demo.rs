@@ -1,0 +1,616 @@
+//! `active-pose demo`: the main job on the built-in world. Starts `firmware-sim` as a
+//! child process (the vehicle over MAVLink on loopback, the camera over iceoryx2), runs
+//! the controller against it exactly as against real hardware, scores every
+//! active-view against the simulator's ground truth, and writes a report and plots.
+
+use crate::clock::{Clock, ScaledClock};
+use crate::config::{ControllerConfig, PolicyKind, VehicleKind};
+use crate::control_loop::{ControlLoop, LoopCounters, LoopIo};
+use crate::evaluation::{ActiveViewScore, score};
+use crate::mavlink_link::{LinkConfig, MavlinkLink};
+use crate::messages::{FusedEstimate, GroundTruth, StageTimings};
+use crate::motion::{OrbitLimits, OrbitPlanner};
+use crate::pipeline::{IceoryxObservations, MavlinkGimbal, OutputThread};
+use crate::plot::{LineChart, Series};
+use crate::policy::{MaxAzimPolicy, Policy, RandomPolicy};
+use crate::rig::{Rig, ViewAngles};
+use crate::transport::{Transport, topic};
+use crate::virtual_camera::ClockMode;
+use crate::world::{SceneKind, Split};
+use anyhow::{Context, bail};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Arguments of `active-pose demo`.
+#[derive(Debug, clap::Args)]
+pub struct DemoArgs {
+    /// Vehicle carrying the camera.
+    #[arg(long, value_enum, default_value_t = VehicleKind::Gimbal)]
+    pub mode: VehicleKind,
+    /// Scene kind of the synthetic world.
+    #[arg(long, value_enum, default_value_t = SceneKind::Mafia)]
+    pub scene: SceneKind,
+    /// Scene index in the seed stream.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u32,
+    /// Seed stream of the scene.
+    #[arg(long, value_enum, default_value_t = Split::Test)]
+    pub split: Split,
+    /// Clock speed-up of both processes (1 = real time).
+    #[arg(long, default_value_t = 4.0)]
+    pub time_scale: f64,
+    /// Time-freeze (the scene waits while the camera moves) or real time.
+    #[arg(long, value_enum, default_value_t = ClockMode::TimeFreeze)]
+    pub clock: ClockMode,
+    /// Viewpoint policy (the learned Pose-DRL agent is not built yet).
+    #[arg(long, value_enum, default_value_t = PolicyKind::MaxAzim)]
+    pub policy: PolicyKind,
+    /// Views per active-view for the fixed-k policies.
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=16))]
+    pub views: u32,
+    /// Active-views to run (one active-sequence of the paper is 10).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=100000))]
+    pub active_views: u32,
+    /// Controller config (default: built-in defaults, as in config/gimbal.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Output folder for report.json and the plots.
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    /// Print the report as JSON on stdout instead of the per-active-view lines.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Kills and reaps the simulator when the demo ends, however it ends.
+struct ChildGuard(Option<Child>);
+
+impl ChildGuard {
+    /// Asks the child to stop (SIGTERM), waits up to `grace`, then kills it.
+    fn stop(&mut self, grace: Duration) -> Option<std::process::ExitStatus> {
+        let mut child = self.0.take()?;
+        // SAFETY: kill(2) with a pid we own and a valid signal number.
+        unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+        let t0 = Instant::now();
+        while t0.elapsed() < grace {
+            if let Ok(Some(status)) = child.try_wait() {
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = child.kill();
+        child.wait().ok()
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        self.stop(Duration::from_secs(2));
+    }
+}
+
+/// One scored active-view for the report.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ActiveViewRecord {
+    /// Active-view index.
+    pub index: u64,
+    /// Scene frame (time-freeze) it was taken of.
+    pub frame: u64,
+    /// Scene time, s.
+    pub scene_time_s: f64,
+    /// Views fused.
+    pub views: u32,
+    /// Rig cameras visited, in order.
+    pub cameras: Vec<i32>,
+    /// (azimuth, elevation) of each view, degrees.
+    pub angles_deg: Vec<[f32; 2]>,
+    /// Score against ground truth.
+    pub score: Option<ActiveViewScore>,
+    /// Time spent travelling between views, s of scaled clock.
+    pub travel_s: f64,
+    /// Cycle work p99 over the cycles so far, us.
+    pub cycle_p99_us: f64,
+}
+
+/// The whole demo report (`report.json`).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct DemoReport {
+    /// Vehicle kind.
+    pub mode: VehicleKind,
+    /// Scene kind.
+    pub scene: SceneKind,
+    /// Scene index.
+    pub seed: u32,
+    /// Seed stream.
+    pub split: Split,
+    /// Clock mode.
+    pub clock: ClockMode,
+    /// Time scale.
+    pub time_scale: f64,
+    /// Policy name.
+    pub policy: String,
+    /// Loop counters at the end.
+    pub counters: LoopCounters,
+    /// Mean fused error over scored active-views, mm.
+    pub mean_error_mm: f64,
+    /// Mean views per active-view.
+    pub mean_views: f64,
+    /// Mean travel time per active-view, s (scaled clock).
+    pub mean_travel_s: f64,
+    /// Cycle work percentiles, us: p50, p90, p99, p99.9, max.
+    pub cycle_us: [f64; 5],
+    /// Stage timings received by the recorder.
+    pub timings_received: usize,
+    /// Setpoints refused by the controller before sending.
+    pub setpoints_refused: u64,
+    /// The simulator's own summary line (setpoints received, limit violations).
+    pub simulator: String,
+    /// Every active-view.
+    pub active_views: Vec<ActiveViewRecord>,
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// What the evaluator thread collected.
+struct Collected {
+    records: Vec<ActiveViewRecord>,
+    cycles_us: Vec<f64>,
+}
+
+/// Subscribes to fused estimates, ground truth and timings; scores and prints each
+/// active-view as it arrives. Runs until `stop` is set (then drains).
+fn evaluator(
+    prefix: String,
+    stop: Arc<AtomicBool>,
+    print: bool,
+    ready: std::sync::mpsc::Sender<anyhow::Result<()>>,
+) -> Collected {
+    let mut out = Collected {
+        records: Vec::new(),
+        cycles_us: Vec::new(),
+    };
+    let ports = (|| -> anyhow::Result<_> {
+        let t = Transport::new(&prefix, "evaluator")?;
+        let fused = t.subscriber::<FusedEstimate>(topic::FUSED_ESTIMATE)?;
+        let truth = t.subscriber::<GroundTruth>(topic::GROUND_TRUTH)?;
+        let timings = t.subscriber::<StageTimings>(topic::STAGE_TIMINGS)?;
+        Ok((t, fused, truth, timings))
+    })();
+    let (_t, fused, truth, timings) = match ports {
+        Ok(p) => {
+            let _ = ready.send(Ok(()));
+            p
+        }
+        Err(e) => {
+            let _ = ready.send(Err(e));
+            return out;
+        }
+    };
+    let mut truths: Vec<GroundTruth> = Vec::new();
+    let mut pending: Vec<FusedEstimate> = Vec::new();
+    loop {
+        let stopping = stop.load(Ordering::Acquire);
+        while let Ok(Some(s)) = timings.receive() {
+            let t = s.payload();
+            out.cycles_us
+                .push(t.stage_ns.iter().map(|&n| f64::from(n)).sum::<f64>() / 1000.0);
+        }
+        while let Ok(Some(s)) = truth.receive() {
+            truths.push(*s.payload());
+            if truths.len() > 256 {
+                truths.remove(0);
+            }
+        }
+        while let Ok(Some(s)) = fused.receive() {
+            pending.push(*s.payload());
+        }
+        pending.retain(|f| {
+            let Some(gt) = truths.iter().rev().find(|g| g.frame == f.frame) else {
+                return !stopping;
+            };
+            let mut sorted = out.cycles_us.clone();
+            sorted.sort_by(f64::total_cmp);
+            let rec = ActiveViewRecord {
+                index: f.active_view,
+                frame: f.frame,
+                scene_time_s: gt.scene_time_s,
+                views: f.views,
+                cameras: f.view_cameras[..f.views as usize].to_vec(),
+                angles_deg: f.view_angles[..f.views as usize].iter().map(|a| [a[0].to_degrees(), a[1].to_degrees()]).collect(),
+                score: score(f, gt),
+                travel_s: f.travel_ns as f64 * 1e-9,
+                cycle_p99_us: percentile(&sorted, 0.99),
+            };
+            if print {
+                println!(
+                    "active-view {:3}  t = {:6.2} s  views {:2} {:?}  error {:6.1} mm  travel {:5.2} s  cycle p99 {:6.1} us",
+                    rec.index,
+                    rec.scene_time_s,
+                    rec.views,
+                    rec.cameras,
+                    rec.score.map_or(f64::NAN, |s| s.error_mm),
+                    rec.travel_s,
+                    rec.cycle_p99_us
+                );
+            }
+            out.records.push(rec);
+            false
+        });
+        if stopping {
+            out.records.sort_by_key(|r| r.index);
+            return out;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+fn free_udp_port() -> anyhow::Result<u16> {
+    let s =
+        std::net::UdpSocket::bind("127.0.0.1:0").context("finding a free UDP port on loopback")?;
+    Ok(s.local_addr()?.port())
+}
+
+fn firmware_sim_path() -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating the active-pose executable")?;
+    let sim = exe.with_file_name("firmware-sim");
+    if !sim.is_file() {
+        bail!(
+            "firmware-sim not found next to {} (build it: cargo build --release --workspace)",
+            exe.display()
+        );
+    }
+    Ok(sim)
+}
+
+/// The simulator config shipped in `config/`: looked up in the working directory, then
+/// in the source tree the binary was built from.
+fn sim_config(name: &str) -> anyhow::Result<PathBuf> {
+    let local = Path::new("config").join(name);
+    if local.is_file() {
+        return Ok(local);
+    }
+    let built = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("config")
+        .join(name);
+    if built.is_file() {
+        return Ok(built);
+    }
+    bail!(
+        "simulator config {name} not found in ./config or {}",
+        built.display()
+    )
+}
+
+/// Services the link until `done` holds or `timeout` (real time) passes.
+fn wait_for(
+    gimbal: &mut MavlinkGimbal,
+    clock: &dyn Clock,
+    timeout: Duration,
+    what: &str,
+    mut done: impl FnMut(&MavlinkGimbal) -> bool,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    while !done(gimbal) {
+        if t0.elapsed() > timeout {
+            bail!(
+                "timed out after {:.1} s waiting for {what}",
+                timeout.as_secs_f64()
+            );
+        }
+        gimbal.service(clock.now_ns());
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(())
+}
+
+/// Runs the demo.
+pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
+    if args.mode == VehicleKind::Drone {
+        bail!(
+            "demo --mode drone: the drone path of the controller is not built yet (issue 4); use --mode gimbal"
+        );
+    }
+    let mut cfg = match &args.config {
+        Some(p) => ControllerConfig::load(p)?,
+        None => ControllerConfig::default(),
+    };
+    cfg.policy.kind = args.policy;
+    cfg.policy.views = args.views as usize;
+    cfg.validate()
+        .map_err(|e| anyhow::anyhow!("demo settings: {e}"))?;
+    let clock = ScaledClock::new(args.time_scale)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let prefix = format!("ap-demo-{}", std::process::id());
+    let port = free_udp_port()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        // A second Ctrl-C while shutting down is ignored: cleanup always runs.
+        let _ = ctrlc::set_handler(move || stop.store(true, Ordering::Release));
+    }
+
+    // The simulator: vehicle on udpin, camera on our prefix.
+    let sim_log = args.out.join("firmware-sim.log");
+    let record = args.out.join("sim-record.json");
+    let log = std::fs::File::create(&sim_log)
+        .with_context(|| format!("creating {}", sim_log.display()))?;
+    let mut cmd = Command::new(firmware_sim_path()?);
+    cmd.arg("--config")
+        .arg(sim_config("sim-gimbal.toml")?)
+        .arg("--endpoint")
+        .arg(format!("udpin:127.0.0.1:{port}"))
+        .arg("--time-scale")
+        .arg(args.time_scale.to_string())
+        .arg("--prefix")
+        .arg(&prefix)
+        .arg("--scene")
+        .arg(args.scene.name())
+        .arg("--split")
+        .arg(format!("{:?}", args.split).to_lowercase())
+        .arg("--seed")
+        .arg(args.seed.to_string())
+        .arg("--clock")
+        .arg(match args.clock {
+            ClockMode::TimeFreeze => "time-freeze",
+            ClockMode::RealTime => "real-time",
+        })
+        .arg("--record")
+        .arg(&record)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log);
+    let mut child = ChildGuard(Some(cmd.spawn().context("starting firmware-sim")?));
+
+    // The controller's side of MAVLink, and the start-up handshake (outside the loop).
+    let link_cfg = LinkConfig {
+        endpoint: format!("udpout:127.0.0.1:{port}"),
+        ..cfg.mavlink.clone()
+    };
+    let mut gimbal = MavlinkGimbal::new(MavlinkLink::open(&link_cfg)?);
+    let startup = Duration::from_secs(20);
+    wait_for(
+        &mut gimbal,
+        &clock,
+        startup,
+        "the vehicle's heartbeat",
+        |g| g.state().autopilot_heartbeat.is_some(),
+    )?;
+    // 280 = GIMBAL_MANAGER_INFORMATION.
+    let _ = gimbal
+        .link_mut()
+        .request_message(link_cfg.gimbal_component, 280);
+    wait_for(
+        &mut gimbal,
+        &clock,
+        startup,
+        "GIMBAL_MANAGER_INFORMATION",
+        |g| g.state().gimbal_manager.is_some(),
+    )?;
+    let _ = gimbal.link_mut().take_gimbal_control();
+    wait_for(&mut gimbal, &clock, startup, "gimbal control", |g| {
+        g.state().in_gimbal_control()
+    })?;
+    wait_for(&mut gimbal, &clock, startup, "the gimbal attitude", |g| {
+        g.state().gimbal_attitude.is_some()
+    })?;
+    let att = gimbal.state().gimbal_attitude.map(|a| ViewAngles {
+        azimuth: a.yaw_rad,
+        elevation: a.pitch_rad,
+    });
+    let rig = Rig::panoptic_hd();
+    let start = att.unwrap_or(rig.angles(0));
+
+    // Evaluator (ground truth + fused estimates) and the loop's I/O.
+    let eval_stop = Arc::new(AtomicBool::new(false));
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let eval = {
+        let (prefix, eval_stop, print) = (prefix.clone(), eval_stop.clone(), !args.json);
+        std::thread::spawn(move || evaluator(prefix, eval_stop, print, ready_tx))
+    };
+    ready_rx.recv().context("evaluator thread")??;
+    let transport = Transport::new(&prefix, "controller")?;
+    let (outputs_thread, outputs) = OutputThread::start(&prefix)?;
+    let (lo, hi) = rig.elevation_range();
+    let limits = OrbitLimits {
+        azimuth: cfg.motion.azimuth,
+        elevation: cfg.motion.elevation,
+        elevation_min: lo - 0.02,
+        elevation_max: hi + 0.02,
+    };
+    let planner = OrbitPlanner::new(limits, start)?;
+    let policy: Box<dyn Policy> = match cfg.policy.kind {
+        PolicyKind::Random => Box::new(RandomPolicy::new(cfg.policy.views, cfg.policy.seed)),
+        PolicyKind::MaxAzim => Box::new(MaxAzimPolicy::new(cfg.policy.views, cfg.policy.seed)),
+    };
+    let policy_name = policy.name().to_string();
+    let io = LoopIo {
+        vehicle: gimbal,
+        observations: IceoryxObservations::new(&transport)?,
+        outputs,
+    };
+    // Pose-DRL: the very first view of a sequence is random (seeded).
+    let first = (crate::world::scene::mix64(cfg.policy.seed ^ u64::from(args.seed))
+        % rig.len() as u64) as usize;
+    let mut lp = ControlLoop::new(
+        cfg.control.clone(),
+        rig.clone(),
+        io,
+        policy,
+        planner,
+        start,
+        first,
+    );
+    let target = u64::from(args.active_views);
+    let wall = Instant::now();
+    lp.run(&clock, |c| {
+        stop.load(Ordering::Acquire) || c.active_views >= target
+    });
+    let counters = *lp.counters();
+
+    // Shutdown: release the gimbal, drain outputs, stop the evaluator and the simulator.
+    let _ = lp.vehicle_mut().link_mut().release_gimbal_control();
+    let refused = lp.vehicle().refused();
+    let _ = wait_for(
+        lp.vehicle_mut(),
+        &clock,
+        Duration::from_secs(2),
+        "control release",
+        |g| !g.state().in_gimbal_control(),
+    );
+    let publish_errors = outputs_thread.stop();
+    std::thread::sleep(Duration::from_millis(50));
+    eval_stop.store(true, Ordering::Release);
+    let collected = eval
+        .join()
+        .map_err(|_| anyhow::anyhow!("evaluator thread panicked"))?;
+    drop(lp);
+    drop(transport);
+    let status = child.stop(Duration::from_secs(5));
+    let simulator = std::fs::read_to_string(&sim_log)
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .rev()
+                .find(|l| l.contains("setpoint"))
+                .map(str::to_string)
+        })
+        .unwrap_or_else(|| format!("(no summary; exit {status:?})"));
+
+    let mut cycles = collected.cycles_us.clone();
+    cycles.sort_by(f64::total_cmp);
+    let scored: Vec<f64> = collected
+        .records
+        .iter()
+        .filter_map(|r| r.score.map(|s| s.error_mm))
+        .collect();
+    let n = collected.records.len().max(1) as f64;
+    let report = DemoReport {
+        mode: args.mode,
+        scene: args.scene,
+        seed: args.seed,
+        split: args.split,
+        clock: args.clock,
+        time_scale: args.time_scale,
+        policy: policy_name,
+        counters,
+        mean_error_mm: scored.iter().sum::<f64>() / scored.len().max(1) as f64,
+        mean_views: collected
+            .records
+            .iter()
+            .map(|r| f64::from(r.views))
+            .sum::<f64>()
+            / n,
+        mean_travel_s: collected.records.iter().map(|r| r.travel_s).sum::<f64>() / n,
+        cycle_us: [0.5, 0.9, 0.99, 0.999, 1.0].map(|q| percentile(&cycles, q)),
+        timings_received: collected.cycles_us.len(),
+        setpoints_refused: refused,
+        simulator,
+        active_views: collected.records,
+    };
+    write_outputs(&report, &rig, &args.out)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "summary: {} active-views, mean error {:.1} mm, {:.1} views, travel {:.2} s per active-view; cycle work p50 {:.1} us p99 {:.1} us max {:.1} us; overruns {}, missed deadlines {}, frames in motion ignored {}, invalid observations {}; {:.1} s wall",
+            report.active_views.len(),
+            report.mean_error_mm,
+            report.mean_views,
+            report.mean_travel_s,
+            report.cycle_us[0],
+            report.cycle_us[2],
+            report.cycle_us[4],
+            counters.cycle_overruns,
+            counters.missed_deadlines,
+            counters.frames_in_motion,
+            counters.invalid_observations,
+            wall.elapsed().as_secs_f64()
+        );
+        println!("simulator: {}", report.simulator);
+        println!(
+            "wrote {}/{{report.json, path.svg, error.svg, latency.svg}}",
+            args.out.display()
+        );
+    }
+    if publish_errors > 0 {
+        tracing::warn!(publish_errors, "some outputs could not be published");
+    }
+    if stop.load(Ordering::Acquire) {
+        bail!(
+            "interrupted after {} active-views (cleaned up)",
+            report.active_views.len()
+        );
+    }
+    Ok(())
+}
+
+fn write_outputs(report: &DemoReport, rig: &Rig, out: &Path) -> anyhow::Result<()> {
+    let json = serde_json::to_string_pretty(report)?;
+    std::fs::write(out.join("report.json"), json)
+        .with_context(|| format!("writing {}", out.join("report.json").display()))?;
+    let mut series = vec![Series::markers(
+        "rig cameras",
+        (0..rig.len())
+            .map(|i| {
+                (
+                    rig.angles(i).azimuth.to_degrees(),
+                    rig.angles(i).elevation.to_degrees(),
+                )
+            })
+            .collect(),
+    )];
+    for r in report.active_views.iter().take(5) {
+        series.push(Series::line(
+            format!("active-view {}", r.index),
+            r.angles_deg
+                .iter()
+                .map(|a| (f64::from(a[0]), f64::from(a[1])))
+                .collect(),
+        ));
+    }
+    LineChart {
+        title: "visited viewpoints on the dome (first 5 active-views)".into(),
+        x_label: "azimuth (deg)".into(),
+        y_label: "elevation (deg)".into(),
+        series,
+    }
+    .write_svg(&out.join("path.svg"))?;
+    LineChart {
+        title: format!("fused error per active-view ({})", report.policy),
+        x_label: "active-view".into(),
+        y_label: "root-aligned MPJPE (mm)".into(),
+        series: vec![Series::line(
+            "error",
+            report
+                .active_views
+                .iter()
+                .filter_map(|r| r.score.map(|s| (r.index as f64, s.error_mm)))
+                .collect(),
+        )],
+    }
+    .write_svg(&out.join("error.svg"))?;
+    let qs = [50.0, 90.0, 99.0, 99.9, 100.0];
+    LineChart {
+        title: "controller cycle work time".into(),
+        x_label: "percentile".into(),
+        y_label: "us".into(),
+        series: vec![Series::line(
+            "cycle work",
+            qs.iter()
+                .zip(report.cycle_us.iter())
+                .map(|(&q, &v)| (q, v))
+                .collect(),
+        )],
+    }
+    .write_svg(&out.join("latency.svg"))?;
+    Ok(())
+}

@@ -1,0 +1,1819 @@
+//! MAVLink adapter of the controller: one connection to one vehicle (a PX4-like
+//! autopilot, a gimbal manager and a gimbal device), MAVLink 2 only, every message
+//! encoded and decoded by the `mavlink` crate's generated common dialect.
+//!
+//! Threads and real-time rules:
+//! - [`MavlinkLink::open`] spawns one receive thread. It blocks in the crate's `recv()`
+//!   (UDP, with a socket read timeout so it notices shutdown) or polls `try_recv()`
+//!   (serial, whose port read times out), keeps only messages from the configured
+//!   vehicle (see [`classify`]) and pushes them into a fixed-capacity lock-free SPSC
+//!   queue ([`RX_QUEUE_CAPACITY`] messages). When the queue is full the message is
+//!   dropped and counted, the thread never waits for the control loop.
+//! - The control loop calls [`MavlinkLink::poll`] once per cycle: it drains the queue
+//!   without blocking or allocating and updates a plain [`VehicleState`] (`Copy`, no
+//!   heap) through the pure [`VehicleState::apply`].
+//! - Senders encode on the stack and write one datagram (UDP) or frame (serial). The
+//!   crate's writer sits behind an uncontended mutex (the receive thread only takes the
+//!   reader's), so sending does not wait on the receive thread.
+//! - No clock is read here: every function that needs the time takes `now_ns` (the
+//!   loop's injected clock, see [`crate::clock`]).
+//!
+//! Ids: by default the controller is an onboard companion of vehicle 1: it uses the
+//! vehicle's system id (1) with component `MAV_COMP_ID_ONBOARD_COMPUTER` (191), as the
+//! MAVLink microservices recommend for companion computers (255 is the usual ground
+//! station system id; a second ground station should pick its own pair).
+//!
+//! Angles are radians, positions metres in the vehicle's local NED frame, rates per
+//! second. Gimbal angles follow the gimbal protocol v2: pitch positive up, yaw positive
+//! to the right, both from the quaternion of GIMBAL_DEVICE_ATTITUDE_STATUS with roll
+//! ignored.
+//!
+//! ```no_run
+//! use active_pose::mavlink_link::{LinkConfig, MavlinkLink, VehicleState};
+//!
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let config = LinkConfig::default(); // udpout:127.0.0.1:14580, vehicle 1
+//! let mut link = MavlinkLink::open(&config)?;
+//! let mut state = VehicleState::new(link.ids());
+//! link.send_heartbeat()?;
+//! link.poll(0, &mut state);
+//! # Ok(())
+//! # }
+//! ```
+
+use mavlink::dialects::common::{
+    COMMAND_LONG_DATA, GIMBAL_MANAGER_SET_PITCHYAW_DATA, GimbalDeviceFlags, GimbalManagerCapFlags,
+    GimbalManagerFlags, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavComponent, MavFrame, MavMessage,
+    MavModeFlag, MavProtocolCapability, MavResult, MavState, MavType, PositionTargetTypemask,
+    SET_POSITION_TARGET_LOCAL_NED_DATA,
+};
+use mavlink::error::{MessageReadError, MessageWriteError};
+use mavlink::{Connectable, Connection, ConnectionAddress, MavConnection, MavHeader, Message};
+use nalgebra::Vector3;
+use std::io;
+use std::ptr::NonNull;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// Slots of the receive queue (heapless keeps one slot free).
+const RX_QUEUE_SLOTS: usize = 512;
+
+/// Messages the receive queue holds before new ones are dropped (and counted as
+/// [`LinkCounters::queue_overflow`]). At 100 Hz polling this absorbs a burst of
+/// about 51,000 messages/s.
+pub const RX_QUEUE_CAPACITY: usize = RX_QUEUE_SLOTS - 1;
+
+/// How long the receive thread may block in one read before it checks for shutdown.
+const RX_WAKE: Duration = Duration::from_millis(100);
+
+/// Pause after an unexpected transport error, so a broken port cannot spin a core.
+const RX_ERROR_BACKOFF: Duration = Duration::from_millis(10);
+
+/// MAVLink version field of HEARTBEAT (MAVLink 2 framing, protocol version 3).
+const HEARTBEAT_MAVLINK_VERSION: u8 = 3;
+
+/// PX4's encoding of its flight modes in `HEARTBEAT.custom_mode` and
+/// `MAV_CMD_DO_SET_MODE` (main mode in bits 16-23, sub mode in bits 24-31).
+pub mod px4 {
+    /// Main mode MANUAL.
+    pub const MAIN_MODE_MANUAL: u8 = 1;
+    /// Main mode POSCTL (position control).
+    pub const MAIN_MODE_POSCTL: u8 = 3;
+    /// Main mode AUTO (sub modes below).
+    pub const MAIN_MODE_AUTO: u8 = 4;
+    /// Main mode OFFBOARD (setpoints streamed over MAVLink).
+    pub const MAIN_MODE_OFFBOARD: u8 = 6;
+    /// AUTO sub mode LOITER ("Hold"), the offboard-loss failsafe of a multicopter.
+    pub const SUB_MODE_AUTO_LOITER: u8 = 3;
+
+    /// `custom_mode` of a HEARTBEAT for a main and sub mode.
+    pub const fn custom_mode(main: u8, sub: u8) -> u32 {
+        ((main as u32) << 16) | ((sub as u32) << 24)
+    }
+
+    /// The main mode of a HEARTBEAT `custom_mode`.
+    pub const fn main_mode(custom_mode: u32) -> u8 {
+        ((custom_mode >> 16) & 0xff) as u8
+    }
+
+    /// The sub mode of a HEARTBEAT `custom_mode`.
+    pub const fn sub_mode(custom_mode: u32) -> u8 {
+        ((custom_mode >> 24) & 0xff) as u8
+    }
+}
+
+// ---------------------------------------------------------------------------------
+// Configuration
+// ---------------------------------------------------------------------------------
+
+/// The `[mavlink]` settings of the controller.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LinkConfig {
+    /// Where the vehicle is. `udpout:HOST:PORT` sends to the vehicle from an ephemeral
+    /// port (default `udpout:127.0.0.1:14580`, firmware-sim's default);
+    /// `udpin:ADDR:PORT` listens and answers the last sender (PX4 SITL's offboard
+    /// port is `udpin:0.0.0.0:14540`); `udpbcast:ADDR:PORT` broadcasts;
+    /// `serial:DEVICE:BAUD`, e.g. `serial:/dev/ttyACM0:921600`.
+    pub endpoint: String,
+    /// Our system id, 1-255. Default 1: an onboard companion shares the vehicle's id.
+    pub system_id: u8,
+    /// Our component id, 1-255. Default 191 (`MAV_COMP_ID_ONBOARD_COMPUTER`).
+    pub component_id: u8,
+    /// The vehicle's system id, 1-255. Default 1. Messages from other systems are
+    /// dropped and counted.
+    pub target_system: u8,
+    /// The autopilot's component id, 1-255. Default 1 (`MAV_COMP_ID_AUTOPILOT1`).
+    pub target_component: u8,
+    /// The gimbal manager's component id, 1-255: where gimbal commands and setpoints
+    /// go. Default 154 (`MAV_COMP_ID_GIMBAL`, firmware-sim's combined manager and
+    /// device); PX4 implements the manager in the autopilot, so use 1 there.
+    pub gimbal_component: u8,
+    /// The gimbal device's component id, 1-255: the sender of
+    /// GIMBAL_DEVICE_ATTITUDE_STATUS. Default 154 (`MAV_COMP_ID_GIMBAL`).
+    pub gimbal_device_component: u8,
+    /// T_hb, seconds, in (0, 60]: a vehicle whose autopilot HEARTBEAT is older than this
+    /// is considered lost (stop streaming, report). Default 3 s.
+    pub heartbeat_timeout_s: f64,
+}
+
+impl Default for LinkConfig {
+    fn default() -> Self {
+        Self {
+            endpoint: "udpout:127.0.0.1:14580".to_string(),
+            system_id: 1,
+            component_id: MavComponent::MAV_COMP_ID_ONBOARD_COMPUTER as u8,
+            target_system: 1,
+            target_component: MavComponent::MAV_COMP_ID_AUTOPILOT1 as u8,
+            gimbal_component: MavComponent::MAV_COMP_ID_GIMBAL as u8,
+            gimbal_device_component: MavComponent::MAV_COMP_ID_GIMBAL as u8,
+            heartbeat_timeout_s: 3.0,
+        }
+    }
+}
+
+/// A [`LinkConfig`] value outside its range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("mavlink.{key} = {value}: expected {expected}")]
+pub struct LinkConfigError {
+    /// The key, e.g. `component_id`.
+    pub key: &'static str,
+    /// The offending value as written.
+    pub value: String,
+    /// What would have been accepted.
+    pub expected: &'static str,
+}
+
+impl LinkConfig {
+    /// Checks every value; the first bad one is reported.
+    pub fn validate(&self) -> Result<(), LinkConfigError> {
+        let scheme = self.endpoint.split_once(':').map(|(s, _)| s);
+        if !matches!(scheme, Some("udpin" | "udpout" | "udpbcast" | "serial"))
+            || self.endpoint.split(':').count() < 3
+        {
+            return Err(LinkConfigError {
+                key: "endpoint",
+                value: format!("{:?}", self.endpoint),
+                expected: "udpin:ADDR:PORT, udpout:HOST:PORT, udpbcast:ADDR:PORT or serial:DEVICE:BAUD",
+            });
+        }
+        let ids = [
+            ("system_id", self.system_id),
+            ("component_id", self.component_id),
+            ("target_system", self.target_system),
+            ("target_component", self.target_component),
+            ("gimbal_component", self.gimbal_component),
+            ("gimbal_device_component", self.gimbal_device_component),
+        ];
+        for (key, id) in ids {
+            if id == 0 {
+                return Err(LinkConfigError {
+                    key,
+                    value: "0".to_string(),
+                    expected: "an id in 1..=255 (0 is the broadcast address)",
+                });
+            }
+        }
+        if self.system_id == self.target_system
+            && [
+                self.target_component,
+                self.gimbal_component,
+                self.gimbal_device_component,
+            ]
+            .contains(&self.component_id)
+        {
+            return Err(LinkConfigError {
+                key: "component_id",
+                value: self.component_id.to_string(),
+                expected: "a component id not used by the vehicle's own components",
+            });
+        }
+        if !(self.heartbeat_timeout_s.is_finite()
+            && self.heartbeat_timeout_s > 0.0
+            && self.heartbeat_timeout_s <= 60.0)
+        {
+            return Err(LinkConfigError {
+                key: "heartbeat_timeout_s",
+                value: self.heartbeat_timeout_s.to_string(),
+                expected: "seconds in (0, 60]",
+            });
+        }
+        Ok(())
+    }
+
+    /// T_hb in nanoseconds.
+    pub fn heartbeat_timeout_ns(&self) -> u64 {
+        (self.heartbeat_timeout_s * 1e9) as u64
+    }
+
+    /// The ids this configuration talks with.
+    pub fn ids(&self) -> LinkIds {
+        LinkIds {
+            own_system: self.system_id,
+            own_component: self.component_id,
+            vehicle_system: self.target_system,
+            autopilot_component: self.target_component,
+            gimbal_manager_component: self.gimbal_component,
+            gimbal_device_component: self.gimbal_device_component,
+        }
+    }
+}
+
+/// Who we are and which components of which vehicle we listen to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LinkIds {
+    /// Our system id.
+    pub own_system: u8,
+    /// Our component id.
+    pub own_component: u8,
+    /// The vehicle's system id.
+    pub vehicle_system: u8,
+    /// The autopilot's component id.
+    pub autopilot_component: u8,
+    /// The gimbal manager's component id.
+    pub gimbal_manager_component: u8,
+    /// The gimbal device's component id.
+    pub gimbal_device_component: u8,
+}
+
+impl LinkIds {
+    fn is_vehicle_component(&self, component: u8) -> bool {
+        component == self.autopilot_component
+            || component == self.gimbal_manager_component
+            || component == self.gimbal_device_component
+    }
+}
+
+// ---------------------------------------------------------------------------------
+// Filtering of received messages
+// ---------------------------------------------------------------------------------
+
+/// Why a received, well-formed message was not passed to the control loop.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DropReason {
+    /// Sent by a system other than the configured vehicle.
+    ForeignSystem,
+    /// Sent by the vehicle, but by a component we do not talk with.
+    ForeignComponent,
+    /// A reply (COMMAND_ACK) addressed to another system or component.
+    AddressedElsewhere,
+}
+
+/// Decides whether a received message is for the control loop: it must come from the
+/// configured vehicle system and one of its configured components, and a COMMAND_ACK
+/// must be addressed to us (or broadcast, 0). Pure; used by the receive thread.
+pub fn classify(ids: &LinkIds, header: &MavHeader, msg: &MavMessage) -> Result<(), DropReason> {
+    if header.system_id != u32::from(ids.vehicle_system) {
+        return Err(DropReason::ForeignSystem);
+    }
+    if !ids.is_vehicle_component(header.component_id) {
+        return Err(DropReason::ForeignComponent);
+    }
+    if let MavMessage::COMMAND_ACK(_) = msg {
+        let system_ok = matches!(msg.target_system_id(), None | Some(0))
+            || msg.target_system_id() == Some(ids.own_system);
+        let component_ok = matches!(msg.target_component_id(), None | Some(0))
+            || msg.target_component_id() == Some(ids.own_component);
+        if !(system_ok && component_ok) {
+            return Err(DropReason::AddressedElsewhere);
+        }
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------
+// Vehicle state
+// ---------------------------------------------------------------------------------
+
+/// The last HEARTBEAT of one component.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Heartbeat {
+    /// When it was applied (caller's clock, ns).
+    pub received_ns: u64,
+    /// Vehicle or component type.
+    pub mav_type: MavType,
+    /// Autopilot class (`MAV_AUTOPILOT_INVALID` for non-autopilot components).
+    pub autopilot: MavAutopilot,
+    /// `base_mode` bits (`MavModeFlag`).
+    pub base_mode: u8,
+    /// Autopilot-specific mode (PX4: see [`px4`]).
+    pub custom_mode: u32,
+    /// System status (e.g. `MAV_STATE_CRITICAL` during a failsafe).
+    pub system_status: MavState,
+}
+
+impl Heartbeat {
+    /// Whether the `MAV_MODE_FLAG_SAFETY_ARMED` bit is set.
+    pub fn armed(&self) -> bool {
+        self.base_mode & MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED.bits() != 0
+    }
+
+    /// Whether the custom mode is PX4 OFFBOARD (and custom modes are enabled).
+    pub fn is_px4_offboard(&self) -> bool {
+        self.base_mode & MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() != 0
+            && px4::main_mode(self.custom_mode) == px4::MAIN_MODE_OFFBOARD
+    }
+}
+
+/// AUTOPILOT_VERSION of the autopilot.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AutopilotVersion {
+    /// When it was applied (ns).
+    pub received_ns: u64,
+    /// Protocol capabilities.
+    pub capabilities: MavProtocolCapability,
+    /// Firmware version (major, minor, patch, type bytes from MSB to LSB).
+    pub flight_sw_version: u32,
+}
+
+/// GIMBAL_MANAGER_INFORMATION: what the gimbal can do and its limits.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GimbalManagerInfo {
+    /// When it was applied (ns).
+    pub received_ns: u64,
+    /// Capability flags.
+    pub cap_flags: GimbalManagerCapFlags,
+    /// Lowest pitch, rad (positive up).
+    pub pitch_min_rad: f64,
+    /// Highest pitch, rad.
+    pub pitch_max_rad: f64,
+    /// Leftmost yaw, rad (positive to the right).
+    pub yaw_min_rad: f64,
+    /// Rightmost yaw, rad.
+    pub yaw_max_rad: f64,
+    /// The gimbal device this manager drives (component id, or 1-6).
+    pub gimbal_device_id: u8,
+}
+
+/// GIMBAL_MANAGER_STATUS: who controls the gimbal.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GimbalManagerStatus {
+    /// When it was applied (ns).
+    pub received_ns: u64,
+    /// Manager flags in effect.
+    pub flags: GimbalManagerFlags,
+    /// (system, component) in primary control, (0, 0) for none.
+    pub primary: (u8, u8),
+    /// (system, component) in secondary control, (0, 0) for none.
+    pub secondary: (u8, u8),
+}
+
+/// The frame the yaw of a gimbal attitude is measured in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum YawFrame {
+    /// Relative to the vehicle's heading (the rig base or the drone's nose).
+    Vehicle,
+    /// Relative to North.
+    Earth,
+}
+
+/// GIMBAL_DEVICE_ATTITUDE_STATUS, converted to angles.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GimbalAttitude {
+    /// When it was applied (ns).
+    pub received_ns: u64,
+    /// The device's time since boot, ms.
+    pub time_boot_ms: u32,
+    /// Pitch, rad (positive up).
+    pub pitch_rad: f64,
+    /// Yaw, rad (positive to the right), in [`Self::yaw_frame`].
+    pub yaw_rad: f64,
+    /// The frame of the yaw.
+    pub yaw_frame: YawFrame,
+    /// Pitch rate, rad/s (NaN if the device did not report it).
+    pub pitch_rate_rad_s: f64,
+    /// Yaw rate, rad/s (NaN if unknown).
+    pub yaw_rate_rad_s: f64,
+    /// Yaw of the vehicle relative to North, rad (NaN if unknown).
+    pub delta_yaw_rad: f64,
+    /// Failure flag bits (`GimbalDeviceErrorFlags`), 0 for none.
+    pub failure_flags: u32,
+}
+
+/// LOCAL_POSITION_NED.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LocalPosition {
+    /// When it was applied (ns).
+    pub received_ns: u64,
+    /// The autopilot's time since boot, ms.
+    pub time_boot_ms: u32,
+    /// Position, m, local NED.
+    pub position_ned_m: Vector3<f64>,
+    /// Velocity, m/s, local NED.
+    pub velocity_ned_m_s: Vector3<f64>,
+}
+
+/// ATTITUDE of the vehicle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Attitude {
+    /// When it was applied (ns).
+    pub received_ns: u64,
+    /// The autopilot's time since boot, ms.
+    pub time_boot_ms: u32,
+    /// Roll, pitch, yaw, rad.
+    pub roll_pitch_yaw_rad: Vector3<f64>,
+    /// Body rates (roll, pitch, yaw speed), rad/s.
+    pub rates_rad_s: Vector3<f64>,
+}
+
+/// The last COMMAND_ACK addressed to us.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CommandAck {
+    /// When it was applied (ns).
+    pub received_ns: u64,
+    /// The component that answered.
+    pub from_component: u8,
+    /// The acknowledged command.
+    pub command: MavCmd,
+    /// Its result.
+    pub result: MavResult,
+}
+
+/// What [`VehicleState::apply`] did with a message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Applied {
+    /// The state was updated.
+    Updated,
+    /// The message type is not tracked (or came from a component that does not own it).
+    Unhandled,
+    /// The message carried an invalid value and was dropped; says which.
+    Invalid(&'static str),
+}
+
+/// Everything the control loop knows about the vehicle, updated from messages. Plain
+/// data (`Copy`, no heap); `None` until the first message of a kind arrives.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VehicleState {
+    ids: LinkIds,
+    /// Last HEARTBEAT of the autopilot component.
+    pub autopilot_heartbeat: Option<Heartbeat>,
+    /// Last HEARTBEAT of the gimbal device component.
+    pub gimbal_heartbeat: Option<Heartbeat>,
+    /// Last AUTOPILOT_VERSION.
+    pub autopilot_version: Option<AutopilotVersion>,
+    /// Last GIMBAL_MANAGER_INFORMATION (the gimbal's limits).
+    pub gimbal_manager: Option<GimbalManagerInfo>,
+    /// Last GIMBAL_MANAGER_STATUS.
+    pub gimbal_manager_status: Option<GimbalManagerStatus>,
+    /// Last GIMBAL_DEVICE_ATTITUDE_STATUS.
+    pub gimbal_attitude: Option<GimbalAttitude>,
+    /// Last LOCAL_POSITION_NED.
+    pub local_position: Option<LocalPosition>,
+    /// Last ATTITUDE.
+    pub attitude: Option<Attitude>,
+    /// Last COMMAND_ACK for us.
+    pub last_ack: Option<CommandAck>,
+}
+
+impl VehicleState {
+    /// An empty state for the vehicle and components named by `ids`.
+    pub fn new(ids: LinkIds) -> Self {
+        Self {
+            ids,
+            autopilot_heartbeat: None,
+            gimbal_heartbeat: None,
+            autopilot_version: None,
+            gimbal_manager: None,
+            gimbal_manager_status: None,
+            gimbal_attitude: None,
+            local_position: None,
+            attitude: None,
+            last_ack: None,
+        }
+    }
+
+    /// Whether the autopilot's last HEARTBEAT is at most `timeout_ns` old at `now_ns`
+    /// (false before the first one).
+    pub fn vehicle_alive(&self, now_ns: u64, timeout_ns: u64) -> bool {
+        self.autopilot_heartbeat
+            .is_some_and(|h| now_ns.saturating_sub(h.received_ns) <= timeout_ns)
+    }
+
+    /// Whether the last GIMBAL_MANAGER_STATUS names us as the primary controller.
+    pub fn in_gimbal_control(&self) -> bool {
+        self.gimbal_manager_status
+            .is_some_and(|s| s.primary == (self.ids.own_system, self.ids.own_component))
+    }
+
+    /// Updates the state from one message that [`classify`] accepted. Values that are
+    /// not finite (or limits with min > max) are rejected whole: the previous value
+    /// stays. Never panics.
+    pub fn apply(&mut self, header: &MavHeader, msg: &MavMessage, now_ns: u64) -> Applied {
+        let from = header.component_id;
+        let ids = self.ids;
+        match msg {
+            MavMessage::HEARTBEAT(h) => {
+                let hb = Heartbeat {
+                    received_ns: now_ns,
+                    mav_type: h.mavtype,
+                    autopilot: h.autopilot,
+                    base_mode: h.base_mode.bits(),
+                    custom_mode: h.custom_mode,
+                    system_status: h.system_status,
+                };
+                if from == ids.autopilot_component {
+                    self.autopilot_heartbeat = Some(hb);
+                } else if from == ids.gimbal_device_component {
+                    self.gimbal_heartbeat = Some(hb);
+                } else {
+                    return Applied::Unhandled;
+                }
+            }
+            MavMessage::AUTOPILOT_VERSION(v) if from == ids.autopilot_component => {
+                self.autopilot_version = Some(AutopilotVersion {
+                    received_ns: now_ns,
+                    capabilities: v.capabilities,
+                    flight_sw_version: v.flight_sw_version,
+                });
+            }
+            MavMessage::GIMBAL_MANAGER_INFORMATION(g) if from == ids.gimbal_manager_component => {
+                let limits = [g.pitch_min, g.pitch_max, g.yaw_min, g.yaw_max];
+                if limits.iter().any(|v| !v.is_finite()) {
+                    return Applied::Invalid("GIMBAL_MANAGER_INFORMATION limits not finite");
+                }
+                if g.pitch_min > g.pitch_max || g.yaw_min > g.yaw_max {
+                    return Applied::Invalid("GIMBAL_MANAGER_INFORMATION min above max");
+                }
+                self.gimbal_manager = Some(GimbalManagerInfo {
+                    received_ns: now_ns,
+                    cap_flags: g.cap_flags,
+                    pitch_min_rad: f64::from(g.pitch_min),
+                    pitch_max_rad: f64::from(g.pitch_max),
+                    yaw_min_rad: f64::from(g.yaw_min),
+                    yaw_max_rad: f64::from(g.yaw_max),
+                    gimbal_device_id: g.gimbal_device_id,
+                });
+            }
+            MavMessage::GIMBAL_MANAGER_STATUS(s) if from == ids.gimbal_manager_component => {
+                self.gimbal_manager_status = Some(GimbalManagerStatus {
+                    received_ns: now_ns,
+                    flags: s.flags,
+                    primary: (s.primary_control_sysid, s.primary_control_compid),
+                    secondary: (s.secondary_control_sysid, s.secondary_control_compid),
+                });
+            }
+            MavMessage::GIMBAL_DEVICE_ATTITUDE_STATUS(a) if from == ids.gimbal_device_component => {
+                let Some((pitch, yaw)) = pitch_yaw_from_quaternion(a.q) else {
+                    return Applied::Invalid(
+                        "GIMBAL_DEVICE_ATTITUDE_STATUS quaternion not a rotation",
+                    );
+                };
+                let w = [
+                    a.angular_velocity_x,
+                    a.angular_velocity_y,
+                    a.angular_velocity_z,
+                ];
+                if w.iter().chain([&a.delta_yaw]).any(|v| v.is_infinite()) {
+                    return Applied::Invalid("GIMBAL_DEVICE_ATTITUDE_STATUS rate infinite");
+                }
+                let (pitch_rate, yaw_rate) = rates_from_angular_velocity(w, yaw);
+                self.gimbal_attitude = Some(GimbalAttitude {
+                    received_ns: now_ns,
+                    time_boot_ms: a.time_boot_ms,
+                    pitch_rad: pitch,
+                    yaw_rad: yaw,
+                    yaw_frame: yaw_frame(a.flags),
+                    pitch_rate_rad_s: pitch_rate,
+                    yaw_rate_rad_s: yaw_rate,
+                    delta_yaw_rad: f64::from(a.delta_yaw),
+                    failure_flags: a.failure_flags.bits(),
+                });
+            }
+            MavMessage::LOCAL_POSITION_NED(p) if from == ids.autopilot_component => {
+                let v = [p.x, p.y, p.z, p.vx, p.vy, p.vz];
+                if v.iter().any(|x| !x.is_finite()) {
+                    return Applied::Invalid("LOCAL_POSITION_NED value not finite");
+                }
+                self.local_position = Some(LocalPosition {
+                    received_ns: now_ns,
+                    time_boot_ms: p.time_boot_ms,
+                    position_ned_m: Vector3::new(p.x, p.y, p.z).cast(),
+                    velocity_ned_m_s: Vector3::new(p.vx, p.vy, p.vz).cast(),
+                });
+            }
+            MavMessage::ATTITUDE(a) if from == ids.autopilot_component => {
+                let v = [
+                    a.roll,
+                    a.pitch,
+                    a.yaw,
+                    a.rollspeed,
+                    a.pitchspeed,
+                    a.yawspeed,
+                ];
+                if v.iter().any(|x| !x.is_finite()) {
+                    return Applied::Invalid("ATTITUDE value not finite");
+                }
+                self.attitude = Some(Attitude {
+                    received_ns: now_ns,
+                    time_boot_ms: a.time_boot_ms,
+                    roll_pitch_yaw_rad: Vector3::new(a.roll, a.pitch, a.yaw).cast(),
+                    rates_rad_s: Vector3::new(a.rollspeed, a.pitchspeed, a.yawspeed).cast(),
+                });
+            }
+            MavMessage::COMMAND_ACK(a) => {
+                self.last_ack = Some(CommandAck {
+                    received_ns: now_ns,
+                    from_component: from,
+                    command: a.command,
+                    result: a.result,
+                });
+            }
+            _ => return Applied::Unhandled,
+        }
+        Applied::Updated
+    }
+}
+
+/// The yaw frame a GIMBAL_DEVICE_ATTITUDE_STATUS declares: the explicit frame flags
+/// first, then (for older devices) YAW_LOCK meaning earth frame.
+fn yaw_frame(flags: GimbalDeviceFlags) -> YawFrame {
+    if flags.contains(GimbalDeviceFlags::GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME) {
+        YawFrame::Vehicle
+    } else if flags.contains(GimbalDeviceFlags::GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME)
+        || flags.contains(GimbalDeviceFlags::GIMBAL_DEVICE_FLAGS_YAW_LOCK)
+    {
+        YawFrame::Earth
+    } else {
+        YawFrame::Vehicle
+    }
+}
+
+// ---------------------------------------------------------------------------------
+// Gimbal angle conventions (shared with firmware-sim)
+// ---------------------------------------------------------------------------------
+
+/// The gimbal quaternion `[w, x, y, z]` of a pitch (positive up) and yaw (positive to
+/// the right) with zero roll: `q = q_z(yaw) * q_y(pitch)` in the FRD convention of the
+/// gimbal protocol.
+pub fn quaternion_from_pitch_yaw(pitch_rad: f64, yaw_rad: f64) -> [f32; 4] {
+    let (sp, cp) = (pitch_rad / 2.0).sin_cos();
+    let (sy, cy) = (yaw_rad / 2.0).sin_cos();
+    [
+        (cp * cy) as f32,
+        (-sp * sy) as f32,
+        (sp * cy) as f32,
+        (cp * sy) as f32,
+    ]
+}
+
+/// Pitch and yaw (rad) of a gimbal quaternion `[w, x, y, z]`, roll ignored. None when
+/// the quaternion is not finite or its norm is not within 10% of 1 (it is normalised
+/// otherwise).
+pub fn pitch_yaw_from_quaternion(q: [f32; 4]) -> Option<(f64, f64)> {
+    let [w, x, y, z] = q.map(f64::from);
+    let norm = (w * w + x * x + y * y + z * z).sqrt();
+    if !norm.is_finite() || !(0.9..=1.1).contains(&norm) {
+        return None;
+    }
+    let (w, x, y, z) = (w / norm, x / norm, y / norm, z / norm);
+    let pitch = (2.0 * (w * y - x * z)).clamp(-1.0, 1.0).asin();
+    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+    Some((pitch, yaw))
+}
+
+/// The angular velocity `[x, y, z]` (rad/s, in the frame of the yaw) of a gimbal
+/// turning at `pitch_rate` and `yaw_rate` while at yaw `yaw_rad`, roll zero:
+/// `w = yaw_rate * e_z + pitch_rate * R_z(yaw) e_y`.
+pub fn angular_velocity_from_rates(pitch_rate: f64, yaw_rate: f64, yaw_rad: f64) -> [f32; 3] {
+    let (s, c) = yaw_rad.sin_cos();
+    [
+        (-s * pitch_rate) as f32,
+        (c * pitch_rate) as f32,
+        yaw_rate as f32,
+    ]
+}
+
+/// Inverse of [`angular_velocity_from_rates`]: (pitch rate, yaw rate) in rad/s. A NaN
+/// component (unknown) makes the rates that depend on it NaN.
+pub fn rates_from_angular_velocity(w: [f32; 3], yaw_rad: f64) -> (f64, f64) {
+    let (s, c) = yaw_rad.sin_cos();
+    let [x, y, z] = w.map(f64::from);
+    (-s * x + c * y, z)
+}
+
+// ---------------------------------------------------------------------------------
+// The link
+// ---------------------------------------------------------------------------------
+
+/// Opening a link failed.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    /// The configuration is invalid.
+    #[error(transparent)]
+    Config(#[from] LinkConfigError),
+    /// The endpoint could not be parsed or opened (port in use, no such device).
+    #[error("opening MAVLink endpoint {endpoint}: {source}")]
+    Endpoint {
+        /// The endpoint string.
+        endpoint: String,
+        /// The OS or parser error.
+        source: io::Error,
+    },
+    /// The receive thread could not be started.
+    #[error("starting the MAVLink receive thread: {0}")]
+    Spawn(io::Error),
+}
+
+/// A message could not be sent. Counted in [`LinkCounters`] as well.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum SendError {
+    /// A value to send is NaN or infinite; nothing was sent.
+    #[error("not sent: {field} is not finite")]
+    NonFinite {
+        /// The argument.
+        field: &'static str,
+    },
+    /// A `udpin` endpoint has not heard from the vehicle yet, so it has nowhere to send.
+    #[error("not sent: no peer yet (udpin endpoint has not received anything)")]
+    NoPeer,
+    /// The transport refused the write.
+    #[error("MAVLink write failed: {0}")]
+    Io(io::ErrorKind),
+    /// The crate could not encode the message.
+    #[error("MAVLink message could not be encoded")]
+    Encode,
+}
+
+/// Everything the link counted since it was opened.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LinkCounters {
+    /// Messages accepted and queued for the control loop.
+    pub accepted: u64,
+    /// Dropped: from a system other than the vehicle.
+    pub foreign_system: u64,
+    /// Dropped: from a component of the vehicle we do not talk with.
+    pub foreign_component: u64,
+    /// Dropped: a COMMAND_ACK addressed to someone else.
+    pub addressed_elsewhere: u64,
+    /// Frames the crate reported as unparseable (unknown message id, invalid enum
+    /// value, bad payload). Frames with a bad CRC or a foreign MAVLink version are
+    /// skipped inside the crate's decoder without a report and are not counted.
+    pub parse_errors: u64,
+    /// Transport read errors other than timeouts.
+    pub io_errors: u64,
+    /// Dropped because the receive queue was full.
+    pub queue_overflow: u64,
+    /// Messages applied to the state by [`MavlinkLink::poll`].
+    pub applied: u64,
+    /// Messages [`VehicleState::apply`] rejected as invalid.
+    pub invalid: u64,
+    /// Messages of a type the state does not track.
+    pub unhandled: u64,
+    /// Messages sent.
+    pub sent: u64,
+    /// Messages not sent (any [`SendError`]).
+    pub send_errors: u64,
+}
+
+/// Counters written by the receive thread.
+#[derive(Default)]
+struct RxCounters {
+    accepted: AtomicU64,
+    foreign_system: AtomicU64,
+    foreign_component: AtomicU64,
+    addressed_elsewhere: AtomicU64,
+    parse_errors: AtomicU64,
+    io_errors: AtomicU64,
+    queue_overflow: AtomicU64,
+}
+
+impl RxCounters {
+    fn bump(counter: &AtomicU64) {
+        counter.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+/// One received message.
+struct Received {
+    header: MavHeader,
+    msg: MavMessage,
+}
+
+type RxQueue = heapless::spsc::Queue<Received, RX_QUEUE_SLOTS>;
+
+/// The heap allocation of the receive queue, shared by the producer (receive thread)
+/// and the consumer (control loop) for the lifetime of a [`MavlinkLink`].
+struct QueueAllocation(NonNull<RxQueue>);
+
+impl QueueAllocation {
+    /// Allocates an empty queue and splits it. The endpoints claim `'static`; the
+    /// caller must drop both of them (join the thread owning the producer) before the
+    /// returned allocation.
+    fn new() -> (
+        Self,
+        heapless::spsc::Producer<'static, Received>,
+        heapless::spsc::Consumer<'static, Received>,
+    ) {
+        let queue: &'static mut RxQueue = Box::leak(Box::new(RxQueue::new()));
+        let ptr = NonNull::from(&mut *queue);
+        let (producer, consumer) = queue.split();
+        (Self(ptr), producer, consumer)
+    }
+}
+
+impl Drop for QueueAllocation {
+    fn drop(&mut self) {
+        // SAFETY: the pointer came from `Box::leak` in `new` and is freed only here,
+        // once. `MavlinkLink` declares its consumer before this field (so it is dropped
+        // first) and joins the receive thread, which owns the producer, in its own
+        // `Drop` before any field is dropped; `open` keeps the same order on its error
+        // path. No reference into the queue outlives this call.
+        unsafe { drop(Box::from_raw(self.0.as_ptr())) };
+    }
+}
+
+// SAFETY: the allocation is only reached through the producer and consumer endpoints,
+// which heapless makes `Send`, and freed once in `Drop`; moving the owner to another
+// thread moves no shared access with it.
+unsafe impl Send for QueueAllocation {}
+
+/// How the receive thread waits for data.
+#[derive(Clone, Copy)]
+enum RxMode {
+    /// `recv()` returns at the latest after the socket's read timeout.
+    Blocking,
+    /// `try_recv()`; the serial port's read timeout bounds each call.
+    Polling,
+}
+
+/// One MAVLink 2 connection to one vehicle: a receive thread filling a lock-free queue
+/// and non-blocking senders. Closing: drop it (the receive thread stops within 100 ms).
+pub struct MavlinkLink {
+    config: LinkConfig,
+    ids: LinkIds,
+    connection: Arc<Connection<MavMessage>>,
+    stop: Arc<AtomicBool>,
+    rx_thread: Option<JoinHandle<()>>,
+    rx: Arc<RxCounters>,
+    applied: u64,
+    invalid: u64,
+    unhandled: u64,
+    sent: u64,
+    send_errors: u64,
+    // Drop order matters: the consumer before the allocation it points into.
+    consumer: heapless::spsc::Consumer<'static, Received>,
+    _queue: QueueAllocation,
+}
+
+impl MavlinkLink {
+    /// Validates the config, opens the endpoint (MAVLink 2 only, both ways) and starts
+    /// the receive thread.
+    pub fn open(config: &LinkConfig) -> Result<Self, LinkError> {
+        config.validate()?;
+        let endpoint_error = |source| LinkError::Endpoint {
+            endpoint: config.endpoint.clone(),
+            source,
+        };
+        let address = ConnectionAddress::parse_address(&config.endpoint).map_err(endpoint_error)?;
+        let (connection, mode) = match address {
+            ConnectionAddress::Udp(udp) => (
+                udp.read_timeout(RX_WAKE).connect::<MavMessage>(),
+                RxMode::Blocking,
+            ),
+            ConnectionAddress::Serial(serial) => (
+                serial.timeout(RX_WAKE).connect::<MavMessage>(),
+                RxMode::Polling,
+            ),
+            other => (
+                Err(io::Error::new(
+                    io::ErrorKind::Unsupported,
+                    format!("transport {other} is not supported"),
+                )),
+                RxMode::Blocking,
+            ),
+        };
+        let mut connection = connection.map_err(endpoint_error)?;
+        connection.set_protocol_version(mavlink::MavlinkVersion::V2);
+        connection.set_allow_recv_any_version(false);
+        let connection = Arc::new(connection);
+
+        let (queue, producer, consumer) = QueueAllocation::new();
+        let stop = Arc::new(AtomicBool::new(false));
+        let rx = Arc::new(RxCounters::default());
+        let ids = config.ids();
+        let rx_thread = {
+            let (connection, stop, rx) = (connection.clone(), stop.clone(), rx.clone());
+            std::thread::Builder::new()
+                .name("mavlink-rx".to_string())
+                .spawn(move || receive_loop(&connection, mode, ids, producer, &stop, &rx))
+                .map_err(LinkError::Spawn)?
+        };
+        Ok(Self {
+            config: config.clone(),
+            ids,
+            connection,
+            stop,
+            rx_thread: Some(rx_thread),
+            rx,
+            applied: 0,
+            invalid: 0,
+            unhandled: 0,
+            sent: 0,
+            send_errors: 0,
+            consumer,
+            _queue: queue,
+        })
+    }
+
+    /// The configuration the link was opened with.
+    pub fn config(&self) -> &LinkConfig {
+        &self.config
+    }
+
+    /// Our ids and the vehicle's.
+    pub fn ids(&self) -> LinkIds {
+        self.ids
+    }
+
+    /// Drains every queued message into `state` (at most [`RX_QUEUE_CAPACITY`]), without
+    /// blocking or allocating. Returns how many messages were drained.
+    pub fn poll(&mut self, now_ns: u64, state: &mut VehicleState) -> usize {
+        let mut drained = 0;
+        while let Some(received) = self.consumer.dequeue() {
+            drained += 1;
+            match state.apply(&received.header, &received.msg, now_ns) {
+                Applied::Updated => self.applied += 1,
+                Applied::Unhandled => self.unhandled += 1,
+                Applied::Invalid(_) => self.invalid += 1,
+            }
+        }
+        drained
+    }
+
+    /// A snapshot of every counter.
+    pub fn counters(&self) -> LinkCounters {
+        let load = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        LinkCounters {
+            accepted: load(&self.rx.accepted),
+            foreign_system: load(&self.rx.foreign_system),
+            foreign_component: load(&self.rx.foreign_component),
+            addressed_elsewhere: load(&self.rx.addressed_elsewhere),
+            parse_errors: load(&self.rx.parse_errors),
+            io_errors: load(&self.rx.io_errors),
+            queue_overflow: load(&self.rx.queue_overflow),
+            applied: self.applied,
+            invalid: self.invalid,
+            unhandled: self.unhandled,
+            sent: self.sent,
+            send_errors: self.send_errors,
+        }
+    }
+
+    /// Our HEARTBEAT (`MAV_TYPE_ONBOARD_CONTROLLER`, `MAV_AUTOPILOT_INVALID`, active).
+    /// Send it at 1 Hz.
+    pub fn send_heartbeat(&mut self) -> Result<(), SendError> {
+        self.send(&heartbeat_message())
+    }
+
+    /// Asks `component` of the vehicle for one `message_id` (MAV_CMD_REQUEST_MESSAGE).
+    /// The answer arrives as that message, after a COMMAND_ACK.
+    pub fn request_message(&mut self, component: u8, message_id: u32) -> Result<(), SendError> {
+        let msg = request_message_command(&self.ids, component, message_id);
+        self.send(&msg)
+    }
+
+    /// Takes primary control of the gimbal (MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE to the
+    /// gimbal manager, primary = our system and component, secondary unchanged, all
+    /// devices). The GIMBAL_MANAGER_STATUS that follows shows whether it worked.
+    pub fn take_gimbal_control(&mut self) -> Result<(), SendError> {
+        let (sys, comp) = (
+            f32::from(self.ids.own_system),
+            f32::from(self.ids.own_component),
+        );
+        let msg = gimbal_configure_command(&self.ids, sys, comp);
+        self.send(&msg)
+    }
+
+    /// Releases primary control of the gimbal if we have it (DO_GIMBAL_MANAGER_CONFIGURE
+    /// with -3, "remove control if currently in control"; secondary unchanged).
+    pub fn release_gimbal_control(&mut self) -> Result<(), SendError> {
+        let msg = gimbal_configure_command(&self.ids, -3.0, -3.0);
+        self.send(&msg)
+    }
+
+    /// Streams one gimbal angle setpoint (GIMBAL_MANAGER_SET_PITCHYAW to the manager,
+    /// all devices): angles set, rates NaN (not controlled). Flags: roll and pitch
+    /// locked to the horizon, yaw in the vehicle frame (relative to the rig base or the
+    /// drone's heading). Limits are the caller's to enforce; non-finite angles are
+    /// refused here.
+    pub fn send_gimbal_pitch_yaw(&mut self, pitch_rad: f64, yaw_rad: f64) -> Result<(), SendError> {
+        let msg = gimbal_pitch_yaw_message(&self.ids, pitch_rad, yaw_rad);
+        match msg {
+            Ok(msg) => self.send(&msg),
+            Err(e) => self.count_error(e),
+        }
+    }
+
+    /// Streams one offboard setpoint (SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED)
+    /// with position (m), velocity feed-forward (m/s) and yaw (rad) controlled and
+    /// acceleration, force and yaw rate ignored ([`POSITION_VELOCITY_YAW_TYPE_MASK`]).
+    /// `now_ns` fills `time_boot_ms`. Non-finite values are refused. PX4 needs this
+    /// stream at more than 2 Hz (DESIGN: 10 Hz or more) to enter and stay in offboard.
+    pub fn send_position_target(
+        &mut self,
+        now_ns: u64,
+        position_ned_m: &Vector3<f64>,
+        velocity_ned_m_s: &Vector3<f64>,
+        yaw_rad: f64,
+    ) -> Result<(), SendError> {
+        let msg =
+            position_target_message(&self.ids, now_ns, position_ned_m, velocity_ned_m_s, yaw_rad);
+        match msg {
+            Ok(msg) => self.send(&msg),
+            Err(e) => self.count_error(e),
+        }
+    }
+
+    /// Asks the autopilot to switch to PX4 OFFBOARD (MAV_CMD_DO_SET_MODE, custom main
+    /// mode 6). Call only when the controller's config allows mode switches, and only
+    /// after the setpoint stream has run for more than 1 s (PX4 refuses otherwise).
+    pub fn set_offboard_mode(&mut self) -> Result<(), SendError> {
+        let msg = command_long(
+            &self.ids,
+            self.ids.autopilot_component,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [
+                f32::from(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits()),
+                f32::from(px4::MAIN_MODE_OFFBOARD),
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ],
+        );
+        self.send(&msg)
+    }
+
+    /// Asks the autopilot to arm (MAV_CMD_COMPONENT_ARM_DISARM, param1 = 1, no force).
+    /// Call only when the controller's config allows arming.
+    pub fn arm(&mut self) -> Result<(), SendError> {
+        let msg = command_long(
+            &self.ids,
+            self.ids.autopilot_component,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        self.send(&msg)
+    }
+
+    fn send(&mut self, msg: &MavMessage) -> Result<(), SendError> {
+        let header = MavHeader {
+            system_id: u32::from(self.ids.own_system),
+            component_id: self.ids.own_component,
+            sequence: 0, // the connection numbers frames itself
+        };
+        match self.connection.send(&header, msg) {
+            Ok(0) => self.count_error(SendError::NoPeer),
+            Ok(_) => {
+                self.sent += 1;
+                Ok(())
+            }
+            Err(MessageWriteError::Io(e)) => self.count_error(SendError::Io(e.kind())),
+            Err(_) => self.count_error(SendError::Encode),
+        }
+    }
+
+    fn count_error(&mut self, error: SendError) -> Result<(), SendError> {
+        self.send_errors += 1;
+        Err(error)
+    }
+}
+
+impl Drop for MavlinkLink {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(thread) = self.rx_thread.take() {
+            // A panic in the receive thread has already been reported by the panic
+            // hook; all that matters here is that the thread (and its producer) is gone.
+            let _ = thread.join();
+        }
+    }
+}
+
+/// The receive thread: read, filter, queue, count; return when `stop` is set.
+fn receive_loop(
+    connection: &Connection<MavMessage>,
+    mode: RxMode,
+    ids: LinkIds,
+    mut producer: heapless::spsc::Producer<'static, Received>,
+    stop: &AtomicBool,
+    counters: &RxCounters,
+) {
+    while !stop.load(Ordering::Relaxed) {
+        let result = match mode {
+            RxMode::Blocking => connection.recv(),
+            RxMode::Polling => connection.try_recv(),
+        };
+        match result {
+            Ok((header, msg)) => match classify(&ids, &header, &msg) {
+                Ok(()) => match producer.enqueue(Received { header, msg }) {
+                    Ok(()) => RxCounters::bump(&counters.accepted),
+                    Err(_) => RxCounters::bump(&counters.queue_overflow),
+                },
+                Err(DropReason::ForeignSystem) => RxCounters::bump(&counters.foreign_system),
+                Err(DropReason::ForeignComponent) => RxCounters::bump(&counters.foreign_component),
+                Err(DropReason::AddressedElsewhere) => {
+                    RxCounters::bump(&counters.addressed_elsewhere)
+                }
+            },
+            Err(MessageReadError::Parse(_)) => RxCounters::bump(&counters.parse_errors),
+            Err(MessageReadError::Io(e))
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::WouldBlock
+                        | io::ErrorKind::TimedOut
+                        | io::ErrorKind::Interrupted
+                ) => {}
+            Err(MessageReadError::Io(_)) => {
+                RxCounters::bump(&counters.io_errors);
+                std::thread::sleep(RX_ERROR_BACKOFF);
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------
+// Message builders (pure)
+// ---------------------------------------------------------------------------------
+
+/// The SET_POSITION_TARGET_LOCAL_NED type mask of [`MavlinkLink::send_position_target`]:
+/// position, velocity and yaw used; acceleration (64 + 128 + 256) and yaw rate (2048)
+/// ignored; the force bit (512) clear. Equals 2496.
+pub const POSITION_VELOCITY_YAW_TYPE_MASK: PositionTargetTypemask =
+    PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
+        .union(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE)
+        .union(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE)
+        .union(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE);
+
+/// The gimbal manager flags of [`MavlinkLink::send_gimbal_pitch_yaw`].
+const PITCH_YAW_FLAGS: GimbalManagerFlags = GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_ROLL_LOCK
+    .union(GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_PITCH_LOCK)
+    .union(GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_YAW_IN_VEHICLE_FRAME);
+
+fn heartbeat_message() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: HEARTBEAT_MAVLINK_VERSION,
+    })
+}
+
+fn command_long(ids: &LinkIds, component: u8, command: MavCmd, p: [f32; 7]) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: p[0],
+        param2: p[1],
+        param3: p[2],
+        param4: p[3],
+        param5: p[4],
+        param6: p[5],
+        param7: p[6],
+        command,
+        target_system: ids.vehicle_system,
+        target_component: component,
+        confirmation: 0,
+    })
+}
+
+fn request_message_command(ids: &LinkIds, component: u8, message_id: u32) -> MavMessage {
+    // Message ids are below 2^24, so f32 holds them exactly.
+    let id = message_id as f32;
+    command_long(
+        ids,
+        component,
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        [id, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    )
+}
+
+/// DO_GIMBAL_MANAGER_CONFIGURE for the primary control pair (sysid, compid); the
+/// secondary pair is left unchanged (-1) and all devices are addressed (param7 = 0).
+fn gimbal_configure_command(ids: &LinkIds, sysid: f32, compid: f32) -> MavMessage {
+    command_long(
+        ids,
+        ids.gimbal_manager_component,
+        MavCmd::MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
+        [sysid, compid, -1.0, -1.0, 0.0, 0.0, 0.0],
+    )
+}
+
+fn gimbal_pitch_yaw_message(
+    ids: &LinkIds,
+    pitch_rad: f64,
+    yaw_rad: f64,
+) -> Result<MavMessage, SendError> {
+    finite("pitch_rad", pitch_rad)?;
+    finite("yaw_rad", yaw_rad)?;
+    Ok(MavMessage::GIMBAL_MANAGER_SET_PITCHYAW(
+        GIMBAL_MANAGER_SET_PITCHYAW_DATA {
+            flags: PITCH_YAW_FLAGS,
+            pitch: pitch_rad as f32,
+            yaw: yaw_rad as f32,
+            pitch_rate: f32::NAN,
+            yaw_rate: f32::NAN,
+            target_system: ids.vehicle_system,
+            target_component: ids.gimbal_manager_component,
+            gimbal_device_id: 0,
+        },
+    ))
+}
+
+fn position_target_message(
+    ids: &LinkIds,
+    now_ns: u64,
+    position_ned_m: &Vector3<f64>,
+    velocity_ned_m_s: &Vector3<f64>,
+    yaw_rad: f64,
+) -> Result<MavMessage, SendError> {
+    for (field, v) in [
+        ("position_ned_m.x", position_ned_m.x),
+        ("position_ned_m.y", position_ned_m.y),
+        ("position_ned_m.z", position_ned_m.z),
+        ("velocity_ned_m_s.x", velocity_ned_m_s.x),
+        ("velocity_ned_m_s.y", velocity_ned_m_s.y),
+        ("velocity_ned_m_s.z", velocity_ned_m_s.z),
+        ("yaw_rad", yaw_rad),
+    ] {
+        finite(field, v)?;
+    }
+    Ok(MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+        SET_POSITION_TARGET_LOCAL_NED_DATA {
+            // time_boot_ms wraps after 49.7 days, as on every autopilot.
+            time_boot_ms: (now_ns / 1_000_000) as u32,
+            x: position_ned_m.x as f32,
+            y: position_ned_m.y as f32,
+            z: position_ned_m.z as f32,
+            vx: velocity_ned_m_s.x as f32,
+            vy: velocity_ned_m_s.y as f32,
+            vz: velocity_ned_m_s.z as f32,
+            afx: 0.0,
+            afy: 0.0,
+            afz: 0.0,
+            yaw: yaw_rad as f32,
+            yaw_rate: 0.0,
+            type_mask: POSITION_VELOCITY_YAW_TYPE_MASK,
+            target_system: ids.vehicle_system,
+            target_component: ids.autopilot_component,
+            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        },
+    ))
+}
+
+fn finite(field: &'static str, v: f64) -> Result<(), SendError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(SendError::NonFinite { field })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::{
+        ATTITUDE_DATA, COMMAND_ACK_DATA, GIMBAL_DEVICE_ATTITUDE_STATUS_DATA,
+        GIMBAL_MANAGER_INFORMATION_DATA, GIMBAL_MANAGER_STATUS_DATA, GimbalDeviceErrorFlags,
+        LOCAL_POSITION_NED_DATA, MavMessage as M,
+    };
+
+    fn ids() -> LinkIds {
+        LinkConfig::default().ids()
+    }
+
+    fn from(component: u8) -> MavHeader {
+        MavHeader {
+            system_id: 1,
+            component_id: component,
+            sequence: 7,
+        }
+    }
+
+    fn attitude_status(q: [f32; 4], w: [f32; 3], flags: GimbalDeviceFlags) -> MavMessage {
+        M::GIMBAL_DEVICE_ATTITUDE_STATUS(GIMBAL_DEVICE_ATTITUDE_STATUS_DATA {
+            time_boot_ms: 1234,
+            q,
+            angular_velocity_x: w[0],
+            angular_velocity_y: w[1],
+            angular_velocity_z: w[2],
+            failure_flags: GimbalDeviceErrorFlags::empty(),
+            flags,
+            target_system: 0,
+            target_component: 0,
+            delta_yaw: f32::NAN,
+            delta_yaw_velocity: f32::NAN,
+            gimbal_device_id: 0,
+        })
+    }
+
+    #[test]
+    fn default_config_is_a_companion_of_vehicle_1_and_valid() {
+        let c = LinkConfig::default();
+        assert_eq!((c.system_id, c.component_id), (1, 191));
+        assert_eq!(
+            (c.target_system, c.target_component, c.gimbal_component),
+            (1, 1, 154)
+        );
+        assert_eq!(c.heartbeat_timeout_ns(), 3_000_000_000);
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn config_rejects_each_bad_value_by_key() {
+        type Mutation = fn(&mut LinkConfig);
+        let cases: [(Mutation, &str); 6] = [
+            (|c| c.endpoint = "tcp:1.2.3.4:5".into(), "endpoint"),
+            (|c| c.endpoint = "udpout:nohostport".into(), "endpoint"),
+            (|c| c.system_id = 0, "system_id"),
+            (|c| c.gimbal_component = 0, "gimbal_component"),
+            (|c| c.component_id = 154, "component_id"),
+            (|c| c.heartbeat_timeout_s = f64::NAN, "heartbeat_timeout_s"),
+        ];
+        for (mutate, key) in cases {
+            let mut c = LinkConfig::default();
+            mutate(&mut c);
+            let e = c.validate().unwrap_err();
+            assert_eq!(e.key, key, "{e}");
+            assert!(
+                e.to_string().starts_with(&format!("mavlink.{key} = ")),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn config_parses_from_toml_and_refuses_unknown_keys() {
+        let c: LinkConfig = toml::from_str("endpoint = \"serial:/dev/ttyACM0:921600\"\n").unwrap();
+        assert_eq!(c.endpoint, "serial:/dev/ttyACM0:921600");
+        assert_eq!(c.gimbal_device_component, 154);
+        c.validate().unwrap();
+        assert!(toml::from_str::<LinkConfig>("sysid = 3\n").is_err());
+    }
+
+    #[test]
+    fn open_reports_the_endpoint_it_could_not_open() {
+        let config = LinkConfig {
+            endpoint: "udpin:256.1.1.1:1".into(),
+            ..LinkConfig::default()
+        };
+        let Err(e) = MavlinkLink::open(&config) else {
+            panic!("opened an impossible endpoint");
+        };
+        assert!(e.to_string().contains("udpin:256.1.1.1:1"), "{e}");
+    }
+
+    #[test]
+    fn only_the_configured_vehicle_components_pass_the_filter() {
+        let ids = ids();
+        let hb = heartbeat_message();
+        assert_eq!(classify(&ids, &from(1), &hb), Ok(()));
+        assert_eq!(classify(&ids, &from(154), &hb), Ok(()));
+        assert_eq!(
+            classify(&ids, &from(100), &hb),
+            Err(DropReason::ForeignComponent)
+        );
+        let foreign = MavHeader {
+            system_id: 2,
+            ..from(1)
+        };
+        assert_eq!(
+            classify(&ids, &foreign, &hb),
+            Err(DropReason::ForeignSystem)
+        );
+        let wide = MavHeader {
+            system_id: 257, // MAVLink 2 extended system ids must not alias 1
+            ..from(1)
+        };
+        assert_eq!(classify(&ids, &wide, &hb), Err(DropReason::ForeignSystem));
+    }
+
+    #[test]
+    fn acks_for_other_clients_are_dropped_and_ours_applied() {
+        let ids = ids();
+        let ack = |sys, comp| {
+            M::COMMAND_ACK(COMMAND_ACK_DATA {
+                command: MavCmd::MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
+                result: MavResult::MAV_RESULT_ACCEPTED,
+                progress: 0,
+                result_param2: 0,
+                target_system: sys,
+                target_component: comp,
+            })
+        };
+        assert_eq!(classify(&ids, &from(154), &ack(1, 191)), Ok(()));
+        assert_eq!(classify(&ids, &from(154), &ack(0, 0)), Ok(()));
+        assert_eq!(
+            classify(&ids, &from(154), &ack(255, 190)),
+            Err(DropReason::AddressedElsewhere)
+        );
+        assert_eq!(
+            classify(&ids, &from(154), &ack(1, 192)),
+            Err(DropReason::AddressedElsewhere)
+        );
+        let mut s = VehicleState::new(ids);
+        assert_eq!(s.apply(&from(154), &ack(1, 191), 5), Applied::Updated);
+        let a = s.last_ack.unwrap();
+        assert_eq!(
+            (a.from_component, a.command, a.result, a.received_ns),
+            (
+                154,
+                MavCmd::MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
+                MavResult::MAV_RESULT_ACCEPTED,
+                5
+            )
+        );
+    }
+
+    #[test]
+    fn heartbeats_are_kept_per_component_with_mode_and_armed() {
+        let mut s = VehicleState::new(ids());
+        let hb = M::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: px4::custom_mode(px4::MAIN_MODE_OFFBOARD, 0),
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+                | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        });
+        assert!(!s.vehicle_alive(0, 1));
+        assert_eq!(s.apply(&from(1), &hb, 100), Applied::Updated);
+        let a = s.autopilot_heartbeat.unwrap();
+        assert!(a.armed() && a.is_px4_offboard());
+        assert_eq!(a.mav_type, MavType::MAV_TYPE_QUADROTOR);
+        assert!(s.gimbal_heartbeat.is_none());
+        assert!(s.vehicle_alive(100 + 3_000_000_000, 3_000_000_000));
+        assert!(!s.vehicle_alive(101 + 3_000_000_000, 3_000_000_000));
+        assert_eq!(
+            s.apply(&from(154), &heartbeat_message(), 200),
+            Applied::Updated
+        );
+        let g = s.gimbal_heartbeat.unwrap();
+        assert!(!g.armed() && !g.is_px4_offboard());
+        assert_eq!(g.received_ns, 200);
+    }
+
+    #[test]
+    fn px4_modes_round_trip_through_custom_mode() {
+        let m = px4::custom_mode(px4::MAIN_MODE_AUTO, px4::SUB_MODE_AUTO_LOITER);
+        assert_eq!(m, 0x0304_0000);
+        assert_eq!((px4::main_mode(m), px4::sub_mode(m)), (4, 3));
+        assert_eq!(px4::custom_mode(px4::MAIN_MODE_OFFBOARD, 0), 393_216);
+    }
+
+    #[test]
+    fn gimbal_manager_information_gives_limits_and_rejects_nonsense() {
+        let mut s = VehicleState::new(ids());
+        let info = |pmin: f32, pmax: f32| {
+            M::GIMBAL_MANAGER_INFORMATION(GIMBAL_MANAGER_INFORMATION_DATA {
+                time_boot_ms: 1,
+                cap_flags: GimbalManagerCapFlags::GIMBAL_MANAGER_CAP_FLAGS_HAS_PITCH_AXIS
+                    | GimbalManagerCapFlags::GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_AXIS,
+                roll_min: 0.0,
+                roll_max: 0.0,
+                pitch_min: pmin,
+                pitch_max: pmax,
+                yaw_min: -3.0,
+                yaw_max: 3.0,
+                gimbal_device_id: 154,
+            })
+        };
+        assert_eq!(s.apply(&from(154), &info(-1.5, 0.5), 9), Applied::Updated);
+        let g = s.gimbal_manager.unwrap();
+        assert_eq!(
+            (
+                g.pitch_min_rad,
+                g.pitch_max_rad,
+                g.yaw_min_rad,
+                g.yaw_max_rad
+            ),
+            (-1.5, 0.5, -3.0, 3.0)
+        );
+        assert!(matches!(
+            s.apply(&from(154), &info(f32::NAN, 0.5), 10),
+            Applied::Invalid(_)
+        ));
+        assert!(matches!(
+            s.apply(&from(154), &info(0.6, 0.5), 11),
+            Applied::Invalid(_)
+        ));
+        assert_eq!(
+            s.gimbal_manager.unwrap().received_ns,
+            9,
+            "bad messages keep the old limits"
+        );
+        // The manager's information from a component that is not the manager is ignored.
+        assert_eq!(s.apply(&from(1), &info(-1.0, 0.2), 12), Applied::Unhandled);
+    }
+
+    #[test]
+    fn gimbal_manager_status_tells_who_is_in_control() {
+        let mut s = VehicleState::new(ids());
+        let status = |sys, comp| {
+            M::GIMBAL_MANAGER_STATUS(GIMBAL_MANAGER_STATUS_DATA {
+                time_boot_ms: 1,
+                flags: GimbalManagerFlags::empty(),
+                gimbal_device_id: 154,
+                primary_control_sysid: sys,
+                primary_control_compid: comp,
+                secondary_control_sysid: 0,
+                secondary_control_compid: 0,
+            })
+        };
+        assert!(!s.in_gimbal_control());
+        s.apply(&from(154), &status(1, 191), 1);
+        assert!(s.in_gimbal_control());
+        s.apply(&from(154), &status(255, 190), 2);
+        assert!(!s.in_gimbal_control());
+        assert_eq!(s.gimbal_manager_status.unwrap().primary, (255, 190));
+    }
+
+    #[test]
+    fn quaternion_and_rate_conversions_round_trip() {
+        for i in 0..41 {
+            for j in 0..41 {
+                let pitch = -1.5 + 3.0 * f64::from(i) / 40.0;
+                let yaw = -3.1 + 6.2 * f64::from(j) / 40.0;
+                let (p, y) =
+                    pitch_yaw_from_quaternion(quaternion_from_pitch_yaw(pitch, yaw)).unwrap();
+                assert!(
+                    (p - pitch).abs() < 1e-5 && (y - yaw).abs() < 1e-5,
+                    "{pitch} {yaw}: {p} {y}"
+                );
+                let w = angular_velocity_from_rates(0.3, -0.7, yaw);
+                let (pr, yr) = rates_from_angular_velocity(w, yaw);
+                assert!((pr - 0.3).abs() < 1e-6 && (yr + 0.7).abs() < 1e-6);
+            }
+        }
+        // Known values: 90 degrees of yaw, pitch up 30 degrees.
+        let q = quaternion_from_pitch_yaw(0.0, std::f64::consts::FRAC_PI_2);
+        assert!((q[0] - q[3]).abs() < 1e-7 && q[1] == 0.0 && q[2] == 0.0);
+        let q = quaternion_from_pitch_yaw(std::f64::consts::FRAC_PI_6, 0.0);
+        assert!(
+            q[2] > 0.0,
+            "positive pitch is a positive rotation about y (FRD)"
+        );
+    }
+
+    #[test]
+    fn gimbal_attitude_is_converted_and_bad_quaternions_dropped() {
+        let mut s = VehicleState::new(ids());
+        let q = quaternion_from_pitch_yaw(-0.4, 0.8);
+        let w = angular_velocity_from_rates(0.1, 0.2, 0.8);
+        let frame = GimbalDeviceFlags::GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME;
+        assert_eq!(
+            s.apply(&from(154), &attitude_status(q, w, frame), 42),
+            Applied::Updated
+        );
+        let a = s.gimbal_attitude.unwrap();
+        assert!((a.pitch_rad + 0.4).abs() < 1e-6 && (a.yaw_rad - 0.8).abs() < 1e-6);
+        assert!((a.pitch_rate_rad_s - 0.1).abs() < 1e-6 && (a.yaw_rate_rad_s - 0.2).abs() < 1e-6);
+        assert_eq!(
+            (a.yaw_frame, a.time_boot_ms, a.received_ns),
+            (YawFrame::Vehicle, 1234, 42)
+        );
+        assert!(a.delta_yaw_rad.is_nan());
+        let lock = GimbalDeviceFlags::GIMBAL_DEVICE_FLAGS_YAW_LOCK;
+        s.apply(&from(154), &attitude_status(q, [f32::NAN; 3], lock), 43);
+        let a = s.gimbal_attitude.unwrap();
+        assert_eq!(a.yaw_frame, YawFrame::Earth);
+        assert!(a.pitch_rate_rad_s.is_nan(), "unknown rates stay unknown");
+        for bad in [[0.0; 4], [f32::NAN, 0.0, 0.0, 0.0], [2.0, 0.0, 0.0, 0.0]] {
+            assert!(matches!(
+                s.apply(&from(154), &attitude_status(bad, w, frame), 44),
+                Applied::Invalid(_)
+            ));
+        }
+        let inf = [f32::INFINITY, 0.0, 0.0];
+        assert!(matches!(
+            s.apply(&from(154), &attitude_status(q, inf, frame), 45),
+            Applied::Invalid(_)
+        ));
+        assert_eq!(s.gimbal_attitude.unwrap().received_ns, 43);
+    }
+
+    #[test]
+    fn local_position_and_attitude_are_kept_and_non_finite_values_dropped() {
+        let mut s = VehicleState::new(ids());
+        let pos = |x: f32| {
+            M::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms: 5,
+                x,
+                y: 2.0,
+                z: -3.0,
+                vx: 0.5,
+                vy: 0.0,
+                vz: -0.1,
+            })
+        };
+        assert_eq!(s.apply(&from(1), &pos(1.0), 1), Applied::Updated);
+        let p = s.local_position.unwrap();
+        assert_eq!(p.position_ned_m, Vector3::new(1.0, 2.0, -3.0));
+        assert!((p.velocity_ned_m_s.z + 0.1).abs() < 1e-7);
+        assert!(matches!(
+            s.apply(&from(1), &pos(f32::NAN), 2),
+            Applied::Invalid(_)
+        ));
+        assert_eq!(s.local_position.unwrap().received_ns, 1);
+        let att = M::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms: 6,
+            roll: 0.0,
+            pitch: 0.1,
+            yaw: 1.0,
+            rollspeed: 0.0,
+            pitchspeed: 0.0,
+            yawspeed: 0.2,
+        });
+        assert_eq!(s.apply(&from(1), &att, 3), Applied::Updated);
+        assert!((s.attitude.unwrap().roll_pitch_yaw_rad.z - 1.0).abs() < 1e-7);
+        assert_eq!(s.apply(&from(154), &att, 4), Applied::Unhandled);
+    }
+
+    #[test]
+    fn unknown_message_types_are_unhandled_not_errors() {
+        let mut s = VehicleState::new(ids());
+        let m = M::COMMAND_LONG(COMMAND_LONG_DATA::default());
+        assert_eq!(s.apply(&from(1), &m, 1), Applied::Unhandled);
+        assert_eq!(s, VehicleState::new(ids()));
+    }
+
+    #[test]
+    fn position_target_type_mask_follows_the_px4_bit_values() {
+        // Ignore bits (DESIGN.md): pos 1/2/4, vel 8/16/32, acc 64/128/256, force 512,
+        // yaw 1024, yaw rate 2048.
+        assert_eq!(
+            POSITION_VELOCITY_YAW_TYPE_MASK.bits(),
+            64 + 128 + 256 + 2048
+        );
+        assert_eq!(POSITION_VELOCITY_YAW_TYPE_MASK.bits(), 2496);
+        let position_and_yaw = POSITION_VELOCITY_YAW_TYPE_MASK
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VY_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE;
+        assert_eq!(
+            position_and_yaw.bits(),
+            2552,
+            "PX4's documented position + yaw mask"
+        );
+    }
+
+    #[test]
+    fn position_target_message_carries_frame_mask_and_values() {
+        let ids = ids();
+        let m = position_target_message(
+            &ids,
+            12_345_678_901,
+            &Vector3::new(1.0, -2.0, -5.0),
+            &Vector3::new(0.5, 0.0, 0.0),
+            0.25,
+        )
+        .unwrap();
+        let M::SET_POSITION_TARGET_LOCAL_NED(d) = m else {
+            panic!("wrong message {m:?}");
+        };
+        assert_eq!(d.coordinate_frame, MavFrame::MAV_FRAME_LOCAL_NED);
+        assert_eq!(d.type_mask.bits(), 2496);
+        assert_eq!((d.x, d.y, d.z, d.vx, d.yaw), (1.0, -2.0, -5.0, 0.5, 0.25));
+        assert_eq!(
+            (d.target_system, d.target_component, d.time_boot_ms),
+            (1, 1, 12_345)
+        );
+        let bad = position_target_message(
+            &ids,
+            0,
+            &Vector3::new(f64::NAN, 0.0, 0.0),
+            &Vector3::zeros(),
+            0.0,
+        );
+        assert_eq!(
+            bad,
+            Err(SendError::NonFinite {
+                field: "position_ned_m.x"
+            })
+        );
+    }
+
+    #[test]
+    fn gimbal_messages_address_the_manager_with_angles_only() {
+        let ids = ids();
+        let M::GIMBAL_MANAGER_SET_PITCHYAW(d) = gimbal_pitch_yaw_message(&ids, -0.3, 1.2).unwrap()
+        else {
+            panic!("wrong message");
+        };
+        assert_eq!((d.pitch, d.yaw), (-0.3, 1.2));
+        assert!(d.pitch_rate.is_nan() && d.yaw_rate.is_nan());
+        assert_eq!(
+            (d.target_system, d.target_component, d.gimbal_device_id),
+            (1, 154, 0)
+        );
+        assert_eq!(d.flags.bits(), 4 + 8 + 32);
+        assert_eq!(
+            gimbal_pitch_yaw_message(&ids, 0.0, f64::INFINITY),
+            Err(SendError::NonFinite { field: "yaw_rad" })
+        );
+        let M::COMMAND_LONG(take) = gimbal_configure_command(&ids, 1.0, 191.0) else {
+            panic!("wrong message");
+        };
+        assert_eq!(take.command, MavCmd::MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE);
+        assert_eq!(
+            (
+                take.param1,
+                take.param2,
+                take.param3,
+                take.param4,
+                take.param7
+            ),
+            (1.0, 191.0, -1.0, -1.0, 0.0)
+        );
+        assert_eq!((take.target_system, take.target_component), (1, 154));
+        let M::COMMAND_LONG(req) = request_message_command(&ids, 154, 280) else {
+            panic!("wrong message");
+        };
+        assert_eq!(
+            (req.command, req.param1, req.target_component),
+            (MavCmd::MAV_CMD_REQUEST_MESSAGE, 280.0, 154)
+        );
+    }
+
+    #[test]
+    fn link_sends_and_receives_over_loopback_udp() {
+        // A peer socket plays the vehicle: it must see our heartbeat, and what it sends
+        // from system 1 comes back through poll, while system 9 is counted as foreign.
+        let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let port = vehicle.local_addr().unwrap().port();
+        let config = LinkConfig {
+            endpoint: format!("udpout:127.0.0.1:{port}"),
+            ..LinkConfig::default()
+        };
+        let mut link = MavlinkLink::open(&config).unwrap();
+        link.send_heartbeat().unwrap();
+        let mut buf = [0u8; 300];
+        vehicle
+            .set_read_timeout(Some(Duration::from_secs(5)))
+            .unwrap();
+        let (n, ours) = vehicle.recv_from(&mut buf).unwrap();
+        let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
+        let (h, m) = reader
+            .read_message::<MavMessage>(mavlink::MavlinkVersion::V2)
+            .unwrap();
+        assert_eq!((h.system_id, h.component_id), (1, 191));
+        assert!(
+            matches!(m, M::HEARTBEAT(ref d) if d.mavtype == MavType::MAV_TYPE_ONBOARD_CONTROLLER)
+        );
+
+        let send_from = |system_id: u32| {
+            let mut frame = mavlink::MAVLinkV2MessageRaw::new();
+            let header = MavHeader {
+                system_id,
+                component_id: 1,
+                sequence: 0,
+            };
+            frame.serialize_message(header, &heartbeat_message());
+            vehicle.send_to(frame.raw_bytes(), ours).unwrap();
+        };
+        send_from(9);
+        send_from(1);
+        let mut state = VehicleState::new(link.ids());
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        while state.autopilot_heartbeat.is_none() && std::time::Instant::now() < deadline {
+            link.poll(77, &mut state);
+            std::thread::yield_now();
+        }
+        assert_eq!(state.autopilot_heartbeat.map(|h| h.received_ns), Some(77));
+        let c = link.counters();
+        assert_eq!(
+            (c.accepted, c.foreign_system, c.applied, c.sent),
+            (1, 1, 1, 1)
+        );
+        let started = std::time::Instant::now();
+        drop(link);
+        assert!(
+            started.elapsed() < Duration::from_secs(2),
+            "the receive thread stops promptly"
+        );
+    }
+}
