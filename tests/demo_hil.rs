@@ -3,6 +3,8 @@
 //! over iceoryx2) with a scaled clock; the report and the simulator's record must show
 //! a clean run.
 
+mod common;
+
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -15,6 +17,9 @@ fn out_dir(tag: &str) -> PathBuf {
 #[test]
 fn gimbal_demo_takes_control_flies_within_limits_and_scores_every_active_view() {
     let out = out_dir("gimbal");
+    // The demo runs the firmware-sim next to active-pose; make sure it is built.
+    let sim = common::sim_binary();
+    assert!(sim.is_file(), "{}", sim.display());
     let status = Command::new(env!("CARGO_BIN_EXE_active-pose"))
         .args([
             "demo",
@@ -78,17 +83,29 @@ fn gimbal_demo_takes_control_flies_within_limits_and_scores_every_active_view() 
         let body = std::fs::read_to_string(out.join(f)).unwrap();
         assert!(!body.is_empty(), "{f} is empty");
     }
-    // No stale shared memory of this run's prefix is left behind.
-    let pid_prefix = "ap-demo-";
-    let leftovers: Vec<_> = std::fs::read_dir("/dev/shm")
-        .map(|d| {
-            d.filter_map(Result::ok)
-                .map(|e| e.file_name().to_string_lossy().to_string())
-                .filter(|n| n.contains(pid_prefix))
-                .collect()
-        })
-        .unwrap_or_default();
-    let _ = leftovers; // iceoryx2 names its segments by hash; checked through the service list below.
+    // No shared memory of the run is left behind: none of its services still exists.
+    let prefix = report["prefix"].as_str().unwrap().to_string();
+    let mut left = Vec::new();
+    <iceoryx2::prelude::ipc::Service as iceoryx2::service::Service>::list(
+        iceoryx2::prelude::Config::global_config(),
+        |s| {
+            let name = s.static_details.name().to_string();
+            if name.starts_with(&prefix) {
+                left.push(name);
+            }
+            iceoryx2::prelude::CallbackProgression::Continue
+        },
+    )
+    .unwrap();
+    assert!(left.is_empty(), "stale services after the demo: {left:?}");
+    // And no simulator process outlives it.
+    let procs = std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(Result::ok)
+        .filter_map(|e| std::fs::read_to_string(e.path().join("cmdline")).ok())
+        .filter(|c| c.contains(&prefix))
+        .count();
+    assert_eq!(procs, 0, "a process with the run's prefix is still alive");
     std::fs::remove_dir_all(&out).unwrap();
 }
 

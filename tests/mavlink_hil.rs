@@ -21,7 +21,6 @@ use mavlink::dialects::common::{MavCmd, MavProtocolCapability, MavResult, MavSta
 use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 /// Simulated seconds per wall-clock second in every test.
@@ -33,69 +32,12 @@ const WATCHDOG: Duration = Duration::from_secs(30);
 /// One simulated second, ns.
 const SIM_S: u64 = 1_000_000_000;
 
+mod common;
+use common::sim_binary;
+
 /// AUTOPILOT_VERSION and GIMBAL_MANAGER_INFORMATION message ids.
 const AUTOPILOT_VERSION: u32 = 148;
 const GIMBAL_MANAGER_INFORMATION: u32 = 280;
-
-fn sim_binary() -> &'static Path {
-    static BIN: OnceLock<PathBuf> = OnceLock::new();
-    BIN.get_or_init(|| {
-        if let Some(bin) = std::env::var_os("FIRMWARE_SIM_BIN") {
-            return PathBuf::from(bin);
-        }
-        let exe = std::env::current_exe().expect("test executable path");
-        let profile_dir = exe
-            .parent()
-            .and_then(Path::parent)
-            .expect("tests run from <target>/<profile>/deps");
-        let profile = profile_dir
-            .file_name()
-            .and_then(|n| n.to_str())
-            .unwrap_or("debug");
-        let mut target_dir = profile_dir
-            .parent()
-            .expect("a target directory")
-            .to_path_buf();
-        let mut cargo = Command::new(env!("CARGO"));
-        cargo
-            .args([
-                "build",
-                "--quiet",
-                "-p",
-                "firmware-sim",
-                "--bin",
-                "firmware-sim",
-            ])
-            .current_dir(env!("CARGO_MANIFEST_DIR"));
-        // `cargo test --target <triple>` puts profiles under <target>/<triple>/.
-        let triple = target_dir
-            .file_name()
-            .and_then(|n| n.to_str())
-            .map(str::to_string);
-        if let Some(triple) = triple.filter(|t| t.matches('-').count() >= 2) {
-            cargo.args(["--target", &triple]);
-            target_dir.pop();
-        }
-        match profile {
-            "debug" => {}
-            "release" => {
-                cargo.arg("--release");
-            }
-            other => {
-                cargo.args(["--profile", other]);
-            }
-        }
-        let status = cargo
-            .env("CARGO_TARGET_DIR", &target_dir)
-            .status()
-            .expect("running cargo build -p firmware-sim");
-        assert!(
-            status.success(),
-            "cargo build -p firmware-sim failed: {status}"
-        );
-        profile_dir.join(format!("firmware-sim{}", std::env::consts::EXE_SUFFIX))
-    })
-}
 
 /// A running simulator; killed on drop (also when the test panics).
 struct Sim {

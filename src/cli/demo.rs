@@ -132,6 +132,8 @@ pub struct DemoReport {
     pub time_scale: f64,
     /// Policy name.
     pub policy: String,
+    /// The iceoryx2 service prefix the run used (removed at exit).
+    pub prefix: String,
     /// Loop counters at the end.
     pub counters: LoopCounters,
     /// Mean fused error over scored active-views, mm.
@@ -501,6 +503,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         clock: args.clock,
         time_scale: args.time_scale,
         policy: policy_name,
+        prefix: prefix.clone(),
         counters,
         mean_error_mm: scored.iter().sum::<f64>() / scored.len().max(1) as f64,
         mean_views: collected

@@ -1,0 +1,68 @@
+//! Shared helpers of the integration tests that run the simulator.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+/// The `firmware-sim` binary of the same profile as this test, built once per test
+/// binary with `cargo build -p firmware-sim` (`CARGO_BIN_EXE_*` exists only for the
+/// package's own binaries); `FIRMWARE_SIM_BIN` names a prebuilt one instead.
+pub fn sim_binary() -> &'static Path {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| {
+        if let Some(bin) = std::env::var_os("FIRMWARE_SIM_BIN") {
+            return PathBuf::from(bin);
+        }
+        let exe = std::env::current_exe().expect("test executable path");
+        let profile_dir = exe
+            .parent()
+            .and_then(Path::parent)
+            .expect("tests run from <target>/<profile>/deps");
+        let profile = profile_dir
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or("debug");
+        let mut target_dir = profile_dir
+            .parent()
+            .expect("a target directory")
+            .to_path_buf();
+        let mut cargo = Command::new(env!("CARGO"));
+        cargo
+            .args([
+                "build",
+                "--quiet",
+                "-p",
+                "firmware-sim",
+                "--bin",
+                "firmware-sim",
+            ])
+            .current_dir(env!("CARGO_MANIFEST_DIR"));
+        // `cargo test --target <triple>` puts profiles under <target>/<triple>/.
+        let triple = target_dir
+            .file_name()
+            .and_then(|n| n.to_str())
+            .map(str::to_string);
+        if let Some(triple) = triple.filter(|t| t.matches('-').count() >= 2) {
+            cargo.args(["--target", &triple]);
+            target_dir.pop();
+        }
+        match profile {
+            "debug" => {}
+            "release" => {
+                cargo.arg("--release");
+            }
+            other => {
+                cargo.args(["--profile", other]);
+            }
+        }
+        let status = cargo
+            .env("CARGO_TARGET_DIR", &target_dir)
+            .status()
+            .expect("running cargo build -p firmware-sim");
+        assert!(
+            status.success(),
+            "cargo build -p firmware-sim failed: {status}"
+        );
+        profile_dir.join(format!("firmware-sim{}", std::env::consts::EXE_SUFFIX))
+    })
+}
