@@ -363,3 +363,112 @@ impl crate::control_loop::VehicleIo for MavlinkGimbal {
         true
     }
 }
+
+/// The drone over MAVLink: it flies the orbit around the subject centre in offboard
+/// mode. Telemetry is LOCAL_POSITION_NED turned into orbit angles. Setpoints are
+/// SET_POSITION_TARGET_LOCAL_NED (position, velocity, yaw facing the subject) and a
+/// gimbal pitch that keeps the subject centred. Every setpoint passes the geofence and
+/// the speed limit first, or is refused and counted.
+pub struct MavlinkDrone {
+    gimbal: MavlinkGimbal,
+    orbit: crate::motion::Orbit,
+    fence: crate::motion::Geofence,
+    max_speed_m_s: f64,
+}
+
+impl MavlinkDrone {
+    /// The drone on a link already wrapped (and handshaken) as a [`MavlinkGimbal`].
+    pub fn new(
+        gimbal: MavlinkGimbal,
+        orbit: crate::motion::Orbit,
+        fence: crate::motion::Geofence,
+        max_speed_m_s: f64,
+    ) -> Self {
+        Self {
+            gimbal,
+            orbit,
+            fence,
+            max_speed_m_s,
+        }
+    }
+
+    /// The shared MAVLink side (state, link, counters).
+    pub fn mavlink(&mut self) -> &mut MavlinkGimbal {
+        &mut self.gimbal
+    }
+
+    /// The orbit flown.
+    pub fn orbit(&self) -> &crate::motion::Orbit {
+        &self.orbit
+    }
+
+    /// Checks and sends the setpoint for orbit angles `a` with angle rates `rates`;
+    /// false if refused or not sent.
+    pub fn send_orbit(&mut self, now_ns: u64, a: crate::rig::ViewAngles, rates: [f64; 2]) -> bool {
+        let sp = self.orbit.setpoint(a, rates);
+        let ok = self.fence.check(&sp, self.orbit.centre_ned).is_ok()
+            && crate::motion::check_speed(&sp, self.max_speed_m_s).is_ok();
+        if !ok {
+            self.gimbal.refused += 1;
+            if self.gimbal.refused <= 3 {
+                tracing::warn!(
+                    ?sp,
+                    "drone setpoint outside the geofence or speed limit: not sent"
+                );
+            }
+            return false;
+        }
+        let pos = nalgebra::Vector3::from(sp.position_ned);
+        let vel = nalgebra::Vector3::from(sp.velocity_ned);
+        let sent = self
+            .gimbal
+            .link
+            .send_position_target(now_ns, &pos, &vel, sp.yaw)
+            .is_ok();
+        // The gimbal pitch keeps the subject centred; yaw is the vehicle's.
+        let pitched = self
+            .gimbal
+            .link
+            .send_gimbal_pitch_yaw(sp.gimbal_pitch, 0.0)
+            .is_ok();
+        if !(sent && pitched) {
+            self.gimbal.send_errors += 1;
+        }
+        sent
+    }
+}
+
+impl crate::control_loop::VehicleIo for MavlinkDrone {
+    fn poll(&mut self, now_ns: u64) -> crate::control_loop::Telemetry {
+        self.gimbal.service(now_ns);
+        let st = &self.gimbal.state;
+        let alive = st.vehicle_alive(now_ns, self.gimbal.heartbeat_timeout_ns)
+            && st.autopilot_heartbeat.is_some_and(|h| h.is_px4_offboard());
+        let Some(lp) = st.local_position else {
+            return crate::control_loop::Telemetry {
+                angles: None,
+                rates: [0.0; 2],
+                alive,
+            };
+        };
+        let p = lp.position_ned_m;
+        let (a, _) = self.orbit.angles_of([p.x, p.y, p.z]);
+        // Angle rates by a 10 ms look-ahead along the measured velocity.
+        let v = lp.velocity_ned_m_s;
+        let h = 0.01;
+        let (b, _) = self
+            .orbit
+            .angles_of([p.x + v.x * h, p.y + v.y * h, p.z + v.z * h]);
+        let d_az = (b.azimuth - a.azimuth + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        crate::control_loop::Telemetry {
+            angles: Some(a),
+            rates: [d_az / h, (b.elevation - a.elevation) / h],
+            alive,
+        }
+    }
+
+    fn send(&mut self, now_ns: u64, sp: &crate::control_loop::OrbitSetpoint) -> bool {
+        self.send_orbit(now_ns, sp.angles, sp.rates)
+    }
+}

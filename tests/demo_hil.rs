@@ -110,13 +110,47 @@ fn gimbal_demo_takes_control_flies_within_limits_and_scores_every_active_view() 
 }
 
 #[test]
-fn drone_demo_reports_that_the_drone_path_is_not_built() {
+fn drone_demo_flies_the_orbit_in_offboard_within_the_geofence() {
     let out = out_dir("drone");
+    let sim = common::sim_binary();
+    assert!(sim.is_file(), "{}", sim.display());
     let o = Command::new(env!("CARGO_BIN_EXE_active-pose"))
-        .args(["demo", "--mode", "drone", "--out"])
+        .args([
+            "demo",
+            "--mode",
+            "drone",
+            "--scene",
+            "pose",
+            "--seed",
+            "2",
+            "--active-views",
+            "2",
+            "--time-scale",
+            "3",
+            "--json",
+            "--out",
+        ])
         .arg(&out)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .env_remove("RUST_LOG")
         .output()
-        .unwrap();
-    assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("not built yet"));
+        .expect("running active-pose demo --mode drone");
+    assert!(
+        o.status.success(),
+        "drone demo failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["counters"]["active_views"], 2);
+    assert_eq!(
+        report["setpoints_refused"], 0,
+        "every setpoint passed the geofence and speed checks"
+    );
+    let sim_line = report["simulator"].as_str().unwrap();
+    assert!(sim_line.contains(" 0 violations"), "{sim_line}");
+    for v in report["active_views"].as_array().unwrap() {
+        let e = v["score"]["error_mm"].as_f64().expect("scored");
+        assert!(e > 0.0 && e < 300.0, "{e}");
+    }
+    std::fs::remove_dir_all(&out).unwrap();
 }

@@ -578,10 +578,10 @@ fn drone_setpoints_outside_the_geofence_are_flagged() {
     c.wait_for("a heartbeat", |s, _| s.autopilot_heartbeat.is_some());
     let now = c.now();
     let v0 = Vector3::zeros();
-    // In the fence, too low (0.5 m < 1 m), too close to the subject, then in the fence.
+    // In the fence, too low (0.3 m < 0.5 m), too close to the subject, then in the fence.
     for p in [
         Vector3::new(-6.0, 0.0, -3.0),
-        Vector3::new(-6.0, 0.0, -0.5),
+        Vector3::new(-6.0, 0.0, -0.3),
         Vector3::new(1.0, 0.0, -2.0),
         Vector3::new(-6.0, 1.0, -3.0),
     ] {

@@ -6,11 +6,12 @@
 use crate::clock::{Clock, ScaledClock};
 use crate::config::{ControllerConfig, PolicyKind, VehicleKind};
 use crate::control_loop::{ControlLoop, LoopCounters, LoopIo};
+use crate::control_loop::{OrbitSetpoint, Telemetry, VehicleIo};
 use crate::evaluation::{ActiveViewScore, score};
 use crate::mavlink_link::{LinkConfig, MavlinkLink};
 use crate::messages::{FusedEstimate, GroundTruth, StageTimings};
 use crate::motion::{OrbitLimits, OrbitPlanner};
-use crate::pipeline::{IceoryxObservations, MavlinkGimbal, OutputThread};
+use crate::pipeline::{IceoryxObservations, MavlinkDrone, MavlinkGimbal, OutputThread};
 use crate::plot::{LineChart, Series};
 use crate::policy::{MaxAzimPolicy, Policy, RandomPolicy};
 use crate::rig::{Rig, ViewAngles};
@@ -63,6 +64,37 @@ pub struct DemoArgs {
     /// Print the report as JSON on stdout instead of the per-active-view lines.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The demo's vehicle: the orbital rig or the drone, behind one interface.
+enum DemoVehicle {
+    Gimbal(MavlinkGimbal),
+    Drone(MavlinkDrone),
+}
+
+impl DemoVehicle {
+    fn mavlink(&mut self) -> &mut MavlinkGimbal {
+        match self {
+            DemoVehicle::Gimbal(g) => g,
+            DemoVehicle::Drone(d) => d.mavlink(),
+        }
+    }
+}
+
+impl VehicleIo for DemoVehicle {
+    fn poll(&mut self, now_ns: u64) -> Telemetry {
+        match self {
+            DemoVehicle::Gimbal(g) => g.poll(now_ns),
+            DemoVehicle::Drone(d) => d.poll(now_ns),
+        }
+    }
+
+    fn send(&mut self, now_ns: u64, sp: &OrbitSetpoint) -> bool {
+        match self {
+            DemoVehicle::Gimbal(g) => g.send(now_ns, sp),
+            DemoVehicle::Drone(d) => d.send(now_ns, sp),
+        }
+    }
 }
 
 /// Kills and reaps the simulator when the demo ends, however it ends.
@@ -313,13 +345,61 @@ fn wait_for(
     Ok(())
 }
 
+/// Drone start-up (outside the loop): wait for the local position, stream the orbit
+/// point nearest to the drone for 1.5 s (PX4 needs a setpoint stream > 2 Hz for 1 s
+/// before it accepts offboard), switch to offboard and wait until the heartbeat shows
+/// it. Returns the vehicle and the angles the drone starts from.
+fn drone_startup(
+    gimbal: MavlinkGimbal,
+    cfg: &ControllerConfig,
+    rig: &Rig,
+    clock: &dyn Clock,
+    timeout: Duration,
+) -> anyhow::Result<(DemoVehicle, ViewAngles)> {
+    let c = rig.sphere().centre_mm;
+    let frame = crate::motion::NedFrame {
+        origin_mm: nalgebra::Vector3::new(c.x, 0.0, c.z),
+    };
+    let orbit = crate::motion::Orbit::from_sphere(&frame, &c, cfg.motion.radius_m * 1000.0)?;
+    let mut drone = MavlinkDrone::new(gimbal, orbit, cfg.motion.geofence, cfg.motion.max_speed_m_s);
+    wait_for(drone.mavlink(), clock, timeout, "LOCAL_POSITION_NED", |g| {
+        g.state().local_position.is_some()
+    })?;
+    let p = drone
+        .mavlink()
+        .state()
+        .local_position
+        .map(|l| l.position_ned_m)
+        .unwrap_or_default();
+    let (start, _) = drone.orbit().angles_of([p.x, p.y, p.z]);
+    let t0 = clock.now_ns();
+    let t_real = Instant::now();
+    let mut asked = false;
+    loop {
+        let now = clock.now_ns();
+        drone.mavlink().service(now);
+        drone.send_orbit(now, start, [0.0; 2]);
+        let offboard = drone
+            .mavlink()
+            .state()
+            .autopilot_heartbeat
+            .is_some_and(|h| h.is_px4_offboard());
+        if offboard {
+            return Ok((DemoVehicle::Drone(drone), start));
+        }
+        if now.saturating_sub(t0) > 1_500_000_000 && !asked {
+            drone.mavlink().link_mut().set_offboard_mode()?;
+            asked = true;
+        }
+        if t_real.elapsed() > timeout {
+            bail!("timed out waiting for the drone to enter offboard mode");
+        }
+        clock.sleep_until(now + 50_000_000);
+    }
+}
+
 /// Runs the demo.
 pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
-    if args.mode == VehicleKind::Drone {
-        bail!(
-            "demo --mode drone: the drone path of the controller is not built yet (issue 4); use --mode gimbal"
-        );
-    }
     let mut cfg = match &args.config {
         Some(p) => ControllerConfig::load(p)?,
         None => ControllerConfig::default(),
@@ -347,7 +427,10 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         .with_context(|| format!("creating {}", sim_log.display()))?;
     let mut cmd = Command::new(firmware_sim_path()?);
     cmd.arg("--config")
-        .arg(sim_config("sim-gimbal.toml")?)
+        .arg(sim_config(match args.mode {
+            VehicleKind::Gimbal => "sim-gimbal.toml",
+            VehicleKind::Drone => "sim-drone.toml",
+        })?)
         .arg("--endpoint")
         .arg(format!("udpin:127.0.0.1:{port}"))
         .arg("--time-scale")
@@ -404,12 +487,20 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     wait_for(&mut gimbal, &clock, startup, "the gimbal attitude", |g| {
         g.state().gimbal_attitude.is_some()
     })?;
-    let att = gimbal.state().gimbal_attitude.map(|a| ViewAngles {
-        azimuth: a.yaw_rad,
-        elevation: a.pitch_rad,
-    });
     let rig = Rig::panoptic_hd();
-    let start = att.unwrap_or(rig.angles(0));
+    let (vehicle, start) = match args.mode {
+        VehicleKind::Gimbal => {
+            let a = gimbal
+                .state()
+                .gimbal_attitude
+                .map_or(rig.angles(0), |a| ViewAngles {
+                    azimuth: a.yaw_rad,
+                    elevation: a.pitch_rad,
+                });
+            (DemoVehicle::Gimbal(gimbal), a)
+        }
+        VehicleKind::Drone => drone_startup(gimbal, &cfg, &rig, &clock, startup)?,
+    };
 
     // Evaluator (ground truth + fused estimates) and the loop's I/O.
     let eval_stop = Arc::new(AtomicBool::new(false));
@@ -422,9 +513,18 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let transport = Transport::new(&prefix, "controller")?;
     let (outputs_thread, outputs) = OutputThread::start(&prefix)?;
     let (lo, hi) = rig.elevation_range();
+    // A drone's orbit speed is the angle rates times the radius: cap both axes so the
+    // combined speed stays within max_speed_m_s and no setpoint needs refusing.
+    let (mut azimuth, mut elevation) = (cfg.motion.azimuth, cfg.motion.elevation);
+    if args.mode == VehicleKind::Drone {
+        let cap =
+            0.95 * cfg.motion.max_speed_m_s / (cfg.motion.radius_m * std::f64::consts::SQRT_2);
+        azimuth.max_velocity = azimuth.max_velocity.min(cap);
+        elevation.max_velocity = elevation.max_velocity.min(cap);
+    }
     let limits = OrbitLimits {
-        azimuth: cfg.motion.azimuth,
-        elevation: cfg.motion.elevation,
+        azimuth,
+        elevation,
         elevation_min: lo - 0.02,
         elevation_max: hi + 0.02,
     };
@@ -435,7 +535,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     };
     let policy_name = policy.name().to_string();
     let io = LoopIo {
-        vehicle: gimbal,
+        vehicle,
         observations: IceoryxObservations::new(&transport)?,
         outputs,
     };
@@ -459,10 +559,14 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let counters = *lp.counters();
 
     // Shutdown: release the gimbal, drain outputs, stop the evaluator and the simulator.
-    let _ = lp.vehicle_mut().link_mut().release_gimbal_control();
-    let refused = lp.vehicle().refused();
+    let _ = lp
+        .vehicle_mut()
+        .mavlink()
+        .link_mut()
+        .release_gimbal_control();
+    let refused = lp.vehicle_mut().mavlink().refused();
     let _ = wait_for(
-        lp.vehicle_mut(),
+        lp.vehicle_mut().mavlink(),
         &clock,
         Duration::from_secs(2),
         "control release",
