@@ -375,3 +375,16 @@ mod controller_tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
+
+#[cfg(test)]
+mod drone_config_tests {
+    use super::*;
+
+    #[test]
+    fn shipped_drone_config_is_the_defaults_with_the_drone_vehicle() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/drone.toml");
+        let mut want = ControllerConfig::default();
+        want.motion.vehicle = VehicleKind::Drone;
+        assert_eq!(ControllerConfig::load(&path).unwrap(), want);
+    }
+}

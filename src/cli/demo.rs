@@ -387,12 +387,15 @@ fn drone_startup(
         if offboard {
             return Ok((DemoVehicle::Drone(drone), start));
         }
-        if now.saturating_sub(t0) > 1_500_000_000 && !asked {
+        if now.saturating_sub(t0) > 1_500_000_000 && !asked && cfg.motion.allow_offboard {
             drone.mavlink().link_mut().set_offboard_mode()?;
             asked = true;
         }
         if t_real.elapsed() > timeout {
-            bail!("timed out waiting for the drone to enter offboard mode");
+            bail!(
+                "timed out waiting for the drone to enter offboard mode (allow_offboard = {}: if false, switch it yourself)",
+                cfg.motion.allow_offboard
+            );
         }
         clock.sleep_until(now + 50_000_000);
     }
@@ -405,6 +408,10 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         None => ControllerConfig::default(),
     };
     cfg.policy.kind = args.policy;
+    // `--mode` picks the vehicle; the simulator is ours, so the demo may switch it to
+    // offboard (a real vehicle only does so when its config says allow_offboard).
+    cfg.motion.vehicle = args.mode;
+    cfg.motion.allow_offboard = true;
     cfg.policy.views = args.views as usize;
     cfg.validate()
         .map_err(|e| anyhow::anyhow!("demo settings: {e}"))?;
