@@ -158,6 +158,19 @@ pub struct GroundTruth {
     pub poses: [[[f32; 3]; JOINTS]; MAX_PEOPLE],
 }
 
+impl GroundTruth {
+    /// A record of nobody (every pose NaN), to be filled in.
+    pub fn empty() -> Self {
+        Self {
+            frame: 0,
+            scene_time_s: 0.0,
+            publish_ns: 0,
+            people: 0,
+            poses: [[[f32::NAN; 3]; JOINTS]; MAX_PEOPLE],
+        }
+    }
+}
+
 /// Why an observation was dropped by [`Observation::validate`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum ObservationError {

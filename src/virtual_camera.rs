@@ -300,13 +300,7 @@ mod tests {
     #[test]
     fn ground_truth_lists_every_person() {
         let mut vc = camera(ClockMode::TimeFreeze);
-        let mut gt = GroundTruth {
-            frame: 0,
-            scene_time_s: 0.0,
-            publish_ns: 0,
-            people: 0,
-            poses: [[[0.0; 3]; 15]; MAX_PEOPLE],
-        };
+        let mut gt = GroundTruth::empty();
         vc.ground_truth(0, &mut gt);
         assert!((3..=5).contains(&gt.people));
         assert!(gt.poses[0][2].iter().all(|v| v.is_finite()));

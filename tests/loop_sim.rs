@@ -6,14 +6,13 @@ use active_pose::clock::{Clock, ManualClock};
 use active_pose::control_loop::{
     ControlLoop, LoopConfig, LoopIo, ObservationIo, OrbitSetpoint, OutputIo, Telemetry, VehicleIo,
 };
+use active_pose::evaluation::score;
 use active_pose::messages::{FusedEstimate, GroundTruth, Observation, StageTimings};
 use active_pose::motion::{AxisLimits, OrbitLimits, OrbitPlanner};
 use active_pose::policy::RandomPolicy;
 use active_pose::rig::{Rig, ViewAngles};
-use active_pose::skeleton::{MAX_PEOPLE, Pose};
 use active_pose::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
 use active_pose::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
-use nalgebra::Vector3;
 use std::cell::RefCell;
 use std::mem::MaybeUninit;
 use std::rc::Rc;
@@ -84,13 +83,7 @@ struct Recorder {
 
 impl OutputIo for Recorder {
     fn fused(&mut self, e: &FusedEstimate) {
-        let mut gt = GroundTruth {
-            frame: 0,
-            scene_time_s: 0.0,
-            publish_ns: 0,
-            people: 0,
-            poses: [[[0.0; 3]; 15]; MAX_PEOPLE],
-        };
+        let mut gt = GroundTruth::empty();
         let mut vc = self.vc.borrow_mut();
         vc.ground_truth(self.clock.now_ns(), &mut gt);
         self.fused.push((*e, gt));
@@ -115,14 +108,6 @@ fn planner(rig: &Rig, start: ViewAngles) -> OrbitPlanner {
         elevation_max: hi + 0.05,
     };
     OrbitPlanner::new(limits, start).unwrap()
-}
-
-fn pose_of(p: &[[f32; 3]; 15]) -> Pose {
-    let mut out = Pose::missing();
-    for (d, s) in out.joints.iter_mut().zip(p.iter()) {
-        *d = Vector3::new(s[0], s[1], s[2]);
-    }
-    out
 }
 
 #[test]
@@ -188,21 +173,8 @@ fn loop_takes_only_settled_views_and_fuses_every_active_view() {
         assert_eq!(e.views, 4, "active-view {k}");
         assert_eq!(e.frame, k as u64, "one time-freeze per active-view");
         assert!(e.people >= 1);
-        // Each true person is scored against the nearest fused track (by root).
-        for p in 0..gt.people as usize {
-            let truth = pose_of(&gt.poses[p]);
-            let best = (0..e.people as usize)
-                .map(|j| pose_of(&e.poses[j]))
-                .filter(|f| f.present() > 0)
-                .min_by(|a, b| {
-                    let da = (a.joints[2] - truth.joints[2]).norm();
-                    let db = (b.joints[2] - truth.joints[2]).norm();
-                    da.total_cmp(&db)
-                })
-                .unwrap_or(Pose::missing());
-            total += best.mpjpe_root_aligned(&truth).unwrap();
-        }
+        total += score(e, gt).expect("people in the scene").error_mm;
     }
-    let mean = total / rec.fused.iter().map(|(_, g)| g.people as f64).sum::<f64>();
+    let mean = total / rec.fused.len() as f64;
     assert!(mean < 200.0, "mean fused error {mean:.1} mm");
 }

@@ -135,13 +135,7 @@ impl CameraPublisher {
             return;
         }
         if let Ok(mut sample) = self.truth.loan_uninit() {
-            let gt = sample.payload_mut().write(GroundTruth {
-                frame: 0,
-                scene_time_s: 0.0,
-                publish_ns: 0,
-                people: 0,
-                poses: [[[f32::NAN; 3]; 15]; active_pose::skeleton::MAX_PEOPLE],
-            });
+            let gt = sample.payload_mut().write(GroundTruth::empty());
             self.camera.ground_truth(now_ns, gt);
             // SAFETY: the payload was written just above.
             if unsafe { sample.assume_init() }.send().is_ok() {
