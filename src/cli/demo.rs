@@ -3,18 +3,15 @@
 //! the controller against it exactly as against real hardware, scores every
 //! active-view against the simulator's ground truth, and writes a report and plots.
 
-use crate::clock::{Clock, ScaledClock};
+use crate::cli::flight::{connect, fly};
+use crate::clock::ScaledClock;
 use crate::config::{ControllerConfig, PolicyKind, VehicleKind};
-use crate::control_loop::{ControlLoop, LoopCounters, LoopIo};
-use crate::control_loop::{OrbitSetpoint, Telemetry, VehicleIo};
+use crate::control_loop::LoopCounters;
 use crate::evaluation::{ActiveViewScore, score};
-use crate::mavlink_link::{LinkConfig, MavlinkLink};
+use crate::mavlink_link::LinkConfig;
 use crate::messages::{FusedEstimate, GroundTruth, StageTimings};
-use crate::motion::{OrbitLimits, OrbitPlanner};
-use crate::pipeline::{IceoryxObservations, MavlinkDrone, MavlinkGimbal, OutputThread};
 use crate::plot::{LineChart, Series};
-use crate::policy::{MaxAzimPolicy, Policy, RandomPolicy};
-use crate::rig::{Rig, ViewAngles};
+use crate::rig::Rig;
 use crate::transport::{Transport, topic};
 use crate::virtual_camera::ClockMode;
 use crate::world::{SceneKind, Split};
@@ -64,37 +61,6 @@ pub struct DemoArgs {
     /// Print the report as JSON on stdout instead of the per-active-view lines.
     #[arg(long)]
     pub json: bool,
-}
-
-/// The demo's vehicle: the orbital rig or the drone, behind one interface.
-enum DemoVehicle {
-    Gimbal(MavlinkGimbal),
-    Drone(MavlinkDrone),
-}
-
-impl DemoVehicle {
-    fn mavlink(&mut self) -> &mut MavlinkGimbal {
-        match self {
-            DemoVehicle::Gimbal(g) => g,
-            DemoVehicle::Drone(d) => d.mavlink(),
-        }
-    }
-}
-
-impl VehicleIo for DemoVehicle {
-    fn poll(&mut self, now_ns: u64) -> Telemetry {
-        match self {
-            DemoVehicle::Gimbal(g) => g.poll(now_ns),
-            DemoVehicle::Drone(d) => d.poll(now_ns),
-        }
-    }
-
-    fn send(&mut self, now_ns: u64, sp: &OrbitSetpoint) -> bool {
-        match self {
-            DemoVehicle::Gimbal(g) => g.send(now_ns, sp),
-            DemoVehicle::Drone(d) => d.send(now_ns, sp),
-        }
-    }
 }
 
 /// Kills and reaps the simulator when the demo ends, however it ends.
@@ -323,84 +289,6 @@ fn sim_config(name: &str) -> anyhow::Result<PathBuf> {
     )
 }
 
-/// Services the link until `done` holds or `timeout` (real time) passes.
-fn wait_for(
-    gimbal: &mut MavlinkGimbal,
-    clock: &dyn Clock,
-    timeout: Duration,
-    what: &str,
-    mut done: impl FnMut(&MavlinkGimbal) -> bool,
-) -> anyhow::Result<()> {
-    let t0 = Instant::now();
-    while !done(gimbal) {
-        if t0.elapsed() > timeout {
-            bail!(
-                "timed out after {:.1} s waiting for {what}",
-                timeout.as_secs_f64()
-            );
-        }
-        gimbal.service(clock.now_ns());
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    Ok(())
-}
-
-/// Drone start-up (outside the loop): wait for the local position, stream the orbit
-/// point nearest to the drone for 1.5 s (PX4 needs a setpoint stream > 2 Hz for 1 s
-/// before it accepts offboard), switch to offboard and wait until the heartbeat shows
-/// it. Returns the vehicle and the angles the drone starts from.
-fn drone_startup(
-    gimbal: MavlinkGimbal,
-    cfg: &ControllerConfig,
-    rig: &Rig,
-    clock: &dyn Clock,
-    timeout: Duration,
-) -> anyhow::Result<(DemoVehicle, ViewAngles)> {
-    let c = rig.sphere().centre_mm;
-    let frame = crate::motion::NedFrame {
-        origin_mm: nalgebra::Vector3::new(c.x, 0.0, c.z),
-    };
-    let orbit = crate::motion::Orbit::from_sphere(&frame, &c, cfg.motion.radius_m * 1000.0)?;
-    let mut drone = MavlinkDrone::new(gimbal, orbit, cfg.motion.geofence, cfg.motion.max_speed_m_s);
-    wait_for(drone.mavlink(), clock, timeout, "LOCAL_POSITION_NED", |g| {
-        g.state().local_position.is_some()
-    })?;
-    let p = drone
-        .mavlink()
-        .state()
-        .local_position
-        .map(|l| l.position_ned_m)
-        .unwrap_or_default();
-    let (start, _) = drone.orbit().angles_of([p.x, p.y, p.z]);
-    let t0 = clock.now_ns();
-    let t_real = Instant::now();
-    let mut asked = false;
-    loop {
-        let now = clock.now_ns();
-        drone.mavlink().service(now);
-        drone.send_orbit(now, start, [0.0; 2]);
-        let offboard = drone
-            .mavlink()
-            .state()
-            .autopilot_heartbeat
-            .is_some_and(|h| h.is_px4_offboard());
-        if offboard {
-            return Ok((DemoVehicle::Drone(drone), start));
-        }
-        if now.saturating_sub(t0) > 1_500_000_000 && !asked && cfg.motion.allow_offboard {
-            drone.mavlink().link_mut().set_offboard_mode()?;
-            asked = true;
-        }
-        if t_real.elapsed() > timeout {
-            bail!(
-                "timed out waiting for the drone to enter offboard mode (allow_offboard = {}: if false, switch it yourself)",
-                cfg.motion.allow_offboard
-            );
-        }
-        clock.sleep_until(now + 50_000_000);
-    }
-}
-
 /// Runs the demo.
 pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let mut cfg = match &args.config {
@@ -467,47 +355,8 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         endpoint: format!("udpout:127.0.0.1:{port}"),
         ..cfg.mavlink.clone()
     };
-    let mut gimbal = MavlinkGimbal::new(MavlinkLink::open(&link_cfg)?);
-    let startup = Duration::from_secs(20);
-    wait_for(
-        &mut gimbal,
-        &clock,
-        startup,
-        "the vehicle's heartbeat",
-        |g| g.state().autopilot_heartbeat.is_some(),
-    )?;
-    // 280 = GIMBAL_MANAGER_INFORMATION.
-    let _ = gimbal
-        .link_mut()
-        .request_message(link_cfg.gimbal_component, 280);
-    wait_for(
-        &mut gimbal,
-        &clock,
-        startup,
-        "GIMBAL_MANAGER_INFORMATION",
-        |g| g.state().gimbal_manager.is_some(),
-    )?;
-    let _ = gimbal.link_mut().take_gimbal_control();
-    wait_for(&mut gimbal, &clock, startup, "gimbal control", |g| {
-        g.state().in_gimbal_control()
-    })?;
-    wait_for(&mut gimbal, &clock, startup, "the gimbal attitude", |g| {
-        g.state().gimbal_attitude.is_some()
-    })?;
     let rig = Rig::panoptic_hd();
-    let (vehicle, start) = match args.mode {
-        VehicleKind::Gimbal => {
-            let a = gimbal
-                .state()
-                .gimbal_attitude
-                .map_or(rig.angles(0), |a| ViewAngles {
-                    azimuth: a.yaw_rad,
-                    elevation: a.pitch_rad,
-                });
-            (DemoVehicle::Gimbal(gimbal), a)
-        }
-        VehicleKind::Drone => drone_startup(gimbal, &cfg, &rig, &clock, startup)?,
-    };
+    let (vehicle, start) = connect(&cfg, &link_cfg, &rig, &clock)?;
 
     // Evaluator (ground truth + fused estimates) and the loop's I/O.
     let eval_stop = Arc::new(AtomicBool::new(false));
@@ -517,76 +366,25 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         std::thread::spawn(move || evaluator(prefix, eval_stop, print, ready_tx))
     };
     ready_rx.recv().context("evaluator thread")??;
-    let transport = Transport::new(&prefix, "controller")?;
-    let (outputs_thread, outputs) = OutputThread::start(&prefix)?;
-    let (lo, hi) = rig.elevation_range();
-    // A drone's orbit speed is the angle rates times the radius: cap both axes so the
-    // combined speed stays within max_speed_m_s and no setpoint needs refusing.
-    let (mut azimuth, mut elevation) = (cfg.motion.azimuth, cfg.motion.elevation);
-    if args.mode == VehicleKind::Drone {
-        let cap =
-            0.95 * cfg.motion.max_speed_m_s / (cfg.motion.radius_m * std::f64::consts::SQRT_2);
-        azimuth.max_velocity = azimuth.max_velocity.min(cap);
-        elevation.max_velocity = elevation.max_velocity.min(cap);
-    }
-    let limits = OrbitLimits {
-        azimuth,
-        elevation,
-        elevation_min: lo - 0.02,
-        elevation_max: hi + 0.02,
-    };
-    let planner = OrbitPlanner::new(limits, start)?;
-    let policy: Box<dyn Policy> = match cfg.policy.kind {
-        PolicyKind::Random => Box::new(RandomPolicy::new(cfg.policy.views, cfg.policy.seed)),
-        PolicyKind::MaxAzim => Box::new(MaxAzimPolicy::new(cfg.policy.views, cfg.policy.seed)),
-    };
-    let policy_name = policy.name().to_string();
-    let io = LoopIo {
-        vehicle,
-        observations: IceoryxObservations::new(&transport)?,
-        outputs,
-    };
     // Pose-DRL: the very first view of a sequence is random (seeded).
     let first = (crate::world::scene::mix64(cfg.policy.seed ^ u64::from(args.seed))
         % rig.len() as u64) as usize;
-    let mut lp = ControlLoop::new(
-        cfg.control.clone(),
-        rig.clone(),
-        io,
-        policy,
-        planner,
-        start,
-        first,
-    );
     let target = u64::from(args.active_views);
     let wall = Instant::now();
-    lp.run(&clock, |c| {
+    let flight = fly(&cfg, &rig, &clock, &prefix, vehicle, start, first, |c| {
         stop.load(Ordering::Acquire) || c.active_views >= target
-    });
-    let counters = *lp.counters();
-
-    // Shutdown: release the gimbal, drain outputs, stop the evaluator and the simulator.
-    let _ = lp
-        .vehicle_mut()
-        .mavlink()
-        .link_mut()
-        .release_gimbal_control();
-    let refused = lp.vehicle_mut().mavlink().refused();
-    let _ = wait_for(
-        lp.vehicle_mut().mavlink(),
-        &clock,
-        Duration::from_secs(2),
-        "control release",
-        |g| !g.state().in_gimbal_control(),
+    })?;
+    let (counters, refused, publish_errors, policy_name) = (
+        flight.counters,
+        flight.refused,
+        flight.publish_errors,
+        flight.policy,
     );
-    let publish_errors = outputs_thread.stop();
     std::thread::sleep(Duration::from_millis(50));
     eval_stop.store(true, Ordering::Release);
     let collected = eval
         .join()
         .map_err(|_| anyhow::anyhow!("evaluator thread panicked"))?;
-    drop(lp);
-    drop(transport);
     let status = child.stop(Duration::from_secs(5));
     let simulator = std::fs::read_to_string(&sim_log)
         .ok()

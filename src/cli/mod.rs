@@ -2,8 +2,10 @@
 //! Everything here is glue; the algorithms live in the library modules.
 
 pub mod demo;
+pub mod flight;
 pub mod panoptic;
 pub mod rig;
+pub mod run;
 pub mod world;
 
 use clap::{Parser, Subcommand};
@@ -23,6 +25,9 @@ pub enum Command {
     /// The main job on the built-in world: firmware-sim as a child (vehicle over MAVLink,
     /// camera over iceoryx2), the controller flying it, every active-view scored.
     Demo(demo::DemoArgs),
+    /// Fly a real rig or drone: the controller against `[mavlink] endpoint`, observations
+    /// from the perception stack on `<prefix>/observation`.
+    Run(run::RunArgs),
     /// Print the summary of a camera rig read from a Panoptic calibration file.
     Rig(rig::RigArgs),
     /// Inspect real Panoptic data files (skeletons).
@@ -38,6 +43,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Demo(args) => demo::run(&args),
         Command::Rig(args) => rig::run(&args),
+        Command::Run(args) => run::run(&args),
         Command::Panoptic(cmd) => panoptic::run(&cmd),
         Command::World(cmd) => world::run(&cmd),
     }

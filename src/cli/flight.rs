@@ -1,0 +1,271 @@
+//! Flying a vehicle with the controller: the MAVLink start-up handshake and the control
+//! loop with its iceoryx2 I/O, shared by `demo` (against firmware-sim) and `run`
+//! (against real hardware).
+
+use crate::clock::Clock;
+use crate::config::{ControllerConfig, PolicyKind, VehicleKind};
+use crate::control_loop::{ControlLoop, LoopCounters, LoopIo, OrbitSetpoint, Telemetry, VehicleIo};
+use crate::mavlink_link::{LinkConfig, MavlinkLink};
+use crate::motion::{OrbitLimits, OrbitPlanner};
+use crate::pipeline::{IceoryxObservations, MavlinkDrone, MavlinkGimbal, OutputThread};
+use crate::policy::{MaxAzimPolicy, Policy, RandomPolicy};
+use crate::rig::{Rig, ViewAngles};
+use crate::transport::Transport;
+use anyhow::bail;
+use std::time::{Duration, Instant};
+
+/// The vehicle flown: the orbital rig or the drone, behind one interface.
+pub enum FlightVehicle {
+    /// An orbital pan-tilt rig.
+    Gimbal(MavlinkGimbal),
+    /// A drone orbiting the subject.
+    Drone(MavlinkDrone),
+}
+
+impl FlightVehicle {
+    /// The MAVLink side shared by both.
+    pub fn mavlink(&mut self) -> &mut MavlinkGimbal {
+        match self {
+            FlightVehicle::Gimbal(g) => g,
+            FlightVehicle::Drone(d) => d.mavlink(),
+        }
+    }
+}
+
+impl VehicleIo for FlightVehicle {
+    fn poll(&mut self, now_ns: u64) -> Telemetry {
+        match self {
+            FlightVehicle::Gimbal(g) => g.poll(now_ns),
+            FlightVehicle::Drone(d) => d.poll(now_ns),
+        }
+    }
+
+    fn send(&mut self, now_ns: u64, sp: &OrbitSetpoint) -> bool {
+        match self {
+            FlightVehicle::Gimbal(g) => g.send(now_ns, sp),
+            FlightVehicle::Drone(d) => d.send(now_ns, sp),
+        }
+    }
+}
+
+/// Connects to the vehicle of `cfg.motion.vehicle` over `link_cfg` and runs the start-up
+/// handshake (outside the loop): heartbeat, GIMBAL_MANAGER_INFORMATION, gimbal control,
+/// attitude, and for a drone the offboard switch. Returns the vehicle and the angles the
+/// camera starts from.
+pub fn connect(
+    cfg: &ControllerConfig,
+    link_cfg: &LinkConfig,
+    rig: &Rig,
+    clock: &dyn Clock,
+) -> anyhow::Result<(FlightVehicle, ViewAngles)> {
+    let mut gimbal = MavlinkGimbal::new(MavlinkLink::open(link_cfg)?);
+    let startup = Duration::from_secs(20);
+    wait_for(
+        &mut gimbal,
+        clock,
+        startup,
+        "the vehicle's heartbeat",
+        |g| g.state().autopilot_heartbeat.is_some(),
+    )?;
+    // 280 = GIMBAL_MANAGER_INFORMATION.
+    let _ = gimbal
+        .link_mut()
+        .request_message(link_cfg.gimbal_component, 280);
+    wait_for(
+        &mut gimbal,
+        clock,
+        startup,
+        "GIMBAL_MANAGER_INFORMATION",
+        |g| g.state().gimbal_manager.is_some(),
+    )?;
+    let _ = gimbal.link_mut().take_gimbal_control();
+    wait_for(&mut gimbal, clock, startup, "gimbal control", |g| {
+        g.state().in_gimbal_control()
+    })?;
+    wait_for(&mut gimbal, clock, startup, "the gimbal attitude", |g| {
+        g.state().gimbal_attitude.is_some()
+    })?;
+    let (vehicle, start) = match cfg.motion.vehicle {
+        VehicleKind::Gimbal => {
+            let a = gimbal
+                .state()
+                .gimbal_attitude
+                .map_or(rig.angles(0), |a| ViewAngles {
+                    azimuth: a.yaw_rad,
+                    elevation: a.pitch_rad,
+                });
+            (FlightVehicle::Gimbal(gimbal), a)
+        }
+        VehicleKind::Drone => drone_startup(gimbal, cfg, rig, clock, startup)?,
+    };
+
+    Ok((vehicle, start))
+}
+
+/// What a flight ended with.
+pub struct Flight {
+    /// The loop's counters.
+    pub counters: LoopCounters,
+    /// Setpoints refused before sending (limits, geofence, speed).
+    pub refused: u64,
+    /// Outputs the output thread could not publish.
+    pub publish_errors: u64,
+    /// The policy's name.
+    pub policy: String,
+}
+
+/// Runs the control loop on `vehicle` until `stop` says so (checked between cycles),
+/// then releases gimbal control and drains the outputs. Observations and outputs use
+/// the iceoryx2 services under `prefix`; the first view is at rig camera `first`.
+#[allow(clippy::too_many_arguments)] // the flight's whole context, each used once
+pub fn fly(
+    cfg: &ControllerConfig,
+    rig: &Rig,
+    clock: &dyn Clock,
+    prefix: &str,
+    vehicle: FlightVehicle,
+    start: ViewAngles,
+    first: usize,
+    stop: impl FnMut(&LoopCounters) -> bool,
+) -> anyhow::Result<Flight> {
+    let transport = Transport::new(prefix, "controller")?;
+    let (outputs_thread, outputs) = OutputThread::start(prefix)?;
+    let (lo, hi) = rig.elevation_range();
+    // A drone's orbit speed is the angle rates times the radius: cap both axes so the
+    // combined speed stays within max_speed_m_s and no setpoint needs refusing.
+    let (mut azimuth, mut elevation) = (cfg.motion.azimuth, cfg.motion.elevation);
+    if cfg.motion.vehicle == VehicleKind::Drone {
+        let cap =
+            0.95 * cfg.motion.max_speed_m_s / (cfg.motion.radius_m * std::f64::consts::SQRT_2);
+        azimuth.max_velocity = azimuth.max_velocity.min(cap);
+        elevation.max_velocity = elevation.max_velocity.min(cap);
+    }
+    let limits = OrbitLimits {
+        azimuth,
+        elevation,
+        elevation_min: lo - 0.02,
+        elevation_max: hi + 0.02,
+    };
+    let planner = OrbitPlanner::new(limits, start)?;
+    let policy: Box<dyn Policy> = match cfg.policy.kind {
+        PolicyKind::Random => Box::new(RandomPolicy::new(cfg.policy.views, cfg.policy.seed)),
+        PolicyKind::MaxAzim => Box::new(MaxAzimPolicy::new(cfg.policy.views, cfg.policy.seed)),
+    };
+    let policy_name = policy.name().to_string();
+    let io = LoopIo {
+        vehicle,
+        observations: IceoryxObservations::new(&transport)?,
+        outputs,
+    };
+    let mut lp = ControlLoop::new(
+        cfg.control.clone(),
+        rig.clone(),
+        io,
+        policy,
+        planner,
+        start,
+        first,
+    );
+    lp.run(clock, stop);
+    let counters = *lp.counters();
+
+    // Shutdown: release the gimbal and drain the outputs.
+    let _ = lp
+        .vehicle_mut()
+        .mavlink()
+        .link_mut()
+        .release_gimbal_control();
+    let refused = lp.vehicle_mut().mavlink().refused();
+    let _ = wait_for(
+        lp.vehicle_mut().mavlink(),
+        clock,
+        Duration::from_secs(2),
+        "control release",
+        |g| !g.state().in_gimbal_control(),
+    );
+    let publish_errors = outputs_thread.stop();
+    Ok(Flight {
+        counters,
+        refused,
+        publish_errors,
+        policy: policy_name,
+    })
+}
+
+/// Services the link until `done` holds or `timeout` (real time) passes.
+pub fn wait_for(
+    gimbal: &mut MavlinkGimbal,
+    clock: &dyn Clock,
+    timeout: Duration,
+    what: &str,
+    mut done: impl FnMut(&MavlinkGimbal) -> bool,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    while !done(gimbal) {
+        if t0.elapsed() > timeout {
+            bail!(
+                "timed out after {:.1} s waiting for {what}",
+                timeout.as_secs_f64()
+            );
+        }
+        gimbal.service(clock.now_ns());
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(())
+}
+
+/// Drone start-up (outside the loop): wait for the local position, stream the orbit
+/// point nearest to the drone for 1.5 s (PX4 needs a setpoint stream > 2 Hz for 1 s
+/// before it accepts offboard), switch to offboard and wait until the heartbeat shows
+/// it. Returns the vehicle and the angles the drone starts from.
+fn drone_startup(
+    gimbal: MavlinkGimbal,
+    cfg: &ControllerConfig,
+    rig: &Rig,
+    clock: &dyn Clock,
+    timeout: Duration,
+) -> anyhow::Result<(FlightVehicle, ViewAngles)> {
+    let c = rig.sphere().centre_mm;
+    let frame = crate::motion::NedFrame {
+        origin_mm: nalgebra::Vector3::new(c.x, 0.0, c.z),
+    };
+    let orbit = crate::motion::Orbit::from_sphere(&frame, &c, cfg.motion.radius_m * 1000.0)?;
+    let mut drone = MavlinkDrone::new(gimbal, orbit, cfg.motion.geofence, cfg.motion.max_speed_m_s);
+    wait_for(drone.mavlink(), clock, timeout, "LOCAL_POSITION_NED", |g| {
+        g.state().local_position.is_some()
+    })?;
+    let p = drone
+        .mavlink()
+        .state()
+        .local_position
+        .map(|l| l.position_ned_m)
+        .unwrap_or_default();
+    let (start, _) = drone.orbit().angles_of([p.x, p.y, p.z]);
+    let t0 = clock.now_ns();
+    let t_real = Instant::now();
+    let mut asked = false;
+    loop {
+        let now = clock.now_ns();
+        drone.mavlink().service(now);
+        drone.send_orbit(now, start, [0.0; 2]);
+        let offboard = drone
+            .mavlink()
+            .state()
+            .autopilot_heartbeat
+            .is_some_and(|h| h.is_px4_offboard());
+        if offboard {
+            return Ok((FlightVehicle::Drone(drone), start));
+        }
+        if now.saturating_sub(t0) > 1_500_000_000 && !asked && cfg.motion.allow_offboard {
+            drone.mavlink().link_mut().set_offboard_mode()?;
+            asked = true;
+        }
+        if t_real.elapsed() > timeout {
+            bail!(
+                "timed out waiting for the drone to enter offboard mode (allow_offboard = {}: if false, switch it yourself)",
+                cfg.motion.allow_offboard
+            );
+        }
+        clock.sleep_until(now + 50_000_000);
+    }
+}
