@@ -17,7 +17,7 @@ fn run_flies_the_configured_vehicle_from_its_config_file() {
         .port();
     let prefix = format!("ap-run-hil-{}", std::process::id());
     let root = env!("CARGO_MANIFEST_DIR");
-    let mut sim = Command::new(common::sim_binary())
+    let sim = Command::new(common::sim_binary())
         .args([
             "--config",
             &format!("{root}/config/sim-gimbal.toml"),
