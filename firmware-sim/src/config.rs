@@ -672,7 +672,7 @@ mod tests {
                 "vehicle.drone.max_speed_m_s",
             ),
             (
-                "min_altitude_m = 1.0",
+                "min_altitude_m = 0.5",
                 "min_altitude_m = 100.0",
                 "vehicle.geofence.max_altitude_m",
             ),

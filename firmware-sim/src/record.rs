@@ -387,7 +387,7 @@ mod tests {
         assert!(
             position_violations(d, f, &target([-6.0, 0.0, -3.0], [1.0, 0.0, 0.0], ok)).is_empty()
         );
-        let too_low = position_violations(d, f, &target([-6.0, 0.0, -0.5], [0.0; 3], ok));
+        let too_low = position_violations(d, f, &target([-6.0, 0.0, -0.3], [0.0; 3], ok));
         assert!(
             too_low[0].contains("below the geofence minimum"),
             "{too_low:?}"
