@@ -14,15 +14,35 @@ fn out_dir(tag: &str) -> PathBuf {
     d
 }
 
-#[test]
-fn gimbal_demo_takes_control_flies_within_limits_and_scores_every_active_view() {
-    let out = out_dir("gimbal");
+/// Runs `active-pose demo --json --out <out> <args>` with a scaled clock and returns its
+/// report; fails the test with the demo's stderr if it failed.
+fn run_demo(out: &std::path::Path, args: &[&str]) -> serde_json::Value {
     // The demo runs the firmware-sim next to active-pose; make sure it is built.
     let sim = common::sim_binary();
     assert!(sim.is_file(), "{}", sim.display());
-    let status = Command::new(env!("CARGO_BIN_EXE_active-pose"))
-        .args([
-            "demo",
+    let o = Command::new(env!("CARGO_BIN_EXE_active-pose"))
+        .arg("demo")
+        .args(args)
+        .args(["--time-scale", "3", "--json", "--out"])
+        .arg(out)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .env_remove("RUST_LOG")
+        .output()
+        .expect("running active-pose demo");
+    assert!(
+        o.status.success(),
+        "demo {args:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).expect("demo --json prints the report")
+}
+
+#[test]
+fn gimbal_demo_takes_control_flies_within_limits_and_scores_every_active_view() {
+    let out = out_dir("gimbal");
+    let report = run_demo(
+        &out,
+        &[
             "--mode",
             "gimbal",
             "--scene",
@@ -31,20 +51,8 @@ fn gimbal_demo_takes_control_flies_within_limits_and_scores_every_active_view() 
             "1",
             "--active-views",
             "3",
-            "--time-scale",
-            "3",
-            "--json",
-            "--out",
-        ])
-        .arg(&out)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .env_remove("RUST_LOG")
-        .output()
-        .expect("running active-pose demo");
-    let stderr = String::from_utf8_lossy(&status.stderr);
-    assert!(status.status.success(), "demo failed: {stderr}");
-    let report: serde_json::Value =
-        serde_json::from_slice(&status.stdout).expect("demo --json prints the report");
+        ],
+    );
     let c = &report["counters"];
     assert_eq!(c["active_views"], 3, "{c}");
     assert_eq!(c["invalid_observations"], 0);
@@ -112,11 +120,9 @@ fn gimbal_demo_takes_control_flies_within_limits_and_scores_every_active_view() 
 #[test]
 fn drone_demo_flies_the_orbit_in_offboard_within_the_geofence() {
     let out = out_dir("drone");
-    let sim = common::sim_binary();
-    assert!(sim.is_file(), "{}", sim.display());
-    let o = Command::new(env!("CARGO_BIN_EXE_active-pose"))
-        .args([
-            "demo",
+    let report = run_demo(
+        &out,
+        &[
             "--mode",
             "drone",
             "--scene",
@@ -125,22 +131,8 @@ fn drone_demo_flies_the_orbit_in_offboard_within_the_geofence() {
             "2",
             "--active-views",
             "2",
-            "--time-scale",
-            "3",
-            "--json",
-            "--out",
-        ])
-        .arg(&out)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .env_remove("RUST_LOG")
-        .output()
-        .expect("running active-pose demo --mode drone");
-    assert!(
-        o.status.success(),
-        "drone demo failed: {}",
-        String::from_utf8_lossy(&o.stderr)
+        ],
     );
-    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(report["counters"]["active_views"], 2);
     assert_eq!(
         report["setpoints_refused"], 0,

@@ -28,15 +28,9 @@ pub struct DemoArgs {
     /// Vehicle carrying the camera.
     #[arg(long, value_enum, default_value_t = VehicleKind::Gimbal)]
     pub mode: VehicleKind,
-    /// Scene kind of the synthetic world.
-    #[arg(long, value_enum, default_value_t = SceneKind::Mafia)]
-    pub scene: SceneKind,
-    /// Scene index in the seed stream.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u32,
-    /// Seed stream of the scene.
-    #[arg(long, value_enum, default_value_t = Split::Test)]
-    pub split: Split,
+    /// The synthetic scene.
+    #[command(flatten)]
+    pub world: crate::cli::SceneArgs,
     /// Clock speed-up of both processes (1 = real time).
     #[arg(long, default_value_t = 4.0)]
     pub time_scale: f64,
@@ -333,11 +327,11 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         .arg("--prefix")
         .arg(&prefix)
         .arg("--scene")
-        .arg(args.scene.name())
+        .arg(args.world.scene.name())
         .arg("--split")
-        .arg(format!("{:?}", args.split).to_lowercase())
+        .arg(format!("{:?}", args.world.split).to_lowercase())
         .arg("--seed")
-        .arg(args.seed.to_string())
+        .arg(args.world.seed.to_string())
         .arg("--clock")
         .arg(match args.clock {
             ClockMode::TimeFreeze => "time-freeze",
@@ -367,7 +361,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     };
     ready_rx.recv().context("evaluator thread")??;
     // Pose-DRL: the very first view of a sequence is random (seeded).
-    let first = (crate::world::scene::mix64(cfg.policy.seed ^ u64::from(args.seed))
+    let first = (crate::world::scene::mix64(cfg.policy.seed ^ u64::from(args.world.seed))
         % rig.len() as u64) as usize;
     let target = u64::from(args.active_views);
     let wall = Instant::now();
@@ -406,9 +400,9 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let n = collected.records.len().max(1) as f64;
     let report = DemoReport {
         mode: args.mode,
-        scene: args.scene,
-        seed: args.seed,
-        split: args.split,
+        scene: args.world.scene,
+        seed: args.world.seed,
+        split: args.world.split,
         clock: args.clock,
         time_scale: args.time_scale,
         policy: policy_name,

@@ -38,6 +38,20 @@ pub enum Command {
     World(world::WorldCommand),
 }
 
+/// Which synthetic scene a command uses (shared by `demo` and `world stats`).
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct SceneArgs {
+    /// Scene kind of the synthetic world.
+    #[arg(long, value_enum, default_value_t = crate::world::SceneKind::Mafia)]
+    pub scene: crate::world::SceneKind,
+    /// Scene index within the split's seed stream.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u32,
+    /// Seed stream (train, val, test never share a scene).
+    #[arg(long, value_enum, default_value_t = crate::world::Split::Test)]
+    pub split: crate::world::Split,
+}
+
 /// Runs the parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {

@@ -5,7 +5,7 @@ use crate::panoptic;
 use crate::plot::{LineChart, Series};
 use crate::rig::Rig;
 use crate::world::stats::{StatsConfig, WorldStats, world_stats};
-use crate::world::{Estimator, Scene, SceneKind, Split};
+use crate::world::{Estimator, Scene};
 use anyhow::Context;
 use std::path::PathBuf;
 
@@ -20,15 +20,9 @@ pub enum WorldCommand {
 /// Arguments of `world stats`.
 #[derive(Debug, clap::Args)]
 pub struct StatsArgs {
-    /// Scene kind.
-    #[arg(long, value_enum, default_value_t = SceneKind::Mafia)]
-    pub scene: SceneKind,
-    /// Scene index within the split's seed stream.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u32,
-    /// Seed stream (train, val, test never share a scene).
-    #[arg(long, value_enum, default_value_t = Split::Test)]
-    pub split: Split,
+    /// The synthetic scene.
+    #[command(flatten)]
+    pub world: crate::cli::SceneArgs,
     /// Panoptic calibration file to take the rig from (default: the built-in 31 HD cameras).
     #[arg(long)]
     pub calibration: Option<PathBuf>,
@@ -73,7 +67,7 @@ fn stats(args: &StatsArgs) -> anyhow::Result<()> {
         Some(path) => WorldConfig::load(path)?,
         None => WorldConfig::default(),
     };
-    let scene = Scene::generate(args.scene, args.split, args.seed, &rig);
+    let scene = Scene::generate(args.world.scene, args.world.split, args.world.seed, &rig);
     let estimator = Estimator::new(&scene, cfg.estimator);
     let sampling = StatsConfig {
         instants: args.instants as usize,
@@ -81,8 +75,8 @@ fn stats(args: &StatsArgs) -> anyhow::Result<()> {
         ..StatsConfig::default()
     };
     tracing::info!(
-        scene = args.scene.name(),
-        seed = args.seed,
+        scene = args.world.scene.name(),
+        seed = args.world.seed,
         people = scene.people.len(),
         "computing world stats"
     );
