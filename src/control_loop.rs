@@ -560,6 +560,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
                 rig,
                 current: cam,
                 visited: &self.visited,
+                evidence: None,
+                oracle: None,
             })
         };
         match decision {

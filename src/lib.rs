@@ -7,6 +7,7 @@
 //!   [`plot`] (SVG output);
 //! - pure algorithms: [`skeleton`], [`rig`], [`fusion`], [`world`].
 
+pub mod agent;
 pub mod cli;
 pub mod clock;
 pub mod config;

@@ -5,11 +5,12 @@
 //! Policies run inside the control cycle: `decide` must not allocate or block.
 
 use crate::rig::{Rig, ViewAngles};
+use crate::skeleton::Pose;
 use rand::prelude::*;
 use rand_chacha::ChaCha8Rng;
 
 /// What a policy sees when it decides.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy)]
 pub struct ViewState<'a> {
     /// The rig (camera positions, sphere, elevation range).
     pub rig: &'a Rig,
@@ -17,6 +18,57 @@ pub struct ViewState<'a> {
     pub current: usize,
     /// Rig cameras visited in this active-view so far, in order (current last).
     pub visited: &'a [usize],
+    /// What the current view showed (the learned agent's input); None where the caller
+    /// has no perception output (the baselines do not need it).
+    pub evidence: Option<&'a ViewEvidence<'a>>,
+    /// Ground-truth access for the Oracle baseline (offline evaluation only).
+    pub oracle: Option<&'a dyn Oracle>,
+}
+
+impl std::fmt::Debug for ViewState<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ViewState")
+            .field("current", &self.current)
+            .field("visited", &self.visited)
+            .field("evidence", &self.evidence.is_some())
+            .field("oracle", &self.oracle.is_some())
+            .finish()
+    }
+}
+
+/// The perception output of the current view, as the Pose-DRL state needs it.
+#[derive(Clone, Copy, Debug)]
+pub struct ViewEvidence<'a> {
+    /// The base feature map B of the view (C x 23 x 34): the target's crop in
+    /// single-target mode, the whole image in multi-target mode.
+    pub features: &'a [f32],
+    /// People detected in the view.
+    pub people_detected: usize,
+    /// Whether this active-view is the first of its active-sequence.
+    pub first_of_sequence: bool,
+    /// Single-target pose inputs (None in multi-target mode).
+    pub pose: Option<PoseEvidence<'a>>,
+}
+
+/// The target's poses that the single-target state may include (POSE_DRL.md).
+#[derive(Clone, Copy, Debug)]
+pub struct PoseEvidence<'a> {
+    /// The current view's estimate of the target (all-missing if not matched).
+    pub current: &'a Pose,
+    /// The target's fused estimate over the active-view so far.
+    pub partial: &'a Pose,
+    /// The fused estimates of the previous active-views, newest first.
+    pub history: &'a [Pose; POSE_HISTORY],
+}
+
+/// Previous fused estimates in the single-target state.
+pub const POSE_HISTORY: usize = 4;
+
+/// Ground truth for the Oracle baseline: the error the active-view's fused estimate
+/// would have if `camera` were added next.
+pub trait Oracle {
+    /// Fused error (mm) after adding `camera`.
+    fn error_with(&self, camera: usize) -> f64;
 }
 
 /// A policy's choice.
@@ -143,6 +195,63 @@ impl Policy for MaxAzimPolicy {
     }
 }
 
+/// Baseline (a lower bound, not a method): greedily adds the unvisited camera that
+/// minimises the fused error against ground truth, `views` views per active-view.
+/// Needs [`ViewState::oracle`]; without it, it stops.
+#[derive(Clone, Debug)]
+pub struct OraclePolicy {
+    views: usize,
+}
+
+impl OraclePolicy {
+    /// Takes `views` views per active-view (at least 1).
+    pub fn new(views: usize) -> Self {
+        Self {
+            views: views.max(1),
+        }
+    }
+}
+
+impl Policy for OraclePolicy {
+    fn name(&self) -> &'static str {
+        "oracle"
+    }
+
+    fn decide(&mut self, s: &ViewState) -> Decision {
+        let Some(oracle) = s.oracle else {
+            return Decision::Stop;
+        };
+        if s.visited.len() >= self.views {
+            return Decision::Stop;
+        }
+        let best = (0..s.rig.len())
+            .filter(|c| !s.visited.contains(c))
+            .map(|c| (c, oracle.error_with(c)))
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        match best {
+            Some((c, _)) => Decision::Next(s.rig.angles(c)),
+            None => Decision::Stop,
+        }
+    }
+}
+
+/// Baseline: every camera of the rig, in index order after the first.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct AllCamerasPolicy;
+
+impl Policy for AllCamerasPolicy {
+    fn name(&self) -> &'static str {
+        "all-cameras"
+    }
+
+    fn decide(&mut self, s: &ViewState) -> Decision {
+        match (0..s.rig.len()).find(|c| !s.visited.contains(c)) {
+            Some(c) => Decision::Next(s.rig.angles(c)),
+            None => Decision::Stop,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -155,12 +264,61 @@ mod tests {
                 rig,
                 current: *visited.last().unwrap(),
                 visited: &visited,
+                evidence: None,
+                oracle: None,
             };
             match policy.decide(&s) {
                 Decision::Stop => return visited,
                 Decision::Next(a) => visited.push(rig.nearest_camera(a)),
             }
         }
+    }
+
+    /// Camera c's error is c itself: the oracle must pick the lowest indices first.
+    struct ByIndex;
+    impl Oracle for ByIndex {
+        fn error_with(&self, camera: usize) -> f64 {
+            camera as f64
+        }
+    }
+
+    #[test]
+    fn oracle_picks_the_lowest_error_cameras_and_stops_without_truth() {
+        let rig = Rig::panoptic_hd();
+        let mut p = OraclePolicy::new(4);
+        let mut visited = vec![7];
+        loop {
+            let s = ViewState {
+                rig: &rig,
+                current: *visited.last().unwrap(),
+                visited: &visited,
+                evidence: None,
+                oracle: Some(&ByIndex),
+            };
+            match p.decide(&s) {
+                Decision::Stop => break,
+                Decision::Next(a) => visited.push(rig.nearest_camera(a)),
+            }
+        }
+        assert_eq!(visited, vec![7, 0, 1, 2]);
+        let s = ViewState {
+            rig: &rig,
+            current: 7,
+            visited: &[7],
+            evidence: None,
+            oracle: None,
+        };
+        assert_eq!(p.decide(&s), Decision::Stop);
+    }
+
+    #[test]
+    fn all_cameras_visits_every_camera_once() {
+        let rig = Rig::panoptic_hd();
+        let mut v = run(&mut AllCamerasPolicy, &rig, 5);
+        assert_eq!(v.len(), rig.len());
+        v.sort();
+        v.dedup();
+        assert_eq!(v.len(), rig.len());
     }
 
     #[test]

@@ -2,10 +2,12 @@
 //! Everything here is glue; the algorithms live in the library modules.
 
 pub mod demo;
+pub mod eval;
 pub mod flight;
 pub mod panoptic;
 pub mod rig;
 pub mod run;
+pub mod train;
 pub mod world;
 
 use clap::{Parser, Subcommand};
@@ -36,6 +38,10 @@ pub enum Command {
     /// The synthetic Panoptic world: statistics of its simulated estimator.
     #[command(subcommand)]
     World(world::WorldCommand),
+    /// Train a Pose-DRL policy (REINFORCE) on the synthetic world's train split.
+    Train(train::TrainArgs),
+    /// The paper's Table 1 on the synthetic world for a trained policy and the baselines.
+    Eval(eval::EvalArgs),
 }
 
 /// Which synthetic scene a command uses (shared by `demo` and `world stats`).
@@ -60,5 +66,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Run(args) => run::run(&args),
         Command::Panoptic(cmd) => panoptic::run(&cmd),
         Command::World(cmd) => world::run(&cmd),
+        Command::Train(args) => train::run(&args),
+        Command::Eval(args) => eval::run(&args),
     }
 }

@@ -1,0 +1,1102 @@
+//! The Pose-DRL policy network (POSE_DRL.md, "Network"): a hand-written, allocation-free
+//! forward pass for the control loop, plus safetensors I/O of its weights.
+//!
+//! Architecture, for a `C x H x W` feature map and a vector of `V` floats:
+//! conv 3x3 (8 filters, no padding) + ReLU -> max-pool 2x2 stride 2 (ceil mode) -> conv
+//! 3x3 (4 filters, no padding) + ReLU -> flatten (channel-first) -> concatenated with the
+//! vector -> two separate heads: viewpoint (FC 1024 tanh, FC 512 tanh, FC 2 tanh) and
+//! stop (FC 512 tanh, FC 512 tanh, FC 1 sigmoid). The training twin is
+//! [`crate::agent::train_net::TrainNet`]; both use the tensor names of [`TENSOR_NAMES`].
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use std::collections::HashMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// Filters of the first convolution.
+const CONV1_FILTERS: usize = 8;
+/// Filters of the second convolution.
+const CONV2_FILTERS: usize = 4;
+/// Hidden widths of the viewpoint head.
+const VIEW_HIDDEN: [usize; 2] = [1024, 512];
+/// Hidden widths of the stop head.
+const STOP_HIDDEN: [usize; 2] = [512, 512];
+/// Smallest feature map height or width (leaves a 1 x 1 conv2 output).
+const MIN_SIDE: usize = 7;
+
+/// The network's tensors, in the order of the parameter list.
+pub const TENSOR_NAMES: [&str; 16] = [
+    "conv1.weight",
+    "conv1.bias",
+    "conv2.weight",
+    "conv2.bias",
+    "view.fc1.weight",
+    "view.fc1.bias",
+    "view.fc2.weight",
+    "view.fc2.bias",
+    "view.fc3.weight",
+    "view.fc3.bias",
+    "stop.fc1.weight",
+    "stop.fc1.bias",
+    "stop.fc2.weight",
+    "stop.fc2.bias",
+    "stop.fc3.weight",
+    "stop.fc3.bias",
+];
+
+const CONV1_W: usize = 0;
+const CONV1_B: usize = 1;
+const CONV2_W: usize = 2;
+const CONV2_B: usize = 3;
+const VIEW_FC1_W: usize = 4;
+const VIEW_FC1_B: usize = 5;
+const VIEW_FC2_W: usize = 6;
+const VIEW_FC2_B: usize = 7;
+const VIEW_FC3_W: usize = 8;
+const VIEW_FC3_B: usize = 9;
+const STOP_FC1_W: usize = 10;
+const STOP_FC1_B: usize = 11;
+const STOP_FC2_W: usize = 12;
+const STOP_FC2_B: usize = 13;
+const STOP_FC3_W: usize = 14;
+const STOP_FC3_B: usize = 15;
+
+/// Input sizes of the network: the `channels x height x width` feature map and the
+/// length of the vector concatenated after the convolutions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct NetShape {
+    /// Feature map channels (C).
+    pub channels: usize,
+    /// Feature map height (H), at least 7.
+    pub height: usize,
+    /// Feature map width (W), at least 7.
+    pub width: usize,
+    /// Length of the vector input (V), may be 0.
+    pub vector: usize,
+}
+
+impl NetShape {
+    /// Floats in the feature map: `C * H * W`.
+    pub fn feature_len(&self) -> usize {
+        self.channels * self.height * self.width
+    }
+
+    /// Floats out of the convolutional stack (4 x 9 x 14 = 504 for 23 x 34).
+    pub fn conv_out_len(&self) -> usize {
+        Dims::of(self).conv_out_len()
+    }
+
+    /// Inputs of the first FC layer of both heads: `conv_out_len() + vector`.
+    pub fn input_len(&self) -> usize {
+        self.conv_out_len() + self.vector
+    }
+
+    /// Checks that the network can be built for this shape: at least one channel, a
+    /// feature map of at least 7 x 7, and sizes that do not overflow.
+    pub fn validate(&self) -> Result<(), WeightsError> {
+        let invalid = |reason: String| {
+            Err(WeightsError::InvalidNetShape {
+                shape: *self,
+                reason,
+            })
+        };
+        if self.channels == 0 {
+            return invalid("the feature map has no channels".into());
+        }
+        if self.height < MIN_SIDE || self.width < MIN_SIDE {
+            return invalid(format!(
+                "the feature map must be at least {MIN_SIDE} x {MIN_SIDE}"
+            ));
+        }
+        let features = self
+            .channels
+            .checked_mul(self.height)
+            .and_then(|n| n.checked_mul(self.width));
+        let inputs = self.conv_out_len().checked_add(self.vector);
+        let fc1 = inputs.and_then(|i| i.checked_mul(VIEW_HIDDEN[0]));
+        if features.is_none() || fc1.is_none() {
+            return invalid("sizes overflow".into());
+        }
+        Ok(())
+    }
+}
+
+impl fmt::Display for NetShape {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} x {} x {} feature map + {} vector",
+            self.channels, self.height, self.width, self.vector
+        )
+    }
+}
+
+/// Intermediate sizes of the convolutional stack.
+#[derive(Clone, Copy, Debug)]
+struct Dims {
+    /// conv1 output height and width.
+    h1: usize,
+    w1: usize,
+    /// Pooled height and width (ceil mode).
+    ph: usize,
+    pw: usize,
+    /// conv2 output height and width.
+    h2: usize,
+    w2: usize,
+}
+
+impl Dims {
+    fn of(s: &NetShape) -> Dims {
+        let h1 = s.height.saturating_sub(2);
+        let w1 = s.width.saturating_sub(2);
+        let ph = h1.div_ceil(2);
+        let pw = w1.div_ceil(2);
+        Dims {
+            h1,
+            w1,
+            ph,
+            pw,
+            h2: ph.saturating_sub(2),
+            w2: pw.saturating_sub(2),
+        }
+    }
+
+    fn conv_out_len(&self) -> usize {
+        CONV2_FILTERS * self.h2 * self.w2
+    }
+}
+
+/// Shapes of the tensors of [`TENSOR_NAMES`] for a network of shape `s`.
+fn tensor_shapes(s: &NetShape) -> [Vec<usize>; 16] {
+    let (c, i) = (s.channels, s.input_len());
+    let [v1, v2] = VIEW_HIDDEN;
+    let [s1, s2] = STOP_HIDDEN;
+    [
+        vec![CONV1_FILTERS, c, 3, 3],
+        vec![CONV1_FILTERS],
+        vec![CONV2_FILTERS, CONV1_FILTERS, 3, 3],
+        vec![CONV2_FILTERS],
+        vec![v1, i],
+        vec![v1],
+        vec![v2, v1],
+        vec![v2],
+        vec![2, v2],
+        vec![2],
+        vec![s1, i],
+        vec![s1],
+        vec![s2, s1],
+        vec![s2],
+        vec![1, s2],
+        vec![1],
+    ]
+}
+
+/// The dimension of tensor `index` that follows from the [`NetShape`] (rather than from
+/// the architecture), with what it counts.
+fn state_dim(index: usize) -> Option<(usize, &'static str)> {
+    match index {
+        CONV1_W => Some((1, "input channels")),
+        VIEW_FC1_W | STOP_FC1_W => Some((1, "inputs")),
+        _ => None,
+    }
+}
+
+/// Xavier/Glorot uniform weights (bound `sqrt(6 / (fan_in + fan_out))`, fans counting
+/// the kernel taps for convolutions) and zero biases, drawn in [`TENSOR_NAMES`] order
+/// from a ChaCha8 generator seeded with `seed`. The single source of the initial
+/// weights of both [`PolicyNet`] and the candle training net.
+fn xavier_params(shape: &NetShape, seed: u64) -> [Vec<f32>; 16] {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let shapes = tensor_shapes(shape);
+    std::array::from_fn(|k| {
+        let dims = &shapes[k];
+        let n: usize = dims.iter().product();
+        if dims.len() == 1 {
+            return vec![0.0; n];
+        }
+        let taps: usize = dims[2..].iter().product();
+        let (fan_out, fan_in) = (dims[0] * taps, dims[1] * taps);
+        let bound = (6.0 / (fan_in + fan_out) as f64).sqrt() as f32;
+        (0..n).map(|_| rng.random_range(-bound..bound)).collect()
+    })
+}
+
+/// A problem with network weights (loading, checking or saving).
+#[derive(Debug, thiserror::Error)]
+pub enum WeightsError {
+    /// Reading a weights file failed.
+    #[error("cannot read weights file {}: {source}", path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// Writing a weights file failed.
+    #[error("cannot write weights file {}: {source}", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The I/O (or serialisation) error.
+        source: std::io::Error,
+    },
+    /// A problem inside a weights file.
+    #[error("weights file {}: {source}", path.display())]
+    InFile {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with its content.
+        source: Box<WeightsError>,
+    },
+    /// The bytes are not a valid safetensors file (truncated, bad header, bad offsets),
+    /// or a tensor's data does not fit its declared shape.
+    #[error("malformed safetensors data: {0}")]
+    Malformed(String),
+    /// A tensor of the network is absent.
+    #[error("tensor {tensor} is missing")]
+    Missing {
+        /// Its name.
+        tensor: String,
+    },
+    /// A tensor that is not part of the network.
+    #[error("unexpected tensor {tensor} (not part of the policy network)")]
+    Unexpected {
+        /// Its name.
+        tensor: String,
+    },
+    /// The same tensor given twice.
+    #[error("tensor {tensor} is given twice")]
+    Duplicate {
+        /// Its name.
+        tensor: String,
+    },
+    /// A tensor is not stored as f32.
+    #[error("tensor {tensor} has dtype {found}, expected F32")]
+    Dtype {
+        /// Its name.
+        tensor: String,
+        /// The dtype found.
+        found: String,
+    },
+    /// A tensor has the wrong shape for the architecture.
+    #[error("tensor {tensor} has shape {found:?}, expected {expected:?}")]
+    Shape {
+        /// Its name.
+        tensor: String,
+        /// The shape the network needs.
+        expected: Vec<usize>,
+        /// The shape found.
+        found: Vec<usize>,
+    },
+    /// A tensor fits the architecture but was made for a different [`NetShape`].
+    #[error("{tensor} has {found} {what}, the state has {expected}{detail}")]
+    StateMismatch {
+        /// Its name.
+        tensor: String,
+        /// What the mismatching dimension counts.
+        what: &'static str,
+        /// The size in the tensor.
+        found: usize,
+        /// The size the state (expected [`NetShape`]) implies.
+        expected: usize,
+        /// How the expected size is made up (may be empty).
+        detail: String,
+    },
+    /// A weight is NaN or infinite.
+    #[error("tensor {tensor} has the non-finite value {value} at flat index {index}")]
+    NonFinite {
+        /// Its name.
+        tensor: String,
+        /// Row-major index of the value.
+        index: usize,
+        /// The value.
+        value: f32,
+    },
+    /// The expected [`NetShape`] itself cannot be built.
+    #[error("invalid network shape ({shape}): {reason}")]
+    InvalidNetShape {
+        /// The shape.
+        shape: NetShape,
+        /// Why it is invalid.
+        reason: String,
+    },
+}
+
+/// Checks the shape of tensor `k` of [`TENSOR_NAMES`] against the network of shape
+/// `net`.
+fn check_shape(net: &NetShape, k: usize, found: &[usize]) -> Result<(), WeightsError> {
+    let expected = &tensor_shapes(net)[k];
+    if found == expected.as_slice() {
+        return Ok(());
+    }
+    let tensor = TENSOR_NAMES[k].to_string();
+    if let Some((d, what)) = state_dim(k) {
+        let others_match = found.len() == expected.len()
+            && found
+                .iter()
+                .zip(expected)
+                .enumerate()
+                .all(|(j, (f, e))| j == d || f == e);
+        if others_match {
+            let detail = if k == CONV1_W {
+                String::new()
+            } else {
+                format!(
+                    " ({} from the {} x {} feature map + {} vector)",
+                    net.conv_out_len(),
+                    net.height,
+                    net.width,
+                    net.vector
+                )
+            };
+            return Err(WeightsError::StateMismatch {
+                tensor,
+                what,
+                found: found[d],
+                expected: expected[d],
+                detail,
+            });
+        }
+    }
+    Err(WeightsError::Shape {
+        tensor,
+        expected: expected.clone(),
+        found: found.to_vec(),
+    })
+}
+
+/// Checks that every value of tensor `k` of [`TENSOR_NAMES`] is finite.
+fn check_finite(k: usize, data: &[f32]) -> Result<(), WeightsError> {
+    match data.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(index) => Err(WeightsError::NonFinite {
+            tensor: TENSOR_NAMES[k].to_string(),
+            index,
+            value: data[index],
+        }),
+    }
+}
+
+/// Writes named f32 tensors (name, shape, row-major data) to a safetensors file, with
+/// `metadata` in its header. The file is written to a sibling temporary file first and
+/// then renamed, so an existing file is never left half-written.
+pub fn write_safetensors(
+    path: &Path,
+    tensors: &[(&str, Vec<usize>, &[f32])],
+    metadata: &HashMap<String, String>,
+) -> Result<(), WeightsError> {
+    let write_err = |source| WeightsError::Write {
+        path: path.to_path_buf(),
+        source,
+    };
+    let bytes: Vec<Vec<u8>> = tensors
+        .iter()
+        .map(|(_, _, data)| data.iter().flat_map(|v| v.to_le_bytes()).collect())
+        .collect();
+    let views = tensors
+        .iter()
+        .zip(&bytes)
+        .map(|((name, shape, _), b)| {
+            TensorView::new(Dtype::F32, shape.clone(), b)
+                .map(|v| (*name, v))
+                .map_err(|e| write_err(std::io::Error::other(format!("tensor {name}: {e}"))))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let info = (!metadata.is_empty()).then(|| metadata.clone());
+    safetensors::serialize_to_file(views, info, path).map_err(|e| match e {
+        safetensors::SafeTensorError::IoError(io) => write_err(io),
+        other => write_err(std::io::Error::other(other.to_string())),
+    })
+}
+
+/// The two outputs of the network.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NetOutput {
+    /// tanh outputs of the viewpoint head (azimuth, elevation), in [-1, 1]; the caller
+    /// scales them by pi and kappa.
+    pub view: [f32; 2],
+    /// Sigmoid output of the stop head, in [0, 1].
+    pub p_stop: f32,
+}
+
+/// Wrong input lengths given to [`PolicyNet::forward`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum InputError {
+    /// The feature map has the wrong number of floats.
+    #[error("feature map has {found} floats, the network expects {expected}")]
+    Features {
+        /// `C * H * W`.
+        expected: usize,
+        /// The length given.
+        found: usize,
+    },
+    /// The vector input has the wrong length.
+    #[error("vector input has {found} floats, the network expects {expected}")]
+    Vector {
+        /// `V`.
+        expected: usize,
+        /// The length given.
+        found: usize,
+    },
+}
+
+/// The policy network for inference: weights plus preallocated work buffers, so that
+/// [`PolicyNet::forward`] never allocates.
+#[derive(Clone)]
+pub struct PolicyNet {
+    shape: NetShape,
+    dims: Dims,
+    /// Weights in [`TENSOR_NAMES`] order, row-major.
+    params: [Vec<f32>; 16],
+    /// conv1 output, `8 x h1 x w1`.
+    conv1: Vec<f32>,
+    /// Pooled conv1 output, `8 x ph x pw`.
+    pool: Vec<f32>,
+    /// FC input: conv2 output (flattened) followed by the vector.
+    input: Vec<f32>,
+    /// First hidden layer of the current head.
+    hidden1: Vec<f32>,
+    /// Second hidden layer of the current head.
+    hidden2: Vec<f32>,
+}
+
+impl fmt::Debug for PolicyNet {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("PolicyNet")
+            .field("shape", &self.shape)
+            .finish_non_exhaustive()
+    }
+}
+
+impl PolicyNet {
+    /// Builds a network from checked parameters.
+    fn build(shape: NetShape, params: [Vec<f32>; 16]) -> PolicyNet {
+        let dims = Dims::of(&shape);
+        PolicyNet {
+            shape,
+            dims,
+            params,
+            conv1: vec![0.0; CONV1_FILTERS * dims.h1 * dims.w1],
+            pool: vec![0.0; CONV1_FILTERS * dims.ph * dims.pw],
+            input: vec![0.0; shape.input_len()],
+            hidden1: vec![0.0; VIEW_HIDDEN[0].max(STOP_HIDDEN[0])],
+            hidden2: vec![0.0; VIEW_HIDDEN[1].max(STOP_HIDDEN[1])],
+        }
+    }
+
+    /// A freshly initialised network: Xavier/Glorot uniform weights and zero biases
+    /// from a ChaCha8 generator seeded with `seed` (the same values as
+    /// [`crate::agent::train_net::TrainNet::new`] for the same seed).
+    ///
+    /// # Panics
+    /// If `shape` is invalid (see [`NetShape::validate`]).
+    pub fn xavier(shape: NetShape, seed: u64) -> PolicyNet {
+        if let Err(e) = shape.validate() {
+            panic!("PolicyNet::xavier: {e}");
+        }
+        PolicyNet::build(shape, xavier_params(&shape, seed))
+    }
+
+    /// Parses safetensors bytes holding exactly the tensors of [`TENSOR_NAMES`] (f32,
+    /// finite, shaped for `expected`). Returns the network and the header metadata.
+    pub fn from_safetensors(
+        bytes: &[u8],
+        expected: &NetShape,
+    ) -> Result<(PolicyNet, HashMap<String, String>), WeightsError> {
+        expected.validate()?;
+        let malformed = |e: safetensors::SafeTensorError| WeightsError::Malformed(e.to_string());
+        let (_, header) = SafeTensors::read_metadata(bytes).map_err(malformed)?;
+        let metadata = header.metadata().clone().unwrap_or_default();
+        let file = SafeTensors::deserialize(bytes).map_err(malformed)?;
+        let mut params: [Vec<f32>; 16] = Default::default();
+        for (k, name) in TENSOR_NAMES.iter().enumerate() {
+            let view = file.tensor(name).map_err(|_| WeightsError::Missing {
+                tensor: name.to_string(),
+            })?;
+            if view.dtype() != Dtype::F32 {
+                return Err(WeightsError::Dtype {
+                    tensor: name.to_string(),
+                    found: view.dtype().to_string(),
+                });
+            }
+            check_shape(expected, k, view.shape())?;
+            let (chunks, rest) = view.data().as_chunks::<4>();
+            if !rest.is_empty() || chunks.len() != view.shape().iter().product::<usize>() {
+                return Err(WeightsError::Malformed(format!(
+                    "tensor {name}: {} data bytes do not fit its shape {:?}",
+                    view.data().len(),
+                    view.shape()
+                )));
+            }
+            params[k] = chunks.iter().map(|b| f32::from_le_bytes(*b)).collect();
+            check_finite(k, &params[k])?;
+        }
+        let mut extra: Vec<&str> = file
+            .names()
+            .into_iter()
+            .filter(|n| !TENSOR_NAMES.contains(n))
+            .collect();
+        extra.sort_unstable();
+        if let Some(name) = extra.first() {
+            return Err(WeightsError::Unexpected {
+                tensor: name.to_string(),
+            });
+        }
+        Ok((PolicyNet::build(*expected, params), metadata))
+    }
+
+    /// Reads a safetensors weights file (see [`PolicyNet::from_safetensors`]); every
+    /// error names the file.
+    pub fn load(
+        path: &Path,
+        expected: &NetShape,
+    ) -> Result<(PolicyNet, HashMap<String, String>), WeightsError> {
+        let bytes = std::fs::read(path).map_err(|source| WeightsError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        PolicyNet::from_safetensors(&bytes, expected).map_err(|e| WeightsError::InFile {
+            path: path.to_path_buf(),
+            source: Box::new(e),
+        })
+    }
+
+    /// Writes the weights to a safetensors file with `metadata` in its header.
+    pub fn save(
+        &self,
+        path: &Path,
+        metadata: &HashMap<String, String>,
+    ) -> Result<(), WeightsError> {
+        write_safetensors(path, &self.tensors(), metadata)
+    }
+
+    /// The weights as (name, shape, row-major data), in [`TENSOR_NAMES`] order.
+    pub fn tensors(&self) -> Vec<(&'static str, Vec<usize>, &[f32])> {
+        TENSOR_NAMES
+            .into_iter()
+            .zip(tensor_shapes(&self.shape))
+            .zip(&self.params)
+            .map(|((name, shape), data)| (name, shape, data.as_slice()))
+            .collect()
+    }
+
+    /// Builds a network from named tensors (name, shape, row-major data), e.g. trained
+    /// weights handed over by the candle side. The tensors may come in any order; all
+    /// of [`TENSOR_NAMES`] and nothing else must be present, shaped for `expected` and
+    /// finite.
+    pub fn from_tensors(
+        expected: &NetShape,
+        tensors: &[(&str, Vec<usize>, &[f32])],
+    ) -> Result<PolicyNet, WeightsError> {
+        expected.validate()?;
+        let mut params: [Option<Vec<f32>>; 16] = Default::default();
+        for (name, shape, data) in tensors {
+            let Some(k) = TENSOR_NAMES.iter().position(|n| n == name) else {
+                return Err(WeightsError::Unexpected {
+                    tensor: name.to_string(),
+                });
+            };
+            if params[k].is_some() {
+                return Err(WeightsError::Duplicate {
+                    tensor: name.to_string(),
+                });
+            }
+            check_shape(expected, k, shape)?;
+            if data.len() != shape.iter().product::<usize>() {
+                return Err(WeightsError::Malformed(format!(
+                    "tensor {name}: {} values do not fit its shape {shape:?}",
+                    data.len()
+                )));
+            }
+            check_finite(k, data)?;
+            params[k] = Some(data.to_vec());
+        }
+        let mut out: [Vec<f32>; 16] = Default::default();
+        for (k, p) in params.into_iter().enumerate() {
+            out[k] = p.ok_or_else(|| WeightsError::Missing {
+                tensor: TENSOR_NAMES[k].to_string(),
+            })?;
+        }
+        Ok(PolicyNet::build(*expected, out))
+    }
+
+    /// The input sizes this network was built for.
+    pub fn shape(&self) -> NetShape {
+        self.shape
+    }
+
+    /// Runs the network on one state: `features` is the `C x H x W` map, row-major and
+    /// channel-first; `vector` has `V` floats. Never allocates. Non-finite inputs give
+    /// non-finite outputs (they are not checked).
+    pub fn forward(&mut self, features: &[f32], vector: &[f32]) -> Result<NetOutput, InputError> {
+        let s = self.shape;
+        if features.len() != s.feature_len() {
+            return Err(InputError::Features {
+                expected: s.feature_len(),
+                found: features.len(),
+            });
+        }
+        if vector.len() != s.vector {
+            return Err(InputError::Vector {
+                expected: s.vector,
+                found: vector.len(),
+            });
+        }
+        let d = self.dims;
+        let p = &self.params;
+
+        conv3x3_relu(
+            features,
+            s.height,
+            s.width,
+            &p[CONV1_W],
+            &p[CONV1_B],
+            &mut self.conv1,
+        );
+        max_pool2_ceil(&self.conv1, d.h1, d.w1, &mut self.pool);
+        let (conv_out, vec_in) = self.input.split_at_mut(d.conv_out_len());
+        conv3x3_relu(&self.pool, d.ph, d.pw, &p[CONV2_W], &p[CONV2_B], conv_out);
+        vec_in.copy_from_slice(vector);
+
+        let [v1, v2] = VIEW_HIDDEN;
+        let (h1, h2) = (&mut self.hidden1[..v1], &mut self.hidden2[..v2]);
+        dense(&p[VIEW_FC1_W], &p[VIEW_FC1_B], &self.input, h1);
+        tanh_in_place(h1);
+        dense(&p[VIEW_FC2_W], &p[VIEW_FC2_B], h1, h2);
+        tanh_in_place(h2);
+        let mut view = [0.0f32; 2];
+        dense(&p[VIEW_FC3_W], &p[VIEW_FC3_B], h2, &mut view);
+        tanh_in_place(&mut view);
+
+        let [s1, s2] = STOP_HIDDEN;
+        let (h1, h2) = (&mut self.hidden1[..s1], &mut self.hidden2[..s2]);
+        dense(&p[STOP_FC1_W], &p[STOP_FC1_B], &self.input, h1);
+        tanh_in_place(h1);
+        dense(&p[STOP_FC2_W], &p[STOP_FC2_B], h1, h2);
+        tanh_in_place(h2);
+        let mut logit = [0.0f32; 1];
+        dense(&p[STOP_FC3_W], &p[STOP_FC3_B], h2, &mut logit);
+        let p_stop = 1.0 / (1.0 + (-logit[0]).exp());
+
+        Ok(NetOutput { view, p_stop })
+    }
+}
+
+/// 3x3 convolution, stride 1, no padding, plus bias and ReLU. `input` is `c_in x h x w`
+/// with `c_in = weight.len() / (9 * c_out)`, `weight` is `[c_out, c_in, 3, 3]`, `out`
+/// is `c_out x (h - 2) x (w - 2)`, all row-major.
+///
+/// For each input channel, output row and kernel tap, one contiguous input row segment
+/// is added (scaled) into the matching row of every output channel: contiguous axpys
+/// that LLVM vectorises.
+fn conv3x3_relu(input: &[f32], h: usize, w: usize, weight: &[f32], bias: &[f32], out: &mut [f32]) {
+    let c_out = bias.len();
+    let (oh, ow) = (h - 2, w - 2);
+    let plane = oh * ow;
+    let c_in = input.len() / (h * w);
+    for (f, o) in out.chunks_exact_mut(plane).enumerate() {
+        o.fill(bias[f]);
+    }
+    for (c, chan) in input.chunks_exact(h * w).enumerate() {
+        for oy in 0..oh {
+            for ky in 0..3 {
+                let row = &chan[(oy + ky) * w..(oy + ky + 1) * w];
+                for kx in 0..3 {
+                    let src = &row[kx..kx + ow];
+                    for f in 0..c_out {
+                        let wv = weight[((f * c_in + c) * 3 + ky) * 3 + kx];
+                        let dst = &mut out[f * plane + oy * ow..f * plane + (oy + 1) * ow];
+                        for (d, s) in dst.iter_mut().zip(src) {
+                            *d += wv * s;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    for v in out.iter_mut() {
+        *v = v.max(0.0);
+    }
+}
+
+/// Max-pool 2x2 stride 2 in ceil mode: `input` is `channels x h x w`, `out` is
+/// `channels x ceil(h/2) x ceil(w/2)`; the last window of an odd side covers only the
+/// existing row or column.
+fn max_pool2_ceil(input: &[f32], h: usize, w: usize, out: &mut [f32]) {
+    let (ph, pw) = (h.div_ceil(2), w.div_ceil(2));
+    for (chan, o) in input.chunks_exact(h * w).zip(out.chunks_exact_mut(ph * pw)) {
+        for py in 0..ph {
+            let rows = &chan[2 * py * w..((2 * py + 2).min(h)) * w];
+            for px in 0..pw {
+                let (x0, x1) = (2 * px, (2 * px + 2).min(w));
+                let mut m = f32::NEG_INFINITY;
+                for row in rows.chunks_exact(w) {
+                    for &v in &row[x0..x1] {
+                        m = m.max(v);
+                    }
+                }
+                o[py * pw + px] = m;
+            }
+        }
+    }
+}
+
+/// Fully connected layer: `out[j] = bias[j] + dot(weight row j, x)`, `weight` being
+/// `[out.len(), x.len()]` row-major.
+fn dense(weight: &[f32], bias: &[f32], x: &[f32], out: &mut [f32]) {
+    for ((o, row), b) in out.iter_mut().zip(weight.chunks_exact(x.len())).zip(bias) {
+        *o = b + dot(row, x);
+    }
+}
+
+/// Dot product with 16 independent accumulators (vectorised by LLVM).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    const LANES: usize = 16;
+    let (ca, ra) = a.as_chunks::<LANES>();
+    let (cb, rb) = b.as_chunks::<LANES>();
+    let mut acc = [0.0f32; LANES];
+    for (x, y) in ca.iter().zip(cb) {
+        for i in 0..LANES {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    let mut tail = 0.0f32;
+    for (x, y) in ra.iter().zip(rb) {
+        tail += x * y;
+    }
+    let mut width = LANES;
+    while width > 1 {
+        width /= 2;
+        for i in 0..width {
+            acc[i] += acc[i + width];
+        }
+    }
+    acc[0] + tail
+}
+
+fn tanh_in_place(v: &mut [f32]) {
+    for x in v {
+        *x = x.tanh();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SMALL: NetShape = NetShape {
+        channels: 3,
+        height: 9,
+        width: 10,
+        vector: 5,
+    };
+
+    /// Owned (name, shape, data) of a network, for editing.
+    fn owned(net: &PolicyNet) -> Vec<(&'static str, Vec<usize>, Vec<f32>)> {
+        net.tensors()
+            .into_iter()
+            .map(|(n, s, d)| (n, s, d.to_vec()))
+            .collect()
+    }
+
+    /// Safetensors bytes of f32 tensors.
+    fn to_bytes(tensors: &[(&str, Vec<usize>, Vec<f32>)]) -> Vec<u8> {
+        let bytes: Vec<Vec<u8>> = tensors
+            .iter()
+            .map(|(_, _, d)| d.iter().flat_map(|v| v.to_le_bytes()).collect())
+            .collect();
+        let views = tensors.iter().zip(&bytes).map(|((n, s, _), b)| {
+            (
+                n.to_string(),
+                TensorView::new(Dtype::F32, s.clone(), b).unwrap(),
+            )
+        });
+        safetensors::serialize(views, None).unwrap()
+    }
+
+    fn load_err(tensors: &[(&str, Vec<usize>, Vec<f32>)], shape: &NetShape) -> WeightsError {
+        PolicyNet::from_safetensors(&to_bytes(tensors), shape).unwrap_err()
+    }
+
+    fn temp_path(name: &str) -> PathBuf {
+        std::env::temp_dir().join(format!("active-pose-{}-{name}", std::process::id()))
+    }
+
+    fn inputs(shape: &NetShape, seed: u64) -> (Vec<f32>, Vec<f32>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let f = (0..shape.feature_len())
+            .map(|_| (rng.random_range(-0.3f32..1.0)).max(0.0))
+            .collect();
+        let v = (0..shape.vector)
+            .map(|_| rng.random_range(-1.0f32..1.0))
+            .collect();
+        (f, v)
+    }
+
+    #[test]
+    fn sizes_of_the_paper_state() {
+        let s = NetShape {
+            channels: 128,
+            height: 23,
+            width: 34,
+            vector: 94,
+        };
+        assert_eq!(s.feature_len(), 128 * 23 * 34);
+        assert_eq!(s.conv_out_len(), 504);
+        assert_eq!(s.input_len(), 598);
+        assert!(NetShape { height: 6, ..SMALL }.validate().is_err());
+        assert!(
+            NetShape {
+                channels: 0,
+                ..SMALL
+            }
+            .validate()
+            .is_err()
+        );
+    }
+
+    #[test]
+    fn xavier_is_deterministic_and_bounded() {
+        let a = PolicyNet::xavier(SMALL, 7);
+        let b = PolicyNet::xavier(SMALL, 7);
+        let c = PolicyNet::xavier(SMALL, 8);
+        assert_eq!(a.params, b.params);
+        assert_ne!(a.params[CONV1_W], c.params[CONV1_W]);
+        let bound = (6.0f32 / (1024 + SMALL.input_len()) as f32).sqrt();
+        let w = &a.params[VIEW_FC1_W];
+        assert!(w.iter().all(|v| v.abs() <= bound));
+        assert!(w.iter().any(|v| v.abs() > 0.9 * bound));
+        assert!(a.params[VIEW_FC1_B].iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn ceil_pool_keeps_the_half_windows() {
+        // 3 x 3 map: floor mode would give only the top-left window (max 5).
+        let input = [1.0, 0.0, 2.0, 5.0, 3.0, 0.0, 0.5, 4.0, 9.0];
+        let mut out = [0.0; 4];
+        max_pool2_ceil(&input, 3, 3, &mut out);
+        assert_eq!(out, [5.0, 2.0, 4.0, 9.0]);
+    }
+
+    #[test]
+    fn last_conv1_row_reaches_the_output() {
+        // Only the last input row differs, so only the last conv1 output row (a half
+        // pooling window) differs: floor-mode pooling would drop it.
+        let shape = NetShape {
+            channels: 2,
+            height: 23,
+            width: 34,
+            vector: 3,
+        };
+        let mut net = PolicyNet::xavier(shape, 3);
+        let (mut f, v) = inputs(&shape, 1);
+        let a = net.forward(&f, &v).unwrap();
+        let row = (shape.height - 1) * shape.width;
+        for c in 0..shape.channels {
+            let plane = c * shape.height * shape.width;
+            f[plane + row..plane + row + shape.width].fill(3.0);
+        }
+        let b = net.forward(&f, &v).unwrap();
+        assert_ne!(a, b);
+    }
+
+    #[test]
+    fn forward_rejects_wrong_lengths() {
+        let mut net = PolicyNet::xavier(SMALL, 1);
+        let (f, v) = inputs(&SMALL, 2);
+        assert_eq!(
+            net.forward(&f[1..], &v),
+            Err(InputError::Features {
+                expected: SMALL.feature_len(),
+                found: SMALL.feature_len() - 1
+            })
+        );
+        assert_eq!(
+            net.forward(&f, &[0.0; 6]),
+            Err(InputError::Vector {
+                expected: 5,
+                found: 6
+            })
+        );
+        let out = net.forward(&f, &v).unwrap();
+        assert!(out.view.iter().all(|x| x.abs() <= 1.0));
+        assert!((0.0..=1.0).contains(&out.p_stop));
+    }
+
+    #[test]
+    fn save_load_round_trip() {
+        let mut net = PolicyNet::xavier(SMALL, 5);
+        let path = temp_path("roundtrip.safetensors");
+        let meta = HashMap::from([("episode".to_string(), "42".to_string())]);
+        net.save(&path, &meta).unwrap();
+        let (mut back, meta_back) = PolicyNet::load(&path, &SMALL).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!(meta_back, meta);
+        assert_eq!(back.params, net.params);
+        let (f, v) = inputs(&SMALL, 9);
+        assert_eq!(net.forward(&f, &v), back.forward(&f, &v));
+
+        let mut shuffled = owned(&net);
+        shuffled.reverse();
+        let views: Vec<_> = shuffled
+            .iter()
+            .map(|(n, s, d)| (*n, s.clone(), d.as_slice()))
+            .collect();
+        let again = PolicyNet::from_tensors(&SMALL, &views).unwrap();
+        assert_eq!(again.params, net.params);
+    }
+
+    #[test]
+    fn missing_and_unexpected_tensors() {
+        let good = owned(&PolicyNet::xavier(SMALL, 1));
+        let mut t = good.clone();
+        t.retain(|(n, _, _)| *n != "stop.fc2.bias");
+        let e = load_err(&t, &SMALL);
+        assert!(matches!(&e, WeightsError::Missing { tensor } if tensor == "stop.fc2.bias"));
+        assert!(e.to_string().contains("stop.fc2.bias"), "{e}");
+
+        let mut t = good.clone();
+        t.push(("extra.weight", vec![2], vec![0.0, 1.0]));
+        let e = load_err(&t, &SMALL);
+        assert!(matches!(&e, WeightsError::Unexpected { tensor } if tensor == "extra.weight"));
+        assert!(e.to_string().contains("extra.weight"), "{e}");
+
+        let mut t: Vec<_> = good
+            .iter()
+            .map(|(n, s, d)| (*n, s.clone(), d.as_slice()))
+            .collect();
+        t.push(t[3].clone());
+        let e = PolicyNet::from_tensors(&SMALL, &t).unwrap_err();
+        assert!(matches!(&e, WeightsError::Duplicate { tensor } if tensor == "conv2.bias"));
+    }
+
+    #[test]
+    fn wrong_shapes_and_state_mismatch() {
+        let good = owned(&PolicyNet::xavier(SMALL, 1));
+        let mut t = good.clone();
+        t[VIEW_FC2_W] = ("view.fc2.weight", vec![512, 1000], vec![0.0; 512_000]);
+        let e = load_err(&t, &SMALL);
+        assert!(matches!(&e, WeightsError::Shape { tensor, expected, found }
+            if tensor == "view.fc2.weight" && expected == &[512, 1024] && found == &[512, 1000]));
+        let msg = e.to_string();
+        assert!(
+            msg.contains("view.fc2.weight") && msg.contains("[512, 1024]"),
+            "{msg}"
+        );
+
+        // Weights made for 4 channels, state has 3.
+        let other = NetShape {
+            channels: 4,
+            ..SMALL
+        };
+        let e = load_err(&owned(&PolicyNet::xavier(other, 1)), &SMALL);
+        assert!(
+            matches!(&e, WeightsError::StateMismatch { tensor, found: 4, expected: 3, .. }
+            if tensor == "conv1.weight")
+        );
+        assert_eq!(
+            e.to_string(),
+            "conv1.weight has 4 input channels, the state has 3"
+        );
+
+        // Weights made for a longer vector.
+        let other = NetShape { vector: 9, ..SMALL };
+        let e = load_err(&owned(&PolicyNet::xavier(other, 1)), &SMALL);
+        assert!(matches!(&e, WeightsError::StateMismatch { tensor, .. }
+            if tensor == "view.fc1.weight"));
+        assert_eq!(
+            e.to_string(),
+            "view.fc1.weight has 25 inputs, the state has 21 \
+             (16 from the 9 x 10 feature map + 5 vector)"
+        );
+    }
+
+    #[test]
+    fn non_finite_and_dtype() {
+        let good = owned(&PolicyNet::xavier(SMALL, 1));
+        let mut t = good.clone();
+        t[STOP_FC1_W].2[17] = f32::NAN;
+        let e = load_err(&t, &SMALL);
+        assert!(
+            matches!(&e, WeightsError::NonFinite { tensor, index: 17, .. }
+            if tensor == "stop.fc1.weight")
+        );
+        assert!(e.to_string().contains("stop.fc1.weight"), "{e}");
+        let mut t = good.clone();
+        t[CONV2_B].2[0] = f32::INFINITY;
+        assert!(matches!(
+            load_err(&t, &SMALL),
+            WeightsError::NonFinite { index: 0, .. }
+        ));
+
+        // conv1.bias stored as f64.
+        let bytes: Vec<Vec<u8>> = good
+            .iter()
+            .map(|(n, _, d)| {
+                if *n == "conv1.bias" {
+                    d.iter().flat_map(|v| f64::from(*v).to_le_bytes()).collect()
+                } else {
+                    d.iter().flat_map(|v| v.to_le_bytes()).collect()
+                }
+            })
+            .collect();
+        let views = good.iter().zip(&bytes).map(|((n, s, _), b)| {
+            let dtype = if *n == "conv1.bias" {
+                Dtype::F64
+            } else {
+                Dtype::F32
+            };
+            (n.to_string(), TensorView::new(dtype, s.clone(), b).unwrap())
+        });
+        let bytes = safetensors::serialize(views, None).unwrap();
+        let e = PolicyNet::from_safetensors(&bytes, &SMALL).unwrap_err();
+        assert!(
+            matches!(&e, WeightsError::Dtype { tensor, found } if tensor == "conv1.bias" && found == "F64")
+        );
+        assert!(e.to_string().contains("conv1.bias"), "{e}");
+    }
+
+    #[test]
+    fn malformed_bytes_never_panic() {
+        let bytes = to_bytes(&owned(&PolicyNet::xavier(SMALL, 1)));
+        for len in (0..bytes.len())
+            .step_by(997)
+            .chain([1, 7, 8, 9, bytes.len() - 1])
+        {
+            let e = PolicyNet::from_safetensors(&bytes[..len], &SMALL).unwrap_err();
+            assert!(matches!(e, WeightsError::Malformed(_)), "{len}: {e}");
+        }
+        // Corrupt header bytes one at a time: an error or (if the JSON survives) a net.
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for i in 0..400 {
+            let mut b = bytes.clone();
+            let at = if i < 200 {
+                i % 300
+            } else {
+                rng.random_range(0..b.len())
+            };
+            b[at] = rng.random();
+            let _ = PolicyNet::from_safetensors(&b, &SMALL);
+        }
+        let mut huge = bytes.clone();
+        huge[..8].copy_from_slice(&u64::MAX.to_le_bytes());
+        assert!(PolicyNet::from_safetensors(&huge, &SMALL).is_err());
+    }
+
+    #[test]
+    fn load_errors_name_the_file() {
+        let path = temp_path("truncated.safetensors");
+        let bytes = to_bytes(&owned(&PolicyNet::xavier(SMALL, 1)));
+        std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+        let e = PolicyNet::load(&path, &SMALL).unwrap_err();
+        std::fs::remove_file(&path).unwrap();
+        assert!(matches!(&e, WeightsError::InFile { source, .. }
+            if matches!(**source, WeightsError::Malformed(_))));
+        assert!(e.to_string().contains("truncated.safetensors"), "{e}");
+        let e = PolicyNet::load(&temp_path("absent.safetensors"), &SMALL).unwrap_err();
+        assert!(matches!(e, WeightsError::Read { .. }));
+        assert!(e.to_string().contains("absent.safetensors"), "{e}");
+    }
+}

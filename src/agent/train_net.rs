@@ -1,0 +1,403 @@
+//! The policy network in candle, for training with autodiff: the same architecture,
+//! tensor names and initial weights as [`PolicyNet`], batched.
+//!
+//! Ceil-mode max-pooling is built as zero-padding of the odd bottom row / right column
+//! (exact because its input is a ReLU output, >= 0) followed by a reshape and two `max`
+//! reductions. candle's `max_pool2d` is not used: its backward pass scales the gradient
+//! of a window's unique maximum by 1/4.
+
+use super::network::{NetShape, PolicyNet, TENSOR_NAMES};
+use candle_core::{Device, Error, Result, Tensor, Var, bail};
+use candle_nn::{Conv2d, Conv2dConfig, Linear, Module, VarMap};
+
+/// The trainable policy network; its variables live in the [`VarMap`] given to
+/// [`TrainNet::new`] under the names of [`TENSOR_NAMES`].
+pub struct TrainNet {
+    shape: NetShape,
+    /// The variables, in [`TENSOR_NAMES`] order.
+    vars: Vec<Var>,
+    conv2: Conv2d,
+    /// Viewpoint head: FC1, FC2, FC3.
+    view: [Linear; 3],
+    /// Stop head: FC1, FC2, FC3.
+    stop: [Linear; 3],
+}
+
+impl TrainNet {
+    /// Creates the 16 variables in `varmap`, initialised exactly like
+    /// [`PolicyNet::xavier`] with the same `seed` (deterministic, not candle's RNG).
+    /// Fails if `shape` is invalid or `varmap` already holds one of the names.
+    pub fn new(varmap: &VarMap, shape: NetShape, seed: u64, device: &Device) -> Result<TrainNet> {
+        shape.validate().map_err(Error::wrap)?;
+        let init = PolicyNet::xavier(shape, seed);
+        let mut map = varmap
+            .data()
+            .lock()
+            .map_err(|_| Error::msg("the VarMap lock is poisoned"))?;
+        if let Some(name) = TENSOR_NAMES.iter().find(|n| map.contains_key(**n)) {
+            bail!("the VarMap already holds a variable named {name}");
+        }
+        let mut vars = Vec::with_capacity(TENSOR_NAMES.len());
+        for (name, dims, values) in init.tensors() {
+            let var = Var::from_slice(values, dims, device)?;
+            map.insert(name.to_string(), var.clone());
+            vars.push(var);
+        }
+        let t = |k: usize| vars[k].as_tensor().clone();
+        let conv = |k: usize| Conv2d::new(t(k), Some(t(k + 1)), Conv2dConfig::default());
+        let linear = |k: usize| Linear::new(t(k), Some(t(k + 1)));
+        Ok(TrainNet {
+            shape,
+            conv2: conv(2),
+            view: [linear(4), linear(6), linear(8)],
+            stop: [linear(10), linear(12), linear(14)],
+            vars,
+        })
+    }
+
+    /// The input sizes of the network.
+    pub fn shape(&self) -> NetShape {
+        self.shape
+    }
+
+    /// Batched forward pass: `features` is `[N, C, H, W]`, `vector` is `[N, V]` (f32, on
+    /// the variables' device). Returns the viewpoint tanh outputs `[N, 2]` and the stop
+    /// probabilities `[N, 1]`.
+    pub fn forward(&self, features: &Tensor, vector: &Tensor) -> Result<(Tensor, Tensor)> {
+        let s = self.shape;
+        let (n, c, h, w) = features.dims4()?;
+        if (c, h, w) != (s.channels, s.height, s.width) {
+            bail!(
+                "features have shape {:?}, the network expects [N, {}, {}, {}]",
+                features.dims(),
+                s.channels,
+                s.height,
+                s.width
+            );
+        }
+        if vector.dims() != [n, s.vector] {
+            bail!(
+                "vector has shape {:?}, the network expects [{n}, {}]",
+                vector.dims(),
+                s.vector
+            );
+        }
+        let flat = features.flatten_all()?.to_vec1::<f32>()?;
+        let mut cols = Vec::new();
+        for sample in flat.chunks_exact(s.feature_len().max(1)) {
+            im2col(&s, sample, &mut cols);
+        }
+        let (oh, ow) = (s.height - 2, s.width - 2);
+        let cols = Tensor::from_vec(cols, (n, oh * ow, s.channels * 9), features.device())?;
+        self.forward_cols(&cols, vector)
+    }
+
+    /// [`Self::forward`] on the first convolution's im2col input `[N, (H-2)(W-2), 9C]`
+    /// (see [`im2col`]): the first convolution as one matrix product. candle's own
+    /// conv2d backward always computes the gradient of its input with a slow direct
+    /// transposed convolution; the input needs no gradient, so this path avoids it.
+    pub fn forward_cols(&self, cols: &Tensor, vector: &Tensor) -> Result<(Tensor, Tensor)> {
+        let s = self.shape;
+        let (oh, ow) = (s.height - 2, s.width - 2);
+        let (n, p, k) = cols.dims3()?;
+        if (p, k) != (oh * ow, s.channels * 9) {
+            bail!(
+                "im2col input has shape {:?}, the network expects [N, {}, {}]",
+                cols.dims(),
+                oh * ow,
+                s.channels * 9
+            );
+        }
+        if vector.dims() != [n, s.vector] {
+            bail!(
+                "vector has shape {:?}, the network expects [{n}, {}]",
+                vector.dims(),
+                s.vector
+            );
+        }
+        let w1 = self.vars[0]
+            .as_tensor()
+            .reshape((8, k))?
+            .t()?
+            .contiguous()?;
+        let b1 = self.vars[1].as_tensor().reshape((1, 8, 1, 1))?;
+        let x = cols
+            .reshape((n * p, k))?
+            .matmul(&w1)?
+            .reshape((n, p, 8))?
+            .transpose(1, 2)?
+            .contiguous()?
+            .reshape((n, 8, oh, ow))?
+            .broadcast_add(&b1)?
+            .relu()?;
+        let x = max_pool2_ceil(&x)?;
+        let x = self.conv2.forward(&x)?.relu()?.flatten_from(1)?;
+        let x = if s.vector == 0 {
+            x
+        } else {
+            Tensor::cat(&[&x, vector], 1)?
+        };
+        let [v1, v2, v3] = &self.view;
+        let view = v3
+            .forward(&v2.forward(&v1.forward(&x)?.tanh()?)?.tanh()?)?
+            .tanh()?;
+        let [s1, s2, s3] = &self.stop;
+        let logit = s3.forward(&s2.forward(&s1.forward(&x)?.tanh()?)?.tanh()?)?;
+        Ok((view, candle_nn::ops::sigmoid(&logit)?))
+    }
+
+    /// The current weights as an inference network. Fails (naming the tensor and the
+    /// index) if a weight is NaN or infinite.
+    pub fn to_policy(&self) -> Result<PolicyNet> {
+        let data = self
+            .vars
+            .iter()
+            .map(|v| Ok((v.dims().to_vec(), v.flatten_all()?.to_vec1::<f32>()?)))
+            .collect::<Result<Vec<_>>>()?;
+        let tensors: Vec<(&str, Vec<usize>, &[f32])> = TENSOR_NAMES
+            .iter()
+            .zip(&data)
+            .map(|(name, (dims, values))| (*name, dims.clone(), values.as_slice()))
+            .collect();
+        PolicyNet::from_tensors(&self.shape, &tensors).map_err(Error::wrap)
+    }
+
+    /// Sets the variables to the weights of `net` (e.g. loaded with
+    /// [`PolicyNet::load`] to resume training), which must have the same shape.
+    pub fn load_from(&self, net: &PolicyNet) -> Result<()> {
+        if net.shape() != self.shape {
+            bail!(
+                "cannot load weights for a network of shape ({}) into one of shape ({})",
+                net.shape(),
+                self.shape
+            );
+        }
+        for (var, (_, dims, values)) in self.vars.iter().zip(net.tensors()) {
+            var.set(&Tensor::from_slice(values, dims, var.device())?)?;
+        }
+        Ok(())
+    }
+}
+
+/// Appends the im2col rows of one `C x H x W` feature map for the first 3x3 convolution:
+/// one row per output position (row-major), holding the 3x3 patch of every channel in
+/// the weight's `[C, 3, 3]` order.
+pub fn im2col(shape: &NetShape, features: &[f32], out: &mut Vec<f32>) {
+    let (c, h, w) = (shape.channels, shape.height, shape.width);
+    let (oh, ow) = (h - 2, w - 2);
+    let base = out.len();
+    out.resize(base + oh * ow * c * 9, 0.0);
+    let dst = &mut out[base..];
+    for y in 0..oh {
+        for x in 0..ow {
+            let row = &mut dst[(y * ow + x) * c * 9..(y * ow + x + 1) * c * 9];
+            for ch in 0..c {
+                let plane = &features[ch * h * w..(ch + 1) * h * w];
+                for ky in 0..3 {
+                    let src = &plane[(y + ky) * w + x..(y + ky) * w + x + 3];
+                    row[ch * 9 + ky * 3..ch * 9 + ky * 3 + 3].copy_from_slice(src);
+                }
+            }
+        }
+    }
+}
+
+/// Max-pool 2x2 stride 2 in ceil mode of a non-negative `[N, C, H, W]` tensor.
+fn max_pool2_ceil(x: &Tensor) -> Result<Tensor> {
+    let (n, c, h, w) = x.dims4()?;
+    let x = x.pad_with_zeros(2, 0, h % 2)?.pad_with_zeros(3, 0, w % 2)?;
+    x.reshape((n, c, h.div_ceil(2), 2, w.div_ceil(2), 2))?
+        .max(5)?
+        .max(3)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    const S_SHAPE: NetShape = NetShape {
+        channels: 128,
+        height: 23,
+        width: 34,
+        vector: 362,
+    };
+
+    /// A network with Xavier weights and random (non-zero) biases.
+    fn random_policy(shape: NetShape, seed: u64) -> PolicyNet {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xb1a5);
+        let base = PolicyNet::xavier(shape, seed);
+        let owned: Vec<(&str, Vec<usize>, Vec<f32>)> = base
+            .tensors()
+            .into_iter()
+            .map(|(n, s, d)| {
+                let d = if s.len() == 1 {
+                    d.iter().map(|_| rng.random_range(-0.3f32..0.3)).collect()
+                } else {
+                    d.to_vec()
+                };
+                (n, s, d)
+            })
+            .collect();
+        let views: Vec<_> = owned
+            .iter()
+            .map(|(n, s, d)| (*n, s.clone(), d.as_slice()))
+            .collect();
+        PolicyNet::from_tensors(&shape, &views).unwrap()
+    }
+
+    /// A batch of `n` states: features in [0, 1] with about 25 % zeros, vector in
+    /// [-1, 1].
+    fn batch(shape: &NetShape, n: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let f = (0..n * shape.feature_len())
+            .map(|_| rng.random_range(-0.33f32..1.0).max(0.0))
+            .collect();
+        let v = (0..n * shape.vector)
+            .map(|_| rng.random_range(-1.0f32..1.0))
+            .collect();
+        (f, v)
+    }
+
+    /// Largest absolute difference between candle (batched) and the hand-written
+    /// forward (one by one).
+    fn max_diff(train: &TrainNet, net: &mut PolicyNet, seed: u64) -> f32 {
+        let shape = net.shape();
+        let n = 3;
+        let (f, v) = batch(&shape, n, seed);
+        let dev = Device::Cpu;
+        let ft = Tensor::from_slice(&f, (n, shape.channels, shape.height, shape.width), &dev);
+        let vt = Tensor::from_slice(&v, (n, shape.vector), &dev).unwrap();
+        let (view, stop) = train.forward(&ft.unwrap(), &vt).unwrap();
+        let view = view.to_vec2::<f32>().unwrap();
+        let stop = stop.to_vec2::<f32>().unwrap();
+        let mut worst = 0.0f32;
+        for i in 0..n {
+            let fi = &f[i * shape.feature_len()..(i + 1) * shape.feature_len()];
+            let vi = &v[i * shape.vector..(i + 1) * shape.vector];
+            let out = net.forward(fi, vi).unwrap();
+            worst = worst
+                .max((out.view[0] - view[i][0]).abs())
+                .max((out.view[1] - view[i][1]).abs())
+                .max((out.p_stop - stop[i][0]).abs());
+        }
+        worst
+    }
+
+    #[test]
+    fn same_init_as_policy_net() {
+        let shape = NetShape {
+            channels: 3,
+            height: 9,
+            width: 10,
+            vector: 5,
+        };
+        let varmap = VarMap::new();
+        let train = TrainNet::new(&varmap, shape, 11, &Device::Cpu).unwrap();
+        let a = train.to_policy().unwrap();
+        let b = PolicyNet::xavier(shape, 11);
+        assert_eq!(a.tensors(), b.tensors());
+        let names = varmap.data().lock().unwrap().len();
+        assert_eq!(names, TENSOR_NAMES.len());
+        assert!(TrainNet::new(&varmap, shape, 11, &Device::Cpu).is_err());
+    }
+
+    #[test]
+    fn candle_matches_hand_written_forward() {
+        let shapes = [
+            S_SHAPE,
+            NetShape {
+                channels: 5,
+                height: 10,
+                width: 11,
+                vector: 7,
+            },
+            NetShape {
+                channels: 2,
+                height: 8,
+                width: 9,
+                vector: 0,
+            },
+        ];
+        for (k, shape) in shapes.into_iter().enumerate() {
+            for seed in [1, 2] {
+                let seed = seed + 10 * k as u64;
+                let mut net = random_policy(shape, seed);
+                let train = TrainNet::new(&VarMap::new(), shape, 0, &Device::Cpu).unwrap();
+                train.load_from(&net).unwrap();
+                let d = max_diff(&train, &mut net, seed + 100);
+                assert!(d < 1e-5, "{shape}, seed {seed}: {d}");
+            }
+        }
+    }
+
+    #[test]
+    fn candle_matches_after_safetensors_round_trip() {
+        let train = TrainNet::new(&VarMap::new(), S_SHAPE, 4, &Device::Cpu).unwrap();
+        train.load_from(&random_policy(S_SHAPE, 4)).unwrap();
+        let path = std::env::temp_dir().join(format!(
+            "active-pose-{}-train-roundtrip.safetensors",
+            std::process::id()
+        ));
+        train
+            .to_policy()
+            .unwrap()
+            .save(&path, &Default::default())
+            .unwrap();
+        let (mut net, _) = PolicyNet::load(&path, &S_SHAPE).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        let d = max_diff(&train, &mut net, 5);
+        assert!(d < 1e-5, "{d}");
+        let fresh = TrainNet::new(&VarMap::new(), S_SHAPE, 9, &Device::Cpu).unwrap();
+        fresh.load_from(&net).unwrap();
+        assert_eq!(fresh.to_policy().unwrap().tensors(), net.tensors());
+        let wrong = PolicyNet::xavier(
+            NetShape {
+                vector: 3,
+                ..S_SHAPE
+            },
+            1,
+        );
+        assert!(fresh.load_from(&wrong).is_err());
+    }
+
+    #[test]
+    fn gradient_reaches_every_variable() {
+        let varmap = VarMap::new();
+        let train = TrainNet::new(&varmap, S_SHAPE, 3, &Device::Cpu).unwrap();
+        train.load_from(&random_policy(S_SHAPE, 3)).unwrap();
+        let n = 2;
+        let (f, v) = batch(&S_SHAPE, n, 8);
+        let dev = Device::Cpu;
+        let ft = Tensor::from_slice(&f, (n, 128, 23, 34), &dev).unwrap();
+        let vt = Tensor::from_slice(&v, (n, 362), &dev).unwrap();
+        let (view, stop) = train.forward(&ft, &vt).unwrap();
+        let loss = (view.sum_all().unwrap() + stop.sum_all().unwrap()).unwrap();
+        let grads = loss.backward().unwrap();
+        for (name, var) in TENSOR_NAMES.iter().zip(&train.vars) {
+            let g = grads
+                .get(var)
+                .unwrap_or_else(|| panic!("no gradient for {name}"));
+            let g = g.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            assert!(g.iter().all(|x| x.is_finite()), "{name}");
+            assert!(g.iter().any(|&x| x != 0.0), "{name}: zero gradient");
+        }
+        assert!(train.forward(&vt, &vt).is_err());
+    }
+
+    #[test]
+    fn ceil_pool_values_and_gradient() {
+        // 3 x 3 input: the bottom-right half window holds the global maximum.
+        let dev = Device::Cpu;
+        let x = [1.0f32, 0.0, 2.0, 5.0, 3.0, 0.0, 0.5, 4.0, 9.0];
+        let v = Var::from_slice(&x, (1, 1, 3, 3), &dev).unwrap();
+        let y = max_pool2_ceil(v.as_tensor()).unwrap();
+        let y_vals = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert_eq!(y_vals, [5.0, 2.0, 4.0, 9.0]);
+        let grads = y.sum_all().unwrap().backward().unwrap();
+        let g = grads.get(&v).unwrap().flatten_all().unwrap();
+        let g = g.to_vec1::<f32>().unwrap();
+        assert_eq!(g, [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0]);
+    }
+}

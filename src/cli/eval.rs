@@ -1,0 +1,156 @@
+//! `active-pose eval`: the Table 1 analog of a trained policy on the synthetic world,
+//! with an SVG of error versus views (the paper's Fig. 4 left).
+
+use crate::agent::env::EnvSettings;
+use crate::agent::eval::{EvalConfig, EvalReport, evaluate};
+use crate::agent::network::PolicyNet;
+use crate::agent::train::agent_config_of;
+use crate::agent::{Acting, Mode, PoseDrlAgent};
+use crate::plot::{LineChart, Series};
+use crate::rig::Rig;
+use crate::world::Split;
+use anyhow::{Context, bail};
+use indicatif::ProgressBar;
+use std::path::{Path, PathBuf};
+
+/// Arguments of `eval`.
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// The policy's weights (safetensors written by `train`).
+    #[arg(long)]
+    pub policy: PathBuf,
+    /// Single-target (s) or multi-target (m); must match the policy.
+    #[arg(long, value_enum)]
+    pub mode: Mode,
+    /// Seed stream to evaluate on.
+    #[arg(long, value_enum, default_value_t = Split::Test)]
+    pub split: Split,
+    /// Evaluation seeds.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=100))]
+    pub seeds: u64,
+    /// Scenes per kind.
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub scenes: u32,
+    /// Active-sequences per scene and seed.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=100))]
+    pub sequences: u32,
+    /// Skip the error-versus-views curve (faster).
+    #[arg(long)]
+    pub no_curve: bool,
+    /// Where to write the SVG of error versus views.
+    #[arg(long, default_value = "out/eval/views.svg")]
+    pub svg: PathBuf,
+    /// Also write the report as JSON to this file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Threads (default: every core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// Loads a policy file into a greedy agent for `rig`, checking it was trained for `mode`.
+pub fn load_agent(path: &Path, mode: Mode, rig: &Rig) -> anyhow::Result<PoseDrlAgent> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
+        .map_err(|e| anyhow::anyhow!("{}: not a safetensors file: {e}", path.display()))?;
+    let meta = meta.metadata().clone().unwrap_or_default();
+    let cfg = agent_config_of(&meta, path)?;
+    if cfg.mode != mode {
+        bail!(
+            "{} is a {}-mode policy, --mode asks for {}",
+            path.display(),
+            cfg.mode.letter(),
+            mode.letter()
+        );
+    }
+    let channels: usize = meta
+        .get("channels")
+        .map(|s| s.parse())
+        .transpose()
+        .with_context(|| format!("{}: metadata `channels` is not a number", path.display()))?
+        .unwrap_or(crate::world::features::FEATURE_C);
+    let shape = PoseDrlAgent::net_shape(&cfg, channels);
+    let (net, _) = PolicyNet::from_safetensors(&bytes, &shape)
+        .with_context(|| format!("loading {}", path.display()))?;
+    Ok(PoseDrlAgent::new(cfg, net, rig, Acting::Greedy, 0)?)
+}
+
+/// Runs `eval`.
+pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
+    let rig = Rig::panoptic_hd();
+    let agent = load_agent(&args.policy, args.mode, &rig)?;
+    let cfg = EvalConfig {
+        split: args.split,
+        seeds: args.seeds,
+        scenes: args.scenes,
+        sequences: args.sequences,
+        env: EnvSettings::default(),
+        threads: args
+            .threads
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+            .max(1),
+    };
+    let steps = 7 + if args.no_curve {
+        0
+    } else {
+        agent.config().max_views
+    };
+    let bar = ProgressBar::new(steps as u64);
+    let started = std::time::Instant::now();
+    let report = evaluate(&agent, &rig, &cfg, !args.no_curve, &mut |what| {
+        bar.set_message(what.to_string());
+        bar.inc(1);
+    });
+    bar.finish_and_clear();
+    println!(
+        "{} on the synthetic {} split: {} seeds x 3 kinds x {} scenes x {} sequences of 10 active-views ({:.0} s)",
+        args.policy.display(),
+        format!("{:?}", args.split).to_lowercase(),
+        args.seeds,
+        args.scenes,
+        args.sequences,
+        started.elapsed().as_secs_f64()
+    );
+    println!("mean error, mm/joint; fixed rows at k = {}", report.k);
+    print!("{}", report.table());
+    if !report.curve.is_empty() {
+        write_curve(&report, &args.svg)?;
+        println!("curve: {}", args.svg.display());
+    }
+    if let Some(path) = &args.json {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)?;
+        }
+        std::fs::write(path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn write_curve(r: &EvalReport, path: &Path) -> anyhow::Result<()> {
+    let pts = |f: &dyn Fn(&crate::agent::eval::CurvePoint) -> f64| {
+        r.curve
+            .iter()
+            .map(|p| (p.k as f64, f(p)))
+            .collect::<Vec<_>>()
+    };
+    let m = r.mode.letter();
+    let auto = r.rows[0].all();
+    let chart = LineChart {
+        title: format!("Pose-DRL-{m}: error against views (all scenes)"),
+        x_label: "views per active-view".into(),
+        y_label: "mean error (mm/joint)".into(),
+        series: vec![
+            Series::line(format!("Pose-DRL-{m} fixed k"), pts(&|p| p.agent_mm)),
+            Series::line("Random", pts(&|p| p.random_mm)),
+            Series::line("Max-Azim", pts(&|p| p.max_azim_mm)),
+            Series::line("Oracle", pts(&|p| p.oracle_mm)),
+            Series::markers(
+                format!("Pose-DRL-{m} auto"),
+                vec![(auto.views, auto.error_mm)],
+            ),
+        ],
+    };
+    chart.write_svg(path)?;
+    Ok(())
+}
