@@ -153,6 +153,8 @@ pub enum PolicyKind {
     /// k views equally spaced in azimuth.
     #[default]
     MaxAzim,
+    /// The learned Pose-DRL agent (`[policy] weights`).
+    PoseDrl,
 }
 
 /// `[transport]`: the iceoryx2 services.
@@ -227,6 +229,8 @@ pub struct PolicyConfig {
     pub views: usize,
     /// Seed of the policy's randomness.
     pub seed: u64,
+    /// The Pose-DRL weights (safetensors from `active-pose train`), for `pose-drl`.
+    pub weights: Option<std::path::PathBuf>,
 }
 
 impl Default for PolicyConfig {
@@ -235,6 +239,7 @@ impl Default for PolicyConfig {
             kind: PolicyKind::MaxAzim,
             views: 4,
             seed: 0,
+            weights: None,
         }
     }
 }
@@ -327,6 +332,9 @@ impl ControllerConfig {
                 "[policy] views = {}: expected 1..=16",
                 self.policy.views
             ));
+        }
+        if self.policy.kind == PolicyKind::PoseDrl && self.policy.weights.is_none() {
+            return Err("[policy] kind = \"pose-drl\" needs `weights` (a safetensors file)".into());
         }
         if self.policy.views > self.control.max_views {
             return Err(format!(

@@ -12,8 +12,10 @@
 use crate::clock::Clock;
 use crate::fusion::fuse;
 use crate::matching::{COST_THRESHOLD, assign, cost};
-use crate::messages::{FusedEstimate, MAX_VIEWS, Observation, STAGES, StageTimings};
-use crate::policy::{Decision, Policy, ViewState};
+use crate::messages::{FusedEstimate, MAP_LEN, MAX_VIEWS, Observation, STAGES, StageTimings};
+use crate::policy::{
+    Decision, EvidenceNeed, POSE_HISTORY, Policy, PoseEvidence, ViewEvidence, ViewState,
+};
 use crate::rig::{Rig, ViewAngles};
 use crate::skeleton::{JOINTS, MAX_PEOPLE, Pose};
 use crate::world::estimator::FEATURE_DIM;
@@ -256,6 +258,10 @@ pub struct ControlLoop<V, O, S, P, T> {
     target: ViewAngles,
     phase: Phase,
     tracks: [Track; MAX_PEOPLE],
+    /// The single-target agent's previous fused estimates of the target (track 0).
+    history: [Pose; POSE_HISTORY],
+    /// An all-zero feature map for a view where the target was not matched.
+    zero_map: Box<[f32]>,
     visited: heapless::Vec<usize, MAX_VIEWS>,
     frame: u64,
     active_view_start_ns: u64,
@@ -295,6 +301,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
             target,
             phase: Phase::AwaitFirst { after_frame: None },
             tracks: [Track::empty(); MAX_PEOPLE],
+            history: [Pose::missing(); POSE_HISTORY],
+            zero_map: vec![0.0; MAP_LEN].into_boxed_slice(),
             visited: heapless::Vec::new(),
             frame: 0,
             active_view_start_ns: 0,
@@ -534,6 +542,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
             }
         }
         let assigned = assign(&c, rows, cols, COST_THRESHOLD);
+        // The single-target agent's target is the first tracked person.
+        let target_det = if cols > 0 { assigned[0] } else { None };
         let mut used = [false; MAX_PEOPLE];
         for (j, a) in assigned[..cols].iter().enumerate() {
             if let Some(r) = *a {
@@ -553,6 +563,31 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
                 n_active += 1;
             }
         }
+        let need = self.policy.needs();
+        let target = &self.tracks[0];
+        let current =
+            target_det.map_or_else(Pose::missing, |r| pose_of_detection(&obs.detections[r]));
+        let partial = if target.active {
+            let prev = (target.fused.present() > 0).then_some(target.fused);
+            fuse(prev.as_ref(), &target.views[..target.n_views])
+        } else {
+            Pose::missing()
+        };
+        let features: &[f32] = match (need, target_det) {
+            (EvidenceNeed::MultiTarget, _) => &obs.image_map,
+            (EvidenceNeed::SingleTarget, Some(r)) => &obs.crop_maps[r],
+            _ => &self.zero_map,
+        };
+        let evidence = ViewEvidence {
+            features,
+            people_detected: rows,
+            first_of_sequence: self.counters.active_views == 0,
+            pose: (need == EvidenceNeed::SingleTarget).then_some(PoseEvidence {
+                current: &current,
+                partial: &partial,
+                history: &self.history,
+            }),
+        };
         let decision = if full || self.visited.len() >= self.cfg.max_views {
             Decision::Stop
         } else {
@@ -560,7 +595,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
                 rig,
                 current: cam,
                 visited: &self.visited,
-                evidence: None,
+                evidence: (need != EvidenceNeed::Nothing).then_some(&evidence),
                 oracle: None,
             })
         };
@@ -601,6 +636,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
             people = j + 1;
         }
         f.people = people as u32;
+        self.history.rotate_right(1);
+        self.history[0] = self.tracks[0].fused;
         self.outputs.fused(&self.fused);
         self.counters.active_views += 1;
         self.phase = Phase::AwaitFirst {
@@ -609,14 +646,19 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
     }
 }
 
+/// A detection's pose estimate.
+fn pose_of_detection(d: &crate::messages::Detection) -> Pose {
+    let mut p = Pose::missing();
+    for (dst, src) in p.joints.iter_mut().zip(d.pose_mm.iter()) {
+        *dst = Vector3::new(src[0], src[1], src[2]);
+    }
+    p
+}
+
 /// Adds a detection's pose to a track's views and its feature to the track's model.
 fn add_view(t: &mut Track, d: &crate::messages::Detection) {
     if t.n_views < MAX_VIEWS {
-        let mut p = Pose::missing();
-        for (dst, src) in p.joints.iter_mut().zip(d.pose_mm.iter()) {
-            *dst = Vector3::new(src[0], src[1], src[2]);
-        }
-        t.views[t.n_views] = p;
+        t.views[t.n_views] = pose_of_detection(d);
         t.n_views += 1;
     }
     if t.model_samples < MODEL_SAMPLES {

@@ -80,10 +80,25 @@ pub enum Decision {
     Stop,
 }
 
+/// Which perception evidence a policy needs in [`ViewState::evidence`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EvidenceNeed {
+    /// None (the baselines).
+    Nothing,
+    /// The target's crop feature map and poses (single-target Pose-DRL).
+    SingleTarget,
+    /// The whole-image feature map (multi-target Pose-DRL).
+    MultiTarget,
+}
+
 /// A viewpoint policy.
 pub trait Policy: Send {
     /// Short name for reports.
     fn name(&self) -> &'static str;
+    /// The evidence it decides on.
+    fn needs(&self) -> EvidenceNeed {
+        EvidenceNeed::Nothing
+    }
     /// Called when a new active-view starts (from `first`, already visited).
     fn start_active_view(&mut self, _rig: &Rig, _first: usize) {}
     /// The next viewpoint, or stop. Allocation-free.
@@ -93,6 +108,10 @@ pub trait Policy: Send {
 impl Policy for Box<dyn Policy> {
     fn name(&self) -> &'static str {
         self.as_ref().name()
+    }
+
+    fn needs(&self) -> EvidenceNeed {
+        self.as_ref().needs()
     }
 
     fn start_active_view(&mut self, rig: &Rig, first: usize) {

@@ -4,6 +4,8 @@
 //! global allocator that counts every allocation, reallocation and free made by the
 //! loop's thread. The virtual camera publishing the frames runs on another thread.
 
+use active_pose::agent::network::PolicyNet;
+use active_pose::agent::{Acting, AgentConfig, Mode, PoseDrlAgent};
 use active_pose::clock::{Clock, ManualClock};
 use active_pose::control_loop::{
     ControlLoop, LoopConfig, LoopIo, OrbitSetpoint, Telemetry, VehicleIo,
@@ -11,7 +13,7 @@ use active_pose::control_loop::{
 use active_pose::messages::{FusedEstimate, Observation};
 use active_pose::motion::{AxisLimits, OrbitLimits, OrbitPlanner};
 use active_pose::pipeline::{IceoryxObservations, OutputThread};
-use active_pose::policy::RandomPolicy;
+use active_pose::policy::{Policy, RandomPolicy};
 use active_pose::rig::{Rig, ViewAngles};
 use active_pose::transport::{Transport, topic};
 use active_pose::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
@@ -109,8 +111,32 @@ impl Clock for Lockstep {
 }
 
 #[test]
-fn ten_thousand_cycles_with_agent_steps_allocate_nothing() {
-    let prefix = format!("ap-alloc-test-{}", std::process::id());
+fn ten_thousand_cycles_with_baseline_steps_allocate_nothing() {
+    count_allocations(RandomPolicy::new(4, 9), "random");
+}
+
+/// A Pose-DRL agent with seeded random (Xavier) weights: the same code path as a
+/// trained one.
+fn pose_drl(mode: Mode, rig: &Rig) -> PoseDrlAgent {
+    let cfg = AgentConfig::paper(mode);
+    let net = PolicyNet::xavier(PoseDrlAgent::net_shape(&cfg, 128), 5);
+    PoseDrlAgent::new(cfg, net, rig, Acting::Greedy, 1).unwrap()
+}
+
+#[test]
+fn ten_thousand_cycles_with_single_target_pose_drl_steps_allocate_nothing() {
+    count_allocations(pose_drl(Mode::Single, &Rig::panoptic_hd()), "drl-s");
+}
+
+#[test]
+fn ten_thousand_cycles_with_multi_target_pose_drl_steps_allocate_nothing() {
+    count_allocations(pose_drl(Mode::Multi, &Rig::panoptic_hd()), "drl-m");
+}
+
+/// Runs 2,000 warm-up cycles, then counts the loop thread's allocations and frees over
+/// 10,000 cycles with real iceoryx2 observations from a virtual camera thread.
+fn count_allocations(policy: impl Policy, tag: &str) {
+    let prefix = format!("ap-alloc-{tag}-{}", std::process::id());
     let rig = Rig::panoptic_hd();
     let start = rig.angles(0);
     let clock = Arc::new(ManualClock::new(1_000_000_000));
@@ -192,15 +218,7 @@ fn ten_thousand_cycles_with_agent_steps_allocate_nothing() {
         elevation_max: hi + 0.05,
     };
     let planner = OrbitPlanner::new(limits, start).unwrap();
-    let mut lp = ControlLoop::new(
-        LoopConfig::default(),
-        rig,
-        io,
-        RandomPolicy::new(4, 9),
-        planner,
-        start,
-        0,
-    );
+    let mut lp = ControlLoop::new(LoopConfig::default(), rig, io, policy, planner, start, 0);
     let lockstep = Lockstep {
         clock,
         published_until,

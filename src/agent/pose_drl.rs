@@ -9,11 +9,11 @@
 //! fitted sphere. Allocation-free after [`PoseDrlAgent::new`] (unless recording for
 //! training).
 
-use super::config::{AgentConfig, ElevationMode};
+use super::config::{AgentConfig, ElevationMode, Mode};
 use super::network::{NetShape, PolicyNet};
 use super::state::{StateEncoder, StepFacts};
 use super::von_mises;
-use crate::policy::{Decision, Policy, ViewState};
+use crate::policy::{Decision, EvidenceNeed, Policy, ViewState};
 use crate::rig::{Rig, ViewAngles};
 use rand::prelude::*;
 use rand_chacha::ChaCha8Rng;
@@ -165,6 +165,13 @@ impl Policy for PoseDrlAgent {
         "pose-drl"
     }
 
+    fn needs(&self) -> EvidenceNeed {
+        match self.cfg.mode {
+            Mode::Single => EvidenceNeed::SingleTarget,
+            Mode::Multi => EvidenceNeed::MultiTarget,
+        }
+    }
+
     fn decide(&mut self, s: &ViewState) -> Decision {
         let rig = s.rig;
         let (features, people, first_of_sequence, pose) = match s.evidence {
@@ -249,7 +256,6 @@ impl Policy for PoseDrlAgent {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::agent::config::Mode;
     use crate::agent::env::{
         ActiveSequence, EnvSettings, PlaySettings, Player, SequenceSpec, play,
     };

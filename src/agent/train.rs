@@ -415,10 +415,11 @@ impl Trainer {
                 .affine(-1.0 / n_total, 0.0))?;
             let g = loss.backward()?;
             for ((_, var), acc) in self.vars.iter().zip(grads.iter_mut()) {
-                if let Some(gi) = g.get(var.as_tensor()) {
+                // Detached: a gradient must not keep the chunk's graph alive.
+                if let Some(gi) = g.get(var.as_tensor()).map(Tensor::detach) {
                     *acc = Some(match acc.take() {
-                        Some(a) => (a + gi)?,
-                        None => gi.clone(),
+                        Some(a) => (a + gi)?.detach(),
+                        None => gi,
                     });
                 }
             }
@@ -434,9 +435,9 @@ impl Trainer {
             let m_hat = m.affine(1.0 / (1.0 - b1.powi(t)), 0.0)?;
             let v_hat = v.affine(1.0 / (1.0 - b2.powi(t)), 0.0)?;
             let delta = m_hat.div(&(v_hat.sqrt()? + eps)?)?.affine(lr, 0.0)?;
-            var.set(&(var.as_tensor() - delta)?)?;
-            self.adam_m[i] = m;
-            self.adam_v[i] = v;
+            var.set(&(var.as_tensor() - delta)?.detach())?;
+            self.adam_m[i] = m.detach();
+            self.adam_v[i] = v.detach();
         }
         Ok(())
     }

@@ -37,9 +37,13 @@ pub struct DemoArgs {
     /// Time-freeze (the scene waits while the camera moves) or real time.
     #[arg(long, value_enum, default_value_t = ClockMode::TimeFreeze)]
     pub clock: ClockMode,
-    /// Viewpoint policy (the learned Pose-DRL agent is not built yet).
-    #[arg(long, value_enum, default_value_t = PolicyKind::MaxAzim)]
+    /// Viewpoint policy: the shipped Pose-DRL agent or a baseline.
+    #[arg(long, value_enum, default_value_t = PolicyKind::PoseDrl)]
     pub policy: PolicyKind,
+    /// Pose-DRL weights (for `--policy pose-drl`): the shipped multi-target policy by
+    /// default, which estimates everyone in the scene.
+    #[arg(long, default_value = "models/pose-drl-m.safetensors")]
+    pub weights: PathBuf,
     /// Views per active-view for the fixed-k policies.
     #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=16))]
     pub views: u32,
@@ -290,6 +294,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         None => ControllerConfig::default(),
     };
     cfg.policy.kind = args.policy;
+    cfg.policy.weights = Some(args.weights.clone());
     // `--mode` picks the vehicle; the simulator is ours, so the demo may switch it to
     // offboard (a real vehicle only does so when its config says allow_offboard).
     cfg.motion.vehicle = args.mode;

@@ -48,21 +48,14 @@ pub struct EvalArgs {
     pub threads: Option<usize>,
 }
 
-/// Loads a policy file into a greedy agent for `rig`, checking it was trained for `mode`.
-pub fn load_agent(path: &Path, mode: Mode, rig: &Rig) -> anyhow::Result<PoseDrlAgent> {
+/// Loads a policy file into a greedy agent for `rig` (its mode and settings come from
+/// the file's metadata).
+pub fn load_agent(path: &Path, rig: &Rig) -> anyhow::Result<PoseDrlAgent> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
         .map_err(|e| anyhow::anyhow!("{}: not a safetensors file: {e}", path.display()))?;
     let meta = meta.metadata().clone().unwrap_or_default();
     let cfg = agent_config_of(&meta, path)?;
-    if cfg.mode != mode {
-        bail!(
-            "{} is a {}-mode policy, --mode asks for {}",
-            path.display(),
-            cfg.mode.letter(),
-            mode.letter()
-        );
-    }
     let channels: usize = meta
         .get("channels")
         .map(|s| s.parse())
@@ -78,7 +71,15 @@ pub fn load_agent(path: &Path, mode: Mode, rig: &Rig) -> anyhow::Result<PoseDrlA
 /// Runs `eval`.
 pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let rig = Rig::panoptic_hd();
-    let agent = load_agent(&args.policy, args.mode, &rig)?;
+    let agent = load_agent(&args.policy, &rig)?;
+    if agent.config().mode != args.mode {
+        bail!(
+            "{} is a {}-mode policy, --mode asks for {}",
+            args.policy.display(),
+            agent.config().mode.letter(),
+            args.mode.letter()
+        );
+    }
     let cfg = EvalConfig {
         split: args.split,
         seeds: args.seeds,

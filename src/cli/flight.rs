@@ -147,9 +147,19 @@ pub fn fly(
         elevation_max: hi + 0.02,
     };
     let planner = OrbitPlanner::new(limits, start)?;
-    let policy: Box<dyn Policy> = match cfg.policy.kind {
-        PolicyKind::Random => Box::new(RandomPolicy::new(cfg.policy.views, cfg.policy.seed)),
-        PolicyKind::MaxAzim => Box::new(MaxAzimPolicy::new(cfg.policy.views, cfg.policy.seed)),
+    let mut loop_cfg = cfg.control.clone();
+    let policy: Box<dyn Policy> = match (cfg.policy.kind, &cfg.policy.weights) {
+        (PolicyKind::Random, _) => Box::new(RandomPolicy::new(cfg.policy.views, cfg.policy.seed)),
+        (PolicyKind::MaxAzim, _) => Box::new(MaxAzimPolicy::new(cfg.policy.views, cfg.policy.seed)),
+        (PolicyKind::PoseDrl, Some(path)) => {
+            let mut agent = crate::cli::eval::load_agent(path, rig)?;
+            agent.reseed(cfg.policy.seed);
+            loop_cfg.max_views = loop_cfg.max_views.min(agent.config().max_views);
+            Box::new(agent)
+        }
+        (PolicyKind::PoseDrl, None) => {
+            anyhow::bail!("[policy] kind = \"pose-drl\" needs `weights`")
+        }
     };
     let policy_name = policy.name().to_string();
     let io = LoopIo {
@@ -157,15 +167,7 @@ pub fn fly(
         observations: IceoryxObservations::new(&transport)?,
         outputs,
     };
-    let mut lp = ControlLoop::new(
-        cfg.control.clone(),
-        rig.clone(),
-        io,
-        policy,
-        planner,
-        start,
-        first,
-    );
+    let mut lp = ControlLoop::new(loop_cfg, rig.clone(), io, policy, planner, start, first);
     lp.run(clock, stop);
     let counters = *lp.counters();
 
