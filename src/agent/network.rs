@@ -684,38 +684,83 @@ impl PolicyNet {
     }
 }
 
-/// 3x3 convolution, stride 1, no padding, plus bias and ReLU. `input` is `c_in x h x w`
-/// with `c_in = weight.len() / (9 * c_out)`, `weight` is `[c_out, c_in, 3, 3]`, `out`
-/// is `c_out x (h - 2) x (w - 2)`, all row-major.
+/// Filters computed together by [`conv3x3_acc`] (both convolutions have a multiple).
+const FILTER_BLOCK: usize = 4;
+/// Output columns computed together by [`conv3x3_acc`].
+const COLUMN_BLOCK: usize = 8;
+const _: () = assert!(
+    CONV1_FILTERS.is_multiple_of(FILTER_BLOCK) && CONV2_FILTERS.is_multiple_of(FILTER_BLOCK)
+);
+
+/// 3x3 convolution, stride 1, no padding, ADDED to `out`: `input` is `c_in x h x w`,
+/// `weight` is `[c_out, c_in, 3, 3]`, `out` is `c_out x (h - 2) x (w - 2)`, all
+/// row-major, `c_out` a multiple of 4.
 ///
-/// For each input channel, output row and kernel tap, one contiguous input row segment
-/// is added (scaled) into the matching row of every output channel: contiguous axpys
-/// that LLVM vectorises.
-fn conv3x3_relu(input: &[f32], h: usize, w: usize, weight: &[f32], bias: &[f32], out: &mut [f32]) {
-    let c_out = bias.len();
+/// Register-blocked for auto-vectorisation: 4 filters x 8 output columns of one row
+/// are accumulated in locals over all input channels and taps; each tap loads one
+/// contiguous input row segment, shared by the 4 filters.
+pub(crate) fn conv3x3_acc(input: &[f32], h: usize, w: usize, weight: &[f32], out: &mut [f32]) {
+    const XB: usize = COLUMN_BLOCK;
     let (oh, ow) = (h - 2, w - 2);
-    let plane = oh * ow;
-    let c_in = input.len() / (h * w);
-    for (f, o) in out.chunks_exact_mut(plane).enumerate() {
-        o.fill(bias[f]);
-    }
-    for (c, chan) in input.chunks_exact(h * w).enumerate() {
+    let (plane_in, plane_out) = (h * w, oh * ow);
+    let c_in = input.len() / plane_in;
+    let c_out = out.len() / plane_out;
+    let k_len = c_in * 9;
+    for f0 in (0..c_out).step_by(FILTER_BLOCK) {
+        let wb = &weight[f0 * k_len..(f0 + FILTER_BLOCK) * k_len];
         for oy in 0..oh {
-            for ky in 0..3 {
-                let row = &chan[(oy + ky) * w..(oy + ky + 1) * w];
-                for kx in 0..3 {
-                    let src = &row[kx..kx + ow];
-                    for f in 0..c_out {
-                        let wv = weight[((f * c_in + c) * 3 + ky) * 3 + kx];
-                        let dst = &mut out[f * plane + oy * ow..f * plane + (oy + 1) * ow];
-                        for (d, s) in dst.iter_mut().zip(src) {
-                            *d += wv * s;
+            let mut x0 = 0;
+            while x0 + XB <= ow {
+                let mut acc = [[0.0f32; XB]; FILTER_BLOCK];
+                for (c, chan) in input.chunks_exact(plane_in).enumerate() {
+                    for ky in 0..3 {
+                        let start = (oy + ky) * w + x0;
+                        let row = &chan[start..start + XB + 2];
+                        for kx in 0..3 {
+                            let src = &row[kx..kx + XB];
+                            for (j, a) in acc.iter_mut().enumerate() {
+                                let wv = wb[j * k_len + c * 9 + ky * 3 + kx];
+                                for i in 0..XB {
+                                    a[i] += wv * src[i];
+                                }
+                            }
                         }
                     }
+                }
+                for (j, a) in acc.iter().enumerate() {
+                    let o = (f0 + j) * plane_out + oy * ow + x0;
+                    for (d, v) in out[o..o + XB].iter_mut().zip(a) {
+                        *d += v;
+                    }
+                }
+                x0 += XB;
+            }
+            for x in x0..ow {
+                for j in 0..FILTER_BLOCK {
+                    let wf = &wb[j * k_len..(j + 1) * k_len];
+                    let mut acc = 0.0f32;
+                    for (chan, wc) in input.chunks_exact(plane_in).zip(wf.chunks_exact(9)) {
+                        for ky in 0..3 {
+                            let row = &chan[(oy + ky) * w + x..(oy + ky) * w + x + 3];
+                            acc += wc[ky * 3] * row[0]
+                                + wc[ky * 3 + 1] * row[1]
+                                + wc[ky * 3 + 2] * row[2];
+                        }
+                    }
+                    out[(f0 + j) * plane_out + oy * ow + x] += acc;
                 }
             }
         }
     }
+}
+
+/// [`conv3x3_acc`] into `out` initialised with the per-filter `bias`, then ReLU.
+fn conv3x3_relu(input: &[f32], h: usize, w: usize, weight: &[f32], bias: &[f32], out: &mut [f32]) {
+    let plane = (h - 2) * (w - 2);
+    for (o, b) in out.chunks_exact_mut(plane).zip(bias) {
+        o.fill(*b);
+    }
+    conv3x3_acc(input, h, w, weight, out);
     for v in out.iter_mut() {
         *v = v.max(0.0);
     }
