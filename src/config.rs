@@ -151,9 +151,9 @@ pub enum PolicyKind {
     /// k distinct random cameras per active-view.
     Random,
     /// k views equally spaced in azimuth.
-    #[default]
     MaxAzim,
     /// The learned Pose-DRL agent (`[policy] weights`).
+    #[default]
     PoseDrl,
 }
 
@@ -236,10 +236,10 @@ pub struct PolicyConfig {
 impl Default for PolicyConfig {
     fn default() -> Self {
         Self {
-            kind: PolicyKind::MaxAzim,
+            kind: PolicyKind::PoseDrl,
             views: 4,
             seed: 0,
-            weights: None,
+            weights: Some("models/pose-drl-m.safetensors".into()),
         }
     }
 }

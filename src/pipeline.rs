@@ -19,6 +19,130 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+/// What the [`PublisherMonitor`] saw.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct PublisherStatus {
+    /// Observation publishers alive at the last check.
+    pub publishers: u64,
+    /// Times the last observation publisher went away (exited or died).
+    pub losses: u64,
+    /// Dead nodes (crashed processes) whose resources were cleaned up.
+    pub dead_nodes_cleaned: u64,
+}
+
+/// Watches, beside the loop, whether anyone publishes observations: every `interval` it
+/// removes the resources of dead nodes (so a crashed camera process stops counting as a
+/// publisher) and counts the observation publishers. A publisher that goes away is
+/// reported once (`tracing` warning) and counted; its return is reported too. The loop
+/// itself sees the same event as stale observations and holds.
+pub struct PublisherMonitor {
+    stop: Arc<AtomicBool>,
+    status: Arc<[AtomicU64; 3]>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl PublisherMonitor {
+    /// Starts watching `<prefix>/observation` with a node of its own.
+    pub fn start(prefix: &str, interval: Duration) -> Result<Self, TransportError> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let status: Arc<[AtomicU64; 3]> = Arc::new(std::array::from_fn(|_| AtomicU64::new(0)));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let prefix = prefix.to_string();
+        let thread = {
+            let (stop, status) = (stop.clone(), status.clone());
+            std::thread::Builder::new()
+                .name("publisher-monitor".into())
+                .spawn(move || {
+                    // iceoryx2 nodes are not Send: create it on this thread.
+                    let transport = match Transport::new(&prefix, "publisher-monitor")
+                        .and_then(|t| t.publishers::<Observation>(topic::OBSERVATION).map(|_| t))
+                    {
+                        Ok(t) => {
+                            let _ = ready_tx.send(Ok(()));
+                            t
+                        }
+                        Err(e) => {
+                            let _ = ready_tx.send(Err(e));
+                            return;
+                        }
+                    };
+                    let mut seen = false;
+                    while !stop.load(Ordering::Acquire) {
+                        let cleaned = transport.cleanup_dead_nodes();
+                        status[2].fetch_add(cleaned, Ordering::AcqRel);
+                        if cleaned > 0 {
+                            tracing::warn!("removed {cleaned} dead iceoryx2 node(s)");
+                        }
+                        let n = transport
+                            .publishers::<Observation>(topic::OBSERVATION)
+                            .unwrap_or(0) as u64;
+                        if seen && n == 0 {
+                            status[1].fetch_add(1, Ordering::AcqRel);
+                            tracing::warn!(
+                                "the observation publisher on `{}/{}` is gone (exited or died)",
+                                transport.prefix(),
+                                topic::OBSERVATION
+                            );
+                        } else if !seen && n > 0 && status[1].load(Ordering::Acquire) > 0 {
+                            tracing::info!("an observation publisher is back");
+                        }
+                        status[0].store(n, Ordering::Release);
+                        seen = n > 0;
+                        std::thread::park_timeout(interval);
+                    }
+                })
+                .map_err(|e| TransportError::Node {
+                    name: "publisher-monitor thread".into(),
+                    message: e.to_string(),
+                })?
+        };
+        match ready_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(e),
+            Err(_) => {
+                return Err(TransportError::Node {
+                    name: "publisher-monitor thread".into(),
+                    message: "exited during start-up".into(),
+                });
+            }
+        }
+        Ok(Self {
+            stop,
+            status,
+            thread: Some(thread),
+        })
+    }
+
+    /// The status so far.
+    pub fn status(&self) -> PublisherStatus {
+        PublisherStatus {
+            publishers: self.status[0].load(Ordering::Acquire),
+            losses: self.status[1].load(Ordering::Acquire),
+            dead_nodes_cleaned: self.status[2].load(Ordering::Acquire),
+        }
+    }
+
+    /// Stops the thread and returns the final status.
+    pub fn stop(mut self) -> PublisherStatus {
+        self.halt();
+        self.status()
+    }
+
+    fn halt(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            t.thread().unpark();
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for PublisherMonitor {
+    fn drop(&mut self) {
+        self.halt();
+    }
+}
+
 /// Observations from iceoryx2, read in place: the newest sample is held (borrowed from
 /// shared memory) until a newer one arrives.
 pub struct IceoryxObservations {

@@ -51,6 +51,8 @@ fn gimbal_demo_takes_control_flies_within_limits_and_scores_every_active_view() 
             "1",
             "--active-views",
             "3",
+            "--policy",
+            "max-azim",
         ],
     );
     let c = &report["counters"];
@@ -117,8 +119,9 @@ fn gimbal_demo_takes_control_flies_within_limits_and_scores_every_active_view() 
     std::fs::remove_dir_all(&out).unwrap();
 }
 
+/// The drone demo runs the default policy: the shipped multi-target Pose-DRL agent.
 #[test]
-fn drone_demo_flies_the_orbit_in_offboard_within_the_geofence() {
+fn drone_demo_flies_the_shipped_policy_in_offboard_within_the_geofence() {
     let out = out_dir("drone");
     let report = run_demo(
         &out,
@@ -140,9 +143,12 @@ fn drone_demo_flies_the_orbit_in_offboard_within_the_geofence() {
     );
     let sim_line = report["simulator"].as_str().unwrap();
     assert!(sim_line.contains(" 0 violations"), "{sim_line}");
+    assert_eq!(report["policy"], "pose-drl");
     for v in report["active_views"].as_array().unwrap() {
         let e = v["score"]["error_mm"].as_f64().expect("scored");
         assert!(e > 0.0 && e < 300.0, "{e}");
+        let n = v["views"].as_u64().unwrap();
+        assert!((1..=10).contains(&n), "{n} views");
     }
     std::fs::remove_dir_all(&out).unwrap();
 }

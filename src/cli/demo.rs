@@ -128,6 +128,8 @@ pub struct DemoReport {
     pub time_scale: f64,
     /// Policy name.
     pub policy: String,
+    /// The observation publisher monitor's findings.
+    pub observation_publisher: crate::pipeline::PublisherStatus,
     /// The iceoryx2 service prefix the run used (removed at exit).
     pub prefix: String,
     /// Loop counters at the end.
@@ -373,11 +375,12 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let flight = fly(&cfg, &rig, &clock, &prefix, vehicle, start, first, |c| {
         stop.load(Ordering::Acquire) || c.active_views >= target
     })?;
-    let (counters, refused, publish_errors, policy_name) = (
+    let (counters, refused, publish_errors, policy_name, publisher) = (
         flight.counters,
         flight.refused,
         flight.publish_errors,
         flight.policy,
+        flight.publisher,
     );
     std::thread::sleep(Duration::from_millis(50));
     eval_stop.store(true, Ordering::Release);
@@ -411,6 +414,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         clock: args.clock,
         time_scale: args.time_scale,
         policy: policy_name,
+        observation_publisher: publisher,
         prefix: prefix.clone(),
         counters,
         mean_error_mm: scored.iter().sum::<f64>() / scored.len().max(1) as f64,

@@ -112,6 +112,8 @@ pub struct Flight {
     pub publish_errors: u64,
     /// The policy's name.
     pub policy: String,
+    /// What the observation publisher monitor saw.
+    pub publisher: crate::pipeline::PublisherStatus,
 }
 
 /// Runs the control loop on `vehicle` until `stop` says so (checked between cycles),
@@ -130,6 +132,7 @@ pub fn fly(
 ) -> anyhow::Result<Flight> {
     let transport = Transport::new(prefix, "controller")?;
     let (outputs_thread, outputs) = OutputThread::start(prefix)?;
+    let monitor = crate::pipeline::PublisherMonitor::start(prefix, Duration::from_millis(500))?;
     let (lo, hi) = rig.elevation_range();
     // A drone's orbit speed is the angle rates times the radius: cap both axes so the
     // combined speed stays within max_speed_m_s and no setpoint needs refusing.
@@ -191,6 +194,7 @@ pub fn fly(
         refused,
         publish_errors,
         policy: policy_name,
+        publisher: monitor.stop(),
     })
 }
 

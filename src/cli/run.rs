@@ -49,6 +49,8 @@ pub struct RunSummary {
     pub setpoints_refused: u64,
     /// Outputs that could not be published.
     pub publish_errors: u64,
+    /// The observation publisher monitor's findings.
+    pub observation_publisher: crate::pipeline::PublisherStatus,
 }
 
 /// Runs the controller until Ctrl-C or `--active-views`.
@@ -85,6 +87,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         counters: flight.counters,
         setpoints_refused: flight.refused,
         publish_errors: flight.publish_errors,
+        observation_publisher: flight.publisher,
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);

@@ -44,6 +44,9 @@ pub struct TrainArgs {
     /// The paper's tau.
     #[arg(long, default_value_t = 0.07, allow_hyphen_values = true)]
     pub tau: f64,
+    /// The code reward's penalty per non-stop step.
+    #[arg(long, default_value_t = 0.0625)]
+    pub step_penalty: f64,
     /// Use the released code's options instead of the paper's: 4 aux inputs, no pose
     /// features, absolute elevation, per-step return normalisation.
     #[arg(long)]
@@ -74,6 +77,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     cfg.val_every = args.val_every;
     cfg.val_sequences = args.val_sequences;
     cfg.agent.tau = args.tau;
+    cfg.agent.step_penalty = args.step_penalty;
     cfg.agent.reward = match args.reward {
         RewardArg::Paper => RewardKind::Paper,
         RewardArg::Code => RewardKind::Code,
