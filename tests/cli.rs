@@ -722,3 +722,142 @@ fn panoptic_bodies_text_summary_of_the_real_sequence() {
         ],
     );
 }
+
+/// A tiny training run (2 updates) that writes a real policy file.
+fn tiny_policy(s: &Scratch, mode: &str) -> PathBuf {
+    let out = s.path(&format!("tiny-{mode}.safetensors"));
+    success(
+        active_pose()
+            .args([
+                "train",
+                "--mode",
+                mode,
+                "--episodes",
+                "10",
+                "--val-every",
+                "1",
+            ])
+            .args(["--val-sequences", "1", "--json", "--out"])
+            .arg(&out),
+    );
+    assert!(out.exists(), "train wrote no {}", out.display());
+    out
+}
+
+#[test]
+fn train_writes_a_policy_that_eval_scores_against_every_baseline() {
+    let s = Scratch::new("train-eval");
+    let policy = tiny_policy(&s, "s");
+    let json = s.path("eval.json");
+    let text = success(
+        active_pose()
+            .args([
+                "eval",
+                "--mode",
+                "s",
+                "--seeds",
+                "1",
+                "--scenes",
+                "1",
+                "--sequences",
+                "1",
+            ])
+            .args(["--no-curve", "--policy"])
+            .arg(&policy)
+            .arg("--json")
+            .arg(&json),
+    );
+    for row in [
+        "Pose-DRL-S auto",
+        "Pose-DRL-S fixed",
+        "Rand-S",
+        "Max-Azim-S",
+        "Oracle-S",
+        "All-cameras-S",
+    ] {
+        assert!(text.contains(row), "no {row} row in:\n{text}");
+    }
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["rows"].as_array().unwrap().len(), 6);
+    // The wrong mode is refused by name.
+    let err = failure(
+        active_pose()
+            .args(["eval", "--mode", "m", "--policy"])
+            .arg(&policy),
+    );
+    assert_mentions(
+        &err,
+        &[&shown(&policy), "S-mode policy", "--mode asks for M"],
+    );
+}
+
+#[test]
+fn eval_refuses_missing_garbage_and_nan_weight_files_by_name() {
+    let s = Scratch::new("eval-bad");
+    let missing = s.path("nope.safetensors");
+    let err = failure(
+        active_pose()
+            .args(["eval", "--mode", "s", "--policy"])
+            .arg(&missing),
+    );
+    assert_mentions(&err, &[&shown(&missing)]);
+    let garbage = s.write("garbage.safetensors", "this is not a safetensors file");
+    let err = failure(
+        active_pose()
+            .args(["eval", "--mode", "s", "--policy"])
+            .arg(&garbage),
+    );
+    assert_mentions(&err, &[&shown(&garbage), "not a safetensors file"]);
+    // A real policy with one NaN weight.
+    let policy = tiny_policy(&s, "m");
+    let bytes = std::fs::read(&policy).unwrap();
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let meta = meta.metadata().clone().unwrap_or_default();
+    let cfg = active_pose::agent::train::agent_config_of(&meta, &policy).unwrap();
+    let shape = active_pose::agent::PoseDrlAgent::net_shape(&cfg, 128);
+    let (net, _) =
+        active_pose::agent::network::PolicyNet::from_safetensors(&bytes, &shape).unwrap();
+    let mut data: Vec<(&str, Vec<usize>, Vec<f32>)> = net
+        .tensors()
+        .into_iter()
+        .map(|(n, d, v)| (n, d, v.to_vec()))
+        .collect();
+    data[6].2[17] = f32::NAN;
+    let bad = s.path("nan.safetensors");
+    let views: Vec<(&str, Vec<usize>, &[f32])> = data
+        .iter()
+        .map(|(n, d, v)| (*n, d.clone(), v.as_slice()))
+        .collect();
+    active_pose::agent::network::write_safetensors(&bad, &views, &meta).unwrap();
+    let err = failure(
+        active_pose()
+            .args(["eval", "--mode", "m", "--policy"])
+            .arg(&bad),
+    );
+    assert_mentions(&err, &[&shown(&bad), data[6].0, "17"]);
+}
+
+#[test]
+fn the_shipped_policies_load_and_run() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
+    for mode in ["s", "m"] {
+        let policy = root.join(format!("pose-drl-{mode}.safetensors"));
+        let text = success(
+            active_pose()
+                .args([
+                    "eval",
+                    "--mode",
+                    mode,
+                    "--seeds",
+                    "1",
+                    "--scenes",
+                    "1",
+                    "--sequences",
+                    "1",
+                ])
+                .args(["--no-curve", "--policy"])
+                .arg(&policy),
+        );
+        assert!(text.contains("Oracle"), "{text}");
+    }
+}
