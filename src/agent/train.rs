@@ -116,8 +116,8 @@ pub struct Progress {
     pub val_error_mm: f64,
     /// The latest validation views.
     pub val_views: f64,
-    /// The best validation error so far, mm.
-    pub best_val_error_mm: f64,
+    /// The best validation score so far (error over the better baseline's).
+    pub best_val_score: f64,
 }
 
 /// The trainer's state.
@@ -133,6 +133,7 @@ pub struct Trainer {
     update: usize,
     best_val: f64,
     val_specs: Vec<SequenceSpec>,
+    val_baseline: Vec<f64>,
 }
 
 /// A played decision with its normalised returns.
@@ -232,6 +233,7 @@ impl Trainer {
             update: 0,
             best_val: f64::INFINITY,
             val_specs,
+            val_baseline: Vec::new(),
         };
         if let Some(path) = resume {
             t.load_checkpoint(path)?;
@@ -355,7 +357,7 @@ impl Trainer {
             views: views / n_av.max(1.0),
             val_error_mm: f64::NAN,
             val_views: f64::NAN,
-            best_val_error_mm: self.best_val,
+            best_val_score: self.best_val,
         })
     }
 
@@ -466,27 +468,65 @@ impl Trainer {
         ))
     }
 
-    /// Validates; writes `out` when the val error is the best so far. Returns
-    /// (error, views, whether it was the best).
+    /// The better baseline's val error (min of Random and Max-Azim) for k = 1..=max
+    /// views, on the same val sequences and first views.
+    fn baseline_errors(&self) -> Vec<f64> {
+        let ps = self.play_settings();
+        let seqs: Vec<ActiveSequence> = self
+            .val_specs
+            .iter()
+            .map(|s| ActiveSequence::new(*s, &self.rig, &self.cfg.env))
+            .collect();
+        let mut player = Player::new(&self.cfg.env);
+        (1..=self.cfg.agent.max_views)
+            .map(|k| {
+                let mut mean = |make: &dyn Fn(u64) -> Box<dyn crate::policy::Policy>| {
+                    let (mut e, mut n) = (0.0, 0.0);
+                    for seq in &seqs {
+                        let mut p = make(seq.spec().seed);
+                        for r in play(seq, &self.rig, p.as_mut(), &ps, &mut player) {
+                            e += r.error_mm;
+                            n += 1.0;
+                        }
+                    }
+                    e / f64::max(n, 1.0)
+                };
+                let random = mean(&|s| Box::new(crate::policy::RandomPolicy::new(k, s)));
+                let max_azim = mean(&|s| Box::new(crate::policy::MaxAzimPolicy::new(k, s)));
+                random.min(max_azim)
+            })
+            .collect()
+    }
+
+    /// Validates; writes `out` when the val score is the best so far. The score is the
+    /// greedy agent's val error over the better baseline's (Random or Max-Azim) at
+    /// k = its average views rounded up: the done-when criterion of the method,
+    /// measured on val. Returns (error, views, score, whether it was the best).
     pub fn validate_and_keep(
         &mut self,
         out: &Path,
         meta: &HashMap<String, String>,
-    ) -> Result<(f64, f64, bool)> {
+    ) -> Result<(f64, f64, f64, bool)> {
+        if self.val_baseline.is_empty() {
+            self.val_baseline = self.baseline_errors();
+        }
         let (e, v) = self.validate()?;
-        let best = e < self.best_val;
+        let k = ((v - 1e-9).ceil().max(1.0) as usize).min(self.val_baseline.len());
+        let score = e / self.val_baseline[k - 1].max(1e-9);
+        let best = score < self.best_val;
         if best {
-            self.best_val = e;
+            self.best_val = score;
             let mut m = meta.clone();
             m.insert("val_error_mm".into(), format!("{e:.2}"));
             m.insert("val_views".into(), format!("{v:.3}"));
+            m.insert("val_score".into(), format!("{score:.4}"));
             m.insert("update".into(), self.update.to_string());
             self.save_weights(out, &m)?;
         }
-        Ok((e, v, best))
+        Ok((e, v, score, best))
     }
 
-    /// The best validation error so far.
+    /// The best validation score so far (error over the better baseline's).
     pub fn best_val(&self) -> f64 {
         self.best_val
     }

@@ -119,7 +119,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     bar.set_position(trainer.update() as u64);
     let ckpt = Trainer::checkpoint_path(&args.out);
     let (mut reward, mut error, mut views) = (f64::NAN, f64::NAN, f64::NAN);
-    let mut last_val = (f64::NAN, f64::NAN);
+    let mut last_val = (f64::NAN, f64::NAN, f64::NAN);
     while trainer.update() < updates {
         let p = trainer.step()?;
         // Running means over about 20 updates.
@@ -140,9 +140,9 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
                 "training_time_s".to_string(),
                 format!("{:.0}", started.elapsed().as_secs_f64()),
             );
-            let (e, v, _) = trainer.validate_and_keep(&args.out, &meta)?;
+            let (e, v, score, _) = trainer.validate_and_keep(&args.out, &meta)?;
             trainer.save_checkpoint(&ckpt)?;
-            last_val = (e, v);
+            last_val = (e, v, score);
             if args.json {
                 println!(
                     "{}",
@@ -153,22 +153,24 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
                         "views": views,
                         "val_error_mm": e,
                         "val_views": v,
-                        "best_val_error_mm": trainer.best_val(),
+                        "val_score": score,
+                        "best_val_score": trainer.best_val(),
                         "elapsed_s": started.elapsed().as_secs_f64(),
                     })
                 );
             }
         }
         bar.set_message(format!(
-            "reward {reward:+.3} err {error:.1} mm views {views:.2} | val {:.1} mm {:.2} views (best {:.1})",
+            "reward {reward:+.3} err {error:.1} mm views {views:.2} | val {:.1} mm {:.2} views score {:.3} (best {:.3})",
             last_val.0,
             last_val.1,
+            last_val.2,
             trainer.best_val()
         ));
     }
     bar.finish();
     eprintln!(
-        "trained {updates} updates in {:.0} s; best val error {:.1} mm -> {}",
+        "trained {updates} updates in {:.0} s; best val score {:.3} (error over the better baseline's) -> {}",
         started.elapsed().as_secs_f64(),
         trainer.best_val(),
         args.out.display()
