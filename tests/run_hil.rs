@@ -74,7 +74,13 @@ fn run_flies_the_configured_vehicle_from_its_config_file() {
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let c = &summary["counters"];
     assert_eq!(c["active_views"], 2, "{summary}");
-    assert_eq!(c["views"], 8, "two active-views of max-azim's 4 views");
+    // The shipped config flies the shipped Pose-DRL policy (1..=10 views each).
+    assert_eq!(summary["policy"], "pose-drl", "{summary}");
+    let views = c["views"].as_u64().unwrap();
+    assert!(
+        (2..=20).contains(&views),
+        "{views} views in two active-views"
+    );
     assert_eq!(c["invalid_observations"], 0);
     assert_eq!(summary["setpoints_refused"], 0);
     assert!(sim_log.contains(" 0 violations"), "{sim_log}");
