@@ -723,6 +723,15 @@ fn panoptic_bodies_text_summary_of_the_real_sequence() {
     );
 }
 
+/// `eval --mode MODE --policy PATH`, which must fail cleanly; returns its stderr.
+fn eval_failure(mode: &str, policy: &Path) -> String {
+    failure(
+        active_pose()
+            .args(["eval", "--mode", mode, "--policy"])
+            .arg(policy),
+    )
+}
+
 /// A tiny training run (2 updates) that writes a real policy file.
 fn tiny_policy(s: &Scratch, mode: &str) -> PathBuf {
     let out = s.path(&format!("tiny-{mode}.safetensors"));
@@ -780,11 +789,7 @@ fn train_writes_a_policy_that_eval_scores_against_every_baseline() {
     let report: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(report["rows"].as_array().unwrap().len(), 6);
     // The wrong mode is refused by name.
-    let err = failure(
-        active_pose()
-            .args(["eval", "--mode", "m", "--policy"])
-            .arg(&policy),
-    );
+    let err = eval_failure("m", &policy);
     assert_mentions(
         &err,
         &[&shown(&policy), "S-mode policy", "--mode asks for M"],
@@ -795,18 +800,10 @@ fn train_writes_a_policy_that_eval_scores_against_every_baseline() {
 fn eval_refuses_missing_garbage_and_nan_weight_files_by_name() {
     let s = Scratch::new("eval-bad");
     let missing = s.path("nope.safetensors");
-    let err = failure(
-        active_pose()
-            .args(["eval", "--mode", "s", "--policy"])
-            .arg(&missing),
-    );
+    let err = eval_failure("s", &missing);
     assert_mentions(&err, &[&shown(&missing)]);
     let garbage = s.write("garbage.safetensors", "this is not a safetensors file");
-    let err = failure(
-        active_pose()
-            .args(["eval", "--mode", "s", "--policy"])
-            .arg(&garbage),
-    );
+    let err = eval_failure("s", &garbage);
     assert_mentions(&err, &[&shown(&garbage), "not a safetensors file"]);
     // A real policy with one NaN weight.
     let policy = tiny_policy(&s, "m");
@@ -829,11 +826,7 @@ fn eval_refuses_missing_garbage_and_nan_weight_files_by_name() {
         .map(|(n, d, v)| (*n, d.clone(), v.as_slice()))
         .collect();
     active_pose::agent::network::write_safetensors(&bad, &views, &meta).unwrap();
-    let err = failure(
-        active_pose()
-            .args(["eval", "--mode", "m", "--policy"])
-            .arg(&bad),
-    );
+    let err = eval_failure("m", &bad);
     assert_mentions(&err, &[&shown(&bad), data[6].0, "17"]);
 }
 
