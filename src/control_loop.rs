@@ -565,9 +565,13 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
         }
         let need = self.policy.needs();
         let target = &self.tracks[0];
-        let current =
-            target_det.map_or_else(Pose::missing, |r| pose_of_detection(&obs.detections[r]));
-        let partial = if target.active {
+        // Only the single-target agent reads the target's poses.
+        let single = need == EvidenceNeed::SingleTarget;
+        let current = match target_det {
+            Some(r) if single => pose_of_detection(&obs.detections[r]),
+            _ => Pose::missing(),
+        };
+        let partial = if single && target.active {
             let prev = (target.fused.present() > 0).then_some(target.fused);
             fuse(prev.as_ref(), &target.views[..target.n_views])
         } else {
