@@ -39,6 +39,9 @@ pub struct LoopConfig {
     pub observation_timeout_s: f64,
     /// Most views per active-view (Pose-DRL: 8 single-target, 10 multi-target).
     pub max_views: usize,
+    /// Fly to the rig camera nearest to the policy's chosen viewpoint (Pose-DRL's
+    /// action, and the only view a Panoptic replay has) rather than to the point itself.
+    pub snap_to_cameras: bool,
 }
 
 impl Default for LoopConfig {
@@ -51,6 +54,7 @@ impl Default for LoopConfig {
             settle_rate_rad_s: 0.02,
             observation_timeout_s: 1.0,
             max_views: 10,
+            snap_to_cameras: true,
         }
     }
 }
@@ -605,7 +609,11 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
         };
         match decision {
             Decision::Next(a) => {
-                self.target = a;
+                self.target = if self.cfg.snap_to_cameras {
+                    rig.angles(rig.nearest_camera(a))
+                } else {
+                    a
+                };
                 self.phase = Phase::Moving { settled_ns: None };
             }
             Decision::Stop => self.finish(now),

@@ -14,6 +14,7 @@ pub mod config;
 pub mod control_loop;
 pub mod evaluation;
 pub mod fusion;
+pub mod headless;
 pub mod matching;
 pub mod mavlink_link;
 pub mod messages;

@@ -91,6 +91,26 @@ pub enum ReturnNorm {
     PerStep,
 }
 
+/// The frame the single-target pose features are expressed in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum PoseFrame {
+    /// Rotated about the vertical so the current camera's azimuth is 0, like the
+    /// ego-centric canvas (default; the paper does not say which frame it uses). The
+    /// state has no absolute azimuth, so only this frame lets the network relate the
+    /// person's facing to its relative actions.
+    Ego,
+    /// The world's axes (the weights shipped before this option existed).
+    World,
+}
+
+impl PoseFrame {
+    /// The frame of weights whose metadata predates the option.
+    fn before_option() -> Self {
+        Self::World
+    }
+}
+
 /// The agent's settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -104,6 +124,9 @@ pub struct AgentConfig {
     /// Whether the single-target state includes the pose features (paper: yes; the
     /// released code: no). Ignored in multi-target mode.
     pub pose_features: bool,
+    /// The frame of the pose features.
+    #[serde(default = "PoseFrame::before_option")]
+    pub pose_frame: PoseFrame,
     /// Elevation action origin.
     pub elevation: ElevationMode,
     /// Continue-action reward.
@@ -131,6 +154,7 @@ impl AgentConfig {
             },
             aux: AuxInputs::Paper,
             pose_features: mode == Mode::Single,
+            pose_frame: PoseFrame::Ego,
             elevation: ElevationMode::Relative,
             reward: RewardKind::Paper,
             revisit_penalty: 2.5,

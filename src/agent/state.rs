@@ -7,7 +7,7 @@
 //! partial fusion, [`POSE_HISTORY`] previous fused estimates; 15 x 3 each, relative to the
 //! pose's own root, in metres, 0 where missing). Allocation-free.
 
-use super::config::{AgentConfig, AuxInputs};
+use super::config::{AgentConfig, AuxInputs, PoseFrame};
 use crate::policy::{POSE_HISTORY, PoseEvidence};
 use crate::rig::{CANVAS_AZIMUTH_BINS, CANVAS_ELEVATION_BINS, Rig};
 use crate::skeleton::{JOINTS, MAX_PEOPLE, Pose, ROOT};
@@ -114,16 +114,23 @@ impl StateEncoder {
         if self.cfg.uses_pose_features()
             && let Some(p) = f.pose
         {
+            let azimuth = match self.cfg.pose_frame {
+                PoseFrame::Ego => rig.angles(current).azimuth,
+                PoseFrame::World => 0.0,
+            };
+            let (sin, cos) = (azimuth as f32).sin_cos();
             let blocks = [p.current, p.partial].into_iter().chain(p.history.iter());
             for (dst, pose) in rest.chunks_exact_mut(POSE_LEN).zip(blocks) {
-                write_pose(pose, dst);
+                write_pose(pose, (sin, cos), dst);
             }
         }
     }
 }
 
-/// A pose relative to its own root, in metres, 0 where missing (or without a root).
-fn write_pose(p: &Pose, out: &mut [f32]) {
+/// A pose relative to its own root, in metres, 0 where missing (or without a root),
+/// rotated about the vertical (world -y) by the azimuth whose (sin, cos) is given: the
+/// horizontal direction at that azimuth, (cos, 0, sin) in world axes, becomes +x.
+fn write_pose(p: &Pose, (sin, cos): (f32, f32), out: &mut [f32]) {
     if !p.has(ROOT) {
         return;
     }
@@ -131,7 +138,7 @@ fn write_pose(p: &Pose, out: &mut [f32]) {
     for (j, dst) in out.chunks_exact_mut(3).enumerate() {
         if p.has(j) {
             let d = (p.joints[j] - root) / 1000.0;
-            dst.copy_from_slice(&[d.x, d.y, d.z]);
+            dst.copy_from_slice(&[d.x * cos + d.z * sin, d.y, d.z * cos - d.x * sin]);
         }
     }
 }
@@ -184,7 +191,8 @@ mod tests {
     #[test]
     fn pose_features_are_root_relative_metres_and_zero_when_missing() {
         let rig = Rig::panoptic_hd();
-        let cfg = AgentConfig::paper(Mode::Single);
+        let mut cfg = AgentConfig::paper(Mode::Single);
+        cfg.pose_frame = PoseFrame::World;
         let enc = StateEncoder::new(cfg.clone(), &rig);
         assert_eq!(enc.len(), 92 + POSE_FEATURES_LEN);
         let mut p = Pose::missing();
@@ -207,5 +215,34 @@ mod tests {
         assert_eq!(&cur[ROOT * 3..ROOT * 3 + 3], &[0.0, 0.0, 0.0]);
         assert_eq!(&cur[15..18], &[0.0, 0.0, 0.0]);
         assert!(v[92 + POSE_LEN..].iter().all(|&x| x == 0.0));
+    }
+
+    #[test]
+    fn ego_pose_features_point_the_current_camera_along_x() {
+        let rig = Rig::panoptic_hd();
+        let enc = StateEncoder::new(AgentConfig::paper(Mode::Single), &rig);
+        let missing = Pose::missing();
+        let history = [missing; POSE_HISTORY];
+        let mut v = vec![0.0; enc.len()];
+        for cam in [0, 7, 19] {
+            // Joint 1 sits 1 m from the root toward the camera (horizontally), 0.5 m up.
+            let a = rig.angles(cam).azimuth;
+            let mut p = Pose::missing();
+            p.joints[ROOT] = Vector3::new(100.0, -900.0, 50.0);
+            let toward = Vector3::new(a.cos() as f32, 0.0, a.sin() as f32) * 1000.0;
+            p.joints[1] = p.joints[ROOT] + toward + Vector3::new(0.0, -500.0, 0.0);
+            let visited = [cam];
+            let mut f = facts(&visited);
+            f.pose = Some(PoseEvidence {
+                current: &p,
+                partial: &missing,
+                history: &history,
+            });
+            enc.encode(&rig, &f, &mut v);
+            let j1 = &v[92 + 3..92 + 6];
+            assert!((j1[0] - 1.0).abs() < 1e-5, "camera {cam}: {j1:?}");
+            assert!((j1[1] + 0.5).abs() < 1e-5, "camera {cam}: {j1:?}");
+            assert!(j1[2].abs() < 1e-5, "camera {cam}: {j1:?}");
+        }
     }
 }

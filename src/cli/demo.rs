@@ -368,8 +368,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     };
     ready_rx.recv().context("evaluator thread")??;
     // Pose-DRL: the very first view of a sequence is random (seeded).
-    let first = (crate::world::scene::mix64(cfg.policy.seed ^ u64::from(args.world.seed))
-        % rig.len() as u64) as usize;
+    let first = crate::cli::flight::first_camera(cfg.policy.seed, args.world.seed, &rig);
     let target = u64::from(args.active_views);
     let wall = Instant::now();
     let flight = fly(&cfg, &rig, &clock, &prefix, vehicle, start, first, |c| {

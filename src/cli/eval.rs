@@ -7,7 +7,7 @@ use crate::agent::network::PolicyNet;
 use crate::agent::train::agent_config_of;
 use crate::agent::{Acting, Mode, PoseDrlAgent};
 use crate::plot::{LineChart, Series};
-use crate::rig::Rig;
+use crate::rig::{Rig, ViewAngles};
 use crate::world::Split;
 use anyhow::{Context, bail};
 use indicatif::ProgressBar;
@@ -46,6 +46,21 @@ pub struct EvalArgs {
     /// Threads (default: every core).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Instead of the table: run this one scene through the control loop offline (an
+    /// ideal vehicle, the camera in-process, a manual clock), the demo's offline twin.
+    /// With `--scene-seed`, `--active-views` and `--policy-seed` equal to the demo's
+    /// `--seed`, `--active-views` and `[policy] seed`, it scores the same active-views.
+    #[arg(long, value_enum)]
+    pub scene: Option<crate::world::SceneKind>,
+    /// Scene index of `--scene` within `--split`.
+    #[arg(long, default_value_t = 0)]
+    pub scene_seed: u32,
+    /// Active-views of the `--scene` run.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=100000))]
+    pub active_views: u64,
+    /// The agent's seed in the `--scene` run (the demo's `[policy] seed`).
+    #[arg(long, default_value_t = 0)]
+    pub policy_seed: u64,
 }
 
 /// Loads a policy file into a greedy agent for `rig` (its mode and settings come from
@@ -79,6 +94,9 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             agent.config().mode.letter(),
             args.mode.letter()
         );
+    }
+    if let Some(kind) = args.scene {
+        return run_scene(args, kind, agent, &rig);
     }
     let cfg = EvalConfig {
         split: args.split,
@@ -153,5 +171,135 @@ fn write_curve(r: &EvalReport, path: &Path) -> anyhow::Result<()> {
         ],
     };
     chart.write_svg(path)?;
+    Ok(())
+}
+
+/// One scored active-view of an `eval --scene` run.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SceneActiveView {
+    /// Active-view index.
+    pub index: u64,
+    /// Scene time of its time-freeze, s.
+    pub scene_time_s: f64,
+    /// Rig cameras visited, in order.
+    pub cameras: Vec<i32>,
+    /// Score against the ground truth.
+    pub score: Option<crate::evaluation::ActiveViewScore>,
+}
+
+/// The report of an `eval --scene` run (`--json`).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SceneReport {
+    /// The policy file.
+    pub policy: PathBuf,
+    /// Scene kind, index and split.
+    pub scene: crate::world::SceneKind,
+    /// Scene index.
+    pub scene_seed: u32,
+    /// Seed stream.
+    pub split: Split,
+    /// Mean fused error over the scored active-views, mm.
+    pub mean_error_mm: f64,
+    /// Mean views per active-view.
+    pub mean_views: f64,
+    /// The loop's counters.
+    pub counters: crate::control_loop::LoopCounters,
+    /// Every active-view.
+    pub active_views: Vec<SceneActiveView>,
+}
+
+/// `eval --scene`: the demo's active-sequence, offline.
+fn run_scene(
+    args: &EvalArgs,
+    kind: crate::world::SceneKind,
+    mut agent: PoseDrlAgent,
+    rig: &Rig,
+) -> anyhow::Result<()> {
+    use crate::virtual_camera::{CameraConfig, VirtualCamera};
+    use crate::world::{Estimator, EstimatorParams, Scene};
+    agent.reseed(args.policy_seed);
+    let mut cfg = crate::config::ControllerConfig::default();
+    cfg.control.max_views = cfg.control.max_views.min(agent.config().max_views);
+    let scene = Scene::generate(kind, args.split, args.scene_seed, rig);
+    let estimator = Estimator::new(&scene, EstimatorParams::default());
+    let cam_cfg = CameraConfig::default();
+    let camera = VirtualCamera::new(rig.clone(), scene, estimator, &cam_cfg);
+    let start = ViewAngles {
+        azimuth: 0.0,
+        elevation: 0.0,
+    };
+    let planner =
+        crate::motion::OrbitPlanner::new(crate::cli::flight::orbit_limits(&cfg, rig), start)?;
+    let first = crate::cli::flight::first_camera(args.policy_seed, args.scene_seed, rig);
+    let run = crate::headless::run(
+        rig,
+        camera,
+        cam_cfg.fps,
+        cfg.control.clone(),
+        agent,
+        planner,
+        start,
+        first,
+        args.active_views,
+    );
+    let active_views: Vec<SceneActiveView> = run
+        .estimates
+        .iter()
+        .map(|(e, gt)| SceneActiveView {
+            index: e.active_view,
+            scene_time_s: gt.scene_time_s,
+            cameras: e.view_cameras[..e.views as usize].to_vec(),
+            score: crate::evaluation::score(e, gt),
+        })
+        .collect();
+    let scored: Vec<f64> = active_views
+        .iter()
+        .filter_map(|a| a.score.map(|s| s.error_mm))
+        .collect();
+    let report = SceneReport {
+        policy: args.policy.clone(),
+        scene: kind,
+        scene_seed: args.scene_seed,
+        split: args.split,
+        mean_error_mm: scored.iter().sum::<f64>() / scored.len().max(1) as f64,
+        mean_views: active_views
+            .iter()
+            .map(|a| a.cameras.len() as f64)
+            .sum::<f64>()
+            / active_views.len().max(1) as f64,
+        counters: run.counters,
+        active_views,
+    };
+    for a in &report.active_views {
+        println!(
+            "active-view {:3}  t = {:6.2} s  views {:2} {:?}  error {:6.1} mm",
+            a.index,
+            a.scene_time_s,
+            a.cameras.len(),
+            a.cameras,
+            a.score.map_or(f64::NAN, |s| s.error_mm)
+        );
+    }
+    println!(
+        "summary: {} active-views, mean error {:.1} mm, {:.1} views (offline: ideal vehicle, manual clock)",
+        report.active_views.len(),
+        report.mean_error_mm,
+        report.mean_views
+    );
+    if report.counters.active_views < args.active_views {
+        bail!(
+            "the loop finished {} of {} active-views: {:?}",
+            report.counters.active_views,
+            args.active_views,
+            report.counters
+        );
+    }
+    if let Some(path) = &args.json {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)?;
+        }
+        std::fs::write(path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     Ok(())
 }

@@ -133,37 +133,8 @@ pub fn fly(
     let transport = Transport::new(prefix, "controller")?;
     let (outputs_thread, outputs) = OutputThread::start(prefix)?;
     let monitor = crate::pipeline::PublisherMonitor::start(prefix, Duration::from_millis(500))?;
-    let (lo, hi) = rig.elevation_range();
-    // A drone's orbit speed is the angle rates times the radius: cap both axes so the
-    // combined speed stays within max_speed_m_s and no setpoint needs refusing.
-    let (mut azimuth, mut elevation) = (cfg.motion.azimuth, cfg.motion.elevation);
-    if cfg.motion.vehicle == VehicleKind::Drone {
-        let cap =
-            0.95 * cfg.motion.max_speed_m_s / (cfg.motion.radius_m * std::f64::consts::SQRT_2);
-        azimuth.max_velocity = azimuth.max_velocity.min(cap);
-        elevation.max_velocity = elevation.max_velocity.min(cap);
-    }
-    let limits = OrbitLimits {
-        azimuth,
-        elevation,
-        elevation_min: lo - 0.02,
-        elevation_max: hi + 0.02,
-    };
-    let planner = OrbitPlanner::new(limits, start)?;
-    let mut loop_cfg = cfg.control.clone();
-    let policy: Box<dyn Policy> = match (cfg.policy.kind, &cfg.policy.weights) {
-        (PolicyKind::Random, _) => Box::new(RandomPolicy::new(cfg.policy.views, cfg.policy.seed)),
-        (PolicyKind::MaxAzim, _) => Box::new(MaxAzimPolicy::new(cfg.policy.views, cfg.policy.seed)),
-        (PolicyKind::PoseDrl, Some(path)) => {
-            let mut agent = crate::cli::eval::load_agent(path, rig)?;
-            agent.reseed(cfg.policy.seed);
-            loop_cfg.max_views = loop_cfg.max_views.min(agent.config().max_views);
-            Box::new(agent)
-        }
-        (PolicyKind::PoseDrl, None) => {
-            anyhow::bail!("[policy] kind = \"pose-drl\" needs `weights`")
-        }
-    };
+    let planner = OrbitPlanner::new(orbit_limits(cfg, rig), start)?;
+    let (policy, loop_cfg) = build_policy(cfg, rig)?;
     let policy_name = policy.name().to_string();
     let io = LoopIo {
         vehicle,
@@ -196,6 +167,55 @@ pub fn fly(
         policy: policy_name,
         publisher: monitor.stop(),
     })
+}
+
+/// The trajectory limits the loop plans with: the configured axes, and for a drone both
+/// angle rates capped so that the orbit speed (rates times radius) stays within
+/// `max_speed_m_s` and no setpoint needs refusing.
+pub fn orbit_limits(cfg: &ControllerConfig, rig: &Rig) -> OrbitLimits {
+    let (lo, hi) = rig.elevation_range();
+    let (mut azimuth, mut elevation) = (cfg.motion.azimuth, cfg.motion.elevation);
+    if cfg.motion.vehicle == VehicleKind::Drone {
+        let cap =
+            0.95 * cfg.motion.max_speed_m_s / (cfg.motion.radius_m * std::f64::consts::SQRT_2);
+        azimuth.max_velocity = azimuth.max_velocity.min(cap);
+        elevation.max_velocity = elevation.max_velocity.min(cap);
+    }
+    OrbitLimits {
+        azimuth,
+        elevation,
+        elevation_min: lo - 0.02,
+        elevation_max: hi + 0.02,
+    }
+}
+
+/// The configured policy (a Pose-DRL agent loaded from its weights, or a baseline) and
+/// the loop settings for it (the agent's own view cap applies).
+pub fn build_policy(
+    cfg: &ControllerConfig,
+    rig: &Rig,
+) -> anyhow::Result<(Box<dyn Policy>, crate::control_loop::LoopConfig)> {
+    let mut loop_cfg = cfg.control.clone();
+    let policy: Box<dyn Policy> = match (cfg.policy.kind, &cfg.policy.weights) {
+        (PolicyKind::Random, _) => Box::new(RandomPolicy::new(cfg.policy.views, cfg.policy.seed)),
+        (PolicyKind::MaxAzim, _) => Box::new(MaxAzimPolicy::new(cfg.policy.views, cfg.policy.seed)),
+        (PolicyKind::PoseDrl, Some(path)) => {
+            let mut agent = crate::cli::eval::load_agent(path, rig)?;
+            agent.reseed(cfg.policy.seed);
+            loop_cfg.max_views = loop_cfg.max_views.min(agent.config().max_views);
+            Box::new(agent)
+        }
+        (PolicyKind::PoseDrl, None) => {
+            anyhow::bail!("[policy] kind = \"pose-drl\" needs `weights`")
+        }
+    };
+    Ok((policy, loop_cfg))
+}
+
+/// The rig camera of a sequence's very first view: random in Pose-DRL, so drawn from
+/// the policy seed and the scene seed (the demo and its offline twin agree on it).
+pub fn first_camera(policy_seed: u64, scene_seed: u32, rig: &Rig) -> usize {
+    (crate::world::scene::mix64(policy_seed ^ u64::from(scene_seed)) % rig.len() as u64) as usize
 }
 
 /// Services the link until `done` holds or `timeout` (real time) passes.

@@ -1,7 +1,7 @@
 //! `active-pose train`: REINFORCE training of a Pose-DRL policy on the synthetic world's
 //! train split, validated on the val split, the best weights written to `--out`.
 
-use crate::agent::config::{ElevationMode, Mode, ReturnNorm, RewardKind};
+use crate::agent::config::{ElevationMode, Mode, PoseFrame, ReturnNorm, RewardKind};
 use crate::agent::train::{TrainConfig, Trainer};
 use crate::rig::Rig;
 use anyhow::Context;
@@ -51,6 +51,9 @@ pub struct TrainArgs {
     /// features, absolute elevation, per-step return normalisation.
     #[arg(long)]
     pub code_variant: bool,
+    /// Frame of the single-target pose features.
+    #[arg(long, value_enum, default_value_t = PoseFrame::Ego)]
+    pub pose_frame: PoseFrame,
     /// Threads playing episodes (default: every core).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -78,6 +81,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     cfg.val_sequences = args.val_sequences;
     cfg.agent.tau = args.tau;
     cfg.agent.step_penalty = args.step_penalty;
+    cfg.agent.pose_frame = args.pose_frame;
     cfg.agent.reward = match args.reward {
         RewardArg::Paper => RewardKind::Paper,
         RewardArg::Code => RewardKind::Code,
