@@ -23,6 +23,7 @@ pub mod panoptic;
 pub mod pipeline;
 pub mod plot;
 pub mod policy;
+pub mod replay_store;
 pub mod rig;
 pub mod skeleton;
 pub mod transport;

@@ -34,7 +34,7 @@ const MIN_DEPTH_MM: f64 = 1e-6;
 const SPHERE_CONDITION: f64 = 1e-9;
 
 /// The vendored calibration of the 31 HD cameras of Panoptic sequence 160906_band1.
-const PANOPTIC_HD_RIG_JSON: &str = include_str!("data/panoptic_hd_rig.json");
+pub const PANOPTIC_HD_RIG_JSON: &str = include_str!("data/panoptic_hd_rig.json");
 
 /// Why a rig or a sphere could not be built.
 #[derive(Debug, thiserror::Error)]

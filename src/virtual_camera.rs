@@ -11,6 +11,7 @@
 //! travel time costs accuracy.
 
 use crate::messages::{FREE_CAMERA, GroundTruth, Observation};
+use crate::replay_store::ReplayStore;
 use crate::rig::{Camera, Rig, ViewAngles};
 use crate::skeleton::MAX_PEOPLE;
 use crate::world::body::Body;
@@ -73,11 +74,21 @@ impl Default for CameraConfig {
     }
 }
 
-/// The virtual camera over one synthetic scene.
+/// What the camera shows.
+enum Source {
+    /// The synthetic world: any pose, rig camera or free.
+    Synthetic {
+        scene: Box<Scene>,
+        estimator: Box<Estimator>,
+    },
+    /// A Panoptic replay store: the stored view of the physical camera nearest to the pose.
+    Replay(Box<ReplayStore>),
+}
+
+/// The virtual camera over one synthetic scene or one replay store.
 pub struct VirtualCamera {
     rig: Rig,
-    scene: Scene,
-    estimator: Estimator,
+    source: Source,
     mode: ClockMode,
     start_s: f64,
     freeze_spacing_s: f64,
@@ -94,10 +105,30 @@ impl VirtualCamera {
     /// A camera over `scene` seen through `estimator`, with `cfg`'s clock mode, frame
     /// rate and snap tolerance.
     pub fn new(rig: Rig, scene: Scene, estimator: Estimator, cfg: &CameraConfig) -> Self {
+        Self::with_source(
+            rig,
+            Source::Synthetic {
+                scene: Box::new(scene),
+                estimator: Box::new(estimator),
+            },
+            cfg,
+        )
+    }
+
+    /// A camera replaying `store` (its rig is the store's calibration): every pose is
+    /// served the stored view of the nearest physical camera, time-freeze k shows the
+    /// store's frame k (the last one past the end), and real time runs from the first
+    /// frame's time.
+    pub fn replay(store: ReplayStore, cfg: &CameraConfig) -> Self {
+        let mut cfg = cfg.clone();
+        cfg.start_s = store.time_s(0);
+        Self::with_source(store.rig().clone(), Source::Replay(Box::new(store)), &cfg)
+    }
+
+    fn with_source(rig: Rig, source: Source, cfg: &CameraConfig) -> Self {
         Self {
             rig,
-            scene,
-            estimator,
+            source,
             mode: cfg.mode,
             start_s: cfg.start_s,
             freeze_spacing_s: cfg.freeze_spacing_s,
@@ -125,6 +156,17 @@ impl VirtualCamera {
 
     /// Scene frame number and scene time (s) at clock time `now_ns`.
     pub fn scene_time(&mut self, now_ns: u64) -> (u64, f64) {
+        if let Source::Replay(store) = &self.source {
+            let f = match self.mode {
+                ClockMode::TimeFreeze => self.freeze as usize,
+                ClockMode::RealTime => {
+                    let origin = *self.origin_ns.get_or_insert(now_ns);
+                    store.frame_at(self.start_s + now_ns.saturating_sub(origin) as f64 * 1e-9)
+                }
+            };
+            let f = f.min(store.len() - 1);
+            return (f as u64, store.time_s(f));
+        }
         match self.mode {
             ClockMode::TimeFreeze => (
                 self.freeze,
@@ -175,26 +217,37 @@ impl VirtualCamera {
     /// with [`Observation::init_in_place`]); `publish_ns` is stamped by the caller.
     pub fn render(&mut self, pose: &CameraPose, capture_ns: u64, out: &mut Observation) {
         let (frame, t) = self.scene_time(capture_ns);
-        let (index, camera) = self.camera_for(pose);
-        self.scene.bodies_at(t, &mut self.bodies);
-        let n = self.bodies.len().min(MAX_PEOPLE);
-        for p in 0..n {
-            self.estimates[p] =
-                self.estimator
-                    .estimate(&camera, &self.bodies, p, t, &self.scene.ground);
-        }
+        let (index, camera) = match &self.source {
+            Source::Replay(store) => {
+                let nearest = match *pose {
+                    CameraPose::Orbit(a) => self.rig.nearest_camera(a),
+                    CameraPose::Free { centre_mm, .. } => {
+                        self.rig.nearest_camera_to_point(&centre_mm)
+                    }
+                };
+                let i = store.served_camera(nearest);
+                (i as i32, self.rig.cameras()[i].clone())
+            }
+            Source::Synthetic { .. } => self.camera_for(pose),
+        };
         out.sequence = self.sequence;
         self.sequence += 1;
         out.frame = frame;
         out.capture_ns = capture_ns;
         out.publish_ns = capture_ns;
-        let c = camera.centre_mm;
-        out.camera_position_mm = [c.x, c.y, c.z];
-        let rot = Rotation3::from_matrix_unchecked(camera.r.transpose());
-        let q = UnitQuaternion::from_rotation_matrix(&rot);
-        out.camera_orientation = [q.w, q.i, q.j, q.k];
-        out.camera_index = index;
-        out.image_size = [camera.width, camera.height];
+        self.stamp_camera(index, &camera, out);
+        let (scene, estimator) = match &self.source {
+            Source::Replay(store) => {
+                store.fill(frame as usize, index as usize, out);
+                return;
+            }
+            Source::Synthetic { scene, estimator } => (scene, estimator),
+        };
+        scene.bodies_at(t, &mut self.bodies);
+        let n = self.bodies.len().min(MAX_PEOPLE);
+        for p in 0..n {
+            self.estimates[p] = estimator.estimate(&camera, &self.bodies, p, t, &scene.ground);
+        }
         // Detections in scene order, skipping missed people (a detector does not know
         // who it missed); crop maps follow the detections.
         let mut k = 0;
@@ -231,13 +284,37 @@ impl VirtualCamera {
         );
     }
 
+    /// Stamps the camera's index, pose and image size.
+    fn stamp_camera(&self, index: i32, camera: &Camera, out: &mut Observation) {
+        let c = camera.centre_mm;
+        out.camera_position_mm = [c.x, c.y, c.z];
+        let rot = Rotation3::from_matrix_unchecked(camera.r.transpose());
+        let q = UnitQuaternion::from_rotation_matrix(&rot);
+        out.camera_orientation = [q.w, q.i, q.j, q.k];
+        out.camera_index = index;
+        out.image_size = [camera.width, camera.height];
+    }
+
     /// Writes the ground truth of the scene instant shown at `now_ns` into `out`.
     pub fn ground_truth(&mut self, now_ns: u64, out: &mut GroundTruth) {
         let (frame, t) = self.scene_time(now_ns);
-        self.scene.bodies_at(t, &mut self.bodies);
         out.frame = frame;
         out.scene_time_s = t;
         out.publish_ns = now_ns;
+        let scene = match &self.source {
+            Source::Replay(store) => {
+                let people = store.truth(frame as usize).unwrap_or(&[]);
+                out.people = people.len().min(MAX_PEOPLE) as u32;
+                for (dst, p) in out.poses.iter_mut().zip(people.iter()) {
+                    for (d, s) in dst.iter_mut().zip(p.joints.iter()) {
+                        *d = [s.x, s.y, s.z];
+                    }
+                }
+                return;
+            }
+            Source::Synthetic { scene, .. } => scene,
+        };
+        scene.bodies_at(t, &mut self.bodies);
         let n = self.bodies.len().min(MAX_PEOPLE);
         out.people = n as u32;
         for (dst, b) in out.poses.iter_mut().zip(self.bodies.iter()) {

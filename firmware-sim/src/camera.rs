@@ -9,26 +9,12 @@ use crate::pose::{CameraSink, VehiclePose};
 use active_pose::clock::{Clock, ScaledClock};
 use active_pose::messages::{FusedEstimate, GroundTruth, Observation};
 use active_pose::motion::NedFrame;
-use active_pose::rig::Rig;
 use active_pose::rig::ViewAngles;
 use active_pose::transport::{Transport, TransportError, topic};
 use active_pose::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
-use active_pose::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
-
-/// Which synthetic scene the camera shows.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SceneChoice {
-    /// Scene kind.
-    pub kind: SceneKind,
-    /// Seed stream.
-    pub split: Split,
-    /// Scene index in the stream.
-    pub index: u32,
-}
 
 /// Counters of the camera.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -57,12 +43,10 @@ pub struct CameraPublisher {
 }
 
 impl CameraPublisher {
-    /// Opens the services under `prefix` and builds the scene.
+    /// Opens the services under `prefix` for `camera` (the synthetic world or a replay).
     pub fn new(
         prefix: &str,
-        rig: Rig,
-        scene: SceneChoice,
-        params: EstimatorParams,
+        camera: VirtualCamera,
         cfg: &CameraConfig,
         clock: ScaledClock,
     ) -> Result<Self, TransportError> {
@@ -70,15 +54,13 @@ impl CameraPublisher {
         let observations = transport.publisher::<Observation>(topic::OBSERVATION)?;
         let truth = transport.publisher::<GroundTruth>(topic::GROUND_TRUTH)?;
         let fused = transport.subscriber::<FusedEstimate>(topic::FUSED_ESTIMATE)?;
-        let world = Scene::generate(scene.kind, scene.split, scene.index, &rig);
-        let c = rig.sphere().centre_mm;
+        let c = camera.rig().sphere().centre_mm;
         // Local NED origin: the floor (y = 0) under the rig's sphere centre.
         let ned = NedFrame {
             origin_mm: nalgebra::Vector3::new(c.x, 0.0, c.z),
         };
-        let estimator = Estimator::new(&world, params);
         Ok(Self {
-            camera: VirtualCamera::new(rig, world, estimator, cfg),
+            camera,
             observations,
             truth,
             fused,

@@ -75,6 +75,12 @@ struct Cli {
     #[arg(long, value_enum, default_value_t = active_pose::virtual_camera::ClockMode::TimeFreeze)]
     clock: active_pose::virtual_camera::ClockMode,
 
+    /// Replays this Panoptic replay store (the directory with store.toml) instead of
+    /// the synthetic world: the stored view of the physical camera nearest to the
+    /// vehicle's camera pose, and the store's ground truth.
+    #[arg(long, value_name = "DIR")]
+    store: Option<PathBuf>,
+
     /// World config (TOML) with the simulated estimator's parameters.
     #[arg(long, value_name = "FILE")]
     world_config: Option<PathBuf>,
@@ -151,20 +157,19 @@ fn main() -> ExitCode {
                 mode: cli.clock,
                 ..Default::default()
             };
-            let scene = camera::SceneChoice {
-                kind: cli.scene,
-                split: cli.split,
-                index: cli.seed,
+            let source = match &cli.store {
+                Some(dir) => match active_pose::replay_store::ReplayStore::open(dir) {
+                    Ok(store) => active_pose::virtual_camera::VirtualCamera::replay(store, &camera_cfg),
+                    Err(e) => return fail(2, &e),
+                },
+                None => {
+                    let rig = active_pose::rig::Rig::panoptic_hd();
+                    let scene = active_pose::world::Scene::generate(cli.scene, cli.split, cli.seed, &rig);
+                    let estimator = active_pose::world::Estimator::new(&scene, world.estimator);
+                    active_pose::virtual_camera::VirtualCamera::new(rig, scene, estimator, &camera_cfg)
+                }
             };
-            let rig = active_pose::rig::Rig::panoptic_hd();
-            let mut cam = match camera::CameraPublisher::new(
-                prefix,
-                rig,
-                scene,
-                world.estimator,
-                &camera_cfg,
-                clock,
-            ) {
+            let mut cam = match camera::CameraPublisher::new(prefix, source, &camera_cfg, clock) {
                 Ok(c) => c,
                 Err(e) => return fail(1, &e),
             };

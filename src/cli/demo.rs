@@ -53,6 +53,11 @@ pub struct DemoArgs {
     /// Controller config (default: built-in defaults, as in config/gimbal.toml).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Replay this Panoptic replay store (the directory with store.toml; see `store
+    /// export`) instead of the synthetic scene: firmware-sim serves the stored view of
+    /// the physical camera nearest to the vehicle's camera.
+    #[arg(long)]
+    pub store: Option<PathBuf>,
     /// Output folder for report.json and the plots.
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
@@ -304,6 +309,18 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     cfg.policy.views = args.views as usize;
     cfg.validate()
         .map_err(|e| anyhow::anyhow!("demo settings: {e}"))?;
+    if let Some(dir) = &args.store {
+        // Checked here too, so a bad store is reported before anything starts.
+        let store = crate::replay_store::ReplayStore::open(dir)?;
+        if store.len() < args.active_views as usize {
+            bail!(
+                "{} has {} frames: fewer than --active-views {}",
+                dir.display(),
+                store.len(),
+                args.active_views
+            );
+        }
+    }
     let clock = ScaledClock::new(args.time_scale)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
@@ -346,6 +363,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         })
         .arg("--record")
         .arg(&record)
+        .args(args.store.iter().flat_map(|d| [std::ffi::OsStr::new("--store"), d.as_os_str()]))
         .stdin(Stdio::null())
         .stdout(log.try_clone()?)
         .stderr(log);

@@ -61,6 +61,10 @@ pub struct EvalArgs {
     /// The agent's seed in the `--scene` run (the demo's `[policy] seed`).
     #[arg(long, default_value_t = 0)]
     pub policy_seed: u64,
+    /// Like `--scene`, but replaying this Panoptic replay store (the directory with
+    /// store.toml), as `demo --store` does.
+    #[arg(long, conflicts_with = "scene")]
+    pub store: Option<PathBuf>,
 }
 
 /// Loads a policy file into a greedy agent for `rig` (its mode and settings come from
@@ -95,8 +99,8 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             args.mode.letter()
         );
     }
-    if let Some(kind) = args.scene {
-        return run_scene(args, kind, agent, &rig);
+    if args.scene.is_some() || args.store.is_some() {
+        return run_scene(args, agent);
     }
     let cfg = EvalConfig {
         split: args.split,
@@ -192,7 +196,9 @@ pub struct SceneActiveView {
 pub struct SceneReport {
     /// The policy file.
     pub policy: PathBuf,
-    /// Scene kind, index and split.
+    /// The replay store, when one was replayed instead of a synthetic scene.
+    pub store: Option<PathBuf>,
+    /// Scene kind (of the synthetic world).
     pub scene: crate::world::SceneKind,
     /// Scene index.
     pub scene_seed: u32,
@@ -208,22 +214,35 @@ pub struct SceneReport {
     pub active_views: Vec<SceneActiveView>,
 }
 
-/// `eval --scene`: the demo's active-sequence, offline.
-fn run_scene(
-    args: &EvalArgs,
-    kind: crate::world::SceneKind,
-    mut agent: PoseDrlAgent,
-    rig: &Rig,
-) -> anyhow::Result<()> {
+/// `eval --scene` / `--store`: the demo's active-sequence, offline.
+fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent) -> anyhow::Result<()> {
     use crate::virtual_camera::{CameraConfig, VirtualCamera};
     use crate::world::{Estimator, EstimatorParams, Scene};
+    let rig = &Rig::panoptic_hd();
+    let kind = args.scene.unwrap_or(crate::world::SceneKind::Mafia);
     agent.reseed(args.policy_seed);
     let mut cfg = crate::config::ControllerConfig::default();
     cfg.control.max_views = cfg.control.max_views.min(agent.config().max_views);
-    let scene = Scene::generate(kind, args.split, args.scene_seed, rig);
-    let estimator = Estimator::new(&scene, EstimatorParams::default());
     let cam_cfg = CameraConfig::default();
-    let camera = VirtualCamera::new(rig.clone(), scene, estimator, &cam_cfg);
+    let camera = match &args.store {
+        Some(dir) => {
+            let store = crate::replay_store::ReplayStore::open(dir)?;
+            if (store.len() as u64) < args.active_views {
+                bail!(
+                    "{} has {} frames: fewer than --active-views {}",
+                    dir.display(),
+                    store.len(),
+                    args.active_views
+                );
+            }
+            VirtualCamera::replay(store, &cam_cfg)
+        }
+        None => {
+            let scene = Scene::generate(kind, args.split, args.scene_seed, rig);
+            let estimator = Estimator::new(&scene, EstimatorParams::default());
+            VirtualCamera::new(rig.clone(), scene, estimator, &cam_cfg)
+        }
+    };
     let start = ViewAngles {
         azimuth: 0.0,
         elevation: 0.0,
@@ -258,6 +277,7 @@ fn run_scene(
         .collect();
     let report = SceneReport {
         policy: args.policy.clone(),
+        store: args.store.clone(),
         scene: kind,
         scene_seed: args.scene_seed,
         split: args.split,

@@ -7,6 +7,7 @@ pub mod flight;
 pub mod panoptic;
 pub mod rig;
 pub mod run;
+pub mod store;
 pub mod train;
 pub mod world;
 
@@ -42,6 +43,9 @@ pub enum Command {
     Train(train::TrainArgs),
     /// The paper's Table 1 on the synthetic world for a trained policy and the baselines.
     Eval(eval::EvalArgs),
+    /// Panoptic replay stores: export one from the synthetic world, or check one.
+    #[command(subcommand)]
+    Store(store::StoreCommand),
 }
 
 /// Which synthetic scene a command uses (shared by `demo` and `world stats`).
@@ -67,6 +71,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Panoptic(cmd) => panoptic::run(&cmd),
         Command::World(cmd) => world::run(&cmd),
         Command::Train(args) => train::run(&args),
+        Command::Store(cmd) => store::run(&cmd),
         Command::Eval(args) => eval::run(&args),
     }
 }
