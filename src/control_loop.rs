@@ -42,6 +42,9 @@ pub struct LoopConfig {
     /// Fly to the rig camera nearest to the policy's chosen viewpoint (Pose-DRL's
     /// action, and the only view a Panoptic replay has) rather than to the point itself.
     pub snap_to_cameras: bool,
+    /// SCHED_FIFO priority of the loop thread, 1..=99, or 0 for the normal scheduler. A
+    /// refusal (no CAP_SYS_NICE / rtprio limit) is reported, not fatal.
+    pub realtime_priority: u8,
 }
 
 impl Default for LoopConfig {
@@ -55,6 +58,7 @@ impl Default for LoopConfig {
             observation_timeout_s: 1.0,
             max_views: 10,
             snap_to_cameras: true,
+            realtime_priority: 40,
         }
     }
 }
@@ -95,6 +99,13 @@ impl LoopConfig {
                 "observation_timeout_s",
                 self.observation_timeout_s,
                 "(0, 60]",
+            );
+        }
+        if self.realtime_priority > 99 {
+            return err(
+                "realtime_priority",
+                f64::from(self.realtime_priority),
+                "0 (off) or 1..=99",
             );
         }
         if !(1..=MAX_VIEWS).contains(&self.max_views) {

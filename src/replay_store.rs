@@ -176,7 +176,10 @@ fn map_file(dir: &Path, name: &str, expected: &[usize]) -> Result<Mmap, StoreErr
     if let Some(i) = view.iter().position(|v| !v.is_finite()) {
         return Err(invalid(
             &path,
-            format!("value {} at flat index {i} is not finite", view.iter().nth(i).copied().unwrap_or(f32::NAN)),
+            format!(
+                "value {} at flat index {i} is not finite",
+                view.iter().nth(i).copied().unwrap_or(f32::NAN)
+            ),
         ));
     }
     Ok(mmap)
@@ -218,11 +221,16 @@ impl ReplayStore {
             let Some(c) = rig.cameras().iter().position(|c| &c.name == name) else {
                 return Err(invalid(
                     &mpath,
-                    format!("cameras[{i}] = {name:?}: no hd camera of that name in the calibration"),
+                    format!(
+                        "cameras[{i}] = {name:?}: no hd camera of that name in the calibration"
+                    ),
                 ));
             };
             if columns.contains(&c) {
-                return Err(invalid(&mpath, format!("cameras[{i}] = {name:?}: listed twice")));
+                return Err(invalid(
+                    &mpath,
+                    format!("cameras[{i}] = {name:?}: listed twice"),
+                ));
             }
             columns.push(c);
         }
@@ -250,11 +258,19 @@ impl ReplayStore {
             return Err(invalid(&dir.join("frames.npy"), "no frames"));
         }
         if frames.windows(2).into_iter().any(|w| w[1] <= w[0]) {
-            return Err(invalid(&dir.join("frames.npy"), "frame numbers must increase"));
+            return Err(invalid(
+                &dir.join("frames.npy"),
+                "frame numbers must increase",
+            ));
         }
         check_shape(&dir.join("times_s.npy"), times.shape(), &[f])?;
-        if times.iter().any(|t| !t.is_finite()) || times.windows(2).into_iter().any(|w| w[1] <= w[0]) {
-            return Err(invalid(&dir.join("times_s.npy"), "times must be finite and increase"));
+        if times.iter().any(|t| !t.is_finite())
+            || times.windows(2).into_iter().any(|w| w[1] <= w[0])
+        {
+            return Err(invalid(
+                &dir.join("times_s.npy"),
+                "times must be finite and increase",
+            ));
         }
         let small = SmallArrays {
             people: read_array(dir, "people.npy")?,
@@ -267,8 +283,16 @@ impl ReplayStore {
             pose_mm: read_array(dir, "pose_mm.npy")?,
         };
         small.validate(dir, f, c, p)?;
-        let image_map = map_file(dir, "image_map.npy", &[f, c, FEATURE_C, FEATURE_H, FEATURE_W])?;
-        let crop_maps = map_file(dir, "crop_maps.npy", &[f, c, p, FEATURE_C, FEATURE_H, FEATURE_W])?;
+        let image_map = map_file(
+            dir,
+            "image_map.npy",
+            &[f, c, FEATURE_C, FEATURE_H, FEATURE_W],
+        )?;
+        let crop_maps = map_file(
+            dir,
+            "crop_maps.npy",
+            &[f, c, p, FEATURE_C, FEATURE_H, FEATURE_W],
+        )?;
         let truth = match &manifest.skeletons {
             None => None,
             Some(sk) => {
@@ -277,7 +301,14 @@ impl ReplayStore {
                 for &n in frames.iter() {
                     let path = skdir.join(format!("body3DScene_{n:08}.json"));
                     let frame = panoptic::load_body_frame(&path)?;
-                    per_frame.push(frame.bodies.into_iter().map(|b| b.pose).take(MAX_PEOPLE).collect());
+                    per_frame.push(
+                        frame
+                            .bodies
+                            .into_iter()
+                            .map(|b| b.pose)
+                            .take(MAX_PEOPLE)
+                            .collect(),
+                    );
                 }
                 Some(per_frame)
             }
@@ -405,9 +436,21 @@ impl SmallArrays {
         )?;
         check_shape(&path("occluded.npy"), self.occluded.shape(), &[f, c, p])?;
         check_shape(&path("truncated.npy"), self.truncated.shape(), &[f, c, p])?;
-        check_shape(&path("feature.npy"), self.feature.shape(), &[f, c, p, FEATURE_DIM])?;
-        check_shape(&path("pose_mm.npy"), self.pose_mm.shape(), &[f, c, p, JOINTS, 3])?;
-        if let Some(((fi, ci), n)) = self.people.indexed_iter().find(|(_, n)| usize::from(**n) > p) {
+        check_shape(
+            &path("feature.npy"),
+            self.feature.shape(),
+            &[f, c, p, FEATURE_DIM],
+        )?;
+        check_shape(
+            &path("pose_mm.npy"),
+            self.pose_mm.shape(),
+            &[f, c, p, JOINTS, 3],
+        )?;
+        if let Some(((fi, ci), n)) = self
+            .people
+            .indexed_iter()
+            .find(|(_, n)| usize::from(**n) > p)
+        {
             return Err(invalid(
                 &path("people.npy"),
                 format!("[{fi}, {ci}] = {n}: more than max_people = {p}"),
@@ -420,7 +463,10 @@ impl SmallArrays {
         };
         for (name, a) in [
             ("confidence.npy", self.confidence.view().into_dyn()),
-            ("joint_confidence.npy", self.joint_confidence.view().into_dyn()),
+            (
+                "joint_confidence.npy",
+                self.joint_confidence.view().into_dyn(),
+            ),
         ] {
             if let Some((i, v)) = bad_unit(&a) {
                 return Err(invalid(&path(name), format!("{i:?} = {v}: expected 0..=1")));
@@ -437,7 +483,15 @@ impl SmallArrays {
             {
                 return Err(invalid(
                     &path(name),
-                    format!("{:?} = {v}: not finite{}", i.slice(), if nan_ok { " (NaN marks a missing joint; inf is refused)" } else { "" }),
+                    format!(
+                        "{:?} = {v}: not finite{}",
+                        i.slice(),
+                        if nan_ok {
+                            " (NaN marks a missing joint; inf is refused)"
+                        } else {
+                            ""
+                        }
+                    ),
                 ));
             }
         }
@@ -530,8 +584,16 @@ pub fn export_synthetic(spec: &ExportSpec, out: &Path) -> Result<PathBuf, StoreE
     let mut truncated = ndarray::Array3::<u16>::zeros((f_n, c_n, p));
     let mut feature = ndarray::Array4::<f32>::zeros((f_n, c_n, p, FEATURE_DIM));
     let mut pose = ndarray::Array5::<f32>::zeros((f_n, c_n, p, JOINTS, 3));
-    let mut image_mmap = zeroed_map(&store, "image_map.npy", &[f_n, c_n, FEATURE_C, FEATURE_H, FEATURE_W])?;
-    let mut crop_mmap = zeroed_map(&store, "crop_maps.npy", &[f_n, c_n, p, FEATURE_C, FEATURE_H, FEATURE_W])?;
+    let mut image_mmap = zeroed_map(
+        &store,
+        "image_map.npy",
+        &[f_n, c_n, FEATURE_C, FEATURE_H, FEATURE_W],
+    )?;
+    let mut crop_mmap = zeroed_map(
+        &store,
+        "crop_maps.npy",
+        &[f_n, c_n, p, FEATURE_C, FEATURE_H, FEATURE_W],
+    )?;
     let mut image_maps = ndarray::ArrayViewMut5::<f32>::view_mut_npy(&mut image_mmap)
         .map_err(|e| invalid(&store.join("image_map.npy"), e.to_string()))?;
     let mut crop_maps = ndarray::ArrayViewMut6::<f32>::view_mut_npy(&mut crop_mmap)
@@ -578,7 +640,10 @@ pub fn export_synthetic(spec: &ExportSpec, out: &Path) -> Result<PathBuf, StoreE
         camera.advance();
     }
     drop((image_maps, crop_maps));
-    for (m, name) in [(&image_mmap, "image_map.npy"), (&crop_mmap, "crop_maps.npy")] {
+    for (m, name) in [
+        (&image_mmap, "image_map.npy"),
+        (&crop_mmap, "crop_maps.npy"),
+    ] {
         m.flush().map_err(io_err(&store.join(name)))?;
     }
     write_array(&store, "frames.npy", &frames)?;
@@ -638,4 +703,129 @@ fn write_skeleton(
     });
     let path = dir.join(format!("body3DScene_{frame:08}.json"));
     std::fs::write(&path, doc.to_string()).map_err(io_err(&path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::world::{SceneKind, Split};
+
+    fn spec(frames: usize) -> ExportSpec {
+        ExportSpec {
+            kind: SceneKind::Pose,
+            split: Split::Test,
+            index: 0,
+            frames,
+            camera: crate::virtual_camera::CameraConfig::default(),
+            estimator: crate::world::EstimatorParams::default(),
+            command: "test".into(),
+        }
+    }
+
+    fn temp(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("ap-store-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    #[test]
+    fn an_exported_store_replays_what_the_synthetic_camera_showed() {
+        use crate::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
+        let out = temp("roundtrip");
+        let dir = export_synthetic(&spec(2), &out).unwrap();
+        let store = ReplayStore::open(&dir).unwrap();
+        assert_eq!(store.len(), 2);
+        assert_eq!(store.rig().len(), 31);
+        assert!(store.truth(1).is_some_and(|t| !t.is_empty()));
+        let rig = Rig::panoptic_hd();
+        let scene = crate::world::Scene::generate(SceneKind::Pose, Split::Test, 0, &rig);
+        let est = crate::world::Estimator::new(&scene, crate::world::EstimatorParams::default());
+        let cfg = CameraConfig::default();
+        let mut synthetic = VirtualCamera::new(rig.clone(), scene, est, &cfg);
+        let mut replay = VirtualCamera::replay(store, &cfg);
+        let (mut a, mut b) = (Box::new_uninit(), Box::new_uninit());
+        for cam in [0, 13, 30] {
+            let pose = CameraPose::Orbit(rig.angles(cam));
+            let x = Observation::init_in_place(&mut a);
+            synthetic.render(&pose, 5, x);
+            let y = Observation::init_in_place(&mut b);
+            replay.render(&pose, 5, y);
+            assert_eq!(y.camera_index, cam as i32);
+            assert_eq!(x.people, y.people, "camera {cam}");
+            assert_eq!(x.image_map, y.image_map);
+            for k in 0..x.people as usize {
+                assert_eq!(x.detections[k].feature, y.detections[k].feature);
+                assert_eq!(x.crop_maps[k], y.crop_maps[k]);
+                for j in 0..JOINTS {
+                    for i in 0..3 {
+                        let (p, q) = (x.detections[k].pose_mm[j][i], y.detections[k].pose_mm[j][i]);
+                        assert!(p == q || (p.is_nan() && q.is_nan()));
+                    }
+                }
+            }
+        }
+        // Ground truth survives the trip through the Panoptic skeleton files (cm).
+        let (mut g1, mut g2) = (
+            crate::messages::GroundTruth::empty(),
+            crate::messages::GroundTruth::empty(),
+        );
+        synthetic.ground_truth(0, &mut g1);
+        replay.ground_truth(0, &mut g2);
+        assert_eq!(g1.people, g2.people);
+        assert!((g1.poses[0][3][1] - g2.poses[0][3][1]).abs() < 1e-3);
+        std::fs::remove_dir_all(&out).unwrap();
+    }
+
+    #[test]
+    fn bad_stores_are_refused_naming_the_file_and_the_value() {
+        let out = temp("bad");
+        let dir = export_synthetic(&spec(1), &out).unwrap();
+        let err = |dir: &Path| ReplayStore::open(dir).err().expect("refused").to_string();
+        // A confidence outside 0..1.
+        let path = dir.join("confidence.npy");
+        let good: ndarray::Array3<f32> = read_array(&dir, "confidence.npy").unwrap();
+        let mut bad = good.clone();
+        bad[[0, 4, 0]] = 1.5;
+        write_array(&dir, "confidence.npy", &bad).unwrap();
+        let e = err(&dir);
+        assert!(
+            e.contains("confidence.npy") && e.contains("[0, 4, 0] = 1.5"),
+            "{e}"
+        );
+        write_array(&dir, "confidence.npy", &good).unwrap();
+        // A wrong shape.
+        write_array(
+            &dir,
+            "confidence.npy",
+            &ndarray::Array2::<f32>::zeros((1, 31)),
+        )
+        .unwrap();
+        let e = err(&dir);
+        assert!(e.contains("confidence.npy"), "{e}");
+        write_array(&dir, "confidence.npy", &good).unwrap();
+        // A wrong dtype.
+        write_array(&dir, "confidence.npy", &good.mapv(f64::from)).unwrap();
+        assert!(err(&dir).contains("confidence.npy"));
+        std::fs::write(&path, b"not npy").unwrap();
+        assert!(err(&dir).contains("confidence.npy"));
+        write_array(&dir, "confidence.npy", &good).unwrap();
+        // An unknown camera in the manifest, and an unknown key.
+        let m = dir.join(MANIFEST);
+        let text = std::fs::read_to_string(&m).unwrap();
+        std::fs::write(&m, text.replace("\"00_13\"", "\"07_99\"")).unwrap();
+        let e = err(&dir);
+        assert!(e.contains("cameras[13]") && e.contains("07_99"), "{e}");
+        std::fs::write(&m, format!("{text}\nextra = 1\n")).unwrap();
+        assert!(err(&dir).contains("extra"));
+        std::fs::write(&m, &text).unwrap();
+        // An infinite pose coordinate (NaN is a missing joint and allowed).
+        let mut pose: ndarray::Array5<f32> = read_array(&dir, "pose_mm.npy").unwrap();
+        pose[[0, 0, 0, 2, 1]] = f32::NAN;
+        write_array(&dir, "pose_mm.npy", &pose).unwrap();
+        assert!(ReplayStore::open(&dir).is_ok());
+        pose[[0, 0, 0, 2, 1]] = f32::INFINITY;
+        write_array(&dir, "pose_mm.npy", &pose).unwrap();
+        assert!(err(&dir).contains("pose_mm.npy"));
+        std::fs::remove_dir_all(&out).unwrap();
+    }
 }

@@ -106,6 +106,10 @@ pub struct FirmwareCounters {
     pub unhandled_messages: u64,
     /// Times the offboard-loss failsafe engaged.
     pub failsafe_events: u64,
+    /// Times a client took primary gimbal control while nobody held it.
+    pub gimbal_control_taken: u64,
+    /// Times primary gimbal control was released (nobody holds it afterwards).
+    pub gimbal_control_released: u64,
 }
 
 /// A command from COMMAND_LONG or COMMAND_INT, with COMMAND_INT's x and y as floats.
@@ -505,7 +509,13 @@ impl Firmware {
                     return (MavResult::MAV_RESULT_DENIED, None);
                 }
                 let [p1, p2, p3, p4, ..] = c.params;
+                let before = self.gimbal.has_primary();
                 let result = self.gimbal.configure(sender, [p1, p2, p3, p4]);
+                match (before, self.gimbal.has_primary()) {
+                    (false, true) => self.counters.gimbal_control_taken += 1,
+                    (true, false) => self.counters.gimbal_control_released += 1,
+                    _ => {}
+                }
                 // Tell everyone at once who is in control now.
                 let status = (result == MavResult::MAV_RESULT_ACCEPTED)
                     .then(|| self.gimbal_manager_status(now_ns));

@@ -98,6 +98,11 @@ impl GimbalManager {
         self.secondary
     }
 
+    /// Whether anyone holds primary control.
+    pub fn has_primary(&self) -> bool {
+        self.primary != NOBODY
+    }
+
     /// Whether `sender` is the primary controller.
     pub fn in_control(&self, sender: MavAddress) -> bool {
         self.primary != NOBODY && self.primary == sender

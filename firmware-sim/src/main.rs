@@ -159,14 +159,22 @@ fn main() -> ExitCode {
             };
             let source = match &cli.store {
                 Some(dir) => match active_pose::replay_store::ReplayStore::open(dir) {
-                    Ok(store) => active_pose::virtual_camera::VirtualCamera::replay(store, &camera_cfg),
+                    Ok(store) => {
+                        active_pose::virtual_camera::VirtualCamera::replay(store, &camera_cfg)
+                    }
                     Err(e) => return fail(2, &e),
                 },
                 None => {
                     let rig = active_pose::rig::Rig::panoptic_hd();
-                    let scene = active_pose::world::Scene::generate(cli.scene, cli.split, cli.seed, &rig);
+                    let scene =
+                        active_pose::world::Scene::generate(cli.scene, cli.split, cli.seed, &rig);
                     let estimator = active_pose::world::Estimator::new(&scene, world.estimator);
-                    active_pose::virtual_camera::VirtualCamera::new(rig, scene, estimator, &camera_cfg)
+                    active_pose::virtual_camera::VirtualCamera::new(
+                        rig,
+                        scene,
+                        estimator,
+                        &camera_cfg,
+                    )
                 }
             };
             let mut cam = match camera::CameraPublisher::new(prefix, source, &camera_cfg, clock) {

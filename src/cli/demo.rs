@@ -137,6 +137,8 @@ pub struct DemoReport {
     pub observation_publisher: crate::pipeline::PublisherStatus,
     /// The iceoryx2 service prefix the run used (removed at exit).
     pub prefix: String,
+    /// Whether the loop thread ran under SCHED_FIFO.
+    pub realtime: bool,
     /// Loop counters at the end.
     pub counters: LoopCounters,
     /// Mean fused error over scored active-views, mm.
@@ -363,7 +365,11 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         })
         .arg("--record")
         .arg(&record)
-        .args(args.store.iter().flat_map(|d| [std::ffi::OsStr::new("--store"), d.as_os_str()]))
+        .args(
+            args.store
+                .iter()
+                .flat_map(|d| [std::ffi::OsStr::new("--store"), d.as_os_str()]),
+        )
         .stdin(Stdio::null())
         .stdout(log.try_clone()?)
         .stderr(log);
@@ -392,12 +398,13 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let flight = fly(&cfg, &rig, &clock, &prefix, vehicle, start, first, |c| {
         stop.load(Ordering::Acquire) || c.active_views >= target
     })?;
-    let (counters, refused, publish_errors, policy_name, publisher) = (
+    let (counters, refused, publish_errors, policy_name, publisher, realtime) = (
         flight.counters,
         flight.refused,
         flight.publish_errors,
         flight.policy,
         flight.publisher,
+        flight.realtime,
     );
     std::thread::sleep(Duration::from_millis(50));
     eval_stop.store(true, Ordering::Release);
@@ -433,6 +440,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         policy: policy_name,
         observation_publisher: publisher,
         prefix: prefix.clone(),
+        realtime,
         counters,
         mean_error_mm: scored.iter().sum::<f64>() / scored.len().max(1) as f64,
         mean_views: collected

@@ -114,6 +114,8 @@ pub struct Flight {
     pub policy: String,
     /// What the observation publisher monitor saw.
     pub publisher: crate::pipeline::PublisherStatus,
+    /// Whether the loop thread ran under SCHED_FIFO (`[loop] realtime_priority`).
+    pub realtime: bool,
 }
 
 /// Runs the control loop on `vehicle` until `stop` says so (checked between cycles),
@@ -141,6 +143,7 @@ pub fn fly(
         observations: IceoryxObservations::new(&transport)?,
         outputs,
     };
+    let realtime = set_realtime_priority(loop_cfg.realtime_priority);
     let mut lp = ControlLoop::new(loop_cfg, rig.clone(), io, policy, planner, start, first);
     lp.run(clock, stop);
     let counters = *lp.counters();
@@ -166,7 +169,28 @@ pub fn fly(
         publish_errors,
         policy: policy_name,
         publisher: monitor.stop(),
+        realtime,
     })
+}
+
+/// Puts the calling thread (the loop's) under SCHED_FIFO at `priority` (0: leaves it
+/// alone). Returns whether it runs real-time; a refusal is logged, not fatal.
+fn set_realtime_priority(priority: u8) -> bool {
+    if priority == 0 {
+        return false;
+    }
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
+    // SAFETY: pid 0 is the calling thread; `param` is a valid sched_param.
+    let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if r != 0 {
+        tracing::warn!(
+            "SCHED_FIFO priority {priority} refused ({}): the loop runs on the normal scheduler",
+            std::io::Error::last_os_error()
+        );
+    }
+    r == 0
 }
 
 /// The trajectory limits the loop plans with: the configured axes, and for a drone both

@@ -51,6 +51,8 @@ pub struct RunSummary {
     pub publish_errors: u64,
     /// The observation publisher monitor's findings.
     pub observation_publisher: crate::pipeline::PublisherStatus,
+    /// Whether the loop thread ran under SCHED_FIFO.
+    pub realtime: bool,
 }
 
 /// Runs the controller until Ctrl-C or `--active-views`.
@@ -88,6 +90,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         setpoints_refused: flight.refused,
         publish_errors: flight.publish_errors,
         observation_publisher: flight.publisher,
+        realtime: flight.realtime,
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);

@@ -1,0 +1,211 @@
+//! Hardware-in-the-loop replay: a Panoptic replay store written by `store export`,
+//! replayed by firmware-sim (`demo --store`) to the controller as separate processes on
+//! loopback, for the gimbal and the drone, against the offline twin (`eval --store`) of
+//! the same policy. Also the synthetic gimbal demo against `eval --scene`.
+//!
+//! The runs go one at a time with a scaled clock. Missed deadlines are printed, not yet
+//! asserted: the agent's decision stage still overruns its budget (issue 5's work).
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::{Mutex, OnceLock};
+
+/// One HIL run at a time: each is three processes on a 2-core host.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+const POLICY: &str = "models/pose-drl-m.safetensors";
+const ACTIVE_VIEWS: &str = "2";
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_active-pose"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"))
+        .env_remove("RUST_LOG");
+    c
+}
+
+fn run_ok(mut c: Command) -> Vec<u8> {
+    let o = c.output().expect("running active-pose");
+    assert!(
+        o.status.success(),
+        "{c:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o.stdout
+}
+
+fn temp(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ap-replay-hil-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// The store every test replays: 2 time-freezes of the ultimatum test scene 1.
+fn store() -> &'static Path {
+    static STORE: OnceLock<PathBuf> = OnceLock::new();
+    STORE.get_or_init(|| {
+        let out = temp("store");
+        let mut c = bin();
+        c.args(["store", "export", "--scene", "ultimatum", "--seed", "1"])
+            .args(["--frames", ACTIVE_VIEWS, "--out"])
+            .arg(&out);
+        run_ok(c);
+        out.join("active_pose_store")
+    })
+}
+
+/// `eval --json` of the offline twin; `source` is `--store DIR` or `--scene KIND`.
+fn offline(source: &[&std::ffi::OsStr]) -> serde_json::Value {
+    let json = temp(&format!("eval-{}", source.len())).with_extension("json");
+    let mut c = bin();
+    c.args(["eval", "--policy", POLICY, "--mode", "m"])
+        .args(source)
+        .args(["--active-views", ACTIVE_VIEWS, "--json"])
+        .arg(&json);
+    run_ok(c);
+    let v = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let _ = std::fs::remove_file(&json);
+    v
+}
+
+/// `demo --json` with a scaled clock; returns the report and the simulator's record.
+fn demo(tag: &str, args: &[&std::ffi::OsStr]) -> (serde_json::Value, serde_json::Value) {
+    assert!(common::sim_binary().is_file());
+    let out = temp(tag);
+    let mut c = bin();
+    c.args(["demo", "--weights", POLICY, "--active-views", ACTIVE_VIEWS])
+        .args(args)
+        .args(["--time-scale", "3", "--json", "--out"])
+        .arg(&out);
+    let report: serde_json::Value = serde_json::from_slice(&run_ok(c)).unwrap();
+    let record =
+        serde_json::from_str(&std::fs::read_to_string(out.join("sim-record.json")).unwrap())
+            .unwrap();
+    std::fs::remove_dir_all(&out).unwrap();
+    (report, record)
+}
+
+fn errors(v: &serde_json::Value) -> Vec<f64> {
+    v["active_views"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a["score"]["error_mm"].as_f64().expect("scored"))
+        .collect()
+}
+
+/// What every HIL run must show, and the demo equal to its offline twin within 2%.
+fn check(report: &serde_json::Value, record: &serde_json::Value, twin: &serde_json::Value) {
+    let c = &report["counters"];
+    assert_eq!(c["active_views"], 2, "{c}");
+    eprintln!(
+        "missed deadlines {}, cycle overruns {}, stage overruns {}",
+        c["missed_deadlines"], c["cycle_overruns"], c["stage_overruns"]
+    );
+    assert_eq!(c["invalid_observations"], 0, "{c}");
+    assert_eq!(
+        c["free_camera_views"], 0,
+        "views only from frames at a settled rig camera: {c}"
+    );
+    assert!(c["frames_in_motion"].as_u64().unwrap() > 0, "{c}");
+    assert_eq!(report["setpoints_refused"], 0);
+    // The simulator: control taken once and released once, every setpoint in limits.
+    let fw = &record["summary"]["firmware"];
+    assert_eq!(fw["gimbal_control_taken"], 1, "{fw}");
+    assert_eq!(fw["gimbal_control_released"], 1, "{fw}");
+    let totals = &record["totals"];
+    assert_eq!(totals["violations"], 0, "{totals}");
+    assert!(totals["setpoints"].as_u64().unwrap() > 100, "{totals}");
+    // Time-freeze: the demo's fused errors equal the offline twin's within 2%.
+    let (hil, off) = (errors(report), errors(twin));
+    assert_eq!(hil.len(), off.len());
+    for (k, (h, o)) in hil.iter().zip(&off).enumerate() {
+        assert!(
+            (h - o).abs() <= 0.02 * o,
+            "active-view {k}: demo {h:.2} mm, offline {o:.2} mm"
+        );
+    }
+    let cams = |v: &serde_json::Value| -> Vec<serde_json::Value> {
+        v["active_views"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| a["cameras"].clone())
+            .collect()
+    };
+    assert_eq!(
+        cams(report),
+        cams(twin),
+        "the same views, in the same order"
+    );
+}
+
+#[test]
+fn gimbal_replay_of_a_store_equals_the_offline_evaluation() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let s = store().as_os_str();
+    let twin = offline(&["--store".as_ref(), s]);
+    let (report, record) = demo(
+        "gimbal",
+        &["--mode".as_ref(), "gimbal".as_ref(), "--store".as_ref(), s],
+    );
+    check(&report, &record, &twin);
+}
+
+#[test]
+fn drone_replay_of_a_store_equals_the_offline_evaluation() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let s = store().as_os_str();
+    let twin = offline(&["--store".as_ref(), s]);
+    let (report, record) = demo(
+        "drone",
+        &["--mode".as_ref(), "drone".as_ref(), "--store".as_ref(), s],
+    );
+    check(&report, &record, &twin);
+}
+
+#[test]
+fn gimbal_demo_on_the_synthetic_world_equals_eval_scene() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let scene: [&std::ffi::OsStr; 4] = [
+        "--scene".as_ref(),
+        "ultimatum".as_ref(),
+        "--scene-seed".as_ref(),
+        "1".as_ref(),
+    ];
+    let twin = offline(&scene);
+    let (report, record) = demo(
+        "synthetic",
+        &[
+            "--mode".as_ref(),
+            "gimbal".as_ref(),
+            "--scene".as_ref(),
+            "ultimatum".as_ref(),
+            "--seed".as_ref(),
+            "1".as_ref(),
+        ],
+    );
+    check(&report, &record, &twin);
+}
+
+#[test]
+fn a_store_with_a_bad_array_is_refused_naming_the_file() {
+    let dir = temp("bad");
+    let mut c = bin();
+    c.args([
+        "store", "export", "--scene", "pose", "--frames", "1", "--out",
+    ])
+    .arg(&dir);
+    run_ok(c);
+    let st = dir.join("active_pose_store");
+    // A truncated array: the header promises more data than the file holds.
+    let f = st.join("confidence.npy");
+    let bytes = std::fs::read(&f).unwrap();
+    std::fs::write(&f, &bytes[..bytes.len() - 4]).unwrap();
+    let o = bin().args(["store", "check"]).arg(&st).output().unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("confidence.npy"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
