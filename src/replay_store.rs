@@ -594,52 +594,53 @@ pub fn export_synthetic(spec: &ExportSpec, out: &Path) -> Result<PathBuf, StoreE
         "crop_maps.npy",
         &[f_n, c_n, p, FEATURE_C, FEATURE_H, FEATURE_W],
     )?;
-    let mut image_maps = ndarray::ArrayViewMut5::<f32>::view_mut_npy(&mut image_mmap)
-        .map_err(|e| invalid(&store.join("image_map.npy"), e.to_string()))?;
-    let mut crop_maps = ndarray::ArrayViewMut6::<f32>::view_mut_npy(&mut crop_mmap)
-        .map_err(|e| invalid(&store.join("crop_maps.npy"), e.to_string()))?;
-    let mut slot = Box::new_uninit();
-    let mut truth = crate::messages::GroundTruth::empty();
-    for f in 0..f_n {
-        let (_, t) = camera.scene_time(0);
-        times[f] = t;
-        frames[f] = (t * HD_FPS).round() as i64;
-        camera.ground_truth(0, &mut truth);
-        write_skeleton(&skeletons, frames[f], t, &truth)?;
-        for c in 0..c_n {
-            let obs = Observation::init_in_place(&mut slot);
-            camera.render(&CameraPose::Orbit(rig.angles(c)), 0, obs);
-            let n = (obs.people as usize).min(p);
-            n_people[[f, c]] = n as u8;
-            for (k, d) in obs.detections.iter().enumerate().take(n) {
-                for i in 0..4 {
-                    bbox[[f, c, k, i]] = d.bbox[i];
-                }
-                confidence[[f, c, k]] = d.confidence;
-                occluded[[f, c, k]] = d.occluded;
-                truncated[[f, c, k]] = d.truncated;
-                for j in 0..JOINTS {
-                    joint_confidence[[f, c, k, j]] = d.joint_confidence[j];
-                    for a in 0..3 {
-                        pose[[f, c, k, j, a]] = d.pose_mm[j][a];
+    {
+        let mut image_maps = ndarray::ArrayViewMut5::<f32>::view_mut_npy(&mut image_mmap)
+            .map_err(|e| invalid(&store.join("image_map.npy"), e.to_string()))?;
+        let mut crop_maps = ndarray::ArrayViewMut6::<f32>::view_mut_npy(&mut crop_mmap)
+            .map_err(|e| invalid(&store.join("crop_maps.npy"), e.to_string()))?;
+        let mut slot = Box::new_uninit();
+        let mut truth = crate::messages::GroundTruth::empty();
+        for f in 0..f_n {
+            let (_, t) = camera.scene_time(0);
+            times[f] = t;
+            frames[f] = (t * HD_FPS).round() as i64;
+            camera.ground_truth(0, &mut truth);
+            write_skeleton(&skeletons, frames[f], t, &truth)?;
+            for c in 0..c_n {
+                let obs = Observation::init_in_place(&mut slot);
+                camera.render(&CameraPose::Orbit(rig.angles(c)), 0, obs);
+                let n = (obs.people as usize).min(p);
+                n_people[[f, c]] = n as u8;
+                for (k, d) in obs.detections.iter().enumerate().take(n) {
+                    for i in 0..4 {
+                        bbox[[f, c, k, i]] = d.bbox[i];
+                    }
+                    confidence[[f, c, k]] = d.confidence;
+                    occluded[[f, c, k]] = d.occluded;
+                    truncated[[f, c, k]] = d.truncated;
+                    for j in 0..JOINTS {
+                        joint_confidence[[f, c, k, j]] = d.joint_confidence[j];
+                        for a in 0..3 {
+                            pose[[f, c, k, j, a]] = d.pose_mm[j][a];
+                        }
+                    }
+                    for i in 0..FEATURE_DIM {
+                        feature[[f, c, k, i]] = d.feature[i];
+                    }
+                    let mut dst = crop_maps.slice_mut(ndarray::s![f, c, k, .., .., ..]);
+                    for (x, y) in dst.iter_mut().zip(obs.crop_maps[k].iter()) {
+                        *x = *y;
                     }
                 }
-                for i in 0..FEATURE_DIM {
-                    feature[[f, c, k, i]] = d.feature[i];
-                }
-                let mut dst = crop_maps.slice_mut(ndarray::s![f, c, k, .., .., ..]);
-                for (x, y) in dst.iter_mut().zip(obs.crop_maps[k].iter()) {
+                let mut dst = image_maps.slice_mut(ndarray::s![f, c, .., .., ..]);
+                for (x, y) in dst.iter_mut().zip(obs.image_map.iter()) {
                     *x = *y;
                 }
             }
-            let mut dst = image_maps.slice_mut(ndarray::s![f, c, .., .., ..]);
-            for (x, y) in dst.iter_mut().zip(obs.image_map.iter()) {
-                *x = *y;
-            }
+            camera.advance();
         }
-        camera.advance();
     }
-    drop((image_maps, crop_maps));
     for (m, name) in [
         (&image_mmap, "image_map.npy"),
         (&crop_mmap, "crop_maps.npy"),
