@@ -36,6 +36,26 @@ fn forward(c: &mut Criterion) {
                 )
             })
         });
+        // As in the loop: between two decisions (33 ms or more apart) the camera's
+        // frames and the other threads have been through the caches. Each untimed setup
+        // writes 32 MiB first, so the weights come from memory.
+        let mut thrash = vec![0u8; 32 << 20];
+        group.bench_function(format!("{name}/cold"), |b| {
+            b.iter_batched(
+                || {
+                    for (i, x) in thrash.iter_mut().enumerate().step_by(64) {
+                        *x = x.wrapping_add(i as u8);
+                    }
+                },
+                |()| {
+                    black_box(
+                        net.forward(black_box(&features), black_box(&vec_in))
+                            .expect("input lengths match the shape"),
+                    )
+                },
+                criterion::BatchSize::PerIteration,
+            )
+        });
     }
     group.finish();
 }
@@ -81,5 +101,48 @@ fn step(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, forward, step);
+/// The shipped M policy on a frame the virtual camera rendered (mafia test scene 0,
+/// camera 16), with the FPU as it starts and with denormals flushed to zero.
+fn shipped(c: &mut Criterion) {
+    use active_pose::messages::Observation;
+    use active_pose::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
+    use active_pose::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
+    let rig = Rig::panoptic_hd();
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/pose-drl-m.safetensors");
+    let mut net = PolicyNet::load(
+        &path,
+        &NetShape {
+            channels: 128,
+            height: 23,
+            width: 34,
+            vector: 92,
+        },
+    )
+    .expect("the shipped M policy loads")
+    .0;
+    let scene = Scene::generate(SceneKind::Mafia, Split::Test, 0, &rig);
+    let est = Estimator::new(&scene, EstimatorParams::default());
+    let mut cam = VirtualCamera::new(rig.clone(), scene, est, &CameraConfig::default());
+    let mut slot = Box::new_uninit();
+    let obs = Observation::init_in_place(&mut slot);
+    cam.render(&CameraPose::Orbit(rig.angles(16)), 0, obs);
+    let denormal = obs.image_map.iter().filter(|v| v.is_subnormal()).count();
+    eprintln!(
+        "rendered map: {denormal} subnormal values of {}",
+        obs.image_map.len()
+    );
+    let vector = vec![0.1f32; 92];
+    let mut group = c.benchmark_group("policy_forward_shipped");
+    group.bench_function("M", |b| {
+        b.iter(|| black_box(net.forward(&obs.image_map, &vector).unwrap()))
+    });
+    active_pose::clock::flush_denormals_to_zero();
+    group.bench_function("M/ftz", |b| {
+        b.iter(|| black_box(net.forward(&obs.image_map, &vector).unwrap()))
+    });
+    group.finish();
+}
+
+criterion_group!(benches, forward, step, shipped);
 criterion_main!(benches);

@@ -15,6 +15,7 @@ pub mod control_loop;
 pub mod evaluation;
 pub mod fusion;
 pub mod headless;
+pub mod latency;
 pub mod matching;
 pub mod mavlink_link;
 pub mod messages;

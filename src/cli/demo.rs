@@ -151,6 +151,8 @@ pub struct DemoReport {
     pub cycle_us: [f64; 5],
     /// Stage timings received by the recorder.
     pub timings_received: usize,
+    /// Per-stage and whole-cycle work against the `[loop]` budgets.
+    pub budget_table: Vec<crate::latency::BudgetRow>,
     /// Setpoints refused by the controller before sending.
     pub setpoints_refused: u64,
     /// The simulator's own summary line (setpoints received, limit violations).
@@ -159,30 +161,24 @@ pub struct DemoReport {
     pub active_views: Vec<ActiveViewRecord>,
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
-}
-
 /// What the evaluator thread collected.
 struct Collected {
     records: Vec<ActiveViewRecord>,
-    cycles_us: Vec<f64>,
+    stages: crate::latency::StageHistograms,
 }
 
 /// Subscribes to fused estimates, ground truth and timings; scores and prints each
 /// active-view as it arrives. Runs until `stop` is set (then drains).
 fn evaluator(
     prefix: String,
+    budgets: crate::control_loop::LoopConfig,
     stop: Arc<AtomicBool>,
     print: bool,
     ready: std::sync::mpsc::Sender<anyhow::Result<()>>,
 ) -> Collected {
     let mut out = Collected {
         records: Vec::new(),
-        cycles_us: Vec::new(),
+        stages: crate::latency::StageHistograms::new(),
     };
     let ports = (|| -> anyhow::Result<_> {
         let t = Transport::new(&prefix, "evaluator")?;
@@ -207,8 +203,7 @@ fn evaluator(
         let stopping = stop.load(Ordering::Acquire);
         while let Ok(Some(s)) = timings.receive() {
             let t = s.payload();
-            out.cycles_us
-                .push(t.stage_ns.iter().map(|&n| f64::from(n)).sum::<f64>() / 1000.0);
+            out.stages.record(t, &budgets);
         }
         while let Ok(Some(s)) = truth.receive() {
             truths.push(*s.payload());
@@ -223,8 +218,6 @@ fn evaluator(
             let Some(gt) = truths.iter().rev().find(|g| g.frame == f.frame) else {
                 return !stopping;
             };
-            let mut sorted = out.cycles_us.clone();
-            sorted.sort_by(f64::total_cmp);
             let rec = ActiveViewRecord {
                 index: f.active_view,
                 frame: f.frame,
@@ -234,7 +227,7 @@ fn evaluator(
                 angles_deg: f.view_angles[..f.views as usize].iter().map(|a| [a[0].to_degrees(), a[1].to_degrees()]).collect(),
                 score: score(f, gt),
                 travel_s: f.travel_ns as f64 * 1e-9,
-                cycle_p99_us: percentile(&sorted, 0.99),
+                cycle_p99_us: out.stages.cycle_quantile_us(0.99),
             };
             if print {
                 println!(
@@ -388,7 +381,8 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let eval = {
         let (prefix, eval_stop, print) = (prefix.clone(), eval_stop.clone(), !args.json);
-        std::thread::spawn(move || evaluator(prefix, eval_stop, print, ready_tx))
+        let budgets = cfg.control.clone();
+        std::thread::spawn(move || evaluator(prefix, budgets, eval_stop, print, ready_tx))
     };
     ready_rx.recv().context("evaluator thread")??;
     // Pose-DRL: the very first view of a sequence is random (seeded).
@@ -422,8 +416,6 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         })
         .unwrap_or_else(|| format!("(no summary; exit {status:?})"));
 
-    let mut cycles = collected.cycles_us.clone();
-    cycles.sort_by(f64::total_cmp);
     let scored: Vec<f64> = collected
         .records
         .iter()
@@ -450,8 +442,9 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             .sum::<f64>()
             / n,
         mean_travel_s: collected.records.iter().map(|r| r.travel_s).sum::<f64>() / n,
-        cycle_us: [0.5, 0.9, 0.99, 0.999, 1.0].map(|q| percentile(&cycles, q)),
-        timings_received: collected.cycles_us.len(),
+        cycle_us: [0.5, 0.9, 0.99, 0.999, 1.0].map(|q| collected.stages.cycle_quantile_us(q)),
+        timings_received: collected.stages.len() as usize,
+        budget_table: collected.stages.table(&cfg.control),
         setpoints_refused: refused,
         simulator,
         active_views: collected.records,
@@ -474,6 +467,10 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             counters.frames_in_motion,
             counters.invalid_observations,
             wall.elapsed().as_secs_f64()
+        );
+        print!(
+            "loop work against the [loop] budgets:\n{}",
+            crate::latency::format_table(&report.budget_table)
         );
         println!("simulator: {}", report.simulator);
         println!(

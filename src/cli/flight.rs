@@ -144,6 +144,7 @@ pub fn fly(
         outputs,
     };
     let realtime = set_realtime_priority(loop_cfg.realtime_priority);
+    crate::clock::flush_denormals_to_zero();
     let mut lp = ControlLoop::new(loop_cfg, rig.clone(), io, policy, planner, start, first);
     lp.run(clock, stop);
     let counters = *lp.counters();
