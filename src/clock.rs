@@ -116,6 +116,28 @@ impl Clock for ManualClock {
     }
 }
 
+/// Sets the calling thread's floating-point unit to flush denormal results to zero and
+/// to read denormal inputs as zero (x86-64 MXCSR FTZ and DAZ; a no-op elsewhere), as
+/// real-time DSP and control code does: a denormal operand costs about a hundred times a
+/// normal one, so a network whose activations decay toward zero would take several
+/// times its normal step time, unpredictably. Results change only below 1.2e-38.
+pub fn flush_denormals_to_zero() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        const FTZ: u32 = 1 << 15;
+        const DAZ: u32 = 1 << 6;
+        let mut csr: u32 = 0;
+        // SAFETY: stmxcsr/ldmxcsr read and write the calling thread's SSE control and
+        // status register; setting FTZ and DAZ is valid on every x86-64 CPU with SSE2
+        // (all of them) and changes no other state.
+        unsafe {
+            std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr, options(nostack));
+            csr |= FTZ | DAZ;
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &csr, options(nostack, readonly));
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -146,28 +168,6 @@ mod tests {
     fn bad_scales_are_rejected() {
         for s in [0.0, -1.0, f64::NAN, f64::INFINITY, 1e6] {
             assert!(ScaledClock::new(s).is_err(), "{s}");
-        }
-    }
-}
-
-/// Sets the calling thread's floating-point unit to flush denormal results to zero and
-/// to read denormal inputs as zero (x86-64 MXCSR FTZ and DAZ; a no-op elsewhere), as
-/// real-time DSP and control code does: a denormal operand costs about a hundred times a
-/// normal one, so a network whose activations decay toward zero would take several
-/// times its normal step time, unpredictably. Results change only below 1.2e-38.
-pub fn flush_denormals_to_zero() {
-    #[cfg(target_arch = "x86_64")]
-    {
-        const FTZ: u32 = 1 << 15;
-        const DAZ: u32 = 1 << 6;
-        let mut csr: u32 = 0;
-        // SAFETY: stmxcsr/ldmxcsr read and write the calling thread's SSE control and
-        // status register; setting FTZ and DAZ is valid on every x86-64 CPU with SSE2
-        // (all of them) and changes no other state.
-        unsafe {
-            std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr, options(nostack));
-            csr |= FTZ | DAZ;
-            std::arch::asm!("ldmxcsr [{}]", in(reg) &csr, options(nostack, readonly));
         }
     }
 }
