@@ -40,7 +40,8 @@ pub struct BudgetRow {
 pub struct StageHistograms {
     stages: Vec<Histogram<u64>>,
     cycle: Histogram<u64>,
-    over: [u64; STAGES + 1],
+    wakeup: Histogram<u64>,
+    over: [u64; STAGES + 2],
 }
 
 fn histogram() -> Histogram<u64> {
@@ -61,7 +62,8 @@ impl StageHistograms {
         Self {
             stages: (0..STAGES).map(|_| histogram()).collect(),
             cycle: histogram(),
-            over: [0; STAGES + 1],
+            wakeup: histogram(),
+            over: [0; STAGES + 2],
         }
     }
 
@@ -79,6 +81,11 @@ impl StageHistograms {
         self.cycle.saturating_record(total.clamp(1, MAX_NS));
         if total > u64::from(cfg.cycle_budget_us) * 1000 {
             self.over[STAGES] += 1;
+        }
+        let late = t.start_ns.saturating_sub(t.deadline_ns);
+        self.wakeup.saturating_record(late.clamp(1, MAX_NS));
+        if late > u64::from(wakeup_budget_us(cfg)) * 1000 {
+            self.over[STAGES + 1] += 1;
         }
     }
 
@@ -100,7 +107,9 @@ impl StageHistograms {
         self.cycle.value_at_quantile(q) as f64 / 1000.0
     }
 
-    /// The budget table: one row per stage, then the whole cycle.
+    /// The budget table: one row per stage, the whole cycle, then `wakeup`: how late
+    /// each cycle started after its deadline (its budget is the period's slack beyond
+    /// the cycle budget; a later start risks the next deadline).
     pub fn table(&self, cfg: &LoopConfig) -> Vec<BudgetRow> {
         let row = |name: &str, h: &Histogram<u64>, budget: u32, over: u64| {
             let q = |x: f64| {
@@ -142,8 +151,19 @@ impl StageHistograms {
             cfg.cycle_budget_us,
             self.over[STAGES],
         ));
+        rows.push(row(
+            "wakeup",
+            &self.wakeup,
+            wakeup_budget_us(cfg),
+            self.over[STAGES + 1],
+        ));
         rows
     }
+}
+
+/// The period's slack beyond the cycle budget, us.
+fn wakeup_budget_us(cfg: &LoopConfig) -> u32 {
+    ((1e6 / cfg.rate_hz) as u32).saturating_sub(cfg.cycle_budget_us)
 }
 
 /// The budget table as aligned text.
@@ -185,7 +205,7 @@ mod tests {
             h.record(&timings([5, 5, 10 + i, 5, 5, 5]), &cfg);
         }
         let t = h.table(&cfg);
-        assert_eq!(t.len(), STAGES + 1);
+        assert_eq!(t.len(), STAGES + 2);
         let d = &t[2];
         assert_eq!(d.stage, "decision");
         assert_eq!(d.count, 1000);

@@ -3,8 +3,10 @@
 //! loopback, for the gimbal and the drone, against the offline twin (`eval --store`) of
 //! the same policy. Also the synthetic gimbal demo against `eval --scene`.
 //!
-//! The runs go one at a time with a scaled clock. Missed deadlines are printed, not yet
-//! asserted: the agent's decision stage still overruns its budget (issue 5's work).
+//! The runs go one at a time, in real time (a 10 ms cycle period): a decision of the
+//! shipped M agent takes 1-5 ms of a shared core, more than a period at a scaled clock.
+//! The gimbal runs must miss no deadline. The drone run's misses are printed, not
+//! asserted: on this 2-core VM its decisions reached 13 ms (README, "Status").
 
 mod common;
 
@@ -12,7 +14,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::{Mutex, OnceLock};
 
-/// One HIL run at a time: each is three processes on a 2-core host.
+/// One HIL run at a time: each is three processes on a 2-core host, and they count
+/// missed deadlines.
 static SERIAL: Mutex<()> = Mutex::new(());
 
 const POLICY: &str = "models/pose-drl-m.safetensors";
@@ -69,14 +72,14 @@ fn offline(source: &[&std::ffi::OsStr]) -> serde_json::Value {
     v
 }
 
-/// `demo --json` with a scaled clock; returns the report and the simulator's record.
+/// `demo --json` in real time; returns the report and the simulator's record.
 fn demo(tag: &str, args: &[&std::ffi::OsStr]) -> (serde_json::Value, serde_json::Value) {
     assert!(common::sim_binary().is_file());
     let out = temp(tag);
     let mut c = bin();
     c.args(["demo", "--weights", POLICY, "--active-views", ACTIVE_VIEWS])
         .args(args)
-        .args(["--time-scale", "3", "--json", "--out"])
+        .args(["--time-scale", "1", "--json", "--out"])
         .arg(&out);
     let report: serde_json::Value = serde_json::from_slice(&run_ok(c)).unwrap();
     let record =
@@ -96,13 +99,26 @@ fn errors(v: &serde_json::Value) -> Vec<f64> {
 }
 
 /// What every HIL run must show, and the demo equal to its offline twin within 2%.
-fn check(report: &serde_json::Value, record: &serde_json::Value, twin: &serde_json::Value) {
+fn check(
+    report: &serde_json::Value,
+    record: &serde_json::Value,
+    twin: &serde_json::Value,
+    deadlines: bool,
+) {
     let c = &report["counters"];
     assert_eq!(c["active_views"], 2, "{c}");
-    eprintln!(
-        "missed deadlines {}, cycle overruns {}, stage overruns {}",
-        c["missed_deadlines"], c["cycle_overruns"], c["stage_overruns"]
-    );
+    if deadlines {
+        assert_eq!(
+            c["missed_deadlines"], 0,
+            "no deadline overrun: {c}\n{}",
+            report["budget_table"]
+        );
+    } else {
+        eprintln!(
+            "missed deadlines: {}; loop work: {}",
+            c["missed_deadlines"], report["budget_table"]
+        );
+    }
     assert_eq!(c["invalid_observations"], 0, "{c}");
     assert_eq!(
         c["free_camera_views"], 0,
@@ -150,7 +166,7 @@ fn gimbal_replay_of_a_store_equals_the_offline_evaluation() {
         "gimbal",
         &["--mode".as_ref(), "gimbal".as_ref(), "--store".as_ref(), s],
     );
-    check(&report, &record, &twin);
+    check(&report, &record, &twin, true);
 }
 
 #[test]
@@ -162,7 +178,7 @@ fn drone_replay_of_a_store_equals_the_offline_evaluation() {
         "drone",
         &["--mode".as_ref(), "drone".as_ref(), "--store".as_ref(), s],
     );
-    check(&report, &record, &twin);
+    check(&report, &record, &twin, false);
 }
 
 #[test]
@@ -186,11 +202,12 @@ fn gimbal_demo_on_the_synthetic_world_equals_eval_scene() {
             "1".as_ref(),
         ],
     );
-    check(&report, &record, &twin);
+    check(&report, &record, &twin, true);
 }
 
 #[test]
 fn a_store_with_a_bad_array_is_refused_naming_the_file() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = temp("bad");
     let mut c = bin();
     c.args([
