@@ -169,12 +169,12 @@ fn wakeup_budget_us(cfg: &LoopConfig) -> u32 {
 /// The budget table as aligned text.
 pub fn format_table(rows: &[BudgetRow]) -> String {
     let mut s = format!(
-        "{:<12} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8}\n",
+        "{:<22} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8}\n",
         "stage", "budget", "p50", "p90", "p99", "p99.9", "max", "over"
     );
     for r in rows {
         s += &format!(
-            "{:<12} {:>6}us {:>7.1}us {:>7.1}us {:>7.1}us {:>7.1}us {:>7.1}us {:>8}\n",
+            "{:<22} {:>6}us {:>7.1}us {:>7.1}us {:>7.1}us {:>7.1}us {:>7.1}us {:>8}\n",
             r.stage, r.budget_us, r.p50_us, r.p90_us, r.p99_us, r.p999_us, r.max_us, r.over_budget
         );
     }

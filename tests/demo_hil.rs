@@ -152,3 +152,73 @@ fn drone_demo_flies_the_shipped_policy_in_offboard_within_the_geofence() {
     }
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+/// `bench`: the loop against firmware-sim for a number of cycles, then the isolated
+/// stages; the report has a row per stage with ordered percentiles.
+#[test]
+fn bench_reports_every_stage_against_its_budget() {
+    assert!(common::sim_binary().is_file());
+    let out = out_dir("bench");
+    let json = out.join("bench.json");
+    std::fs::create_dir_all(&out).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_active-pose"))
+        .args([
+            "bench",
+            "--cycles",
+            "300",
+            "--iterations",
+            "20",
+            "--time-scale",
+            "2",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .arg("--json")
+        .arg(&json)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(r["cycles"].as_u64().unwrap() >= 300);
+    let names: Vec<&str> = r["loop_stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["stage"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "telemetry",
+            "observation",
+            "decision",
+            "trajectory",
+            "setpoint",
+            "publish",
+            "cycle",
+            "wakeup"
+        ]
+    );
+    for s in r["loop_stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .chain(r["isolated"].as_array().unwrap())
+    {
+        let q: Vec<f64> = ["p50_us", "p90_us", "p99_us", "p999_us", "max_us"]
+            .iter()
+            .map(|k| s[k].as_f64().unwrap())
+            .collect();
+        assert!(q.windows(2).all(|w| w[0] <= w[1]), "{s}");
+        assert!(s["count"].as_u64().unwrap() > 0, "{s}");
+    }
+    assert_eq!(r["isolated"].as_array().unwrap().len(), 5);
+    assert!(
+        std::fs::read_to_string(out.join("latency.svg"))
+            .unwrap()
+            .contains("<svg")
+    );
+    std::fs::remove_dir_all(&out).unwrap();
+}

@@ -289,8 +289,80 @@ fn sim_config(name: &str) -> anyhow::Result<PathBuf> {
     )
 }
 
+/// When a session stops.
+#[derive(Clone, Copy, Debug)]
+pub enum StopAt {
+    /// After this many active-views.
+    ActiveViews(u64),
+    /// After this many loop cycles.
+    Cycles(u64),
+}
+
+/// A finished session: the report, the histograms behind its budget table, and
+/// whether Ctrl-C ended it.
+pub struct Session {
+    /// The report.
+    pub report: DemoReport,
+    /// The loop's stage histograms.
+    pub stages: crate::latency::StageHistograms,
+    /// Wall time of the flight, s.
+    pub wall_s: f64,
+    /// Whether Ctrl-C stopped it early.
+    pub interrupted: bool,
+}
+
 /// Runs the demo.
 pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
+    let session = fly_session(
+        args,
+        StopAt::ActiveViews(u64::from(args.active_views)),
+        !args.json,
+    )?;
+    let report = &session.report;
+    let counters = report.counters;
+    let rig = Rig::panoptic_hd();
+    write_outputs(report, &rig, &args.out)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(report)?);
+    } else {
+        println!(
+            "summary: {} active-views, mean error {:.1} mm, {:.1} views, travel {:.2} s per active-view; cycle work p50 {:.1} us p99 {:.1} us max {:.1} us; overruns {}, missed deadlines {}, frames in motion ignored {}, invalid observations {}; {:.1} s wall",
+            report.active_views.len(),
+            report.mean_error_mm,
+            report.mean_views,
+            report.mean_travel_s,
+            report.cycle_us[0],
+            report.cycle_us[2],
+            report.cycle_us[4],
+            counters.cycle_overruns,
+            counters.missed_deadlines,
+            counters.frames_in_motion,
+            counters.invalid_observations,
+            session.wall_s
+        );
+        print!(
+            "loop work against the [loop] budgets:\n{}",
+            crate::latency::format_table(&report.budget_table)
+        );
+        println!("simulator: {}", report.simulator);
+        println!(
+            "wrote {}/{{report.json, path.svg, error.svg, latency.svg}}",
+            args.out.display()
+        );
+    }
+    if session.interrupted {
+        bail!(
+            "interrupted after {} active-views (cleaned up)",
+            report.active_views.len()
+        );
+    }
+    Ok(())
+}
+
+/// Starts firmware-sim, flies the controller against it until `stop_at` (or Ctrl-C),
+/// shuts everything down and scores every active-view. `print` prints a line per
+/// active-view as it finishes.
+pub fn fly_session(args: &DemoArgs, stop_at: StopAt, print: bool) -> anyhow::Result<Session> {
     let mut cfg = match &args.config {
         Some(p) => ControllerConfig::load(p)?,
         None => ControllerConfig::default(),
@@ -380,18 +452,22 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let eval_stop = Arc::new(AtomicBool::new(false));
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let eval = {
-        let (prefix, eval_stop, print) = (prefix.clone(), eval_stop.clone(), !args.json);
+        let (prefix, eval_stop) = (prefix.clone(), eval_stop.clone());
         let budgets = cfg.control.clone();
         std::thread::spawn(move || evaluator(prefix, budgets, eval_stop, print, ready_tx))
     };
     ready_rx.recv().context("evaluator thread")??;
     // Pose-DRL: the very first view of a sequence is random (seeded).
     let first = crate::cli::flight::first_camera(cfg.policy.seed, args.world.seed, &rig);
-    let target = u64::from(args.active_views);
     let wall = Instant::now();
     let flight = fly(&cfg, &rig, &clock, &prefix, vehicle, start, first, |c| {
-        stop.load(Ordering::Acquire) || c.active_views >= target
+        stop.load(Ordering::Acquire)
+            || match stop_at {
+                StopAt::ActiveViews(n) => c.active_views >= n,
+                StopAt::Cycles(n) => c.cycles >= n,
+            }
     })?;
+    let wall_s = wall.elapsed().as_secs_f64();
     let (counters, refused, publish_errors, policy_name, publisher, realtime) = (
         flight.counters,
         flight.refused,
@@ -449,45 +525,16 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         simulator,
         active_views: collected.records,
     };
-    write_outputs(&report, &rig, &args.out)?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        println!(
-            "summary: {} active-views, mean error {:.1} mm, {:.1} views, travel {:.2} s per active-view; cycle work p50 {:.1} us p99 {:.1} us max {:.1} us; overruns {}, missed deadlines {}, frames in motion ignored {}, invalid observations {}; {:.1} s wall",
-            report.active_views.len(),
-            report.mean_error_mm,
-            report.mean_views,
-            report.mean_travel_s,
-            report.cycle_us[0],
-            report.cycle_us[2],
-            report.cycle_us[4],
-            counters.cycle_overruns,
-            counters.missed_deadlines,
-            counters.frames_in_motion,
-            counters.invalid_observations,
-            wall.elapsed().as_secs_f64()
-        );
-        print!(
-            "loop work against the [loop] budgets:\n{}",
-            crate::latency::format_table(&report.budget_table)
-        );
-        println!("simulator: {}", report.simulator);
-        println!(
-            "wrote {}/{{report.json, path.svg, error.svg, latency.svg}}",
-            args.out.display()
-        );
-    }
+    let collected_stages = collected.stages;
     if publish_errors > 0 {
         tracing::warn!(publish_errors, "some outputs could not be published");
     }
-    if stop.load(Ordering::Acquire) {
-        bail!(
-            "interrupted after {} active-views (cleaned up)",
-            report.active_views.len()
-        );
-    }
-    Ok(())
+    Ok(Session {
+        report,
+        stages: collected_stages,
+        wall_s,
+        interrupted: stop.load(Ordering::Acquire),
+    })
 }
 
 fn write_outputs(report: &DemoReport, rig: &Rig, out: &Path) -> anyhow::Result<()> {

@@ -1,6 +1,7 @@
 //! The command-line application: argument parsing and one module per subcommand.
 //! Everything here is glue; the algorithms live in the library modules.
 
+pub mod bench;
 pub mod demo;
 pub mod eval;
 pub mod flight;
@@ -43,6 +44,9 @@ pub enum Command {
     Train(train::TrainArgs),
     /// The paper's Table 1 on the synthetic world for a trained policy and the baselines.
     Eval(eval::EvalArgs),
+    /// The latency budget: the loop against firmware-sim for N cycles and the isolated
+    /// stages, as a budget table and an SVG.
+    Bench(bench::BenchArgs),
     /// Panoptic replay stores: export one from the synthetic world, or check one.
     #[command(subcommand)]
     Store(store::StoreCommand),
@@ -72,6 +76,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::World(cmd) => world::run(&cmd),
         Command::Train(args) => train::run(&args),
         Command::Store(cmd) => store::run(&cmd),
+        Command::Bench(args) => bench::run(&args),
         Command::Eval(args) => eval::run(&args),
     }
 }
