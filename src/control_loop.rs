@@ -188,6 +188,9 @@ pub struct LoopCounters {
     pub stage_overruns: [u64; STAGES],
     /// Deadlines skipped because a cycle ended after the next deadline.
     pub missed_deadlines: u64,
+    /// Of those, the ones whose cycle did less than a period of work: the thread was
+    /// woken (or scheduled) late, by the OS or a hypervisor, not overrun by its work.
+    pub late_start_misses: u64,
     /// Observations taken in.
     pub observations: u64,
     /// Observations dropped as invalid.
@@ -379,6 +382,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
         let mut deadline = clock.now_ns();
         while !stop(&self.counters) {
             clock.sleep_until(deadline);
+            let woke = clock.now_ns();
             self.cycle(clock, deadline);
             deadline += period;
             let now = clock.now_ns();
@@ -386,6 +390,10 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
                 // Never catch up: skip to the next deadline in the future.
                 let missed = (now - deadline) / period + 1;
                 self.counters.missed_deadlines += missed;
+                if now - woke <= period {
+                    // The cycle's work fit in a period: it started too late.
+                    self.counters.late_start_misses += missed;
+                }
                 deadline += missed * period;
                 self.hold_next = true;
             }

@@ -51,6 +51,8 @@ pub struct BenchReport {
     pub realtime: bool,
     /// Missed deadlines in the flight.
     pub missed_deadlines: u64,
+    /// Of those, misses after a late start (less than a period of work).
+    pub late_start_misses: u64,
     /// The loop's per-stage work against the budgets, from the flight.
     pub loop_stages: Vec<BudgetRow>,
     /// Isolated stages, timed in-process on this thread.
@@ -235,15 +237,17 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         time_scale: args.time_scale,
         realtime: session.report.realtime,
         missed_deadlines: session.report.counters.missed_deadlines,
+        late_start_misses: session.report.counters.late_start_misses,
         loop_stages: session.report.budget_table.clone(),
         isolated,
     };
     println!(
-        "loop: {} cycles against firmware-sim at time scale {}, SCHED_FIFO {}, missed deadlines {}",
+        "loop: {} cycles against firmware-sim at time scale {}, SCHED_FIFO {}, missed deadlines {} ({} after a late start)",
         report.cycles,
         report.time_scale,
         if report.realtime { "yes" } else { "no" },
-        report.missed_deadlines
+        report.missed_deadlines,
+        report.late_start_misses
     );
     print!("{}", format_table(&report.loop_stages));
     println!(

@@ -326,7 +326,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(report)?);
     } else {
         println!(
-            "summary: {} active-views, mean error {:.1} mm, {:.1} views, travel {:.2} s per active-view; cycle work p50 {:.1} us p99 {:.1} us max {:.1} us; overruns {}, missed deadlines {}, frames in motion ignored {}, invalid observations {}; {:.1} s wall",
+            "summary: {} active-views, mean error {:.1} mm, {:.1} views, travel {:.2} s per active-view; cycle work p50 {:.1} us p99 {:.1} us max {:.1} us; overruns {}, missed deadlines {} ({} late starts), frames in motion ignored {}, invalid observations {}; {:.1} s wall",
             report.active_views.len(),
             report.mean_error_mm,
             report.mean_views,
@@ -336,6 +336,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             report.cycle_us[4],
             counters.cycle_overruns,
             counters.missed_deadlines,
+            counters.late_start_misses,
             counters.frames_in_motion,
             counters.invalid_observations,
             session.wall_s
