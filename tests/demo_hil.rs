@@ -214,7 +214,7 @@ fn bench_reports_every_stage_against_its_budget() {
         assert!(q.windows(2).all(|w| w[0] <= w[1]), "{s}");
         assert!(s["count"].as_u64().unwrap() > 0, "{s}");
     }
-    assert_eq!(r["isolated"].as_array().unwrap().len(), 5);
+    assert_eq!(r["isolated"].as_array().unwrap().len(), 6);
     assert!(
         std::fs::read_to_string(out.join("latency.svg"))
             .unwrap()

@@ -201,6 +201,32 @@ fn isolated(args: &BenchArgs) -> anyhow::Result<Vec<BudgetRow>> {
             }));
         }),
     ));
+    // The loop decides once per view, after tens of ms of sleeping: the same decision
+    // after 30 ms idle each time (caches and clock as the loop finds them).
+    let mut idle = histogram();
+    for _ in 0..n.min(100) {
+        std::thread::sleep(std::time::Duration::from_millis(30));
+        let evidence = ViewEvidence {
+            features,
+            people_detected: people,
+            first_of_sequence: false,
+            pose: None,
+        };
+        let t0 = crate::clock::monotonic_ns();
+        black_box(agent.decide(&ViewState {
+            rig: &rig,
+            current: 16,
+            visited: &visited,
+            evidence: Some(&evidence),
+            oracle: None,
+        }));
+        let _ = idle.record((crate::clock::monotonic_ns() - t0).max(1));
+    }
+    rows.push(row(
+        "policy decision, idle",
+        budgets.stage_budget_us[2],
+        &idle,
+    ));
     Ok(rows)
 }
 
