@@ -182,37 +182,13 @@ fn isolated(args: &BenchArgs) -> anyhow::Result<Vec<BudgetRow>> {
         _ => &obs.crop_maps[0],
     };
     let visited = [16usize];
-    rows.push(row(
-        "policy decision",
-        budgets.stage_budget_us[2],
-        &time(n.min(500), || {
-            let evidence = ViewEvidence {
-                features,
-                people_detected: people,
-                first_of_sequence: false,
-                pose: None,
-            };
-            black_box(agent.decide(&ViewState {
-                rig: &rig,
-                current: 16,
-                visited: &visited,
-                evidence: Some(&evidence),
-                oracle: None,
-            }));
-        }),
-    ));
-    // The loop decides once per view, after tens of ms of sleeping: the same decision
-    // after 30 ms idle each time (caches and clock as the loop finds them).
-    let mut idle = histogram();
-    for _ in 0..n.min(100) {
-        std::thread::sleep(std::time::Duration::from_millis(30));
+    let mut decide = || {
         let evidence = ViewEvidence {
             features,
             people_detected: people,
             first_of_sequence: false,
             pose: None,
         };
-        let t0 = crate::clock::monotonic_ns();
         black_box(agent.decide(&ViewState {
             rig: &rig,
             current: 16,
@@ -220,6 +196,20 @@ fn isolated(args: &BenchArgs) -> anyhow::Result<Vec<BudgetRow>> {
             evidence: Some(&evidence),
             oracle: None,
         }));
+    };
+    let back_to_back = time(n.min(500), &mut decide);
+    rows.push(row(
+        "policy decision",
+        budgets.stage_budget_us[2],
+        &back_to_back,
+    ));
+    // The loop decides once per view, after tens of ms of sleeping: the same decision
+    // after 30 ms idle each time (caches and clock as the loop finds them).
+    let mut idle = histogram();
+    for _ in 0..n.min(100) {
+        std::thread::sleep(std::time::Duration::from_millis(30));
+        let t0 = crate::clock::monotonic_ns();
+        decide();
         let _ = idle.record((crate::clock::monotonic_ns() - t0).max(1));
     }
     rows.push(row(
