@@ -138,6 +138,27 @@ pub fn flush_denormals_to_zero() {
     }
 }
 
+/// Puts the calling thread under SCHED_FIFO at `priority` (0: leaves it
+/// alone). Returns whether it runs real-time; a refusal is logged, not fatal.
+pub fn set_realtime_priority(priority: u8) -> bool {
+    if priority == 0 {
+        return false;
+    }
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
+    // SAFETY: pid 0 is the calling thread; `param` is a valid sched_param.
+    let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if r != 0 {
+        tracing::warn!(
+            "SCHED_FIFO priority {priority} refused ({}): thread {:?} runs on the normal scheduler",
+            std::io::Error::last_os_error(),
+            std::thread::current().name().unwrap_or("unnamed")
+        );
+    }
+    r == 0
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -3,19 +3,20 @@
 //!
 //! Each cycle, in order and with bounded work: read telemetry; take the newest
 //! observation; if a view is due (a frame captured after the camera settled at the
-//! target), match -> fuse -> ask the policy; advance the jerk-limited trajectory and send
+//! target), match -> fuse -> hand the state to the policy ([`Decisions`]: in the cycle
+//! or on a worker thread, whose decision a later cycle takes; the camera holds at the
+//! settled viewpoint meanwhile); advance the jerk-limited trajectory and send
 //! the setpoint; record stage timings. Deadlines are absolute (`start + k * period`); a
 //! late cycle never tries to catch up: missed deadlines are skipped and counted, and the
 //! next cycle holds the current target instead of deciding. No allocation after
 //! [`ControlLoop::new`].
 
 use crate::clock::Clock;
+use crate::decisions::{DecisionDone, Decisions};
 use crate::fusion::fuse;
 use crate::matching::{COST_THRESHOLD, assign, cost};
 use crate::messages::{FusedEstimate, MAP_LEN, MAX_VIEWS, Observation, STAGES, StageTimings};
-use crate::policy::{
-    Decision, EvidenceNeed, POSE_HISTORY, Policy, PoseEvidence, ViewEvidence, ViewState,
-};
+use crate::policy::{Decision, EvidenceNeed, POSE_HISTORY, PoseEvidence, ViewEvidence, ViewState};
 use crate::rig::{Rig, ViewAngles};
 use crate::skeleton::{JOINTS, MAX_PEOPLE, Pose};
 use crate::world::estimator::FEATURE_DIM;
@@ -31,6 +32,8 @@ pub struct LoopConfig {
     pub stage_budget_us: [u32; STAGES],
     /// Budget of a whole cycle's work, us.
     pub cycle_budget_us: u32,
+    /// Budget of one policy decision (its compute, and the wait for it), us.
+    pub policy_budget_us: u32,
     /// The camera counts as settled within this angle of the target, rad.
     pub settle_angle_rad: f64,
     /// ... and with both axis rates below this, rad/s.
@@ -53,6 +56,7 @@ impl Default for LoopConfig {
             rate_hz: 100.0,
             stage_budget_us: [200, 300, 1000, 200, 200, 100],
             cycle_budget_us: 2000,
+            policy_budget_us: 5000,
             settle_angle_rad: 0.01,
             settle_rate_rad_s: 0.02,
             observation_timeout_s: 1.0,
@@ -117,6 +121,13 @@ impl LoopConfig {
                 "cycle_budget_us",
                 f64::from(self.cycle_budget_us),
                 "1..=the period",
+            );
+        }
+        if !(1..=10_000_000).contains(&self.policy_budget_us) {
+            return err(
+                "policy_budget_us",
+                f64::from(self.policy_budget_us),
+                "1..=10000000",
             );
         }
         Ok(())
@@ -208,6 +219,11 @@ pub struct LoopCounters {
     pub stale_hold_cycles: u64,
     /// Cycles in which no setpoint was sent (vehicle lost or setpoint refused).
     pub setpoints_withheld: u64,
+    /// Cycles spent waiting for the policy's decision (on a worker thread).
+    pub decision_wait_cycles: u64,
+    /// Decision requests the policy side refused (a stopped worker); each ended its
+    /// active-view there.
+    pub decisions_refused: u64,
 }
 
 /// One tracked person: appearance model and views of the current active-view.
@@ -245,6 +261,11 @@ enum Phase {
         /// Frame number the new active-view must be later than.
         after_frame: Option<u64>,
     },
+    /// A view was taken and the policy is deciding (the camera holds).
+    Deciding {
+        /// When the request was handed over, ns of the monotonic clock.
+        requested_ns: u64,
+    },
     /// Flying to (or settled at) the next view's target.
     Moving {
         /// Time the camera settled at the target, if it has.
@@ -270,7 +291,8 @@ pub struct ControlLoop<V, O, S, P, T> {
     vehicle: V,
     observations: O,
     outputs: S,
-    policy: P,
+    decisions: P,
+    needs: EvidenceNeed,
     trajectory: T,
     counters: LoopCounters,
     target: ViewAngles,
@@ -290,7 +312,7 @@ pub struct ControlLoop<V, O, S, P, T> {
     timings: StageTimings,
 }
 
-impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
+impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
     ControlLoop<V, O, S, P, T>
 {
     /// Builds the loop; every buffer is allocated here. `start` is the viewpoint the
@@ -300,7 +322,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
         cfg: LoopConfig,
         rig: Rig,
         io: LoopIo<V, O, S>,
-        policy: P,
+        decisions: P,
         mut trajectory: T,
         start: ViewAngles,
         first_camera: usize,
@@ -313,7 +335,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
             vehicle: io.vehicle,
             observations: io.observations,
             outputs: io.outputs,
-            policy,
+            needs: decisions.needs(),
+            decisions,
             trajectory,
             counters: LoopCounters::default(),
             target,
@@ -346,6 +369,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
                 stage_ns: [0; STAGES],
                 overruns: 0,
                 observation_capture_ns: 0,
+                decision_compute_ns: 0,
+                decision_wait_ns: 0,
             },
         }
     }
@@ -425,6 +450,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
             .filter(|_| fresh)
             .map(|obs| (obs.validate(rig_len).is_ok(), obs.capture_ns, obs.frame));
         let mut take_view = false;
+        self.timings.decision_compute_ns = 0;
+        self.timings.decision_wait_ns = 0;
         if let Some((valid, cap, frame)) = seen {
             self.counters.observations += 1;
             if !valid {
@@ -443,6 +470,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
                         self.counters.frames_in_motion += 1;
                         false
                     }
+                    Phase::Deciding { .. } => false,
                 };
             }
         }
@@ -455,6 +483,18 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
         }
         if take_view && !holding && !stale {
             self.take_view(now);
+        }
+        if let (Phase::Deciding { requested_ns }, false) = (self.phase, holding) {
+            match self.decisions.poll() {
+                Some(done) => {
+                    let clamp = |ns: u64| ns.min(u64::from(u32::MAX)) as u32;
+                    self.timings.decision_compute_ns = clamp(done.compute_ns.max(1));
+                    self.timings.decision_wait_ns =
+                        clamp(work().saturating_sub(requested_ns).max(1));
+                    self.apply(done, now);
+                }
+                None => self.counters.decision_wait_cycles += 1,
+            }
         }
         marks[3] = work();
         // 4. Trajectory (hold = keep the current target).
@@ -527,10 +567,12 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
                 *settled_ns
             }
             Phase::AwaitFirst { .. } => at_target.then_some(now),
+            Phase::Deciding { .. } => None,
         }
     }
 
-    /// Fuses the newest observation into the active-view and asks the policy.
+    /// Fuses the newest observation into the active-view and asks the policy (or ends
+    /// the active-view at its most views).
     fn take_view(&mut self, now: u64) {
         let Some(obs) = self.observations.current() else {
             return;
@@ -543,7 +585,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
             let p = obs.camera_position_mm;
             rig.nearest_camera_to_point(&Vector3::new(p[0], p[1], p[2]))
         };
-        if matches!(self.phase, Phase::AwaitFirst { .. }) {
+        let starts = matches!(self.phase, Phase::AwaitFirst { .. }).then_some(cam);
+        if starts.is_some() {
             self.visited.clear();
             for t in self.tracks.iter_mut() {
                 t.n_views = 0;
@@ -551,7 +594,6 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
             self.frame = obs.frame;
             self.active_view_start_ns = now;
             self.travel_ns = 0;
-            self.policy.start_active_view(rig, cam);
         }
         let full = self.visited.push(cam).is_err();
         self.counters.views += 1;
@@ -586,7 +628,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
                 n_active += 1;
             }
         }
-        let need = self.policy.needs();
+        let need = self.needs;
         let target = &self.tracks[0];
         // Only the single-target agent reads the target's poses.
         let single = need == EvidenceNeed::SingleTarget;
@@ -615,21 +657,33 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Policy, T: Trajectory>
                 history: &self.history,
             }),
         };
-        let decision = if full || self.visited.len() >= self.cfg.max_views {
-            Decision::Stop
-        } else {
-            self.policy.decide(&ViewState {
-                rig,
-                current: cam,
-                visited: &self.visited,
-                evidence: (need != EvidenceNeed::Nothing).then_some(&evidence),
-                oracle: None,
-            })
+        if full || self.visited.len() >= self.cfg.max_views {
+            self.finish(now);
+            return;
+        }
+        let state = ViewState {
+            rig,
+            current: cam,
+            visited: &self.visited,
+            evidence: (need != EvidenceNeed::Nothing).then_some(&evidence),
+            oracle: None,
         };
-        match decision {
+        if self.decisions.request(starts, &state) {
+            self.phase = Phase::Deciding {
+                requested_ns: crate::clock::monotonic_ns(),
+            };
+        } else {
+            self.counters.decisions_refused += 1;
+            self.finish(now);
+        }
+    }
+
+    /// Acts on the policy's decision: fly to the next view or end the active-view.
+    fn apply(&mut self, done: DecisionDone, now: u64) {
+        match done.decision {
             Decision::Next(a) => {
                 self.target = if self.cfg.snap_to_cameras {
-                    rig.angles(rig.nearest_camera(a))
+                    self.rig.angles(self.rig.nearest_camera(a))
                 } else {
                     a
                 };

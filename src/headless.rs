@@ -147,7 +147,17 @@ pub fn run<P: Policy, T: Trajectory>(
             estimates: Vec::new(),
         },
     };
-    let mut lp = ControlLoop::new(loop_cfg, rig.clone(), io, policy, trajectory, start, first);
+    // Decisions in the cycle: on the manual clock a worker's timing would change the run.
+    let decisions = crate::decisions::InlineDecisions::new(policy);
+    let mut lp = ControlLoop::new(
+        loop_cfg,
+        rig.clone(),
+        io,
+        decisions,
+        trajectory,
+        start,
+        first,
+    );
     let cap = active_views.saturating_mul(CYCLES_PER_ACTIVE_VIEW);
     lp.run(clock.as_ref() as &dyn Clock, |c| {
         c.active_views >= active_views || c.cycles >= cap

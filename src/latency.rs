@@ -41,7 +41,9 @@ pub struct StageHistograms {
     stages: Vec<Histogram<u64>>,
     cycle: Histogram<u64>,
     wakeup: Histogram<u64>,
-    over: [u64; STAGES + 2],
+    policy: Histogram<u64>,
+    decision_wait: Histogram<u64>,
+    over: [u64; STAGES + 4],
 }
 
 fn histogram() -> Histogram<u64> {
@@ -63,7 +65,9 @@ impl StageHistograms {
             stages: (0..STAGES).map(|_| histogram()).collect(),
             cycle: histogram(),
             wakeup: histogram(),
-            over: [0; STAGES + 2],
+            policy: histogram(),
+            decision_wait: histogram(),
+            over: [0; STAGES + 4],
         }
     }
 
@@ -87,6 +91,21 @@ impl StageHistograms {
         if late > u64::from(wakeup_budget_us(cfg)) * 1000 {
             self.over[STAGES + 1] += 1;
         }
+        let policy_budget_ns = u64::from(cfg.policy_budget_us) * 1000;
+        for (k, (h, ns)) in [
+            (&mut self.policy, t.decision_compute_ns),
+            (&mut self.decision_wait, t.decision_wait_ns),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            if ns > 0 {
+                h.saturating_record(u64::from(ns));
+                if u64::from(ns) > policy_budget_ns {
+                    self.over[STAGES + 2 + k] += 1;
+                }
+            }
+        }
     }
 
     /// Cycles recorded.
@@ -109,7 +128,9 @@ impl StageHistograms {
 
     /// The budget table: one row per stage, the whole cycle, then `wakeup`: how late
     /// each cycle started after its deadline (its budget is the period's slack beyond
-    /// the cycle budget; a later start risks the next deadline).
+    /// the cycle budget; a later start risks the next deadline), then, one per
+    /// decision, `policy compute` (the forward pass, wherever it ran) and `decision
+    /// wait` (request handed over to decision taken), both against `policy_budget_us`.
     pub fn table(&self, cfg: &LoopConfig) -> Vec<BudgetRow> {
         let row = |name: &str, h: &Histogram<u64>, budget: u32, over: u64| {
             let q = |x: f64| {
@@ -157,6 +178,18 @@ impl StageHistograms {
             wakeup_budget_us(cfg),
             self.over[STAGES + 1],
         ));
+        rows.push(row(
+            "policy compute",
+            &self.policy,
+            cfg.policy_budget_us,
+            self.over[STAGES + 2],
+        ));
+        rows.push(row(
+            "decision wait",
+            &self.decision_wait,
+            cfg.policy_budget_us,
+            self.over[STAGES + 3],
+        ));
         rows
     }
 }
@@ -193,6 +226,8 @@ mod tests {
             stage_ns: stage_us.map(|u| u * 1000),
             overruns: 0,
             observation_capture_ns: 0,
+            decision_compute_ns: 0,
+            decision_wait_ns: 0,
         }
     }
 
@@ -202,10 +237,25 @@ mod tests {
         let mut h = StageHistograms::new();
         for i in 0..1000u32 {
             // Decision 10..=1009 us: the last 9 exceed the 1000 us budget.
-            h.record(&timings([5, 5, 10 + i, 5, 5, 5]), &cfg);
+            let mut c = timings([5, 5, 10 + i, 5, 5, 5]);
+            // A policy decision every 100th cycle, 4..=13 ms: 8 over the 5 ms budget.
+            if i % 100 == 0 {
+                c.decision_compute_ns = (4_000 + 10 * i) * 1000;
+                c.decision_wait_ns = c.decision_compute_ns + 50_000;
+            }
+            h.record(&c, &cfg);
         }
         let t = h.table(&cfg);
-        assert_eq!(t.len(), STAGES + 2);
+        assert_eq!(t.len(), STAGES + 4);
+        let (policy, wait) = (&t[STAGES + 2], &t[STAGES + 3]);
+        assert_eq!(
+            (policy.stage.as_str(), policy.count),
+            ("policy compute", 10)
+        );
+        assert_eq!((wait.stage.as_str(), wait.count), ("decision wait", 10));
+        assert_eq!((policy.over_budget, wait.over_budget), (8, 9));
+        assert!((policy.max_us - 13_000.0).abs() < 20.0, "{policy:?}");
+        assert!((wait.max_us - 13_050.0).abs() < 20.0, "{wait:?}");
         let d = &t[2];
         assert_eq!(d.stage, "decision");
         assert_eq!(d.count, 1000);

@@ -12,6 +12,7 @@ pub mod cli;
 pub mod clock;
 pub mod config;
 pub mod control_loop;
+pub mod decisions;
 pub mod evaluation;
 pub mod fusion;
 pub mod headless;

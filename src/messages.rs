@@ -139,6 +139,11 @@ pub struct StageTimings {
     pub overruns: u32,
     /// Capture time of the observation used in this cycle (0 if none), ns.
     pub observation_capture_ns: u64,
+    /// Compute time of the policy decision this cycle took in (0 if none), ns.
+    pub decision_compute_ns: u32,
+    /// Time from handing that decision's request over to taking the decision (0 if
+    /// none), ns: the compute time plus the wait for the worker thread and the cycle.
+    pub decision_wait_ns: u32,
 }
 
 /// Ground truth of one scene instant (simulation only: never read by the controller).

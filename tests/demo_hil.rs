@@ -198,7 +198,9 @@ fn bench_reports_every_stage_against_its_budget() {
             "setpoint",
             "publish",
             "cycle",
-            "wakeup"
+            "wakeup",
+            "policy compute",
+            "decision wait"
         ]
     );
     for s in r["loop_stages"]

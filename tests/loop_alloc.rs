@@ -1,8 +1,10 @@
 //! Proof of the loop rule "no heap allocation inside a cycle after start-up": the real
 //! control loop over real iceoryx2 shared memory (observations in, fused estimates and
-//! timings out), with agent steps, runs 10,000 cycles after warm-up under a counting
-//! global allocator that counts every allocation, reallocation and free made by the
-//! loop's thread. The virtual camera publishing the frames runs on another thread.
+//! timings out), with agent steps on the decision worker thread as in the product, runs
+//! 10,000 cycles after warm-up under a counting global allocator that counts every
+//! allocation, reallocation and free made by the loop's thread and by the decision
+//! worker's (from its first decision in the window on, hand-over included). The virtual
+//! camera publishing the frames runs on another thread.
 
 use active_pose::agent::network::PolicyNet;
 use active_pose::agent::{Acting, AgentConfig, Mode, PoseDrlAgent};
@@ -10,10 +12,11 @@ use active_pose::clock::{Clock, ManualClock};
 use active_pose::control_loop::{
     ControlLoop, LoopConfig, LoopIo, OrbitSetpoint, Telemetry, VehicleIo,
 };
+use active_pose::decisions::DecisionWorker;
 use active_pose::messages::{FusedEstimate, Observation};
 use active_pose::motion::{AxisLimits, OrbitLimits, OrbitPlanner};
 use active_pose::pipeline::{IceoryxObservations, OutputThread};
-use active_pose::policy::{Policy, RandomPolicy};
+use active_pose::policy::{Decision, EvidenceNeed, Policy, RandomPolicy, ViewState};
 use active_pose::rig::{Rig, ViewAngles};
 use active_pose::transport::{Transport, topic};
 use active_pose::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
@@ -110,6 +113,30 @@ impl Clock for Lockstep {
     }
 }
 
+/// Turns counting on in the decision worker's thread once the window is open (the
+/// worker is the library's thread: the test can only reach it through the policy).
+struct CountedOnWorker<P> {
+    inner: P,
+    window: Arc<AtomicBool>,
+}
+
+impl<P: Policy> Policy for CountedOnWorker<P> {
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+    fn needs(&self) -> EvidenceNeed {
+        self.inner.needs()
+    }
+    fn start_active_view(&mut self, rig: &Rig, first: usize) {
+        COUNTING.with(|c| c.set(self.window.load(Ordering::SeqCst)));
+        self.inner.start_active_view(rig, first);
+    }
+    fn decide(&mut self, state: &ViewState) -> Decision {
+        COUNTING.with(|c| c.set(self.window.load(Ordering::SeqCst)));
+        self.inner.decide(state)
+    }
+}
+
 #[test]
 fn ten_thousand_cycles_with_baseline_steps_allocate_nothing() {
     count_allocations(RandomPolicy::new(4, 9), "random");
@@ -135,7 +162,11 @@ fn ten_thousand_cycles_with_multi_target_pose_drl_steps_allocate_nothing() {
 
 /// Runs 2,000 warm-up cycles, then counts the loop thread's allocations and frees over
 /// 10,000 cycles with real iceoryx2 observations from a virtual camera thread.
-fn count_allocations(policy: impl Policy, tag: &str) {
+fn count_allocations(policy: impl Policy + 'static, tag: &str) {
+    // One at a time: the event counter is global, and a finished test's worker thread
+    // frees its policy as it exits.
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let prefix = format!("ap-alloc-{tag}-{}", std::process::id());
     let rig = Rig::panoptic_hd();
     let start = rig.angles(0);
@@ -218,7 +249,13 @@ fn count_allocations(policy: impl Policy, tag: &str) {
         elevation_max: hi + 0.05,
     };
     let planner = OrbitPlanner::new(limits, start).unwrap();
-    let mut lp = ControlLoop::new(LoopConfig::default(), rig, io, policy, planner, start, 0);
+    let window = Arc::new(AtomicBool::new(false));
+    let counted = CountedOnWorker {
+        inner: policy,
+        window: window.clone(),
+    };
+    let decisions = DecisionWorker::spawn(Box::new(counted), rig.clone(), 0).unwrap();
+    let mut lp = ControlLoop::new(LoopConfig::default(), rig, io, decisions, planner, start, 0);
     let lockstep = Lockstep {
         clock,
         published_until,
@@ -226,15 +263,18 @@ fn count_allocations(policy: impl Policy, tag: &str) {
 
     lp.run(&lockstep, |c| c.cycles >= 2_000);
     let before = *lp.counters();
+    EVENTS.store(0, Ordering::SeqCst);
+    window.store(true, Ordering::SeqCst);
     COUNTING.with(|c| c.set(true));
     lp.run(&lockstep, |c| c.cycles >= 12_000);
     COUNTING.with(|c| c.set(false));
+    window.store(false, Ordering::SeqCst);
+    let events = EVENTS.load(Ordering::SeqCst);
     let after = *lp.counters();
     done.store(true, Ordering::SeqCst);
     camera.join().unwrap();
     assert_eq!(output_thread.stop(), 0, "publish errors");
 
-    let events = EVENTS.load(Ordering::SeqCst);
     assert!(
         after.views - before.views >= 20,
         "too few agent steps in the counted window: {after:?}"
@@ -243,6 +283,6 @@ fn count_allocations(policy: impl Policy, tag: &str) {
     assert_eq!(after.invalid_observations, 0);
     assert_eq!(
         events, 0,
-        "the loop thread allocated or freed {events} times in 10,000 cycles"
+        "the loop and decision threads allocated or freed {events} times in 10,000 cycles"
     );
 }

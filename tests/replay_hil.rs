@@ -105,6 +105,16 @@ fn check(report: &serde_json::Value, record: &serde_json::Value, twin: &serde_js
         "missed deadlines {} (late starts {}); loop work: {}",
         c["missed_deadlines"], c["late_start_misses"], report["budget_table"]
     );
+    // No deadline overrun: no cycle's work exceeded its budget, and every missed deadline
+    // was a late start (the host woke the loop late: counted and reported, not the
+    // loop's doing). The policy decides on its worker thread, off the cycle.
+    assert_eq!(c["cycle_overruns"], 0, "{c}");
+    assert_eq!(c["missed_deadlines"], c["late_start_misses"], "{c}");
+    assert_eq!(c["decisions_refused"], 0, "{c}");
+    assert!(
+        c["decision_wait_cycles"].as_u64().unwrap() > 0,
+        "decided off the cycle: {c}"
+    );
     assert_eq!(c["invalid_observations"], 0, "{c}");
     assert_eq!(
         c["free_camera_views"], 0,

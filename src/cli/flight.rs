@@ -5,6 +5,7 @@
 use crate::clock::Clock;
 use crate::config::{ControllerConfig, PolicyKind, VehicleKind};
 use crate::control_loop::{ControlLoop, LoopCounters, LoopIo, OrbitSetpoint, Telemetry, VehicleIo};
+use crate::decisions::DecisionWorker;
 use crate::mavlink_link::{LinkConfig, MavlinkLink};
 use crate::motion::{OrbitLimits, OrbitPlanner};
 use crate::pipeline::{IceoryxObservations, MavlinkDrone, MavlinkGimbal, OutputThread};
@@ -143,9 +144,15 @@ pub fn fly(
         observations: IceoryxObservations::new(&transport)?,
         outputs,
     };
-    let realtime = set_realtime_priority(loop_cfg.realtime_priority);
+    // The policy decides on its own thread, one priority below the loop's.
+    let decisions = DecisionWorker::spawn(
+        policy,
+        rig.clone(),
+        loop_cfg.realtime_priority.saturating_sub(1),
+    )?;
+    let realtime = crate::clock::set_realtime_priority(loop_cfg.realtime_priority);
     crate::clock::flush_denormals_to_zero();
-    let mut lp = ControlLoop::new(loop_cfg, rig.clone(), io, policy, planner, start, first);
+    let mut lp = ControlLoop::new(loop_cfg, rig.clone(), io, decisions, planner, start, first);
     lp.run(clock, stop);
     let counters = *lp.counters();
 
@@ -172,26 +179,6 @@ pub fn fly(
         publisher: monitor.stop(),
         realtime,
     })
-}
-
-/// Puts the calling thread (the loop's) under SCHED_FIFO at `priority` (0: leaves it
-/// alone). Returns whether it runs real-time; a refusal is logged, not fatal.
-fn set_realtime_priority(priority: u8) -> bool {
-    if priority == 0 {
-        return false;
-    }
-    let param = libc::sched_param {
-        sched_priority: i32::from(priority),
-    };
-    // SAFETY: pid 0 is the calling thread; `param` is a valid sched_param.
-    let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-    if r != 0 {
-        tracing::warn!(
-            "SCHED_FIFO priority {priority} refused ({}): the loop runs on the normal scheduler",
-            std::io::Error::last_os_error()
-        );
-    }
-    r == 0
 }
 
 /// The trajectory limits the loop plans with: the configured axes, and for a drone both
