@@ -34,6 +34,8 @@ pub struct LoopConfig {
     pub cycle_budget_us: u32,
     /// Budget of one policy decision (its compute, and the wait for it), us.
     pub policy_budget_us: u32,
+    /// Budget from a frame's capture to the cycle's setpoint read by the vehicle, us.
+    pub end_to_end_budget_us: u32,
     /// The camera counts as settled within this angle of the target, rad.
     pub settle_angle_rad: f64,
     /// ... and with both axis rates below this, rad/s.
@@ -57,6 +59,7 @@ impl Default for LoopConfig {
             stage_budget_us: [200, 300, 1000, 200, 200, 100],
             cycle_budget_us: 2000,
             policy_budget_us: 5000,
+            end_to_end_budget_us: 20_000,
             settle_angle_rad: 0.01,
             settle_rate_rad_s: 0.02,
             observation_timeout_s: 1.0,
@@ -123,12 +126,13 @@ impl LoopConfig {
                 "1..=the period",
             );
         }
-        if !(1..=10_000_000).contains(&self.policy_budget_us) {
-            return err(
-                "policy_budget_us",
-                f64::from(self.policy_budget_us),
-                "1..=10000000",
-            );
+        for (field, v) in [
+            ("policy_budget_us", self.policy_budget_us),
+            ("end_to_end_budget_us", self.end_to_end_budget_us),
+        ] {
+            if !(1..=10_000_000).contains(&v) {
+                return err(field, f64::from(v), "1..=10000000");
+            }
         }
         Ok(())
     }
@@ -161,6 +165,11 @@ pub trait VehicleIo {
     /// Sends a setpoint without blocking; the implementation enforces limits and the
     /// geofence and returns false (sending nothing) for a setpoint it must refuse.
     fn send(&mut self, now_ns: u64, sp: &OrbitSetpoint) -> bool;
+    /// The MAVLink sequence number of the last frame sent (to match a setpoint with its
+    /// receipt at the vehicle), if the transport numbers frames.
+    fn sent_sequence(&self) -> Option<u8> {
+        None
+    }
 }
 
 /// The observation side: iceoryx2 in the product.
@@ -369,6 +378,10 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                 stage_ns: [0; STAGES],
                 overruns: 0,
                 observation_capture_ns: 0,
+                observation_publish_ns: 0,
+                observation_receive_ns: 0,
+                setpoint_sent_ns: 0,
+                setpoint_sequence: -1,
                 decision_compute_ns: 0,
                 decision_wait_ns: 0,
             },
@@ -439,25 +452,24 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         marks[1] = work();
         // 2. Newest observation; 3. decision when a view is due.
         let holding = std::mem::take(&mut self.hold_next);
-        let mut capture_ns = 0;
+        let (mut capture_ns, mut publish_ns, mut receive_ns) = (0, 0, 0);
         let now = clock.now_ns();
         let settled = self.update_settled(&tel, now);
         let rig_len = self.rig.len();
         let fresh = self.observations.receive();
-        let seen = self
-            .observations
-            .current()
-            .filter(|_| fresh)
-            .map(|obs| (obs.validate(rig_len).is_ok(), obs.capture_ns, obs.frame));
+        let seen = self.observations.current().filter(|_| fresh).map(|obs| {
+            let valid = obs.validate(rig_len).is_ok();
+            (valid, obs.capture_ns, obs.publish_ns, obs.frame)
+        });
         let mut take_view = false;
         self.timings.decision_compute_ns = 0;
         self.timings.decision_wait_ns = 0;
-        if let Some((valid, cap, frame)) = seen {
+        if let Some((valid, cap, published, frame)) = seen {
             self.counters.observations += 1;
             if !valid {
                 self.counters.invalid_observations += 1;
             } else {
-                capture_ns = cap;
+                (capture_ns, publish_ns, receive_ns) = (cap, published, now);
                 self.last_observation_ns = Some(now);
                 take_view = match self.phase {
                     Phase::AwaitFirst { after_frame } => {
@@ -510,8 +522,14 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         }
         marks[4] = work();
         // 5. Setpoint out (never while the vehicle is lost).
-        if !(tel.alive && self.vehicle.send(clock.now_ns(), &sp)) {
+        let sent = tel.alive && self.vehicle.send(clock.now_ns(), &sp);
+        if sent {
+            self.timings.setpoint_sent_ns = clock.now_ns();
+            self.timings.setpoint_sequence = self.vehicle.sent_sequence().map_or(-1, i32::from);
+        } else {
             self.counters.setpoints_withheld += 1;
+            self.timings.setpoint_sent_ns = 0;
+            self.timings.setpoint_sequence = -1;
         }
         marks[5] = work();
         // 6. Timings.
@@ -520,6 +538,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         self.timings.deadline_ns = deadline_ns;
         self.timings.start_ns = start;
         self.timings.observation_capture_ns = capture_ns;
+        self.timings.observation_publish_ns = publish_ns;
+        self.timings.observation_receive_ns = receive_ns;
         let mut overruns = 0u32;
         for s in 0..STAGES - 1 {
             let d = marks[s + 1].saturating_sub(marks[s]);

@@ -872,6 +872,10 @@ pub struct MavlinkLink {
     unhandled: u64,
     sent: u64,
     send_errors: u64,
+    /// The sequence number the connection gives its next frame (it numbers every
+    /// frame it writes, from 0); mirrored so a setpoint can be matched at the far end.
+    next_sequence: u8,
+    last_sequence: Option<u8>,
     // Drop order matters: the consumer before the allocation it points into.
     consumer: heapless::spsc::Consumer<'static, Received>,
     _queue: QueueAllocation,
@@ -932,6 +936,8 @@ impl MavlinkLink {
             unhandled: 0,
             sent: 0,
             send_errors: 0,
+            next_sequence: 0,
+            last_sequence: None,
             consumer,
             _queue: queue,
         })
@@ -979,6 +985,12 @@ impl MavlinkLink {
             sent: self.sent,
             send_errors: self.send_errors,
         }
+    }
+
+    /// The MAVLink sequence number of the last frame written (None before the first),
+    /// to match a setpoint with its receipt at the vehicle.
+    pub fn last_sequence(&self) -> Option<u8> {
+        self.last_sequence
     }
 
     /// Our HEARTBEAT (`MAV_TYPE_ONBOARD_CONTROLLER`, `MAV_AUTOPILOT_INVALID`, active).
@@ -1085,7 +1097,13 @@ impl MavlinkLink {
             component_id: self.ids.own_component,
             sequence: 0, // the connection numbers frames itself
         };
-        match self.connection.send(&header, msg) {
+        let sent = self.connection.send(&header, msg);
+        if !matches!(sent, Ok(0)) {
+            // The connection numbered the frame (Ok(0): no peer, no frame numbered).
+            self.last_sequence = Some(self.next_sequence);
+            self.next_sequence = self.next_sequence.wrapping_add(1);
+        }
+        match sent {
             Ok(0) => self.count_error(SendError::NoPeer),
             Ok(_) => {
                 self.sent += 1;
@@ -1784,6 +1802,16 @@ mod tests {
         assert!(
             matches!(m, M::HEARTBEAT(ref d) if d.mavtype == MavType::MAV_TYPE_ONBOARD_CONTROLLER)
         );
+        // The mirrored sequence number is the one on the wire, frame after frame.
+        assert_eq!(link.last_sequence(), Some(h.sequence));
+        for _ in 0..300 {
+            link.send_heartbeat().unwrap();
+            let (n, _) = vehicle.recv_from(&mut buf).unwrap();
+            let (h, _) = mavlink::MavlinkReader::new(&buf[..n])
+                .read_message::<MavMessage>(mavlink::MavlinkVersion::V2)
+                .unwrap();
+            assert_eq!(link.last_sequence(), Some(h.sequence));
+        }
 
         let send_from = |system_id: u32| {
             let mut frame = mavlink::MAVLinkV2MessageRaw::new();
@@ -1807,7 +1835,7 @@ mod tests {
         let c = link.counters();
         assert_eq!(
             (c.accepted, c.foreign_system, c.applied, c.sent),
-            (1, 1, 1, 1)
+            (1, 1, 1, 301)
         );
         let started = std::time::Instant::now();
         drop(link);

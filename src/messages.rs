@@ -137,8 +137,17 @@ pub struct StageTimings {
     pub stage_ns: [u32; STAGES],
     /// Bit s set: stage s overran its budget in this cycle; bit 31: the cycle did.
     pub overruns: u32,
-    /// Capture time of the observation used in this cycle (0 if none), ns.
+    /// Capture time of the valid observation taken in this cycle (0 if none), ns of
+    /// the shared (scaled) clock, as are the stamps below.
     pub observation_capture_ns: u64,
+    /// When that observation was published (0 if none), ns.
+    pub observation_publish_ns: u64,
+    /// When the loop took it in (0 if none), ns.
+    pub observation_receive_ns: u64,
+    /// When this cycle's setpoint was sent (0 if none was), ns.
+    pub setpoint_sent_ns: u64,
+    /// MAVLink sequence number of the frame that carried it (-1: none, or unnumbered).
+    pub setpoint_sequence: i32,
     /// Compute time of the policy decision this cycle took in (0 if none), ns.
     pub decision_compute_ns: u32,
     /// Time from handing that decision's request over to taking the decision (0 if

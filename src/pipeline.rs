@@ -456,6 +456,10 @@ impl MavlinkGimbal {
 }
 
 impl crate::control_loop::VehicleIo for MavlinkGimbal {
+    fn sent_sequence(&self) -> Option<u8> {
+        self.link.last_sequence()
+    }
+
     fn poll(&mut self, now_ns: u64) -> crate::control_loop::Telemetry {
         self.service(now_ns);
         let att = self.state.gimbal_attitude;
@@ -594,5 +598,9 @@ impl crate::control_loop::VehicleIo for MavlinkDrone {
 
     fn send(&mut self, now_ns: u64, sp: &crate::control_loop::OrbitSetpoint) -> bool {
         self.send_orbit(now_ns, sp.angles, sp.rates)
+    }
+
+    fn sent_sequence(&self) -> Option<u8> {
+        self.gimbal.link.last_sequence()
     }
 }

@@ -372,6 +372,8 @@ impl Firmware {
     ) {
         self.recorder.push(Entry {
             t_s: self.t_s(now_ns),
+            received_ns: now_ns,
+            sequence: header.sequence,
             from_system: header.system_id,
             from_component: header.component_id,
             setpoint,

@@ -208,6 +208,10 @@ pub fn position_violations(d: &DroneConfig, fence: &Geofence, v: &PositionValues
 pub struct Entry {
     /// Simulated time since boot, s.
     pub t_s: f64,
+    /// When it was read, ns of the shared (scaled) clock: the sender's stamps compare.
+    pub received_ns: u64,
+    /// The frame's MAVLink sequence number.
+    pub sequence: u8,
     /// Sender system id.
     pub from_system: u32,
     /// Sender component id.
@@ -422,6 +426,8 @@ mod tests {
         let mut r = Recorder::new(1);
         let entry = |obeyed, violations: Vec<String>| Entry {
             t_s: 1.5,
+            received_ns: 1_500_000_000,
+            sequence: 3,
             from_system: 1,
             from_component: 191,
             setpoint: Setpoint::GimbalPitchYaw(gimbal(0.1, f32::NAN, f32::NAN)),

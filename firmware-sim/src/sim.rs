@@ -5,21 +5,23 @@
 //! non-blocking socket and handle their messages; run the physics steps that are due
 //! (at most [`MAX_STEPS_PER_WAKE`]; if the loop fell further behind, the missed steps
 //! are skipped and counted, so it never spirals); hand the pose to the camera after
-//! every step; send the telemetry that is due; sleep until the next step.
+//! every step; send the telemetry that is due; sleep until the next step or until a
+//! datagram arrives, whichever is first.
 //!
 //! One thread with a non-blocking socket rather than a receive thread and a queue:
 //! everything the firmware touches lives in this thread, so there are no locks and the
 //! order "messages, then physics, then telemetry" is the same on every run; the
-//! kernel's socket buffer already is the queue, and the wake-up period (one physics
-//! step) bounds how long a message waits.
+//! kernel's socket buffer already is the queue, and a datagram wakes the loop, so a
+//! message waits only for the work of the wake-up in progress.
 
 use crate::config::SimConfig;
 use crate::firmware::Firmware;
 use crate::pose::CameraSink;
 use crate::transport::UdpTransport;
-use active_pose::clock::Clock;
+use active_pose::clock::{Clock, ScaledClock};
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 /// Datagrams read per wake-up at most (a 10,000 frames/s flood needs 50 at 200 Hz).
 pub const MAX_DATAGRAMS_PER_WAKE: usize = 256;
@@ -40,11 +42,26 @@ pub struct LoopStats {
     pub wakeups: u64,
 }
 
+/// Sleeps until `deadline_ns`, waking early when a datagram arrives, so that a setpoint
+/// is read (and stamped in the record) as it arrives, as an autopilot's MAVLink task
+/// does, rather than at the next physics step.
+fn sleep_or_read(clock: &ScaledClock, transport: &UdpTransport, deadline_ns: u64) {
+    let now = clock.now_ns();
+    if now >= deadline_ns {
+        return;
+    }
+    let real_ns = ((deadline_ns - now) as f64 / clock.scale()).max(1000.0) as u64;
+    if !transport.wait_readable(Duration::from_nanos(real_ns)) {
+        // Timed out (or could not wait on the socket): sleep out the rest.
+        clock.sleep_until(deadline_ns);
+    }
+}
+
 /// Runs the vehicle until `stop` is set; returns the firmware (with its record) and the
 /// loop's counters.
 pub fn run<C: CameraSink>(
     cfg: &SimConfig,
-    clock: &impl Clock,
+    clock: &ScaledClock,
     transport: &mut UdpTransport,
     camera: &mut C,
     stop: &AtomicBool,
@@ -78,7 +95,7 @@ pub fn run<C: CameraSink>(
             next_step_ns += behind * step_ns;
         }
         firmware.telemetry(now, transport);
-        clock.sleep_until(next_step_ns);
+        sleep_or_read(clock, transport, next_step_ns);
     }
     stats.sim_time_s = clock.now_ns().saturating_sub(boot_ns) as f64 * 1e-9;
     (firmware, stats)

@@ -153,6 +153,12 @@ pub struct DemoReport {
     pub timings_received: usize,
     /// Per-stage and whole-cycle work against the `[loop]` budgets.
     pub budget_table: Vec<crate::latency::BudgetRow>,
+    /// Frame capture to setpoint read by the vehicle, stage by stage, real time, over
+    /// the cycles that took an observation in.
+    pub end_to_end_table: Vec<crate::latency::BudgetRow>,
+    /// Of those cycles, how many setpoints were matched with their read in the
+    /// simulator's record (by MAVLink sequence number).
+    pub end_to_end_matched: usize,
     /// Setpoints refused by the controller before sending.
     pub setpoints_refused: u64,
     /// The simulator's own summary line (setpoints received, limit violations).
@@ -165,6 +171,7 @@ pub struct DemoReport {
 struct Collected {
     records: Vec<ActiveViewRecord>,
     stages: crate::latency::StageHistograms,
+    end_to_end: Vec<crate::latency::EndToEndSample>,
 }
 
 /// Subscribes to fused estimates, ground truth and timings; scores and prints each
@@ -179,6 +186,7 @@ fn evaluator(
     let mut out = Collected {
         records: Vec::new(),
         stages: crate::latency::StageHistograms::new(),
+        end_to_end: Vec::new(),
     };
     let ports = (|| -> anyhow::Result<_> {
         let t = Transport::new(&prefix, "evaluator")?;
@@ -204,6 +212,7 @@ fn evaluator(
         while let Ok(Some(s)) = timings.receive() {
             let t = s.payload();
             out.stages.record(t, &budgets);
+            out.end_to_end.extend(crate::latency::EndToEndSample::of(t));
         }
         while let Ok(Some(s)) = truth.receive() {
             truths.push(*s.payload());
@@ -249,6 +258,37 @@ fn evaluator(
             return out;
         }
         std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+/// The vehicle's reads of frames from `system` in firmware-sim's record: (MAVLink
+/// sequence number, time read). An unreadable record gives none (the end-to-end table
+/// then has no vehicle rows; the simulator's log says why).
+fn vehicle_reads(record: &Path, system: u32) -> Vec<crate::latency::VehicleRead> {
+    #[derive(serde::Deserialize)]
+    struct Read {
+        sequence: u8,
+        received_ns: u64,
+        from_system: u32,
+    }
+    #[derive(serde::Deserialize)]
+    struct Record {
+        setpoints: Vec<Read>,
+    }
+    let parsed = std::fs::read(record)
+        .map_err(anyhow::Error::from)
+        .and_then(|b| Ok(serde_json::from_slice::<Record>(&b)?));
+    match parsed {
+        Ok(r) => r
+            .setpoints
+            .into_iter()
+            .filter(|s| s.from_system == system)
+            .map(|s| (s.sequence, s.received_ns))
+            .collect(),
+        Err(e) => {
+            tracing::warn!("reading {}: {e}", record.display());
+            Vec::new()
+        }
     }
 }
 
@@ -344,6 +384,12 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         print!(
             "loop work against the [loop] budgets:\n{}",
             crate::latency::format_table(&report.budget_table)
+        );
+        print!(
+            "end to end, frame capture to setpoint read by the vehicle ({} of {} setpoints matched):\n{}",
+            report.end_to_end_matched,
+            report.end_to_end_table.get(1).map_or(0, |r| r.count),
+            crate::latency::format_table(&report.end_to_end_table)
         );
         println!("simulator: {}", report.simulator);
         println!(
@@ -493,6 +539,20 @@ pub fn fly_session(args: &DemoArgs, stop_at: StopAt, print: bool) -> anyhow::Res
         })
         .unwrap_or_else(|| format!("(no summary; exit {status:?})"));
 
+    let reads = vehicle_reads(&record, u32::from(cfg.mavlink.system_id));
+    // Sequence numbers wrap after 256 frames: match within 1 s of real time.
+    let matched = crate::latency::match_vehicle_reads(
+        &collected.end_to_end,
+        &reads,
+        (1e9 * args.time_scale) as u64,
+    );
+    let end_to_end_table = crate::latency::end_to_end_table(
+        &collected.end_to_end,
+        &matched,
+        args.time_scale,
+        &cfg.control,
+    );
+
     let scored: Vec<f64> = collected
         .records
         .iter()
@@ -522,6 +582,8 @@ pub fn fly_session(args: &DemoArgs, stop_at: StopAt, print: bool) -> anyhow::Res
         cycle_us: [0.5, 0.9, 0.99, 0.999, 1.0].map(|q| collected.stages.cycle_quantile_us(q)),
         timings_received: collected.stages.len() as usize,
         budget_table: collected.stages.table(&cfg.control),
+        end_to_end_table,
+        end_to_end_matched: matched.iter().flatten().count(),
         setpoints_refused: refused,
         simulator,
         active_views: collected.records,

@@ -41,6 +41,13 @@ impl VehicleIo for FlightVehicle {
         }
     }
 
+    fn sent_sequence(&self) -> Option<u8> {
+        match self {
+            FlightVehicle::Gimbal(g) => g.sent_sequence(),
+            FlightVehicle::Drone(d) => d.sent_sequence(),
+        }
+    }
+
     fn send(&mut self, now_ns: u64, sp: &OrbitSetpoint) -> bool {
         match self {
             FlightVehicle::Gimbal(g) => g.send(now_ns, sp),
