@@ -517,6 +517,12 @@ impl VehicleState {
             .is_some_and(|s| s.primary == (self.ids.own_system, self.ids.own_component))
     }
 
+    /// Whether the last GIMBAL_MANAGER_STATUS says nobody has primary control.
+    pub fn gimbal_control_free(&self) -> bool {
+        self.gimbal_manager_status
+            .is_some_and(|s| s.primary == (0, 0))
+    }
+
     /// Updates the state from one message that [`classify`] accepted. Values that are
     /// not finite (or limits with min > max) are rejected whole: the previous value
     /// stays. Never panics.

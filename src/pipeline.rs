@@ -406,6 +406,9 @@ pub struct MavlinkGimbal {
     next_heartbeat_ns: u64,
     refused: u64,
     send_errors: u64,
+    keep_control: bool,
+    next_take_ns: u64,
+    control_retakes: u64,
 }
 
 impl MavlinkGimbal {
@@ -420,7 +423,22 @@ impl MavlinkGimbal {
             next_heartbeat_ns: 0,
             refused: 0,
             send_errors: 0,
+            keep_control: false,
+            next_take_ns: 0,
+            control_retakes: 0,
         }
+    }
+
+    /// While on, gimbal control is taken again when the vehicle is alive and reports
+    /// nobody in control (it rebooted, or dropped us), at most once a second. Control
+    /// another client holds is left alone. Turn it off before releasing control.
+    pub fn keep_control(&mut self, on: bool) {
+        self.keep_control = on;
+    }
+
+    /// How many times control was taken again ([`Self::keep_control`]).
+    pub fn control_retakes(&self) -> u64 {
+        self.control_retakes
     }
 
     /// The vehicle state as last polled.
@@ -451,6 +469,18 @@ impl MavlinkGimbal {
                 self.send_errors += 1;
             }
             self.next_heartbeat_ns = now_ns + 1_000_000_000;
+        }
+        if self.keep_control
+            && now_ns >= self.next_take_ns
+            && self.state.gimbal_control_free()
+            && self.state.vehicle_alive(now_ns, self.heartbeat_timeout_ns)
+        {
+            if self.link.take_gimbal_control().is_err() {
+                self.send_errors += 1;
+            }
+            self.control_retakes += 1;
+            self.next_take_ns = now_ns + 1_000_000_000;
+            tracing::warn!("the gimbal reports nobody in control: taking control again");
         }
     }
 }

@@ -72,9 +72,15 @@ fn gimbal_demo_takes_control_flies_within_limits_and_scores_every_active_view() 
     let e2e = report["end_to_end_table"].as_array().unwrap();
     let taken = e2e[1]["count"].as_u64().unwrap();
     let matched = report["end_to_end_matched"].as_u64().unwrap();
-    assert!(taken > 100 && matched * 10 >= taken * 9, "{matched} of {taken}");
+    assert!(
+        taken > 100 && matched * 10 >= taken * 9,
+        "{matched} of {taken}"
+    );
     let p50 = |k: usize| e2e[k]["p50_us"].as_f64().unwrap();
-    assert!(p50(6) >= p50(0) && p50(1) >= p50(2) && p50(1) >= p50(3), "{e2e:?}");
+    assert!(
+        p50(6) >= p50(0) && p50(1) >= p50(2) && p50(1) >= p50(3),
+        "{e2e:?}"
+    );
     let views = report["active_views"].as_array().unwrap();
     assert_eq!(views.len(), 3);
     for (k, v) in views.iter().enumerate() {

@@ -90,3 +90,147 @@ fn run_flies_the_configured_vehicle_from_its_config_file() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A ground station of the test's own on loopback: heartbeats to the vehicle, and the
+/// gimbal manager's view of who is in control from its GIMBAL_MANAGER_STATUS.
+struct Watcher {
+    socket: std::net::UdpSocket,
+    vehicle: std::net::SocketAddr,
+}
+
+impl Watcher {
+    fn new(port: u16) -> Self {
+        let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        socket
+            .set_read_timeout(Some(std::time::Duration::from_millis(50)))
+            .unwrap();
+        let vehicle = format!("127.0.0.1:{port}").parse().unwrap();
+        Self { socket, vehicle }
+    }
+
+    /// Waits until the gimbal manager reports `primary` in control (heartbeating so the
+    /// vehicle keeps answering this station, also after it restarted).
+    fn wait_for_primary(&self, primary: (u8, u8), what: &str) {
+        use mavlink::dialects::common::{MavAutopilot, MavMessage, MavModeFlag, MavState, MavType};
+        let heartbeat = MavMessage::HEARTBEAT(mavlink::dialects::common::HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        });
+        let header = mavlink::MavHeader {
+            system_id: 250,
+            component_id: 190,
+            sequence: 0,
+        };
+        let until = std::time::Instant::now() + std::time::Duration::from_secs(60);
+        let mut next_beat = std::time::Instant::now();
+        let mut buf = [0u8; 2048];
+        loop {
+            assert!(
+                std::time::Instant::now() < until,
+                "timed out waiting for {what}"
+            );
+            if std::time::Instant::now() >= next_beat {
+                let mut frame = mavlink::MAVLinkV2MessageRaw::new();
+                frame.serialize_message(header, &heartbeat);
+                let _ = self.socket.send_to(frame.raw_bytes(), self.vehicle);
+                next_beat += std::time::Duration::from_millis(200);
+            }
+            let Ok(n) = self.socket.recv(&mut buf) else {
+                continue;
+            };
+            let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
+            while let Ok((_, msg)) = reader.read_message::<MavMessage>(mavlink::MavlinkVersion::V2)
+            {
+                if let MavMessage::GIMBAL_MANAGER_STATUS(s) = msg {
+                    if (s.primary_control_sysid, s.primary_control_compid) == primary {
+                        return;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Failsafes: the vehicle reboots under the controller (firmware-sim killed with
+/// SIGKILL and started again on the same port) and the controller takes gimbal control
+/// again; then SIGTERM stops the controller, which releases control before it exits.
+#[test]
+fn run_takes_control_again_after_the_vehicle_restarts_and_releases_it_on_sigterm() {
+    let dir = std::env::temp_dir().join(format!("ap-run-restart-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let sim = |record: &std::path::Path| {
+        Command::new(common::sim_binary())
+            .args(["--config", &format!("{root}/config/sim-gimbal.toml")])
+            .args(["--endpoint", &format!("udpin:127.0.0.1:{port}")])
+            .arg("--record")
+            .arg(record)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    let watcher = Watcher::new(port);
+    let mut first = sim(&dir.join("first.json"));
+    // No camera: the controller holds (stale observations) but keeps control.
+    let text = std::fs::read_to_string(format!("{root}/config/gimbal.toml"))
+        .unwrap()
+        .replace(
+            "endpoint = \"udpout:127.0.0.1:14580\"",
+            &format!("endpoint = \"udpout:127.0.0.1:{port}\""),
+        )
+        .replace(
+            "prefix = \"active-pose\"",
+            &format!("prefix = \"ap-run-restart-{}\"", std::process::id()),
+        );
+    let cfg = dir.join("gimbal.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let controller = Command::new(env!("CARGO_BIN_EXE_active-pose"))
+        .args(["run", "--json", "--config"])
+        .arg(&cfg)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    watcher.wait_for_primary((1, 191), "the controller to take control");
+    first.kill().unwrap();
+    first.wait().unwrap();
+    let second_record = dir.join("second.json");
+    let mut second = sim(&second_record);
+    watcher.wait_for_primary((1, 191), "the controller to take control again");
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe { libc::kill(controller.id() as libc::pid_t, libc::SIGTERM) };
+    watcher.wait_for_primary((0, 0), "the controller to release control");
+    let out = controller.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "run failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        summary["control_retakes"].as_u64().unwrap() >= 1,
+        "{summary}"
+    );
+    assert_eq!(summary["setpoints_refused"], 0, "{summary}");
+    assert!(summary["counters"]["stale_hold_cycles"].as_u64().unwrap() > 0);
+    // SAFETY: as above.
+    unsafe { libc::kill(second.id() as libc::pid_t, libc::SIGTERM) };
+    assert!(second.wait().unwrap().success());
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&second_record).unwrap()).unwrap();
+    let fw = &record["summary"]["firmware"];
+    assert_eq!(fw["gimbal_control_taken"], 1, "{fw}");
+    assert_eq!(fw["gimbal_control_released"], 1, "{fw}");
+    assert_eq!(record["totals"]["violations"], 0);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -90,6 +90,7 @@ pub fn connect(
     wait_for(&mut gimbal, clock, startup, "gimbal control", |g| {
         g.state().in_gimbal_control()
     })?;
+    gimbal.keep_control(true);
     wait_for(&mut gimbal, clock, startup, "the gimbal attitude", |g| {
         g.state().gimbal_attitude.is_some()
     })?;
@@ -124,6 +125,8 @@ pub struct Flight {
     pub publisher: crate::pipeline::PublisherStatus,
     /// Whether the loop thread ran under SCHED_FIFO (`[loop] realtime_priority`).
     pub realtime: bool,
+    /// Times gimbal control was taken again after the vehicle dropped it (a reboot).
+    pub control_retakes: u64,
 }
 
 /// Runs the control loop on `vehicle` until `stop` says so (checked between cycles),
@@ -164,6 +167,8 @@ pub fn fly(
     let counters = *lp.counters();
 
     // Shutdown: release the gimbal and drain the outputs.
+    let control_retakes = lp.vehicle_mut().mavlink().control_retakes();
+    lp.vehicle_mut().mavlink().keep_control(false);
     let _ = lp
         .vehicle_mut()
         .mavlink()
@@ -185,6 +190,7 @@ pub fn fly(
         policy: policy_name,
         publisher: monitor.stop(),
         realtime,
+        control_retakes,
     })
 }
 

@@ -53,6 +53,8 @@ pub struct RunSummary {
     pub observation_publisher: crate::pipeline::PublisherStatus,
     /// Whether the loop thread ran under SCHED_FIFO.
     pub realtime: bool,
+    /// Times gimbal control was taken again after the vehicle dropped it (a reboot).
+    pub control_retakes: u64,
 }
 
 /// Runs the controller until Ctrl-C or `--active-views`.
@@ -64,6 +66,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         None => Rig::panoptic_hd(),
     };
     let clock = ScaledClock::new(args.time_scale)?;
+    // SIGINT, SIGTERM or SIGHUP: stop the loop, release control, clean up.
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -91,6 +94,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         publish_errors: flight.publish_errors,
         observation_publisher: flight.publisher,
         realtime: flight.realtime,
+        control_retakes: flight.control_retakes,
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
