@@ -145,12 +145,25 @@ impl Watcher {
             let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
             while let Ok((_, msg)) = reader.read_message::<MavMessage>(mavlink::MavlinkVersion::V2)
             {
-                if let MavMessage::GIMBAL_MANAGER_STATUS(s) = msg {
-                    if (s.primary_control_sysid, s.primary_control_compid) == primary {
-                        return;
-                    }
+                if let MavMessage::GIMBAL_MANAGER_STATUS(s) = msg
+                    && (s.primary_control_sysid, s.primary_control_compid) == primary
+                {
+                    return;
                 }
             }
+        }
+    }
+}
+
+/// Kills the processes it holds when dropped (a failed test leaves none behind).
+struct Reap(Vec<u32>);
+
+impl Drop for Reap {
+    fn drop(&mut self) {
+        for &pid in &self.0 {
+            // SAFETY: kill(2) on a child of this test not yet waited for (until then its
+            // pid is not reused).
+            unsafe { libc::kill(pid as libc::pid_t, libc::SIGKILL) };
         }
     }
 }
@@ -201,16 +214,21 @@ fn run_takes_control_again_after_the_vehicle_restarts_and_releases_it_on_sigterm
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    let mut reap = Reap(vec![first.id(), controller.id()]);
     watcher.wait_for_primary((1, 191), "the controller to take control");
     first.kill().unwrap();
     first.wait().unwrap();
+    reap.0.retain(|&p| p != first.id());
     let second_record = dir.join("second.json");
     let mut second = sim(&second_record);
+    reap.0.push(second.id());
     watcher.wait_for_primary((1, 191), "the controller to take control again");
     // SAFETY: kill(2) on our own child's pid.
     unsafe { libc::kill(controller.id() as libc::pid_t, libc::SIGTERM) };
     watcher.wait_for_primary((0, 0), "the controller to release control");
+    let controller_pid = controller.id();
     let out = controller.wait_with_output().unwrap();
+    reap.0.retain(|&p| p != controller_pid);
     assert!(
         out.status.success(),
         "run failed: {}",
@@ -225,7 +243,9 @@ fn run_takes_control_again_after_the_vehicle_restarts_and_releases_it_on_sigterm
     assert!(summary["counters"]["stale_hold_cycles"].as_u64().unwrap() > 0);
     // SAFETY: as above.
     unsafe { libc::kill(second.id() as libc::pid_t, libc::SIGTERM) };
-    assert!(second.wait().unwrap().success());
+    let second_exit = second.wait().unwrap();
+    reap.0.clear();
+    assert!(second_exit.success());
     let record: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&second_record).unwrap()).unwrap();
     let fw = &record["summary"]["firmware"];
