@@ -93,6 +93,38 @@ impl NetShape {
         self.conv_out_len() + self.vector
     }
 
+    /// Bytes of all the network's weights and biases (f32), as a forward pass reads
+    /// them: 8,520,892 for the S state (362 vector inputs), 6,862,012 for M (92).
+    pub fn weight_bytes(&self) -> usize {
+        let floats: usize = tensor_shapes(self)
+            .iter()
+            .map(|dims| dims.iter().product::<usize>())
+            .sum();
+        floats * std::mem::size_of::<f32>()
+    }
+
+    /// Floating-point operations of the two convolutions (a multiply-add counts 2):
+    /// 12,458,880 for a 128 x 23 x 34 map. Biases, ReLU and pooling are not counted.
+    pub fn conv_flops(&self) -> u64 {
+        let d = Dims::of(self);
+        let conv1 = CONV1_FILTERS * self.channels * 9 * d.h1 * d.w1;
+        let conv2 = CONV2_FILTERS * CONV1_FILTERS * 9 * d.h2 * d.w2;
+        2 * (conv1 + conv2) as u64
+    }
+
+    /// Floating-point operations of the dense layers of both heads (a multiply-add
+    /// counts 2): twice their weight count.
+    pub fn dense_flops(&self) -> u64 {
+        let shapes = tensor_shapes(self);
+        let macs: usize = [
+            VIEW_FC1_W, VIEW_FC2_W, VIEW_FC3_W, STOP_FC1_W, STOP_FC2_W, STOP_FC3_W,
+        ]
+        .iter()
+        .map(|&k| shapes[k].iter().product::<usize>())
+        .sum();
+        2 * macs as u64
+    }
+
     /// Checks that the network can be built for this shape: at least one channel, a
     /// feature map of at least 7 x 7, and sizes that do not overflow.
     pub fn validate(&self) -> Result<(), WeightsError> {
@@ -460,6 +492,61 @@ pub struct PolicyNet {
     hidden1: Vec<f32>,
     /// Second hidden layer of the current head.
     hidden2: Vec<f32>,
+    /// conv1's weights as `[c][ky][kx][filter]` (the AVX2 kernel's layout).
+    conv1_t: Vec<f32>,
+    /// conv2's weights as `[filter][ky][kx][input channel]`.
+    conv2_t: Vec<f32>,
+    /// The kernel `forward` runs.
+    kernel: Kernel,
+}
+
+/// The kernels of [`PolicyNet::forward`]; both compute the same network (equal within
+/// float rounding: 1e-6 on the shipped policies).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Kernel {
+    /// Portable Rust, auto-vectorised for the build target (SSE2 on a default x86-64
+    /// build): channel-first convolutions, then pooling, then dot products.
+    Portable,
+    /// x86-64 AVX2 + FMA intrinsics, chosen at run time where the CPU has both: conv1
+    /// vectorised over its 8 filters with ReLU and pooling fused per pair of rows, an
+    /// HWC conv2, and dense layers that stream 4 weight rows at once.
+    #[value(name = "avx2")]
+    #[serde(rename = "avx2+fma")]
+    Avx2Fma,
+}
+
+impl Kernel {
+    /// The fastest kernel this CPU runs.
+    pub fn best() -> Kernel {
+        if Kernel::Avx2Fma.available() {
+            Kernel::Avx2Fma
+        } else {
+            Kernel::Portable
+        }
+    }
+
+    /// Whether this CPU can run the kernel.
+    pub fn available(self) -> bool {
+        match self {
+            Kernel::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2Fma => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            Kernel::Avx2Fma => false,
+        }
+    }
+
+    /// Its name in reports: "portable" or "avx2+fma".
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernel::Portable => "portable",
+            Kernel::Avx2Fma => "avx2+fma",
+        }
+    }
 }
 
 impl fmt::Debug for PolicyNet {
@@ -477,12 +564,15 @@ impl PolicyNet {
         PolicyNet {
             shape,
             dims,
-            params,
             conv1: vec![0.0; CONV1_FILTERS * dims.h1 * dims.w1],
             pool: vec![0.0; CONV1_FILTERS * dims.ph * dims.pw],
             input: vec![0.0; shape.input_len()],
             hidden1: vec![0.0; VIEW_HIDDEN[0].max(STOP_HIDDEN[0])],
             hidden2: vec![0.0; VIEW_HIDDEN[1].max(STOP_HIDDEN[1])],
+            conv1_t: filters_last(&params[CONV1_W], CONV1_FILTERS, shape.channels),
+            conv2_t: channels_last(&params[CONV2_W], CONV2_FILTERS, CONV1_FILTERS),
+            params,
+            kernel: Kernel::best(),
         }
     }
 
@@ -627,6 +717,20 @@ impl PolicyNet {
         self.shape
     }
 
+    /// The kernel [`PolicyNet::forward`] runs ([`Kernel::best`] unless changed).
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
+    }
+
+    /// Makes [`PolicyNet::forward`] run `kernel`, if this CPU can; returns whether it
+    /// did (otherwise the kernel is unchanged).
+    pub fn set_kernel(&mut self, kernel: Kernel) -> bool {
+        if kernel.available() {
+            self.kernel = kernel;
+        }
+        self.kernel == kernel
+    }
+
     /// Runs the network on one state: `features` is the `C x H x W` map, row-major and
     /// channel-first; `vector` has `V` floats. Never allocates. Non-finite inputs give
     /// non-finite outputs (they are not checked).
@@ -646,42 +750,99 @@ impl PolicyNet {
         }
         let d = self.dims;
         let p = &self.params;
-
-        conv3x3_relu(
-            features,
-            s.height,
-            s.width,
-            &p[CONV1_W],
-            &p[CONV1_B],
-            &mut self.conv1,
-        );
-        max_pool2_ceil(&self.conv1, d.h1, d.w1, &mut self.pool);
+        let kernel = self.kernel;
         let (conv_out, vec_in) = self.input.split_at_mut(d.conv_out_len());
-        conv3x3_relu(&self.pool, d.ph, d.pw, &p[CONV2_W], &p[CONV2_B], conv_out);
+        match kernel {
+            Kernel::Portable => {
+                conv3x3_relu(
+                    features,
+                    s.height,
+                    s.width,
+                    &p[CONV1_W],
+                    &p[CONV1_B],
+                    &mut self.conv1,
+                );
+                max_pool2_ceil(&self.conv1, d.h1, d.w1, &mut self.pool);
+                conv3x3_relu(&self.pool, d.ph, d.pw, &p[CONV2_W], &p[CONV2_B], conv_out);
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2Fma => {
+                // SAFETY: `kernel` is Avx2Fma only where the CPU has AVX2 and FMA
+                // (`set_kernel` and `Kernel::best` check); the slices have the sizes
+                // the kernels require (`build`, and the length checks above).
+                unsafe {
+                    avx2::conv1_relu_pool(
+                        features,
+                        s.channels,
+                        s.height,
+                        s.width,
+                        &self.conv1_t,
+                        &p[CONV1_B],
+                        &mut self.conv1,
+                        &mut self.pool,
+                    );
+                    avx2::conv2_relu(&self.pool, d.ph, d.pw, &self.conv2_t, &p[CONV2_B], conv_out);
+                }
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            Kernel::Avx2Fma => unreachable!("Kernel::Avx2Fma is never available here"),
+        }
         vec_in.copy_from_slice(vector);
+        let fc = |w: &[f32], b: &[f32], x: &[f32], out: &mut [f32]| match kernel {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above, the CPU has AVX2 and FMA.
+            Kernel::Avx2Fma => unsafe { avx2::dense(w, b, x, out) },
+            _ => dense(w, b, x, out),
+        };
 
         let [v1, v2] = VIEW_HIDDEN;
         let (h1, h2) = (&mut self.hidden1[..v1], &mut self.hidden2[..v2]);
-        dense(&p[VIEW_FC1_W], &p[VIEW_FC1_B], &self.input, h1);
+        fc(&p[VIEW_FC1_W], &p[VIEW_FC1_B], &self.input, h1);
         tanh_in_place(h1);
-        dense(&p[VIEW_FC2_W], &p[VIEW_FC2_B], h1, h2);
+        fc(&p[VIEW_FC2_W], &p[VIEW_FC2_B], h1, h2);
         tanh_in_place(h2);
         let mut view = [0.0f32; 2];
-        dense(&p[VIEW_FC3_W], &p[VIEW_FC3_B], h2, &mut view);
+        fc(&p[VIEW_FC3_W], &p[VIEW_FC3_B], h2, &mut view);
         tanh_in_place(&mut view);
 
         let [s1, s2] = STOP_HIDDEN;
         let (h1, h2) = (&mut self.hidden1[..s1], &mut self.hidden2[..s2]);
-        dense(&p[STOP_FC1_W], &p[STOP_FC1_B], &self.input, h1);
+        fc(&p[STOP_FC1_W], &p[STOP_FC1_B], &self.input, h1);
         tanh_in_place(h1);
-        dense(&p[STOP_FC2_W], &p[STOP_FC2_B], h1, h2);
+        fc(&p[STOP_FC2_W], &p[STOP_FC2_B], h1, h2);
         tanh_in_place(h2);
         let mut logit = [0.0f32; 1];
-        dense(&p[STOP_FC3_W], &p[STOP_FC3_B], h2, &mut logit);
+        fc(&p[STOP_FC3_W], &p[STOP_FC3_B], h2, &mut logit);
         let p_stop = 1.0 / (1.0 + (-logit[0]).exp());
 
         Ok(NetOutput { view, p_stop })
     }
+}
+
+/// `weight` `[filters, channels, 3, 3]` rearranged as `[channels][3][3][filters]`.
+fn filters_last(weight: &[f32], filters: usize, channels: usize) -> Vec<f32> {
+    let mut out = vec![0.0; weight.len()];
+    for f in 0..filters {
+        for c in 0..channels {
+            for t in 0..9 {
+                out[(c * 9 + t) * filters + f] = weight[(f * channels + c) * 9 + t];
+            }
+        }
+    }
+    out
+}
+
+/// `weight` `[filters, channels, 3, 3]` rearranged as `[filters][3][3][channels]`.
+fn channels_last(weight: &[f32], filters: usize, channels: usize) -> Vec<f32> {
+    let mut out = vec![0.0; weight.len()];
+    for f in 0..filters {
+        for c in 0..channels {
+            for t in 0..9 {
+                out[(f * 9 + t) * channels + c] = weight[(f * channels + c) * 9 + t];
+            }
+        }
+    }
+    out
 }
 
 /// Filters computed together by [`conv3x3_acc`] (both convolutions have a multiple).
@@ -827,6 +988,274 @@ fn tanh_in_place(v: &mut [f32]) {
     }
 }
 
+/// The AVX2 + FMA kernels of [`Kernel::Avx2Fma`]. Every function requires a CPU with
+/// AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::CONV1_FILTERS;
+    use std::arch::x86_64::*;
+
+    /// Sum of the 8 lanes.
+    #[target_feature(enable = "avx2,fma")]
+    fn hsum(v: __m256) -> f32 {
+        let s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+        let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+        _mm_cvtss_f32(_mm_add_ss(s, _mm_shuffle_ps::<1>(s, s)))
+    }
+
+    /// `P` consecutive conv1 output pixels of one row, from pixel `x0`, for all 8
+    /// filters: `out[(x0 + i) * 8 + f]`, bias added. `P` accumulators of 8 filters each,
+    /// the 3 weight vectors of a kernel row and one broadcast input pixel fill the 16
+    /// AVX2 registers at `P` = 12; each input pixel is broadcast once per (channel,
+    /// kernel row) and feeds the `P` output pixels it touches.
+    ///
+    /// # Safety
+    /// AVX2 and FMA; `row0` points at pixel `x0` of row `oy` of channel 0 of a
+    /// `c_in x h x w` map with `x0 + P + 2 <= w` and `oy + 3 <= h`; `wt` holds
+    /// `c_in * 72` floats; `out` has room for pixel `x0 + P - 1`.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn conv1_pixels<const P: usize>(
+        row0: *const f32,
+        (c_in, plane, w): (usize, usize, usize),
+        wt: *const f32,
+        bias: __m256,
+        out: *mut f32,
+    ) {
+        let mut acc = [_mm256_setzero_ps(); P];
+        for c in 0..c_in {
+            for ky in 0..3 {
+                // SAFETY: within the map and weights, as the caller guarantees.
+                unsafe {
+                    let row = row0.add(c * plane + ky * w);
+                    let wk = wt.add((c * 3 + ky) * 24);
+                    let w0 = _mm256_loadu_ps(wk);
+                    let w1 = _mm256_loadu_ps(wk.add(8));
+                    let w2 = _mm256_loadu_ps(wk.add(16));
+                    for i in 0..P + 2 {
+                        let v = _mm256_broadcast_ss(&*row.add(i));
+                        if i < P {
+                            acc[i] = _mm256_fmadd_ps(w0, v, acc[i]);
+                        }
+                        if (1..=P).contains(&i) {
+                            acc[i - 1] = _mm256_fmadd_ps(w1, v, acc[i - 1]);
+                        }
+                        if i >= 2 {
+                            acc[i - 2] = _mm256_fmadd_ps(w2, v, acc[i - 2]);
+                        }
+                    }
+                }
+            }
+        }
+        for (i, a) in acc.iter().enumerate() {
+            // SAFETY: the caller guarantees room for P pixels.
+            unsafe { _mm256_storeu_ps(out.add(i * 8), _mm256_add_ps(bias, *a)) };
+        }
+    }
+
+    /// conv1 output row `oy` (8 filters, bias added, no ReLU) in HWC order:
+    /// `out[x * 8 + f]`. `input` is `c x h x w`, `wt` is `[c][3][3][8]`: blocks of 12
+    /// pixels, then of 4, then single pixels.
+    #[target_feature(enable = "avx2,fma")]
+    fn conv1_row(
+        input: &[f32],
+        (c_in, h, w): (usize, usize, usize),
+        oy: usize,
+        wt: &[f32],
+        bias: __m256,
+        out: &mut [f32],
+    ) {
+        let ow = w - 2;
+        let plane = h * w;
+        assert!(input.len() >= c_in * plane && wt.len() >= c_in * 72);
+        assert!(out.len() >= ow * 8 && oy + 3 <= h);
+        let dims = (c_in, plane, w);
+        let at = |x: usize| input[oy * w + x..].as_ptr();
+        let (wp, op) = (wt.as_ptr(), out.as_mut_ptr());
+        let mut x0 = 0;
+        // SAFETY (all three): x0 + P + 2 <= w and oy + 3 <= h, with the sizes
+        // asserted above.
+        while x0 + 12 <= ow {
+            unsafe { conv1_pixels::<12>(at(x0), dims, wp, bias, op.add(x0 * 8)) };
+            x0 += 12;
+        }
+        while x0 + 4 <= ow {
+            unsafe { conv1_pixels::<4>(at(x0), dims, wp, bias, op.add(x0 * 8)) };
+            x0 += 4;
+        }
+        while x0 < ow {
+            unsafe { conv1_pixels::<1>(at(x0), dims, wp, bias, op.add(x0 * 8)) };
+            x0 += 1;
+        }
+    }
+
+    /// conv1 + bias -> ReLU -> max-pool 2x2 stride 2 (ceil mode), fused per pair of
+    /// conv1 rows: `rows` holds two conv1 rows (`2 * (w - 2) * 8` floats), `pooled`
+    /// receives `ceil((h-2)/2) x ceil((w-2)/2) x 8` in HWC order.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA; `input` is `c_in x h x w` (h, w >= 3), `wt` is
+    /// `[c_in][3][3][8]`, `bias` has 8 values, and `rows` and `pooled` are at least as
+    /// long as stated.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn conv1_relu_pool(
+        input: &[f32],
+        c_in: usize,
+        h: usize,
+        w: usize,
+        wt: &[f32],
+        bias: &[f32],
+        rows: &mut [f32],
+        pooled: &mut [f32],
+    ) {
+        let (oh, ow) = (h - 2, w - 2);
+        let (ph, pw) = (oh.div_ceil(2), ow.div_ceil(2));
+        assert!(bias.len() == CONV1_FILTERS && rows.len() >= 2 * ow * 8);
+        assert!(pooled.len() >= ph * pw * 8 && input.len() >= c_in * h * w);
+        assert!(wt.len() >= c_in * 72);
+        // SAFETY: `bias` holds 8 floats (asserted).
+        let b = unsafe { _mm256_loadu_ps(bias.as_ptr()) };
+        let zero = _mm256_setzero_ps();
+        let (r0, r1) = rows.split_at_mut(ow * 8);
+        for py in 0..ph {
+            conv1_row(input, (c_in, h, w), 2 * py, wt, b, r0);
+            let second = 2 * py + 1 < oh;
+            if second {
+                conv1_row(input, (c_in, h, w), 2 * py + 1, wt, b, r1);
+            }
+            for px in 0..pw {
+                let (x0, x1) = (2 * px, 2 * px + 1);
+                // SAFETY: x0 < ow and x1 < ow where read; px < pw, py < ph.
+                unsafe {
+                    let mut m = _mm256_loadu_ps(r0.as_ptr().add(x0 * 8));
+                    if x1 < ow {
+                        m = _mm256_max_ps(m, _mm256_loadu_ps(r0.as_ptr().add(x1 * 8)));
+                    }
+                    if second {
+                        m = _mm256_max_ps(m, _mm256_loadu_ps(r1.as_ptr().add(x0 * 8)));
+                        if x1 < ow {
+                            m = _mm256_max_ps(m, _mm256_loadu_ps(r1.as_ptr().add(x1 * 8)));
+                        }
+                    }
+                    let o = pooled.as_mut_ptr().add((py * pw + px) * 8);
+                    _mm256_storeu_ps(o, _mm256_max_ps(m, zero));
+                }
+            }
+        }
+    }
+
+    /// conv2 + bias + ReLU on the HWC pooled map (`ph x pw x 8`), channel-first into
+    /// `out` (`filters x (ph-2) x (pw-2)`); `wt` is `[filters][3][3][8]`.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA; the slices must have the stated sizes, with
+    /// `bias.len()` filters.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn conv2_relu(
+        pooled: &[f32],
+        ph: usize,
+        pw: usize,
+        wt: &[f32],
+        bias: &[f32],
+        out: &mut [f32],
+    ) {
+        let (oh, ow) = (ph - 2, pw - 2);
+        let filters = bias.len();
+        assert!(pooled.len() >= ph * pw * 8 && wt.len() >= filters * 72);
+        assert!(out.len() >= filters * oh * ow);
+        for y in 0..oh {
+            for x in 0..ow {
+                for (g, b) in bias.iter().enumerate() {
+                    let mut acc = _mm256_setzero_ps();
+                    for ky in 0..3 {
+                        for kx in 0..3 {
+                            // SAFETY: (y + ky, x + kx) is inside the pooled map and
+                            // (g, ky, kx) inside the weights (asserted sizes).
+                            unsafe {
+                                let p = _mm256_loadu_ps(
+                                    pooled.as_ptr().add(((y + ky) * pw + x + kx) * 8),
+                                );
+                                let k = _mm256_loadu_ps(wt.as_ptr().add((g * 9 + ky * 3 + kx) * 8));
+                                acc = _mm256_fmadd_ps(k, p, acc);
+                            }
+                        }
+                    }
+                    out[(g * oh + y) * ow + x] = (b + hsum(acc)).max(0.0);
+                }
+            }
+        }
+    }
+
+    /// Fully connected layer `out[j] = bias[j] + dot(weight row j, x)`, streaming 4
+    /// weight rows at once with 2 accumulators each.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA; `weight` is `[out.len(), x.len()]`, `bias` has
+    /// `out.len()` values.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn dense(weight: &[f32], bias: &[f32], x: &[f32], out: &mut [f32]) {
+        let (n, rows) = (x.len(), out.len());
+        assert!(weight.len() == n * rows && bias.len() == rows);
+        let n16 = n / 16 * 16;
+        let (wp, xp) = (weight.as_ptr(), x.as_ptr());
+        let mut r = 0;
+        while r + 4 <= rows {
+            let mut acc = [_mm256_setzero_ps(); 8];
+            let mut i = 0;
+            while i < n16 {
+                // SAFETY: i + 16 <= n, rows r..r + 4 < rows.
+                unsafe {
+                    let xa = _mm256_loadu_ps(xp.add(i));
+                    let xb = _mm256_loadu_ps(xp.add(i + 8));
+                    for j in 0..4 {
+                        let row = wp.add((r + j) * n + i);
+                        acc[2 * j] = _mm256_fmadd_ps(_mm256_loadu_ps(row), xa, acc[2 * j]);
+                        acc[2 * j + 1] =
+                            _mm256_fmadd_ps(_mm256_loadu_ps(row.add(8)), xb, acc[2 * j + 1]);
+                    }
+                }
+                i += 16;
+            }
+            for j in 0..4 {
+                let row = &weight[(r + j) * n..(r + j + 1) * n];
+                let mut s = hsum(_mm256_add_ps(acc[2 * j], acc[2 * j + 1]));
+                for k in n16..n {
+                    s += row[k] * x[k];
+                }
+                out[r + j] = bias[r + j] + s;
+            }
+            r += 4;
+        }
+        for j in r..rows {
+            let row = &weight[j * n..(j + 1) * n];
+            let (mut a, mut b) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+            let mut i = 0;
+            while i < n16 {
+                // SAFETY: i + 16 <= n.
+                unsafe {
+                    a = _mm256_fmadd_ps(
+                        _mm256_loadu_ps(row.as_ptr().add(i)),
+                        _mm256_loadu_ps(xp.add(i)),
+                        a,
+                    );
+                    b = _mm256_fmadd_ps(
+                        _mm256_loadu_ps(row.as_ptr().add(i + 8)),
+                        _mm256_loadu_ps(xp.add(i + 8)),
+                        b,
+                    );
+                }
+                i += 16;
+            }
+            let mut s = hsum(_mm256_add_ps(a, b));
+            for k in n16..n {
+                s += row[k] * x[k];
+            }
+            out[j] = bias[j] + s;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -891,6 +1320,14 @@ mod tests {
         assert_eq!(s.feature_len(), 128 * 23 * 34);
         assert_eq!(s.conv_out_len(), 504);
         assert_eq!(s.input_len(), 598);
+        let s_state = NetShape { vector: 362, ..s };
+        assert_eq!(s_state.weight_bytes(), 8_520_892);
+        assert_eq!(NetShape { vector: 92, ..s }.weight_bytes(), 6_862_012);
+        assert_eq!(s_state.conv_flops(), 12_458_880);
+        assert_eq!(
+            s_state.dense_flops(),
+            2 * (2_130_223 - 9_516 - 2_563) as u64
+        );
         assert!(NetShape { height: 6, ..SMALL }.validate().is_err());
         assert!(
             NetShape {
@@ -945,6 +1382,53 @@ mod tests {
         }
         let b = net.forward(&f, &v).unwrap();
         assert_ne!(a, b);
+    }
+
+    #[test]
+    fn kernels_agree() {
+        assert!(Kernel::Portable.available());
+        assert!(Kernel::best().available());
+        if !Kernel::Avx2Fma.available() {
+            eprintln!("no AVX2/FMA on this CPU: only the portable kernel runs");
+            return;
+        }
+        // Odd and even sides, widths with and without a partial 8-pixel block.
+        let shapes = [
+            SMALL,
+            NetShape {
+                channels: 128,
+                height: 23,
+                width: 34,
+                vector: 362,
+            },
+            NetShape {
+                channels: 5,
+                height: 8,
+                width: 19,
+                vector: 0,
+            },
+            NetShape {
+                channels: 2,
+                height: 12,
+                width: 7,
+                vector: 4,
+            },
+        ];
+        for (k, shape) in shapes.into_iter().enumerate() {
+            let mut net = PolicyNet::xavier(shape, 40 + k as u64);
+            for seed in 0..3 {
+                let (f, v) = inputs(&shape, seed);
+                assert!(net.set_kernel(Kernel::Portable));
+                let a = net.forward(&f, &v).unwrap();
+                assert!(net.set_kernel(Kernel::Avx2Fma));
+                let b = net.forward(&f, &v).unwrap();
+                let d = (a.view[0] - b.view[0])
+                    .abs()
+                    .max((a.view[1] - b.view[1]).abs())
+                    .max((a.p_stop - b.p_stop).abs());
+                assert!(d < 1e-6, "{shape}, seed {seed}: {a:?} vs {b:?}");
+            }
+        }
     }
 
     #[test]

@@ -70,6 +70,13 @@ pub struct EvalArgs {
 /// Loads a policy file into a greedy agent for `rig` (its mode and settings come from
 /// the file's metadata).
 pub fn load_agent(path: &Path, rig: &Rig) -> anyhow::Result<PoseDrlAgent> {
+    let (net, cfg) = load_net(path)?;
+    Ok(PoseDrlAgent::new(cfg, net, rig, Acting::Greedy, 0)?)
+}
+
+/// Loads a Pose-DRL weights file as a bare network, with the agent configuration that
+/// its metadata records (which fixes the state layout, so the network's shape).
+pub fn load_net(path: &Path) -> anyhow::Result<(PolicyNet, crate::agent::AgentConfig)> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
         .map_err(|e| anyhow::anyhow!("{}: not a safetensors file: {e}", path.display()))?;
@@ -84,7 +91,7 @@ pub fn load_agent(path: &Path, rig: &Rig) -> anyhow::Result<PoseDrlAgent> {
     let shape = PoseDrlAgent::net_shape(&cfg, channels);
     let (net, _) = PolicyNet::from_safetensors(&bytes, &shape)
         .with_context(|| format!("loading {}", path.display()))?;
-    Ok(PoseDrlAgent::new(cfg, net, rig, Acting::Greedy, 0)?)
+    Ok((net, cfg))
 }
 
 /// Runs `eval`.

@@ -5,7 +5,9 @@ pub mod bench;
 pub mod demo;
 pub mod eval;
 pub mod flight;
+pub mod machine;
 pub mod panoptic;
+pub mod policy_step;
 pub mod rig;
 pub mod run;
 pub mod store;
@@ -47,6 +49,12 @@ pub enum Command {
     /// The latency budget: the loop against firmware-sim for N cycles and the isolated
     /// stages, as a budget table and an SVG.
     Bench(bench::BenchArgs),
+    /// One policy forward pass on inputs from .npy files: its outputs and step time
+    /// (the Rust side of `benches/side_by_side`).
+    PolicyStep(policy_step::PolicyStepArgs),
+    /// This machine's limits on one core: read bandwidth from L2 to DRAM, FMA peak, and
+    /// a raw iceoryx2 ping-pong beside our observation path.
+    Machine(machine::MachineArgs),
     /// Panoptic replay stores: export one from the synthetic world, or check one.
     #[command(subcommand)]
     Store(store::StoreCommand),
@@ -77,6 +85,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(args) => train::run(&args),
         Command::Store(cmd) => store::run(&cmd),
         Command::Bench(args) => bench::run(&args),
+        Command::PolicyStep(args) => policy_step::run(&args),
+        Command::Machine(args) => machine::run(&args),
         Command::Eval(args) => eval::run(&args),
     }
 }
