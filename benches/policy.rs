@@ -1,8 +1,10 @@
 //! Policy network benchmarks: one hand-written [`PolicyNet::forward`] (the per-action cost
 //! inside the control loop) for the Pose-DRL-S state (128 x 23 x 34 feature map + 362
-//! vector) and the Pose-DRL-M state (128 x 23 x 34 + 92), and one whole agent step.
+//! vector) and the Pose-DRL-M state (128 x 23 x 34 + 92), with the fastest kernel this
+//! CPU runs and with the portable one (the forward pass before the AVX2/FMA kernel), and
+//! one whole agent step.
 
-use active_pose::agent::network::{NetShape, PolicyNet};
+use active_pose::agent::network::{Kernel, NetShape, PolicyNet};
 use active_pose::agent::{Acting, AgentConfig, Mode, PoseDrlAgent};
 use active_pose::policy::{POSE_HISTORY, Policy, PoseEvidence, ViewEvidence, ViewState};
 use active_pose::rig::Rig;
@@ -32,6 +34,17 @@ fn forward(c: &mut Criterion) {
             b.iter(|| {
                 black_box(
                     net.forward(black_box(&features), black_box(&vec_in))
+                        .expect("input lengths match the shape"),
+                )
+            })
+        });
+        let mut portable = net.clone();
+        portable.set_kernel(Kernel::Portable);
+        group.bench_function(format!("{name}/portable"), |b| {
+            b.iter(|| {
+                black_box(
+                    portable
+                        .forward(black_box(&features), black_box(&vec_in))
                         .expect("input lengths match the shape"),
                 )
             })
