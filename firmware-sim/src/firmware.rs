@@ -13,9 +13,12 @@
 //! - Gimbal (component 154 by default): HEARTBEAT (MAV_TYPE_GIMBAL); REQUEST_MESSAGE for
 //!   GIMBAL_MANAGER_INFORMATION, GIMBAL_MANAGER_STATUS, GIMBAL_DEVICE_INFORMATION,
 //!   GIMBAL_DEVICE_ATTITUDE_STATUS, HEARTBEAT; DO_GIMBAL_MANAGER_CONFIGURE;
-//!   GIMBAL_MANAGER_SET_PITCHYAW and MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW from the primary
-//!   controller only (others are recorded as ignored; the command gets
-//!   MAV_RESULT_NOT_IN_CONTROL).
+//!   GIMBAL_MANAGER_SET_PITCHYAW, GIMBAL_MANAGER_SET_ATTITUDE (as MAVSDK streams it: a
+//!   zero-roll quaternion, yaw in the vehicle or earth frame) and
+//!   MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW from the primary controller only (others are
+//!   recorded as ignored; the command gets MAV_RESULT_NOT_IN_CONTROL). A malformed
+//!   attitude (quaternion not unit, a roll the gimbal has no axis for) is recorded as
+//!   ignored and counted.
 //! - Unknown commands get MAV_RESULT_UNSUPPORTED, malformed parameters
 //!   MAV_RESULT_DENIED, requests for messages a component does not produce DENIED.
 //!   Commands for other systems or for components that do not exist get no answer,
@@ -26,15 +29,19 @@ use crate::gimbal::{GimbalManager, MavAddress, PitchYaw};
 use crate::multicopter::{FlightMode, Multicopter, PositionTarget, StepEvent};
 use crate::pose::VehiclePose;
 use crate::record::{self, Entry, GimbalValues, PositionValues, Recorder, Setpoint};
-use active_pose::mavlink_link::{angular_velocity_from_rates, px4, quaternion_from_pitch_yaw};
+use active_pose::mavlink_link::{
+    angular_velocity_from_rates, pitch_yaw_from_quaternion, px4, quaternion_from_pitch_yaw,
+    rates_from_angular_velocity,
+};
 use mavlink::MessageData;
 use mavlink::dialects::common::{
     ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, COMMAND_ACK_DATA, GIMBAL_DEVICE_ATTITUDE_STATUS_DATA,
-    GIMBAL_DEVICE_INFORMATION_DATA, GIMBAL_MANAGER_INFORMATION_DATA, GIMBAL_MANAGER_STATUS_DATA,
-    GimbalDeviceCapFlags, GimbalDeviceCapFlagsU16, GimbalDeviceErrorFlags, GimbalDeviceFlags,
-    GimbalManagerCapFlags, GimbalManagerFlags, HEARTBEAT_DATA, HOME_POSITION_DATA,
-    LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavProtocolCapability,
-    MavResult, MavSeverity, MavState, MavType, STATUSTEXT_DATA,
+    GIMBAL_DEVICE_INFORMATION_DATA, GIMBAL_MANAGER_INFORMATION_DATA,
+    GIMBAL_MANAGER_SET_ATTITUDE_DATA, GIMBAL_MANAGER_STATUS_DATA, GimbalDeviceCapFlags,
+    GimbalDeviceCapFlagsU16, GimbalDeviceErrorFlags, GimbalDeviceFlags, GimbalManagerCapFlags,
+    GimbalManagerFlags, HEARTBEAT_DATA, HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot,
+    MavCmd, MavMessage, MavModeFlag, MavProtocolCapability, MavResult, MavSeverity, MavState,
+    MavType, STATUSTEXT_DATA,
 };
 // PROTOCOL_VERSION is deprecated (2025-11) but older ground stations and MAVSDK still
 // ask for it; it is answered where it is requested.
@@ -110,6 +117,9 @@ pub struct FirmwareCounters {
     pub gimbal_control_taken: u64,
     /// Times primary gimbal control was released (nobody holds it afterwards).
     pub gimbal_control_released: u64,
+    /// GIMBAL_MANAGER_SET_ATTITUDE setpoints ignored as malformed (quaternion not
+    /// finite or not unit, or a roll the gimbal cannot make).
+    pub malformed_attitude_setpoints: u64,
 }
 
 /// A command from COMMAND_LONG or COMMAND_INT, with COMMAND_INT's x and y as floats.
@@ -245,7 +255,19 @@ impl Firmware {
                 };
                 let addressed = self.addressed(s.target_system, s.target_component, gc)
                     && (s.gimbal_device_id == 0 || s.gimbal_device_id == gc);
-                self.gimbal_setpoint(now_ns, header, sender, values, false, addressed);
+                let setpoint = Setpoint::GimbalPitchYaw(values);
+                self.gimbal_setpoint(now_ns, header, sender, setpoint, addressed, None);
+            }
+            MavMessage::GIMBAL_MANAGER_SET_ATTITUDE(s) => {
+                let addressed = self.addressed(s.target_system, s.target_component, gc)
+                    && (s.gimbal_device_id == 0 || s.gimbal_device_id == gc);
+                let heading = self.drone.as_ref().map_or(0.0, |d| d.yaw().angle());
+                let (values, malformed) = attitude_values(s, heading, self.gimbal.yaw().angle());
+                if malformed.is_some() {
+                    self.counters.malformed_attitude_setpoints += 1;
+                }
+                let setpoint = Setpoint::GimbalAttitude(values);
+                self.gimbal_setpoint(now_ns, header, sender, setpoint, addressed, malformed);
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => {
                 let values = PositionValues {
@@ -271,22 +293,23 @@ impl Firmware {
             && (target_component == 0 || target_component == component)
     }
 
-    /// A gimbal setpoint (streamed, or as a command when `as_command`): recorded, and
-    /// obeyed if it is addressed to this gimbal and its sender is in control. Returns
-    /// the result a command is acknowledged with.
+    /// A gimbal setpoint (streamed, or as a command): recorded, and obeyed if it is
+    /// addressed to this gimbal, well-formed (`malformed` names what is wrong) and its
+    /// sender is in control. Returns the result a command is acknowledged with.
     fn gimbal_setpoint(
         &mut self,
         now_ns: u64,
         header: &MavHeader,
         sender: MavAddress,
-        v: GimbalValues,
-        as_command: bool,
+        setpoint: Setpoint,
         addressed: bool,
+        malformed: Option<&'static str>,
     ) -> MavResult {
-        let setpoint = if as_command {
-            Setpoint::GimbalPitchYawCommand(v)
-        } else {
+        let v = match setpoint {
             Setpoint::GimbalPitchYaw(v)
+            | Setpoint::GimbalPitchYawCommand(v)
+            | Setpoint::GimbalAttitude(v) => v,
+            Setpoint::PositionTarget(_) => unreachable!("a gimbal setpoint"),
         };
         let violations = record::gimbal_violations(&self.cfg.vehicle.gimbal, &v);
         let (obeyed, why, result) = if !addressed {
@@ -295,6 +318,8 @@ impl Firmware {
                 Some("addressed to another system, component or gimbal device"),
                 MavResult::MAV_RESULT_DENIED,
             )
+        } else if let Some(why) = malformed {
+            (false, Some(why), MavResult::MAV_RESULT_DENIED)
         } else if !self.gimbal.in_control(sender) {
             (
                 false,
@@ -541,7 +566,9 @@ impl Firmware {
                     },
                 };
                 let addressed = device_ok(device) && flags_ok;
-                let result = self.gimbal_setpoint(now_ns, header, sender, values, true, addressed);
+                let setpoint = Setpoint::GimbalPitchYawCommand(values);
+                let result =
+                    self.gimbal_setpoint(now_ns, header, sender, setpoint, addressed, None);
                 (result, None)
             }
             _ => (MavResult::MAV_RESULT_UNSUPPORTED, None),
@@ -842,6 +869,84 @@ impl Firmware {
     }
 }
 
+/// Largest roll (rad) a GIMBAL_MANAGER_SET_ATTITUDE may ask of this 2-axis gimbal.
+const MAX_ATTITUDE_ROLL_RAD: f64 = 0.01;
+
+/// The pitch, yaw and rates of a GIMBAL_MANAGER_SET_ATTITUDE, yaw in the vehicle frame,
+/// with what makes it malformed, if anything.
+///
+/// - A NaN first quaternion element means "angles not controlled" (pitch, yaw NaN);
+///   otherwise the quaternion must be finite and unit within 10%, with no roll.
+/// - The yaw is in the earth frame with GIMBAL_MANAGER_FLAGS_YAW_IN_EARTH_FRAME, or
+///   with YAW_LOCK unless YAW_IN_VEHICLE_FRAME says otherwise (as for the device's
+///   flags); it is turned into the vehicle frame with the vehicle's `heading_rad`.
+/// - The angular velocity (NaN: not controlled) is converted at the gimbal's current
+///   yaw `gimbal_yaw_rad` (vehicle frame) into pitch and yaw rates.
+fn attitude_values(
+    s: &GIMBAL_MANAGER_SET_ATTITUDE_DATA,
+    heading_rad: f64,
+    gimbal_yaw_rad: f64,
+) -> (GimbalValues, Option<&'static str>) {
+    let flags = s.flags;
+    let earth = flags.contains(GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_YAW_IN_EARTH_FRAME)
+        || (flags.contains(GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_YAW_LOCK)
+            && !flags.contains(GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_YAW_IN_VEHICLE_FRAME));
+    let to_vehicle = |yaw: f64| {
+        if earth {
+            let y = (yaw - heading_rad).rem_euclid(std::f64::consts::TAU);
+            if y > std::f64::consts::PI {
+                y - std::f64::consts::TAU
+            } else {
+                y
+            }
+        } else {
+            yaw
+        }
+    };
+    let mut malformed = None;
+    let (pitch, yaw) = if s.q[0].is_nan() {
+        (f64::NAN, f64::NAN)
+    } else {
+        match pitch_yaw_from_quaternion(s.q) {
+            Some((pitch, yaw)) => {
+                let [w, x, y, z] = s.q.map(f64::from);
+                let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
+                if roll.abs() > MAX_ATTITUDE_ROLL_RAD {
+                    malformed = Some("a roll was requested; the gimbal has no roll axis");
+                }
+                (pitch, to_vehicle(yaw))
+            }
+            None => {
+                malformed = Some("the quaternion is not finite or not unit");
+                (f64::NAN, f64::NAN)
+            }
+        }
+    };
+    let w = [
+        s.angular_velocity_x,
+        s.angular_velocity_y,
+        s.angular_velocity_z,
+    ];
+    let frame_yaw = if earth {
+        gimbal_yaw_rad + heading_rad
+    } else {
+        gimbal_yaw_rad
+    };
+    let (pitch_rate, yaw_rate) = rates_from_angular_velocity(w, frame_yaw);
+    if w.iter().any(|v| v.is_infinite()) {
+        malformed = Some("the angular velocity is infinite");
+    }
+    let values = GimbalValues {
+        pitch_rad: pitch as f32,
+        yaw_rad: yaw as f32,
+        pitch_rate_rad_s: pitch_rate as f32,
+        yaw_rate_rad_s: yaw_rate as f32,
+        flags: flags.bits(),
+        gimbal_device_id: s.gimbal_device_id,
+    };
+    (values, malformed)
+}
+
 fn gimbal_heartbeat() -> MavMessage {
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
         custom_mode: 0,
@@ -1090,6 +1195,135 @@ mod tests {
         // Out of range: recorded with a violation, and the axis stops at its limit.
         fw.handle(6 * S, &a, &pitch_yaw(2.0, 0.0), &mut out);
         assert_eq!(fw.recorder().totals().violations, 1);
+    }
+
+    fn attitude(q: [f32; 4], w: [f32; 3], flags: GimbalManagerFlags) -> MavMessage {
+        MavMessage::GIMBAL_MANAGER_SET_ATTITUDE(GIMBAL_MANAGER_SET_ATTITUDE_DATA {
+            flags,
+            q,
+            angular_velocity_x: w[0],
+            angular_velocity_y: w[1],
+            angular_velocity_z: w[2],
+            target_system: 1,
+            target_component: 154,
+            gimbal_device_id: 0,
+        })
+    }
+
+    #[test]
+    fn set_attitude_from_the_client_in_control_moves_the_gimbal() {
+        let mut fw = firmware("sim-gimbal.toml");
+        let (a, b) = (from(245, 190), from(255, 190));
+        let mut out = Sent::default();
+        let take = command(
+            154,
+            MavCmd::MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
+            [-2.0, -2.0, -1.0, -1.0, 0.0, 0.0, 0.0],
+        );
+        fw.handle(S, &a, &take, &mut out);
+        assert_eq!(ack_of(&out).1, MavResult::MAV_RESULT_ACCEPTED);
+        // As MAVSDK streams it: zero roll, yaw following the vehicle, rates NaN.
+        let follow = GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_ROLL_LOCK
+            | GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_PITCH_LOCK;
+        let q = quaternion_from_pitch_yaw(-0.35, 0.5);
+        fw.handle(S, &a, &attitude(q, [f32::NAN; 3], follow), &mut out);
+        // Not in control: ignored.
+        let q_b = quaternion_from_pitch_yaw(0.2, -0.5);
+        fw.handle(S, &b, &attitude(q_b, [f32::NAN; 3], follow), &mut out);
+        for i in 0..1000 {
+            fw.step(0.005, S + i * 5_000_000, &mut out);
+        }
+        let pose = fw.pose(6 * S);
+        assert!(
+            (pose.gimbal_pitch_rad + 0.35).abs() < 1e-3 && (pose.gimbal_yaw_rad - 0.5).abs() < 1e-3,
+            "{pose:?}"
+        );
+        let t = fw.recorder().totals();
+        assert_eq!(
+            (t.setpoints, t.obeyed, t.ignored, t.violations),
+            (2, 1, 1, 0)
+        );
+        let e = &fw.recorder().entries()[0];
+        let Setpoint::GimbalAttitude(v) = e.setpoint else {
+            panic!("{e:?}")
+        };
+        assert!((v.pitch_rad + 0.35).abs() < 1e-6 && (v.yaw_rad - 0.5).abs() < 1e-6);
+        assert!(v.pitch_rate_rad_s.is_nan() && v.yaw_rate_rad_s.is_nan());
+        assert_eq!(fw.counters().malformed_attitude_setpoints, 0);
+    }
+
+    #[test]
+    fn set_attitude_converts_frames_and_rates_and_rejects_malformed_ones() {
+        let yaw_lock = GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_ROLL_LOCK
+            | GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_PITCH_LOCK
+            | GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_YAW_LOCK;
+        let MavMessage::GIMBAL_MANAGER_SET_ATTITUDE(s) =
+            attitude(quaternion_from_pitch_yaw(0.1, 0.3), [f32::NAN; 3], yaw_lock)
+        else {
+            unreachable!()
+        };
+        // Yaw locked to north, vehicle heading 1.0: 0.3 - 1.0 in the vehicle frame.
+        let (v, bad) = attitude_values(&s, 1.0, 0.0);
+        assert_eq!(bad, None);
+        assert!((v.yaw_rad + 0.7).abs() < 1e-6 && (v.pitch_rad - 0.1).abs() < 1e-6);
+        // YAW_IN_VEHICLE_FRAME overrides YAW_LOCK.
+        let s2 = GIMBAL_MANAGER_SET_ATTITUDE_DATA {
+            flags: yaw_lock | GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_YAW_IN_VEHICLE_FRAME,
+            ..s.clone()
+        };
+        assert!((attitude_values(&s2, 1.0, 0.0).0.yaw_rad - 0.3).abs() < 1e-6);
+        // Angles not controlled (q[0] NaN), rates given: converted at the current yaw.
+        let w = angular_velocity_from_rates(0.2, -0.4, 0.6);
+        let s3 = GIMBAL_MANAGER_SET_ATTITUDE_DATA {
+            q: [f32::NAN, 0.0, 0.0, 0.0],
+            angular_velocity_x: w[0],
+            angular_velocity_y: w[1],
+            angular_velocity_z: w[2],
+            flags: GimbalManagerFlags::empty(),
+            ..s.clone()
+        };
+        let (v, bad) = attitude_values(&s3, 0.0, 0.6);
+        assert_eq!(bad, None);
+        assert!(v.pitch_rad.is_nan() && v.yaw_rad.is_nan());
+        assert!((v.pitch_rate_rad_s - 0.2).abs() < 1e-6 && (v.yaw_rate_rad_s + 0.4).abs() < 1e-6);
+        // Malformed: not unit, rolled, infinite rate.
+        let roll = (0.2f64 / 2.0).sin_cos();
+        for (q, w) in [
+            ([2.0, 0.0, 0.0, 0.0], [f32::NAN; 3]),
+            ([roll.1 as f32, roll.0 as f32, 0.0, 0.0], [f32::NAN; 3]),
+            ([1.0, 0.0, 0.0, 0.0], [0.0, f32::INFINITY, 0.0]),
+        ] {
+            let bad = GIMBAL_MANAGER_SET_ATTITUDE_DATA {
+                q,
+                angular_velocity_x: w[0],
+                angular_velocity_y: w[1],
+                angular_velocity_z: w[2],
+                ..s.clone()
+            };
+            assert!(attitude_values(&bad, 0.0, 0.0).1.is_some(), "{q:?} {w:?}");
+        }
+        // A malformed one from the client in control is ignored and counted.
+        let mut fw = firmware("sim-gimbal.toml");
+        let a = from(245, 190);
+        let mut out = Sent::default();
+        let take = command(
+            154,
+            MavCmd::MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
+            [-2.0, -2.0, -1.0, -1.0, 0.0, 0.0, 0.0],
+        );
+        fw.handle(S, &a, &take, &mut out);
+        fw.handle(
+            S,
+            &a,
+            &attitude([2.0, 0.0, 0.0, 0.0], [f32::NAN; 3], yaw_lock),
+            &mut out,
+        );
+        assert_eq!(fw.counters().malformed_attitude_setpoints, 1);
+        assert_eq!(fw.recorder().totals().ignored, 1);
+        assert_eq!(
+            fw.recorder().entries()[0].ignored_because,
+            Some("the quaternion is not finite or not unit")
+        );
     }
 
     #[test]

@@ -22,6 +22,10 @@ pub enum Setpoint {
     /// MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW (a command; degrees converted to rad).
     #[serde(rename = "MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW")]
     GimbalPitchYawCommand(GimbalValues),
+    /// GIMBAL_MANAGER_SET_ATTITUDE (streamed; the quaternion and angular velocity
+    /// converted to pitch, yaw and their rates in the vehicle frame).
+    #[serde(rename = "GIMBAL_MANAGER_SET_ATTITUDE")]
+    GimbalAttitude(GimbalValues),
     /// SET_POSITION_TARGET_LOCAL_NED.
     #[serde(rename = "SET_POSITION_TARGET_LOCAL_NED")]
     PositionTarget(PositionValues),
@@ -277,6 +281,12 @@ impl Recorder {
         } else {
             t.not_recorded += 1;
         }
+    }
+
+    /// The entries kept so far, oldest first.
+    #[cfg(test)]
+    pub fn entries(&self) -> &[Entry] {
+        &self.entries
     }
 
     /// The totals so far.
