@@ -1028,8 +1028,8 @@ impl MavlinkLink {
 
     /// Streams one offboard setpoint (SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED)
     /// with position (m), velocity feed-forward (m/s) and yaw (rad) controlled and
-    /// acceleration, force and yaw rate ignored ([`POSITION_VELOCITY_YAW_TYPE_MASK`]).
-    /// `now_ns` fills `time_boot_ms`. Non-finite values are refused. PX4 needs this
+    /// acceleration, force and yaw rate ignored ([`POSITION_VELOCITY_YAW_TYPE_MASK`]),
+    /// their fields NaN ("not controlled"). `now_ns` fills `time_boot_ms`. Non-finite values are refused. PX4 needs this
     /// stream at more than 2 Hz (DESIGN: 10 Hz or more) to enter and stay in offboard.
     pub fn send_position_target(
         &mut self,
@@ -1271,11 +1271,12 @@ fn position_target_message(
             vx: velocity_ned_m_s.x as f32,
             vy: velocity_ned_m_s.y as f32,
             vz: velocity_ned_m_s.z as f32,
-            afx: 0.0,
-            afy: 0.0,
-            afz: 0.0,
+            // Ignored by the type mask; NaN says "not controlled" as well.
+            afx: f32::NAN,
+            afy: f32::NAN,
+            afz: f32::NAN,
             yaw: yaw_rad as f32,
-            yaw_rate: 0.0,
+            yaw_rate: f32::NAN,
             type_mask: POSITION_VELOCITY_YAW_TYPE_MASK,
             target_system: ids.vehicle_system,
             target_component: ids.autopilot_component,

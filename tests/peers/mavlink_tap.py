@@ -16,7 +16,7 @@ For --seconds after the controller's first setpoint it checks the controller's s
   and rates NaN (not controlled);
 - drone mode: SET_POSITION_TARGET_LOCAL_NED at >= 10 Hz, LOCAL_NED, type_mask 2496
   (position, velocity, yaw), inside the controller's geofence around the subject centre,
-  speed within max_speed_m_s, masked fields NaN or 0 (ignored by the mask), and no
+  speed within max_speed_m_s, the fields the mask ignores NaN ("not controlled"), and no
   SET_POSITION_TARGET_LOCAL_NED at all in gimbal mode; the camera's pitch goes as
   GIMBAL_MANAGER_SET_PITCHYAW, checked as in gimbal mode.
 
@@ -229,7 +229,7 @@ def main():
             assert all(math.isfinite(v) for v in used), f"a controlled field is not finite: {m}"
             for name in ("afx", "afy", "afz", "yaw_rate"):
                 v = getattr(m, name)
-                assert math.isnan(v) or v == 0.0, f"ignored field {name} = {v}: {m}"
+                assert math.isnan(v), f"ignored field {name} = {v}, not NaN: {m}"
             alt = -m.z
             assert fence["min_altitude_m"] <= alt <= fence["max_altitude_m"], (
                 f"altitude {alt} m outside the geofence {fence}"
