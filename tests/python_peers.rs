@@ -568,6 +568,20 @@ fn pypi_ruckig_computes_the_motion_stages_trajectories() {
     let dir = Scratch::new("ruckig");
     let mut rng = ChaCha8Rng::seed_from_u64(0x5275_636b_6967);
     let cases: Vec<_> = (0..150).map(|_| ruckig_case(&mut rng)).collect();
+    let moving = cases
+        .iter()
+        .filter(|c| {
+            c["current_velocity"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|v| v != 0.0)
+        })
+        .count();
+    assert!(
+        moving >= 120,
+        "only {moving} of 150 re-plans start in motion"
+    );
     let file = dir.path("ruckig_cases.json");
     std::fs::write(&file, serde_json::json!({ "cases": cases }).to_string())
         .expect("writing the cases");
