@@ -376,6 +376,16 @@ fn ground_station_checks_the_stream(mode: &str) -> serde_json::Value {
         record["summary"]["firmware"]["own_id_frames"], 0,
         "the relay changed no frame's ids: {record}"
     );
+    assert_eq!(
+        record["totals"]["violations"], 0,
+        "the sim found every setpoint within its limits: {}",
+        record["totals"]
+    );
+    assert!(
+        record["totals"]["obeyed"].as_u64().unwrap_or(0) > 0,
+        "the sim obeyed the relayed setpoints: {}",
+        record["totals"]
+    );
     report
 }
 
