@@ -103,6 +103,12 @@ class StageTimings(ctypes.Structure):
         ("stage_ns", ctypes.c_uint32 * 6),
         ("overruns", ctypes.c_uint32),
         ("observation_capture_ns", ctypes.c_uint64),  # capture time of the observation used
+        ("observation_publish_ns", ctypes.c_uint64),
+        ("observation_receive_ns", ctypes.c_uint64),
+        ("setpoint_sent_ns", ctypes.c_uint64),
+        ("setpoint_sequence", ctypes.c_int32),  # MAVLink sequence number, -1: none
+        ("decision_compute_ns", ctypes.c_uint32),
+        ("decision_wait_ns", ctypes.c_uint32),
     ]
 
     @staticmethod
