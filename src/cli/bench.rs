@@ -53,8 +53,14 @@ pub struct BenchReport {
     pub missed_deadlines: u64,
     /// Of those, misses after a late start (less than a period of work).
     pub late_start_misses: u64,
+    /// Cycles whose work exceeded the cycle budget.
+    pub cycle_overruns: u64,
     /// The loop's per-stage work against the budgets, from the flight.
     pub loop_stages: Vec<BudgetRow>,
+    /// Frame capture to setpoint read by firmware-sim, stage by stage (real time).
+    pub end_to_end: Vec<BudgetRow>,
+    /// Setpoints matched with their read in the simulator's record.
+    pub end_to_end_matched: usize,
     /// Isolated stages, timed in-process on this thread.
     pub isolated: Vec<BudgetRow>,
 }
@@ -254,18 +260,27 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         realtime: session.report.realtime,
         missed_deadlines: session.report.counters.missed_deadlines,
         late_start_misses: session.report.counters.late_start_misses,
+        cycle_overruns: session.report.counters.cycle_overruns,
         loop_stages: session.report.budget_table.clone(),
+        end_to_end: session.report.end_to_end_table.clone(),
+        end_to_end_matched: session.report.end_to_end_matched,
         isolated,
     };
     println!(
-        "loop: {} cycles against firmware-sim at time scale {}, SCHED_FIFO {}, missed deadlines {} ({} after a late start)",
+        "loop: {} cycles against firmware-sim at time scale {}, SCHED_FIFO {}, cycle overruns {}, missed deadlines {} ({} after a late start)",
         report.cycles,
         report.time_scale,
         if report.realtime { "yes" } else { "no" },
+        report.cycle_overruns,
         report.missed_deadlines,
         report.late_start_misses
     );
     print!("{}", format_table(&report.loop_stages));
+    println!(
+        "end to end, frame capture to setpoint read by firmware-sim ({} setpoints matched):",
+        report.end_to_end_matched
+    );
+    print!("{}", format_table(&report.end_to_end));
     println!(
         "isolated stages ({} iterations each, this thread):",
         args.iterations
