@@ -796,3 +796,176 @@ impl Trajectory for crate::motion::OrbitPlanner {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::ManualClock;
+    use crate::decisions::InlineDecisions;
+    use crate::policy::RandomPolicy;
+    use std::mem::MaybeUninit;
+
+    const PERIOD_NS: u64 = 10_000_000;
+
+    /// A vehicle at rest at `at`; its poll busy-waits `slow_ns` of real time once.
+    struct AtRest {
+        at: ViewAngles,
+        slow_ns: Option<u64>,
+        sent: Vec<OrbitSetpoint>,
+    }
+
+    impl VehicleIo for AtRest {
+        fn poll(&mut self, _now: u64) -> Telemetry {
+            if let Some(ns) = self.slow_ns.take() {
+                let t0 = crate::clock::monotonic_ns();
+                while crate::clock::monotonic_ns() - t0 < ns {
+                    std::hint::spin_loop();
+                }
+            }
+            Telemetry {
+                angles: Some(self.at),
+                rates: [0.0; 2],
+                alive: true,
+            }
+        }
+        fn send(&mut self, _now: u64, sp: &OrbitSetpoint) -> bool {
+            self.sent.push(*sp);
+            true
+        }
+    }
+
+    /// A frame from rig camera 0 in the cycles `fresh` says, a new scene frame each.
+    struct Frames {
+        slot: Box<MaybeUninit<Observation>>,
+        cycle: u64,
+        has: bool,
+        fresh: fn(u64) -> bool,
+        clock: std::rc::Rc<ManualClock>,
+    }
+
+    impl ObservationIo for Frames {
+        fn receive(&mut self) -> bool {
+            let k = self.cycle;
+            self.cycle += 1;
+            if !(self.fresh)(k) {
+                return false;
+            }
+            // SAFETY: initialised in `test_loop` (once: zeroing 3.6 MB each cycle would
+            // overrun the observation stage's budget by itself).
+            let obs = unsafe { self.slot.assume_init_mut() };
+            obs.frame = k;
+            obs.capture_ns = self.clock.now_ns();
+            obs.publish_ns = obs.capture_ns;
+            obs.camera_index = 0;
+            self.has = true;
+            true
+        }
+        fn current(&self) -> Option<&Observation> {
+            // SAFETY: init_in_place initialised the slot before `has` was set.
+            self.has.then(|| unsafe { self.slot.assume_init_ref() })
+        }
+    }
+
+    struct Nowhere;
+    impl OutputIo for Nowhere {
+        fn fused(&mut self, _: &FusedEstimate) {}
+        fn timings(&mut self, _: &StageTimings) {}
+    }
+
+    /// Goes straight to the target.
+    struct Jump;
+    impl Trajectory for Jump {
+        fn reset(&mut self, _: ViewAngles) {}
+        fn step(&mut self, target: ViewAngles, _: f64) -> OrbitSetpoint {
+            OrbitSetpoint {
+                angles: target,
+                rates: [0.0; 2],
+            }
+        }
+    }
+
+    type TestLoop = ControlLoop<AtRest, Frames, Nowhere, InlineDecisions<RandomPolicy>, Jump>;
+
+    fn test_loop(
+        fresh: fn(u64) -> bool,
+        slow_ns: Option<u64>,
+    ) -> (TestLoop, std::rc::Rc<ManualClock>) {
+        let rig = Rig::panoptic_hd();
+        let at = rig.angles(0);
+        let clock = std::rc::Rc::new(ManualClock::new(1_000_000_000));
+        let mut slot = Box::new_uninit();
+        Observation::init_in_place(&mut slot);
+        let io = LoopIo {
+            vehicle: AtRest {
+                at,
+                slow_ns,
+                sent: Vec::new(),
+            },
+            observations: Frames {
+                slot,
+                cycle: 0,
+                has: false,
+                fresh,
+                clock: clock.clone(),
+            },
+            outputs: Nowhere,
+        };
+        let decisions = InlineDecisions::new(RandomPolicy::new(4, 1));
+        let lp = ControlLoop::new(LoopConfig::default(), rig, io, decisions, Jump, at, 0);
+        (lp, clock)
+    }
+
+    fn step(lp: &mut TestLoop, clock: &ManualClock) {
+        lp.cycle(clock, clock.now_ns());
+        clock.advance(PERIOD_NS);
+    }
+
+    #[test]
+    fn an_overrun_holds_the_next_cycle_instead_of_deciding() {
+        // Cycle 0 overruns (3 ms of telemetry against the 2 ms budget) and has no frame;
+        // cycle 1's frame is due (settled, first of an active-view) but held; cycle 2's
+        // is taken.
+        let (mut lp, clock) = test_loop(|k| k >= 1, Some(3_000_000));
+        step(&mut lp, &clock);
+        assert_eq!(lp.counters().cycle_overruns, 1);
+        step(&mut lp, &clock);
+        assert_eq!(lp.counters().views, 0, "the cycle after an overrun holds");
+        step(&mut lp, &clock);
+        assert_eq!(lp.counters().views, 1, "{:?}", lp.counters());
+        assert_eq!(lp.counters().cycle_overruns, 1);
+    }
+
+    #[test]
+    fn stale_observations_hold_the_target_and_are_counted_until_frames_return() {
+        // Frames in cycles 0..5, none in 5..300 (2.95 s), then again.
+        let (mut lp, clock) = test_loop(|k| !(5..300).contains(&k), None);
+        let mut target_at_stale = None;
+        for k in 0..320u64 {
+            step(&mut lp, &clock);
+            let stale = lp.counters().stale_hold_cycles;
+            if k < 104 {
+                // The 1 s timeout after the last frame (cycle 4) has not passed.
+                assert_eq!(stale, 0, "cycle {k}");
+            }
+            if k == 110 {
+                target_at_stale = Some(lp.target);
+            }
+            if (110..300).contains(&k) {
+                assert_eq!(Some(lp.target), target_at_stale, "held at cycle {k}");
+            }
+        }
+        let c = *lp.counters();
+        // Stale from 1 s after the last frame until the frames came back.
+        assert!((190..=200).contains(&c.stale_hold_cycles), "{c:?}");
+        let stale_then = c.stale_hold_cycles;
+        step(&mut lp, &clock);
+        assert_eq!(lp.counters().stale_hold_cycles, stale_then, "fresh again");
+        let sent = &lp.vehicle().sent;
+        assert_eq!(
+            sent.len() as u64,
+            lp.counters().cycles,
+            "setpoints streamed while holding"
+        );
+        assert!(sent.iter().all(|s| s.angles.azimuth.is_finite()));
+    }
+}
