@@ -32,7 +32,7 @@ pub struct LoopConfig {
     pub stage_budget_us: [u32; STAGES],
     /// Budget of a whole cycle's work, us.
     pub cycle_budget_us: u32,
-    /// Budget of one policy decision (its compute, and the wait for it), us.
+    /// Budget of one policy decision's compute, us (the wait for it: this plus a period).
     pub policy_budget_us: u32,
     /// Budget from a frame's capture to the cycle's setpoint read by the vehicle, us.
     pub end_to_end_budget_us: u32,

@@ -91,17 +91,24 @@ impl StageHistograms {
         if late > u64::from(wakeup_budget_us(cfg)) * 1000 {
             self.over[STAGES + 1] += 1;
         }
-        let policy_budget_ns = u64::from(cfg.policy_budget_us) * 1000;
-        for (k, (h, ns)) in [
-            (&mut self.policy, t.decision_compute_ns),
-            (&mut self.decision_wait, t.decision_wait_ns),
+        for (k, (h, ns, budget_us)) in [
+            (
+                &mut self.policy,
+                t.decision_compute_ns,
+                cfg.policy_budget_us,
+            ),
+            (
+                &mut self.decision_wait,
+                t.decision_wait_ns,
+                decision_wait_budget_us(cfg),
+            ),
         ]
         .into_iter()
         .enumerate()
         {
             if ns > 0 {
                 h.saturating_record(u64::from(ns));
-                if u64::from(ns) > policy_budget_ns {
+                if u64::from(ns) > u64::from(budget_us) * 1000 {
                     self.over[STAGES + 2 + k] += 1;
                 }
             }
@@ -130,7 +137,8 @@ impl StageHistograms {
     /// each cycle started after its deadline (its budget is the period's slack beyond
     /// the cycle budget; a later start risks the next deadline), then, one per
     /// decision, `policy compute` (the forward pass, wherever it ran) and `decision
-    /// wait` (request handed over to decision taken), both against `policy_budget_us`.
+    /// wait` (request handed over to decision taken), against `policy_budget_us` (the
+    /// wait: plus one period).
     pub fn table(&self, cfg: &LoopConfig) -> Vec<BudgetRow> {
         let row = budget_row;
         let mut rows: Vec<BudgetRow> = (0..STAGES)
@@ -164,11 +172,18 @@ impl StageHistograms {
         rows.push(row(
             "decision wait",
             &self.decision_wait,
-            cfg.policy_budget_us,
+            decision_wait_budget_us(cfg),
             self.over[STAGES + 3],
         ));
         rows
     }
+}
+
+/// A decision made on the worker is taken by the first cycle after it is done: the
+/// wait's budget is the policy's plus one period.
+fn decision_wait_budget_us(cfg: &LoopConfig) -> u32 {
+    cfg.policy_budget_us
+        .saturating_add((1e6 / cfg.rate_hz) as u32)
 }
 
 /// The period's slack beyond the cycle budget, us.
@@ -368,7 +383,8 @@ mod tests {
         for i in 0..1000u32 {
             // Decision 10..=1009 us: the last 9 exceed the 1000 us budget.
             let mut c = timings([5, 5, 10 + i, 5, 5, 5]);
-            // A policy decision every 100th cycle, 4..=13 ms: 8 over the 5 ms budget.
+            // A policy decision every 100th cycle, 4..=13 ms: 8 over the 5 ms budget; the
+            // waits, 50 us longer, all within the wait's (5 ms + a 10 ms period).
             if i % 100 == 0 {
                 c.decision_compute_ns = (4_000 + 10 * i) * 1000;
                 c.decision_wait_ns = c.decision_compute_ns + 50_000;
@@ -383,7 +399,7 @@ mod tests {
             ("policy compute", 10)
         );
         assert_eq!((wait.stage.as_str(), wait.count), ("decision wait", 10));
-        assert_eq!((policy.over_budget, wait.over_budget), (8, 9));
+        assert_eq!((policy.over_budget, wait.over_budget), (8, 0));
         assert!((policy.max_us - 13_000.0).abs() < 20.0, "{policy:?}");
         assert!((wait.max_us - 13_050.0).abs() < 20.0, "{wait:?}");
         let d = &t[2];
