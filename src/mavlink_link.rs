@@ -803,6 +803,117 @@ impl RxCounters {
     fn bump(counter: &AtomicU64) {
         counter.fetch_add(1, Ordering::Relaxed);
     }
+
+    /// Counts one routed read (an accepted message as accepted: the queue is the
+    /// caller's).
+    fn record(&self, event: &RxEvent) {
+        match event {
+            RxEvent::Accepted(..) => Self::bump(&self.accepted),
+            RxEvent::Dropped(DropReason::ForeignSystem) => Self::bump(&self.foreign_system),
+            RxEvent::Dropped(DropReason::ForeignComponent) => Self::bump(&self.foreign_component),
+            RxEvent::Dropped(DropReason::AddressedElsewhere) => {
+                Self::bump(&self.addressed_elsewhere)
+            }
+            RxEvent::ParseError => Self::bump(&self.parse_errors),
+            RxEvent::IoError => Self::bump(&self.io_errors),
+            RxEvent::Idle => {}
+        }
+    }
+
+    /// Copies the receive-side counts into `out` (the loop-side fields are kept).
+    fn snapshot_into(&self, out: &mut LinkCounters) {
+        let load = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        out.accepted = load(&self.accepted);
+        out.foreign_system = load(&self.foreign_system);
+        out.foreign_component = load(&self.foreign_component);
+        out.addressed_elsewhere = load(&self.addressed_elsewhere);
+        out.parse_errors = load(&self.parse_errors);
+        out.io_errors = load(&self.io_errors);
+        out.queue_overflow = load(&self.queue_overflow);
+    }
+}
+
+impl LinkCounters {
+    /// Counts what [`VehicleState::apply`] did with one message.
+    fn count_applied(&mut self, applied: Applied) {
+        match applied {
+            Applied::Updated => self.applied += 1,
+            Applied::Unhandled => self.unhandled += 1,
+            Applied::Invalid(_) => self.invalid += 1,
+        }
+    }
+}
+
+/// What the receive path makes of one result of the crate's reader.
+#[derive(Debug)]
+pub enum RxEvent {
+    /// A well-formed message from the vehicle, for the control loop.
+    Accepted(MavHeader, MavMessage),
+    /// A well-formed message that is not for us (see [`classify`]).
+    Dropped(DropReason),
+    /// A frame the crate could not decode (unknown id, invalid enum value, bad
+    /// payload).
+    ParseError,
+    /// Nothing to read yet (read timeout, would block, interrupted).
+    Idle,
+    /// Any other transport error (the end of the input, for a byte slice).
+    IoError,
+}
+
+/// Sorts one result of the crate's reader: accepted (see [`classify`]), dropped,
+/// undecodable, idle or a transport error. Pure; the receive thread of
+/// [`MavlinkLink`] and [`receive_bytes`] both route every read through it.
+pub fn route(ids: &LinkIds, result: Result<(MavHeader, MavMessage), MessageReadError>) -> RxEvent {
+    match result {
+        Ok((header, msg)) => match classify(ids, &header, &msg) {
+            Ok(()) => RxEvent::Accepted(header, msg),
+            Err(reason) => RxEvent::Dropped(reason),
+        },
+        Err(MessageReadError::Parse(_)) => RxEvent::ParseError,
+        Err(MessageReadError::Io(e))
+            if matches!(
+                e.kind(),
+                io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
+            ) =>
+        {
+            RxEvent::Idle
+        }
+        Err(MessageReadError::Io(_)) => RxEvent::IoError,
+    }
+}
+
+/// The whole receive path on a byte stream, without a thread or a socket: reads every
+/// MAVLink 2 frame of `bytes` with the crate's reader (as the link's connection does
+/// with each datagram; frames with a bad CRC, MAVLink 1 frames and garbage between
+/// frames are skipped by the crate), routes each read through [`route`] and applies
+/// every accepted message to `state` at `now_ns`, as [`MavlinkLink::poll`] does.
+/// Returns the counts the link would show for this input; the queue is not modelled
+/// (`queue_overflow` stays 0) and the end of the input is not counted as an I/O error.
+/// As on the link, a frame start (0xFD) whose length reaches past the end of the data
+/// keeps the frames after it until more data comes, here never. Never panics.
+pub fn receive_bytes(
+    ids: &LinkIds,
+    bytes: &[u8],
+    now_ns: u64,
+    state: &mut VehicleState,
+) -> LinkCounters {
+    let rx = RxCounters::default();
+    let mut counts = LinkCounters::default();
+    let mut reader = mavlink::MavlinkReader::new(bytes);
+    loop {
+        let read = reader.read_message::<MavMessage>(mavlink::MavlinkVersion::V2);
+        match route(ids, read) {
+            RxEvent::Accepted(header, msg) => {
+                RxCounters::bump(&rx.accepted);
+                counts.count_applied(state.apply(&header, &msg, now_ns));
+            }
+            // A slice never blocks: an I/O error is its end.
+            RxEvent::IoError | RxEvent::Idle => break,
+            other => rx.record(&other),
+        }
+    }
+    rx.snapshot_into(&mut counts);
+    counts
 }
 
 /// One received message.
@@ -867,11 +978,8 @@ pub struct MavlinkLink {
     stop: Arc<AtomicBool>,
     rx_thread: Option<JoinHandle<()>>,
     rx: Arc<RxCounters>,
-    applied: u64,
-    invalid: u64,
-    unhandled: u64,
-    sent: u64,
-    send_errors: u64,
+    /// The loop-side counts (applied, invalid, unhandled, sent, send errors).
+    counts: LinkCounters,
     // Drop order matters: the consumer before the allocation it points into.
     consumer: heapless::spsc::Consumer<'static, Received>,
     _queue: QueueAllocation,
@@ -927,11 +1035,7 @@ impl MavlinkLink {
             stop,
             rx_thread: Some(rx_thread),
             rx,
-            applied: 0,
-            invalid: 0,
-            unhandled: 0,
-            sent: 0,
-            send_errors: 0,
+            counts: LinkCounters::default(),
             consumer,
             _queue: queue,
         })
@@ -953,32 +1057,17 @@ impl MavlinkLink {
         let mut drained = 0;
         while let Some(received) = self.consumer.dequeue() {
             drained += 1;
-            match state.apply(&received.header, &received.msg, now_ns) {
-                Applied::Updated => self.applied += 1,
-                Applied::Unhandled => self.unhandled += 1,
-                Applied::Invalid(_) => self.invalid += 1,
-            }
+            self.counts
+                .count_applied(state.apply(&received.header, &received.msg, now_ns));
         }
         drained
     }
 
     /// A snapshot of every counter.
     pub fn counters(&self) -> LinkCounters {
-        let load = |c: &AtomicU64| c.load(Ordering::Relaxed);
-        LinkCounters {
-            accepted: load(&self.rx.accepted),
-            foreign_system: load(&self.rx.foreign_system),
-            foreign_component: load(&self.rx.foreign_component),
-            addressed_elsewhere: load(&self.rx.addressed_elsewhere),
-            parse_errors: load(&self.rx.parse_errors),
-            io_errors: load(&self.rx.io_errors),
-            queue_overflow: load(&self.rx.queue_overflow),
-            applied: self.applied,
-            invalid: self.invalid,
-            unhandled: self.unhandled,
-            sent: self.sent,
-            send_errors: self.send_errors,
-        }
+        let mut counters = self.counts;
+        self.rx.snapshot_into(&mut counters);
+        counters
     }
 
     /// Our HEARTBEAT (`MAV_TYPE_ONBOARD_CONTROLLER`, `MAV_AUTOPILOT_INVALID`, active).
@@ -1088,7 +1177,7 @@ impl MavlinkLink {
         match self.connection.send(&header, msg) {
             Ok(0) => self.count_error(SendError::NoPeer),
             Ok(_) => {
-                self.sent += 1;
+                self.counts.sent += 1;
                 Ok(())
             }
             Err(MessageWriteError::Io(e)) => self.count_error(SendError::Io(e.kind())),
@@ -1097,7 +1186,7 @@ impl MavlinkLink {
     }
 
     fn count_error(&mut self, error: SendError) -> Result<(), SendError> {
-        self.send_errors += 1;
+        self.counts.send_errors += 1;
         Err(error)
     }
 }
@@ -1113,7 +1202,7 @@ impl Drop for MavlinkLink {
     }
 }
 
-/// The receive thread: read, filter, queue, count; return when `stop` is set.
+/// The receive thread: read, route, queue, count; return when `stop` is set.
 fn receive_loop(
     connection: &Connection<MavMessage>,
     mode: RxMode,
@@ -1127,30 +1216,16 @@ fn receive_loop(
             RxMode::Blocking => connection.recv(),
             RxMode::Polling => connection.try_recv(),
         };
-        match result {
-            Ok((header, msg)) => match classify(&ids, &header, &msg) {
-                Ok(()) => match producer.enqueue(Received { header, msg }) {
-                    Ok(()) => RxCounters::bump(&counters.accepted),
-                    Err(_) => RxCounters::bump(&counters.queue_overflow),
-                },
-                Err(DropReason::ForeignSystem) => RxCounters::bump(&counters.foreign_system),
-                Err(DropReason::ForeignComponent) => RxCounters::bump(&counters.foreign_component),
-                Err(DropReason::AddressedElsewhere) => {
-                    RxCounters::bump(&counters.addressed_elsewhere)
-                }
+        match route(&ids, result) {
+            RxEvent::Accepted(header, msg) => match producer.enqueue(Received { header, msg }) {
+                Ok(()) => RxCounters::bump(&counters.accepted),
+                Err(_) => RxCounters::bump(&counters.queue_overflow),
             },
-            Err(MessageReadError::Parse(_)) => RxCounters::bump(&counters.parse_errors),
-            Err(MessageReadError::Io(e))
-                if matches!(
-                    e.kind(),
-                    io::ErrorKind::WouldBlock
-                        | io::ErrorKind::TimedOut
-                        | io::ErrorKind::Interrupted
-                ) => {}
-            Err(MessageReadError::Io(_)) => {
-                RxCounters::bump(&counters.io_errors);
+            RxEvent::IoError => {
+                counters.record(&RxEvent::IoError);
                 std::thread::sleep(RX_ERROR_BACKOFF);
             }
+            other => counters.record(&other),
         }
     }
 }
@@ -1328,6 +1403,81 @@ mod tests {
             delta_yaw_velocity: f32::NAN,
             gimbal_device_id: 0,
         })
+    }
+
+    /// One MAVLink 2 frame of `msg` from `system`/`component`, as the vehicle sends it.
+    fn frame(system_id: u32, component_id: u8, msg: &MavMessage) -> Vec<u8> {
+        let mut raw = mavlink::MAVLinkV2MessageRaw::new();
+        let header = MavHeader {
+            system_id,
+            component_id,
+            sequence: 3,
+        };
+        raw.serialize_message(header, msg);
+        raw.raw_bytes().to_vec()
+    }
+
+    #[test]
+    fn receive_bytes_applies_the_vehicles_frames_and_counts_the_rest() {
+        let position = |x: f32| {
+            M::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms: 5,
+                x,
+                y: 2.0,
+                z: -3.0,
+                vx: 0.0,
+                vy: 0.0,
+                vz: 0.0,
+            })
+        };
+        let mut bad_crc = frame(1, 1, &position(7.0));
+        let last = bad_crc.len() - 1;
+        bad_crc[last] ^= 0x5a;
+        let mut stream = b"\x00garbage".to_vec();
+        stream.extend(bad_crc);
+        stream.extend(frame(1, 1, &heartbeat_message()));
+        stream.extend(frame(9, 1, &heartbeat_message()));
+        stream.extend(frame(1, 50, &heartbeat_message()));
+        stream.extend(frame(1, 1, &position(f32::NAN)));
+        stream.extend(frame(1, 1, &position(4.0)));
+        stream.extend(frame(
+            1,
+            154,
+            &M::COMMAND_LONG(COMMAND_LONG_DATA::default()),
+        ));
+        let truncated = frame(1, 1, &position(5.0));
+        stream.extend(&truncated[..truncated.len() - 3]);
+
+        let mut state = VehicleState::new(ids());
+        let c = receive_bytes(&ids(), &stream, 99, &mut state);
+        assert_eq!(
+            (c.accepted, c.applied, c.invalid, c.unhandled),
+            (4, 2, 1, 1),
+            "{c:?}"
+        );
+        assert_eq!(
+            (
+                c.foreign_system,
+                c.foreign_component,
+                c.parse_errors,
+                c.io_errors
+            ),
+            (1, 1, 0, 0)
+        );
+        assert_eq!(state.autopilot_heartbeat.map(|h| h.received_ns), Some(99));
+        let p = state.local_position.unwrap();
+        assert_eq!(
+            p.position_ned_m.x, 4.0,
+            "the bad-CRC and the NaN frames are dropped, the truncated one never ends"
+        );
+        // Nothing is kept between calls but `state`: the same bytes, the same state.
+        let mut again = VehicleState::new(ids());
+        receive_bytes(&ids(), &stream, 99, &mut again);
+        assert_eq!(again, state);
+        assert_eq!(
+            receive_bytes(&ids(), &[], 0, &mut again),
+            LinkCounters::default()
+        );
     }
 
     #[test]
