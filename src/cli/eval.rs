@@ -68,10 +68,18 @@ pub struct EvalArgs {
 }
 
 /// Loads a policy file into a greedy agent for `rig` (its mode and settings come from
-/// the file's metadata).
+/// the file's metadata); see [`agent_from_bytes`].
 pub fn load_agent(path: &Path, rig: &Rig) -> anyhow::Result<PoseDrlAgent> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
+    agent_from_bytes(&bytes, path, rig)
+}
+
+/// Builds a greedy agent for `rig` from the bytes of a policy file: the safetensors
+/// metadata gives the agent's configuration (`agent_config`, validated) and the
+/// feature channels (`channels`), which fix the network shape the tensors must have
+/// ([`PolicyNet::from_safetensors`]). `path` names the file in errors. Never panics.
+pub fn agent_from_bytes(bytes: &[u8], path: &Path, rig: &Rig) -> anyhow::Result<PoseDrlAgent> {
+    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)
         .map_err(|e| anyhow::anyhow!("{}: not a safetensors file: {e}", path.display()))?;
     let meta = meta.metadata().clone().unwrap_or_default();
     let cfg = agent_config_of(&meta, path)?;
@@ -82,7 +90,7 @@ pub fn load_agent(path: &Path, rig: &Rig) -> anyhow::Result<PoseDrlAgent> {
         .with_context(|| format!("{}: metadata `channels` is not a number", path.display()))?
         .unwrap_or(crate::world::features::FEATURE_C);
     let shape = PoseDrlAgent::net_shape(&cfg, channels);
-    let (net, _) = PolicyNet::from_safetensors(&bytes, &shape)
+    let (net, _) = PolicyNet::from_safetensors(bytes, &shape)
         .with_context(|| format!("loading {}", path.display()))?;
     Ok(PoseDrlAgent::new(cfg, net, rig, Acting::Greedy, 0)?)
 }
