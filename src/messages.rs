@@ -171,6 +171,20 @@ impl GroundTruth {
     }
 }
 
+/// Largest magnitude [`Observation::validate`] accepts for a world coordinate (camera
+/// position, joint), mm: 10 km, far beyond any rig or orbit, and small enough that the
+/// loop's differences, squares and sums of coordinates (nearest camera, median fusion,
+/// root-relative pose features) stay finite.
+pub const WORLD_LIMIT_MM: f64 = 1.0e7;
+
+/// Largest magnitude accepted for a bounding-box coordinate, pixels.
+pub const PIXEL_LIMIT: f32 = 1.0e6;
+
+/// Largest Euclidean norm accepted for an appearance feature: features are unit-norm
+/// (zero for "no appearance"), with room for rounding. It keeps the matching costs
+/// `||u - m||^2` and the running-mean models of the tracks finite.
+pub const FEATURE_NORM_LIMIT: f32 = 1.001;
+
 /// Why an observation was dropped by [`Observation::validate`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum ObservationError {
@@ -183,17 +197,21 @@ pub enum ObservationError {
     /// The camera index is neither a rig camera nor [`FREE_CAMERA`].
     #[error("camera index {0} is not a rig camera")]
     CameraIndex(i32),
-    /// The camera position or orientation is not finite, or the quaternion not unit.
-    #[error("camera pose is not finite or its quaternion is not unit")]
+    /// The camera position is not finite or farther than [`WORLD_LIMIT_MM`] on an
+    /// axis, or the orientation is not a finite unit quaternion.
+    #[error("camera pose is not finite, out of range or its quaternion is not unit")]
     CameraPose,
     /// Publish time earlier than capture time.
     #[error("published before it was captured")]
     TimeOrder,
-    /// A detection has a non-finite box, confidence or feature.
+    /// A detection has a non-finite box, confidence or feature, a box coordinate beyond
+    /// [`PIXEL_LIMIT`], a confidence outside 0..=1 or a feature whose norm exceeds
+    /// [`FEATURE_NORM_LIMIT`].
     #[error("detection {0} has a non-finite or out-of-range box, confidence or feature")]
     Detection(usize),
-    /// A detection's pose has an infinite coordinate (NaN is allowed: not estimated).
-    #[error("detection {0} has an infinite joint coordinate")]
+    /// A detection's pose has an infinite coordinate, or one beyond [`WORLD_LIMIT_MM`]
+    /// (NaN is allowed: not estimated).
+    #[error("detection {0} has an infinite or out-of-range joint coordinate")]
     Pose(usize),
 }
 
@@ -241,8 +259,8 @@ impl Observation {
         if !self
             .camera_position_mm
             .iter()
-            .chain(q.iter())
-            .all(|v| v.is_finite())
+            .all(|v| v.abs() <= WORLD_LIMIT_MM)
+            || !q.iter().all(|v| v.is_finite())
             || (qn - 1.0).abs() > 1e-3
         {
             return Err(ObservationError::CameraPose);
@@ -252,19 +270,23 @@ impl Observation {
         }
         for (i, d) in self.detections[..self.people as usize].iter().enumerate() {
             let finite = d
-                .bbox
+                .joint_confidence
                 .iter()
-                .chain(d.joint_confidence.iter())
                 .chain(d.feature.iter())
                 .all(|v| v.is_finite());
+            // Accumulated in f64: the norm of a feature of f32::MAX values is finite.
+            let feature_norm_sq: f64 = d.feature.iter().map(|&v| f64::from(v).powi(2)).sum();
             if !finite
+                || !d.bbox.iter().all(|v| v.abs() <= PIXEL_LIMIT)
                 || !(0.0..=1.0).contains(&d.confidence)
                 || d.bbox[0] > d.bbox[2]
                 || d.bbox[1] > d.bbox[3]
+                || feature_norm_sq > f64::from(FEATURE_NORM_LIMIT).powi(2)
             {
                 return Err(ObservationError::Detection(i));
             }
-            if d.pose_mm.iter().flatten().any(|v| v.is_infinite()) {
+            let in_range = |v: &f32| v.is_nan() || f64::from(v.abs()) <= WORLD_LIMIT_MM;
+            if !d.pose_mm.iter().flatten().all(in_range) {
                 return Err(ObservationError::Pose(i));
             }
         }
@@ -319,5 +341,57 @@ mod tests {
         obs.camera_orientation = [1.0, 0.0, 0.0, 0.0];
         obs.capture_ns = 10;
         assert_eq!(obs.validate(31), Err(ObservationError::TimeOrder));
+    }
+
+    /// Fuzzing (`fuzz/`, target `observation`) found finite but huge values that
+    /// `validate` accepted and the loop's arithmetic then overflowed: a camera position
+    /// of 1e300 mm (every rig camera at an infinite distance, so the nearest-camera
+    /// search silently answered camera 0) and a feature value of -4.7e37 (an infinite
+    /// matching cost, and an infinite appearance model for the track). Poses and boxes
+    /// of the same kind overflow the median fusion, the root-relative pose features and
+    /// box sizes.
+    #[test]
+    fn finite_but_huge_values_are_rejected_before_they_overflow() {
+        let mut slot = boxed();
+        let obs = Observation::init_in_place(&mut slot);
+        obs.people = 2;
+        for (k, d) in obs.detections[..2].iter_mut().enumerate() {
+            d.confidence = 0.9;
+            d.bbox = [0.0, 0.0, 10.0, 10.0];
+            d.feature[k] = 1.0;
+        }
+        assert_eq!(obs.validate(31), Ok(()));
+
+        obs.camera_index = FREE_CAMERA;
+        obs.camera_position_mm = [1e300, 0.0, 0.0];
+        assert_eq!(obs.validate(31), Err(ObservationError::CameraPose));
+        obs.camera_position_mm = [-WORLD_LIMIT_MM, 5000.0, WORLD_LIMIT_MM];
+        assert_eq!(obs.validate(31), Ok(()), "the limit itself is in range");
+        obs.camera_position_mm = [0.0; 3];
+
+        obs.detections[1].feature[5] = -4.7208363e37;
+        assert_eq!(obs.validate(31), Err(ObservationError::Detection(1)));
+        obs.detections[1].feature[5] = 0.0;
+        obs.detections[1].feature = [0.2; FEATURE_DIM];
+        assert_eq!(
+            obs.validate(31),
+            Err(ObservationError::Detection(1)),
+            "norm 1.41 is not unit"
+        );
+        let unit = (1.0 / FEATURE_DIM as f32).sqrt();
+        obs.detections[1].feature = [unit; FEATURE_DIM];
+        assert_eq!(
+            obs.validate(31),
+            Ok(()),
+            "a unit-norm feature with rounding"
+        );
+
+        obs.detections[0].pose_mm[3] = [3e38, 0.0, f32::NAN];
+        assert_eq!(obs.validate(31), Err(ObservationError::Pose(0)));
+        obs.detections[0].pose_mm[3] = [1e7, -1e7, f32::NAN];
+        assert_eq!(obs.validate(31), Ok(()));
+
+        obs.detections[0].bbox = [-3e38, 0.0, 3e38, 10.0];
+        assert_eq!(obs.validate(31), Err(ObservationError::Detection(0)));
     }
 }
