@@ -354,6 +354,12 @@ fn parse_camera(origin: &Path, i: usize, v: &Value) -> Result<CalibratedCamera, 
     check_rotation(&c, &r)?;
 
     let t_cm = c.translation(obj, "t")?;
+    if let Some(i) = t_cm.iter().position(|v| !(v * MM_PER_CM).is_finite()) {
+        return Err(c.err(
+            "t",
+            format!("[{i}] = {} cm is out of range (not finite in mm)", t_cm[i]),
+        ));
+    }
     Ok(CalibratedCamera {
         name,
         kind,
@@ -435,8 +441,18 @@ fn parse_body(origin: &Path, i: usize, v: &Value) -> Result<Body, PanopticError>
     {
         confidence[j] = chunk[3] as f32;
         if chunk[3] >= 0.0 {
-            pose.joints[j] =
-                Vector3::new(chunk[0], chunk[1], chunk[2]).map(|x| (x * MM_PER_CM) as f32);
+            let mm = Vector3::new(chunk[0], chunk[1], chunk[2]).map(|x| (x * MM_PER_CM) as f32);
+            if let Some(axis) = mm.iter().position(|v| !v.is_finite()) {
+                return Err(c.err(
+                    "joints19",
+                    format!(
+                        "element [{}] = {} cm is out of range (its value in mm does not fit f32)",
+                        j * VALUES_PER_JOINT + axis,
+                        chunk[axis]
+                    ),
+                ));
+            }
+            pose.joints[j] = mm;
         }
     }
     Ok(Body {
@@ -921,6 +937,49 @@ mod tests {
     fn empty_bodies_list_is_a_frame_with_nobody() {
         let frame = parse_body_frame("{\"univTime\": 1.5, \"bodies\": []}", Path::new("f.json"));
         assert_eq!(frame.unwrap().bodies, vec![]);
+    }
+
+    /// Found while writing the `panoptic_json` fuzz target's property (every present
+    /// joint and the translation are finite), then checked with that target: a
+    /// coordinate of 1e38 cm passed as a finite number but became infinite in mm (f32),
+    /// and a translation of 1e308 cm became infinite in mm (f64).
+    #[test]
+    fn coordinates_that_overflow_in_millimetres_are_rejected() {
+        let mut values: Vec<String> = (0..COCO19_JOINTS * VALUES_PER_JOINT)
+            .map(|k| if k % 4 == 3 { "0.5" } else { "1.0" }.to_string())
+            .collect();
+        values[5] = "1e38".to_string();
+        let text = format!(
+            "{{\"univTime\": 1, \"bodies\": [{{\"id\": 0, \"joints19\": [{}]}}]}}",
+            values.join(",")
+        );
+        let e = parse_body_frame(&text, Path::new("b.json")).unwrap_err();
+        let (field, problem) = field_error(&e);
+        assert_eq!(field, "bodies[0].joints19");
+        assert!(
+            problem.contains("element [5] = 100000000000000000000000000000000000000 cm"),
+            "{problem}"
+        );
+        // The same value on a missing joint (negative confidence) is not converted.
+        let text = text.replace("1.0,1e38,1.0,0.5", "1.0,1e38,1.0,-1");
+        let frame = parse_body_frame(&text, Path::new("b.json")).unwrap();
+        assert!(frame.bodies[0].pose.joints[1].iter().all(|v| v.is_nan()));
+        // The largest coordinates that fit are kept.
+        let text = text
+            .replace("1e38", "3.4e37")
+            .replace("1.0,3.4e37,1.0,-1", "1.0,3.4e37,1.0,1");
+        let frame = parse_body_frame(&text, Path::new("b.json")).unwrap();
+        let y = frame.bodies[0].pose.joints[1].y;
+        assert!(y.is_finite() && y > 3.3e38, "{y}");
+
+        let e = parse_one(&[("t", "[[1e308],[0],[0]]")]).unwrap_err();
+        let (field, problem) = field_error(&e);
+        assert_eq!(field, "cameras[1].t");
+        assert!(problem.contains("[0] = 1000"), "{problem}");
+        assert!(
+            problem.ends_with("cm is out of range (not finite in mm)"),
+            "{problem}"
+        );
     }
 
     #[test]
