@@ -845,6 +845,7 @@ impl LinkCounters {
 }
 
 /// What the receive path makes of one result of the crate's reader.
+#[allow(clippy::large_enum_variant)] // moved by value into the queue: boxing would allocate per message
 #[derive(Debug)]
 pub enum RxEvent {
     /// A well-formed message from the vehicle, for the control loop.
