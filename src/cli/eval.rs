@@ -68,7 +68,7 @@ pub struct EvalArgs {
 }
 
 /// Loads a policy file into a greedy agent for `rig` (its mode and settings come from
-/// the file's metadata).
+/// the file's metadata); see [`agent_from_bytes`].
 pub fn load_agent(path: &Path, rig: &Rig) -> anyhow::Result<PoseDrlAgent> {
     let (net, cfg) = load_net(path)?;
     Ok(PoseDrlAgent::new(cfg, net, rig, Acting::Greedy, 0)?)
@@ -78,7 +78,25 @@ pub fn load_agent(path: &Path, rig: &Rig) -> anyhow::Result<PoseDrlAgent> {
 /// its metadata records (which fixes the state layout, so the network's shape).
 pub fn load_net(path: &Path) -> anyhow::Result<(PolicyNet, crate::agent::AgentConfig)> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
+    net_from_bytes(&bytes, path)
+}
+
+/// Builds a greedy agent for `rig` from the bytes of a policy file
+/// ([`net_from_bytes`]). `path` names the file in errors. Never panics.
+pub fn agent_from_bytes(bytes: &[u8], path: &Path, rig: &Rig) -> anyhow::Result<PoseDrlAgent> {
+    let (net, cfg) = net_from_bytes(bytes, path)?;
+    Ok(PoseDrlAgent::new(cfg, net, rig, Acting::Greedy, 0)?)
+}
+
+/// The network and agent configuration in the bytes of a policy file: the safetensors
+/// metadata gives the agent's configuration (`agent_config`, validated) and the
+/// feature channels (`channels`), which fix the network shape the tensors must have
+/// ([`PolicyNet::from_safetensors`]). `path` names the file in errors. Never panics.
+pub fn net_from_bytes(
+    bytes: &[u8],
+    path: &Path,
+) -> anyhow::Result<(PolicyNet, crate::agent::AgentConfig)> {
+    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)
         .map_err(|e| anyhow::anyhow!("{}: not a safetensors file: {e}", path.display()))?;
     let meta = meta.metadata().clone().unwrap_or_default();
     let cfg = agent_config_of(&meta, path)?;
@@ -89,7 +107,7 @@ pub fn load_net(path: &Path) -> anyhow::Result<(PolicyNet, crate::agent::AgentCo
         .with_context(|| format!("{}: metadata `channels` is not a number", path.display()))?
         .unwrap_or(crate::world::features::FEATURE_C);
     let shape = PoseDrlAgent::net_shape(&cfg, channels);
-    let (net, _) = PolicyNet::from_safetensors(&bytes, &shape)
+    let (net, _) = PolicyNet::from_safetensors(bytes, &shape)
         .with_context(|| format!("loading {}", path.display()))?;
     Ok((net, cfg))
 }
