@@ -3,10 +3,11 @@
 //! loopback, for the gimbal and the drone, against the offline twin (`eval --store`) of
 //! the same policy. Also the synthetic gimbal demo against `eval --scene`.
 //!
-//! The runs go one at a time, in real time (a 10 ms cycle period): a decision of the
-//! shipped M agent takes 1-5 ms of a shared core, more than a period at a scaled clock.
-//! Missed deadlines are printed, not asserted: on this 2-core VM a decision sometimes
-//! takes 5-13 ms, so "no deadline overrun" is not met yet (README, "Status").
+//! The runs go one at a time, in real time (a 10 ms cycle period), so that the three
+//! processes of a run have the 2-core host to themselves. No deadline overrun: no cycle
+//! over its budget, and every missed deadline a late start (the host woke the loop
+//! late, which the loop cannot prevent; counted and printed). The policy decides on its
+//! worker thread, off the cycle.
 
 mod common;
 
