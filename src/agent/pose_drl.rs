@@ -197,6 +197,11 @@ impl Policy for PoseDrlAgent {
         let Ok(out) = self.net.forward(features, &self.vector) else {
             return Decision::Stop;
         };
+        // Non-finite input (a feature map is not scanned by validation) gives
+        // non-finite output: end the active-view where the camera is, never fly on it.
+        if !(out.view.iter().all(|v| v.is_finite()) && out.p_stop.is_finite()) {
+            return Decision::Stop;
+        }
         let kappa = rig.kappa();
         let mu_a = PI * f64::from(out.view[0]);
         let mu_e = kappa * f64::from(out.view[1]);
@@ -266,6 +271,36 @@ mod tests {
         let cfg = AgentConfig::paper(mode);
         let net = PolicyNet::xavier(PoseDrlAgent::net_shape(&cfg, 128), 11);
         PoseDrlAgent::new(cfg, net, &rig, acting, 5).unwrap()
+    }
+
+    #[test]
+    fn a_non_finite_feature_map_stops_instead_of_flying_on_nan() {
+        let rig = Rig::panoptic_hd();
+        let mut a = agent(Mode::Multi, Acting::Greedy);
+        let mut features = vec![0.1f32; crate::messages::MAP_LEN];
+        let state = |features: &[f32], f: &mut dyn FnMut(&ViewState) -> Decision| {
+            let evidence = crate::policy::ViewEvidence {
+                features,
+                people_detected: 1,
+                first_of_sequence: true,
+                pose: None,
+            };
+            f(&ViewState {
+                rig: &rig,
+                current: 3,
+                visited: &[3],
+                evidence: Some(&evidence),
+                oracle: None,
+            })
+        };
+        a.start_active_view(&rig, 3);
+        let finite = state(&features, &mut |s| a.decide(s));
+        if let Decision::Next(to) = finite {
+            assert!(to.azimuth.is_finite() && to.elevation.is_finite());
+        }
+        features[777] = f32::NAN;
+        a.start_active_view(&rig, 3);
+        assert_eq!(state(&features, &mut |s| a.decide(s)), Decision::Stop);
     }
 
     #[test]
