@@ -109,18 +109,7 @@ fn gimbal_demo_takes_control_flies_within_limits_and_scores_every_active_view() 
     }
     // No shared memory of the run is left behind: none of its services still exists.
     let prefix = report["prefix"].as_str().unwrap().to_string();
-    let mut left = Vec::new();
-    <iceoryx2::prelude::ipc::Service as iceoryx2::service::Service>::list(
-        iceoryx2::prelude::Config::global_config(),
-        |s| {
-            let name = s.static_details.name().to_string();
-            if name.starts_with(&prefix) {
-                left.push(name);
-            }
-            iceoryx2::prelude::CallbackProgression::Continue
-        },
-    )
-    .unwrap();
+    let left = common::services_with_prefix(&prefix);
     assert!(left.is_empty(), "stale services after the demo: {left:?}");
     // And no simulator process outlives it.
     let procs = std::fs::read_dir("/proc")

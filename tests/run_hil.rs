@@ -243,18 +243,7 @@ fn run_takes_control_again_after_the_vehicle_restarts_and_releases_it_on_sigterm
     assert!(summary["counters"]["stale_hold_cycles"].as_u64().unwrap() > 0);
     // SIGTERM left no iceoryx2 service of the controller behind.
     let prefix = format!("ap-run-restart-{}", std::process::id());
-    let mut left = Vec::new();
-    <iceoryx2::prelude::ipc::Service as iceoryx2::service::Service>::list(
-        iceoryx2::prelude::Config::global_config(),
-        |s| {
-            let name = s.static_details.name().to_string();
-            if name.starts_with(&prefix) {
-                left.push(name);
-            }
-            iceoryx2::prelude::CallbackProgression::Continue
-        },
-    )
-    .unwrap();
+    let left = common::services_with_prefix(&prefix);
     assert!(left.is_empty(), "services left after SIGTERM: {left:?}");
     // SAFETY: as above.
     unsafe { libc::kill(second.id() as libc::pid_t, libc::SIGTERM) };

@@ -66,3 +66,22 @@ pub fn sim_binary() -> &'static Path {
         profile_dir.join(format!("firmware-sim{}", std::env::consts::EXE_SUFFIX))
     })
 }
+
+/// The iceoryx2 services whose names start with `prefix` (a finished run must leave
+/// none behind).
+#[allow(dead_code)] // used by some of the test binaries that include this module
+pub fn services_with_prefix(prefix: &str) -> Vec<String> {
+    let mut left = Vec::new();
+    <iceoryx2::prelude::ipc::Service as iceoryx2::service::Service>::list(
+        iceoryx2::prelude::Config::global_config(),
+        |s| {
+            let name = s.static_details.name().to_string();
+            if name.starts_with(prefix) {
+                left.push(name);
+            }
+            iceoryx2::prelude::CallbackProgression::Continue
+        },
+    )
+    .unwrap();
+    left
+}
