@@ -30,6 +30,20 @@ pub fn monotonic_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// CPU time the calling thread has run, ns (`CLOCK_THREAD_CPUTIME_ID`). Time the
+/// thread was preempted, blocked or had its virtual CPU stolen by the hypervisor does
+/// not count, so it tells a cycle's own work from the host's stalls.
+pub fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; the calling thread's CPU clock
+    // always exists on Linux, so the call cannot fail.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
 /// The real monotonic clock scaled by a factor: `now = monotonic * scale`. Scale 1 is
 /// real time; 10 runs ten times faster.
 #[derive(Clone, Copy, Debug)]

@@ -202,15 +202,23 @@ pub trait Trajectory {
 pub struct LoopCounters {
     /// Cycles run.
     pub cycles: u64,
-    /// Cycles whose work exceeded the cycle budget.
+    /// Cycles whose wall time exceeded the cycle budget.
     pub cycle_overruns: u64,
+    /// Of those, the ones whose thread CPU time stayed within the budget: the host
+    /// stalled the cycle (preempted it, or the hypervisor stole its CPU), its own work
+    /// did not overrun.
+    pub host_stall_overruns: u64,
     /// Stage budget overruns, per stage.
     pub stage_overruns: [u64; STAGES],
     /// Deadlines skipped because a cycle ended after the next deadline.
     pub missed_deadlines: u64,
-    /// Of those, the ones whose cycle did less than a period of work: the thread was
-    /// woken (or scheduled) late, by the OS or a hypervisor, not overrun by its work.
+    /// Of those, the ones whose cycle took less than a period of wall time: the thread
+    /// was woken (or scheduled) late, by the OS or a hypervisor, not overrun by its work.
     pub late_start_misses: u64,
+    /// Of those, the ones whose cycle took more than a period of wall time but less than
+    /// a period of its thread's CPU time: the host stalled the cycle. The rest
+    /// (`missed_deadlines - late_start_misses - host_stall_misses`) are the loop's own.
+    pub host_stall_misses: u64,
     /// Observations taken in.
     pub observations: u64,
     /// Observations dropped as invalid.
@@ -317,6 +325,9 @@ pub struct ControlLoop<V, O, S, P, T> {
     travel_ns: u64,
     last_observation_ns: Option<u64>,
     hold_next: bool,
+    /// The last cycle's wall time and thread CPU time (real ns).
+    last_cycle_wall_ns: u64,
+    last_cycle_cpu_ns: u64,
     fused: FusedEstimate,
     timings: StageTimings,
 }
@@ -359,6 +370,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             travel_ns: 0,
             last_observation_ns: None,
             hold_next: false,
+            last_cycle_wall_ns: 0,
+            last_cycle_cpu_ns: 0,
             fused: FusedEstimate {
                 active_view: 0,
                 frame: 0,
@@ -428,9 +441,14 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                 // Never catch up: skip to the next deadline in the future.
                 let missed = (now - deadline) / period + 1;
                 self.counters.missed_deadlines += missed;
-                if now - woke <= period {
+                let wall = now - woke;
+                if wall <= period {
                     // The cycle's work fit in a period: it started too late.
                     self.counters.late_start_misses += missed;
+                } else if own_share(wall, self.last_cycle_cpu_ns, self.last_cycle_wall_ns) <= period
+                {
+                    // Its CPU time fit in a period: the host stalled it.
+                    self.counters.host_stall_misses += missed;
                 }
                 deadline += missed * period;
                 self.hold_next = true;
@@ -446,6 +464,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         let start = clock.now_ns();
         let dt = 1.0 / self.cfg.rate_hz;
         let mut marks = [0u64; STAGES + 1];
+        let cpu_start = crate::clock::thread_cpu_ns();
         marks[0] = work();
         // 1. Telemetry.
         let tel = self.vehicle.poll(start);
@@ -558,8 +577,16 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         if publish > u64::from(self.cfg.stage_budget_us[STAGES - 1]) * 1000 {
             self.counters.stage_overruns[STAGES - 1] += 1;
         }
-        if end.saturating_sub(marks[0]) > u64::from(self.cfg.cycle_budget_us) * 1000 {
+        let cpu = crate::clock::thread_cpu_ns().saturating_sub(cpu_start);
+        let wall = end.saturating_sub(marks[0]);
+        (self.last_cycle_wall_ns, self.last_cycle_cpu_ns) = (wall, cpu);
+        let budget = u64::from(self.cfg.cycle_budget_us) * 1000;
+        if wall > budget {
+            // Held either way: the cycle's data is late, whoever stretched it.
             self.counters.cycle_overruns += 1;
+            if cpu <= budget {
+                self.counters.host_stall_overruns += 1;
+            }
             self.hold_next = true;
         }
     }
@@ -797,6 +824,15 @@ impl Trajectory for crate::motion::OrbitPlanner {
     }
 }
 
+/// The part of a cycle's `wall` time (the loop clock's units) that was the cycle's own
+/// work: `wall` scaled by the cycle's CPU share (`cpu_ns / wall_ns`, both real time).
+fn own_share(wall: u64, cpu_ns: u64, wall_ns: u64) -> u64 {
+    if wall_ns == 0 {
+        return wall;
+    }
+    (wall as f64 * (cpu_ns.min(wall_ns) as f64 / wall_ns as f64)) as u64
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -807,20 +843,47 @@ mod tests {
 
     const PERIOD_NS: u64 = 10_000_000;
 
-    /// A vehicle at rest at `at`; its poll busy-waits `slow_ns` of real time once.
+    /// A slow telemetry read, once: `real_ns` of the thread's own CPU work (`busy`) or
+    /// of the thread blocked as if the host stalled it (not `busy`), and the loop's
+    /// clock moved on by `clock_ns` meanwhile.
+    #[derive(Clone, Copy)]
+    struct Slow {
+        busy: bool,
+        real_ns: u64,
+        clock_ns: u64,
+    }
+
+    impl Slow {
+        /// `ns` of CPU work, the loop's clock moving with it.
+        fn busy(ns: u64) -> Self {
+            Self {
+                busy: true,
+                real_ns: ns,
+                clock_ns: ns,
+            }
+        }
+    }
+
+    /// A vehicle at rest at `at`; its first poll is `slow` if given.
     struct AtRest {
         at: ViewAngles,
-        slow_ns: Option<u64>,
+        slow: Option<Slow>,
+        clock: std::rc::Rc<ManualClock>,
         sent: Vec<OrbitSetpoint>,
     }
 
     impl VehicleIo for AtRest {
         fn poll(&mut self, _now: u64) -> Telemetry {
-            if let Some(ns) = self.slow_ns.take() {
-                let t0 = crate::clock::monotonic_ns();
-                while crate::clock::monotonic_ns() - t0 < ns {
-                    std::hint::spin_loop();
+            if let Some(slow) = self.slow.take() {
+                if slow.busy {
+                    let t0 = crate::clock::thread_cpu_ns();
+                    while crate::clock::thread_cpu_ns() - t0 < slow.real_ns {
+                        std::hint::spin_loop();
+                    }
+                } else {
+                    std::thread::sleep(std::time::Duration::from_nanos(slow.real_ns));
                 }
+                self.clock.advance(slow.clock_ns);
             }
             Telemetry {
                 angles: Some(self.at),
@@ -888,7 +951,7 @@ mod tests {
 
     fn test_loop(
         fresh: fn(u64) -> bool,
-        slow_ns: Option<u64>,
+        slow: Option<Slow>,
     ) -> (TestLoop, std::rc::Rc<ManualClock>) {
         let rig = Rig::panoptic_hd();
         let at = rig.angles(0);
@@ -898,7 +961,8 @@ mod tests {
         let io = LoopIo {
             vehicle: AtRest {
                 at,
-                slow_ns,
+                slow,
+                clock: clock.clone(),
                 sent: Vec::new(),
             },
             observations: Frames {
@@ -925,7 +989,7 @@ mod tests {
         // Cycle 0 overruns (3 ms of telemetry against the 2 ms budget) and has no frame;
         // cycle 1's frame is due (settled, first of an active-view) but held; cycle 2's
         // is taken.
-        let (mut lp, clock) = test_loop(|k| k >= 1, Some(3_000_000));
+        let (mut lp, clock) = test_loop(|k| k >= 1, Some(Slow::busy(3_000_000)));
         step(&mut lp, &clock);
         assert_eq!(lp.counters().cycle_overruns, 1);
         step(&mut lp, &clock);
@@ -933,6 +997,56 @@ mod tests {
         step(&mut lp, &clock);
         assert_eq!(lp.counters().views, 1, "{:?}", lp.counters());
         assert_eq!(lp.counters().cycle_overruns, 1);
+    }
+
+    #[test]
+    fn an_overrun_of_the_cycles_own_work_is_not_a_host_stall() {
+        let (mut lp, clock) = test_loop(|_| false, Some(Slow::busy(3_000_000)));
+        step(&mut lp, &clock);
+        assert_eq!(lp.counters().cycle_overruns, 1);
+        assert_eq!(lp.counters().host_stall_overruns, 0);
+    }
+
+    #[test]
+    fn a_cycle_stalled_by_the_host_is_held_and_counted_as_a_host_stall() {
+        let stall = Slow {
+            busy: false,
+            real_ns: 3_000_000,
+            clock_ns: 3_000_000,
+        };
+        let (mut lp, clock) = test_loop(|k| k >= 1, Some(stall));
+        step(&mut lp, &clock);
+        assert_eq!(lp.counters().cycle_overruns, 1);
+        assert_eq!(lp.counters().host_stall_overruns, 1);
+        step(&mut lp, &clock);
+        assert_eq!(lp.counters().views, 0, "the cycle after a stall holds too");
+    }
+
+    /// Runs `run` for 3 cycles with a first cycle that takes 2.5 periods of the loop's
+    /// clock; returns the counters.
+    fn run_with_a_long_first_cycle(busy: bool) -> LoopCounters {
+        let slow = Slow {
+            busy,
+            real_ns: 3_000_000,
+            clock_ns: 25_000_000,
+        };
+        let (mut lp, clock) = test_loop(|_| false, Some(slow));
+        lp.run(&*clock, |c| c.cycles >= 3);
+        *lp.counters()
+    }
+
+    #[test]
+    fn a_deadline_missed_by_the_cycles_own_work_is_the_loops_own_miss() {
+        let c = run_with_a_long_first_cycle(true);
+        assert_eq!(c.missed_deadlines, 2, "{c:?}");
+        assert_eq!((c.late_start_misses, c.host_stall_misses), (0, 0), "{c:?}");
+    }
+
+    #[test]
+    fn a_deadline_missed_while_the_host_stalled_the_cycle_is_a_host_stall_miss() {
+        let c = run_with_a_long_first_cycle(false);
+        assert_eq!(c.missed_deadlines, 2, "{c:?}");
+        assert_eq!((c.late_start_misses, c.host_stall_misses), (0, 2), "{c:?}");
     }
 
     #[test]

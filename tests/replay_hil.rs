@@ -4,9 +4,10 @@
 //! the same policy. Also the synthetic gimbal demo against `eval --scene`.
 //!
 //! The runs go one at a time, in real time (a 10 ms cycle period), so that the three
-//! processes of a run have the 2-core host to themselves. No deadline overrun: every
-//! missed deadline a late start (the host woke the loop late, which the loop cannot
-//! prevent; counted and printed). The policy decides on its worker thread, off the
+//! processes of a run have the 2-core host to themselves. No deadline missed and no
+//! budget overrun by the loop's own work: every miss a late start or a host stall (the
+//! host woke the loop late, or took its CPU away mid-cycle: the loop cannot prevent
+//! either; counted and printed). The policy decides on its worker thread, off the
 //! cycle.
 
 mod common;
@@ -103,13 +104,34 @@ fn check(report: &serde_json::Value, record: &serde_json::Value, twin: &serde_js
     let c = &report["counters"];
     assert_eq!(c["active_views"], 2, "{c}");
     eprintln!(
-        "missed deadlines {} (late starts {}); loop work: {}",
-        c["missed_deadlines"], c["late_start_misses"], report["budget_table"]
+        "missed deadlines {} (late starts {}, host stalls {}); overruns {} (host stalls {}); loop work: {}",
+        c["missed_deadlines"],
+        c["late_start_misses"],
+        c["host_stall_misses"],
+        c["cycle_overruns"],
+        c["host_stall_overruns"],
+        report["budget_table"]
     );
-    // Missed deadlines and cycles over budget are printed, not asserted: on this shared
-    // 2-core host a socket call is sometimes descheduled for several ms, so a run can
-    // miss a deadline by a cycle the loop's own work did not stretch. The policy decides
-    // off the cycle.
+    // No deadline missed and no budget overrun by the loop's own work: every miss a late
+    // start (the host woke the loop late) or a host stall (the cycle's thread CPU time
+    // fit, the host took the CPU away), counted and printed. On this shared 2-core
+    // host both happen; neither is the loop's doing. The policy decides off the cycle.
+    let own = |all: &str, excused: &[&str]| {
+        c[all].as_u64().unwrap() - excused.iter().map(|k| c[*k].as_u64().unwrap()).sum::<u64>()
+    };
+    assert_eq!(
+        own(
+            "missed_deadlines",
+            &["late_start_misses", "host_stall_misses"]
+        ),
+        0,
+        "deadlines missed by the loop's own work: {c}"
+    );
+    assert_eq!(
+        own("cycle_overruns", &["host_stall_overruns"]),
+        0,
+        "cycles over budget by the loop's own work: {c}"
+    );
     assert_eq!(c["decisions_refused"], 0, "{c}");
     assert!(
         c["decision_wait_cycles"].as_u64().unwrap() > 0,

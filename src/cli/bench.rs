@@ -53,8 +53,12 @@ pub struct BenchReport {
     pub missed_deadlines: u64,
     /// Of those, misses after a late start (less than a period of work).
     pub late_start_misses: u64,
-    /// Cycles whose work exceeded the cycle budget.
+    /// Of those, misses whose cycle the host stalled (less than a period of CPU time).
+    pub host_stall_misses: u64,
+    /// Cycles whose wall time exceeded the cycle budget.
     pub cycle_overruns: u64,
+    /// Of those, cycles whose thread CPU time stayed within the budget (host stalls).
+    pub host_stall_overruns: u64,
     /// The loop's per-stage work against the budgets, from the flight.
     pub loop_stages: Vec<BudgetRow>,
     /// Frame capture to setpoint read by firmware-sim, stage by stage (real time).
@@ -260,20 +264,24 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         realtime: session.report.realtime,
         missed_deadlines: session.report.counters.missed_deadlines,
         late_start_misses: session.report.counters.late_start_misses,
+        host_stall_misses: session.report.counters.host_stall_misses,
         cycle_overruns: session.report.counters.cycle_overruns,
+        host_stall_overruns: session.report.counters.host_stall_overruns,
         loop_stages: session.report.budget_table.clone(),
         end_to_end: session.report.end_to_end_table.clone(),
         end_to_end_matched: session.report.end_to_end_matched,
         isolated,
     };
     println!(
-        "loop: {} cycles against firmware-sim at time scale {}, SCHED_FIFO {}, cycle overruns {}, missed deadlines {} ({} after a late start)",
+        "loop: {} cycles against firmware-sim at time scale {}, SCHED_FIFO {}, cycle overruns {} ({} host stalls: CPU time within budget), missed deadlines {} ({} after a late start, {} host stalls)",
         report.cycles,
         report.time_scale,
         if report.realtime { "yes" } else { "no" },
         report.cycle_overruns,
+        report.host_stall_overruns,
         report.missed_deadlines,
-        report.late_start_misses
+        report.late_start_misses,
+        report.host_stall_misses
     );
     print!("{}", format_table(&report.loop_stages));
     println!(
