@@ -15,7 +15,7 @@ use crate::clock::Clock;
 use crate::decisions::{DecisionDone, Decisions};
 use crate::fusion::fuse;
 use crate::matching::{COST_THRESHOLD, assign, cost};
-use crate::messages::{FusedEstimate, MAP_LEN, MAX_VIEWS, Observation, STAGES, StageTimings};
+use crate::messages::{FusedEstimate, MAX_VIEWS, Observation, STAGES, StageTimings};
 use crate::policy::{Decision, EvidenceNeed, POSE_HISTORY, PoseEvidence, ViewEvidence, ViewState};
 use crate::rig::{Rig, ViewAngles};
 use crate::skeleton::{JOINTS, MAX_PEOPLE, Pose};
@@ -208,6 +208,10 @@ pub struct LoopCounters {
     /// stalled the cycle (preempted it, or the hypervisor stole its CPU), its own work
     /// did not overrun.
     pub host_stall_overruns: u64,
+    /// The largest thread CPU time of one cycle, ns, and that cycle's number.
+    pub max_cycle_cpu_ns: u64,
+    /// The cycle of `max_cycle_cpu_ns`.
+    pub max_cycle_cpu_at: u64,
     /// Stage budget overruns, per stage.
     pub stage_overruns: [u64; STAGES],
     /// Deadlines skipped because a cycle ended after the next deadline.
@@ -363,7 +367,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             phase: Phase::AwaitFirst { after_frame: None },
             tracks: [Track::empty(); MAX_PEOPLE],
             history: [Pose::missing(); POSE_HISTORY],
-            zero_map: vec![0.0; MAP_LEN].into_boxed_slice(),
+            zero_map: crate::messages::resident_map(),
             visited: heapless::Vec::new(),
             frame: 0,
             active_view_start_ns: 0,
@@ -580,6 +584,10 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         let cpu = crate::clock::thread_cpu_ns().saturating_sub(cpu_start);
         let wall = end.saturating_sub(marks[0]);
         (self.last_cycle_wall_ns, self.last_cycle_cpu_ns) = (wall, cpu);
+        if cpu > self.counters.max_cycle_cpu_ns {
+            self.counters.max_cycle_cpu_ns = cpu;
+            self.counters.max_cycle_cpu_at = self.counters.cycles - 1;
+        }
         let budget = u64::from(self.cfg.cycle_budget_us) * 1000;
         if wall > budget {
             // Held either way: the cycle's data is late, whoever stretched it.

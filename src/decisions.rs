@@ -10,7 +10,7 @@
 //! through two bounded `std::sync::mpsc` channels (`try_send` / `try_recv`: no lock
 //! held across a decision, no allocation, never blocking the loop).
 
-use crate::messages::{MAP_LEN, MAX_VIEWS};
+use crate::messages::MAX_VIEWS;
 use crate::policy::{
     Decision, EvidenceNeed, POSE_HISTORY, Policy, PoseEvidence, ViewEvidence, ViewState,
 };
@@ -122,7 +122,7 @@ impl Request {
             current: 0,
             visited: heapless::Vec::new(),
             has_evidence: false,
-            features: vec![0.0; MAP_LEN].into_boxed_slice(),
+            features: crate::messages::resident_map(),
             features_len: 0,
             people_detected: 0,
             first_of_sequence: false,

@@ -44,6 +44,18 @@ pub struct StageHistograms {
     policy: Histogram<u64>,
     decision_wait: Histogram<u64>,
     over: [u64; STAGES + 4],
+    worst: Option<WorstCycle>,
+}
+
+/// The cycle with the most work: where its time went.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct WorstCycle {
+    /// Its cycle number.
+    pub cycle: u64,
+    /// Its work, us (the sum of its stages).
+    pub total_us: f64,
+    /// Each stage's share, us, as (stage name, us).
+    pub stage_us: Vec<(String, f64)>,
 }
 
 fn histogram() -> Histogram<u64> {
@@ -68,7 +80,13 @@ impl StageHistograms {
             policy: histogram(),
             decision_wait: histogram(),
             over: [0; STAGES + 4],
+            worst: None,
         }
+    }
+
+    /// The cycle with the most work recorded so far.
+    pub fn worst_cycle(&self) -> Option<&WorstCycle> {
+        self.worst.as_ref()
     }
 
     /// Records one cycle's timings against `cfg`'s budgets.
@@ -83,6 +101,22 @@ impl StageHistograms {
             }
         }
         self.cycle.saturating_record(total.clamp(1, MAX_NS));
+        let total_us = total as f64 / 1000.0;
+        if self.worst.as_ref().is_none_or(|w| total_us > w.total_us) {
+            // Allocates, but only in the recorder, never in the loop's cycle.
+            self.worst = Some(WorstCycle {
+                cycle: t.cycle,
+                total_us,
+                stage_us: (0..STAGES)
+                    .map(|s| {
+                        (
+                            STAGE_NAMES[s].to_string(),
+                            f64::from(t.stage_ns[s]) / 1000.0,
+                        )
+                    })
+                    .collect(),
+            });
+        }
         if total > u64::from(cfg.cycle_budget_us) * 1000 {
             self.over[STAGES] += 1;
         }

@@ -16,6 +16,17 @@ use iceoryx2::prelude::ZeroCopySend;
 /// Floats in one feature map (C x H x W).
 pub const MAP_LEN: usize = FEATURE_C * FEATURE_H * FEATURE_W;
 
+/// A zeroed feature-map buffer ([`MAP_LEN`] floats) whose pages are already mapped.
+/// `vec![0.0; n]` of this size comes from lazily mapped zero pages, so the first cycle
+/// that copied into it would take ~100 page faults; this writes every page once, at
+/// start-up. The fill value goes through `black_box` so the compiler cannot turn the
+/// writes back into a lazily zeroed allocation.
+pub fn resident_map() -> Box<[f32]> {
+    let mut v = Vec::with_capacity(MAP_LEN);
+    v.resize(MAP_LEN, std::hint::black_box(0.0));
+    v.into_boxed_slice()
+}
+
 /// Most views one active-view can visit (Pose-DRL: 8 single-target, 10 multi-target).
 pub const MAX_VIEWS: usize = 16;
 
@@ -311,6 +322,30 @@ impl Observation {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Minor page faults of the calling thread so far.
+    fn thread_page_faults() -> i64 {
+        // SAFETY: `usage` is a valid, writable rusage; RUSAGE_THREAD is Linux's.
+        let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+        unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut usage) };
+        usage.ru_minflt
+    }
+
+    #[test]
+    fn a_resident_map_takes_no_page_fault_when_first_written() {
+        let touch = |map: &mut [f32]| {
+            let before = thread_page_faults();
+            for x in map.iter_mut().step_by(1024) {
+                *x = 1.0;
+            }
+            std::hint::black_box(&map);
+            thread_page_faults() - before
+        };
+        let mut resident = resident_map();
+        assert!(resident.iter().all(|&x| x == 0.0));
+        // `vec![0.0; MAP_LEN]` fresh from the kernel faults on about 98 of these pages.
+        assert!(touch(&mut resident) <= 2, "faults writing a resident map");
+    }
 
     fn boxed() -> Box<std::mem::MaybeUninit<Observation>> {
         Box::new_uninit()

@@ -104,34 +104,13 @@ fn check(report: &serde_json::Value, record: &serde_json::Value, twin: &serde_js
     let c = &report["counters"];
     assert_eq!(c["active_views"], 2, "{c}");
     eprintln!(
-        "missed deadlines {} (late starts {}, host stalls {}); overruns {} (host stalls {}); loop work: {}",
-        c["missed_deadlines"],
-        c["late_start_misses"],
-        c["host_stall_misses"],
-        c["cycle_overruns"],
-        c["host_stall_overruns"],
-        report["budget_table"]
+        "loop work: {}\nworst cycle: {}",
+        report["budget_table"], report["worst_cycle"]
     );
-    // No deadline missed and no budget overrun by the loop's own work: every miss a late
-    // start (the host woke the loop late) or a host stall (the cycle's thread CPU time
-    // fit, the host took the CPU away), counted and printed. On this shared 2-core
-    // host both happen; neither is the loop's doing. The policy decides off the cycle.
-    let own = |all: &str, excused: &[&str]| {
-        c[all].as_u64().unwrap() - excused.iter().map(|k| c[*k].as_u64().unwrap()).sum::<u64>()
-    };
-    assert_eq!(
-        own(
-            "missed_deadlines",
-            &["late_start_misses", "host_stall_misses"]
-        ),
-        0,
-        "deadlines missed by the loop's own work: {c}"
-    );
-    assert_eq!(
-        own("cycle_overruns", &["host_stall_overruns"]),
-        0,
-        "cycles over budget by the loop's own work: {c}"
-    );
+    // No deadline missed and no budget overrun by the loop's own work. On this shared
+    // 2-core host late starts and host stalls happen; neither is the loop's doing. The
+    // policy decides off the cycle.
+    common::assert_no_overrun_of_its_own(c);
     assert_eq!(c["decisions_refused"], 0, "{c}");
     assert!(
         c["decision_wait_cycles"].as_u64().unwrap() > 0,

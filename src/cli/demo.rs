@@ -153,6 +153,8 @@ pub struct DemoReport {
     pub timings_received: usize,
     /// Per-stage and whole-cycle work against the `[loop]` budgets.
     pub budget_table: Vec<crate::latency::BudgetRow>,
+    /// The cycle with the most work, stage by stage.
+    pub worst_cycle: Option<crate::latency::WorstCycle>,
     /// Frame capture to setpoint read by the vehicle, stage by stage, real time, over
     /// the cycles that took an observation in.
     pub end_to_end_table: Vec<crate::latency::BudgetRow>,
@@ -584,6 +586,7 @@ pub fn fly_session(args: &DemoArgs, stop_at: StopAt, print: bool) -> anyhow::Res
         cycle_us: [0.5, 0.9, 0.99, 0.999, 1.0].map(|q| collected.stages.cycle_quantile_us(q)),
         timings_received: collected.stages.len() as usize,
         budget_table: collected.stages.table(&cfg.control),
+        worst_cycle: collected.stages.worst_cycle().cloned(),
         end_to_end_table,
         end_to_end_matched: matched.iter().flatten().count(),
         setpoints_refused: refused,

@@ -85,3 +85,33 @@ pub fn services_with_prefix(prefix: &str) -> Vec<String> {
     .unwrap();
     left
 }
+
+/// Asserts that a run's loop counters (`report["counters"]`) show no deadline missed and
+/// no cycle over budget by the loop's own work: every miss a late start or a host stall,
+/// every overrun a host stall (the cycle's thread CPU time within budget). The host's
+/// misses are printed.
+#[allow(dead_code)] // used by some of the test binaries that include this module
+pub fn assert_no_overrun_of_its_own(c: &serde_json::Value) {
+    let n = |k: &str| c[k].as_u64().unwrap_or_else(|| panic!("counter {k}: {c}"));
+    eprintln!(
+        "missed deadlines {} (late starts {}, host stalls {}); overruns {} (host stalls {}); \
+         most CPU in a cycle {} us (cycle {})",
+        n("missed_deadlines"),
+        n("late_start_misses"),
+        n("host_stall_misses"),
+        n("cycle_overruns"),
+        n("host_stall_overruns"),
+        n("max_cycle_cpu_ns") / 1000,
+        n("max_cycle_cpu_at"),
+    );
+    assert_eq!(
+        n("missed_deadlines") - n("late_start_misses") - n("host_stall_misses"),
+        0,
+        "deadlines missed by the loop's own work: {c}"
+    );
+    assert_eq!(
+        n("cycle_overruns") - n("host_stall_overruns"),
+        0,
+        "cycles over budget by the loop's own work: {c}"
+    );
+}
