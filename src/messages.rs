@@ -219,8 +219,8 @@ pub enum ObservationError {
     #[error("published before it was captured")]
     TimeOrder,
     /// A detection has a non-finite box, confidence or feature, a box coordinate beyond
-    /// [`PIXEL_LIMIT`], a confidence outside 0..=1 or a feature whose norm exceeds
-    /// [`FEATURE_NORM_LIMIT`].
+    /// [`PIXEL_LIMIT`], a confidence or joint confidence outside 0..=1 or a feature
+    /// whose norm exceeds [`FEATURE_NORM_LIMIT`].
     #[error("detection {0} has a non-finite or out-of-range box, confidence or feature")]
     Detection(usize),
     /// A detection's pose has an infinite coordinate, or one beyond [`WORLD_LIMIT_MM`]
@@ -283,16 +283,14 @@ impl Observation {
             return Err(ObservationError::TimeOrder);
         }
         for (i, d) in self.detections[..self.people as usize].iter().enumerate() {
-            let finite = d
-                .joint_confidence
-                .iter()
-                .chain(d.feature.iter())
-                .all(|v| v.is_finite());
+            let finite = d.feature.iter().all(|v| v.is_finite());
+            let unit = |v: &f32| (0.0..=1.0).contains(v);
             // Accumulated in f64: the norm of a feature of f32::MAX values is finite.
             let feature_norm_sq: f64 = d.feature.iter().map(|&v| f64::from(v).powi(2)).sum();
             if !finite
                 || !d.bbox.iter().all(|v| v.abs() <= PIXEL_LIMIT)
-                || !(0.0..=1.0).contains(&d.confidence)
+                || !unit(&d.confidence)
+                || !d.joint_confidence.iter().all(unit)
                 || d.bbox[0] > d.bbox[2]
                 || d.bbox[1] > d.bbox[3]
                 || feature_norm_sq > f64::from(FEATURE_NORM_LIMIT).powi(2)
@@ -337,6 +335,16 @@ mod tests {
         obs.detections[0].feature[3] = f32::NAN;
         assert_eq!(obs.validate(31), Err(ObservationError::Detection(0)));
         obs.detections[0].feature[3] = 0.0;
+        for bad in [f32::NAN, -0.1, 1.5, f32::INFINITY] {
+            obs.detections[0].joint_confidence[7] = bad;
+            assert_eq!(
+                obs.validate(31),
+                Err(ObservationError::Detection(0)),
+                "joint confidence {bad}"
+            );
+        }
+        obs.detections[0].joint_confidence[7] = 1.0;
+        assert_eq!(obs.validate(31), Ok(()));
         obs.detections[0].pose_mm[2][1] = f32::INFINITY;
         assert_eq!(obs.validate(31), Err(ObservationError::Pose(0)));
         obs.detections[0].pose_mm[2][1] = f32::NAN;
