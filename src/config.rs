@@ -315,9 +315,9 @@ impl ControllerConfig {
                 m.radius_m
             ));
         }
-        if m.radius_m < m.geofence.min_distance_m {
+        if m.radius_m <= m.geofence.min_distance_m {
             return Err(format!(
-                "[motion] radius_m = {} is inside geofence.min_distance_m = {}: every orbit setpoint would be refused",
+                "[motion] radius_m = {} is not outside geofence.min_distance_m = {}: every orbit setpoint would be refused",
                 m.radius_m, m.geofence.min_distance_m
             ));
         }
@@ -370,6 +370,152 @@ mod controller_tests {
         let mut c = ControllerConfig::default();
         c.control.cycle_budget_us = 20_000;
         assert!(c.validate().unwrap_err().contains("cycle_budget_us"));
+    }
+
+    /// One rule per row: a config file that breaks it (every other key at its
+    /// default) fails to load with an error naming the file, the key and the value.
+    #[test]
+    fn every_contradictory_or_out_of_range_value_fails_naming_file_key_and_value() {
+        let axis = |v: &str, a: &str, j: &str| {
+            format!("{{ max_velocity = {v}, max_acceleration = {a}, max_jerk = {j} }}")
+        };
+        let fence = |lo: &str, hi: &str, d: &str| {
+            format!("{{ min_altitude_m = {lo}, max_altitude_m = {hi}, min_distance_m = {d} }}")
+        };
+        let cases: Vec<(String, &[&str])> = vec![
+            ("[loop]\nrate_hz = 0.0".into(), &["rate_hz", "= 0"]),
+            ("[loop]\nrate_hz = nan".into(), &["rate_hz", "NaN"]),
+            ("[loop]\nrate_hz = 5000.0".into(), &["rate_hz", "5000"]),
+            (
+                "[loop]\ncycle_budget_us = 20000".into(),
+                &["cycle_budget_us", "20000", "period"],
+            ),
+            (
+                "[loop]\ncycle_budget_us = 0".into(),
+                &["cycle_budget_us", "= 0"],
+            ),
+            (
+                "[loop]\nstage_budget_us = [200, 300, 3000, 200, 200, 100]".into(),
+                &["stage_budget_us[2]", "3000", "cycle_budget_us"],
+            ),
+            (
+                "[loop]\nstage_budget_us = [0, 300, 1000, 200, 200, 100]".into(),
+                &["stage_budget_us[0]", "= 0"],
+            ),
+            (
+                "[loop]\nobservation_timeout_s = 0.015".into(),
+                &["observation_timeout_s", "0.015", "two cycle periods"],
+            ),
+            (
+                "[loop]\nobservation_timeout_s = -1.0".into(),
+                &["observation_timeout_s", "-1"],
+            ),
+            (
+                "[loop]\nsettle_angle_rad = 0.0".into(),
+                &["settle_angle_rad", "= 0"],
+            ),
+            (
+                "[loop]\nsettle_rate_rad_s = -0.1".into(),
+                &["settle_rate_rad_s", "-0.1"],
+            ),
+            ("[loop]\nmax_views = 0".into(), &["max_views", "= 0"]),
+            ("[loop]\nmax_views = 17".into(), &["max_views", "17"]),
+            (
+                "[loop]\nrealtime_priority = 120".into(),
+                &["realtime_priority", "120"],
+            ),
+            (
+                "[loop]\npolicy_budget_us = 0".into(),
+                &["policy_budget_us", "= 0"],
+            ),
+            (
+                "[loop]\nend_to_end_budget_us = 0".into(),
+                &["end_to_end_budget_us", "= 0"],
+            ),
+            (
+                format!("[motion]\nazimuth = {}", axis("-1.0", "2.0", "10.0")),
+                &["azimuth", "max_velocity", "-1"],
+            ),
+            (
+                format!("[motion]\nelevation = {}", axis("1.0", "0.0", "10.0")),
+                &["elevation", "max_acceleration", "= 0"],
+            ),
+            (
+                format!("[motion]\nazimuth = {}", axis("1.0", "2.0", "0.0")),
+                &["azimuth", "max_jerk", "= 0"],
+            ),
+            (
+                format!("[motion]\nelevation = {}", axis("1.0", "2.0", "inf")),
+                &["elevation", "max_jerk", "inf"],
+            ),
+            (
+                format!("[motion]\ngeofence = {}", fence("5.0", "4.5", "1.5")),
+                &["min_altitude_m = 5", "max_altitude_m = 4.5"],
+            ),
+            (
+                format!("[motion]\ngeofence = {}", fence("4.5", "4.5", "1.5")),
+                &["min_altitude_m = 4.5", "max_altitude_m = 4.5"],
+            ),
+            (
+                format!("[motion]\ngeofence = {}", fence("0.5", "4.5", "-1.0")),
+                &["min_distance_m", "-1"],
+            ),
+            (
+                format!("[motion]\ngeofence = {}", fence("nan", "4.5", "1.5")),
+                &["min_altitude_m", "NaN"],
+            ),
+            (
+                "[motion]\nradius_m = 1.5".into(),
+                &["radius_m = 1.5", "min_distance_m = 1.5"],
+            ),
+            (
+                "[motion]\nradius_m = 1.0".into(),
+                &["radius_m = 1", "min_distance_m = 1.5"],
+            ),
+            ("[motion]\nradius_m = 0.0".into(), &["radius_m", "= 0"]),
+            (
+                "[motion]\nmax_speed_m_s = 0.0".into(),
+                &["max_speed_m_s", "= 0"],
+            ),
+            (
+                "[motion]\nmax_speed_m_s = -3.0".into(),
+                &["max_speed_m_s", "-3"],
+            ),
+            ("[policy]\nviews = 0".into(), &["views", "= 0"]),
+            (
+                "[policy]\nviews = 12".into(),
+                &["views = 12", "max_views = 10"],
+            ),
+            ("[transport]\nprefix = \"\"".into(), &["prefix", "\"\""]),
+            (
+                "[mavlink]\nheartbeat_timeout_s = 0.0".into(),
+                &["heartbeat_timeout_s", "= 0"],
+            ),
+            ("[mavlink]\nsystem_id = 0".into(), &["system_id", "= 0"]),
+            (
+                "[mavlink]\ncomponent_id = 1".into(),
+                &["component_id", "= 1"],
+            ),
+            (
+                "[mavlink]\nendpoint = \"tcp:127.0.0.1:5760\"".into(),
+                &["endpoint", "tcp:127.0.0.1:5760"],
+            ),
+        ];
+        let dir = std::env::temp_dir().join(format!("ap-cfg-rules-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for (k, (text, needles)) in cases.iter().enumerate() {
+            let p = dir.join(format!("rule-{k}.toml"));
+            std::fs::write(&p, text).unwrap();
+            let msg = match ControllerConfig::load(&p) {
+                Ok(_) => panic!("rule {k} accepted:\n{text}"),
+                Err(e) => e.to_string(),
+            };
+            assert!(msg.contains(&format!("rule-{k}.toml")), "{msg}");
+            for needle in *needles {
+                assert!(msg.contains(needle), "rule {k}: {needle:?} not in {msg:?}");
+            }
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -126,6 +126,26 @@ impl LoopConfig {
                 "1..=the period",
             );
         }
+        const STAGE_FIELDS: [&str; STAGES] = [
+            "stage_budget_us[0] (telemetry)",
+            "stage_budget_us[1] (observation)",
+            "stage_budget_us[2] (decision)",
+            "stage_budget_us[3] (trajectory)",
+            "stage_budget_us[4] (setpoint)",
+            "stage_budget_us[5] (publish)",
+        ];
+        for (field, &v) in STAGE_FIELDS.into_iter().zip(&self.stage_budget_us) {
+            if v == 0 || v > self.cycle_budget_us {
+                return err(field, f64::from(v), "1..=cycle_budget_us");
+            }
+        }
+        if self.observation_timeout_s * self.rate_hz < 2.0 {
+            return err(
+                "observation_timeout_s",
+                self.observation_timeout_s,
+                "at least two cycle periods (2 / rate_hz), or every cycle holds",
+            );
+        }
         for (field, v) in [
             ("policy_budget_us", self.policy_budget_us),
             ("end_to_end_budget_us", self.end_to_end_budget_us),

@@ -697,6 +697,221 @@ mod tests {
         assert!(e.to_string().contains("boat"), "{e}");
     }
 
+    /// One rule per row, each broken in a copy of the shipped drone config: the error
+    /// names the file, the dotted key and the value.
+    #[test]
+    fn every_contradictory_or_out_of_range_value_fails_naming_file_key_and_value() {
+        let cases: &[(&str, &str, &str, &str)] = &[
+            // (text in sim-drone.toml, replacement, key, value)
+            (
+                "endpoint = \"udpin:127.0.0.1:14580\"",
+                "endpoint = \"tcp:127.0.0.1:5760\"",
+                "mavlink.endpoint",
+                "tcp:127.0.0.1:5760",
+            ),
+            ("system_id = 1", "system_id = 0", "mavlink.system_id", "0"),
+            (
+                "autopilot_component = 1",
+                "autopilot_component = 0",
+                "mavlink.autopilot_component",
+                "0",
+            ),
+            (
+                "gimbal_component = 154",
+                "gimbal_component = 1",
+                "mavlink.gimbal_component",
+                "1",
+            ),
+            ("max_peers = 8", "max_peers = 0", "mavlink.max_peers", "0"),
+            (
+                "physics_step_s = 0.005",
+                "physics_step_s = 0.0",
+                "vehicle.physics_step_s",
+                "0",
+            ),
+            (
+                "min_rad = -1.5708",
+                "min_rad = 0.6",
+                "vehicle.gimbal.pitch.max_rad",
+                "0.5236",
+            ),
+            (
+                "min_rad = -1.5708",
+                "min_rad = 0.5236",
+                "vehicle.gimbal.pitch.max_rad",
+                "0.5236",
+            ),
+            (
+                "min_rad = -1.0",
+                "min_rad = -7.0",
+                "vehicle.gimbal.yaw.min_rad",
+                "-7",
+            ),
+            (
+                "max_rate_rad_s = 2.0",
+                "max_rate_rad_s = 0.0",
+                "vehicle.gimbal.pitch.max_rate_rad_s",
+                "0",
+            ),
+            (
+                "max_accel_rad_s2 = 10.0",
+                "max_accel_rad_s2 = -10.0",
+                "vehicle.gimbal.pitch.max_accel_rad_s2",
+                "-10",
+            ),
+            (
+                "lag_time_constant_s = 0.02",
+                "lag_time_constant_s = 2.0",
+                "vehicle.gimbal.pitch.lag_time_constant_s",
+                "2",
+            ),
+            (
+                "initial_rad = 0.0",
+                "initial_rad = 1.0",
+                "vehicle.gimbal.pitch.initial_rad",
+                "1",
+            ),
+            (
+                "max_speed_m_s = 5.0",
+                "max_speed_m_s = -1.0",
+                "vehicle.drone.max_speed_m_s",
+                "-1",
+            ),
+            (
+                "max_accel_m_s2 = 3.0",
+                "max_accel_m_s2 = 0.0",
+                "vehicle.drone.max_accel_m_s2",
+                "0",
+            ),
+            (
+                "position_gain_1_s = 1.5",
+                "position_gain_1_s = nan",
+                "vehicle.drone.position_gain_1_s",
+                "NaN",
+            ),
+            (
+                "velocity_gain_1_s = 4.0",
+                "velocity_gain_1_s = 0.0",
+                "vehicle.drone.velocity_gain_1_s",
+                "0",
+            ),
+            (
+                "offboard_loss_timeout_s = 1.0",
+                "offboard_loss_timeout_s = 0.0",
+                "vehicle.drone.offboard_loss_timeout_s",
+                "0",
+            ),
+            (
+                "initial_position_ned_m = [2.75, 0.0, -1.355]",
+                "initial_position_ned_m = [2.75, 0.0, 1.0]",
+                "vehicle.drone.initial_position_ned_m",
+                "[2.75, 0.0, 1.0]",
+            ),
+            (
+                "initial_position_ned_m = [2.75, 0.0, -1.355]",
+                "initial_position_ned_m = [inf, 0.0, -1.355]",
+                "vehicle.drone.initial_position_ned_m",
+                "inf",
+            ),
+            (
+                "initial_yaw_rad = 0.0",
+                "initial_yaw_rad = 4.0",
+                "vehicle.drone.initial_yaw_rad",
+                "4",
+            ),
+            (
+                "max_rate_rad_s = 1.5",
+                "max_rate_rad_s = 0.0",
+                "vehicle.drone.yaw.max_rate_rad_s",
+                "0",
+            ),
+            (
+                "max_accel_rad_s2 = 4.0",
+                "max_accel_rad_s2 = 0.0",
+                "vehicle.drone.yaw.max_accel_rad_s2",
+                "0",
+            ),
+            (
+                "min_altitude_m = 0.5",
+                "min_altitude_m = 100.0",
+                "vehicle.geofence.max_altitude_m",
+                "20",
+            ),
+            (
+                "min_altitude_m = 0.5",
+                "min_altitude_m = 20.0",
+                "vehicle.geofence.max_altitude_m",
+                "20",
+            ),
+            (
+                "min_altitude_m = 0.5",
+                "min_altitude_m = -1.0",
+                "vehicle.geofence.min_altitude_m",
+                "-1",
+            ),
+            (
+                "min_distance_to_subject_m = 1.5",
+                "min_distance_to_subject_m = -1.5",
+                "vehicle.geofence.min_distance_to_subject_m",
+                "-1.5",
+            ),
+            (
+                "subject_centre_ned_m = [0.0, 0.0, -1.355]",
+                "subject_centre_ned_m = [0.0, nan, -1.355]",
+                "vehicle.geofence.subject_centre_ned_m",
+                "NaN",
+            ),
+            (
+                "heartbeat_hz = 1.0",
+                "heartbeat_hz = 0.0",
+                "telemetry.heartbeat_hz",
+                "0",
+            ),
+            (
+                "gimbal_manager_status_hz = 2.0",
+                "gimbal_manager_status_hz = 50.0",
+                "telemetry.gimbal_manager_status_hz",
+                "50",
+            ),
+            (
+                "gimbal_attitude_hz = 10.0",
+                "gimbal_attitude_hz = 0.0",
+                "telemetry.gimbal_attitude_hz",
+                "0",
+            ),
+            (
+                "local_position_hz = 50.0",
+                "local_position_hz = 1.0",
+                "telemetry.local_position_hz",
+                "1",
+            ),
+            (
+                "attitude_hz = 50.0",
+                "attitude_hz = 1000.0",
+                "telemetry.attitude_hz",
+                "1000",
+            ),
+            (
+                "max_setpoints = 200000",
+                "max_setpoints = 0",
+                "record.max_setpoints",
+                "0",
+            ),
+        ];
+        for (from, to, key, value) in cases {
+            let msg = match with(from, to) {
+                Ok(_) => panic!("{to} accepted"),
+                Err(e) => e.to_string(),
+            };
+            assert!(
+                msg.starts_with("config x.toml: ")
+                    && msg.contains(&format!("{key} = "))
+                    && msg.contains(value),
+                "{to}: {msg}"
+            );
+        }
+    }
+
     #[test]
     fn a_drone_without_its_tables_is_refused() {
         let text = std::fs::read_to_string(shipped("sim-gimbal.toml")).unwrap();
