@@ -199,6 +199,12 @@ pub trait ObservationIo {
     fn receive(&mut self) -> bool;
     /// The newest observation received so far, read in place.
     fn current(&self) -> Option<&Observation>;
+    /// Observations received but replaced by a newer one inside [`Self::receive`]
+    /// (never shown to the loop), since the start. The loop does not count them as
+    /// lost frames. Default: none.
+    fn superseded(&self) -> u64 {
+        0
+    }
 }
 
 /// The output side: iceoryx2 publishers in the product.
@@ -233,8 +239,27 @@ pub struct LoopCounters {
     pub late_start_misses: u64,
     /// Observations taken in.
     pub observations: u64,
-    /// Observations dropped as invalid.
+    /// Observations dropped as invalid ([`Observation::validate`]: counts, map shape,
+    /// camera index, pose, non-finite or out-of-range values).
     pub invalid_observations: u64,
+    /// Observations dropped because they repeat the sequence number of the last
+    /// accepted one.
+    pub duplicate_observations: u64,
+    /// Observations dropped because they were captured before the last accepted one
+    /// (time going backwards).
+    pub out_of_order_observations: u64,
+    /// Observations dropped because they claim a capture time more than
+    /// `observation_timeout_s` after the loop's clock (a stamp from the future would
+    /// make every later, honest frame look out of order).
+    pub future_observations: u64,
+    /// Frames the publisher numbered but the controller never saw: sequence numbers
+    /// skipped between two accepted observations, less the frames in between that
+    /// were seen and dropped or superseded in the transport. The later frame is
+    /// accepted.
+    pub lost_frames: u64,
+    /// Accepted observations whose sequence number went backwards while their capture
+    /// time moved forwards: the publisher restarted and numbers from scratch.
+    pub sequence_restarts: u64,
     /// Frames ignored because the camera had not settled when they were captured.
     pub frames_in_motion: u64,
     /// Views taken (fused).
@@ -253,6 +278,84 @@ pub struct LoopCounters {
     /// Decision requests the policy side refused (a stopped worker); each ended its
     /// active-view there.
     pub decisions_refused: u64,
+}
+
+/// What [`ObservationOrder::check`] makes of a valid observation's sequence number and
+/// capture time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OrderVerdict {
+    /// In order: take it. `lost` frames were numbered between the last accepted one
+    /// and this one but never seen; `restart` is set when the sequence number went
+    /// backwards while time went forwards (the publisher restarted).
+    Accept {
+        /// Sequence numbers skipped and not accounted for.
+        lost: u64,
+        /// The publisher restarted its numbering.
+        restart: bool,
+    },
+    /// The same sequence number as the last accepted observation: drop it.
+    Duplicate,
+    /// Captured before the last accepted observation: drop it.
+    Backwards,
+    /// Captured more than the horizon after the loop's clock: drop it.
+    Future,
+}
+
+/// The order of accepted observations: the sequence number and capture time of the
+/// last one, and how many frames were seen (and dropped) since. Pure, `Copy`, no
+/// allocation; the loop keeps one.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ObservationOrder {
+    last: Option<(u64, u64)>,
+    seen_since: u64,
+}
+
+impl ObservationOrder {
+    /// Records `n` frames that reached the loop (or the transport) after the last
+    /// accepted one but were dropped or superseded: their sequence numbers are not lost.
+    pub fn seen_dropped(&mut self, n: u64) {
+        self.seen_since = self.seen_since.saturating_add(n);
+    }
+
+    /// Checks a valid observation with `sequence` captured at `capture_ns` against the
+    /// last accepted one, at `now_ns` of the loop's clock; a capture later than
+    /// `now_ns + horizon_ns` is from the future. Accepting makes it the last one; a
+    /// drop counts as seen.
+    pub fn check(
+        &mut self,
+        sequence: u64,
+        capture_ns: u64,
+        now_ns: u64,
+        horizon_ns: u64,
+    ) -> OrderVerdict {
+        let verdict = if capture_ns > now_ns.saturating_add(horizon_ns) {
+            OrderVerdict::Future
+        } else {
+            match self.last {
+                None => OrderVerdict::Accept {
+                    lost: 0,
+                    restart: false,
+                },
+                Some((_, last_capture)) if capture_ns < last_capture => OrderVerdict::Backwards,
+                Some((last_sequence, _)) if sequence == last_sequence => OrderVerdict::Duplicate,
+                Some((last_sequence, _)) if sequence < last_sequence => OrderVerdict::Accept {
+                    lost: 0,
+                    restart: true,
+                },
+                Some((last_sequence, _)) => OrderVerdict::Accept {
+                    lost: (sequence - last_sequence - 1).saturating_sub(self.seen_since),
+                    restart: false,
+                },
+            }
+        };
+        if matches!(verdict, OrderVerdict::Accept { .. }) {
+            self.last = Some((sequence, capture_ns));
+            self.seen_since = 0;
+        } else {
+            self.seen_dropped(1);
+        }
+        verdict
+    }
 }
 
 /// One tracked person: appearance model and views of the current active-view.
@@ -336,6 +439,8 @@ pub struct ControlLoop<V, O, S, P, T> {
     active_view_start_ns: u64,
     travel_ns: u64,
     last_observation_ns: Option<u64>,
+    order: ObservationOrder,
+    superseded: u64,
     hold_next: bool,
     fused: FusedEstimate,
     timings: StageTimings,
@@ -378,6 +483,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             active_view_start_ns: 0,
             travel_ns: 0,
             last_observation_ns: None,
+            order: ObservationOrder::default(),
+            superseded: 0,
             hold_next: false,
             fused: FusedEstimate {
                 active_view: 0,
@@ -477,18 +584,52 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         let settled = self.update_settled(&tel, now);
         let rig_len = self.rig.len();
         let fresh = self.observations.receive();
+        let superseded = self.observations.superseded();
+        self.order
+            .seen_dropped(superseded.saturating_sub(self.superseded));
+        self.superseded = superseded;
+        let horizon_ns = (self.cfg.observation_timeout_s * 1e9) as u64;
         let seen = self.observations.current().filter(|_| fresh).map(|obs| {
-            let valid = obs.validate(rig_len).is_ok();
-            (valid, obs.capture_ns, obs.publish_ns, obs.frame)
+            let verdict = match obs.validate(rig_len) {
+                Ok(()) => Some(
+                    self.order
+                        .check(obs.sequence, obs.capture_ns, now, horizon_ns),
+                ),
+                Err(_) => None,
+            };
+            (verdict, obs.capture_ns, obs.publish_ns, obs.frame)
         });
         let mut take_view = false;
         self.timings.decision_compute_ns = 0;
         self.timings.decision_wait_ns = 0;
-        if let Some((valid, cap, published, frame)) = seen {
+        if let Some((verdict, cap, published, frame)) = seen {
             self.counters.observations += 1;
-            if !valid {
-                self.counters.invalid_observations += 1;
-            } else {
+            let c = &mut self.counters;
+            let accepted = match verdict {
+                None => {
+                    c.invalid_observations += 1;
+                    self.order.seen_dropped(1);
+                    false
+                }
+                Some(OrderVerdict::Duplicate) => {
+                    c.duplicate_observations += 1;
+                    false
+                }
+                Some(OrderVerdict::Backwards) => {
+                    c.out_of_order_observations += 1;
+                    false
+                }
+                Some(OrderVerdict::Future) => {
+                    c.future_observations += 1;
+                    false
+                }
+                Some(OrderVerdict::Accept { lost, restart }) => {
+                    c.lost_frames += lost;
+                    c.sequence_restarts += u64::from(restart);
+                    true
+                }
+            };
+            if accepted {
                 (capture_ns, publish_ns, receive_ns) = (cap, published, now);
                 self.last_observation_ns = Some(now);
                 take_view = match self.phase {
@@ -873,6 +1014,7 @@ mod tests {
             // SAFETY: initialised in `test_loop` (once: zeroing 3.6 MB each cycle would
             // overrun the observation stage's budget by itself).
             let obs = unsafe { self.slot.assume_init_mut() };
+            obs.sequence = k;
             obs.frame = k;
             obs.capture_ns = self.clock.now_ns();
             obs.publish_ns = obs.capture_ns;
@@ -938,6 +1080,47 @@ mod tests {
     fn step(lp: &mut TestLoop, clock: &ManualClock) {
         lp.cycle(clock, clock.now_ns());
         clock.advance(PERIOD_NS);
+    }
+
+    #[test]
+    fn observation_order_drops_repeats_the_past_and_the_future_and_counts_real_gaps() {
+        use OrderVerdict::{Accept, Backwards, Duplicate, Future};
+        let ok = |lost| Accept {
+            lost,
+            restart: false,
+        };
+        let mut o = ObservationOrder::default();
+        let h = 1_000;
+        assert_eq!(
+            o.check(10, 100, 100, h),
+            ok(0),
+            "the first one sets the order"
+        );
+        assert_eq!(o.check(10, 200, 200, h), Duplicate);
+        assert_eq!(o.check(11, 99, 200, h), Backwards);
+        assert_eq!(o.check(12, 1_201, 200, h), Future);
+        assert_eq!(o.check(12, 1_200, 200, h), ok(1), "at the horizon: in time");
+        // 13..=15 numbered; 14 seen and dropped (invalid), 13 and 15 never seen.
+        o.seen_dropped(1);
+        assert_eq!(o.check(16, 1_300, 1_300, h), ok(2));
+        assert_eq!(
+            o.check(17, 1_300, 1_300, h),
+            ok(0),
+            "same capture time: in order"
+        );
+        // Two superseded in the transport: not lost.
+        o.seen_dropped(2);
+        assert_eq!(o.check(20, 1_400, 1_400, h), ok(0));
+        assert_eq!(
+            o.check(3, 1_500, 1_500, h),
+            Accept {
+                lost: 0,
+                restart: true
+            },
+            "numbered from scratch, time moving on: a restarted publisher"
+        );
+        assert_eq!(o.check(4, 1_500, 1_500, h), ok(0));
+        assert_eq!(o.check(u64::MAX, u64::MAX, 0, u64::MAX), ok(u64::MAX - 5));
     }
 
     #[test]

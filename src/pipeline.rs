@@ -203,6 +203,10 @@ impl ObservationIo for IceoryxObservations {
     fn current(&self) -> Option<&Observation> {
         self.current.as_ref().map(|s| s.payload())
     }
+
+    fn superseded(&self) -> u64 {
+        self.superseded
+    }
 }
 
 /// Fused estimates and stage timings published over iceoryx2.
