@@ -137,6 +137,12 @@ pub struct LinkConfig {
     /// T_hb, seconds, in (0, 60]: a vehicle whose autopilot HEARTBEAT is older than this
     /// is considered lost (stop streaming, report). Default 3 s.
     pub heartbeat_timeout_s: f64,
+    /// Most received messages one [`MavlinkLink::poll`] (one control cycle) applies,
+    /// 1..=[`RX_QUEUE_CAPACITY`]. The rest wait in the queue for the next cycle and are
+    /// counted ([`LinkCounters::deferred`]), so a flood of frames that pass the id
+    /// filter cannot stretch a cycle. Default 64 (a vehicle sends about 150 messages a
+    /// second; at 100 Hz that is 2 a cycle).
+    pub max_messages_per_poll: usize,
 }
 
 impl Default for LinkConfig {
@@ -150,6 +156,7 @@ impl Default for LinkConfig {
             gimbal_component: MavComponent::MAV_COMP_ID_GIMBAL as u8,
             gimbal_device_component: MavComponent::MAV_COMP_ID_GIMBAL as u8,
             heartbeat_timeout_s: 3.0,
+            max_messages_per_poll: 64,
         }
     }
 }
@@ -218,6 +225,13 @@ impl LinkConfig {
                 key: "heartbeat_timeout_s",
                 value: self.heartbeat_timeout_s.to_string(),
                 expected: "seconds in (0, 60]",
+            });
+        }
+        if !(1..=RX_QUEUE_CAPACITY).contains(&self.max_messages_per_poll) {
+            return Err(LinkConfigError {
+                key: "max_messages_per_poll",
+                value: self.max_messages_per_poll.to_string(),
+                expected: "a count in 1..=511 (the receive queue's capacity)",
             });
         }
         Ok(())
@@ -763,7 +777,7 @@ pub enum SendError {
 }
 
 /// Everything the link counted since it was opened.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct LinkCounters {
     /// Messages accepted and queued for the control loop.
     pub accepted: u64,
@@ -781,6 +795,10 @@ pub struct LinkCounters {
     pub io_errors: u64,
     /// Dropped because the receive queue was full.
     pub queue_overflow: u64,
+    /// Messages left in the receive queue by a [`MavlinkLink::poll`] that reached its
+    /// budget (`max_messages_per_poll`); they are applied by a later poll (a message
+    /// deferred twice counts twice).
+    pub deferred: u64,
     /// Messages applied to the state by [`MavlinkLink::poll`].
     pub applied: u64,
     /// Messages [`VehicleState::apply`] rejected as invalid.
@@ -1064,15 +1082,22 @@ impl MavlinkLink {
         self.ids
     }
 
-    /// Drains every queued message into `state` (at most [`RX_QUEUE_CAPACITY`]), without
-    /// blocking or allocating. Returns how many messages were drained.
+    /// Applies the queued messages to `state`, oldest first, at most
+    /// `max_messages_per_poll` of them, without blocking or allocating; messages still
+    /// queued at the budget are left for the next poll and counted as
+    /// [`LinkCounters::deferred`]. Returns how many messages were applied.
     pub fn poll(&mut self, now_ns: u64, state: &mut VehicleState) -> usize {
+        let budget = self.config.max_messages_per_poll;
         let mut drained = 0;
-        while let Some(received) = self.consumer.dequeue() {
+        while drained < budget {
+            let Some(received) = self.consumer.dequeue() else {
+                return drained;
+            };
             drained += 1;
             self.counts
                 .count_applied(state.apply(&received.header, &received.msg, now_ns));
         }
+        self.counts.deferred += self.consumer.len() as u64;
         drained
     }
 
@@ -2001,5 +2026,60 @@ mod tests {
             started.elapsed() < Duration::from_secs(2),
             "the receive thread stops promptly"
         );
+    }
+
+    #[test]
+    fn a_poll_applies_at_most_its_budget_and_counts_the_deferred_messages() {
+        // 200 heartbeats from the autopilot queue up before the first poll; with a
+        // budget of 64 a poll applies 64 and leaves the rest, counted, for the next.
+        let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let port = vehicle.local_addr().unwrap().port();
+        let config = LinkConfig {
+            endpoint: format!("udpout:127.0.0.1:{port}"),
+            max_messages_per_poll: 64,
+            ..LinkConfig::default()
+        };
+        let mut link = MavlinkLink::open(&config).unwrap();
+        link.send_heartbeat().unwrap();
+        vehicle
+            .set_read_timeout(Some(Duration::from_secs(5)))
+            .unwrap();
+        let (_, ours) = vehicle.recv_from(&mut [0u8; 300]).unwrap();
+        for _ in 0..200 {
+            vehicle
+                .send_to(&frame(1, 1, &heartbeat_message()), ours)
+                .unwrap();
+        }
+        let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        while link.counters().accepted < 200 {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "queued {:?}",
+                link.counters()
+            );
+            std::thread::yield_now();
+        }
+        let mut state = VehicleState::new(link.ids());
+        let mut polls = Vec::new();
+        let mut deferred = Vec::new();
+        loop {
+            let n = link.poll(1, &mut state);
+            if n == 0 {
+                break;
+            }
+            polls.push(n);
+            deferred.push(link.counters().deferred);
+        }
+        assert_eq!(polls, [64, 64, 64, 8]);
+        // Left behind: 136, then 72 and 8; the last poll emptied the queue.
+        assert_eq!(deferred, [136, 208, 216, 216]);
+        let c = link.counters();
+        assert_eq!((c.applied, c.queue_overflow), (200, 0));
+        let bad = LinkConfig {
+            max_messages_per_poll: 0,
+            ..LinkConfig::default()
+        };
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("max_messages_per_poll = 0"), "{e}");
     }
 }

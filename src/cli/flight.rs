@@ -127,6 +127,8 @@ pub struct Flight {
     pub realtime: bool,
     /// Times gimbal control was taken again after the vehicle dropped it (a reboot).
     pub control_retakes: u64,
+    /// What the MAVLink link counted (accepted, dropped by reason, deferred, ...).
+    pub link: crate::mavlink_link::LinkCounters,
 }
 
 /// Runs the control loop on `vehicle` until `stop` says so (checked between cycles),
@@ -175,6 +177,7 @@ pub fn fly(
         .link_mut()
         .release_gimbal_control();
     let refused = lp.vehicle_mut().mavlink().refused();
+    let link = lp.vehicle_mut().mavlink().link_mut().counters();
     let _ = wait_for(
         lp.vehicle_mut().mavlink(),
         clock,
@@ -188,6 +191,7 @@ pub fn fly(
         refused,
         publish_errors,
         policy: policy_name,
+        link,
         publisher: monitor.stop(),
         realtime,
         control_retakes,
