@@ -6,6 +6,11 @@
 //! one of two clients; so the socket is ours and the crate does the framing:
 //! `MavlinkReader` over each datagram, `MAVLinkV2MessageRaw::serialize_message` for
 //! each outgoing message.
+//!
+//! Each datagram is decoded on its own: a reader that holds the tail of a truncated
+//! frame would otherwise wait for the next datagram to complete it, and so hold back
+//! (or swallow) the next sender's frames. A datagram with no decodable frame (garbage,
+//! a bad CRC, a truncated frame, an unknown message id) is counted.
 
 use crate::firmware::Outbox;
 use mavlink::dialects::common::MavMessage;
@@ -52,9 +57,11 @@ pub struct TransportCounters {
     pub datagrams: u64,
     /// Frames decoded into messages.
     pub frames: u64,
-    /// Frames the crate could not parse (unknown id, bad enum value, bad payload);
-    /// frames with a bad CRC are skipped inside the crate without a report.
+    /// Frames the crate could not parse (a known id with a bad enum value or payload).
     pub parse_errors: u64,
+    /// Datagrams with no frame in them the crate could decode or report: garbage, bad
+    /// CRCs, truncated frames, unknown message ids (the crate skips those silently).
+    pub garbage_datagrams: u64,
     /// Messages sent (one per peer).
     pub sent: u64,
     /// Sends that failed (socket buffer full, unreachable peer).
@@ -64,10 +71,19 @@ pub struct TransportCounters {
 }
 
 /// One datagram as a byte source for the crate's reader.
+#[derive(Clone, Copy)]
 struct Datagram {
     bytes: [u8; DATAGRAM_BYTES],
     len: usize,
     pos: usize,
+}
+
+impl Datagram {
+    const EMPTY: Datagram = Datagram {
+        bytes: [0; DATAGRAM_BYTES],
+        len: 0,
+        pos: 0,
+    };
 }
 
 impl Read for Datagram {
@@ -143,11 +159,7 @@ impl UdpTransport {
             fixed_peer,
             peers: Vec::with_capacity(max_peers),
             max_peers,
-            reader: MavlinkReader::new(Datagram {
-                bytes: [0; DATAGRAM_BYTES],
-                len: 0,
-                pos: 0,
-            }),
+            reader: MavlinkReader::new(Datagram::EMPTY),
             in_datagram: false,
             sender: None,
             sender_spoke: false,
@@ -208,6 +220,9 @@ impl UdpTransport {
                     // The datagram is used up (the crate reports end of input).
                     Err(MessageReadError::Io(_)) => {
                         self.in_datagram = false;
+                        if !self.sender_spoke {
+                            self.counters.garbage_datagrams += 1;
+                        }
                         if let (Some(addr), true) = (self.sender, self.sender_spoke) {
                             self.learn_peer(addr);
                         }
@@ -217,12 +232,13 @@ impl UdpTransport {
             if *budget == 0 {
                 return None;
             }
-            let d = self.reader.get_mut();
+            let mut d = Datagram::EMPTY;
             match self.socket.recv_from(&mut d.bytes) {
                 Ok((len, addr)) => {
                     *budget -= 1;
                     d.len = len;
-                    d.pos = 0;
+                    // A fresh reader: nothing of the last datagram carries over.
+                    self.reader = MavlinkReader::new(d);
                     self.counters.datagrams += 1;
                     self.in_datagram = true;
                     self.sender = Some(addr);
@@ -278,5 +294,59 @@ impl Outbox for UdpTransport {
                 Err(_) => self.counters.send_errors += 1,
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::{HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavState, MavType};
+    use std::time::{Duration, Instant};
+
+    #[test]
+    fn a_truncated_datagram_neither_holds_back_nor_swallows_the_next_one() {
+        let mut t = UdpTransport::open("udpin:127.0.0.1:0", 1, 8).unwrap();
+        let to = t.local_addr().unwrap();
+        let peer = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut hb = MAVLinkV2MessageRaw::new();
+        hb.serialize_message(
+            MavHeader {
+                system_id: 255,
+                component_id: 190,
+                sequence: 0,
+            },
+            &MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: 0,
+                mavtype: MavType::MAV_TYPE_GCS,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                base_mode: MavModeFlag::empty(),
+                system_status: MavState::MAV_STATE_ACTIVE,
+                mavlink_version: 3,
+            }),
+        );
+        // A frame start claiming a 200-byte payload, then 3 bytes of it: a reader that
+        // kept it would wait for 200 more bytes and take the heartbeat in as payload.
+        let truncated = [0xfd, 200, 0, 0, 0, 255, 190, 0, 0, 0, 1, 2, 3];
+        peer.send_to(&truncated, to).unwrap();
+        peer.send_to(b"not mavlink at all", to).unwrap();
+        peer.send_to(hb.raw_bytes(), to).unwrap();
+        let t0 = Instant::now();
+        let mut got = Vec::new();
+        while t.counters().datagrams < 3 || t.in_datagram {
+            assert!(t0.elapsed() < Duration::from_secs(10), "{:?}", t.counters());
+            let mut budget = 8;
+            while let Some((h, _)) = t.next_message(&mut budget) {
+                got.push((h.system_id, h.component_id));
+            }
+            std::thread::yield_now();
+        }
+        assert_eq!(got, [(255, 190)]);
+        let c = t.counters();
+        assert_eq!(
+            (c.datagrams, c.frames, c.garbage_datagrams),
+            (3, 1, 2),
+            "{c:?}"
+        );
+        assert_eq!(t.peers.len(), 1, "only the heartbeat's sender is a peer");
     }
 }
