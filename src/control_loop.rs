@@ -262,6 +262,9 @@ pub struct LoopCounters {
     pub sequence_restarts: u64,
     /// Frames ignored because the camera had not settled when they were captured.
     pub frames_in_motion: u64,
+    /// Views not taken because the feature map the policy would read (the whole image,
+    /// or the target's crop) holds a NaN or an infinity; the next frame is tried.
+    pub invalid_feature_maps: u64,
     /// Views taken (fused).
     pub views: u64,
     /// Views whose frame came from a free camera rather than a rig camera (for an
@@ -759,6 +762,31 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             return;
         };
         let rig = &self.rig;
+        // Match this view's detections to the tracked people by appearance (pure: the
+        // tracks change only once the view is taken, below).
+        let rows = (obs.people as usize).min(MAX_PEOPLE);
+        let cols = self.tracks.iter().take_while(|t| t.active).count();
+        let mut c = [[f32::INFINITY; MAX_PEOPLE]; MAX_PEOPLE];
+        for (r, d) in obs.detections[..rows].iter().enumerate() {
+            for (j, t) in self.tracks[..cols].iter().enumerate() {
+                c[r][j] = cost(&d.feature, &t.model);
+            }
+        }
+        let assigned = assign(&c, rows, cols, COST_THRESHOLD);
+        // The single-target agent's target is the first tracked person.
+        let target_det = if cols > 0 { assigned[0] } else { None };
+        let need = self.needs;
+        // Validation does not scan the 3.6 MB of maps; the one map the policy will read
+        // is checked here, and a view whose map is not finite is not taken.
+        let map: Option<&[f32]> = match (need, target_det) {
+            (EvidenceNeed::MultiTarget, _) => Some(&obs.image_map),
+            (EvidenceNeed::SingleTarget, Some(r)) => Some(&obs.crop_maps[r]),
+            _ => None,
+        };
+        if map.is_some_and(|m| !all_finite(m)) {
+            self.counters.invalid_feature_maps += 1;
+            return;
+        }
         let cam = if obs.camera_index >= 0 {
             obs.camera_index as usize
         } else {
@@ -778,18 +806,6 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         }
         let full = self.visited.push(cam).is_err();
         self.counters.views += 1;
-        // Match this view's detections to the tracked people by appearance.
-        let rows = (obs.people as usize).min(MAX_PEOPLE);
-        let cols = self.tracks.iter().take_while(|t| t.active).count();
-        let mut c = [[f32::INFINITY; MAX_PEOPLE]; MAX_PEOPLE];
-        for (r, d) in obs.detections[..rows].iter().enumerate() {
-            for (j, t) in self.tracks[..cols].iter().enumerate() {
-                c[r][j] = cost(&d.feature, &t.model);
-            }
-        }
-        let assigned = assign(&c, rows, cols, COST_THRESHOLD);
-        // The single-target agent's target is the first tracked person.
-        let target_det = if cols > 0 { assigned[0] } else { None };
         let mut used = [false; MAX_PEOPLE];
         for (j, a) in assigned[..cols].iter().enumerate() {
             if let Some(r) = *a {
@@ -809,7 +825,6 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                 n_active += 1;
             }
         }
-        let need = self.needs;
         let target = &self.tracks[0];
         // Only the single-target agent reads the target's poses.
         let single = need == EvidenceNeed::SingleTarget;
@@ -910,6 +925,12 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             after_frame: Some(self.frame),
         };
     }
+}
+
+/// Whether every value is finite: `v * 0` is 0 for a finite `v` and NaN otherwise, so
+/// the sum is 0 exactly when all are finite (no early exit, so it vectorises).
+fn all_finite(values: &[f32]) -> bool {
+    values.iter().map(|v| v * 0.0).sum::<f32>() == 0.0
 }
 
 /// A detection's pose estimate.
@@ -1082,6 +1103,87 @@ mod tests {
         clock.advance(PERIOD_NS);
     }
 
+    /// Reads the feature map a view hands over, insists it is finite, and stops.
+    struct MapReader(EvidenceNeed);
+
+    impl crate::policy::Policy for MapReader {
+        fn name(&self) -> &'static str {
+            "map-reader"
+        }
+        fn needs(&self) -> EvidenceNeed {
+            self.0
+        }
+        fn decide(&mut self, s: &ViewState) -> Decision {
+            let e = s.evidence.expect("the evidence it needs");
+            assert!(e.features.iter().all(|v| v.is_finite()), "a bad map got in");
+            Decision::Stop
+        }
+    }
+
+    #[test]
+    fn a_view_whose_feature_map_is_not_finite_is_not_taken_and_is_counted() {
+        for need in [EvidenceNeed::MultiTarget, EvidenceNeed::SingleTarget] {
+            let rig = Rig::panoptic_hd();
+            let at = rig.angles(0);
+            let clock = std::rc::Rc::new(ManualClock::new(1_000_000_000));
+            let mut slot = Box::new_uninit();
+            let obs = Observation::init_in_place(&mut slot);
+            obs.people = 1;
+            obs.detections[0].feature[0] = 1.0;
+            let io = LoopIo {
+                vehicle: AtRest {
+                    at,
+                    slow_ns: None,
+                    sent: Vec::new(),
+                },
+                observations: Frames {
+                    slot,
+                    cycle: 0,
+                    has: false,
+                    fresh: |_| true,
+                    clock: clock.clone(),
+                },
+                outputs: Nowhere,
+            };
+            let decisions = InlineDecisions::new(MapReader(need));
+            // Budgets of a whole period: an overrun (a cold first cycle on a loaded
+            // machine) would hold a cycle and skip a frame this test counts.
+            let cfg = LoopConfig {
+                stage_budget_us: [10_000; STAGES],
+                cycle_budget_us: 10_000,
+                ..LoopConfig::default()
+            };
+            let mut lp = ControlLoop::new(cfg, rig, io, decisions, Jump, at, 0);
+            // Every frame is due (a new scene frame at the settled camera); the odd
+            // ones carry a NaN or an infinity in both kinds of map.
+            for k in 0..40u64 {
+                let bad = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY][k as usize % 3];
+                let v = if k % 2 == 1 { bad } else { 0.0 };
+                // SAFETY: initialised above.
+                let obs = unsafe { lp.observations.slot.assume_init_mut() };
+                obs.image_map[777] = v;
+                obs.crop_maps[0][MAP_LEN - 1] = v;
+                lp.cycle(&*clock, clock.now_ns());
+                clock.advance(PERIOD_NS);
+            }
+            let c = *lp.counters();
+            assert_eq!(
+                (c.invalid_feature_maps, c.active_views),
+                (20, 20),
+                "{need:?}: {c:?}"
+            );
+            assert_eq!(
+                (c.views, c.invalid_observations),
+                (20, 0),
+                "{need:?}: {c:?}"
+            );
+            assert!(
+                lp.vehicle().sent.iter().all(|s| s.angles == at),
+                "the camera never moved on a bad map"
+            );
+        }
+    }
+
     #[test]
     fn observation_order_drops_repeats_the_past_and_the_future_and_counts_real_gaps() {
         use OrderVerdict::{Accept, Backwards, Duplicate, Future};
@@ -1099,7 +1201,8 @@ mod tests {
         assert_eq!(o.check(10, 200, 200, h), Duplicate);
         assert_eq!(o.check(11, 99, 200, h), Backwards);
         assert_eq!(o.check(12, 1_201, 200, h), Future);
-        assert_eq!(o.check(12, 1_200, 200, h), ok(1), "at the horizon: in time");
+        // 11 was seen (backwards), so nothing was lost.
+        assert_eq!(o.check(12, 1_200, 200, h), ok(0), "at the horizon: in time");
         // 13..=15 numbered; 14 seen and dropped (invalid), 13 and 15 never seen.
         o.seen_dropped(1);
         assert_eq!(o.check(16, 1_300, 1_300, h), ok(2));
