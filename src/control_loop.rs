@@ -1205,7 +1205,8 @@ mod tests {
             let io = LoopIo {
                 vehicle: AtRest {
                     at,
-                    slow_ns: None,
+                    slow: None,
+                    clock: clock.clone(),
                     sent: Vec::new(),
                 },
                 observations: Frames {
@@ -1234,7 +1235,7 @@ mod tests {
                 // SAFETY: initialised above.
                 let obs = unsafe { lp.observations.slot.assume_init_mut() };
                 obs.image_map[777] = v;
-                obs.crop_maps[0][MAP_LEN - 1] = v;
+                obs.crop_maps[0][crate::messages::MAP_LEN - 1] = v;
                 lp.cycle(&*clock, clock.now_ns());
                 clock.advance(PERIOD_NS);
             }
