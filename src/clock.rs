@@ -44,6 +44,16 @@ pub fn thread_cpu_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// Page faults the calling thread has taken so far (minor plus major, from
+/// `getrusage(RUSAGE_THREAD)`): a real-time cycle should take none.
+pub fn thread_page_faults() -> u64 {
+    // SAFETY: `usage` is a valid, writable rusage (all-zero is a valid value);
+    // RUSAGE_THREAD is always available on Linux, so the call cannot fail.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut usage) };
+    (usage.ru_minflt + usage.ru_majflt) as u64
+}
+
 /// The real monotonic clock scaled by a factor: `now = monotonic * scale`. Scale 1 is
 /// real time; 10 runs ten times faster.
 #[derive(Clone, Copy, Debug)]

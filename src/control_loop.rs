@@ -238,6 +238,10 @@ pub struct LoopCounters {
     pub max_cycle_cpu_ns: u64,
     /// The cycle of `max_cycle_cpu_ns`.
     pub max_cycle_cpu_at: u64,
+    /// Page faults taken inside cycles (a fault costs the cycle microseconds).
+    pub cycle_page_faults: u64,
+    /// Cycles that took at least one page fault.
+    pub cycles_with_page_faults: u64,
     /// Stage budget overruns, per stage.
     pub stage_overruns: [u64; STAGES],
     /// Deadlines skipped because a cycle ended after the next deadline.
@@ -599,6 +603,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         let dt = 1.0 / self.cfg.rate_hz;
         let mut marks = [0u64; STAGES + 1];
         let cpu_start = crate::clock::thread_cpu_ns();
+        let faults_start = crate::clock::thread_page_faults();
         marks[0] = work();
         // 1. Telemetry.
         let tel = self.vehicle.poll(start);
@@ -746,6 +751,11 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             self.counters.stage_overruns[STAGES - 1] += 1;
         }
         let cpu = crate::clock::thread_cpu_ns().saturating_sub(cpu_start);
+        let faults = crate::clock::thread_page_faults().saturating_sub(faults_start);
+        if faults > 0 {
+            self.counters.cycle_page_faults += faults;
+            self.counters.cycles_with_page_faults += 1;
+        }
         let wall = end.saturating_sub(marks[0]);
         (self.last_cycle_wall_ns, self.last_cycle_cpu_ns) = (wall, cpu);
         if cpu > self.counters.max_cycle_cpu_ns {

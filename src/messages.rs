@@ -321,13 +321,7 @@ impl Observation {
 mod tests {
     use super::*;
 
-    /// Minor page faults of the calling thread so far.
-    fn thread_page_faults() -> i64 {
-        // SAFETY: `usage` is a valid, writable rusage; RUSAGE_THREAD is Linux's.
-        let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-        unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut usage) };
-        usage.ru_minflt
-    }
+    use crate::clock::thread_page_faults;
 
     #[test]
     fn a_resident_map_takes_no_page_fault_when_first_written() {

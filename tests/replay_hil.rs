@@ -45,11 +45,14 @@ fn temp(tag: &str) -> PathBuf {
     d
 }
 
-/// The store every test replays: 2 time-freezes of the ultimatum test scene 1.
+/// The store every test replays: 2 time-freezes of the ultimatum test scene 1. It lives
+/// in cargo's scratch directory for tests under one fixed name, rewritten by every run
+/// (a static cannot be cleaned up at exit, so a per-process name would pile up).
 fn store() -> &'static Path {
     static STORE: OnceLock<PathBuf> = OnceLock::new();
     STORE.get_or_init(|| {
-        let out = temp("store");
+        let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("replay-hil-store");
+        let _ = std::fs::remove_dir_all(&out);
         let mut c = bin();
         c.args(["store", "export", "--scene", "ultimatum", "--seed", "1"])
             .args(["--frames", ACTIVE_VIEWS, "--out"])

@@ -95,7 +95,7 @@ pub fn assert_no_overrun_of_its_own(c: &serde_json::Value) {
     let n = |k: &str| c[k].as_u64().unwrap_or_else(|| panic!("counter {k}: {c}"));
     eprintln!(
         "missed deadlines {} (late starts {}, host stalls {}); overruns {} (host stalls {}); \
-         most CPU in a cycle {} us (cycle {})",
+         most CPU in a cycle {} us (cycle {}); page faults in cycles {} (in {} cycles)",
         n("missed_deadlines"),
         n("late_start_misses"),
         n("host_stall_misses"),
@@ -103,6 +103,8 @@ pub fn assert_no_overrun_of_its_own(c: &serde_json::Value) {
         n("host_stall_overruns"),
         n("max_cycle_cpu_ns") / 1000,
         n("max_cycle_cpu_at"),
+        n("cycle_page_faults"),
+        n("cycles_with_page_faults"),
     );
     assert_eq!(
         n("missed_deadlines") - n("late_start_misses") - n("host_stall_misses"),
