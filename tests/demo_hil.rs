@@ -57,7 +57,7 @@ fn gimbal_demo_takes_control_flies_within_limits_and_scores_every_active_view() 
     );
     let c = &report["counters"];
     assert_eq!(c["active_views"], 3, "{c}");
-    common::assert_no_overrun_of_its_own(c);
+    common::assert_no_deadline_overrun(&report);
     assert_eq!(c["invalid_observations"], 0);
     assert_eq!(
         c["free_camera_views"], 0,
@@ -141,7 +141,7 @@ fn drone_demo_flies_the_shipped_policy_in_offboard_within_the_geofence() {
         ],
     );
     assert_eq!(report["counters"]["active_views"], 2);
-    common::assert_no_overrun_of_its_own(&report["counters"]);
+    common::assert_no_deadline_overrun(&report);
     assert_eq!(
         report["setpoints_refused"], 0,
         "every setpoint passed the geofence and speed checks"
