@@ -27,6 +27,7 @@ pub mod plot;
 pub mod policy;
 pub mod replay_store;
 pub mod rig;
+pub mod signing;
 pub mod skeleton;
 pub mod transport;
 pub mod virtual_camera;
