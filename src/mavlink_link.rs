@@ -41,6 +41,9 @@
 //! # }
 //! ```
 
+use crate::signing::{
+    SignatureReject, SignatureRejects, Signer, SigningError, SigningMode, SigningSettings, Verifier,
+};
 use mavlink::dialects::common::{
     COMMAND_LONG_DATA, GIMBAL_MANAGER_SET_PITCHYAW_DATA, GimbalDeviceFlags, GimbalManagerCapFlags,
     GimbalManagerFlags, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavComponent, MavFrame, MavMessage,
@@ -48,9 +51,13 @@ use mavlink::dialects::common::{
     SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use mavlink::error::{MessageReadError, MessageWriteError};
-use mavlink::{Connectable, Connection, ConnectionAddress, MavConnection, MavHeader, Message};
+use mavlink::{
+    Connectable, Connection, ConnectionAddress, MAVLinkMessageRaw, MAVLinkV2MessageRaw,
+    MavConnection, MavHeader, MavlinkVersion, Message,
+};
 use nalgebra::Vector3;
 use std::io;
+use std::path::{Path, PathBuf};
 use std::ptr::NonNull;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -137,6 +144,16 @@ pub struct LinkConfig {
     /// T_hb, seconds, in (0, 60]: a vehicle whose autopilot HEARTBEAT is older than this
     /// is considered lost (stop streaming, report). Default 3 s.
     pub heartbeat_timeout_s: f64,
+    /// MAVLink 2 signing (see [`crate::signing`]): `off` (default), `sign` (sign what we
+    /// send, accept unsigned frames, reject badly signed ones) or `require` (also
+    /// reject unsigned frames). UDP endpoints only.
+    pub signing: SigningMode,
+    /// The signing key file (64 hex digits or `passphrase:TEXT`, owner-only
+    /// permissions), needed unless `signing = "off"`. A relative path is relative to the
+    /// working directory.
+    pub signing_key: Option<PathBuf>,
+    /// Our link id in the signatures we send, 0-255. Default 0.
+    pub signing_link_id: u8,
 }
 
 impl Default for LinkConfig {
@@ -150,6 +167,9 @@ impl Default for LinkConfig {
             gimbal_component: MavComponent::MAV_COMP_ID_GIMBAL as u8,
             gimbal_device_component: MavComponent::MAV_COMP_ID_GIMBAL as u8,
             heartbeat_timeout_s: 3.0,
+            signing: SigningMode::Off,
+            signing_key: None,
+            signing_link_id: 0,
         }
     }
 }
@@ -220,7 +240,33 @@ impl LinkConfig {
                 expected: "seconds in (0, 60]",
             });
         }
+        if self.signing != SigningMode::Off {
+            if self.signing_key.is_none() {
+                return Err(LinkConfigError {
+                    key: "signing_key",
+                    value: "(missing)".to_string(),
+                    expected: "a key file when signing is \"sign\" or \"require\"",
+                });
+            }
+            if scheme == Some("serial") {
+                return Err(LinkConfigError {
+                    key: "signing",
+                    value: format!(
+                        "{:?} with endpoint {:?}",
+                        self.signing.as_str(),
+                        self.endpoint
+                    ),
+                    expected: "\"off\" on a serial endpoint (signing is built for UDP endpoints)",
+                });
+            }
+        }
         Ok(())
+    }
+
+    /// Loads the signing key named by `signing_key` (None when signing is off).
+    pub fn signing_settings(&self) -> Result<Option<SigningSettings>, SigningError> {
+        let key = self.signing_key.as_deref().unwrap_or(Path::new(""));
+        SigningSettings::load(self.signing, key, self.signing_link_id)
     }
 
     /// T_hb in nanoseconds.
@@ -740,6 +786,14 @@ pub enum LinkError {
     /// The receive thread could not be started.
     #[error("starting the MAVLink receive thread: {0}")]
     Spawn(io::Error),
+    /// Signing is on, but its key file or the clock is unusable.
+    #[error("[mavlink] signing = {mode:?}: {source}")]
+    Signing {
+        /// The configured mode.
+        mode: &'static str,
+        /// What is wrong (names the key file).
+        source: SigningError,
+    },
 }
 
 /// A message could not be sent. Counted in [`LinkCounters`] as well.
@@ -763,7 +817,7 @@ pub enum SendError {
 }
 
 /// Everything the link counted since it was opened.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct LinkCounters {
     /// Messages accepted and queued for the control loop.
     pub accepted: u64,
@@ -777,6 +831,9 @@ pub struct LinkCounters {
     /// value, bad payload). Frames with a bad CRC or a foreign MAVLink version are
     /// skipped inside the crate's decoder without a report and are not counted.
     pub parse_errors: u64,
+    /// Frames rejected by the signature checks (`[mavlink] signing`), by reason. They
+    /// are checked before anything else, so a rejected frame is counted only here.
+    pub signature_rejects: SignatureRejects,
     /// Transport read errors other than timeouts.
     pub io_errors: u64,
     /// Dropped because the receive queue was full.
@@ -801,6 +858,9 @@ struct RxCounters {
     foreign_component: AtomicU64,
     addressed_elsewhere: AtomicU64,
     parse_errors: AtomicU64,
+    unsigned: AtomicU64,
+    bad_signature: AtomicU64,
+    stale_timestamp: AtomicU64,
     io_errors: AtomicU64,
     queue_overflow: AtomicU64,
 }
@@ -821,6 +881,9 @@ impl RxCounters {
                 Self::bump(&self.addressed_elsewhere)
             }
             RxEvent::ParseError => Self::bump(&self.parse_errors),
+            RxEvent::Rejected(SignatureReject::Unsigned) => Self::bump(&self.unsigned),
+            RxEvent::Rejected(SignatureReject::BadSignature) => Self::bump(&self.bad_signature),
+            RxEvent::Rejected(SignatureReject::StaleTimestamp) => Self::bump(&self.stale_timestamp),
             RxEvent::IoError => Self::bump(&self.io_errors),
             RxEvent::Idle => {}
         }
@@ -834,6 +897,11 @@ impl RxCounters {
         out.foreign_component = load(&self.foreign_component);
         out.addressed_elsewhere = load(&self.addressed_elsewhere);
         out.parse_errors = load(&self.parse_errors);
+        out.signature_rejects = SignatureRejects {
+            unsigned: load(&self.unsigned),
+            bad_signature: load(&self.bad_signature),
+            stale_timestamp: load(&self.stale_timestamp),
+        };
         out.io_errors = load(&self.io_errors);
         out.queue_overflow = load(&self.queue_overflow);
     }
@@ -861,6 +929,8 @@ pub enum RxEvent {
     /// A frame the crate could not decode (unknown id, invalid enum value, bad
     /// payload).
     ParseError,
+    /// A frame the signature checks rejected (see [`crate::signing::Verifier`]).
+    Rejected(SignatureReject),
     /// Nothing to read yet (read timeout, would block, interrupted).
     Idle,
     /// Any other transport error (the end of the input, for a byte slice).
@@ -889,17 +959,63 @@ pub fn route(ids: &LinkIds, result: Result<(MavHeader, MavMessage), MessageReadE
     }
 }
 
+/// Sorts one raw read of the crate's reader (a CRC-valid frame, not yet decoded): the
+/// signature checks first when `verifier` is given (signing on), then decoding with
+/// the common dialect, then [`route`]. Pure apart from the verifier's per-stream
+/// timestamps; the UDP receive thread of [`MavlinkLink`] and [`receive_bytes_signed`]
+/// route every read through it.
+pub fn route_raw(
+    ids: &LinkIds,
+    verifier: Option<&Verifier>,
+    result: Result<MAVLinkMessageRaw, MessageReadError>,
+) -> RxEvent {
+    let frame = match result {
+        Ok(frame) => frame,
+        Err(e) => return route(ids, Err(e)),
+    };
+    if let Some(verifier) = verifier {
+        let checked = match &frame {
+            MAVLinkMessageRaw::V2(f) => verifier.check(f),
+            MAVLinkMessageRaw::V1(_) => verifier.check_v1(),
+        };
+        if let Err(reject) = checked {
+            return RxEvent::Rejected(reject);
+        }
+    }
+    let header = MavHeader {
+        system_id: frame.system_id(),
+        component_id: frame.component_id(),
+        sequence: frame.sequence(),
+    };
+    let decoded = MavMessage::parse(frame.version(), frame.message_id(), frame.payload())
+        .map(|msg| (header, msg))
+        .map_err(MessageReadError::Parse);
+    route(ids, decoded)
+}
+
+/// [`receive_bytes_signed`] with signing off.
+pub fn receive_bytes(
+    ids: &LinkIds,
+    bytes: &[u8],
+    now_ns: u64,
+    state: &mut VehicleState,
+) -> LinkCounters {
+    receive_bytes_signed(ids, None, bytes, now_ns, state)
+}
+
 /// The whole receive path on a byte stream, without a thread or a socket: reads every
 /// MAVLink 2 frame of `bytes` with the crate's reader (as the link's connection does
-/// with each datagram; frames with a bad CRC, MAVLink 1 frames and garbage between
-/// frames are skipped by the crate), routes each read through [`route`] and applies
+/// with each datagram; frames with a bad CRC or an unknown message id, MAVLink 1 frames
+/// and garbage between frames are skipped by the crate), routes each read through
+/// [`route_raw`] (signature checks with `verifier`, decoding, [`route`]) and applies
 /// every accepted message to `state` at `now_ns`, as [`MavlinkLink::poll`] does.
 /// Returns the counts the link would show for this input; the queue is not modelled
 /// (`queue_overflow` stays 0) and the end of the input is not counted as an I/O error.
 /// As on the link, a frame start (0xFD) whose length reaches past the end of the data
 /// keeps the frames after it until more data comes, here never. Never panics.
-pub fn receive_bytes(
+pub fn receive_bytes_signed(
     ids: &LinkIds,
+    verifier: Option<&Verifier>,
     bytes: &[u8],
     now_ns: u64,
     state: &mut VehicleState,
@@ -908,8 +1024,8 @@ pub fn receive_bytes(
     let mut counts = LinkCounters::default();
     let mut reader = mavlink::MavlinkReader::new(bytes);
     loop {
-        let read = reader.read_message::<MavMessage>(mavlink::MavlinkVersion::V2);
-        match route(ids, read) {
+        let read = reader.read_raw_message::<MavMessage>(MavlinkVersion::V2);
+        match route_raw(ids, verifier, read) {
             RxEvent::Accepted(header, msg) => {
                 RxCounters::bump(&rx.accepted);
                 counts.count_applied(state.apply(&header, &msg, now_ns));
@@ -987,8 +1103,10 @@ pub struct MavlinkLink {
     rx: Arc<RxCounters>,
     /// The loop-side counts (applied, invalid, unhandled, sent, send errors).
     counts: LinkCounters,
-    /// The sequence number the connection gives its next frame (it numbers every
-    /// frame it writes, from 0); mirrored so a setpoint can be matched at the far end.
+    /// Signs every frame we send (signing on).
+    signer: Option<Signer>,
+    /// The sequence number of our next frame (we number every frame we write, from 0),
+    /// so a setpoint can be matched at the far end.
     next_sequence: u8,
     last_sequence: Option<u8>,
     // Drop order matters: the consumer before the allocation it points into.
@@ -1001,6 +1119,16 @@ impl MavlinkLink {
     /// the receive thread.
     pub fn open(config: &LinkConfig) -> Result<Self, LinkError> {
         config.validate()?;
+        let signing = config
+            .signing_settings()
+            .map_err(|source| LinkError::Signing {
+                mode: config.signing.as_str(),
+                source,
+            })?;
+        let (signer, verifier) = match signing.as_ref().map(SigningSettings::split) {
+            Some((signer, verifier)) => (Some(signer), Some(verifier)),
+            None => (None, None),
+        };
         let endpoint_error = |source| LinkError::Endpoint {
             endpoint: config.endpoint.clone(),
             source,
@@ -1036,7 +1164,17 @@ impl MavlinkLink {
             let (connection, stop, rx) = (connection.clone(), stop.clone(), rx.clone());
             std::thread::Builder::new()
                 .name("mavlink-rx".to_string())
-                .spawn(move || receive_loop(&connection, mode, ids, producer, &stop, &rx))
+                .spawn(move || {
+                    receive_loop(
+                        &connection,
+                        mode,
+                        ids,
+                        verifier.as_ref(),
+                        producer,
+                        &stop,
+                        &rx,
+                    )
+                })
                 .map_err(LinkError::Spawn)?
         };
         Ok(Self {
@@ -1047,6 +1185,7 @@ impl MavlinkLink {
             rx_thread: Some(rx_thread),
             rx,
             counts: LinkCounters::default(),
+            signer,
             next_sequence: 0,
             last_sequence: None,
             consumer,
@@ -1187,15 +1326,22 @@ impl MavlinkLink {
         self.send(&msg)
     }
 
+    /// Encodes on the stack (signed when signing is on), numbers the frame and writes
+    /// it as one datagram or serial frame.
     fn send(&mut self, msg: &MavMessage) -> Result<(), SendError> {
         let header = MavHeader {
             system_id: u32::from(self.ids.own_system),
             component_id: self.ids.own_component,
-            sequence: 0, // the connection numbers frames itself
+            sequence: self.next_sequence,
         };
-        let sent = self.connection.send(&header, msg);
+        let mut frame = MAVLinkV2MessageRaw::new();
+        match &self.signer {
+            Some(signer) => signer.sign(&mut frame, header, msg),
+            None => frame.serialize_message(header, msg),
+        }
+        let sent = self.connection.send_raw(&MAVLinkMessageRaw::V2(frame));
         if !matches!(sent, Ok(0)) {
-            // The connection numbered the frame (Ok(0): no peer, no frame numbered).
+            // The frame left with this number (Ok(0): no peer, nothing written).
             self.last_sequence = Some(self.next_sequence);
             self.next_sequence = self.next_sequence.wrapping_add(1);
         }
@@ -1227,21 +1373,25 @@ impl Drop for MavlinkLink {
     }
 }
 
-/// The receive thread: read, route, queue, count; return when `stop` is set.
+/// The receive thread: read, route, queue, count; return when `stop` is set. UDP reads
+/// raw frames, so the signature checks can count what they reject; serial (signing
+/// off, see [`LinkConfig::validate`]) reads decoded messages with `try_recv`, as the
+/// crate has no non-blocking raw read.
 fn receive_loop(
     connection: &Connection<MavMessage>,
     mode: RxMode,
     ids: LinkIds,
+    verifier: Option<&Verifier>,
     mut producer: heapless::spsc::Producer<'static, Received>,
     stop: &AtomicBool,
     counters: &RxCounters,
 ) {
     while !stop.load(Ordering::Relaxed) {
-        let result = match mode {
-            RxMode::Blocking => connection.recv(),
-            RxMode::Polling => connection.try_recv(),
+        let event = match mode {
+            RxMode::Blocking => route_raw(&ids, verifier, connection.recv_raw()),
+            RxMode::Polling => route(&ids, connection.try_recv()),
         };
-        match route(&ids, result) {
+        match event {
             RxEvent::Accepted(header, msg) => match producer.enqueue(Received { header, msg }) {
                 Ok(()) => RxCounters::bump(&counters.accepted),
                 Err(_) => RxCounters::bump(&counters.queue_overflow),
@@ -2001,5 +2151,177 @@ mod tests {
             started.elapsed() < Duration::from_secs(2),
             "the receive thread stops promptly"
         );
+    }
+
+    fn signing(mode: SigningMode, key: u8) -> SigningSettings {
+        SigningSettings {
+            mode,
+            key: crate::signing::SigningKey::from_bytes([key; 32]),
+            link_id: 1,
+        }
+    }
+
+    /// A vehicle heartbeat from component 1, signed with `signer` or unsigned.
+    fn vehicle_frame(signer: Option<&Signer>, sequence: u8) -> Vec<u8> {
+        let mut frame = MAVLinkV2MessageRaw::new();
+        let header = MavHeader {
+            sequence,
+            ..from(1)
+        };
+        match signer {
+            Some(s) => s.sign(&mut frame, header, &heartbeat_message()),
+            None => frame.serialize_message(header, &heartbeat_message()),
+        }
+        frame.raw_bytes().to_vec()
+    }
+
+    #[test]
+    fn with_signing_required_only_correctly_signed_fresh_frames_are_applied() {
+        let (vehicle, _) = signing(SigningMode::Require, 5).split();
+        let (stranger, _) = signing(SigningMode::Require, 6).split();
+        let (_, verifier) = signing(SigningMode::Require, 5).split();
+        let good = vehicle_frame(Some(&vehicle), 1);
+        let mut stream = good.clone();
+        stream.extend(vehicle_frame(None, 2));
+        stream.extend(vehicle_frame(Some(&stranger), 3));
+        stream.extend(&good); // replayed
+        stream.extend(vehicle_frame(Some(&vehicle), 4));
+        let mut state = VehicleState::new(ids());
+        let c = receive_bytes_signed(&ids(), Some(&verifier), &stream, 9, &mut state);
+        assert_eq!((c.accepted, c.applied), (2, 2), "{c:?}");
+        assert_eq!(
+            c.signature_rejects,
+            SignatureRejects {
+                unsigned: 1,
+                bad_signature: 1,
+                stale_timestamp: 1
+            }
+        );
+        assert_eq!(state.autopilot_heartbeat.map(|h| h.received_ns), Some(9));
+        // Signing off: the same stream is taken whole, signatures unchecked.
+        let mut state = VehicleState::new(ids());
+        let c = receive_bytes(&ids(), &stream, 9, &mut state);
+        assert_eq!((c.accepted, c.signature_rejects.total()), (5, 0));
+    }
+
+    #[test]
+    fn a_wrong_key_leaves_the_vehicle_unseen() {
+        let (stranger, _) = signing(SigningMode::Sign, 6).split();
+        let (_, verifier) = signing(SigningMode::Sign, 5).split();
+        let stream: Vec<u8> = (0..10)
+            .flat_map(|i| vehicle_frame(Some(&stranger), i))
+            .collect();
+        let mut state = VehicleState::new(ids());
+        let c = receive_bytes_signed(&ids(), Some(&verifier), &stream, 1, &mut state);
+        assert_eq!((c.accepted, c.signature_rejects.bad_signature), (0, 10));
+        assert_eq!(state, VehicleState::new(ids()));
+        // `sign` still takes unsigned frames.
+        let c = receive_bytes_signed(
+            &ids(),
+            Some(&verifier),
+            &vehicle_frame(None, 0),
+            1,
+            &mut state,
+        );
+        assert_eq!(c.accepted, 1);
+    }
+
+    #[test]
+    fn signing_needs_a_key_file_and_a_udp_endpoint() {
+        let mut c = LinkConfig {
+            signing: SigningMode::Require,
+            ..LinkConfig::default()
+        };
+        assert_eq!(c.validate().unwrap_err().key, "signing_key");
+        c.signing_key = Some("k".into());
+        assert!(c.validate().is_ok());
+        c.endpoint = "serial:/dev/ttyACM0:921600".into();
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.key, "signing");
+        assert!(e.to_string().contains("serial"), "{e}");
+        // A missing key file is reported when the link opens, naming the file.
+        let c = LinkConfig {
+            signing: SigningMode::Sign,
+            signing_key: Some("/nonexistent/ap.key".into()),
+            ..LinkConfig::default()
+        };
+        let msg = MavlinkLink::open(&c).err().unwrap().to_string();
+        assert!(
+            msg.contains("/nonexistent/ap.key") && msg.contains("signing = \"sign\""),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn a_signing_link_signs_every_frame_and_counts_what_it_rejects() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("ap-link-signing-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let key_file = dir.join("link.key");
+        std::fs::write(&key_file, format!("{}\n", "05".repeat(32))).unwrap();
+        std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        vehicle
+            .set_read_timeout(Some(Duration::from_secs(5)))
+            .unwrap();
+        let config = LinkConfig {
+            endpoint: format!("udpout:127.0.0.1:{}", vehicle.local_addr().unwrap().port()),
+            signing: SigningMode::Require,
+            signing_key: Some(key_file),
+            signing_link_id: 7,
+            ..LinkConfig::default()
+        };
+        let mut link = MavlinkLink::open(&config).unwrap();
+        let (vehicle_signer, vehicle_verifier) = signing(SigningMode::Require, 5).split();
+        let mut buf = [0u8; 300];
+        let mut ours = None;
+        for i in 0..20u8 {
+            link.send_heartbeat().unwrap();
+            let (n, addr) = vehicle.recv_from(&mut buf).unwrap();
+            ours = Some(addr);
+            let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
+            let Ok(MAVLinkMessageRaw::V2(frame)) =
+                reader.read_raw_message::<MavMessage>(MavlinkVersion::V2)
+            else {
+                panic!("not a MAVLink 2 frame");
+            };
+            assert_eq!(frame.incompatibility_flags() & 1, 1, "signed");
+            assert_eq!(frame.signature_link_id(), 7);
+            assert_eq!(frame.sequence(), i);
+            assert_eq!(link.last_sequence(), Some(i));
+            assert_eq!(vehicle_verifier.check(&frame), Ok(()));
+        }
+        let ours = ours.unwrap();
+        // Unsigned, a stranger's key, then the right key.
+        let (stranger, _) = signing(SigningMode::Require, 6).split();
+        vehicle.send_to(&vehicle_frame(None, 0), ours).unwrap();
+        vehicle
+            .send_to(&vehicle_frame(Some(&stranger), 1), ours)
+            .unwrap();
+        let signed = vehicle_frame(Some(&vehicle_signer), 2);
+        vehicle.send_to(&signed, ours).unwrap();
+        vehicle.send_to(&signed, ours).unwrap(); // a replay
+        let mut state = VehicleState::new(link.ids());
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        while link.counters().signature_rejects.total() < 3 && std::time::Instant::now() < deadline
+        {
+            link.poll(5, &mut state);
+            std::thread::yield_now();
+        }
+        link.poll(5, &mut state);
+        let c = link.counters();
+        assert_eq!(
+            c.signature_rejects,
+            SignatureRejects {
+                unsigned: 1,
+                bad_signature: 1,
+                stale_timestamp: 1
+            },
+            "{c:?}"
+        );
+        assert_eq!((c.accepted, c.applied), (1, 1));
+        assert!(state.autopilot_heartbeat.is_some());
+        drop(link);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
