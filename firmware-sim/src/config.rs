@@ -75,6 +75,16 @@ pub struct MavlinkConfig {
     /// Most peers (ground stations, companions) answered at once, 1-64. Default 8;
     /// when full, the peer heard from least recently is replaced.
     pub max_peers: usize,
+    /// MAVLink 2 signing (`active_pose::signing`): `off` (default), `sign` (sign what
+    /// the vehicle sends, accept unsigned frames, reject badly signed ones) or
+    /// `require` (also reject unsigned frames). `--signing` overrides it.
+    pub signing: active_pose::signing::SigningMode,
+    /// The key file (64 hex digits or `passphrase:TEXT`, owner-only permissions),
+    /// needed unless signing is off. Relative to the working directory.
+    /// `--signing-key` overrides it.
+    pub signing_key: Option<PathBuf>,
+    /// The vehicle's link id in the signatures it sends, 0-255. Default 0.
+    pub signing_link_id: u8,
 }
 
 impl Default for MavlinkConfig {
@@ -85,6 +95,9 @@ impl Default for MavlinkConfig {
             autopilot_component: 1,
             gimbal_component: 154,
             max_peers: 8,
+            signing: active_pose::signing::SigningMode::Off,
+            signing_key: None,
+            signing_link_id: 0,
         }
     }
 }
@@ -438,6 +451,13 @@ impl SimConfig {
         }
         if !(1..=64).contains(&m.max_peers) {
             return Err(c.fail("mavlink.max_peers", m.max_peers, "a count in 1..=64"));
+        }
+        if m.signing != active_pose::signing::SigningMode::Off && m.signing_key.is_none() {
+            return Err(c.fail(
+                "mavlink.signing_key",
+                "(missing)",
+                "a key file when signing is \"sign\" or \"require\"",
+            ));
         }
         let v = &self.vehicle;
         c.range(

@@ -50,6 +50,16 @@ struct Cli {
     #[arg(long, value_name = "ENDPOINT")]
     endpoint: Option<String>,
 
+    /// Overrides [mavlink] signing: off, sign (sign what we send, reject badly signed
+    /// frames) or require (also reject unsigned frames).
+    #[arg(long, value_enum, value_name = "MODE")]
+    signing: Option<active_pose::signing::SigningMode>,
+
+    /// Overrides [mavlink] signing_key: the key file (64 hex digits or
+    /// passphrase:TEXT, owner-only permissions).
+    #[arg(long, value_name = "FILE")]
+    signing_key: Option<PathBuf>,
+
     /// Writes every setpoint received, with its violations, as JSON to FILE on exit.
     #[arg(long, value_name = "FILE.json")]
     record: Option<PathBuf>,
@@ -112,13 +122,43 @@ fn main() -> ExitCode {
             return fail(2, &format!("--endpoint: {e}"));
         }
     }
+    if cli.signing.is_some() || cli.signing_key.is_some() {
+        if let Some(mode) = cli.signing {
+            cfg.mavlink.signing = mode;
+        }
+        if let Some(key) = &cli.signing_key {
+            cfg.mavlink.signing_key = Some(key.clone());
+        }
+        if let Err(e) = cfg.validate(&cli.config) {
+            return fail(2, &format!("--signing/--signing-key: {e}"));
+        }
+    }
+    let signing = match active_pose::signing::SigningSettings::load(
+        cfg.mavlink.signing,
+        cfg.mavlink
+            .signing_key
+            .as_deref()
+            .unwrap_or(std::path::Path::new("")),
+        cfg.mavlink.signing_link_id,
+    ) {
+        Ok(s) => s,
+        Err(e) => {
+            return fail(
+                2,
+                &format!(
+                    "[mavlink] signing = {:?}: {e}",
+                    cfg.mavlink.signing.as_str()
+                ),
+            );
+        }
+    };
     let clock = match ScaledClock::new(cli.time_scale) {
         Ok(c) => c,
         Err(e) => return fail(2, &format!("--time-scale: {e}")),
     };
     let m = &cfg.mavlink;
     let mut transport = match transport::UdpTransport::open(&m.endpoint, m.system_id, m.max_peers) {
-        Ok(t) => t,
+        Ok(t) => t.with_signing(signing.as_ref()),
         Err(e) => return fail(1, &e),
     };
     let stop = Arc::new(AtomicBool::new(false));
@@ -136,8 +176,11 @@ fn main() -> ExitCode {
         config::VehicleKind::Drone => "drone",
     };
     eprintln!(
-        "firmware-sim: {kind}, system {}, on {} (bound {bound}), time scale {}",
-        m.system_id, m.endpoint, cli.time_scale
+        "firmware-sim: {kind}, system {}, on {} (bound {bound}), time scale {}, signing {}",
+        m.system_id,
+        m.endpoint,
+        cli.time_scale,
+        m.signing.as_str()
     );
 
     let (firmware, stats, frames) = match &cli.prefix {
@@ -195,6 +238,16 @@ fn main() -> ExitCode {
         line.push_str(&format!(
             "; camera: {} frames, {} dropped, {} time-freezes",
             c.frames, c.dropped, c.advances
+        ));
+    }
+    if cfg.mavlink.signing != active_pose::signing::SigningMode::Off {
+        let r = transport.counters().signature_rejects;
+        line.push_str(&format!(
+            "; signing {}: rejected {} unsigned, {} bad signature, {} stale timestamp",
+            cfg.mavlink.signing.as_str(),
+            r.unsigned,
+            r.bad_signature,
+            r.stale_timestamp
         ));
     }
     let mut code = ExitCode::SUCCESS;

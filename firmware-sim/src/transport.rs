@@ -6,11 +6,17 @@
 //! one of two clients; so the socket is ours and the crate does the framing:
 //! `MavlinkReader` over each datagram, `MAVLinkV2MessageRaw::serialize_message` for
 //! each outgoing message.
+//!
+//! With MAVLink 2 signing on ([`UdpTransport::with_signing`]) every frame read is
+//! checked by `active_pose::signing::Verifier` before it is decoded; a rejected frame
+//! is counted by reason and its sender is not learned as a peer. Every frame sent is
+//! signed.
 
 use crate::firmware::Outbox;
+use active_pose::signing::{SignatureRejects, Signer, SigningSettings, Verifier};
 use mavlink::dialects::common::MavMessage;
 use mavlink::error::MessageReadError;
-use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkReader};
+use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkReader, Message};
 use serde::Serialize;
 use std::io::{self, Read};
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
@@ -55,6 +61,8 @@ pub struct TransportCounters {
     /// Frames the crate could not parse (unknown id, bad enum value, bad payload);
     /// frames with a bad CRC are skipped inside the crate without a report.
     pub parse_errors: u64,
+    /// Frames rejected by the signature checks (`[mavlink] signing`), by reason.
+    pub signature_rejects: SignatureRejects,
     /// Messages sent (one per peer).
     pub sent: u64,
     /// Sends that failed (socket buffer full, unreachable peer).
@@ -101,6 +109,8 @@ pub struct UdpTransport {
     system_id: u8,
     sequence: [u8; 256],
     counters: TransportCounters,
+    signer: Option<Signer>,
+    verifier: Option<Verifier>,
 }
 
 impl UdpTransport {
@@ -154,7 +164,18 @@ impl UdpTransport {
             system_id,
             sequence: [0; 256],
             counters: TransportCounters::default(),
+            signer: None,
+            verifier: None,
         })
+    }
+
+    /// Turns MAVLink 2 signing on (None: off): outgoing frames signed, incoming ones
+    /// checked as `settings.mode` says.
+    pub fn with_signing(mut self, settings: Option<&SigningSettings>) -> Self {
+        let (signer, verifier) = settings.map(SigningSettings::split).unzip();
+        self.signer = signer;
+        self.verifier = verifier;
+        self
     }
 
     /// The bound address.
@@ -194,11 +215,38 @@ impl UdpTransport {
     pub fn next_message(&mut self, budget: &mut usize) -> Option<(MavHeader, MavMessage)> {
         loop {
             if self.in_datagram {
-                match self.reader.read_any_message::<MavMessage>() {
-                    Ok(message) => {
-                        self.counters.frames += 1;
+                match self.reader.read_any_raw_message::<MavMessage>() {
+                    Ok(frame) => {
+                        if let Some(verifier) = &self.verifier {
+                            let checked = match &frame {
+                                MAVLinkMessageRaw::V2(f) => verifier.check(f),
+                                MAVLinkMessageRaw::V1(_) => verifier.check_v1(),
+                            };
+                            if let Err(reject) = checked {
+                                self.counters.signature_rejects.count(reject);
+                                continue;
+                            }
+                        }
                         self.sender_spoke = true;
-                        return Some(message);
+                        let header = MavHeader {
+                            system_id: frame.system_id(),
+                            component_id: frame.component_id(),
+                            sequence: frame.sequence(),
+                        };
+                        match MavMessage::parse(
+                            frame.version(),
+                            frame.message_id(),
+                            frame.payload(),
+                        ) {
+                            Ok(message) => {
+                                self.counters.frames += 1;
+                                return Some((header, message));
+                            }
+                            Err(_) => {
+                                self.counters.parse_errors += 1;
+                                continue;
+                            }
+                        }
                     }
                     Err(MessageReadError::Parse(_)) => {
                         self.counters.parse_errors += 1;
@@ -267,7 +315,10 @@ impl Outbox for UdpTransport {
         };
         *seq = seq.wrapping_add(1);
         let mut frame = MAVLinkV2MessageRaw::new();
-        frame.serialize_message(header, msg);
+        match &self.signer {
+            Some(signer) => signer.sign(&mut frame, header, msg),
+            None => frame.serialize_message(header, msg),
+        }
         let peers = self
             .fixed_peer
             .into_iter()
@@ -278,5 +329,96 @@ impl Outbox for UdpTransport {
                 Err(_) => self.counters.send_errors += 1,
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use active_pose::signing::{SigningKey, SigningMode};
+    use mavlink::dialects::common::{HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavState, MavType};
+    use std::time::{Duration, Instant};
+
+    fn heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    fn settings(key: u8) -> SigningSettings {
+        SigningSettings {
+            mode: SigningMode::Require,
+            key: SigningKey::from_bytes([key; 32]),
+            link_id: 0,
+        }
+    }
+
+    fn frame(signer: Option<&Signer>) -> Vec<u8> {
+        let header = MavHeader {
+            system_id: 250,
+            component_id: 190,
+            sequence: 0,
+        };
+        let mut f = MAVLinkV2MessageRaw::new();
+        match signer {
+            Some(s) => s.sign(&mut f, header, &heartbeat()),
+            None => f.serialize_message(header, &heartbeat()),
+        }
+        f.raw_bytes().to_vec()
+    }
+
+    #[test]
+    fn requiring_signing_passes_only_signed_frames_learns_only_their_sender_and_signs_replies() {
+        let mut sim = UdpTransport::open("udpin:127.0.0.1:0", 1, 4)
+            .unwrap()
+            .with_signing(Some(&settings(3)));
+        let to = sim.local_addr().unwrap();
+        let stranger = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let station = UdpSocket::bind("127.0.0.1:0").unwrap();
+        station
+            .set_read_timeout(Some(Duration::from_secs(5)))
+            .unwrap();
+        let (ours, _) = settings(3).split();
+        let (theirs, _) = settings(4).split();
+        stranger.send_to(&frame(None), to).unwrap();
+        stranger.send_to(&frame(Some(&theirs)), to).unwrap();
+        station.send_to(&frame(Some(&ours)), to).unwrap();
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let mut got = Vec::new();
+        while sim.counters().datagrams < 3 || sim.in_datagram {
+            assert!(Instant::now() < deadline, "{:?}", sim.counters());
+            if let Some(m) = sim.next_message(&mut 8) {
+                got.push(m);
+            }
+        }
+        assert_eq!(got.len(), 1);
+        assert_eq!(got[0].0.system_id, 250);
+        let c = sim.counters();
+        assert_eq!(
+            (
+                c.frames,
+                c.signature_rejects.unsigned,
+                c.signature_rejects.bad_signature
+            ),
+            (1, 1, 1)
+        );
+        // Only the station that signed is answered, and the answer is signed.
+        assert_eq!(sim.peers.len(), 1);
+        sim.send(1, &heartbeat());
+        let mut buf = [0u8; 300];
+        let (n, _) = station.recv_from(&mut buf).unwrap();
+        let mut reader = MavlinkReader::new(&buf[..n]);
+        let Ok(MAVLinkMessageRaw::V2(reply)) = reader.read_any_raw_message::<MavMessage>() else {
+            panic!("no MAVLink 2 reply");
+        };
+        let (_, verifier) = settings(3).split();
+        assert_eq!(verifier.check(&reply), Ok(()));
+        assert_eq!(c.sent, 0);
+        assert_eq!(sim.counters().sent, 1);
     }
 }
