@@ -139,6 +139,8 @@ pub struct DemoReport {
     pub prefix: String,
     /// Whether the loop thread ran under SCHED_FIFO.
     pub realtime: bool,
+    /// The controller's MAVLink counters at the end (drops and signature rejections).
+    pub mavlink: crate::mavlink_link::LinkCounters,
     /// Loop counters at the end.
     pub counters: LoopCounters,
     /// Mean fused error over scored active-views, mm.
@@ -460,6 +462,15 @@ pub fn fly_session(args: &DemoArgs, stop_at: StopAt, print: bool) -> anyhow::Res
         })?)
         .arg("--endpoint")
         .arg(format!("udpin:127.0.0.1:{port}"))
+        // The controller's signing settings, so a signed config flies the demo too.
+        .arg("--signing")
+        .arg(cfg.mavlink.signing.as_str())
+        .args(
+            cfg.mavlink
+                .signing_key
+                .iter()
+                .flat_map(|k| [std::ffi::OsStr::new("--signing-key"), k.as_os_str()]),
+        )
         .arg("--time-scale")
         .arg(args.time_scale.to_string())
         .arg("--prefix")
@@ -515,6 +526,7 @@ pub fn fly_session(args: &DemoArgs, stop_at: StopAt, print: bool) -> anyhow::Res
             }
     })?;
     let wall_s = wall.elapsed().as_secs_f64();
+    let link_counters = flight.link;
     let (counters, refused, publish_errors, policy_name, publisher, realtime) = (
         flight.counters,
         flight.refused,
@@ -570,6 +582,7 @@ pub fn fly_session(args: &DemoArgs, stop_at: StopAt, print: bool) -> anyhow::Res
         observation_publisher: publisher,
         prefix: prefix.clone(),
         realtime,
+        mavlink: link_counters,
         counters,
         mean_error_mm: scored.iter().sum::<f64>() / scored.len().max(1) as f64,
         mean_views: collected

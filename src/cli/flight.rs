@@ -127,6 +127,9 @@ pub struct Flight {
     pub realtime: bool,
     /// Times gimbal control was taken again after the vehicle dropped it (a reboot).
     pub control_retakes: u64,
+    /// The MAVLink link's counters at the end (drops and signature rejections by
+    /// reason).
+    pub link: crate::mavlink_link::LinkCounters,
 }
 
 /// Runs the control loop on `vehicle` until `stop` says so (checked between cycles),
@@ -183,6 +186,7 @@ pub fn fly(
         |g| !g.state().in_gimbal_control(),
     );
     let publish_errors = outputs_thread.stop();
+    let link = lp.vehicle_mut().mavlink().link_mut().counters();
     Ok(Flight {
         counters,
         refused,
@@ -191,6 +195,7 @@ pub fn fly(
         publisher: monitor.stop(),
         realtime,
         control_retakes,
+        link,
     })
 }
 
@@ -243,7 +248,8 @@ pub fn first_camera(policy_seed: u64, scene_seed: u32, rig: &Rig) -> usize {
     (crate::world::scene::mix64(policy_seed ^ u64::from(scene_seed)) % rig.len() as u64) as usize
 }
 
-/// Services the link until `done` holds or `timeout` (real time) passes.
+/// Services the link until `done` holds or `timeout` (real time) passes. The timeout's
+/// error says how many frames the signature checks rejected, if any (a wrong key).
 pub fn wait_for(
     gimbal: &mut MavlinkGimbal,
     clock: &dyn Clock,
@@ -254,9 +260,23 @@ pub fn wait_for(
     let t0 = Instant::now();
     while !done(gimbal) {
         if t0.elapsed() > timeout {
+            let c = gimbal.link_mut().counters();
+            let r = c.signature_rejects;
+            let signing = if r.total() > 0 {
+                format!(
+                    "; the MAVLink signature checks rejected {} frames ({} unsigned, {} bad signature, {} stale timestamp): check [mavlink] signing and signing_key against the vehicle's",
+                    r.total(),
+                    r.unsigned,
+                    r.bad_signature,
+                    r.stale_timestamp
+                )
+            } else {
+                String::new()
+            };
             bail!(
-                "timed out after {:.1} s waiting for {what}",
-                timeout.as_secs_f64()
+                "timed out after {:.1} s waiting for {what} ({} messages accepted from the vehicle){signing}",
+                timeout.as_secs_f64(),
+                c.accepted
             );
         }
         gimbal.service(clock.now_ns());

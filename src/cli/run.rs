@@ -55,6 +55,8 @@ pub struct RunSummary {
     pub realtime: bool,
     /// Times gimbal control was taken again after the vehicle dropped it (a reboot).
     pub control_retakes: u64,
+    /// The MAVLink link's counters (drops and signature rejections by reason).
+    pub mavlink: crate::mavlink_link::LinkCounters,
 }
 
 /// Runs the controller until Ctrl-C or `--active-views`.
@@ -95,6 +97,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         observation_publisher: flight.publisher,
         realtime: flight.realtime,
         control_retakes: flight.control_retakes,
+        mavlink: flight.link,
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
