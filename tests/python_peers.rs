@@ -484,6 +484,57 @@ fn mavproxy_detects_the_px4_quadrotor() {
     );
 }
 
+#[test]
+fn pymavlink_signs_with_the_sims_key_and_rejects_another() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = Scratch::new("signing");
+    let (key, wrong) = ("5e".repeat(32), "a7".repeat(32));
+    let key_file = dir.path("vehicle.key");
+    std::fs::write(&key_file, format!("{key}\n")).unwrap();
+    std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let key_arg = key_file.to_str().unwrap().to_string();
+    let (sim, port) = start_sim(
+        "sim-gimbal.toml",
+        &["--signing", "require", "--signing-key", &key_arg],
+        &dir,
+    );
+    let (name, mut cmd) = peer("pymavlink-signing", "tests/peers/signing_peer.py", &dir);
+    cmd.args(["--vehicle", &format!("127.0.0.1:{port}")]).args([
+        "--key",
+        &key,
+        "--wrong-key",
+        &wrong,
+        "--seconds",
+        "3",
+    ]);
+    let mut pymavlink = Proc::spawn(&name, &mut cmd, &dir);
+    let status = pymavlink.wait(WATCHDOG * 2);
+    pymavlink.assert_success(status);
+    let r = pymavlink.report();
+    assert!(r["right_key"]["signed"].as_u64().unwrap() >= 10, "{r}");
+    assert!(
+        r["wrong_key"]["bad_signature"].as_u64().unwrap() >= 5,
+        "{r}"
+    );
+    let record = stop_sim(sim, &dir);
+    let rejects = &record["summary"]["transport"]["signature_rejects"];
+    // Phase 2 sends a HEARTBEAT every 0.2 s for 3 s, all signed with the wrong key.
+    assert!(
+        rejects["bad_signature"].as_u64().unwrap() >= 10,
+        "the sim rejected the wrong key's frames: {rejects}"
+    );
+    assert_eq!(
+        rejects["unsigned"], 0,
+        "pymavlink signed everything: {rejects}"
+    );
+    // Both phases ask for AUTOPILOT_VERSION once: only the correctly signed ask counts.
+    assert_eq!(
+        record["summary"]["firmware"]["commands_answered"], 1,
+        "{}",
+        record["summary"]
+    );
+}
+
 /// `motion.rs`'s private angle wrap, to (-pi, pi].
 fn wrap_angle(x: f64) -> f64 {
     if x > -PI && x <= PI {
