@@ -127,7 +127,8 @@ pub struct Flight {
     pub realtime: bool,
     /// Times gimbal control was taken again after the vehicle dropped it (a reboot).
     pub control_retakes: u64,
-    /// What the MAVLink link counted (accepted, dropped by reason, deferred, ...).
+    /// What the MAVLink link counted: accepted, dropped by reason (signature
+    /// rejections too), deferred.
     pub link: crate::mavlink_link::LinkCounters,
 }
 
@@ -247,7 +248,8 @@ pub fn first_camera(policy_seed: u64, scene_seed: u32, rig: &Rig) -> usize {
     (crate::world::scene::mix64(policy_seed ^ u64::from(scene_seed)) % rig.len() as u64) as usize
 }
 
-/// Services the link until `done` holds or `timeout` (real time) passes.
+/// Services the link until `done` holds or `timeout` (real time) passes. The timeout's
+/// error says how many frames the signature checks rejected, if any (a wrong key).
 pub fn wait_for(
     gimbal: &mut MavlinkGimbal,
     clock: &dyn Clock,
@@ -258,9 +260,23 @@ pub fn wait_for(
     let t0 = Instant::now();
     while !done(gimbal) {
         if t0.elapsed() > timeout {
+            let c = gimbal.link_mut().counters();
+            let r = c.signature_rejects;
+            let signing = if r.total() > 0 {
+                format!(
+                    "; the MAVLink signature checks rejected {} frames ({} unsigned, {} bad signature, {} stale timestamp): check [mavlink] signing and signing_key against the vehicle's",
+                    r.total(),
+                    r.unsigned,
+                    r.bad_signature,
+                    r.stale_timestamp
+                )
+            } else {
+                String::new()
+            };
             bail!(
-                "timed out after {:.1} s waiting for {what}",
-                timeout.as_secs_f64()
+                "timed out after {:.1} s waiting for {what} ({} messages accepted from the vehicle){signing}",
+                timeout.as_secs_f64(),
+                c.accepted
             );
         }
         gimbal.service(clock.now_ns());

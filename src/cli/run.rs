@@ -55,7 +55,8 @@ pub struct RunSummary {
     pub realtime: bool,
     /// Times gimbal control was taken again after the vehicle dropped it (a reboot).
     pub control_retakes: u64,
-    /// What the MAVLink link counted: accepted, dropped by reason, deferred.
+    /// What the MAVLink link counted: accepted, dropped by reason (signature rejections
+    /// too), deferred.
     pub mavlink: crate::mavlink_link::LinkCounters,
 }
 
