@@ -141,7 +141,7 @@ impl RandomPolicy {
 }
 
 /// A random camera not in `visited` (any camera if all were visited).
-fn random_unvisited(rng: &mut ChaCha8Rng, rig: &Rig, visited: &[usize]) -> usize {
+pub(crate) fn random_unvisited(rng: &mut ChaCha8Rng, rig: &Rig, visited: &[usize]) -> usize {
     let free = (0..rig.len()).filter(|c| !visited.contains(c)).count();
     if free == 0 {
         return rng.random_range(0..rig.len().max(1));

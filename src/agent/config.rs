@@ -111,6 +111,19 @@ impl PoseFrame {
     }
 }
 
+/// What a greedy agent (evaluation, fixed or auto) does when its chosen viewpoint maps
+/// to a camera it already visited in the active-view (the released code's
+/// `agent_eval_same_cam_strategy`). Training always keeps the revisit (and its penalty).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum SameCamera {
+    /// Keep the revisit: it adds no estimate but costs a view (the code's default `''`).
+    #[default]
+    Keep,
+    /// Go to a random unvisited camera instead (the code's `'random'`), as Max-Azim does.
+    Random,
+}
+
 /// The agent's settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -141,6 +154,9 @@ pub struct AgentConfig {
     pub multi_reward: MultiReward,
     /// Return normalisation.
     pub return_norm: ReturnNorm,
+    /// Greedy handling of a revisit (absent in older weights: keep).
+    #[serde(default)]
+    pub same_camera: SameCamera,
 }
 
 impl AgentConfig {
@@ -162,6 +178,7 @@ impl AgentConfig {
             step_penalty: 0.0625,
             multi_reward: MultiReward::Mean,
             return_norm: ReturnNorm::Batch,
+            same_camera: SameCamera::Keep,
         }
     }
 

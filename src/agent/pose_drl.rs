@@ -9,7 +9,7 @@
 //! fitted sphere. Allocation-free after [`PoseDrlAgent::new`] (unless recording for
 //! training).
 
-use super::config::{AgentConfig, ElevationMode, Mode};
+use super::config::{AgentConfig, ElevationMode, Mode, SameCamera};
 use super::network::{NetShape, PolicyNet};
 use super::state::{StateEncoder, StepFacts};
 use super::von_mises;
@@ -141,6 +141,11 @@ impl PoseDrlAgent {
         self.acting = acting;
     }
 
+    /// Sets what a greedy agent does on a revisit (overriding the weights' metadata).
+    pub fn set_same_camera(&mut self, same_camera: SameCamera) {
+        self.cfg.same_camera = same_camera;
+    }
+
     /// Re-seeds the action sampler.
     pub fn reseed(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
@@ -251,10 +256,19 @@ impl Policy for PoseDrlAgent {
         if stop {
             return Decision::Stop;
         }
-        Decision::Next(ViewAngles {
+        let target = ViewAngles {
             azimuth: current.azimuth + a,
             elevation: origin + e,
-        })
+        };
+        let greedy = matches!(self.acting, Acting::Greedy | Acting::Fixed { .. });
+        if greedy
+            && self.cfg.same_camera == SameCamera::Random
+            && s.visited.contains(&rig.nearest_camera(target))
+        {
+            let c = crate::policy::random_unvisited(&mut self.rng, rig, s.visited);
+            return Decision::Next(rig.angles(c));
+        }
+        Decision::Next(target)
     }
 }
 
@@ -372,6 +386,43 @@ mod tests {
             );
             assert_eq!(s.features.len(), 128 * 23 * 34);
         }
+    }
+
+    #[test]
+    fn greedy_revisits_go_to_an_unvisited_camera_with_the_random_strategy() {
+        let rig = Rig::panoptic_hd();
+        let env = EnvSettings {
+            active_views: 3,
+            ..EnvSettings::default()
+        };
+        let seq = ActiveSequence::new(
+            SequenceSpec {
+                kind: SceneKind::Mafia,
+                split: Split::Val,
+                scene: 0,
+                seed: 4,
+            },
+            &rig,
+            &env,
+        );
+        let ps = PlaySettings {
+            mode: Mode::Multi,
+            max_views: 10,
+            multi_reward: crate::agent::config::MultiReward::Mean,
+        };
+        let revisits = |same_camera| {
+            let mut a = agent(Mode::Multi, Acting::Fixed { views: 10 });
+            a.cfg.same_camera = same_camera;
+            let rec = play(&seq, &rig, &mut a, &ps, &mut Player::new(&env));
+            assert!(rec.iter().all(|r| r.views() == 10));
+            rec.iter()
+                .map(|r| r.revisits.iter().filter(|&&x| x).count())
+                .sum::<usize>()
+        };
+        // An untrained greedy agent turns by about the same angle each step, so it
+        // comes back to cameras it has seen; the random strategy never does.
+        assert!(revisits(SameCamera::Keep) > 0);
+        assert_eq!(revisits(SameCamera::Random), 0);
     }
 
     #[test]

@@ -46,6 +46,11 @@ pub struct EvalArgs {
     /// Threads (default: every core).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// What the greedy agent does when its viewpoint maps to a camera it already
+    /// visited: keep the revisit, or go to a random unvisited camera (the released
+    /// code's eval-time `agent_eval_same_cam_strategy`). Default: the weights' setting.
+    #[arg(long, value_enum)]
+    pub same_camera: Option<crate::agent::config::SameCamera>,
     /// Instead of the table: run this one scene through the control loop offline (an
     /// ideal vehicle, the camera in-process, a manual clock), the demo's offline twin.
     /// With `--scene-seed`, `--active-views` and `--policy-seed` equal to the demo's
@@ -115,7 +120,10 @@ pub fn net_from_bytes(
 /// Runs `eval`.
 pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let rig = Rig::panoptic_hd();
-    let agent = load_agent(&args.policy, &rig)?;
+    let mut agent = load_agent(&args.policy, &rig)?;
+    if let Some(same_camera) = args.same_camera {
+        agent.set_same_camera(same_camera);
+    }
     if agent.config().mode != args.mode {
         bail!(
             "{} is a {}-mode policy, --mode asks for {}",
@@ -159,7 +167,11 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         args.sequences,
         started.elapsed().as_secs_f64()
     );
-    println!("mean error, mm/joint; fixed rows at k = {}", report.k);
+    println!(
+        "mean error, mm/joint; fixed rows at k = {}; revisits: {:?}",
+        report.k,
+        agent.config().same_camera
+    );
     print!("{}", report.table());
     if !report.curve.is_empty() {
         write_curve(&report, &args.svg)?;

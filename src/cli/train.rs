@@ -1,7 +1,7 @@
 //! `active-pose train`: REINFORCE training of a Pose-DRL policy on the synthetic world's
 //! train split, validated on the val split, the best weights written to `--out`.
 
-use crate::agent::config::{ElevationMode, Mode, PoseFrame, ReturnNorm, RewardKind};
+use crate::agent::config::{ElevationMode, Mode, PoseFrame, ReturnNorm, RewardKind, SameCamera};
 use crate::agent::train::{TrainConfig, Trainer};
 use crate::rig::Rig;
 use anyhow::Context;
@@ -54,6 +54,10 @@ pub struct TrainArgs {
     /// Frame of the single-target pose features.
     #[arg(long, value_enum, default_value_t = PoseFrame::Ego)]
     pub pose_frame: PoseFrame,
+    /// What the greedy agent (validation, eval, the loop) does on a revisit; stored in
+    /// the weights. Training keeps every sampled revisit and its penalty.
+    #[arg(long, value_enum, default_value_t = SameCamera::Keep)]
+    pub same_camera: SameCamera,
     /// Threads playing episodes (default: every core).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -82,6 +86,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     cfg.agent.tau = args.tau;
     cfg.agent.step_penalty = args.step_penalty;
     cfg.agent.pose_frame = args.pose_frame;
+    cfg.agent.same_camera = args.same_camera;
     cfg.agent.reward = match args.reward {
         RewardArg::Paper => RewardKind::Paper,
         RewardArg::Code => RewardKind::Code,
