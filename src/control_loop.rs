@@ -461,8 +461,7 @@ pub struct ControlLoop<V, O, S, P, T> {
     order: ObservationOrder,
     superseded: u64,
     hold_next: bool,
-    /// The last cycle's wall time and thread CPU time (real ns).
-    last_cycle_wall_ns: u64,
+    /// The last cycle's thread CPU time (real ns).
     last_cycle_cpu_ns: u64,
     fused: FusedEstimate,
     timings: StageTimings,
@@ -508,7 +507,6 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             order: ObservationOrder::default(),
             superseded: 0,
             hold_next: false,
-            last_cycle_wall_ns: 0,
             last_cycle_cpu_ns: 0,
             fused: FusedEstimate {
                 active_view: 0,
@@ -572,6 +570,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         while !stop(&self.counters) {
             clock.sleep_until(deadline);
             let woke = clock.now_ns();
+            let woke_real = crate::clock::monotonic_ns();
             self.cycle(clock, deadline);
             deadline += period;
             let now = clock.now_ns();
@@ -580,11 +579,11 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                 let missed = (now - deadline) / period + 1;
                 self.counters.missed_deadlines += missed;
                 let wall = now - woke;
+                let real = crate::clock::monotonic_ns().saturating_sub(woke_real);
                 if wall <= period {
                     // The cycle's work fit in a period: it started too late.
                     self.counters.late_start_misses += missed;
-                } else if own_share(wall, self.last_cycle_cpu_ns, self.last_cycle_wall_ns) <= period
-                {
+                } else if own_share(wall, self.last_cycle_cpu_ns, real) <= period {
                     // Its CPU time fit in a period: the host stalled it.
                     self.counters.host_stall_misses += missed;
                 }
@@ -757,7 +756,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             self.counters.cycles_with_page_faults += 1;
         }
         let wall = end.saturating_sub(marks[0]);
-        (self.last_cycle_wall_ns, self.last_cycle_cpu_ns) = (wall, cpu);
+        self.last_cycle_cpu_ns = cpu;
         if cpu > self.counters.max_cycle_cpu_ns {
             self.counters.max_cycle_cpu_ns = cpu;
             self.counters.max_cycle_cpu_at = self.counters.cycles - 1;
@@ -1024,8 +1023,9 @@ impl Trajectory for crate::motion::OrbitPlanner {
     }
 }
 
-/// The part of a cycle's `wall` time (the loop clock's units) that was the cycle's own
-/// work: `wall` scaled by the cycle's CPU share (`cpu_ns / wall_ns`, both real time).
+/// The part of a cycle's `wall` time (the loop clock's units, wake-up to end) that was
+/// the cycle's own work: `wall` scaled by its CPU share (`cpu_ns / wall_ns`, both real
+/// time over the same span, so a stall before the cycle's body counts as the host's).
 fn own_share(wall: u64, cpu_ns: u64, wall_ns: u64) -> u64 {
     if wall_ns == 0 {
         return wall;
