@@ -92,26 +92,12 @@ pub fn services_with_prefix(prefix: &str) -> Vec<String> {
 /// Also that the cycle's work stayed within its budget at p99.9. Single cycles over the
 /// 2 ms budget are printed, not asserted: this VM's kernel charges CPU time stolen by the
 /// hypervisor to the running thread (no paravirt steal accounting), so a stolen vCPU can
-/// make one cycle look like it did 2.5 ms of work.
+/// make one cycle look like it did milliseconds of work.
 #[allow(dead_code)] // used by some of the test binaries that include this module
 pub fn assert_no_deadline_overrun(report: &serde_json::Value) {
     let c = &report["counters"];
-    let n = |k: &str| c[k].as_u64().unwrap_or_else(|| panic!("counter {k}: {c}"));
-    eprintln!(
-        "missed deadlines {} (late starts {}, host stalls {}); overruns {} (host stalls {}); \
-         most CPU in a cycle {} us (cycle {}); page faults in cycles {} (in {} cycles)",
-        n("missed_deadlines"),
-        n("late_start_misses"),
-        n("host_stall_misses"),
-        n("cycle_overruns"),
-        n("host_stall_overruns"),
-        n("max_cycle_cpu_ns") / 1000,
-        n("max_cycle_cpu_at"),
-        n("cycle_page_faults"),
-        n("cycles_with_page_faults"),
-    );
     assert_eq!(
-        n("missed_deadlines") - n("late_start_misses") - n("host_stall_misses"),
+        print_deadlines(report),
         0,
         "deadlines missed by the loop's own work: {c}"
     );
@@ -127,4 +113,26 @@ pub fn assert_no_deadline_overrun(report: &serde_json::Value) {
         p999 <= budget,
         "cycle work p99.9 {p999} us over its {budget} us budget"
     );
+}
+
+/// Prints a run's missed deadlines and overruns by cause (a `demo --json` report) and
+/// returns the deadlines missed by the loop's own work.
+#[allow(dead_code)] // used by some of the test binaries that include this module
+pub fn print_deadlines(report: &serde_json::Value) -> u64 {
+    let c = &report["counters"];
+    let n = |k: &str| c[k].as_u64().unwrap_or_else(|| panic!("counter {k}: {c}"));
+    eprintln!(
+        "missed deadlines {} (late starts {}, host stalls {}); overruns {} (host stalls {}); \
+         most CPU in a cycle {} us (cycle {}); page faults in cycles {} (in {} cycles)",
+        n("missed_deadlines"),
+        n("late_start_misses"),
+        n("host_stall_misses"),
+        n("cycle_overruns"),
+        n("host_stall_overruns"),
+        n("max_cycle_cpu_ns") / 1000,
+        n("max_cycle_cpu_at"),
+        n("cycle_page_faults"),
+        n("cycles_with_page_faults"),
+    );
+    n("missed_deadlines") - n("late_start_misses") - n("host_stall_misses")
 }
