@@ -259,6 +259,28 @@ pub struct ControllerConfig {
     pub motion: MotionConfig,
     /// The viewpoint policy.
     pub policy: PolicyConfig,
+    /// What a run may lose and still count as healthy.
+    pub tolerance: ToleranceConfig,
+}
+
+/// `[tolerance]`: what a run may lose and still count as healthy (`soak` fails above
+/// it; the loop itself never acts on it).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ToleranceConfig {
+    /// Fraction of the camera's frames, in 0..=1, that may be dropped: not published by
+    /// the camera (no free sample), lost in transport (`lost_frames`), or refused by
+    /// the loop as invalid, duplicate, out of order or from the future. Frames the loop
+    /// skipped for a newer one are not dropped. Default 0.001.
+    pub max_dropped_frame_fraction: f64,
+}
+
+impl Default for ToleranceConfig {
+    fn default() -> Self {
+        Self {
+            max_dropped_frame_fraction: 0.001,
+        }
+    }
 }
 
 /// A controller config value that is out of range or contradicts another.
@@ -340,6 +362,12 @@ impl ControllerConfig {
             return Err(format!(
                 "[policy] views = {} exceeds [loop] max_views = {}",
                 self.policy.views, self.control.max_views
+            ));
+        }
+        let f = self.tolerance.max_dropped_frame_fraction;
+        if !(0.0..=1.0).contains(&f) {
+            return Err(format!(
+                "[tolerance] max_dropped_frame_fraction = {f}: expected 0..=1"
             ));
         }
         Ok(())
@@ -487,6 +515,14 @@ mod controller_tests {
                 &["views = 12", "max_views = 10"],
             ),
             ("[transport]\nprefix = \"\"".into(), &["prefix", "\"\""]),
+            (
+                "[tolerance]\nmax_dropped_frame_fraction = 1.5".into(),
+                &["max_dropped_frame_fraction", "1.5", "0..=1"],
+            ),
+            (
+                "[tolerance]\nmax_dropped_frame_fraction = nan".into(),
+                &["max_dropped_frame_fraction", "NaN"],
+            ),
             (
                 "[mavlink]\nheartbeat_timeout_s = 0.0".into(),
                 &["heartbeat_timeout_s", "= 0"],

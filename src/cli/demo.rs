@@ -165,7 +165,10 @@ pub struct DemoReport {
     pub setpoints_refused: u64,
     /// The simulator's own summary line (setpoints received, limit violations).
     pub simulator: String,
-    /// Every active-view.
+    /// What the evaluator counted over every active-view (the means above are over
+    /// these), also those beyond the records kept.
+    pub evaluated: EvaluatorTotals,
+    /// Every active-view (in a long run, the first ones: see `evaluated`).
     pub active_views: Vec<ActiveViewRecord>,
 }
 
@@ -174,21 +177,46 @@ struct Collected {
     records: Vec<ActiveViewRecord>,
     stages: crate::latency::StageHistograms,
     end_to_end: Vec<crate::latency::EndToEndSample>,
+    totals: EvaluatorTotals,
+}
+
+/// Counts over every fused estimate the evaluator received, also those beyond the
+/// records it keeps ([`SessionOptions::keep_records`]).
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct EvaluatorTotals {
+    /// Fused estimates received and matched with their ground truth.
+    pub active_views: u64,
+    /// Of those, the ones that produced a score (an estimate of someone in the scene).
+    pub scored: u64,
+    /// Fused estimates whose ground truth never arrived (not scored).
+    pub without_truth: u64,
+    /// Sum of the scored errors, mm.
+    pub error_sum_mm: f64,
+    /// Sum of the views fused.
+    pub views_sum: u64,
+    /// Sum of the travel times, s (scaled clock).
+    pub travel_sum_s: f64,
+    /// Scene time of the last active-view received, s.
+    pub last_scene_time_s: f64,
 }
 
 /// Subscribes to fused estimates, ground truth and timings; scores and prints each
-/// active-view as it arrives. Runs until `stop` is set (then drains).
+/// active-view as it arrives. Runs until `stop` is set (then drains). Keeps at most
+/// `keep.0` active-view records and `keep.1` end-to-end samples (the first ones); the
+/// totals count them all.
 fn evaluator(
     prefix: String,
     budgets: crate::control_loop::LoopConfig,
     stop: Arc<AtomicBool>,
     print: bool,
+    keep: (usize, usize),
     ready: std::sync::mpsc::Sender<anyhow::Result<()>>,
 ) -> Collected {
     let mut out = Collected {
         records: Vec::new(),
         stages: crate::latency::StageHistograms::new(),
         end_to_end: Vec::new(),
+        totals: EvaluatorTotals::default(),
     };
     let ports = (|| -> anyhow::Result<_> {
         let t = Transport::new(&prefix, "evaluator")?;
@@ -214,7 +242,9 @@ fn evaluator(
         while let Ok(Some(s)) = timings.receive() {
             let t = s.payload();
             out.stages.record(t, &budgets);
-            out.end_to_end.extend(crate::latency::EndToEndSample::of(t));
+            if out.end_to_end.len() < keep.1 {
+                out.end_to_end.extend(crate::latency::EndToEndSample::of(t));
+            }
         }
         while let Ok(Some(s)) = truth.receive() {
             truths.push(*s.payload());
@@ -227,6 +257,9 @@ fn evaluator(
         }
         pending.retain(|f| {
             let Some(gt) = truths.iter().rev().find(|g| g.frame == f.frame) else {
+                if stopping {
+                    out.totals.without_truth += 1;
+                }
                 return !stopping;
             };
             let rec = ActiveViewRecord {
@@ -252,7 +285,18 @@ fn evaluator(
                     rec.cycle_p99_us
                 );
             }
-            out.records.push(rec);
+            let t = &mut out.totals;
+            t.active_views += 1;
+            t.views_sum += u64::from(rec.views);
+            t.travel_sum_s += rec.travel_s;
+            t.last_scene_time_s = rec.scene_time_s;
+            if let Some(sc) = rec.score {
+                t.scored += 1;
+                t.error_sum_mm += sc.error_mm;
+            }
+            if out.records.len() < keep.0 {
+                out.records.push(rec);
+            }
             false
         });
         if stopping {
@@ -314,7 +358,7 @@ fn firmware_sim_path() -> anyhow::Result<PathBuf> {
 
 /// The simulator config shipped in `config/`: looked up in the working directory, then
 /// in the source tree the binary was built from.
-fn sim_config(name: &str) -> anyhow::Result<PathBuf> {
+pub(crate) fn sim_config(name: &str) -> anyhow::Result<PathBuf> {
     let local = Path::new("config").join(name);
     if local.is_file() {
         return Ok(local);
@@ -338,6 +382,57 @@ pub enum StopAt {
     ActiveViews(u64),
     /// After this many loop cycles.
     Cycles(u64),
+    /// After this much time of the loop's (scaled) clock since the loop started, ns.
+    ClockTime(u64),
+}
+
+/// How a session runs, beyond the demo's arguments (see [`fly_session_with`]).
+pub struct SessionOptions {
+    /// When the loop stops.
+    pub stop_at: StopAt,
+    /// Print a line per active-view as it finishes.
+    pub print: bool,
+    /// Most active-view records kept for the report (the first ones; the totals count
+    /// every one). A long run keeps few, so that the evaluator does not grow.
+    pub keep_records: usize,
+    /// Most end-to-end samples kept (one per cycle that took an observation in).
+    pub keep_end_to_end: usize,
+    /// The simulator config to start firmware-sim with instead of the shipped one.
+    pub sim_config: Option<PathBuf>,
+    /// Where the session reports how far it is, for a thread outside the loop.
+    pub progress: Option<Arc<SessionProgress>>,
+}
+
+impl SessionOptions {
+    /// The demo's options: stop at `stop_at`, keep everything.
+    pub fn new(stop_at: StopAt, print: bool) -> Self {
+        Self {
+            stop_at,
+            print,
+            keep_records: usize::MAX,
+            keep_end_to_end: usize::MAX,
+            sim_config: None,
+            progress: None,
+        }
+    }
+}
+
+/// How far a running session is, written by the loop thread between cycles (relaxed
+/// atomic stores: no lock, no allocation) and read by any other thread.
+#[derive(Debug, Default)]
+pub struct SessionProgress {
+    /// firmware-sim's process id (0 until it started).
+    pub sim_pid: std::sync::atomic::AtomicU32,
+    /// Time of the loop's clock since the loop started, ns.
+    pub clock_ns: std::sync::atomic::AtomicU64,
+    /// Loop cycles run.
+    pub cycles: std::sync::atomic::AtomicU64,
+    /// Active-views finished.
+    pub active_views: std::sync::atomic::AtomicU64,
+    /// Set when the loop started (after the start-up handshake).
+    pub flying: AtomicBool,
+    /// Set when the stop condition held: the loop has run its last cycle.
+    pub finished: AtomicBool,
 }
 
 /// A finished session: the report, the histograms behind its budget table, and
@@ -414,6 +509,13 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
 /// shuts everything down and scores every active-view. `print` prints a line per
 /// active-view as it finishes.
 pub fn fly_session(args: &DemoArgs, stop_at: StopAt, print: bool) -> anyhow::Result<Session> {
+    fly_session_with(args, &SessionOptions::new(stop_at, print))
+}
+
+/// [`fly_session`] with the options a long run needs: bounded records, another
+/// simulator config, progress for a thread outside the loop.
+pub fn fly_session_with(args: &DemoArgs, opts: &SessionOptions) -> anyhow::Result<Session> {
+    let (stop_at, print) = (opts.stop_at, opts.print);
     let mut cfg = match &args.config {
         Some(p) => ControllerConfig::load(p)?,
         None => ControllerConfig::default(),
@@ -457,11 +559,15 @@ pub fn fly_session(args: &DemoArgs, stop_at: StopAt, print: bool) -> anyhow::Res
     let log = std::fs::File::create(&sim_log)
         .with_context(|| format!("creating {}", sim_log.display()))?;
     let mut cmd = Command::new(firmware_sim_path()?);
-    cmd.arg("--config")
-        .arg(sim_config(match args.mode {
+    let sim_cfg = match &opts.sim_config {
+        Some(p) => p.clone(),
+        None => sim_config(match args.mode {
             VehicleKind::Gimbal => "sim-gimbal.toml",
             VehicleKind::Drone => "sim-drone.toml",
-        })?)
+        })?,
+    };
+    cmd.arg("--config")
+        .arg(sim_cfg)
         .arg("--endpoint")
         .arg(format!("udpin:127.0.0.1:{port}"))
         .arg("--time-scale")
@@ -490,6 +596,9 @@ pub fn fly_session(args: &DemoArgs, stop_at: StopAt, print: bool) -> anyhow::Res
         .stdout(log.try_clone()?)
         .stderr(log);
     let mut child = ChildGuard(Some(cmd.spawn().context("starting firmware-sim")?));
+    if let (Some(p), Some(c)) = (&opts.progress, &child.0) {
+        p.sim_pid.store(c.id(), Ordering::Release);
+    }
 
     // The controller's side of MAVLink, and the start-up handshake (outside the loop).
     let link_cfg = LinkConfig {
@@ -505,18 +614,35 @@ pub fn fly_session(args: &DemoArgs, stop_at: StopAt, print: bool) -> anyhow::Res
     let eval = {
         let (prefix, eval_stop) = (prefix.clone(), eval_stop.clone());
         let budgets = cfg.control.clone();
-        std::thread::spawn(move || evaluator(prefix, budgets, eval_stop, print, ready_tx))
+        let keep = (opts.keep_records, opts.keep_end_to_end);
+        std::thread::spawn(move || evaluator(prefix, budgets, eval_stop, print, keep, ready_tx))
     };
     ready_rx.recv().context("evaluator thread")??;
     // Pose-DRL: the very first view of a sequence is random (seeded).
     let first = crate::cli::flight::first_camera(cfg.policy.seed, args.world.seed, &rig);
     let wall = Instant::now();
+    let mut t0 = None;
+    let progress = opts.progress.clone();
     let flight = fly(&cfg, &rig, &clock, &prefix, vehicle, start, first, |c| {
-        stop.load(Ordering::Acquire)
+        use crate::clock::Clock;
+        let now = clock.now_ns();
+        let elapsed = now - *t0.get_or_insert(now);
+        let done = stop.load(Ordering::Acquire)
             || match stop_at {
                 StopAt::ActiveViews(n) => c.active_views >= n,
                 StopAt::Cycles(n) => c.cycles >= n,
+                StopAt::ClockTime(ns) => elapsed >= ns,
+            };
+        if let Some(p) = &progress {
+            p.clock_ns.store(elapsed, Ordering::Relaxed);
+            p.cycles.store(c.cycles, Ordering::Relaxed);
+            p.active_views.store(c.active_views, Ordering::Relaxed);
+            p.flying.store(true, Ordering::Release);
+            if done {
+                p.finished.store(true, Ordering::Release);
             }
+        }
+        done
     })?;
     let wall_s = wall.elapsed().as_secs_f64();
     let (counters, refused, publish_errors, policy_name, publisher, realtime) = (
@@ -557,12 +683,8 @@ pub fn fly_session(args: &DemoArgs, stop_at: StopAt, print: bool) -> anyhow::Res
         &cfg.control,
     );
 
-    let scored: Vec<f64> = collected
-        .records
-        .iter()
-        .filter_map(|r| r.score.map(|s| s.error_mm))
-        .collect();
-    let n = collected.records.len().max(1) as f64;
+    let totals = collected.totals;
+    let n = totals.active_views.max(1) as f64;
     let report = DemoReport {
         mode: args.mode,
         scene: args.world.scene,
@@ -575,14 +697,10 @@ pub fn fly_session(args: &DemoArgs, stop_at: StopAt, print: bool) -> anyhow::Res
         prefix: prefix.clone(),
         realtime,
         counters,
-        mean_error_mm: scored.iter().sum::<f64>() / scored.len().max(1) as f64,
-        mean_views: collected
-            .records
-            .iter()
-            .map(|r| f64::from(r.views))
-            .sum::<f64>()
-            / n,
-        mean_travel_s: collected.records.iter().map(|r| r.travel_s).sum::<f64>() / n,
+        mean_error_mm: totals.error_sum_mm / totals.scored.max(1) as f64,
+        mean_views: totals.views_sum as f64 / n,
+        mean_travel_s: totals.travel_sum_s / n,
+        evaluated: totals,
         cycle_us: [0.5, 0.9, 0.99, 0.999, 1.0].map(|q| collected.stages.cycle_quantile_us(q)),
         timings_received: collected.stages.len() as usize,
         budget_table: collected.stages.table(&cfg.control),

@@ -10,6 +10,7 @@ pub mod panoptic;
 pub mod policy_step;
 pub mod rig;
 pub mod run;
+pub mod soak;
 pub mod store;
 pub mod train;
 pub mod world;
@@ -55,6 +56,10 @@ pub enum Command {
     /// This machine's limits on one core: read bandwidth from L2 to DRAM, FMA peak, and
     /// a raw iceoryx2 ping-pong beside our observation path.
     Machine(machine::MachineArgs),
+    /// The long run: hours of the loop's clock against firmware-sim, resident memory of
+    /// both processes sampled, and pass/fail on growth, overruns, dropped frames and
+    /// an estimate from every active-view.
+    Soak(soak::SoakArgs),
     /// Panoptic replay stores: export one from the synthetic world, or check one.
     #[command(subcommand)]
     Store(store::StoreCommand),
@@ -85,6 +90,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(args) => train::run(&args),
         Command::Store(cmd) => store::run(&cmd),
         Command::Bench(args) => bench::run(&args),
+        Command::Soak(args) => soak::run(&args),
         Command::PolicyStep(args) => policy_step::run(&args),
         Command::Machine(args) => machine::run(&args),
         Command::Eval(args) => eval::run(&args),
