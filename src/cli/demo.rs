@@ -235,8 +235,12 @@ fn evaluator(
             return out;
         }
     };
-    let mut truths: Vec<GroundTruth> = Vec::new();
-    let mut pending: Vec<FusedEstimate> = Vec::new();
+    // The newest TRUTHS ground truths, in a ring written in full here, so that its
+    // memory is resident from the start and a long run's footprint stays flat.
+    const TRUTHS: usize = 256;
+    let mut truths = vec![GroundTruth::empty(); TRUTHS];
+    let mut truths_received = 0usize;
+    let mut pending: Vec<FusedEstimate> = Vec::with_capacity(16);
     loop {
         let stopping = stop.load(Ordering::Acquire);
         while let Ok(Some(s)) = timings.receive() {
@@ -247,16 +251,18 @@ fn evaluator(
             }
         }
         while let Ok(Some(s)) = truth.receive() {
-            truths.push(*s.payload());
-            if truths.len() > 256 {
-                truths.remove(0);
-            }
+            truths[truths_received % TRUTHS] = *s.payload();
+            truths_received += 1;
         }
         while let Ok(Some(s)) = fused.receive() {
             pending.push(*s.payload());
         }
         pending.retain(|f| {
-            let Some(gt) = truths.iter().rev().find(|g| g.frame == f.frame) else {
+            // Newest first, over the slots written so far.
+            let newest = (0..truths_received.min(TRUTHS))
+                .map(|k| &truths[(truths_received - 1 - k) % TRUTHS])
+                .find(|g| g.frame == f.frame);
+            let Some(gt) = newest else {
                 if stopping {
                     out.totals.without_truth += 1;
                 }

@@ -151,17 +151,26 @@ pub fn fly(
     let planner = OrbitPlanner::new(orbit_limits(cfg, rig), start)?;
     let (policy, loop_cfg) = build_policy(cfg, rig)?;
     let policy_name = policy.name().to_string();
-    let io = LoopIo {
-        vehicle,
-        observations: IceoryxObservations::new(&transport)?,
-        outputs,
-    };
+    let observations = IceoryxObservations::new(&transport)?;
     // The policy decides on its own thread, one priority below the loop's.
     let decisions = DecisionWorker::spawn(
         policy,
         rig.clone(),
         loop_cfg.realtime_priority.saturating_sub(1),
     )?;
+    let mut vehicle = vehicle;
+    if let FlightVehicle::Drone(drone) = &mut vehicle {
+        // Loading the policy took time without a setpoint stream: a vehicle whose
+        // offboard-loss timeout is shorter (1 s of its clock, 0.1 s of real time at
+        // time scale 10) has left offboard by now. Stream the start point and switch
+        // back (if allowed) before the loop starts, as at start-up.
+        enter_offboard(drone, cfg, clock, start, Duration::from_secs(20))?;
+    }
+    let io = LoopIo {
+        vehicle,
+        observations,
+        outputs,
+    };
     let realtime = crate::clock::set_realtime_priority(loop_cfg.realtime_priority);
     crate::clock::flush_denormals_to_zero();
     let mut lp = ControlLoop::new(loop_cfg, rig.clone(), io, decisions, planner, start, first);
@@ -296,6 +305,21 @@ fn drone_startup(
         .map(|l| l.position_ned_m)
         .unwrap_or_default();
     let (start, _) = drone.orbit().angles_of([p.x, p.y, p.z]);
+    enter_offboard(&mut drone, cfg, clock, start, timeout)?;
+    Ok((FlightVehicle::Drone(drone), start))
+}
+
+/// Streams the orbit point `start` until the vehicle's heartbeat shows offboard mode:
+/// after 1.5 s of stream (PX4 needs a setpoint stream > 2 Hz for 1 s before it accepts
+/// offboard) it asks for the switch, once, if `allow_offboard`. Returns when a heartbeat
+/// received after the stream began shows offboard.
+fn enter_offboard(
+    drone: &mut MavlinkDrone,
+    cfg: &ControllerConfig,
+    clock: &dyn Clock,
+    start: ViewAngles,
+    timeout: Duration,
+) -> anyhow::Result<()> {
     let t0 = clock.now_ns();
     let t_real = Instant::now();
     let mut asked = false;
@@ -303,13 +327,14 @@ fn drone_startup(
         let now = clock.now_ns();
         drone.mavlink().service(now);
         drone.send_orbit(now, start, [0.0; 2]);
+        // Only a heartbeat sent after the stream began tells the mode now.
         let offboard = drone
             .mavlink()
             .state()
             .autopilot_heartbeat
-            .is_some_and(|h| h.is_px4_offboard());
+            .is_some_and(|h| h.received_ns >= t0 && h.is_px4_offboard());
         if offboard {
-            return Ok((FlightVehicle::Drone(drone), start));
+            return Ok(());
         }
         if now.saturating_sub(t0) > 1_500_000_000 && !asked && cfg.motion.allow_offboard {
             drone.mavlink().link_mut().set_offboard_mode()?;

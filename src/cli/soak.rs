@@ -246,6 +246,10 @@ pub struct SoakReport {
     pub controller_rss: Option<Growth>,
     /// firmware-sim's VmRSS after warm-up.
     pub simulator_rss: Option<Growth>,
+    /// The controller's RssAnon (heap and stacks, no shared memory) after warm-up.
+    pub controller_anon: Option<Growth>,
+    /// firmware-sim's RssAnon after warm-up.
+    pub simulator_anon: Option<Growth>,
     /// Dropped frames against the tolerance.
     pub dropped_frames: DroppedFrames,
     /// Loop cycles over budget by the loop's own work (not host stalls).
@@ -473,14 +477,16 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
     let r = &session.report;
     let c = r.counters;
 
-    let series = |f: fn(&RssSample) -> Option<Rss>| -> Vec<(f64, u64)> {
+    let series = |f: fn(&RssSample) -> Option<Rss>, anon: bool| -> Vec<(f64, u64)> {
         samples
             .iter()
-            .filter_map(|s| f(s).map(|m| (s.clock_s, m.vm_rss_kib)))
+            .filter_map(|s| f(s).map(|m| (s.clock_s, if anon { m.anon_kib } else { m.vm_rss_kib })))
             .collect()
     };
-    let controller_rss = Growth::of(&series(|s| s.controller), warmup_s);
-    let simulator_rss = Growth::of(&series(|s| s.simulator), warmup_s);
+    let controller_rss = Growth::of(&series(|s| s.controller, false), warmup_s);
+    let simulator_rss = Growth::of(&series(|s| s.simulator, false), warmup_s);
+    let controller_anon = Growth::of(&series(|s| s.controller, true), warmup_s);
+    let simulator_anon = Growth::of(&series(|s| s.simulator, true), warmup_s);
 
     let (published, camera_dropped) = camera_frames(&r.simulator).unwrap_or((0, 0));
     let refused = c.invalid_observations
@@ -558,6 +564,8 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
         max_growth_kib: args.max_growth_kib,
         controller_rss,
         simulator_rss,
+        controller_anon,
+        simulator_anon,
         dropped_frames: dropped,
         own_overruns,
         own_missed_deadlines: own_missed,
@@ -623,6 +631,19 @@ fn print_summary(r: &SoakReport) {
     };
     show("controller", &r.controller_rss);
     show("firmware-sim", &r.simulator_rss);
+    let anon = |g: &Option<Growth>| {
+        g.map_or("-".to_string(), |g| {
+            format!(
+                "{:+} KiB (peak {:+})",
+                g.end_minus_warmup_kib, g.peak_minus_warmup_kib
+            )
+        })
+    };
+    println!(
+        "RssAnon (heap, stacks) end - warm-up: controller {}, firmware-sim {}",
+        anon(&r.controller_anon),
+        anon(&r.simulator_anon)
+    );
     println!(
         "loop: overruns {} ({} host stalls), missed deadlines {} ({} late starts, {} host stalls), most CPU in a cycle {:.0} us; observations {}, lost frames {}, invalid {}, duplicate {}, out of order {}, future {}, stale-hold cycles {}, setpoints withheld {}",
         c.cycle_overruns,
