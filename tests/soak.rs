@@ -1,6 +1,6 @@
 //! The soak's short version: `active-pose soak` for 2.4 minutes of the loop's clock at
-//! time scale 5 (about 30 s of real time each, plus start-up), in both modes, one
-//! after the other. The long run (2 h each) is done by hand; its figures are in the
+//! time scale 5 (gimbal, about 30 s of real time) and 10 (drone, 15 s), plus start-up,
+//! one after the other. The long run (2 h each) is done by hand; its figures are in the
 //! README ("Soak").
 //!
 //! What holds: the anonymous resident memory (heap, stacks) of the controller and of
@@ -23,7 +23,7 @@ static SERIAL: Mutex<()> = Mutex::new(());
 const MAX_ANON_GROWTH_KIB: i64 = 256;
 const MAX_GROWTH_KIB: i64 = 4096;
 
-fn soak(mode: &str) -> serde_json::Value {
+fn soak(mode: &str, time_scale: &str) -> serde_json::Value {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     assert!(common::sim_binary().is_file());
     let out = std::env::temp_dir().join(format!("ap-soak-{mode}-{}", std::process::id()));
@@ -39,7 +39,7 @@ fn soak(mode: &str) -> serde_json::Value {
             "--hours",
             "0.04",
             "--time-scale",
-            "5",
+            time_scale,
         ])
         .args(["--warmup-minutes", "1", "--sample-seconds", "1"])
         .args(["--max-growth-kib", &MAX_GROWTH_KIB.to_string(), "--json"])
@@ -109,10 +109,14 @@ fn soak(mode: &str) -> serde_json::Value {
 
 #[test]
 fn a_short_gimbal_soak_keeps_memory_flat_and_scores_every_active_view() {
-    soak("gimbal");
+    soak("gimbal", "5");
 }
 
 #[test]
 fn a_short_drone_soak_keeps_memory_flat_and_scores_every_active_view() {
-    soak("drone");
+    // At time scale 10 the drone's 1 s offboard-loss failsafe is 0.1 s of real time:
+    // shorter than loading the policy, which used to leave the vehicle in Hold and the
+    // loop withholding every setpoint (0 active-views). The flight now switches back
+    // to offboard before the loop starts.
+    soak("drone", "10");
 }
