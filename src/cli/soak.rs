@@ -539,6 +539,16 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
             required: format!("<= {tolerance}"),
         },
         Criterion {
+            name: "the vehicle was flown throughout: setpoints withheld in at most 1% of cycles"
+                .into(),
+            passed: c.setpoints_withheld * 100 <= c.cycles,
+            measured: format!(
+                "{} of {} cycles withheld their setpoint (vehicle lost, not in offboard, or setpoint refused)",
+                c.setpoints_withheld, c.cycles
+            ),
+            required: "<= 1%".into(),
+        },
+        Criterion {
             name: "every active-view produced an estimate".into(),
             passed: c.active_views > 0
                 && e.active_views == c.active_views
