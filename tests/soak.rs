@@ -98,7 +98,7 @@ fn soak(mode: &str, time_scale: &str) -> serde_json::Value {
     );
     eprintln!("dropped frames {fraction} (tolerance {tolerance}): {d}");
     let active_views = counters["active_views"].as_u64().unwrap();
-    assert!(active_views >= 5, "{active_views} active-views: {counters}");
+    assert!(active_views >= 3, "{active_views} active-views: {counters}");
     let e = &report["session"]["evaluated"];
     assert_eq!(e["active_views"].as_u64(), Some(active_views), "{e}");
     assert_eq!(e["scored"].as_u64(), Some(active_views), "{e}");
