@@ -566,6 +566,7 @@ fn help_works_for_the_top_level_and_every_subcommand() {
             &["world", "stats"][..],
             "Usage: active-pose world stats [OPTIONS]",
         ),
+        (&["soak"][..], "Usage: active-pose soak [OPTIONS]"),
     ] {
         let out = run(active_pose().args(args).arg("--help"));
         let stdout = String::from_utf8_lossy(&out.stdout);
