@@ -193,6 +193,10 @@ pub struct MotionConfig {
     pub allow_offboard: bool,
     /// Drone only: arm at start (never done unless true).
     pub allow_arm: bool,
+    /// Drone only: after the vehicle's offboard-loss failsafe put it in Hold in flight
+    /// (a host stall broke the setpoint stream), ask for offboard again, at most 3 times
+    /// per loss and never from a mode a pilot chose. Needs `allow_offboard`.
+    pub reenter_offboard: bool,
 }
 
 impl Default for MotionConfig {
@@ -215,6 +219,7 @@ impl Default for MotionConfig {
             max_speed_m_s: 3.0,
             allow_offboard: false,
             allow_arm: false,
+            reenter_offboard: false,
         }
     }
 }
@@ -342,6 +347,12 @@ impl ControllerConfig {
                 "[motion] radius_m = {} is not outside geofence.min_distance_m = {}: every orbit setpoint would be refused",
                 m.radius_m, m.geofence.min_distance_m
             ));
+        }
+        if m.reenter_offboard && !m.allow_offboard {
+            return Err(
+                "[motion] reenter_offboard = true needs allow_offboard = true: entering offboard again is a mode switch"
+                    .into(),
+            );
         }
         if !(m.max_speed_m_s > 0.0 && m.max_speed_m_s <= 30.0) {
             return Err(format!(
@@ -508,6 +519,10 @@ mod controller_tests {
             (
                 "[motion]\nmax_speed_m_s = -3.0".into(),
                 &["max_speed_m_s", "-3"],
+            ),
+            (
+                "[motion]\nreenter_offboard = true".into(),
+                &["reenter_offboard = true", "allow_offboard = true"],
             ),
             ("[policy]\nviews = 0".into(), &["views", "= 0"]),
             (

@@ -165,8 +165,14 @@ pub struct Telemetry {
     pub angles: Option<ViewAngles>,
     /// Current (azimuth, elevation) rates, rad/s.
     pub rates: [f64; 2],
-    /// Whether the vehicle's heartbeat is fresh (within T_hb).
+    /// Whether setpoints may be streamed: the vehicle's heartbeat is fresh (within
+    /// T_hb) and it takes them (the gimbal: we hold control; the drone: armed).
     pub alive: bool,
+    /// Whether the vehicle flies the setpoints streamed (the gimbal: as `alive`; the
+    /// drone: in offboard mode). While it does not, the trajectory restarts at rest from
+    /// the vehicle's position every cycle and no view is taken, so the stream picks up
+    /// from where the vehicle is, without a jump, when it follows again.
+    pub following: bool,
 }
 
 /// The setpoint the loop commands: a viewpoint and its rates (from the trajectory).
@@ -288,6 +294,9 @@ pub struct LoopCounters {
     pub free_camera_views: u64,
     /// Active-views finished.
     pub active_views: u64,
+    /// Cycles in which the vehicle did not fly our setpoints (not in offboard, control
+    /// lost): the trajectory restarted from the vehicle's position.
+    pub not_following_cycles: u64,
     /// Cycles spent holding because observations were stale.
     pub stale_hold_cycles: u64,
     /// Cycles in which no setpoint was sent (vehicle lost or setpoint refused).
@@ -684,7 +693,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         if stale {
             self.counters.stale_hold_cycles += 1;
         }
-        if take_view && !holding && !stale {
+        if take_view && !holding && !stale && tel.following {
             self.take_view(now);
         }
         if let (Phase::Deciding { requested_ns }, false) = (self.phase, holding) {
@@ -700,7 +709,12 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             }
         }
         marks[3] = work();
-        // 4. Trajectory (hold = keep the current target).
+        // 4. Trajectory (hold = keep the current target; a vehicle that does not
+        // follow sets where the trajectory starts).
+        if let (false, Some(at)) = (tel.following, tel.angles) {
+            self.trajectory.reset(at);
+            self.counters.not_following_cycles += 1;
+        }
         let sp = self.trajectory.step(self.target, dt);
         if !matches!(
             self.phase,
@@ -1064,12 +1078,14 @@ mod tests {
         }
     }
 
-    /// A vehicle at rest at `at`; its first poll is `slow` if given.
+    /// A vehicle at rest at `at`; its first poll is `slow` if given. It flies the
+    /// setpoints only while `following`.
     struct AtRest {
         at: ViewAngles,
         slow: Option<Slow>,
         clock: std::rc::Rc<ManualClock>,
         sent: Vec<OrbitSetpoint>,
+        following: bool,
     }
 
     impl VehicleIo for AtRest {
@@ -1089,6 +1105,7 @@ mod tests {
                 angles: Some(self.at),
                 rates: [0.0; 2],
                 alive: true,
+                following: self.following,
             }
         }
         fn send(&mut self, _now: u64, sp: &OrbitSetpoint) -> bool {
@@ -1165,6 +1182,7 @@ mod tests {
                 slow,
                 clock: clock.clone(),
                 sent: Vec::new(),
+                following: true,
             },
             observations: Frames {
                 slot,
@@ -1183,6 +1201,93 @@ mod tests {
     fn step(lp: &mut TestLoop, clock: &ManualClock) {
         lp.cycle(clock, clock.now_ns());
         clock.advance(PERIOD_NS);
+    }
+
+    #[test]
+    fn a_vehicle_that_stops_following_restarts_the_trajectory_from_where_it_is() {
+        let rig = Rig::panoptic_hd();
+        let start = rig.angles(0);
+        let clock = std::rc::Rc::new(ManualClock::new(1_000_000_000));
+        let mut slot = Box::new_uninit();
+        Observation::init_in_place(&mut slot);
+        let axis = crate::motion::AxisLimits {
+            max_velocity: 1.0,
+            max_acceleration: 2.0,
+            max_jerk: 10.0,
+        };
+        let limits = crate::motion::OrbitLimits {
+            azimuth: axis,
+            elevation: axis,
+            elevation_min: -0.5,
+            elevation_max: 1.5,
+        };
+        let planner = crate::motion::OrbitPlanner::new(limits, start).unwrap();
+        let io = LoopIo {
+            vehicle: AtRest {
+                at: start,
+                slow: None,
+                clock: clock.clone(),
+                sent: Vec::new(),
+                following: false,
+            },
+            observations: Frames {
+                slot,
+                cycle: 0,
+                has: false,
+                fresh: |_| true,
+                clock: clock.clone(),
+            },
+            outputs: Nowhere,
+        };
+        let decisions = InlineDecisions::new(RandomPolicy::new(4, 1));
+        let mut lp = ControlLoop::new(LoopConfig::default(), rig, io, decisions, planner, start, 0);
+        // Out of offboard, at the target: settled, but no view is taken. The vehicle
+        // is then moved 0.6 rad away (a pilot, or the hold drifted).
+        let away = ViewAngles {
+            azimuth: start.azimuth + 0.6,
+            elevation: start.elevation,
+        };
+        for k in 0..50 {
+            if k == 20 {
+                lp.vehicle_mut().at = away;
+            }
+            lp.cycle(&*clock, clock.now_ns());
+            clock.advance(PERIOD_NS);
+        }
+        assert_eq!(
+            lp.counters().views,
+            0,
+            "a view was taken while not following"
+        );
+        assert_eq!(lp.counters().not_following_cycles, 50);
+        // Azimuth differences, wrapped to (-pi, pi].
+        let d_az = |a: f64, b: f64| {
+            (a - b + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+        };
+        let last = *lp.vehicle_mut().sent.last().unwrap();
+        assert!(
+            d_az(last.angles.azimuth, away.azimuth).abs() < 1e-3,
+            "streamed {last:?}, the vehicle is at {away:?}"
+        );
+        // Following again: the stream leads from where the vehicle is back to the
+        // target within the velocity limit (no jump), and the first view is taken
+        // there.
+        lp.vehicle_mut().following = true;
+        let n0 = lp.vehicle_mut().sent.len();
+        for _ in 0..400 {
+            let sp = lp.vehicle_mut().sent.last().unwrap().angles;
+            lp.vehicle_mut().at = sp;
+            lp.cycle(&*clock, clock.now_ns());
+            clock.advance(PERIOD_NS);
+        }
+        let sent = &lp.vehicle_mut().sent[n0 - 1..];
+        let worst = sent
+            .windows(2)
+            .map(|w| d_az(w[1].angles.azimuth, w[0].angles.azimuth).abs())
+            .fold(0.0, f64::max);
+        assert!(worst <= 1.0 * 0.01 + 1e-9, "a step of {worst} rad in 10 ms");
+        // The first view is at `start`: the stream went back there.
+        assert!(lp.counters().views >= 1, "no view after following again");
     }
 
     /// Reads the feature map a view hands over, insists it is finite, and stops.
@@ -1218,6 +1323,7 @@ mod tests {
                     slow: None,
                     clock: clock.clone(),
                     sent: Vec::new(),
+                    following: true,
                 },
                 observations: Frames {
                     slot,

@@ -38,6 +38,7 @@ impl VehicleIo for IdealVehicle {
             angles: Some(a.angles),
             rates: a.rates,
             alive: true,
+            following: true,
         }
     }
 

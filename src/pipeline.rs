@@ -465,6 +465,12 @@ impl MavlinkGimbal {
         self.send_errors
     }
 
+    /// Whether the vehicle's heartbeat is fresh and it reports us in gimbal control.
+    fn alive(&self, now_ns: u64) -> bool {
+        self.state.vehicle_alive(now_ns, self.heartbeat_timeout_ns)
+            && self.state.in_gimbal_control()
+    }
+
     /// Polls the link and sends the heartbeat when due (also usable outside the loop).
     pub fn service(&mut self, now_ns: u64) {
         self.link.poll(now_ns, &mut self.state);
@@ -500,8 +506,8 @@ impl crate::control_loop::VehicleIo for MavlinkGimbal {
         crate::control_loop::Telemetry {
             angles: att.map(|a| crate::motion::angles_from_gimbal(a.yaw_rad, a.pitch_rad)),
             rates: att.map_or([0.0; 2], |a| [a.yaw_rate_rad_s, a.pitch_rate_rad_s]),
-            alive: self.state.vehicle_alive(now_ns, self.heartbeat_timeout_ns)
-                && self.state.in_gimbal_control(),
+            alive: self.alive(now_ns),
+            following: self.alive(now_ns),
         }
     }
 
@@ -536,6 +542,40 @@ pub struct MavlinkDrone {
     orbit: crate::motion::Orbit,
     fence: crate::motion::Geofence,
     max_speed_m_s: f64,
+    reenter_offboard: bool,
+    offboard: OffboardCounters,
+    /// Offboard in the last heartbeat seen.
+    was_offboard: bool,
+    /// Requests left for the current loss; `None` while in offboard.
+    requests_left: Option<u32>,
+    next_request_ns: u64,
+}
+
+/// What the drone's offboard watch saw in flight.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct OffboardCounters {
+    /// Times a heartbeat showed the drone out of offboard after one showed it in.
+    pub losses: u64,
+    /// Requests to enter offboard again (`[motion] reenter_offboard`).
+    pub reentry_requests: u64,
+    /// Times the drone was back in offboard after a loss.
+    pub reentries: u64,
+}
+
+/// Requests to enter offboard again per loss of it.
+const REENTRY_REQUESTS: u32 = 3;
+/// Setpoint stream before the first request (PX4 needs more than 1 s of it), ns.
+const REENTRY_STREAM_NS: u64 = 1_500_000_000;
+/// Between requests, ns.
+const REENTRY_RETRY_NS: u64 = 2_000_000_000;
+
+/// Whether a PX4 `custom_mode` is AUTO LOITER (Hold), the mode the offboard-loss
+/// failsafe of a multicopter switches to. A pilot's own modes (MANUAL, POSCTL, ...)
+/// are not.
+fn is_failsafe_hold(custom_mode: u32) -> bool {
+    use crate::mavlink_link::px4;
+    px4::main_mode(custom_mode) == px4::MAIN_MODE_AUTO
+        && px4::sub_mode(custom_mode) == px4::SUB_MODE_AUTO_LOITER
 }
 
 impl MavlinkDrone {
@@ -551,6 +591,68 @@ impl MavlinkDrone {
             orbit,
             fence,
             max_speed_m_s,
+            reenter_offboard: false,
+            offboard: OffboardCounters::default(),
+            was_offboard: false,
+            requests_left: None,
+            next_request_ns: 0,
+        }
+    }
+
+    /// While on, a drone the offboard-loss failsafe put in Hold (armed, AUTO LOITER)
+    /// is asked to enter offboard again: after 1.5 s of setpoint stream, then every
+    /// 2 s, at most 3 times per loss. Only with the config's `reenter_offboard`.
+    pub fn reenter_offboard(&mut self, on: bool) {
+        self.reenter_offboard = on;
+    }
+
+    /// Offboard losses and re-entries seen so far.
+    pub fn offboard_counters(&self) -> OffboardCounters {
+        self.offboard
+    }
+
+    /// Follows the mode in the fresh heartbeat `hb`: counts losses and re-entries of
+    /// offboard and asks for it again when allowed.
+    fn watch_offboard(&mut self, now_ns: u64, hb: crate::mavlink_link::Heartbeat) {
+        let offboard = hb.is_px4_offboard();
+        match (self.was_offboard, offboard) {
+            (true, false) => {
+                self.offboard.losses += 1;
+                self.requests_left = Some(REENTRY_REQUESTS);
+                self.next_request_ns = now_ns + REENTRY_STREAM_NS;
+                tracing::warn!(
+                    main_mode = crate::mavlink_link::px4::main_mode(hb.custom_mode),
+                    sub_mode = crate::mavlink_link::px4::sub_mode(hb.custom_mode),
+                    armed = hb.armed(),
+                    reenter = self.reenter_offboard,
+                    "the drone left offboard mode; setpoints keep streaming from where it is"
+                );
+            }
+            (false, true) if self.requests_left.is_some() => {
+                self.offboard.reentries += 1;
+                self.requests_left = None;
+                tracing::info!("the drone is in offboard mode again");
+            }
+            _ => {}
+        }
+        self.was_offboard = offboard;
+        if let Some(left) = self.requests_left.as_mut().filter(|n| **n > 0)
+            && self.reenter_offboard
+            && hb.armed()
+            && is_failsafe_hold(hb.custom_mode)
+            && now_ns >= self.next_request_ns
+        {
+            *left -= 1;
+            self.offboard.reentry_requests += 1;
+            self.next_request_ns = now_ns + REENTRY_RETRY_NS;
+            if self.gimbal.link.set_offboard_mode().is_err() {
+                self.gimbal.send_errors += 1;
+            }
+            if *left == 0 {
+                tracing::error!(
+                    "asked {REENTRY_REQUESTS} times to enter offboard again; asking no more until it does"
+                );
+            }
         }
     }
 
@@ -603,14 +705,25 @@ impl MavlinkDrone {
 impl crate::control_loop::VehicleIo for MavlinkDrone {
     fn poll(&mut self, now_ns: u64) -> crate::control_loop::Telemetry {
         self.gimbal.service(now_ns);
+        let fresh = self
+            .gimbal
+            .state
+            .vehicle_alive(now_ns, self.gimbal.heartbeat_timeout_ns);
+        let hb = self.gimbal.state.autopilot_heartbeat.filter(|_| fresh);
+        if let Some(hb) = hb {
+            self.watch_offboard(now_ns, hb);
+        }
+        // Armed and out of offboard (a failsafe, or a pilot's takeover), the drone still
+        // gets the stream: PX4 ignores it there, and needs it to enter offboard again.
+        let alive = hb.is_some_and(|h| h.armed());
+        let following = hb.is_some_and(|h| h.is_px4_offboard());
         let st = &self.gimbal.state;
-        let alive = st.vehicle_alive(now_ns, self.gimbal.heartbeat_timeout_ns)
-            && st.autopilot_heartbeat.is_some_and(|h| h.is_px4_offboard());
         let Some(lp) = st.local_position else {
             return crate::control_loop::Telemetry {
                 angles: None,
                 rates: [0.0; 2],
                 alive,
+                following,
             };
         };
         let p = lp.position_ned_m;
@@ -627,6 +740,7 @@ impl crate::control_loop::VehicleIo for MavlinkDrone {
             angles: Some(a),
             rates: [d_az / h, (b.elevation - a.elevation) / h],
             alive,
+            following,
         }
     }
 

@@ -157,6 +157,7 @@ impl VehicleIo for IdealVehicle {
             angles: Some(angles),
             rates,
             alive: true,
+            following: true,
         }
     }
 

@@ -74,6 +74,7 @@ impl VehicleIo for Vehicle {
             angles: Some(self.1),
             rates: self.2,
             alive: true,
+            following: true,
         }
     }
     fn send(&mut self, _now: u64, sp: &OrbitSetpoint) -> bool {

@@ -108,9 +108,33 @@ impl Watcher {
         Self { socket, vehicle }
     }
 
-    /// Waits until the gimbal manager reports `primary` in control (heartbeating so the
-    /// vehicle keeps answering this station, also after it restarted).
+    /// Waits until the gimbal manager reports `primary` in control.
     fn wait_for_primary(&self, primary: (u8, u8), what: &str) {
+        use mavlink::dialects::common::MavMessage;
+        self.wait_for(what, |msg| {
+            matches!(msg, MavMessage::GIMBAL_MANAGER_STATUS(s)
+                if (s.primary_control_sysid, s.primary_control_compid) == primary)
+        });
+    }
+
+    /// Waits until the autopilot's HEARTBEAT shows the PX4 main and sub mode `mode`.
+    fn wait_for_mode(&self, mode: (u8, u8), what: &str) {
+        use active_pose::mavlink_link::px4;
+        use mavlink::dialects::common::MavMessage;
+        self.wait_for(what, |msg| {
+            matches!(msg, MavMessage::HEARTBEAT(h)
+                if (px4::main_mode(h.custom_mode), px4::sub_mode(h.custom_mode)) == mode)
+        });
+    }
+
+    /// Waits (60 s at most) for a message from the vehicle that `done` accepts,
+    /// heartbeating so the vehicle keeps answering this station, also after it
+    /// restarted.
+    fn wait_for(
+        &self,
+        what: &str,
+        mut done: impl FnMut(&mavlink::dialects::common::MavMessage) -> bool,
+    ) {
         use mavlink::dialects::common::{MavAutopilot, MavMessage, MavModeFlag, MavState, MavType};
         let heartbeat = MavMessage::HEARTBEAT(mavlink::dialects::common::HEARTBEAT_DATA {
             custom_mode: 0,
@@ -145,9 +169,7 @@ impl Watcher {
             let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
             while let Ok((_, msg)) = reader.read_message::<MavMessage>(mavlink::MavlinkVersion::V2)
             {
-                if let MavMessage::GIMBAL_MANAGER_STATUS(s) = msg
-                    && (s.primary_control_sysid, s.primary_control_compid) == primary
-                {
+                if done(&msg) {
                     return;
                 }
             }
@@ -256,5 +278,125 @@ fn run_takes_control_again_after_the_vehicle_restarts_and_releases_it_on_sigterm
     assert_eq!(fw["gimbal_control_taken"], 1, "{fw}");
     assert_eq!(fw["gimbal_control_released"], 1, "{fw}");
     assert_eq!(record["totals"]["violations"], 0);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Failsafe: a host stall (the controller stopped with SIGSTOP) longer than the drone's
+/// offboard-loss timeout puts it in Hold; once the controller runs again it streams from
+/// where the drone holds and, with `reenter_offboard`, brings it back to offboard.
+#[test]
+fn run_brings_the_drone_back_to_offboard_after_a_stall_put_it_in_hold() {
+    use active_pose::mavlink_link::px4;
+    let dir = std::env::temp_dir().join(format!("ap-run-reenter-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let record = dir.join("sim.json");
+    let sim = Command::new(common::sim_binary())
+        .args(["--config", &format!("{root}/config/sim-drone.toml")])
+        .args(["--endpoint", &format!("udpin:127.0.0.1:{port}")])
+        .arg("--record")
+        .arg(&record)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let watcher = Watcher::new(port);
+    let prefix = format!("ap-run-reenter-{}", std::process::id());
+    // The shipped drone config, allowed to switch to offboard and back into it.
+    let text = std::fs::read_to_string(format!("{root}/config/drone.toml"))
+        .unwrap()
+        .replace(
+            "endpoint = \"udpout:127.0.0.1:14580\"",
+            &format!("endpoint = \"udpout:127.0.0.1:{port}\""),
+        )
+        .replace(
+            "prefix = \"active-pose\"",
+            &format!("prefix = \"{prefix}\""),
+        )
+        .replace("allow_offboard = false", "allow_offboard = true")
+        .replace("reenter_offboard = false", "reenter_offboard = true");
+    let cfg = dir.join("drone.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let mut controller = Command::new(env!("CARGO_BIN_EXE_active-pose"))
+        .args(["run", "--json", "--config"])
+        .arg(&cfg)
+        .env("RUST_LOG", "active_pose=info")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut reap = Reap(vec![sim.id(), controller.id()]);
+    // The controller's log, line by line: the stall must come once the loop runs.
+    let (lines_tx, lines) = std::sync::mpsc::channel::<String>();
+    let stderr = controller.stderr.take().unwrap();
+    let log = std::thread::spawn(move || {
+        use std::io::BufRead;
+        let mut all = String::new();
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            all.push_str(&line);
+            all.push('\n');
+            let _ = lines_tx.send(line);
+        }
+        all
+    });
+    let until = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    loop {
+        let left = until.saturating_duration_since(std::time::Instant::now());
+        match lines.recv_timeout(left) {
+            Ok(line) if line.contains("control loop running") => break,
+            Ok(_) => {}
+            Err(e) => panic!("no \"control loop running\" in the controller's log: {e}"),
+        }
+    }
+    let offboard = (px4::MAIN_MODE_OFFBOARD, 0);
+    let hold = (px4::MAIN_MODE_AUTO, px4::SUB_MODE_AUTO_LOITER);
+    watcher.wait_for_mode(offboard, "the drone in offboard under the loop");
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe { libc::kill(controller.id() as libc::pid_t, libc::SIGSTOP) };
+    watcher.wait_for_mode(hold, "the offboard-loss failsafe to hold the drone");
+    // SAFETY: as above.
+    unsafe { libc::kill(controller.id() as libc::pid_t, libc::SIGCONT) };
+    watcher.wait_for_mode(
+        offboard,
+        "the controller to bring the drone back to offboard",
+    );
+    // SAFETY: as above.
+    unsafe { libc::kill(controller.id() as libc::pid_t, libc::SIGTERM) };
+    let controller_pid = controller.id();
+    let out = controller.wait_with_output().unwrap();
+    reap.0.retain(|&p| p != controller_pid);
+    let log = log.join().unwrap();
+    assert!(out.status.success(), "run failed: {log}");
+    assert!(log.contains("the drone left offboard mode"), "{log}");
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let ob = &summary["offboard"];
+    assert!(ob["losses"].as_u64().unwrap() >= 1, "{summary}");
+    assert!(ob["reentries"].as_u64().unwrap() >= 1, "{summary}");
+    let requests = ob["reentry_requests"].as_u64().unwrap();
+    assert!((1..=3).contains(&requests), "{summary}");
+    assert!(
+        summary["counters"]["not_following_cycles"]
+            .as_u64()
+            .unwrap()
+            > 0,
+        "{summary}"
+    );
+    assert_eq!(summary["setpoints_refused"], 0, "{summary}");
+    // SAFETY: as above.
+    unsafe { libc::kill(sim.id() as libc::pid_t, libc::SIGTERM) };
+    let mut sim = sim;
+    assert!(sim.wait().unwrap().success());
+    reap.0.clear();
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
+    assert_eq!(record["totals"]["violations"], 0, "{}", record["totals"]);
     std::fs::remove_dir_all(&dir).unwrap();
 }

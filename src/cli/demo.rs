@@ -141,6 +141,8 @@ pub struct DemoReport {
     pub realtime: bool,
     /// The controller's MAVLink counters at the end (drops and signature rejections).
     pub mavlink: crate::mavlink_link::LinkCounters,
+    /// Drone only: offboard losses and re-entries in flight.
+    pub offboard: Option<crate::pipeline::OffboardCounters>,
     /// Loop counters at the end.
     pub counters: LoopCounters,
     /// Mean fused error over scored active-views, mm.
@@ -531,9 +533,11 @@ pub fn fly_session_with(args: &DemoArgs, opts: &SessionOptions) -> anyhow::Resul
     cfg.policy.kind = args.policy;
     cfg.policy.weights = Some(args.weights.clone());
     // `--mode` picks the vehicle; the simulator is ours, so the demo may switch it to
-    // offboard (a real vehicle only does so when its config says allow_offboard).
+    // offboard, and back to it after a failsafe Hold (a real vehicle only does so when
+    // its config says allow_offboard and reenter_offboard).
     cfg.motion.vehicle = args.mode;
     cfg.motion.allow_offboard = true;
+    cfg.motion.reenter_offboard = true;
     cfg.policy.views = args.views as usize;
     cfg.validate()
         .map_err(|e| anyhow::anyhow!("demo settings: {e}"))?;
@@ -663,6 +667,7 @@ pub fn fly_session_with(args: &DemoArgs, opts: &SessionOptions) -> anyhow::Resul
     })?;
     let wall_s = wall.elapsed().as_secs_f64();
     let link_counters = flight.link;
+    let offboard = flight.offboard;
     let (counters, refused, publish_errors, policy_name, publisher, realtime) = (
         flight.counters,
         flight.refused,
@@ -715,6 +720,7 @@ pub fn fly_session_with(args: &DemoArgs, opts: &SessionOptions) -> anyhow::Resul
         prefix: prefix.clone(),
         realtime,
         mavlink: link_counters,
+        offboard,
         counters,
         mean_error_mm: totals.error_sum_mm / totals.scored.max(1) as f64,
         mean_views: totals.views_sum as f64 / n,

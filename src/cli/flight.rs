@@ -127,6 +127,8 @@ pub struct Flight {
     pub realtime: bool,
     /// Times gimbal control was taken again after the vehicle dropped it (a reboot).
     pub control_retakes: u64,
+    /// Drone only: offboard losses and re-entries in flight.
+    pub offboard: Option<crate::pipeline::OffboardCounters>,
     /// What the MAVLink link counted: accepted, dropped by reason (signature
     /// rejections too), deferred.
     pub link: crate::mavlink_link::LinkCounters,
@@ -175,11 +177,20 @@ pub fn fly(
     let realtime = crate::clock::set_realtime_priority(loop_cfg.realtime_priority);
     crate::clock::flush_denormals_to_zero();
     let mut lp = ControlLoop::new(loop_cfg, rig.clone(), io, decisions, planner, start, first);
+    tracing::info!(
+        rate_hz = cfg.control.rate_hz,
+        realtime,
+        "control loop running"
+    );
     lp.run(clock, stop);
     let counters = *lp.counters();
 
     // Shutdown: release the gimbal and drain the outputs.
     let control_retakes = lp.vehicle_mut().mavlink().control_retakes();
+    let offboard = match lp.vehicle_mut() {
+        FlightVehicle::Drone(d) => Some(d.offboard_counters()),
+        FlightVehicle::Gimbal(_) => None,
+    };
     lp.vehicle_mut().mavlink().keep_control(false);
     let _ = lp
         .vehicle_mut()
@@ -205,6 +216,7 @@ pub fn fly(
         publisher: monitor.stop(),
         realtime,
         control_retakes,
+        offboard,
     })
 }
 
@@ -311,6 +323,7 @@ fn drone_startup(
     };
     let orbit = crate::motion::Orbit::from_sphere(&frame, &c, cfg.motion.radius_m * 1000.0)?;
     let mut drone = MavlinkDrone::new(gimbal, orbit, cfg.motion.geofence, cfg.motion.max_speed_m_s);
+    drone.reenter_offboard(cfg.motion.reenter_offboard);
     wait_for(drone.mavlink(), clock, timeout, "LOCAL_POSITION_NED", |g| {
         g.state().local_position.is_some()
     })?;

@@ -55,6 +55,8 @@ pub struct RunSummary {
     pub realtime: bool,
     /// Times gimbal control was taken again after the vehicle dropped it (a reboot).
     pub control_retakes: u64,
+    /// Drone only: offboard losses and re-entries in flight.
+    pub offboard: Option<crate::pipeline::OffboardCounters>,
     /// What the MAVLink link counted: accepted, dropped by reason (signature rejections
     /// too), deferred.
     pub mavlink: crate::mavlink_link::LinkCounters,
@@ -98,6 +100,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         observation_publisher: flight.publisher,
         realtime: flight.realtime,
         control_retakes: flight.control_retakes,
+        offboard: flight.offboard,
         mavlink: flight.link,
     };
     if args.json {

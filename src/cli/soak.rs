@@ -539,12 +539,12 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
             required: format!("<= {tolerance}"),
         },
         Criterion {
-            name: "the vehicle was flown throughout: setpoints withheld in at most 1% of cycles"
+            name: "the vehicle was flown throughout: setpoints withheld or not followed in at most 1% of cycles"
                 .into(),
-            passed: c.setpoints_withheld * 100 <= c.cycles,
+            passed: (c.setpoints_withheld + c.not_following_cycles) * 100 <= c.cycles,
             measured: format!(
-                "{} of {} cycles withheld their setpoint (vehicle lost, not in offboard, or setpoint refused)",
-                c.setpoints_withheld, c.cycles
+                "of {} cycles, {} withheld their setpoint (vehicle lost, or setpoint refused) and {} had a vehicle not following (out of offboard, control lost)",
+                c.cycles, c.setpoints_withheld, c.not_following_cycles
             ),
             required: "<= 1%".into(),
         },
