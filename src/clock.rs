@@ -163,19 +163,27 @@ pub fn flush_denormals_to_zero() {
 /// Puts the calling thread under SCHED_FIFO at `priority` (0: leaves it
 /// alone). Returns whether it runs real-time; a refusal is logged, not fatal.
 pub fn set_realtime_priority(priority: u8) -> bool {
+    // SAFETY: pthread_self() is always a valid handle of the calling thread.
+    set_thread_realtime_priority(unsafe { libc::pthread_self() }, priority)
+}
+
+/// Puts the thread `thread` (a live thread of this process, e.g. from
+/// `JoinHandleExt::as_pthread_t`) under SCHED_FIFO at `priority` (0: leaves it alone).
+/// Returns whether it runs real-time; a refusal is logged, not fatal.
+pub fn set_thread_realtime_priority(thread: libc::pthread_t, priority: u8) -> bool {
     if priority == 0 {
         return false;
     }
     let param = libc::sched_param {
         sched_priority: i32::from(priority),
     };
-    // SAFETY: pid 0 is the calling thread; `param` is a valid sched_param.
-    let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    // SAFETY: the caller passes a handle of a thread that has not been joined; `param`
+    // is a valid sched_param.
+    let r = unsafe { libc::pthread_setschedparam(thread, libc::SCHED_FIFO, &param) };
     if r != 0 {
         tracing::warn!(
-            "SCHED_FIFO priority {priority} refused ({}): thread {:?} runs on the normal scheduler",
-            std::io::Error::last_os_error(),
-            std::thread::current().name().unwrap_or("unnamed")
+            "SCHED_FIFO priority {priority} refused ({}): a thread runs on the normal scheduler",
+            std::io::Error::from_raw_os_error(r)
         );
     }
     r == 0

@@ -229,6 +229,23 @@ pub trait Trajectory {
     fn step(&mut self, target: ViewAngles, dt_s: f64) -> OrbitSetpoint;
 }
 
+/// A missed deadline not explained by a late start or by CPU time, waiting for the
+/// steal count of its CPU.
+#[derive(Clone, Copy, Debug)]
+struct PendingMiss {
+    cpu: usize,
+    /// Steal ticks of `cpu` when the cycle woke.
+    ticks: u64,
+    /// Deadlines missed.
+    missed: u64,
+    /// When it was found (monotonic, ns).
+    detected_ns: u64,
+}
+
+/// How long after a miss a steal sample must be taken to clear the host: the kernel
+/// folds steal into `/proc/stat` at its next tick on that CPU (10 ms at HZ = 100).
+const STEAL_SETTLE_NS: u64 = 12_000_000;
+
 /// Counters the loop keeps (all visible in status and reports).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct LoopCounters {
@@ -257,8 +274,12 @@ pub struct LoopCounters {
     pub late_start_misses: u64,
     /// Of those, the ones whose cycle took more than a period of wall time but less than
     /// a period of its thread's CPU time: the host stalled the cycle. The rest
-    /// (`missed_deadlines - late_start_misses - host_stall_misses`) are the loop's own.
+    /// (see [`Self::own_missed_deadlines`]) are the loop's own.
     pub host_stall_misses: u64,
+    /// Of those, the ones during which the hypervisor stole the loop's CPU (its
+    /// `/proc/stat` steal count moved; see [`crate::steal`]), which CPU time cannot
+    /// show on a kernel without paravirt steal accounting.
+    pub steal_misses: u64,
     /// Observations taken in.
     pub observations: u64,
     /// Observations dropped as invalid ([`Observation::validate`]: counts, map shape,
@@ -306,6 +327,15 @@ pub struct LoopCounters {
     /// Decision requests the policy side refused (a stopped worker); each ended its
     /// active-view there.
     pub decisions_refused: u64,
+}
+
+impl LoopCounters {
+    /// The missed deadlines that no late start, host stall or steal explains: the
+    /// loop's own.
+    pub fn own_missed_deadlines(&self) -> u64 {
+        self.missed_deadlines
+            .saturating_sub(self.late_start_misses + self.host_stall_misses + self.steal_misses)
+    }
 }
 
 /// What [`ObservationOrder::check`] makes of a valid observation's sequence number and
@@ -472,6 +502,10 @@ pub struct ControlLoop<V, O, S, P, T> {
     hold_next: bool,
     /// The last cycle's thread CPU time (real ns).
     last_cycle_cpu_ns: u64,
+    /// Steal time of the loop's CPU (see [`crate::steal`]), when checked.
+    steal: Option<crate::steal::StealProbe>,
+    /// A miss waiting for the steal count to say whether the host took the CPU.
+    pending_steal: Option<PendingMiss>,
     fused: FusedEstimate,
     timings: StageTimings,
 }
@@ -517,6 +551,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             superseded: 0,
             hold_next: false,
             last_cycle_cpu_ns: 0,
+            steal: None,
+            pending_steal: None,
             fused: FusedEstimate {
                 active_view: 0,
                 frame: 0,
@@ -571,6 +607,13 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         &self.observations
     }
 
+    /// Checks the loop's own missed deadlines against the hypervisor's steal count of
+    /// its CPU ([`crate::steal`]): a miss during which the count moved is counted in
+    /// [`LoopCounters::steal_misses`].
+    pub fn check_steal(&mut self, probe: crate::steal::StealProbe) {
+        self.steal = Some(probe);
+    }
+
     /// Runs cycles on absolute deadlines until `stop` returns true (checked between
     /// cycles). The only blocking call is the sleep between cycles.
     pub fn run(&mut self, clock: &dyn Clock, mut stop: impl FnMut(&LoopCounters) -> bool) {
@@ -580,6 +623,9 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             clock.sleep_until(deadline);
             let woke = clock.now_ns();
             let woke_real = crate::clock::monotonic_ns();
+            self.resolve_steal(woke_real);
+            let cpu = crate::steal::current_cpu();
+            let steal_at_wake = self.steal.as_ref().and_then(|p| p.ticks(cpu));
             self.cycle(clock, deadline);
             deadline += period;
             let now = clock.now_ns();
@@ -595,10 +641,36 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                 } else if own_share(wall, self.last_cycle_cpu_ns, real) <= period {
                     // Its CPU time fit in a period: the host stalled it.
                     self.counters.host_stall_misses += missed;
+                } else if let Some(ticks) = steal_at_wake {
+                    // The loop's own, unless the steal count moved meanwhile.
+                    let p = self.pending_steal.get_or_insert(PendingMiss {
+                        cpu,
+                        ticks,
+                        missed: 0,
+                        detected_ns: crate::clock::monotonic_ns(),
+                    });
+                    p.missed += missed;
                 }
                 deadline += missed * period;
                 self.hold_next = true;
             }
+        }
+    }
+
+    /// Settles a pending miss: the host's if the steal count of its CPU moved, the
+    /// loop's own once a sample taken [`STEAL_SETTLE_NS`] after it shows no move (or
+    /// after a second without samples).
+    fn resolve_steal(&mut self, now_real_ns: u64) {
+        let (Some(p), Some(probe)) = (self.pending_steal, &self.steal) else {
+            return;
+        };
+        if probe.ticks(p.cpu).is_some_and(|t| t > p.ticks) {
+            self.counters.steal_misses += p.missed;
+            self.pending_steal = None;
+        } else if probe.sampled_ns() >= p.detected_ns + STEAL_SETTLE_NS
+            || now_real_ns >= p.detected_ns + 1_000_000_000
+        {
+            self.pending_steal = None;
         }
     }
 
@@ -1086,6 +1158,8 @@ mod tests {
         clock: std::rc::Rc<ManualClock>,
         sent: Vec<OrbitSetpoint>,
         following: bool,
+        /// Stolen (ten ticks on every CPU) during the slow poll, if given.
+        steal: Option<crate::steal::StealProbe>,
     }
 
     impl VehicleIo for AtRest {
@@ -1100,6 +1174,9 @@ mod tests {
                     std::thread::sleep(std::time::Duration::from_nanos(slow.real_ns));
                 }
                 self.clock.advance(slow.clock_ns);
+                if let Some(p) = &self.steal {
+                    p.steal_everywhere(10);
+                }
             }
             Telemetry {
                 angles: Some(self.at),
@@ -1183,6 +1260,7 @@ mod tests {
                 clock: clock.clone(),
                 sent: Vec::new(),
                 following: true,
+                steal: None,
             },
             observations: Frames {
                 slot,
@@ -1229,6 +1307,7 @@ mod tests {
                 clock: clock.clone(),
                 sent: Vec::new(),
                 following: false,
+                steal: None,
             },
             observations: Frames {
                 slot,
@@ -1324,6 +1403,7 @@ mod tests {
                     clock: clock.clone(),
                     sent: Vec::new(),
                     following: true,
+                    steal: None,
                 },
                 observations: Frames {
                     slot,
@@ -1454,16 +1534,36 @@ mod tests {
     }
 
     /// Runs `run` for 3 cycles with a first cycle that takes 2.5 periods of the loop's
-    /// clock; returns the counters.
-    fn run_with_a_long_first_cycle(busy: bool) -> LoopCounters {
+    /// clock, checking steal with a probe that moves during that cycle if `stolen`;
+    /// returns the counters.
+    fn run_with_a_long_first_cycle_stolen(busy: bool, stolen: bool) -> LoopCounters {
         let slow = Slow {
             busy,
             real_ns: 3_000_000,
             clock_ns: 25_000_000,
         };
         let (mut lp, clock) = test_loop(|_| false, Some(slow));
+        let probe = crate::steal::StealProbe::manual();
+        lp.check_steal(probe.clone());
+        if stolen {
+            lp.vehicle_mut().steal = Some(probe);
+        }
         lp.run(&*clock, |c| c.cycles >= 3);
         *lp.counters()
+    }
+
+    fn run_with_a_long_first_cycle(busy: bool) -> LoopCounters {
+        run_with_a_long_first_cycle_stolen(busy, false)
+    }
+
+    #[test]
+    fn a_deadline_missed_while_the_hypervisor_stole_the_cpu_is_a_steal_miss() {
+        // CPU time cannot tell (the stolen time was charged to the thread), the
+        // steal count can.
+        let c = run_with_a_long_first_cycle_stolen(true, true);
+        assert_eq!(c.missed_deadlines, 2, "{c:?}");
+        assert_eq!((c.host_stall_misses, c.steal_misses), (0, 2), "{c:?}");
+        assert_eq!(c.own_missed_deadlines(), 0);
     }
 
     #[test]
@@ -1471,6 +1571,7 @@ mod tests {
         let c = run_with_a_long_first_cycle(true);
         assert_eq!(c.missed_deadlines, 2, "{c:?}");
         assert_eq!((c.late_start_misses, c.host_stall_misses), (0, 0), "{c:?}");
+        assert_eq!((c.steal_misses, c.own_missed_deadlines()), (0, 2), "{c:?}");
     }
 
     #[test]

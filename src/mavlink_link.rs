@@ -12,9 +12,13 @@
 //! - The control loop calls [`MavlinkLink::poll`] once per cycle: it drains the queue
 //!   without blocking or allocating and updates a plain [`VehicleState`] (`Copy`, no
 //!   heap) through the pure [`VehicleState::apply`].
-//! - Senders encode on the stack and write one datagram (UDP) or frame (serial). The
-//!   crate's writer sits behind an uncontended mutex (the receive thread only takes the
-//!   reader's), so sending does not wait on the receive thread.
+//! - Senders encode on the stack (and sign) in the caller's thread, number the frame
+//!   and hand it to a send thread through a second lock-free SPSC queue
+//!   ([`TX_QUEUE_CAPACITY`] frames), waking it with `Thread::unpark` (an atomic swap,
+//!   and a futex wake only when it sleeps). The send thread makes the socket or serial
+//!   write, so the control loop makes no I/O call and takes no lock: a write the
+//!   kernel or the host stalls (a CI run saw one UDP send take 29 ms) stalls the send
+//!   thread, not the cycle. A full queue drops the frame and counts it.
 //! - No clock is read here: every function that needs the time takes `now_ns` (the
 //!   loop's injected clock, see [`crate::clock`]).
 //!
@@ -50,7 +54,7 @@ use mavlink::dialects::common::{
     MavModeFlag, MavProtocolCapability, MavResult, MavState, MavType, PositionTargetTypemask,
     SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
-use mavlink::error::{MessageReadError, MessageWriteError};
+use mavlink::error::MessageReadError;
 use mavlink::{
     Connectable, Connection, ConnectionAddress, MAVLinkMessageRaw, MAVLinkV2MessageRaw,
     MavConnection, MavHeader, MavlinkVersion, Message,
@@ -71,6 +75,13 @@ const RX_QUEUE_SLOTS: usize = 512;
 /// [`LinkCounters::queue_overflow`]). At 100 Hz polling this absorbs a burst of
 /// about 51,000 messages/s.
 pub const RX_QUEUE_CAPACITY: usize = RX_QUEUE_SLOTS - 1;
+
+/// Slots of the send queue (heapless keeps one slot free).
+const TX_QUEUE_SLOTS: usize = 64;
+
+/// Frames the send queue holds; a frame sent when it is full is dropped and counted
+/// ([`LinkCounters::send_queue_full`]). A cycle sends at most 3.
+pub const TX_QUEUE_CAPACITY: usize = TX_QUEUE_SLOTS - 1;
 
 /// How long the receive thread may block in one read before it checks for shutdown.
 const RX_WAKE: Duration = Duration::from_millis(100);
@@ -819,15 +830,9 @@ pub enum SendError {
         /// The argument.
         field: &'static str,
     },
-    /// A `udpin` endpoint has not heard from the vehicle yet, so it has nowhere to send.
-    #[error("not sent: no peer yet (udpin endpoint has not received anything)")]
-    NoPeer,
-    /// The transport refused the write.
-    #[error("MAVLink write failed: {0}")]
-    Io(io::ErrorKind),
-    /// The crate could not encode the message.
-    #[error("MAVLink message could not be encoded")]
-    Encode,
+    /// The send queue is full (the send thread has fallen behind); nothing was sent.
+    #[error("not sent: the send queue is full")]
+    QueueFull,
 }
 
 /// Everything the link counted since it was opened.
@@ -862,10 +867,24 @@ pub struct LinkCounters {
     pub invalid: u64,
     /// Messages of a type the state does not track.
     pub unhandled: u64,
-    /// Messages sent.
+    /// Frames written by the send thread.
     pub sent: u64,
-    /// Messages not sent (any [`SendError`]).
+    /// Messages not sent (any [`SendError`], a full send queue, or a write the send
+    /// thread could not make).
     pub send_errors: u64,
+    /// Of those, frames dropped because the send queue was full.
+    pub send_queue_full: u64,
+    /// Of those, frames the send thread dropped because a `udpin` endpoint had no
+    /// peer yet (nothing heard from the vehicle).
+    pub no_peer: u64,
+}
+
+/// Counters written by the send thread.
+#[derive(Default)]
+struct TxCounters {
+    sent: AtomicU64,
+    write_errors: AtomicU64,
+    no_peer: AtomicU64,
 }
 
 /// Counters written by the receive thread.
@@ -1063,43 +1082,43 @@ struct Received {
     msg: MavMessage,
 }
 
-type RxQueue = heapless::spsc::Queue<Received, RX_QUEUE_SLOTS>;
+/// The heap allocation of one SPSC queue (receive or send), shared by its producer
+/// and consumer threads for the lifetime of a [`MavlinkLink`].
+struct QueueAllocation<T, const N: usize>(NonNull<heapless::spsc::Queue<T, N>>);
 
-/// The heap allocation of the receive queue, shared by the producer (receive thread)
-/// and the consumer (control loop) for the lifetime of a [`MavlinkLink`].
-struct QueueAllocation(NonNull<RxQueue>);
-
-impl QueueAllocation {
+impl<T, const N: usize> QueueAllocation<T, N> {
     /// Allocates an empty queue and splits it. The endpoints claim `'static`; the
-    /// caller must drop both of them (join the thread owning the producer) before the
+    /// caller must drop both of them (join the thread owning one end) before the
     /// returned allocation.
     fn new() -> (
         Self,
-        heapless::spsc::Producer<'static, Received>,
-        heapless::spsc::Consumer<'static, Received>,
+        heapless::spsc::Producer<'static, T>,
+        heapless::spsc::Consumer<'static, T>,
     ) {
-        let queue: &'static mut RxQueue = Box::leak(Box::new(RxQueue::new()));
+        let queue: &'static mut heapless::spsc::Queue<T, N> =
+            Box::leak(Box::new(heapless::spsc::Queue::new()));
         let ptr = NonNull::from(&mut *queue);
         let (producer, consumer) = queue.split();
         (Self(ptr), producer, consumer)
     }
 }
 
-impl Drop for QueueAllocation {
+impl<T, const N: usize> Drop for QueueAllocation<T, N> {
     fn drop(&mut self) {
         // SAFETY: the pointer came from `Box::leak` in `new` and is freed only here,
-        // once. `MavlinkLink` declares its consumer before this field (so it is dropped
-        // first) and joins the receive thread, which owns the producer, in its own
-        // `Drop` before any field is dropped; `open` keeps the same order on its error
-        // path. No reference into the queue outlives this call.
+        // once. `MavlinkLink` declares its consumer and producer before these fields
+        // (so they are dropped first) and joins the receive and send threads, which own
+        // the other ends, in its own `Drop` before any field is dropped; `open` keeps
+        // the same order on its error path. No reference into the queue outlives this
+        // call.
         unsafe { drop(Box::from_raw(self.0.as_ptr())) };
     }
 }
 
 // SAFETY: the allocation is only reached through the producer and consumer endpoints,
-// which heapless makes `Send`, and freed once in `Drop`; moving the owner to another
-// thread moves no shared access with it.
-unsafe impl Send for QueueAllocation {}
+// which heapless makes `Send` for `Send` items, and freed once in `Drop`; moving the
+// owner to another thread moves no shared access with it.
+unsafe impl<T: Send, const N: usize> Send for QueueAllocation<T, N> {}
 
 /// How the receive thread waits for data.
 #[derive(Clone, Copy)]
@@ -1110,15 +1129,17 @@ enum RxMode {
     Polling,
 }
 
-/// One MAVLink 2 connection to one vehicle: a receive thread filling a lock-free queue
-/// and non-blocking senders. Closing: drop it (the receive thread stops within 100 ms).
+/// One MAVLink 2 connection to one vehicle: a receive thread filling a lock-free queue,
+/// and a send thread emptying another. Closing: drop it (the send thread writes what
+/// is queued; both threads stop within 100 ms).
 pub struct MavlinkLink {
     config: LinkConfig,
     ids: LinkIds,
-    connection: Arc<Connection<MavMessage>>,
     stop: Arc<AtomicBool>,
     rx_thread: Option<JoinHandle<()>>,
+    tx_thread: Option<JoinHandle<()>>,
     rx: Arc<RxCounters>,
+    tx: Arc<TxCounters>,
     /// The loop-side counts (applied, invalid, unhandled, sent, send errors).
     counts: LinkCounters,
     /// Signs every frame we send (signing on).
@@ -1127,9 +1148,11 @@ pub struct MavlinkLink {
     /// so a setpoint can be matched at the far end.
     next_sequence: u8,
     last_sequence: Option<u8>,
-    // Drop order matters: the consumer before the allocation it points into.
+    // Drop order matters: the queue ends before the allocations they point into.
     consumer: heapless::spsc::Consumer<'static, Received>,
-    _queue: QueueAllocation,
+    producer: heapless::spsc::Producer<'static, MAVLinkV2MessageRaw>,
+    _rx_queue: QueueAllocation<Received, RX_QUEUE_SLOTS>,
+    _tx_queue: QueueAllocation<MAVLinkV2MessageRaw, TX_QUEUE_SLOTS>,
 }
 
 impl MavlinkLink {
@@ -1174,10 +1197,19 @@ impl MavlinkLink {
         connection.set_allow_recv_any_version(false);
         let connection = Arc::new(connection);
 
-        let (queue, producer, consumer) = QueueAllocation::new();
+        let (rx_queue, producer, consumer) = QueueAllocation::new();
+        let (tx_queue, tx_producer, tx_consumer) = QueueAllocation::new();
         let stop = Arc::new(AtomicBool::new(false));
         let rx = Arc::new(RxCounters::default());
+        let tx = Arc::new(TxCounters::default());
         let ids = config.ids();
+        let tx_thread = {
+            let (connection, stop, tx) = (connection.clone(), stop.clone(), tx.clone());
+            std::thread::Builder::new()
+                .name("mavlink-tx".to_string())
+                .spawn(move || send_loop(&connection, tx_consumer, &stop, &tx))
+                .map_err(LinkError::Spawn)?
+        };
         let rx_thread = {
             let (connection, stop, rx) = (connection.clone(), stop.clone(), rx.clone());
             std::thread::Builder::new()
@@ -1193,21 +1225,34 @@ impl MavlinkLink {
                         &rx,
                     )
                 })
-                .map_err(LinkError::Spawn)?
+                .map_err(LinkError::Spawn)
+        };
+        let rx_thread = match rx_thread {
+            Ok(t) => t,
+            Err(e) => {
+                // Stop the send thread before its queue is freed.
+                stop.store(true, Ordering::Release);
+                tx_thread.thread().unpark();
+                let _ = tx_thread.join();
+                return Err(e);
+            }
         };
         Ok(Self {
             config: config.clone(),
             ids,
-            connection,
             stop,
             rx_thread: Some(rx_thread),
+            tx_thread: Some(tx_thread),
             rx,
+            tx,
             counts: LinkCounters::default(),
             signer,
             next_sequence: 0,
             last_sequence: None,
             consumer,
-            _queue: queue,
+            producer: tx_producer,
+            _rx_queue: rx_queue,
+            _tx_queue: tx_queue,
         })
     }
 
@@ -1244,11 +1289,24 @@ impl MavlinkLink {
     pub fn counters(&self) -> LinkCounters {
         let mut counters = self.counts;
         self.rx.snapshot_into(&mut counters);
+        let load = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        counters.sent = load(&self.tx.sent);
+        counters.no_peer = load(&self.tx.no_peer);
+        counters.send_errors += counters.no_peer + load(&self.tx.write_errors);
         counters
     }
 
-    /// The MAVLink sequence number of the last frame written (None before the first),
-    /// to match a setpoint with its receipt at the vehicle.
+    /// Puts the send thread under SCHED_FIFO at `priority` (give it the control loop's:
+    /// it writes the loop's setpoints). Returns whether it runs real-time.
+    pub fn set_send_priority(&self, priority: u8) -> bool {
+        use std::os::unix::thread::JoinHandleExt;
+        self.tx_thread
+            .as_ref()
+            .is_some_and(|t| crate::clock::set_thread_realtime_priority(t.as_pthread_t(), priority))
+    }
+
+    /// The MAVLink sequence number of the last frame handed to the send thread (None
+    /// before the first), to match a setpoint with its receipt at the vehicle.
     pub fn last_sequence(&self) -> Option<u8> {
         self.last_sequence
     }
@@ -1351,8 +1409,10 @@ impl MavlinkLink {
         self.send(&msg)
     }
 
-    /// Encodes on the stack (signed when signing is on), numbers the frame and writes
-    /// it as one datagram or serial frame.
+    /// Encodes on the stack (signed when signing is on), numbers the frame and hands
+    /// it to the send thread, which writes it as one datagram or serial frame. Never
+    /// blocks or allocates; a full send queue drops the frame
+    /// ([`SendError::QueueFull`]).
     fn send(&mut self, msg: &MavMessage) -> Result<(), SendError> {
         let header = MavHeader {
             system_id: u32::from(self.ids.own_system),
@@ -1364,21 +1424,16 @@ impl MavlinkLink {
             Some(signer) => signer.sign(&mut frame, header, msg),
             None => frame.serialize_message(header, msg),
         }
-        let sent = self.connection.send_raw(&MAVLinkMessageRaw::V2(frame));
-        if !matches!(sent, Ok(0)) {
-            // The frame left with this number (Ok(0): no peer, nothing written).
-            self.last_sequence = Some(self.next_sequence);
-            self.next_sequence = self.next_sequence.wrapping_add(1);
+        if self.producer.enqueue(frame).is_err() {
+            self.counts.send_queue_full += 1;
+            return self.count_error(SendError::QueueFull);
         }
-        match sent {
-            Ok(0) => self.count_error(SendError::NoPeer),
-            Ok(_) => {
-                self.counts.sent += 1;
-                Ok(())
-            }
-            Err(MessageWriteError::Io(e)) => self.count_error(SendError::Io(e.kind())),
-            Err(_) => self.count_error(SendError::Encode),
+        if let Some(t) = &self.tx_thread {
+            t.thread().unpark();
         }
+        self.last_sequence = Some(self.next_sequence);
+        self.next_sequence = self.next_sequence.wrapping_add(1);
+        Ok(())
     }
 
     fn count_error(&mut self, error: SendError) -> Result<(), SendError> {
@@ -1389,7 +1444,12 @@ impl MavlinkLink {
 
 impl Drop for MavlinkLink {
     fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
+        self.stop.store(true, Ordering::Release);
+        if let Some(thread) = self.tx_thread.take() {
+            // It writes what is queued (a release of gimbal control, say), then stops.
+            thread.thread().unpark();
+            let _ = thread.join();
+        }
         if let Some(thread) = self.rx_thread.take() {
             // A panic in the receive thread has already been reported by the panic
             // hook; all that matters here is that the thread (and its producer) is gone.
@@ -1427,6 +1487,32 @@ fn receive_loop(
             }
             other => counters.record(&other),
         }
+    }
+}
+
+/// The send thread: writes every queued frame, then sleeps until woken (or 100 ms
+/// pass); returns once `stop` is set and the queue is empty.
+fn send_loop(
+    connection: &Connection<MavMessage>,
+    mut consumer: heapless::spsc::Consumer<'static, MAVLinkV2MessageRaw>,
+    stop: &AtomicBool,
+    counters: &TxCounters,
+) {
+    loop {
+        let stopping = stop.load(Ordering::Acquire);
+        while let Some(frame) = consumer.dequeue() {
+            let counter = match connection.send_raw(&MAVLinkMessageRaw::V2(frame)) {
+                // Ok(0): a `udpin` endpoint with no peer yet wrote nothing.
+                Ok(0) => &counters.no_peer,
+                Ok(_) => &counters.sent,
+                Err(_) => &counters.write_errors,
+            };
+            counter.fetch_add(1, Ordering::Relaxed);
+        }
+        if stopping {
+            return;
+        }
+        std::thread::park_timeout(RX_WAKE);
     }
 }
 
@@ -2108,6 +2194,40 @@ mod tests {
             (req.command, req.param1, req.target_component),
             (MavCmd::MAV_CMD_REQUEST_MESSAGE, 280.0, 154)
         );
+    }
+
+    #[test]
+    fn frames_queued_for_the_send_thread_are_written_in_order_before_the_link_closes() {
+        let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        vehicle
+            .set_read_timeout(Some(Duration::from_secs(5)))
+            .unwrap();
+        let port = vehicle.local_addr().unwrap().port();
+        let config = LinkConfig {
+            endpoint: format!("udpout:127.0.0.1:{port}"),
+            ..LinkConfig::default()
+        };
+        let mut link = MavlinkLink::open(&config).unwrap();
+        // A burst as large as the queue, then the link is dropped at once: Drop lets the
+        // send thread write all of it (a release of control at exit must not be lost).
+        let mut queued = 0;
+        for _ in 0..TX_QUEUE_CAPACITY {
+            queued += u32::from(link.send_heartbeat().is_ok());
+        }
+        let c = link.counters();
+        assert_eq!(
+            u64::from(queued) + c.send_queue_full,
+            TX_QUEUE_CAPACITY as u64
+        );
+        drop(link);
+        let mut buf = [0u8; 300];
+        for k in 0..queued {
+            let (n, _) = vehicle.recv_from(&mut buf).unwrap();
+            let (h, _) = mavlink::MavlinkReader::new(&buf[..n])
+                .read_message::<MavMessage>(mavlink::MavlinkVersion::V2)
+                .unwrap();
+            assert_eq!(u32::from(h.sequence), k, "frame {k} out of order");
+        }
     }
 
     #[test]

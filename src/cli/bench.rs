@@ -55,6 +55,8 @@ pub struct BenchReport {
     pub late_start_misses: u64,
     /// Of those, misses whose cycle the host stalled (less than a period of CPU time).
     pub host_stall_misses: u64,
+    /// Of those, misses during which the hypervisor stole the loop's CPU.
+    pub steal_misses: u64,
     /// Cycles whose wall time exceeded the cycle budget.
     pub cycle_overruns: u64,
     /// Of those, cycles whose thread CPU time stayed within the budget (host stalls).
@@ -265,6 +267,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         missed_deadlines: session.report.counters.missed_deadlines,
         late_start_misses: session.report.counters.late_start_misses,
         host_stall_misses: session.report.counters.host_stall_misses,
+        steal_misses: session.report.counters.steal_misses,
         cycle_overruns: session.report.counters.cycle_overruns,
         host_stall_overruns: session.report.counters.host_stall_overruns,
         loop_stages: session.report.budget_table.clone(),
@@ -273,7 +276,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         isolated,
     };
     println!(
-        "loop: {} cycles against firmware-sim at time scale {}, SCHED_FIFO {}, cycle overruns {} ({} host stalls: CPU time within budget), missed deadlines {} ({} after a late start, {} host stalls)",
+        "loop: {} cycles against firmware-sim at time scale {}, SCHED_FIFO {}, cycle overruns {} ({} host stalls: CPU time within budget), missed deadlines {} ({} after a late start, {} host stalls, {} steal)",
         report.cycles,
         report.time_scale,
         if report.realtime { "yes" } else { "no" },
@@ -281,7 +284,8 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         report.host_stall_overruns,
         report.missed_deadlines,
         report.late_start_misses,
-        report.host_stall_misses
+        report.host_stall_misses,
+        report.steal_misses
     );
     print!("{}", format_table(&report.loop_stages));
     println!(

@@ -169,6 +169,11 @@ pub fn fly(
         // back (if allowed) before the loop starts, as at start-up.
         enter_offboard(drone, cfg, clock, start, Duration::from_secs(20))?;
     }
+    // The send thread writes the loop's setpoints: it runs at the loop's priority.
+    vehicle
+        .mavlink()
+        .link_mut()
+        .set_send_priority(loop_cfg.realtime_priority);
     let io = LoopIo {
         vehicle,
         observations,
@@ -177,12 +182,18 @@ pub fn fly(
     let realtime = crate::clock::set_realtime_priority(loop_cfg.realtime_priority);
     crate::clock::flush_denormals_to_zero();
     let mut lp = ControlLoop::new(loop_cfg, rig.clone(), io, decisions, planner, start, first);
+    // Own misses are checked against the hypervisor's steal count (a VM's host).
+    let steal = crate::steal::StealMonitor::start();
+    if let Some(m) = &steal {
+        lp.check_steal(m.probe());
+    }
     tracing::info!(
         rate_hz = cfg.control.rate_hz,
         realtime,
         "control loop running"
     );
     lp.run(clock, stop);
+    drop(steal);
     let counters = *lp.counters();
 
     // Shutdown: release the gimbal and drain the outputs.

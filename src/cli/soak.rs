@@ -505,7 +505,7 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
         tolerance,
     };
     let own_overruns = c.cycle_overruns - c.host_stall_overruns;
-    let own_missed = c.missed_deadlines - c.late_start_misses - c.host_stall_misses;
+    let own_missed = c.own_missed_deadlines();
     let period_s = 1.0 / cfg.control.rate_hz;
     let flown_s = (c.cycles + c.missed_deadlines) as f64 * period_s;
     let e = r.evaluated;
@@ -517,12 +517,13 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
             name: "no overrun and no missed deadline by the loop's own work".into(),
             passed: own_overruns == 0 && own_missed == 0,
             measured: format!(
-                "{own_overruns} own overruns ({} overruns, {} host stalls); {own_missed} own misses ({} missed, {} late starts, {} host stalls); most CPU in a cycle {:.0} us",
+                "{own_overruns} own overruns ({} overruns, {} host stalls); {own_missed} own misses ({} missed, {} late starts, {} host stalls, {} steal); most CPU in a cycle {:.0} us",
                 c.cycle_overruns,
                 c.host_stall_overruns,
                 c.missed_deadlines,
                 c.late_start_misses,
                 c.host_stall_misses,
+                c.steal_misses,
                 c.max_cycle_cpu_ns as f64 / 1000.0
             ),
             required: "0 and 0".into(),
@@ -655,12 +656,13 @@ fn print_summary(r: &SoakReport) {
         anon(&r.simulator_anon)
     );
     println!(
-        "loop: overruns {} ({} host stalls), missed deadlines {} ({} late starts, {} host stalls), most CPU in a cycle {:.0} us; observations {}, lost frames {}, invalid {}, duplicate {}, out of order {}, future {}, stale-hold cycles {}, setpoints withheld {}",
+        "loop: overruns {} ({} host stalls), missed deadlines {} ({} late starts, {} host stalls, {} steal), most CPU in a cycle {:.0} us; observations {}, lost frames {}, invalid {}, duplicate {}, out of order {}, future {}, stale-hold cycles {}, setpoints withheld {}",
         c.cycle_overruns,
         c.host_stall_overruns,
         c.missed_deadlines,
         c.late_start_misses,
         c.host_stall_misses,
+        c.steal_misses,
         c.max_cycle_cpu_ns as f64 / 1000.0,
         c.observations,
         c.lost_frames,

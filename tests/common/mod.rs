@@ -115,11 +115,12 @@ pub fn print_deadlines(report: &serde_json::Value) -> u64 {
     let c = &report["counters"];
     let n = |k: &str| c[k].as_u64().unwrap_or_else(|| panic!("counter {k}: {c}"));
     eprintln!(
-        "missed deadlines {} (late starts {}, host stalls {}); overruns {} (host stalls {}); \
+        "missed deadlines {} (late starts {}, host stalls {}, steal {}); overruns {} (host stalls {}); \
          most CPU in a cycle {} us (cycle {}); page faults in cycles {} (in {} cycles)",
         n("missed_deadlines"),
         n("late_start_misses"),
         n("host_stall_misses"),
+        n("steal_misses"),
         n("cycle_overruns"),
         n("host_stall_overruns"),
         n("max_cycle_cpu_ns") / 1000,
@@ -127,5 +128,5 @@ pub fn print_deadlines(report: &serde_json::Value) -> u64 {
         n("cycle_page_faults"),
         n("cycles_with_page_faults"),
     );
-    n("missed_deadlines") - n("late_start_misses") - n("host_stall_misses")
+    n("missed_deadlines") - n("late_start_misses") - n("host_stall_misses") - n("steal_misses")
 }
