@@ -372,6 +372,63 @@ impl ControllerConfig {
         }
         Ok(())
     }
+
+    /// Drone mode: checks that the orbit fits inside the geofence at every elevation
+    /// the planner may fly. The camera flies at `[motion] radius_m` from the subject
+    /// centre, `centre_altitude_m` above the NED origin (the floor under the subject:
+    /// it comes from the rig's sphere, so [`ControllerConfig::load`] cannot know it), at
+    /// elevations `elevation_min_rad..=elevation_max_rad` (the planner's range, see
+    /// `cli::flight::orbit_limits`); its altitude, centre + radius sin(elevation), is
+    /// lowest and highest at the ends of the range and must stay within
+    /// `[motion.geofence]` `min_altitude_m..=max_altitude_m`. (A radius inside the
+    /// fence's `min_distance_m` is refused by [`ControllerConfig::validate`].) Ok for
+    /// the orbital rig. The message names the keys and values.
+    pub fn check_drone_orbit(
+        &self,
+        centre_altitude_m: f64,
+        elevation_min_rad: f64,
+        elevation_max_rad: f64,
+    ) -> Result<(), String> {
+        if self.motion.vehicle != VehicleKind::Drone {
+            return Ok(());
+        }
+        if !centre_altitude_m.is_finite() {
+            return Err(format!(
+                "the subject centre's altitude {centre_altitude_m} m (from the rig's sphere) is not finite"
+            ));
+        }
+        if !(elevation_min_rad.is_finite()
+            && elevation_max_rad.is_finite()
+            && elevation_min_rad <= elevation_max_rad)
+        {
+            return Err(format!(
+                "the rig's elevation range {elevation_min_rad}..={elevation_max_rad} rad is not an ordered, finite range"
+            ));
+        }
+        let m = &self.motion;
+        let fence = &m.geofence;
+        let altitude = |el: f64| centre_altitude_m + m.radius_m * el.sin();
+        let (low, high) = (altitude(elevation_min_rad), altitude(elevation_max_rad));
+        let centre =
+            format!("the subject centre is {centre_altitude_m:.2} m up, from the rig's sphere");
+        if low < fence.min_altitude_m {
+            return Err(format!(
+                "[motion] radius_m = {} with elevations down to {:.1}\u{b0} puts the camera at {low:.2} m altitude, below [motion.geofence] min_altitude_m = {} ({centre})",
+                m.radius_m,
+                elevation_min_rad.to_degrees(),
+                fence.min_altitude_m
+            ));
+        }
+        if high > fence.max_altitude_m {
+            return Err(format!(
+                "[motion] radius_m = {} with elevations up to {:.1}\u{b0} puts the camera at {high:.2} m altitude, above [motion.geofence] max_altitude_m = {} ({centre})",
+                m.radius_m,
+                elevation_max_rad.to_degrees(),
+                fence.max_altitude_m
+            ));
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -570,11 +627,105 @@ mod controller_tests {
 mod drone_config_tests {
     use super::*;
 
+    /// One rule per row: a drone config whose orbit leaves the geofence somewhere in the
+    /// elevation range is refused naming the keys and values; the shipped one fits.
+    #[test]
+    fn a_drone_orbit_that_leaves_the_geofence_is_refused_naming_keys_and_values() {
+        let drone = |radius_m: f64, lo: f64, hi: f64| {
+            let mut c = ControllerConfig::default();
+            c.motion.vehicle = VehicleKind::Drone;
+            c.motion.radius_m = radius_m;
+            c.motion.geofence.min_altitude_m = lo;
+            c.motion.geofence.max_altitude_m = hi;
+            c
+        };
+        let up_70 = 70f64.to_radians();
+        let cases: Vec<(ControllerConfig, f64, (f64, f64), &[&str])> = vec![
+            (
+                drone(3.0, 0.5, 3.5),
+                1.28,
+                (0.0, up_70),
+                &[
+                    "[motion] radius_m = 3 ",
+                    "up to 70.0\u{b0}",
+                    "4.10 m altitude",
+                    "above [motion.geofence] max_altitude_m = 3.5",
+                    "1.28 m up",
+                ],
+            ),
+            (
+                drone(2.75, 0.5, 4.5),
+                1.0,
+                (-0.3, 0.5),
+                &[
+                    "radius_m = 2.75",
+                    "down to -17.2\u{b0}",
+                    "0.19 m altitude",
+                    "below [motion.geofence] min_altitude_m = 0.5",
+                ],
+            ),
+            (
+                drone(2.75, 0.5, 4.5),
+                f64::NAN,
+                (0.0, 0.5),
+                &["subject centre", "NaN"],
+            ),
+            (
+                drone(2.75, 0.5, 4.5),
+                1.0,
+                (0.5, 0.0),
+                &["elevation range", "0.5..=0"],
+            ),
+        ];
+        for (k, (cfg, centre, (lo, hi), needles)) in cases.iter().enumerate() {
+            assert!(
+                cfg.validate().is_ok(),
+                "row {k} must pass the load-time rules"
+            );
+            let msg = cfg
+                .check_drone_orbit(*centre, *lo, *hi)
+                .expect_err(&format!("row {k} accepted"));
+            for needle in *needles {
+                assert!(msg.contains(needle), "row {k}: {needle:?} not in {msg:?}");
+            }
+        }
+        // At the fence exactly is inside; the orbital rig is not checked.
+        let edge = drone(2.0, 1.0, 3.0);
+        assert_eq!(
+            edge.check_drone_orbit(1.0, 0.0, std::f64::consts::FRAC_PI_2),
+            Ok(())
+        );
+        let mut gimbal = drone(3.0, 0.5, 3.5);
+        gimbal.motion.vehicle = VehicleKind::Gimbal;
+        assert_eq!(gimbal.check_drone_orbit(1.28, 0.0, up_70), Ok(()));
+    }
+
     #[test]
     fn shipped_drone_config_is_the_defaults_with_the_drone_vehicle() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/drone.toml");
         let mut want = ControllerConfig::default();
         want.motion.vehicle = VehicleKind::Drone;
         assert_eq!(ControllerConfig::load(&path).unwrap(), want);
+    }
+
+    #[test]
+    fn the_shipped_drone_orbit_fits_the_geofence_of_the_panoptic_rig() {
+        // What `run`, `demo` and `soak` fly by default: config/drone.toml (the
+        // defaults) about the Panoptic HD rig's sphere.
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/drone.toml");
+        let cfg = ControllerConfig::load(&path).unwrap();
+        let rig = crate::rig::Rig::panoptic_hd();
+        crate::cli::flight::drone_orbit(&cfg, &rig).unwrap();
+        // The same file with a ceiling the orbit's top passes is refused at start-up.
+        let mut low = cfg.clone();
+        low.motion.geofence.max_altitude_m = 2.0;
+        assert!(low.validate().is_ok());
+        let msg = crate::cli::flight::drone_orbit(&low, &rig)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("radius_m = 2.75") && msg.contains("max_altitude_m = 2"),
+            "{msg}"
+        );
     }
 }

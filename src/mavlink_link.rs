@@ -3,18 +3,22 @@
 //! encoded and decoded by the `mavlink` crate's generated common dialect.
 //!
 //! Threads and real-time rules:
-//! - [`MavlinkLink::open`] spawns one receive thread. It blocks in the crate's `recv()`
-//!   (UDP, with a socket read timeout so it notices shutdown) or polls `try_recv()`
-//!   (serial, whose port read times out), keeps only messages from the configured
-//!   vehicle (see [`classify`]) and pushes them into a fixed-capacity lock-free SPSC
-//!   queue ([`RX_QUEUE_CAPACITY`] messages). When the queue is full the message is
-//!   dropped and counted, the thread never waits for the control loop.
+//! - [`MavlinkLink::open`] spawns one receive thread. On UDP it owns the socket and
+//!   blocks in `recv_from` (with a read timeout so it notices shutdown), splits each
+//!   datagram into frames itself ([`DatagramFrames`]: bad CRCs, truncated frames,
+//!   unknown message ids, MAVLink 1 frames and garbage are counted by reason); on serial
+//!   it polls the crate's `try_recv()` (the port read times out). It keeps only
+//!   messages from the configured vehicle (see [`classify`]) and pushes them into a
+//!   fixed-capacity lock-free SPSC queue ([`RX_QUEUE_CAPACITY`] messages). When the
+//!   queue is full the message is dropped and counted, the thread never waits for the
+//!   control loop.
 //! - The control loop calls [`MavlinkLink::poll`] once per cycle: it drains the queue
 //!   without blocking or allocating and updates a plain [`VehicleState`] (`Copy`, no
 //!   heap) through the pure [`VehicleState::apply`].
 //! - Senders encode on the stack and write one datagram (UDP) or frame (serial). The
-//!   crate's writer sits behind an uncontended mutex (the receive thread only takes the
-//!   reader's), so sending does not wait on the receive thread.
+//!   UDP peer address sits behind a mutex the receive thread takes only when a `udpin`
+//!   link learns a new vehicle address (the crate's serial writer behind one the receive
+//!   thread never takes), so sending does not wait on the receive thread.
 //! - No clock is read here: every function that needs the time takes `now_ns` (the
 //!   loop's injected clock, see [`crate::clock`]).
 //!
@@ -52,15 +56,16 @@ use mavlink::dialects::common::{
 };
 use mavlink::error::{MessageReadError, MessageWriteError};
 use mavlink::{
-    Connectable, Connection, ConnectionAddress, MAVLinkMessageRaw, MAVLinkV2MessageRaw,
-    MavConnection, MavHeader, MavlinkVersion, Message,
+    Connectable, Connection, ConnectionAddress, MAVLinkMessageRaw, MAVLinkV1MessageRaw,
+    MAVLinkV2MessageRaw, MavConnection, MavHeader, MavlinkVersion, Message,
 };
 use nalgebra::Vector3;
 use std::io;
+use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::ptr::NonNull;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -323,6 +328,228 @@ impl LinkIds {
         component == self.autopilot_component
             || component == self.gimbal_manager_component
             || component == self.gimbal_device_component
+    }
+}
+
+// ---------------------------------------------------------------------------------
+// Framing
+// ---------------------------------------------------------------------------------
+
+/// MAVLink 2 incompatibility flag: the frame carries a 13-byte signature.
+const IFLAG_SIGNED: u8 = 0x01;
+
+/// Bytes of a MAVLink 2 frame before its payload (start byte and header).
+const V2_HEADER_LEN: usize = 10;
+
+/// Bytes of a MAVLink 1 frame before its payload (start byte and header).
+const V1_HEADER_LEN: usize = 6;
+
+/// Bytes of a MAVLink 2 signature.
+const SIGNATURE_LEN: usize = 13;
+
+/// Why [`DatagramFrames`] dropped a frame candidate (a MAVLink 2 start byte, 0xFD, and
+/// what follows it) before decoding.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FrameReject {
+    /// A complete frame of a known message whose checksum does not match (the CRC
+    /// covers the header and payload and the message's CRC_EXTRA).
+    BadCrc,
+    /// A frame that ends before the length its header claims: at the end of the
+    /// datagram, or where a valid frame starts inside it.
+    Truncated,
+    /// A message id whose CRC_EXTRA the common dialect does not know, so its checksum
+    /// cannot be checked.
+    UnknownMessageId,
+    /// Incompatibility flags other than "signed" (0x01): MAVLink 2 says a frame with a
+    /// flag the receiver does not understand must be dropped.
+    UnsupportedFlags,
+}
+
+/// One item of [`DatagramFrames`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Framed<'a> {
+    /// A MAVLink 2 frame of a known message with a valid CRC: its bytes from the start
+    /// byte to the end of the CRC (or of the signature).
+    V2(&'a [u8]),
+    /// A MAVLink 1 frame (0xFE) of a known message with a valid CRC.
+    V1(&'a [u8]),
+    /// A MAVLink 2 frame candidate dropped, why, and how many bytes it spanned.
+    Rejected(FrameReject, usize),
+    /// This many bytes outside any frame or frame candidate (garbage between frames,
+    /// before the first or after the last).
+    Garbage(usize),
+}
+
+/// What the bytes at a start byte are.
+enum Candidate {
+    /// A valid frame of this many bytes.
+    Valid(MavlinkVersion, usize),
+    /// A MAVLink 2 candidate dropped: why, and how many bytes it claims (at most what
+    /// is left of the datagram).
+    Invalid(FrameReject, usize),
+    /// A 0xFE byte that does not start a valid MAVLink 1 frame: a garbage byte.
+    NotAFrame,
+}
+
+/// True when the common dialect knows `message_id` (and so its CRC_EXTRA): the
+/// generated `extra_crc` answers 0 for an unknown id, which is also a possible real
+/// CRC_EXTRA, so the id is looked up.
+fn known_message(message_id: u32) -> bool {
+    MavMessage::default_message_from_id(message_id).is_some()
+}
+
+/// Sorts the bytes at `b[0]`, a MAVLink 2 (0xFD) or 1 (0xFE) start byte, that end
+/// where `b` ends (the end of a datagram).
+fn candidate(b: &[u8]) -> Candidate {
+    if b[0] == mavlink::MAV_STX {
+        return v1_candidate(b);
+    }
+    if b.len() < V2_HEADER_LEN {
+        return Candidate::Invalid(FrameReject::Truncated, b.len());
+    }
+    let flags = b[2];
+    let signature = if flags & IFLAG_SIGNED != 0 {
+        SIGNATURE_LEN
+    } else {
+        0
+    };
+    let crc_at = V2_HEADER_LEN + usize::from(b[1]);
+    let len = crc_at + 2 + signature;
+    let claimed = len.min(b.len());
+    if flags & !IFLAG_SIGNED != 0 {
+        return Candidate::Invalid(FrameReject::UnsupportedFlags, claimed);
+    }
+    let id = u32::from_le_bytes([b[7], b[8], b[9], 0]);
+    if !known_message(id) {
+        return Candidate::Invalid(FrameReject::UnknownMessageId, claimed);
+    }
+    if b.len() < len {
+        return Candidate::Invalid(FrameReject::Truncated, claimed);
+    }
+    let crc = mavlink::calculate_crc(&b[1..crc_at], MavMessage::extra_crc(id));
+    if crc.to_le_bytes() != [b[crc_at], b[crc_at + 1]] {
+        return Candidate::Invalid(FrameReject::BadCrc, claimed);
+    }
+    Candidate::Valid(MavlinkVersion::V2, len)
+}
+
+/// A MAVLink 1 candidate at `b[0]` (0xFE): valid, or a garbage byte. The link does not
+/// speak MAVLink 1, so an invalid candidate is not counted as a broken frame (a 0xFE
+/// byte is common in garbage and payloads).
+fn v1_candidate(b: &[u8]) -> Candidate {
+    if b.len() < V1_HEADER_LEN {
+        return Candidate::NotAFrame;
+    }
+    let crc_at = V1_HEADER_LEN + usize::from(b[1]);
+    let id = u32::from(b[5]);
+    if b.len() < crc_at + 2 || !known_message(id) {
+        return Candidate::NotAFrame;
+    }
+    let crc = mavlink::calculate_crc(&b[1..crc_at], MavMessage::extra_crc(id));
+    if crc.to_le_bytes() != [b[crc_at], b[crc_at + 1]] {
+        return Candidate::NotAFrame;
+    }
+    Candidate::Valid(MavlinkVersion::V1, crc_at + 2)
+}
+
+/// The frames of one UDP datagram, in order, with everything else accounted for: each
+/// byte of the datagram is in exactly one valid frame, one rejected candidate or one
+/// garbage run (their lengths add up to the datagram's). Never panics; the work is bounded by the datagram (each byte is looked
+/// at as a start byte at most once, a CRC covers at most 280 bytes).
+///
+/// Resynchronisation follows the `mavlink` crate's decoder: after a rejected candidate
+/// the search goes on from its second byte, so a frame that starts inside a broken one
+/// (after a truncated frame, in the same datagram) is still found. Such a frame makes
+/// the candidate around it [`FrameReject::Truncated`] (its CRC had been checked over
+/// the next frame's bytes); start bytes inside a rejected candidate that do not begin a
+/// valid frame are part of it and not counted again. A 0xFD byte in garbage is a
+/// candidate too and counts as whatever its header makes it (most often an unknown
+/// message id).
+pub struct DatagramFrames<'a> {
+    bytes: &'a [u8],
+    /// The next byte to look at.
+    at: usize,
+    /// The end of the last rejected candidate (bytes before it are accounted for).
+    covered: usize,
+    /// The last rejected candidate and where it starts, reported once the scan leaves
+    /// it (or sees a valid frame start inside it).
+    pending: Option<(FrameReject, usize)>,
+}
+
+impl<'a> DatagramFrames<'a> {
+    /// Scans `datagram`.
+    pub fn new(datagram: &'a [u8]) -> Self {
+        Self {
+            bytes: datagram,
+            at: 0,
+            covered: 0,
+            pending: None,
+        }
+    }
+}
+
+impl<'a> Iterator for DatagramFrames<'a> {
+    type Item = Framed<'a>;
+
+    fn next(&mut self) -> Option<Framed<'a>> {
+        loop {
+            if self.at >= self.covered
+                && let Some((reject, start)) = self.pending.take()
+            {
+                return Some(Framed::Rejected(reject, self.covered - start));
+            }
+            let rest = &self.bytes[self.at..];
+            if rest.is_empty() {
+                return None;
+            }
+            let skip = rest
+                .iter()
+                .position(|&b| b == mavlink::MAV_STX_V2 || b == mavlink::MAV_STX)
+                .unwrap_or(rest.len());
+            if skip > 0 {
+                let from = self.at.max(self.covered);
+                self.at += skip;
+                let garbage = self.at.saturating_sub(from);
+                if garbage > 0 {
+                    return Some(Framed::Garbage(garbage));
+                }
+                continue;
+            }
+            let start = self.at;
+            match candidate(rest) {
+                Candidate::Valid(version, len) => {
+                    if start < self.covered {
+                        // A frame inside a rejected candidate: that one was cut short
+                        // here. Report it first, then come back to this frame.
+                        if let Some((reject @ FrameReject::BadCrc, _)) = &mut self.pending {
+                            *reject = FrameReject::Truncated;
+                        }
+                        self.covered = start;
+                        continue;
+                    }
+                    self.at = start + len;
+                    self.covered = self.at;
+                    let frame = &rest[..len];
+                    return Some(match version {
+                        MavlinkVersion::V2 => Framed::V2(frame),
+                        MavlinkVersion::V1 => Framed::V1(frame),
+                    });
+                }
+                Candidate::Invalid(reject, claimed) => {
+                    self.at = start + 1;
+                    if start >= self.covered {
+                        self.pending = Some((reject, start));
+                        self.covered = start + claimed;
+                    }
+                }
+                Candidate::NotAFrame => {
+                    self.at = start + 1;
+                    if start >= self.covered {
+                        return Some(Framed::Garbage(1));
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -841,10 +1068,25 @@ pub struct LinkCounters {
     pub foreign_component: u64,
     /// Dropped: a COMMAND_ACK addressed to someone else.
     pub addressed_elsewhere: u64,
-    /// Frames the crate reported as unparseable (unknown message id, invalid enum
-    /// value, bad payload). Frames with a bad CRC or a foreign MAVLink version are
-    /// skipped inside the crate's decoder without a report and are not counted.
+    /// Frames of a known message with a valid CRC that the common dialect could not
+    /// decode (an invalid enum value, a bad payload).
     pub parse_errors: u64,
+    /// Dropped: a MAVLink 2 frame whose CRC is wrong (see [`FrameReject::BadCrc`]).
+    /// Serial endpoints do not count this (see [`receive_loop`]).
+    pub bad_crc: u64,
+    /// Dropped: a frame shorter than its header claims ([`FrameReject::Truncated`]).
+    pub truncated: u64,
+    /// Dropped: a message id the common dialect does not know
+    /// ([`FrameReject::UnknownMessageId`]).
+    pub unknown_message_id: u64,
+    /// Dropped: incompatibility flags we do not understand
+    /// ([`FrameReject::UnsupportedFlags`]).
+    pub unsupported_flags: u64,
+    /// Dropped: a valid MAVLink 1 frame (the link speaks MAVLink 2 only). With
+    /// `signing = "require"` it is counted as unsigned instead.
+    pub mavlink1: u64,
+    /// Bytes outside any frame or frame candidate ([`Framed::Garbage`]).
+    pub garbage_bytes: u64,
     /// Frames rejected by the signature checks (`[mavlink] signing`), by reason. They
     /// are checked before anything else, so a rejected frame is counted only here.
     pub signature_rejects: SignatureRejects,
@@ -876,6 +1118,12 @@ struct RxCounters {
     foreign_component: AtomicU64,
     addressed_elsewhere: AtomicU64,
     parse_errors: AtomicU64,
+    bad_crc: AtomicU64,
+    truncated: AtomicU64,
+    unknown_message_id: AtomicU64,
+    unsupported_flags: AtomicU64,
+    mavlink1: AtomicU64,
+    garbage_bytes: AtomicU64,
     unsigned: AtomicU64,
     bad_signature: AtomicU64,
     stale_timestamp: AtomicU64,
@@ -899,6 +1147,15 @@ impl RxCounters {
                 Self::bump(&self.addressed_elsewhere)
             }
             RxEvent::ParseError => Self::bump(&self.parse_errors),
+            RxEvent::Framing(FrameReject::BadCrc) => Self::bump(&self.bad_crc),
+            RxEvent::Framing(FrameReject::Truncated) => Self::bump(&self.truncated),
+            RxEvent::Framing(FrameReject::UnknownMessageId) => Self::bump(&self.unknown_message_id),
+            RxEvent::Framing(FrameReject::UnsupportedFlags) => Self::bump(&self.unsupported_flags),
+            RxEvent::Mavlink1 => Self::bump(&self.mavlink1),
+            RxEvent::Garbage(bytes) => {
+                self.garbage_bytes
+                    .fetch_add(*bytes as u64, Ordering::Relaxed);
+            }
             RxEvent::Rejected(SignatureReject::Unsigned) => Self::bump(&self.unsigned),
             RxEvent::Rejected(SignatureReject::BadSignature) => Self::bump(&self.bad_signature),
             RxEvent::Rejected(SignatureReject::StaleTimestamp) => Self::bump(&self.stale_timestamp),
@@ -915,6 +1172,12 @@ impl RxCounters {
         out.foreign_component = load(&self.foreign_component);
         out.addressed_elsewhere = load(&self.addressed_elsewhere);
         out.parse_errors = load(&self.parse_errors);
+        out.bad_crc = load(&self.bad_crc);
+        out.truncated = load(&self.truncated);
+        out.unknown_message_id = load(&self.unknown_message_id);
+        out.unsupported_flags = load(&self.unsupported_flags);
+        out.mavlink1 = load(&self.mavlink1);
+        out.garbage_bytes = load(&self.garbage_bytes);
         out.signature_rejects = SignatureRejects {
             unsigned: load(&self.unsigned),
             bad_signature: load(&self.bad_signature),
@@ -944,9 +1207,15 @@ pub enum RxEvent {
     Accepted(MavHeader, MavMessage),
     /// A well-formed message that is not for us (see [`classify`]).
     Dropped(DropReason),
-    /// A frame the crate could not decode (unknown id, invalid enum value, bad
-    /// payload).
+    /// A frame of a known message with a valid CRC that does not decode (an invalid
+    /// enum value, a bad payload).
     ParseError,
+    /// A frame candidate dropped by the framing (see [`DatagramFrames`]).
+    Framing(FrameReject),
+    /// A valid MAVLink 1 frame, dropped (the link speaks MAVLink 2 only).
+    Mavlink1,
+    /// Bytes outside any frame.
+    Garbage(usize),
     /// A frame the signature checks rejected (see [`crate::signing::Verifier`]).
     Rejected(SignatureReject),
     /// Nothing to read yet (read timeout, would block, interrupted).
@@ -977,28 +1246,24 @@ pub fn route(ids: &LinkIds, result: Result<(MavHeader, MavMessage), MessageReadE
     }
 }
 
-/// Sorts one raw read of the crate's reader (a CRC-valid frame, not yet decoded): the
-/// signature checks first when `verifier` is given (signing on), then decoding with
-/// the common dialect, then [`route`]. Pure apart from the verifier's per-stream
-/// timestamps; the UDP receive thread of [`MavlinkLink`] and [`receive_bytes_signed`]
-/// route every read through it.
-pub fn route_raw(
-    ids: &LinkIds,
-    verifier: Option<&Verifier>,
-    result: Result<MAVLinkMessageRaw, MessageReadError>,
-) -> RxEvent {
-    let frame = match result {
-        Ok(frame) => frame,
-        Err(e) => return route(ids, Err(e)),
-    };
+/// Sorts one CRC-valid frame, not yet decoded: the signature checks first when
+/// `verifier` is given (signing on), then decoding with the common dialect, then
+/// [`route`]. A MAVLink 1 frame that passes the signature checks is dropped as
+/// [`RxEvent::Mavlink1`]. Pure apart from the verifier's per-stream timestamps; the
+/// UDP receive thread of [`MavlinkLink`] and [`receive_bytes_signed`] route every frame
+/// through it.
+pub fn route_raw(ids: &LinkIds, verifier: Option<&Verifier>, frame: &MAVLinkMessageRaw) -> RxEvent {
     if let Some(verifier) = verifier {
-        let checked = match &frame {
+        let checked = match frame {
             MAVLinkMessageRaw::V2(f) => verifier.check(f),
             MAVLinkMessageRaw::V1(_) => verifier.check_v1(),
         };
         if let Err(reject) = checked {
             return RxEvent::Rejected(reject);
         }
+    }
+    if let MAVLinkMessageRaw::V1(_) = frame {
+        return RxEvent::Mavlink1;
     }
     let header = MavHeader {
         system_id: frame.system_id(),
@@ -1011,48 +1276,74 @@ pub fn route_raw(
     route(ids, decoded)
 }
 
+/// Routes every item of one datagram ([`DatagramFrames`]) through [`route_raw`], counts
+/// what is dropped into `counters` and hands each accepted message to `accept` (which
+/// counts it). Returns whether any message was accepted. Never panics; no allocation.
+fn receive_datagram(
+    ids: &LinkIds,
+    verifier: Option<&Verifier>,
+    datagram: &[u8],
+    counters: &RxCounters,
+    mut accept: impl FnMut(MavHeader, MavMessage),
+) -> bool {
+    let mut accepted = false;
+    for item in DatagramFrames::new(datagram) {
+        let event = match item {
+            Framed::V2(bytes) => {
+                let mut raw = MAVLinkV2MessageRaw::new();
+                raw.as_mut_slice()[..bytes.len()].copy_from_slice(bytes);
+                route_raw(ids, verifier, &MAVLinkMessageRaw::V2(raw))
+            }
+            Framed::V1(bytes) => {
+                let mut raw = MAVLinkV1MessageRaw::new();
+                raw.as_mut_slice()[..bytes.len()].copy_from_slice(bytes);
+                route_raw(ids, verifier, &MAVLinkMessageRaw::V1(raw))
+            }
+            Framed::Rejected(reject, _) => RxEvent::Framing(reject),
+            Framed::Garbage(bytes) => RxEvent::Garbage(bytes),
+        };
+        match event {
+            RxEvent::Accepted(header, msg) => {
+                accepted = true;
+                accept(header, msg);
+            }
+            other => counters.record(&other),
+        }
+    }
+    accepted
+}
+
 /// [`receive_bytes_signed`] with signing off.
 pub fn receive_bytes(
     ids: &LinkIds,
-    bytes: &[u8],
+    datagram: &[u8],
     now_ns: u64,
     state: &mut VehicleState,
 ) -> LinkCounters {
-    receive_bytes_signed(ids, None, bytes, now_ns, state)
+    receive_bytes_signed(ids, None, datagram, now_ns, state)
 }
 
-/// The whole receive path on a byte stream, without a thread or a socket: reads every
-/// MAVLink 2 frame of `bytes` with the crate's reader (as the link's connection does
-/// with each datagram; frames with a bad CRC or an unknown message id, MAVLink 1 frames
-/// and garbage between frames are skipped by the crate), routes each read through
-/// [`route_raw`] (signature checks with `verifier`, decoding, [`route`]) and applies
-/// every accepted message to `state` at `now_ns`, as [`MavlinkLink::poll`] does.
-/// Returns the counts the link would show for this input; the queue is not modelled
-/// (`queue_overflow` stays 0) and the end of the input is not counted as an I/O error.
-/// As on the link, a frame start (0xFD) whose length reaches past the end of the data
-/// keeps the frames after it until more data comes, here never. Never panics.
+/// The whole UDP receive path on one datagram, without a thread or a socket: splits
+/// `datagram` into frames, broken candidates and garbage ([`DatagramFrames`]), routes
+/// each frame through [`route_raw`] (signature checks with `verifier`, decoding,
+/// [`route`]) and applies every accepted message to `state` at `now_ns`, as the link's
+/// receive thread and [`MavlinkLink::poll`] do. Returns the counts the link would show
+/// for this datagram; the queue is not modelled (`queue_overflow` stays 0). Nothing is
+/// kept between calls but `state` (each datagram is framed on its own, so a truncated
+/// frame never holds back the next datagram). Never panics.
 pub fn receive_bytes_signed(
     ids: &LinkIds,
     verifier: Option<&Verifier>,
-    bytes: &[u8],
+    datagram: &[u8],
     now_ns: u64,
     state: &mut VehicleState,
 ) -> LinkCounters {
     let rx = RxCounters::default();
     let mut counts = LinkCounters::default();
-    let mut reader = mavlink::MavlinkReader::new(bytes);
-    loop {
-        let read = reader.read_raw_message::<MavMessage>(MavlinkVersion::V2);
-        match route_raw(ids, verifier, read) {
-            RxEvent::Accepted(header, msg) => {
-                RxCounters::bump(&rx.accepted);
-                counts.count_applied(state.apply(&header, &msg, now_ns));
-            }
-            // A slice never blocks: an I/O error is its end.
-            RxEvent::IoError | RxEvent::Idle => break,
-            other => rx.record(&other),
-        }
-    }
+    receive_datagram(ids, verifier, datagram, &rx, |header, msg| {
+        RxCounters::bump(&rx.accepted);
+        counts.count_applied(state.apply(&header, &msg, now_ns));
+    });
     rx.snapshot_into(&mut counts);
     counts
 }
@@ -1101,13 +1392,75 @@ impl Drop for QueueAllocation {
 // thread moves no shared access with it.
 unsafe impl Send for QueueAllocation {}
 
-/// How the receive thread waits for data.
-#[derive(Clone, Copy)]
-enum RxMode {
-    /// `recv()` returns at the latest after the socket's read timeout.
-    Blocking,
-    /// `try_recv()`; the serial port's read timeout bounds each call.
-    Polling,
+/// Largest UDP datagram the receive thread reads whole (the UDP maximum payload).
+const MAX_DATAGRAM: usize = 65_536;
+
+/// Where frames go to and come from.
+enum Transport {
+    /// A UDP socket of the link's own: each datagram is framed by [`DatagramFrames`],
+    /// so every broken frame is counted.
+    Udp(UdpTransport),
+    /// The crate's serial connection: decoded messages from `try_recv` (frames its
+    /// decoder skips are not counted).
+    Serial(Connection<MavMessage>),
+}
+
+/// The UDP side of a [`Transport`].
+struct UdpTransport {
+    socket: UdpSocket,
+    /// Where frames go: the vehicle's address (`udpout`, `udpbcast`), or for `udpin`
+    /// the sender of the last datagram that held a message accepted from the vehicle
+    /// (None before the first). Taken by the sender for each frame and by the receive
+    /// thread only when the vehicle's address changes.
+    peer: Mutex<Option<SocketAddr>>,
+    /// `udpin`: the peer is learned from what is received.
+    learns_peer: bool,
+}
+
+impl UdpTransport {
+    /// Binds the socket of `udpin:ADDR:PORT` (listen there), `udpout:HOST:PORT` or
+    /// `udpbcast:ADDR:PORT` (an ephemeral port, sending there), with the receive
+    /// thread's read timeout.
+    fn open(endpoint: &str) -> io::Result<Self> {
+        let (scheme, address) = endpoint.split_once(':').unwrap_or(("", endpoint));
+        let address = address.to_socket_addrs()?.next().ok_or_else(|| {
+            io::Error::new(
+                io::ErrorKind::InvalidInput,
+                "the address resolves to nothing",
+            )
+        })?;
+        let any: SocketAddr = if address.is_ipv6() {
+            (std::net::Ipv6Addr::UNSPECIFIED, 0).into()
+        } else {
+            (std::net::Ipv4Addr::UNSPECIFIED, 0).into()
+        };
+        let learns_peer = scheme == "udpin";
+        let socket = UdpSocket::bind(if learns_peer { address } else { any })?;
+        socket.set_read_timeout(Some(RX_WAKE))?;
+        if scheme == "udpbcast" {
+            socket.set_broadcast(true)?;
+        }
+        Ok(Self {
+            socket,
+            peer: Mutex::new((!learns_peer).then_some(address)),
+            learns_peer,
+        })
+    }
+
+    fn peer(&self) -> Option<SocketAddr> {
+        *self.peer.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// Sends one datagram to the peer: Ok(false) when there is none yet.
+    fn send(&self, datagram: &[u8]) -> Result<bool, SendError> {
+        let Some(peer) = self.peer() else {
+            return Ok(false);
+        };
+        match self.socket.send_to(datagram, peer) {
+            Ok(_) => Ok(true),
+            Err(e) => Err(SendError::Io(e.kind())),
+        }
+    }
 }
 
 /// One MAVLink 2 connection to one vehicle: a receive thread filling a lock-free queue
@@ -1115,7 +1468,7 @@ enum RxMode {
 pub struct MavlinkLink {
     config: LinkConfig,
     ids: LinkIds,
-    connection: Arc<Connection<MavMessage>>,
+    transport: Arc<Transport>,
     stop: Arc<AtomicBool>,
     rx_thread: Option<JoinHandle<()>>,
     rx: Arc<RxCounters>,
@@ -1151,54 +1504,44 @@ impl MavlinkLink {
             endpoint: config.endpoint.clone(),
             source,
         };
-        let address = ConnectionAddress::parse_address(&config.endpoint).map_err(endpoint_error)?;
-        let (connection, mode) = match address {
-            ConnectionAddress::Udp(udp) => (
-                udp.read_timeout(RX_WAKE).connect::<MavMessage>(),
-                RxMode::Blocking,
-            ),
-            ConnectionAddress::Serial(serial) => (
-                serial.timeout(RX_WAKE).connect::<MavMessage>(),
-                RxMode::Polling,
-            ),
-            other => (
-                Err(io::Error::new(
-                    io::ErrorKind::Unsupported,
-                    format!("transport {other} is not supported"),
-                )),
-                RxMode::Blocking,
-            ),
+        let transport = if config.endpoint.starts_with("serial:") {
+            let address =
+                ConnectionAddress::parse_address(&config.endpoint).map_err(endpoint_error)?;
+            let ConnectionAddress::Serial(serial) = address else {
+                return Err(endpoint_error(io::Error::new(
+                    io::ErrorKind::InvalidInput,
+                    "not a serial endpoint",
+                )));
+            };
+            let mut connection = serial
+                .timeout(RX_WAKE)
+                .connect::<MavMessage>()
+                .map_err(endpoint_error)?;
+            connection.set_protocol_version(mavlink::MavlinkVersion::V2);
+            connection.set_allow_recv_any_version(false);
+            Transport::Serial(connection)
+        } else {
+            Transport::Udp(UdpTransport::open(&config.endpoint).map_err(endpoint_error)?)
         };
-        let mut connection = connection.map_err(endpoint_error)?;
-        connection.set_protocol_version(mavlink::MavlinkVersion::V2);
-        connection.set_allow_recv_any_version(false);
-        let connection = Arc::new(connection);
+        let transport = Arc::new(transport);
 
         let (queue, producer, consumer) = QueueAllocation::new();
         let stop = Arc::new(AtomicBool::new(false));
         let rx = Arc::new(RxCounters::default());
         let ids = config.ids();
         let rx_thread = {
-            let (connection, stop, rx) = (connection.clone(), stop.clone(), rx.clone());
+            let (transport, stop, rx) = (transport.clone(), stop.clone(), rx.clone());
             std::thread::Builder::new()
                 .name("mavlink-rx".to_string())
                 .spawn(move || {
-                    receive_loop(
-                        &connection,
-                        mode,
-                        ids,
-                        verifier.as_ref(),
-                        producer,
-                        &stop,
-                        &rx,
-                    )
+                    receive_loop(&transport, ids, verifier.as_ref(), producer, &stop, &rx)
                 })
                 .map_err(LinkError::Spawn)?
         };
         Ok(Self {
             config: config.clone(),
             ids,
-            connection,
+            transport,
             stop,
             rx_thread: Some(rx_thread),
             rx,
@@ -1364,20 +1707,26 @@ impl MavlinkLink {
             Some(signer) => signer.sign(&mut frame, header, msg),
             None => frame.serialize_message(header, msg),
         }
-        let sent = self.connection.send_raw(&MAVLinkMessageRaw::V2(frame));
-        if !matches!(sent, Ok(0)) {
-            // The frame left with this number (Ok(0): no peer, nothing written).
+        let sent = match &*self.transport {
+            Transport::Udp(udp) => udp.send(frame.raw_bytes()),
+            Transport::Serial(serial) => match serial.send_raw(&MAVLinkMessageRaw::V2(frame)) {
+                Ok(_) => Ok(true),
+                Err(MessageWriteError::Io(e)) => Err(SendError::Io(e.kind())),
+                Err(_) => Err(SendError::Encode),
+            },
+        };
+        if !matches!(sent, Ok(false)) {
+            // The frame left with this number (Ok(false): no peer, nothing written).
             self.last_sequence = Some(self.next_sequence);
             self.next_sequence = self.next_sequence.wrapping_add(1);
         }
         match sent {
-            Ok(0) => self.count_error(SendError::NoPeer),
-            Ok(_) => {
+            Ok(false) => self.count_error(SendError::NoPeer),
+            Ok(true) => {
                 self.counts.sent += 1;
                 Ok(())
             }
-            Err(MessageWriteError::Io(e)) => self.count_error(SendError::Io(e.kind())),
-            Err(_) => self.count_error(SendError::Encode),
+            Err(e) => self.count_error(e),
         }
     }
 
@@ -1399,33 +1748,69 @@ impl Drop for MavlinkLink {
 }
 
 /// The receive thread: read, route, queue, count; return when `stop` is set. UDP reads
-/// raw frames, so the signature checks can count what they reject; serial (signing
-/// off, see [`LinkConfig::validate`]) reads decoded messages with `try_recv`, as the
-/// crate has no non-blocking raw read.
+/// whole datagrams from the link's own socket and frames them itself
+/// ([`receive_datagram`]), so every broken frame is counted by reason and the
+/// signature checks can count what they reject; a `udpin` link learns its peer from a
+/// datagram only when it held a message accepted from the vehicle. Serial (signing
+/// off, see [`LinkConfig::validate`]) reads decoded messages with the crate's
+/// `try_recv`, whose decoder skips broken frames without a report.
 fn receive_loop(
-    connection: &Connection<MavMessage>,
-    mode: RxMode,
+    transport: &Transport,
     ids: LinkIds,
     verifier: Option<&Verifier>,
     mut producer: heapless::spsc::Producer<'static, Received>,
     stop: &AtomicBool,
     counters: &RxCounters,
 ) {
-    while !stop.load(Ordering::Relaxed) {
-        let event = match mode {
-            RxMode::Blocking => route_raw(&ids, verifier, connection.recv_raw()),
-            RxMode::Polling => route(&ids, connection.try_recv()),
-        };
-        match event {
-            RxEvent::Accepted(header, msg) => match producer.enqueue(Received { header, msg }) {
-                Ok(()) => RxCounters::bump(&counters.accepted),
-                Err(_) => RxCounters::bump(&counters.queue_overflow),
-            },
-            RxEvent::IoError => {
-                counters.record(&RxEvent::IoError);
-                std::thread::sleep(RX_ERROR_BACKOFF);
+    let mut enqueue = |header, msg| match producer.enqueue(Received { header, msg }) {
+        Ok(()) => RxCounters::bump(&counters.accepted),
+        Err(_) => RxCounters::bump(&counters.queue_overflow),
+    };
+    let idle = |e: &io::Error| {
+        matches!(
+            e.kind(),
+            io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
+        )
+    };
+    match transport {
+        Transport::Udp(udp) => {
+            // Allocated once, before the first read.
+            let mut datagram = vec![0u8; MAX_DATAGRAM];
+            let mut learned = None;
+            while !stop.load(Ordering::Relaxed) {
+                match udp.socket.recv_from(&mut datagram) {
+                    Ok((n, from)) => {
+                        let accepted = receive_datagram(
+                            &ids,
+                            verifier,
+                            &datagram[..n],
+                            counters,
+                            &mut enqueue,
+                        );
+                        if accepted && udp.learns_peer && learned != Some(from) {
+                            learned = Some(from);
+                            *udp.peer.lock().unwrap_or_else(PoisonError::into_inner) = learned;
+                        }
+                    }
+                    Err(e) if idle(&e) => {}
+                    Err(_) => {
+                        counters.record(&RxEvent::IoError);
+                        std::thread::sleep(RX_ERROR_BACKOFF);
+                    }
+                }
             }
-            other => counters.record(&other),
+        }
+        Transport::Serial(serial) => {
+            while !stop.load(Ordering::Relaxed) {
+                match route(&ids, serial.try_recv()) {
+                    RxEvent::Accepted(header, msg) => enqueue(header, msg),
+                    RxEvent::IoError => {
+                        counters.record(&RxEvent::IoError);
+                        std::thread::sleep(RX_ERROR_BACKOFF);
+                    }
+                    other => counters.record(&other),
+                }
+            }
         }
     }
 }
@@ -1665,11 +2050,21 @@ mod tests {
             ),
             (1, 1, 0, 0)
         );
+        assert_eq!(
+            (
+                c.bad_crc,
+                c.truncated,
+                c.unknown_message_id,
+                c.garbage_bytes
+            ),
+            (1, 1, 0, 8),
+            "{c:?}"
+        );
         assert_eq!(state.autopilot_heartbeat.map(|h| h.received_ns), Some(99));
         let p = state.local_position.unwrap();
         assert_eq!(
             p.position_ned_m.x, 4.0,
-            "the bad-CRC and the NaN frames are dropped, the truncated one never ends"
+            "the bad-CRC, NaN and truncated frames are dropped"
         );
         // Nothing is kept between calls but `state`: the same bytes, the same state.
         let mut again = VehicleState::new(ids());
@@ -1678,6 +2073,218 @@ mod tests {
         assert_eq!(
             receive_bytes(&ids(), &[], 0, &mut again),
             LinkCounters::default()
+        );
+    }
+
+    /// The items of one datagram, and a check that their lengths add up to it.
+    fn framed(datagram: &[u8]) -> Vec<Framed<'_>> {
+        let items: Vec<_> = DatagramFrames::new(datagram).collect();
+        let bytes: usize = items
+            .iter()
+            .map(|item| match item {
+                Framed::V2(f) | Framed::V1(f) => f.len(),
+                Framed::Rejected(_, n) | Framed::Garbage(n) => *n,
+            })
+            .sum();
+        assert_eq!(bytes, datagram.len(), "{items:?}");
+        items
+    }
+
+    #[test]
+    fn a_datagram_is_split_into_frames_rejects_by_reason_and_garbage() {
+        let good = frame(1, 1, &heartbeat_message());
+        let mut bad_crc = good.clone();
+        bad_crc[12] ^= 0x01;
+        let mut unknown = good.clone();
+        unknown[7..10].copy_from_slice(&[0xde, 0xbc, 0x0a]);
+        let mut flags = good.clone();
+        flags[2] = 0x04;
+        let mut v1 = mavlink::MAVLinkV1MessageRaw::new();
+        v1.serialize_message(from(1), &heartbeat_message());
+        let v1 = v1.raw_bytes().to_vec();
+
+        let mut d = b"junk".to_vec();
+        for part in [&good, &bad_crc, &good[..11], &good, &unknown, &flags, &v1] {
+            d.extend_from_slice(part);
+        }
+        d.extend_from_slice(b"tail");
+        d.extend_from_slice(&good[..15]);
+        let n = good.len();
+        assert_eq!(
+            framed(&d),
+            vec![
+                Framed::Garbage(4),
+                Framed::V2(&good),
+                Framed::Rejected(FrameReject::BadCrc, n),
+                // Its CRC reaches into the next frame, which is found: cut short.
+                Framed::Rejected(FrameReject::Truncated, 11),
+                Framed::V2(&good),
+                Framed::Rejected(FrameReject::UnknownMessageId, n),
+                Framed::Rejected(FrameReject::UnsupportedFlags, n),
+                Framed::V1(&v1),
+                Framed::Garbage(4),
+                // At the end of the datagram: cut short.
+                Framed::Rejected(FrameReject::Truncated, 15),
+            ]
+        );
+        let ids = ids();
+        let mut state = VehicleState::new(ids);
+        let c = receive_bytes(&ids, &d, 5, &mut state);
+        assert_eq!((c.accepted, c.applied), (2, 2), "{c:?}");
+        assert_eq!(
+            (
+                c.bad_crc,
+                c.truncated,
+                c.unknown_message_id,
+                c.unsupported_flags,
+                c.mavlink1,
+                c.garbage_bytes,
+                c.parse_errors
+            ),
+            (1, 2, 1, 1, 1, 8, 0),
+            "{c:?}"
+        );
+        // A lone start byte, a bare header and nothing at all.
+        assert_eq!(
+            framed(&[0xfd]),
+            vec![Framed::Rejected(FrameReject::Truncated, 1)]
+        );
+        assert_eq!(framed(&[0xfe, 0xfe]), vec![Framed::Garbage(1); 2]);
+        assert_eq!(framed(&good[..10]).len(), 1);
+        assert!(framed(&[]).is_empty());
+    }
+
+    #[test]
+    fn random_datagrams_never_lose_a_frame_and_account_for_every_byte() {
+        // Good frames between random bytes, truncated frames and flipped bits: the
+        // scan never panics, its items always add up to the datagram, and every good
+        // frame is found (a random prefix can claim it only with a valid CRC).
+        use rand::prelude::*;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+        let good = frame(1, 154, &heartbeat_message());
+        for _ in 0..3000 {
+            let mut d = Vec::new();
+            let mut planted = 0;
+            for _ in 0..rng.random_range(0..6) {
+                match rng.random_range(0..4) {
+                    0 => {
+                        d.extend_from_slice(&good);
+                        planted += 1;
+                    }
+                    1 => {
+                        let k = rng.random_range(1..good.len());
+                        d.extend_from_slice(&good[..k]);
+                    }
+                    2 => {
+                        let mut f = good.clone();
+                        let i = rng.random_range(0..f.len());
+                        f[i] ^= 1 << rng.random_range(0..8);
+                        d.extend_from_slice(&f);
+                    }
+                    _ => {
+                        let k = rng.random_range(0..300);
+                        d.extend((0..k).map(|_| rng.random::<u8>()));
+                    }
+                }
+            }
+            let found = framed(&d)
+                .iter()
+                .filter(|item| **item == Framed::V2(&good))
+                .count();
+            assert!(found >= planted, "{found} of {planted} in {d:02x?}");
+        }
+    }
+
+    #[test]
+    fn mavlink1_frames_are_dropped_and_counted_or_rejected_as_unsigned() {
+        let mut v1 = mavlink::MAVLinkV1MessageRaw::new();
+        v1.serialize_message(from(1), &heartbeat_message());
+        let ids = ids();
+        let mut state = VehicleState::new(ids);
+        let c = receive_bytes(&ids, v1.raw_bytes(), 5, &mut state);
+        assert_eq!((c.mavlink1, c.accepted), (1, 0), "{c:?}");
+        assert_eq!(state, VehicleState::new(ids));
+        let (_, verifier) = signing(SigningMode::Require, 3).split();
+        let c = receive_bytes_signed(&ids, Some(&verifier), v1.raw_bytes(), 5, &mut state);
+        assert_eq!((c.signature_rejects.unsigned, c.mavlink1), (1, 0), "{c:?}");
+    }
+
+    /// Polls `link` until `done` holds for its counters (or fails after 5 s).
+    fn wait_for_counts(link: &mut MavlinkLink, done: impl Fn(&LinkCounters) -> bool) {
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        let mut state = VehicleState::new(link.ids());
+        while !done(&link.counters()) {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "{:?}",
+                link.counters()
+            );
+            link.poll(1, &mut state);
+            std::thread::yield_now();
+        }
+    }
+
+    #[test]
+    fn the_link_counts_broken_frames_by_reason_and_udpin_answers_only_the_vehicle() {
+        // A udpin link: a stranger's datagrams (broken frames, garbage, another
+        // system's heartbeat) are counted and do not make it the peer; the vehicle's
+        // heartbeat does, and stays the peer through the stranger's next datagram.
+        let port = std::net::UdpSocket::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let config = LinkConfig {
+            endpoint: format!("udpin:127.0.0.1:{port}"),
+            ..LinkConfig::default()
+        };
+        let mut link = MavlinkLink::open(&config).unwrap();
+        let to = std::net::SocketAddr::from(([127, 0, 0, 1], port));
+        let stranger = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let good = frame(1, 1, &heartbeat_message());
+        let mut bad_crc = good.clone();
+        bad_crc[12] ^= 0x01;
+        let mut unknown = good.clone();
+        unknown[7..10].copy_from_slice(&[0xde, 0xbc, 0x0a]);
+        for d in [
+            &bad_crc[..],
+            &good[..good.len() - 1],
+            &unknown,
+            b"garbage",
+            &frame(9, 1, &heartbeat_message()),
+        ] {
+            stranger.send_to(d, to).unwrap();
+        }
+        wait_for_counts(&mut link, |c| c.foreign_system == 1);
+        let c = link.counters();
+        assert_eq!(
+            (
+                c.bad_crc,
+                c.truncated,
+                c.unknown_message_id,
+                c.garbage_bytes,
+                c.accepted
+            ),
+            (1, 1, 1, 7, 0),
+            "{c:?}"
+        );
+        assert_eq!(link.send_heartbeat(), Err(SendError::NoPeer));
+        vehicle.send_to(&good, to).unwrap();
+        wait_for_counts(&mut link, |c| c.accepted == 1);
+        stranger.send_to(b"garbage", to).unwrap();
+        wait_for_counts(&mut link, |c| c.garbage_bytes == 14);
+        link.send_heartbeat().unwrap();
+        vehicle
+            .set_read_timeout(Some(Duration::from_secs(5)))
+            .unwrap();
+        let mut buf = [0u8; 300];
+        let (n, _) = vehicle.recv_from(&mut buf).unwrap();
+        assert!(matches!(framed(&buf[..n])[..], [Framed::V2(_)]));
+        stranger.set_nonblocking(true).unwrap();
+        assert!(
+            stranger.recv_from(&mut buf).is_err(),
+            "the stranger got a frame"
         );
     }
 

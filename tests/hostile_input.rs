@@ -603,8 +603,8 @@ fn hostile_frame(kind: Frame, rng: &mut ChaCha8Rng) -> Vec<u8> {
 
 #[test]
 fn each_kind_of_hostile_frame_is_dropped_and_counted_on_the_receive_path() {
-    // The pure receive path (what the link's thread and poll run), frame by frame:
-    // each hostile frame between two good ones, so each count is exact.
+    // The pure receive path (what the link's thread and poll run on each datagram):
+    // each hostile frame between good ones in one datagram, so each count is exact.
     let ids = LinkConfig::default().ids();
     let mut rng = ChaCha8Rng::seed_from_u64(6);
     let good = v2(1, 154, &attitude(0.1));
@@ -614,23 +614,45 @@ fn each_kind_of_hostile_frame_is_dropped_and_counted_on_the_receive_path() {
         let mut bytes = good.clone();
         bytes.extend(hostile_frame(kind, &mut rng));
         bytes.extend(&good);
-        // A truncated frame or garbage can swallow the frame after it while its claimed
-        // length is still arriving; a second good frame ends any such claim.
+        // 300 bytes of garbage between frames, then a third good frame.
         bytes.extend(std::iter::repeat_n(0u8, 300));
         bytes.extend(&good);
         let c = receive_bytes(&ids, &bytes, 5, &mut state);
-        let dropped = c.foreign_system + c.foreign_component + c.addressed_elsewhere;
-        match kind {
-            Frame::ForeignSystem => assert_eq!(c.foreign_system, 1, "{c:?}"),
-            Frame::ForeignComponent => assert_eq!(c.foreign_component, 1, "{c:?}"),
-            Frame::AddressedElsewhere => assert_eq!(c.addressed_elsewhere, 1, "{c:?}"),
-            Frame::BadEnum => assert_eq!(c.parse_errors, 1, "{c:?}"),
-            // Skipped by the crate's decoder, counted nowhere (see the README).
-            Frame::Garbage
-            | Frame::BadCrc
-            | Frame::Truncated
-            | Frame::UnknownId
-            | Frame::Mavlink1 => assert_eq!((dropped, c.parse_errors), (0, 0), "{c:?}"),
+        let counted = [
+            c.foreign_system,
+            c.foreign_component,
+            c.addressed_elsewhere,
+            c.parse_errors,
+            c.bad_crc,
+            c.truncated,
+            c.unknown_message_id,
+            c.mavlink1,
+        ];
+        let want = match kind {
+            Frame::ForeignSystem => Some(0),
+            Frame::ForeignComponent => Some(1),
+            Frame::AddressedElsewhere => Some(2),
+            Frame::BadEnum => Some(3),
+            Frame::BadCrc => Some(4),
+            // Its CRC runs into the good frame after it, which is found: cut short.
+            Frame::Truncated => Some(5),
+            Frame::UnknownId => Some(6),
+            Frame::Mavlink1 => Some(7),
+            // Random bytes: a 0xFD in them is a frame candidate, counted as whatever
+            // its header makes it; the rest is garbage.
+            Frame::Garbage => None,
+        };
+        match want {
+            Some(i) => {
+                let mut exact = [0; 8];
+                exact[i] = 1;
+                assert_eq!(counted, exact, "{kind:?}: {c:?}");
+                assert_eq!(c.garbage_bytes, 300, "{kind:?}: {c:?}");
+            }
+            None => {
+                assert_eq!(counted[..4], [0; 4], "{c:?}");
+                assert!(c.garbage_bytes >= 300, "{c:?}");
+            }
         }
         assert_eq!((c.accepted, c.applied), (3, 3), "{kind:?}: {c:?}");
         assert_eq!(c.invalid, 0, "{kind:?}: {c:?}");
@@ -770,9 +792,23 @@ fn a_flood_of_10000_frames_a_second_is_dropped_while_the_vehicles_telemetry_gets
         (c.foreign_component, "foreign component"),
         (c.addressed_elsewhere, "addressed elsewhere"),
         (c.parse_errors, "parse errors"),
+        (c.bad_crc, "bad CRC"),
+        (c.mavlink1, "MAVLink 1"),
     ] {
         assert!(
             (per_kind / 2..=per_kind + 1).contains(&count),
+            "{what}: {count} of {per_kind}: {c:?}"
+        );
+    }
+    // A 0xFD in the random garbage is a frame candidate too: near the end of its
+    // datagram it counts as truncated, otherwise mostly as unsupported flags or an
+    // unknown id (at most one per garbage datagram here, as they are short).
+    for (count, what) in [
+        (c.truncated, "truncated"),
+        (c.unknown_message_id, "unknown message id"),
+    ] {
+        assert!(
+            (per_kind / 2..=2 * per_kind + 2).contains(&count),
             "{what}: {count} of {per_kind}: {c:?}"
         );
     }
@@ -786,6 +822,169 @@ fn a_flood_of_10000_frames_a_second_is_dropped_while_the_vehicles_telemetry_gets
         "{attitudes_seen} of {attitudes_sent} attitudes applied"
     );
     assert_eq!(c.applied + c.unhandled, c.accepted, "{c:?}");
+}
+
+/// What the man in the middle of
+/// `broken_frames_slipped_into_a_flight_are_counted_exactly_in_the_run_report` did.
+struct Middle {
+    /// Hostile datagrams sent to the controller, by kind (in `MIDDLE_KINDS` order).
+    injected: [u64; 4],
+    /// Gimbal setpoints the controller sent.
+    setpoints: u64,
+    /// Setpoints outside the rig's limits, or not finite.
+    bad_setpoints: Vec<String>,
+}
+
+/// The broken kinds the man in the middle slips in.
+const MIDDLE_KINDS: [Frame; 4] = [
+    Frame::BadCrc,
+    Frame::Truncated,
+    Frame::UnknownId,
+    Frame::Mavlink1,
+];
+
+#[test]
+fn broken_frames_slipped_into_a_flight_are_counted_exactly_in_the_run_report() {
+    // `active-pose run` flies firmware-sim's rig through a relay of the test's own on
+    // loopback, which forwards every datagram both ways, checks every gimbal setpoint
+    // the controller sends, and once the loop streams setpoints slips one frame of
+    // each broken kind after each of the vehicle's datagrams, 25 of each in all, from
+    // the vehicle's address as seen by the controller. The run's report must count
+    // exactly those, by reason, and the flight must finish within its limits.
+    const PER_KIND: u64 = 25;
+    let dir = scratch("middle");
+    let free_port = || {
+        UdpSocket::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port()
+    };
+    let sim_port = free_port();
+    let sim_addr: SocketAddr = format!("127.0.0.1:{sim_port}").parse().unwrap();
+    let prefix = format!("ap-hostile-middle-{}", std::process::id());
+    let root = env!("CARGO_MANIFEST_DIR");
+    let mut sim = Command::new(common::sim_binary())
+        .args(["--config", &format!("{root}/config/sim-gimbal.toml")])
+        .args(["--time-scale", "3", "--prefix", &prefix])
+        .args(["--endpoint", &format!("udpin:{sim_addr}")])
+        .args(["--scene", "pose", "--seed", "4"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let relay = UdpSocket::bind("127.0.0.1:0").unwrap();
+    relay
+        .set_read_timeout(Some(Duration::from_millis(50)))
+        .unwrap();
+    let relay_addr = relay.local_addr().unwrap();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let middle = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut rng = ChaCha8Rng::seed_from_u64(7);
+            let mut m = Middle {
+                injected: [0; 4],
+                setpoints: 0,
+                bad_setpoints: Vec::new(),
+            };
+            let mut controller = None;
+            let mut buf = [0u8; 2048];
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let Ok((n, from)) = relay.recv_from(&mut buf) else {
+                    continue;
+                };
+                if from == sim_addr {
+                    let Some(to) = controller else { continue };
+                    let _ = relay.send_to(&buf[..n], to);
+                    if m.setpoints > 0 && m.injected[0] < PER_KIND {
+                        for (k, kind) in MIDDLE_KINDS.iter().enumerate() {
+                            relay.send_to(&hostile_frame(*kind, &mut rng), to).unwrap();
+                            m.injected[k] += 1;
+                        }
+                    }
+                    continue;
+                }
+                controller = Some(from);
+                let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
+                while let Ok((_, msg)) =
+                    reader.read_message::<MavMessage>(mavlink::MavlinkVersion::V2)
+                {
+                    if let MavMessage::GIMBAL_MANAGER_SET_PITCHYAW(d) = msg {
+                        m.setpoints += 1;
+                        // sim-gimbal.toml: pitch -0.5..=1.3 rad, yaw a full turn.
+                        let ok =
+                            (-0.5..=1.3).contains(&d.pitch) && (-3.1416..=3.1416).contains(&d.yaw);
+                        if !ok {
+                            m.bad_setpoints.push(format!("{d:?}"));
+                        }
+                    }
+                }
+                let _ = relay.send_to(&buf[..n], sim_addr);
+            }
+            m
+        })
+    };
+    let text = std::fs::read_to_string(format!("{root}/config/gimbal.toml"))
+        .unwrap()
+        .replace(
+            "endpoint = \"udpout:127.0.0.1:14580\"",
+            &format!("endpoint = \"udpout:{relay_addr}\""),
+        )
+        .replace(
+            "prefix = \"active-pose\"",
+            &format!("prefix = \"{prefix}\""),
+        );
+    let cfg = dir.join("gimbal.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_active-pose"))
+        .args(["run", "--active-views", "2", "--time-scale", "3", "--json"])
+        .arg("--config")
+        .arg(&cfg)
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let m = middle.join().unwrap();
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe { libc::kill(sim.id() as libc::pid_t, libc::SIGTERM) };
+    let mut sim_log = String::new();
+    std::io::Read::read_to_string(&mut sim.stderr.take().unwrap(), &mut sim_log).unwrap();
+    sim.wait().unwrap();
+    assert!(
+        out.status.success(),
+        "run failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let link = &report["mavlink"];
+    eprintln!(
+        "relay: injected {:?}, {} setpoints; the run's mavlink counters: {link}",
+        m.injected, m.setpoints
+    );
+    assert_eq!(
+        m.injected, [PER_KIND; 4],
+        "the flight ended before every broken frame was sent"
+    );
+    for key in ["bad_crc", "truncated", "unknown_message_id", "mavlink1"] {
+        assert_eq!(link[key], PER_KIND, "{key}: {link}");
+    }
+    for key in [
+        "unsupported_flags",
+        "garbage_bytes",
+        "parse_errors",
+        "invalid",
+        "foreign_system",
+    ] {
+        assert_eq!(link[key], 0, "{key}: {link}");
+    }
+    assert_eq!(report["counters"]["active_views"], 2, "{report}");
+    assert_eq!(report["setpoints_refused"], 0, "{report}");
+    assert!(m.setpoints > 0);
+    assert!(m.bad_setpoints.is_empty(), "{:?}", m.bad_setpoints);
+    assert!(sim_log.contains(" 0 violations"), "{sim_log}");
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -930,6 +1129,17 @@ fn contradictory_controller_configs_stop_run_naming_file_key_and_value() {
             "radius_m = 2.75",
             "radius_m = 1.5",
             &["radius_m = 1.5", "min_distance_m = 1.5"],
+        ),
+        // Loads, but the orbit about the Panoptic rig's subject centre rises above
+        // the ceiling: refused before any vehicle is contacted.
+        (
+            "min_altitude_m = 0.5, max_altitude_m = 4.5",
+            "min_altitude_m = 0.5, max_altitude_m = 2.0",
+            &[
+                "radius_m = 2.75",
+                "elevations up to",
+                "above [motion.geofence] max_altitude_m = 2",
+            ],
         ),
         ("rate_hz = 100.0", "rate_hz = 0.0", &["rate_hz = 0"]),
         (

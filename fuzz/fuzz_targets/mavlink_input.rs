@@ -1,24 +1,27 @@
-//! Arbitrary bytes into the controller's MAVLink receive path
-//! ([`active_pose::mavlink_link::receive_bytes`]: the crate's reader, [`route`], and
-//! [`VehicleState::apply`], the functions the link's receive thread and `poll` use).
+//! Arbitrary bytes into the controller's MAVLink receive path, as one UDP datagram
+//! ([`active_pose::mavlink_link::receive_bytes`]: the link's framing
+//! ([`DatagramFrames`]), [`route`], and [`VehicleState::apply`], the functions the
+//! link's receive thread and `poll` use).
 //!
 //! Input: one mode byte, then the byte stream. Mode bit 0 set: the CRC of every
 //! MAVLink 2 frame found in the stream is recomputed first, so that mutated payloads
 //! get past the CRC check and reach the decoder and the state update; clear: the bytes
 //! go in as they are (bad CRCs, garbage, truncated frames).
 //!
-//! Properties: never panics; the counts add up (every accepted message was applied,
-//! rejected or unhandled; no more frames than the bytes can hold); the state holds only
+//! Properties: never panics; the framing accounts for every byte (frames, rejected
+//! candidates and garbage add up to the datagram); the counts add up (every accepted
+//! message was applied, rejected or unhandled; no more frames than the bytes can hold); the state holds only
 //! values that passed its checks (finite positions and attitudes, ordered gimbal
 //! limits, gimbal angles in range) stamped with the time of this call; the same bytes
 //! give the same state and counts again.
 //!
 //! [`route`]: active_pose::mavlink_link::route
+//! [`DatagramFrames`]: active_pose::mavlink_link::DatagramFrames
 //! [`VehicleState::apply`]: active_pose::mavlink_link::VehicleState::apply
 
 #![no_main]
 
-use active_pose::mavlink_link::{LinkConfig, VehicleState, receive_bytes};
+use active_pose::mavlink_link::{DatagramFrames, Framed, LinkConfig, VehicleState, receive_bytes};
 use libfuzzer_sys::fuzz_target;
 use mavlink::Message;
 use mavlink::dialects::common::MavMessage;
@@ -63,6 +66,13 @@ fuzz_target!(|data: &[u8]| {
     if mode & 1 != 0 {
         fix_crcs(&mut stream);
     }
+    let spanned: usize = DatagramFrames::new(&stream)
+        .map(|item| match item {
+            Framed::V2(f) | Framed::V1(f) => f.len(),
+            Framed::Rejected(_, n) | Framed::Garbage(n) => n,
+        })
+        .sum();
+    assert_eq!(spanned, stream.len());
     let ids = LinkConfig::default().ids();
     let mut state = VehicleState::new(ids);
     let c = receive_bytes(&ids, &stream, NOW_NS, &mut state);

@@ -7,7 +7,7 @@ use crate::config::{ControllerConfig, PolicyKind, VehicleKind};
 use crate::control_loop::{ControlLoop, LoopCounters, LoopIo, OrbitSetpoint, Telemetry, VehicleIo};
 use crate::decisions::DecisionWorker;
 use crate::mavlink_link::{LinkConfig, MavlinkLink};
-use crate::motion::{OrbitLimits, OrbitPlanner};
+use crate::motion::{NedFrame, Orbit, OrbitLimits, OrbitPlanner};
 use crate::pipeline::{IceoryxObservations, MavlinkDrone, MavlinkGimbal, OutputThread};
 use crate::policy::{MaxAzimPolicy, Policy, RandomPolicy};
 use crate::rig::{Rig, ViewAngles};
@@ -66,6 +66,11 @@ pub fn connect(
     rig: &Rig,
     clock: &dyn Clock,
 ) -> anyhow::Result<(FlightVehicle, ViewAngles)> {
+    // A drone orbit that leaves the geofence is refused before anything is sent.
+    let orbit = match cfg.motion.vehicle {
+        VehicleKind::Drone => Some(drone_orbit(cfg, rig)?),
+        VehicleKind::Gimbal => None,
+    };
     let mut gimbal = MavlinkGimbal::new(MavlinkLink::open(link_cfg)?);
     let startup = Duration::from_secs(20);
     wait_for(
@@ -94,8 +99,8 @@ pub fn connect(
     wait_for(&mut gimbal, clock, startup, "the gimbal attitude", |g| {
         g.state().gimbal_attitude.is_some()
     })?;
-    let (vehicle, start) = match cfg.motion.vehicle {
-        VehicleKind::Gimbal => {
+    let (vehicle, start) = match orbit {
+        None => {
             let a = gimbal
                 .state()
                 .gimbal_attitude
@@ -105,7 +110,7 @@ pub fn connect(
                 });
             (FlightVehicle::Gimbal(gimbal), a)
         }
-        VehicleKind::Drone => drone_startup(gimbal, cfg, rig, clock, startup)?,
+        Some(orbit) => drone_startup(gimbal, orbit, cfg, clock, startup)?,
     };
 
     Ok((vehicle, start))
@@ -294,22 +299,37 @@ pub fn wait_for(
     Ok(())
 }
 
+/// The drone's orbit: about the rig's sphere centre at `[motion] radius_m`, in the NED
+/// frame whose origin is the floor under the subject. Refused when it leaves the
+/// geofence at an elevation the planner may fly ([`orbit_limits`],
+/// [`ControllerConfig::check_drone_orbit`]); the message names the keys and values.
+pub fn drone_orbit(cfg: &ControllerConfig, rig: &Rig) -> anyhow::Result<Orbit> {
+    let c = rig.sphere().centre_mm;
+    let frame = NedFrame {
+        origin_mm: nalgebra::Vector3::new(c.x, 0.0, c.z),
+    };
+    let orbit = Orbit::from_sphere(&frame, &c, cfg.motion.radius_m * 1000.0)?;
+    let limits = orbit_limits(cfg, rig);
+    cfg.check_drone_orbit(
+        -orbit.centre_ned[2],
+        limits.elevation_min,
+        limits.elevation_max,
+    )
+    .map_err(anyhow::Error::msg)?;
+    Ok(orbit)
+}
+
 /// Drone start-up (outside the loop): wait for the local position, stream the orbit
 /// point nearest to the drone for 1.5 s (PX4 needs a setpoint stream > 2 Hz for 1 s
 /// before it accepts offboard), switch to offboard and wait until the heartbeat shows
 /// it. Returns the vehicle and the angles the drone starts from.
 fn drone_startup(
     gimbal: MavlinkGimbal,
+    orbit: Orbit,
     cfg: &ControllerConfig,
-    rig: &Rig,
     clock: &dyn Clock,
     timeout: Duration,
 ) -> anyhow::Result<(FlightVehicle, ViewAngles)> {
-    let c = rig.sphere().centre_mm;
-    let frame = crate::motion::NedFrame {
-        origin_mm: nalgebra::Vector3::new(c.x, 0.0, c.z),
-    };
-    let orbit = crate::motion::Orbit::from_sphere(&frame, &c, cfg.motion.radius_m * 1000.0)?;
     let mut drone = MavlinkDrone::new(gimbal, orbit, cfg.motion.geofence, cfg.motion.max_speed_m_s);
     wait_for(drone.mavlink(), clock, timeout, "LOCAL_POSITION_NED", |g| {
         g.state().local_position.is_some()

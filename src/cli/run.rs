@@ -3,9 +3,9 @@
 //! the observations come from the upstream perception stack publishing on
 //! `<[transport] prefix>/observation` (or from `firmware-sim --prefix` in a HIL rig).
 
-use crate::cli::flight::{connect, fly};
+use crate::cli::flight::{connect, drone_orbit, fly};
 use crate::clock::{Clock, ScaledClock};
-use crate::config::ControllerConfig;
+use crate::config::{ControllerConfig, VehicleKind};
 use crate::panoptic;
 use crate::rig::Rig;
 use anyhow::Context;
@@ -68,6 +68,12 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             .with_context(|| format!("building the rig from {}", path.display()))?,
         None => Rig::panoptic_hd(),
     };
+    if cfg.motion.vehicle == VehicleKind::Drone {
+        // Known only with the rig (the subject centre's altitude): checked before
+        // anything is sent, named with the config file as a load error is.
+        drone_orbit(&cfg, &rig)
+            .map_err(|e| anyhow::anyhow!("config {}: {e:#}", args.config.display()))?;
+    }
     let clock = ScaledClock::new(args.time_scale)?;
     // SIGINT, SIGTERM or SIGHUP: stop the loop, release control, clean up.
     let stop = Arc::new(AtomicBool::new(false));
