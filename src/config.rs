@@ -640,7 +640,10 @@ mod drone_config_tests {
             c
         };
         let up_70 = 70f64.to_radians();
-        let cases: Vec<(ControllerConfig, f64, (f64, f64), &[&str])> = vec![
+        // A config, the subject centre's altitude (m), the elevation range (rad) and
+        // what the message must say.
+        type Row = (ControllerConfig, f64, (f64, f64), &'static [&'static str]);
+        let cases: Vec<Row> = vec![
             (
                 drone(3.0, 0.5, 3.5),
                 1.28,

@@ -1401,8 +1401,8 @@ enum Transport {
     /// so every broken frame is counted.
     Udp(UdpTransport),
     /// The crate's serial connection: decoded messages from `try_recv` (frames its
-    /// decoder skips are not counted).
-    Serial(Connection<MavMessage>),
+    /// decoder skips are not counted). Boxed: it is far larger than the UDP side.
+    Serial(Box<Connection<MavMessage>>),
 }
 
 /// The UDP side of a [`Transport`].
@@ -1519,7 +1519,7 @@ impl MavlinkLink {
                 .map_err(endpoint_error)?;
             connection.set_protocol_version(mavlink::MavlinkVersion::V2);
             connection.set_allow_recv_any_version(false);
-            Transport::Serial(connection)
+            Transport::Serial(Box::new(connection))
         } else {
             Transport::Udp(UdpTransport::open(&config.endpoint).map_err(endpoint_error)?)
         };

@@ -913,9 +913,9 @@ fn broken_frames_slipped_into_a_flight_are_counted_exactly_in_the_run_report() {
                 {
                     if let MavMessage::GIMBAL_MANAGER_SET_PITCHYAW(d) = msg {
                         m.setpoints += 1;
-                        // sim-gimbal.toml: pitch -0.5..=1.3 rad, yaw a full turn.
-                        let ok =
-                            (-0.5..=1.3).contains(&d.pitch) && (-3.1416..=3.1416).contains(&d.yaw);
+                        // sim-gimbal.toml: pitch -0.5..=1.3 rad, yaw a full turn (pi rounded out).
+                        let ok = (-0.5..=1.3).contains(&d.pitch)
+                            && d.yaw.abs() <= std::f32::consts::PI + 1e-4;
                         if !ok {
                             m.bad_setpoints.push(format!("{d:?}"));
                         }
