@@ -1533,14 +1533,16 @@ mod tests {
         assert_eq!(lp.counters().views, 0, "the cycle after a stall holds too");
     }
 
-    /// Runs `run` for 3 cycles with a first cycle that takes 2.5 periods of the loop's
-    /// clock, checking steal with a probe that moves during that cycle if `stolen`;
-    /// returns the counters.
+    /// Runs `run` for 3 cycles with a first cycle that takes 10 periods of the loop's
+    /// clock (3 ms of real time: so long that a busy cycle stays the loop's own even
+    /// if a loaded host stretches its 3 ms of CPU time to 25 ms of real time), checking
+    /// steal with a probe that moves during that cycle if `stolen`; returns the
+    /// counters. The first cycle misses 10 deadlines.
     fn run_with_a_long_first_cycle_stolen(busy: bool, stolen: bool) -> LoopCounters {
         let slow = Slow {
             busy,
             real_ns: 3_000_000,
-            clock_ns: 25_000_000,
+            clock_ns: 100_000_000,
         };
         let (mut lp, clock) = test_loop(|_| false, Some(slow));
         let probe = crate::steal::StealProbe::manual();
@@ -1561,24 +1563,24 @@ mod tests {
         // CPU time cannot tell (the stolen time was charged to the thread), the
         // steal count can.
         let c = run_with_a_long_first_cycle_stolen(true, true);
-        assert_eq!(c.missed_deadlines, 2, "{c:?}");
-        assert_eq!((c.host_stall_misses, c.steal_misses), (0, 2), "{c:?}");
+        assert_eq!(c.missed_deadlines, 10, "{c:?}");
+        assert_eq!((c.host_stall_misses, c.steal_misses), (0, 10), "{c:?}");
         assert_eq!(c.own_missed_deadlines(), 0);
     }
 
     #[test]
     fn a_deadline_missed_by_the_cycles_own_work_is_the_loops_own_miss() {
         let c = run_with_a_long_first_cycle(true);
-        assert_eq!(c.missed_deadlines, 2, "{c:?}");
+        assert_eq!(c.missed_deadlines, 10, "{c:?}");
         assert_eq!((c.late_start_misses, c.host_stall_misses), (0, 0), "{c:?}");
-        assert_eq!((c.steal_misses, c.own_missed_deadlines()), (0, 2), "{c:?}");
+        assert_eq!((c.steal_misses, c.own_missed_deadlines()), (0, 10), "{c:?}");
     }
 
     #[test]
     fn a_deadline_missed_while_the_host_stalled_the_cycle_is_a_host_stall_miss() {
         let c = run_with_a_long_first_cycle(false);
-        assert_eq!(c.missed_deadlines, 2, "{c:?}");
-        assert_eq!((c.late_start_misses, c.host_stall_misses), (0, 2), "{c:?}");
+        assert_eq!(c.missed_deadlines, 10, "{c:?}");
+        assert_eq!((c.late_start_misses, c.host_stall_misses), (0, 10), "{c:?}");
     }
 
     #[test]
