@@ -110,9 +110,15 @@ fn check(report: &serde_json::Value, record: &serde_json::Value, twin: &serde_js
         "loop work: {}\nworst cycle: {}",
         report["budget_table"], report["worst_cycle"]
     );
-    // The cycle's work within budget at p99; missed deadlines by cause printed (see
+    // The cycle's work within budget at p99, and no deadline missed by the loop's own
+    // work: every miss is a late start, a host stall (CPU time) or steal (see
     // `assert_cycle_work_within_budget`). The policy decides off the cycle.
     common::assert_cycle_work_within_budget(report);
+    assert_eq!(
+        common::print_deadlines(report),
+        0,
+        "deadlines missed by the loop's own work: {c}"
+    );
     assert_eq!(c["decisions_refused"], 0, "{c}");
     assert!(
         c["decision_wait_cycles"].as_u64().unwrap() > 0,

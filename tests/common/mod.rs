@@ -87,13 +87,11 @@ pub fn services_with_prefix(prefix: &str) -> Vec<String> {
 }
 
 /// Asserts that a run's (a `demo --json` report) cycle work stayed within its budget at
-/// p99, and prints its missed deadlines by cause. Missed deadlines are not asserted:
-/// this VM's kernel charges CPU time stolen by the hypervisor to the running thread (no
-/// paravirt steal accounting), so a host stall inside one syscall (a CI run saw a UDP
-/// send of 29 ms) counts as the loop's own work.
+/// p99. Single cycles over budget are not asserted: this VM's kernel charges CPU time
+/// stolen by the hypervisor to the running thread (no paravirt steal accounting), and
+/// the steal count's 10 ms tick is too coarse to excuse a 2-10 ms stall.
 #[allow(dead_code)] // used by some of the test binaries that include this module
 pub fn assert_cycle_work_within_budget(report: &serde_json::Value) {
-    print_deadlines(report);
     let cycle = report["budget_table"]
         .as_array()
         .and_then(|rows| rows.iter().find(|r| r["stage"] == "cycle"))
