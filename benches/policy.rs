@@ -1,10 +1,11 @@
 //! Policy network benchmarks: one hand-written [`PolicyNet::forward`] (the per-action cost
 //! inside the control loop) for the Pose-DRL-S state (128 x 23 x 34 feature map + 362
 //! vector) and the Pose-DRL-M state (128 x 23 x 34 + 92), with the fastest kernel this
-//! CPU runs and with the portable one (the forward pass before the AVX2/FMA kernel), and
-//! one whole agent step.
+//! CPU runs, with f16 dense weights, with the portable kernel (the forward pass before
+//! the AVX2/FMA kernel) and, where AVX-512 is the fastest, with AVX2/FMA; and one whole
+//! agent step.
 
-use active_pose::agent::network::{Kernel, NetShape, PolicyNet};
+use active_pose::agent::network::{Kernel, NetShape, PolicyNet, Precision};
 use active_pose::agent::{Acting, AgentConfig, Mode, PoseDrlAgent};
 use active_pose::policy::{POSE_HISTORY, Policy, PoseEvidence, ViewEvidence, ViewState};
 use active_pose::rig::Rig;
@@ -38,17 +39,27 @@ fn forward(c: &mut Criterion) {
                 )
             })
         });
+        let mut half = net.clone();
+        half.set_precision(Precision::F16)
+            .expect("Xavier weights are within f16's range");
+        let mut avx2 = net.clone();
         let mut portable = net.clone();
         portable.set_kernel(Kernel::Portable);
-        group.bench_function(format!("{name}/portable"), |b| {
-            b.iter(|| {
-                black_box(
-                    portable
-                        .forward(black_box(&features), black_box(&vec_in))
-                        .expect("input lengths match the shape"),
-                )
-            })
-        });
+        let mut variants = vec![("f16", half), ("portable", portable)];
+        if avx2.set_kernel(Kernel::Avx2Fma) && Kernel::best() != Kernel::Avx2Fma {
+            variants.push(("avx2", avx2));
+        }
+        for (variant, mut other) in variants {
+            group.bench_function(format!("{name}/{variant}"), |b| {
+                b.iter(|| {
+                    black_box(
+                        other
+                            .forward(black_box(&features), black_box(&vec_in))
+                            .expect("input lengths match the shape"),
+                    )
+                })
+            });
+        }
         // As in the loop: between two decisions (33 ms or more apart) the camera's
         // frames and the other threads have been through the caches. Each untimed setup
         // writes 32 MiB first, so the weights come from memory.

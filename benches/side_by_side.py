@@ -10,6 +10,11 @@ Run it through `benches/side_by_side`, which makes the venv and builds the binar
 Outputs are compared with ours (max abs difference, pass at 1e-5); step times are
 per call on one thread (median, p10, min), pooled over rounds that alternate the
 engines, so a slow spell of a shared machine hits all of them.
+
+Each mode runs twice: with the file's f32 weights, and with its dense layers' weight
+matrices rounded to f16 (ours: `policy-step --precision f16`; the other engines: the
+same f16 values widened back to f32, which is how one deploys f16 weights on a CPU), so
+every engine computes the same network with the same weights in both.
 """
 
 import os
@@ -49,6 +54,20 @@ NAMES = [
     "stop.fc1.weight", "stop.fc1.bias", "stop.fc2.weight", "stop.fc2.bias",
     "stop.fc3.weight", "stop.fc3.bias",
 ]
+# The tensors `--precision f16` stores as f16.
+DENSE = [n for n in NAMES if ".fc" in n and n.endswith(".weight")]
+F16_MAX = 65504.0
+
+
+def rounded_to_f16(t, path):
+    """The tensors with the dense weight matrices rounded to f16 (nearest even) and
+    widened back to f32, as `active-pose policy-step --precision f16` holds them."""
+    out = dict(t)
+    for name in DENSE:
+        if np.abs(t[name]).max() > F16_MAX:
+            raise SystemExit(f"{path}: {name} has values beyond f16's range")
+        out[name] = t[name].astype(np.float16).astype(np.float32)
+    return out
 
 
 def read_safetensors(path):
@@ -181,11 +200,11 @@ def torch_model(torch, t, vector_len):
 # --- the Rust side -------------------------------------------------------------------
 
 
-def run_ours(binary, weights, mode, fpath, vpath, iterations, workdir, tag):
-    out = Path(workdir) / f"ours-{mode}-{tag}.json"
+def run_ours(binary, weights, mode, precision, fpath, vpath, iterations, workdir, tag):
+    out = Path(workdir) / f"ours-{mode}-{precision}-{tag}.json"
     cmd = [
         str(binary), "policy-step", "--weights", str(weights), "--mode", mode,
-        "--features", str(fpath), "--vector", str(vpath),
+        "--precision", precision, "--features", str(fpath), "--vector", str(vpath),
         "--iterations", str(iterations), "--json", str(out),
     ]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
@@ -208,6 +227,100 @@ def llc_bytes():
 
 def fmt_us(ns):
     return f"{ns / 1e3:9.1f}"
+
+
+def run_variant(args, report, torch, ort, mode, precision, wpath, t, feats, vecs, fpath, vpath, workdir):
+    """Every engine on one mode's inputs with the tensors `t` (ours at `precision`):
+    outputs, their differences, and the pooled step times."""
+    vector_len = vecs.shape[1]
+    tag = f"{mode}, {precision}"
+    model = torch_model(torch, t, vector_len)
+    tf = [torch.from_numpy(feats[k:k + 1]) for k in range(args.inputs)]
+    tv = [torch.from_numpy(vecs[k:k + 1]) for k in range(args.inputs)]
+    engines = {}
+    # f64 reference, for each engine's own error.
+    t64 = {k: v.astype(np.float64) for k, v in t.items()}
+    ref64 = np.stack([np_forward(t64, feats[k].astype(np.float64), vecs[k].astype(np.float64)) for k in range(args.inputs)])
+
+    def eager(k):
+        with torch.inference_mode():
+            return model(tf[k], tv[k])
+
+    engines["PyTorch eager"] = {"fn": eager, "out": lambda k: eager(k).numpy()[0]}
+
+    if not args.no_compile:
+        try:
+            compiled = torch.compile(model)
+            t0 = time.perf_counter()
+            with torch.inference_mode():
+                compiled(tf[0], tv[0])
+            report["notes"].append(f"torch.compile ({tag}): first call (compilation) {time.perf_counter() - t0:.1f} s")
+
+            def comp(k, compiled=compiled):
+                with torch.inference_mode():
+                    return compiled(tf[k], tv[k])
+
+            engines["torch.compile"] = {"fn": comp, "out": lambda k, comp=comp: comp(k).numpy()[0]}
+        except Exception as e:  # noqa: BLE001 - report whatever stopped it
+            report["notes"].append(f"torch.compile ({tag}) failed: {type(e).__name__}: {str(e).splitlines()[0][:300]}")
+
+    if ort is not None:
+        onnx_path = workdir / f"pose-drl-{mode}-{precision}.onnx"
+        exported = None
+        for dynamo in (True, False):
+            try:
+                torch.onnx.export(
+                    model, (tf[0], tv[0]), str(onnx_path), input_names=["features", "vector"],
+                    output_names=["out"], dynamo=dynamo,
+                )
+                exported = "dynamo" if dynamo else "torchscript"
+                break
+            except Exception as e:  # noqa: BLE001
+                report["notes"].append(f"torch.onnx.export(dynamo={dynamo}) ({tag}) failed: {type(e).__name__}: {str(e).splitlines()[0][:300]}")
+        if exported:
+            so = ort.SessionOptions()
+            so.intra_op_num_threads = 1
+            so.inter_op_num_threads = 1
+            so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+            so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+            sess = ort.InferenceSession(str(onnx_path), so, providers=["CPUExecutionProvider"])
+            names = [i.name for i in sess.get_inputs()]
+            feeds = [{names[0]: feats[k:k + 1], names[1]: vecs[k:k + 1]} for k in range(args.inputs)]
+            report["notes"].append(f"ONNX export ({tag}): {exported} exporter, inputs {names}")
+
+            def ort_run(k, sess=sess, feeds=feeds):
+                return sess.run(None, feeds[k])
+
+            engines["ONNX Runtime"] = {"fn": ort_run, "out": lambda k, r=ort_run: r(k)[0][0]}
+
+    engines["NumPy"] = {"fn": lambda k: np_forward(t, feats[k], vecs[k]), "out": lambda k: np_forward(t, feats[k], vecs[k])}
+
+    samples = {name: [] for name in ["ours", *engines]}
+    ours_out = None
+    for r in range(args.rounds):
+        rep = run_ours(args.bin, wpath, mode, precision, fpath, vpath, args.iterations, workdir, f"round{r}")
+        ours_out = np.asarray(rep["outputs"], dtype=np.float64)
+        samples["ours"].extend(rep["samples_ns"])
+        ours_meta = {k: rep[k] for k in ("weight_bytes", "conv_flops", "dense_flops", "kernel", "precision", "shape")}
+        for name, e in engines.items():
+            samples[name].extend(time_calls(e["fn"], args.inputs, args.iterations, 20))
+    results = {}
+    for name in ["ours", *engines]:
+        st = stats(samples[name])
+        if name == "ours":
+            out = ours_out
+        else:
+            out = np.stack([np.asarray(engines[name]["out"](k), dtype=np.float64).ravel() for k in range(args.inputs)])
+        results[name] = {
+            "time": st,
+            "outputs": out.tolist(),
+            "max_abs_diff_vs_ours": float(np.abs(out - ours_out).max()),
+            "max_abs_diff_vs_f64": float(np.abs(out - ref64).max()),
+        }
+    for name, r in results.items():
+        r["equal_within_1e-5"] = r["max_abs_diff_vs_ours"] <= TOLERANCE
+        r["ratio_to_ours"] = r["time"]["median_ns"] / results["ours"]["time"]["median_ns"]
+    return {"weights": str(wpath), "vector": int(vector_len), "net": ours_meta, "engines": results}
 
 
 def main():
@@ -259,107 +372,37 @@ def main():
     modes = {"s": args.weights_s, "m": args.weights_m}
     per_mode = {}
     for mode, wpath in modes.items():
-        t = read_safetensors(wpath)
-        vector_len = t["view.fc1.weight"].shape[1] - 4 * 9 * 14
+        t32 = read_safetensors(wpath)
+        vector_len = t32["view.fc1.weight"].shape[1] - 4 * 9 * 14
         # ReLU'd features (about a quarter zeros), vector in [-1, 1).
         feats = np.maximum(rng.uniform(-0.3, 1.0, (args.inputs, C, H, W)), 0).astype("<f4")
         vecs = rng.uniform(-1.0, 1.0, (args.inputs, vector_len)).astype("<f4")
         fpath, vpath = workdir / f"features-{mode}.npy", workdir / f"vector-{mode}.npy"
         np.save(fpath, feats)
         np.save(vpath, vecs)
-        model = torch_model(torch, t, vector_len)
-        tf = [torch.from_numpy(feats[k:k + 1]) for k in range(args.inputs)]
-        tv = [torch.from_numpy(vecs[k:k + 1]) for k in range(args.inputs)]
-        engines = {}
-        # f64 reference, for each engine's own error.
-        t64 = {k: v.astype(np.float64) for k, v in t.items()}
-        ref64 = np.stack([np_forward(t64, feats[k].astype(np.float64), vecs[k].astype(np.float64)) for k in range(args.inputs)])
-
-        def eager(k):
-            with torch.inference_mode():
-                return model(tf[k], tv[k])
-
-        engines["PyTorch eager"] = {"fn": eager, "out": lambda k: eager(k).numpy()[0]}
-
-        if not args.no_compile:
-            try:
-                compiled = torch.compile(model)
-                t0 = time.perf_counter()
-                with torch.inference_mode():
-                    compiled(tf[0], tv[0])
-                report["notes"].append(f"torch.compile ({mode}): first call (compilation) {time.perf_counter() - t0:.1f} s")
-
-                def comp(k, compiled=compiled):
-                    with torch.inference_mode():
-                        return compiled(tf[k], tv[k])
-
-                engines["torch.compile"] = {"fn": comp, "out": lambda k, comp=comp: comp(k).numpy()[0]}
-            except Exception as e:  # noqa: BLE001 - report whatever stopped it
-                report["notes"].append(f"torch.compile ({mode}) failed: {type(e).__name__}: {str(e).splitlines()[0][:300]}")
-
-        if ort is not None:
-            onnx_path = workdir / f"pose-drl-{mode}.onnx"
-            exported = None
-            for dynamo in (True, False):
-                try:
-                    torch.onnx.export(
-                        model, (tf[0], tv[0]), str(onnx_path), input_names=["features", "vector"],
-                        output_names=["out"], dynamo=dynamo,
-                    )
-                    exported = "dynamo" if dynamo else "torchscript"
-                    break
-                except Exception as e:  # noqa: BLE001
-                    report["notes"].append(f"torch.onnx.export(dynamo={dynamo}) ({mode}) failed: {type(e).__name__}: {str(e).splitlines()[0][:300]}")
-            if exported:
-                so = ort.SessionOptions()
-                so.intra_op_num_threads = 1
-                so.inter_op_num_threads = 1
-                so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-                so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-                sess = ort.InferenceSession(str(onnx_path), so, providers=["CPUExecutionProvider"])
-                names = [i.name for i in sess.get_inputs()]
-                feeds = [{names[0]: feats[k:k + 1], names[1]: vecs[k:k + 1]} for k in range(args.inputs)]
-                report["notes"].append(f"ONNX export ({mode}): {exported} exporter, inputs {names}")
-
-                def ort_run(k, sess=sess, feeds=feeds):
-                    return sess.run(None, feeds[k])
-
-                engines["ONNX Runtime"] = {"fn": ort_run, "out": lambda k, r=ort_run: r(k)[0][0]}
-
-        engines["NumPy"] = {"fn": lambda k: np_forward(t, feats[k], vecs[k]), "out": lambda k: np_forward(t, feats[k], vecs[k])}
-
-        samples = {name: [] for name in ["ours", *engines]}
-        ours_out = None
-        for r in range(args.rounds):
-            rep = run_ours(args.bin, wpath, mode, fpath, vpath, args.iterations, workdir, f"round{r}")
-            ours_out = np.asarray(rep["outputs"], dtype=np.float64)
-            samples["ours"].extend(rep["samples_ns"])
-            ours_meta = {k: rep[k] for k in ("weight_bytes", "conv_flops", "dense_flops", "kernel", "shape")}
-            for name, e in engines.items():
-                samples[name].extend(time_calls(e["fn"], args.inputs, args.iterations, 20))
-        results = {}
-        for name in ["ours", *engines]:
-            st = stats(samples[name])
-            if name == "ours":
-                out = ours_out
-            else:
-                out = np.stack([np.asarray(engines[name]["out"](k), dtype=np.float64).ravel() for k in range(args.inputs)])
-            results[name] = {
-                "time": st,
-                "outputs": out.tolist(),
-                "max_abs_diff_vs_ours": float(np.abs(out - ours_out).max()),
-                "max_abs_diff_vs_f64": float(np.abs(out - ref64).max()),
-            }
-        for name, r in results.items():
-            r["equal_within_1e-5"] = r["max_abs_diff_vs_ours"] <= TOLERANCE
-            r["ratio_to_ours"] = r["time"]["median_ns"] / results["ours"]["time"]["median_ns"]
-        per_mode[mode] = {"weights": str(wpath), "vector": int(vector_len), "net": ours_meta, "engines": results}
+        for precision in ("f32", "f16"):
+            t = t32 if precision == "f32" else rounded_to_f16(t32, wpath)
+            key = mode if precision == "f32" else f"{mode}-f16"
+            per_mode[key] = run_variant(
+                args, report, torch, ort, mode, precision, wpath, t, feats, vecs, fpath, vpath, workdir
+            )
+            per_mode[key]["precision"] = precision
+            if precision == "f16":
+                per_mode[key]["max_abs_diff_vs_f32"] = {
+                    name: float(np.abs(
+                        np.asarray(r["outputs"]) - np.asarray(per_mode[mode]["engines"][name]["outputs"])
+                    ).max())
+                    for name, r in per_mode[key]["engines"].items()
+                    if name in per_mode[mode]["engines"]
+                }
     report["engines"] = per_mode
 
+
     # --- the machine bound and the transport --------------------------------------
-    wb_s = per_mode["s"]["net"]["weight_bytes"]
+    # Buffers the size of the S weights in f16 and in f32, beside L2 and DRAM sizes.
+    weights_mib = [round(per_mode[k]["net"]["weight_bytes"] / 1048576, 2) for k in ("s-f16", "s")]
     mpath = workdir / "machine.json"
-    sizes = [1.0, round(wb_s / 1048576, 2), 64.0, 2048.0]
+    sizes = [1.0, *weights_mib, 64.0, 2048.0]
     subprocess.run(
         [str(args.bin), "machine", "--read-mib", ",".join(str(x) for x in sizes),
          "--iterations", str(args.transport_iterations), "--json", str(mpath)],
@@ -371,27 +414,28 @@ def main():
     bw = {b["bytes"]: b for b in machine["read_bandwidth"]}
     by_size = sorted(bw)
     dram = bw[by_size[-1]]
-    at_weights = bw[by_size[1]]
-    fma = {p["isa"]: p for p in machine["fma_peak"]}
-    peak = fma.get("avx2+fma") or next(iter(fma.values()))
+    # The machine's peak: the widest FMA it has (AVX-512 where present).
+    peak = max(machine["fma_peak"], key=lambda p: p["best_gflop_s"])
     bound = {
         "llc": llc_line,
         "fma_isa": peak["isa"],
         "fma_peak_gflop_s": peak["best_gflop_s"],
         "dram_read_gb_s": dram["best_gb_s"],
         "dram_buffer_bytes": dram["bytes"],
-        "weights_sized_read_gb_s": at_weights["best_gb_s"],
-        "weights_sized_buffer_bytes": at_weights["bytes"],
         "per_mode": {},
     }
     for mode, m in per_mode.items():
         net = m["net"]
+        # The bandwidth over the measured buffer nearest the size of these weights.
+        at_weights = bw[min(by_size[1:-2], key=lambda b: abs(b - net["weight_bytes"]))]
         conv_s = net["conv_flops"] / (peak["best_gflop_s"] * 1e9)
         dram_b = net["weight_bytes"] / (dram["best_gb_s"] * 1e9) + conv_s
         cache_b = net["weight_bytes"] / (at_weights["best_gb_s"] * 1e9) + conv_s
         ours = m["engines"]["ours"]["time"]["median_ns"] * 1e-9
         bound["per_mode"][mode] = {
             "weight_bytes": net["weight_bytes"],
+            "weights_sized_read_gb_s": at_weights["best_gb_s"],
+            "weights_sized_buffer_bytes": at_weights["bytes"],
             "weights_fit_llc": None if llc is None else net["weight_bytes"] + C * H * W * 4 <= llc,
             "conv_flops": net["conv_flops"],
             "conv_time_at_peak_s": conv_s,
@@ -416,7 +460,7 @@ def main():
     print(f"side by side: {args.rounds} rounds x {args.iterations} calls per engine, {args.inputs} inputs, one thread, batch 1")
     print(f"versions: {', '.join(f'{k} {v}' for k, v in report['versions'].items())}")
     for mode, m in per_mode.items():
-        print(f"\n{mode.upper()} ({m['weights']}, kernel {m['net']['kernel']}):")
+        print(f"\n{mode.upper()} ({m['weights']}, kernel {m['net']['kernel']}, {m['precision']} weights):")
         print(f"{'engine':<16} {'median us':>9} {'p10 us':>9} {'min us':>9} {'x ours':>7} {'max|d| ours':>12} {'max|d| f64':>11}  equal")
         for name, r in m["engines"].items():
             t = r["time"]
@@ -425,6 +469,10 @@ def main():
                 f"{r['ratio_to_ours']:7.2f} {r['max_abs_diff_vs_ours']:12.2e} {r['max_abs_diff_vs_f64']:11.2e}  "
                 f"{'yes' if r['equal_within_1e-5'] else 'NO'}"
             )
+    for mode, m in per_mode.items():
+        if "max_abs_diff_vs_f32" in m:
+            diffs = ", ".join(f"{n} {d:.1e}" for n, d in m["max_abs_diff_vs_f32"].items())
+            print(f"{mode.upper()}: max |f16 output - f32 output| per engine: {diffs}")
     print(f"\nmachine bound ({bound['llc']}):")
     for b in machine["read_bandwidth"]:
         print(f"  read bandwidth, {b['bytes'] / 1048576:8.2f} MiB buffer: {b['best_gb_s']:6.1f} GB/s best, {b['median_gb_s']:6.1f} median")
@@ -433,7 +481,8 @@ def main():
     for mode, b in bound["per_mode"].items():
         print(
             f"  {mode.upper()}: {b['weight_bytes'] / 1e6:.2f} MB weights (fit the LLC: {b['weights_fit_llc']}), "
-            f"{b['conv_flops'] / 1e6:.2f} MFLOP conv ({b['conv_time_at_peak_s'] * 1e6:.0f} us at peak); "
+            f"{b['conv_flops'] / 1e6:.2f} MFLOP conv ({b['conv_time_at_peak_s'] * 1e6:.0f} us at the {bound['fma_isa']} peak); "
+            f"read at {b['weights_sized_read_gb_s']:.1f} GB/s ({b['weights_sized_buffer_bytes'] / 1048576:.2f} MiB buffer); "
             f"bound DRAM {b['bound_dram_s'] * 1e6:.0f} us, cache {b['bound_cache_s'] * 1e6:.0f} us; "
             f"ours {b['ours_s'] * 1e6:.0f} us = {b['ours_over_bound_dram']:.2f} x DRAM bound, {b['ours_over_bound_cache']:.2f} x cache bound"
         )

@@ -231,6 +231,9 @@ pub struct PolicyConfig {
     pub seed: u64,
     /// The Pose-DRL weights (safetensors from `active-pose train`), for `pose-drl`.
     pub weights: Option<std::path::PathBuf>,
+    /// How the Pose-DRL network stores its dense weights: "f32" (exact, the default)
+    /// or "f16" (rounded at load time; see [`crate::agent::network::Precision`]).
+    pub precision: crate::agent::network::Precision,
 }
 
 impl Default for PolicyConfig {
@@ -240,6 +243,7 @@ impl Default for PolicyConfig {
             views: 4,
             seed: 0,
             weights: Some("models/pose-drl-m.safetensors".into()),
+            precision: crate::agent::network::Precision::F32,
         }
     }
 }
@@ -510,6 +514,10 @@ mod controller_tests {
                 &["max_speed_m_s", "-3"],
             ),
             ("[policy]\nviews = 0".into(), &["views", "= 0"]),
+            (
+                "[policy]\nprecision = \"f8\"".into(),
+                &["precision", "f8", "f16"],
+            ),
             (
                 "[policy]\nviews = 12".into(),
                 &["views = 12", "max_views = 10"],

@@ -63,6 +63,52 @@ const STOP_FC2_B: usize = 13;
 const STOP_FC3_W: usize = 14;
 const STOP_FC3_B: usize = 15;
 
+/// The dense layers as (weight, bias) tensors, in the order of `PolicyNet::dense16`:
+/// the weights are the tensors that [`Precision::F16`] stores as f16.
+const DENSE: [(usize, usize); 6] = [
+    (VIEW_FC1_W, VIEW_FC1_B),
+    (VIEW_FC2_W, VIEW_FC2_B),
+    (VIEW_FC3_W, VIEW_FC3_B),
+    (STOP_FC1_W, STOP_FC1_B),
+    (STOP_FC2_W, STOP_FC2_B),
+    (STOP_FC3_W, STOP_FC3_B),
+];
+
+/// How [`PolicyNet::forward`] stores the dense layers' weights. The convolutions, the
+/// biases and all arithmetic stay f32 in both.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// The weights as the file holds them (exact).
+    #[default]
+    F32,
+    /// The dense layers' weight matrices rounded to IEEE half precision (round to
+    /// nearest even) at load time and widened back to f32 inside the dense layers, with
+    /// f32 accumulation: half the bytes a forward pass streams. Refused for weights
+    /// beyond f16's range (|x| > 65504).
+    F16,
+}
+
+impl Precision {
+    /// Its name in reports and configs: "f32" or "f16".
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F32 => "f32",
+            Precision::F16 => "f16",
+        }
+    }
+}
+
 /// Input sizes of the network: the `channels x height x width` feature map and the
 /// length of the vector concatenated after the convolutions.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -96,11 +142,30 @@ impl NetShape {
     /// Bytes of all the network's weights and biases (f32), as a forward pass reads
     /// them: 8,520,892 for the S state (362 vector inputs), 6,862,012 for M (92).
     pub fn weight_bytes(&self) -> usize {
-        let floats: usize = tensor_shapes(self)
+        self.weight_bytes_at(Precision::F32)
+    }
+
+    /// Bytes of weights and biases a forward pass reads at `precision`: the dense
+    /// weight matrices take 2 bytes a value in f16, everything else 4. For the S state
+    /// 4,284,604 in f16, for M 3,455,164.
+    pub fn weight_bytes_at(&self, precision: Precision) -> usize {
+        let shapes = tensor_shapes(self);
+        let dense_bytes = match precision {
+            Precision::F32 => std::mem::size_of::<f32>(),
+            Precision::F16 => std::mem::size_of::<half::f16>(),
+        };
+        shapes
             .iter()
-            .map(|dims| dims.iter().product::<usize>())
-            .sum();
-        floats * std::mem::size_of::<f32>()
+            .enumerate()
+            .map(|(k, dims)| {
+                let bytes = if DENSE.iter().any(|&(w, _)| w == k) {
+                    dense_bytes
+                } else {
+                    std::mem::size_of::<f32>()
+                };
+                dims.iter().product::<usize>() * bytes
+            })
+            .sum()
     }
 
     /// Floating-point operations of the two convolutions (a multiply-add counts 2):
@@ -336,6 +401,18 @@ pub enum WeightsError {
         /// How the expected size is made up (may be empty).
         detail: String,
     },
+    /// A dense weight is beyond f16's range, so [`Precision::F16`] cannot hold it.
+    #[error(
+        "tensor {tensor} has the value {value} at flat index {index}, beyond f16's range (|x| <= 65504): use precision f32"
+    )]
+    F16Overflow {
+        /// Its name.
+        tensor: String,
+        /// Row-major index of the value.
+        index: usize,
+        /// The value.
+        value: f32,
+    },
     /// A weight is NaN or infinite.
     #[error("tensor {tensor} has the non-finite value {value} at flat index {index}")]
     NonFinite {
@@ -496,6 +573,11 @@ pub struct PolicyNet {
     conv1_t: Vec<f32>,
     /// conv2's weights as `[filter][ky][kx][input channel]`.
     conv2_t: Vec<f32>,
+    /// With [`Precision::F16`], the f16 copies of the weights of [`DENSE`] (in that
+    /// order) that `forward` reads instead of their f32 originals; empty with f32.
+    dense16: [Vec<half::f16>; 6],
+    /// How the dense weights are stored.
+    precision: Precision,
     /// The kernel `forward` runs.
     kernel: Kernel,
 }
@@ -508,22 +590,29 @@ pub enum Kernel {
     /// Portable Rust, auto-vectorised for the build target (SSE2 on a default x86-64
     /// build): channel-first convolutions, then pooling, then dot products.
     Portable,
-    /// x86-64 AVX2 + FMA intrinsics, chosen at run time where the CPU has both: conv1
-    /// vectorised over its 8 filters with ReLU and pooling fused per pair of rows, an
-    /// HWC conv2, and dense layers that stream 4 weight rows at once.
+    /// x86-64 AVX2 + FMA intrinsics, chosen at run time where the CPU has both and F16C
+    /// (every AVX2 CPU so far): conv1 vectorised over its 8 filters with ReLU and
+    /// pooling fused per pair of rows, an HWC conv2, and dense layers that stream 4
+    /// weight rows at once (f16 weights widened with F16C).
     #[value(name = "avx2")]
     #[serde(rename = "avx2+fma")]
     Avx2Fma,
+    /// [`Kernel::Avx2Fma`] with conv1 in AVX-512F, chosen at run time where the CPU has
+    /// AVX-512F as well: 16 output pixels of a filter per register, 8 filters x 32
+    /// pixels in 16 accumulators, each input row segment loaded once per tap and each
+    /// weight broadcast once for both pixel registers.
+    #[value(name = "avx512")]
+    #[serde(rename = "avx512f")]
+    Avx512,
 }
 
 impl Kernel {
     /// The fastest kernel this CPU runs.
     pub fn best() -> Kernel {
-        if Kernel::Avx2Fma.available() {
-            Kernel::Avx2Fma
-        } else {
-            Kernel::Portable
-        }
+        [Kernel::Avx512, Kernel::Avx2Fma]
+            .into_iter()
+            .find(|k| k.available())
+            .unwrap_or(Kernel::Portable)
     }
 
     /// Whether this CPU can run the kernel.
@@ -534,17 +623,23 @@ impl Kernel {
             Kernel::Avx2Fma => {
                 std::arch::is_x86_feature_detected!("avx2")
                     && std::arch::is_x86_feature_detected!("fma")
+                    && std::arch::is_x86_feature_detected!("f16c")
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => {
+                Kernel::Avx2Fma.available() && std::arch::is_x86_feature_detected!("avx512f")
             }
             #[cfg(not(target_arch = "x86_64"))]
-            Kernel::Avx2Fma => false,
+            Kernel::Avx2Fma | Kernel::Avx512 => false,
         }
     }
 
-    /// Its name in reports: "portable" or "avx2+fma".
+    /// Its name in reports: "portable", "avx2+fma" or "avx512f".
     pub fn name(self) -> &'static str {
         match self {
             Kernel::Portable => "portable",
             Kernel::Avx2Fma => "avx2+fma",
+            Kernel::Avx512 => "avx512f",
         }
     }
 }
@@ -572,6 +667,8 @@ impl PolicyNet {
             conv1_t: filters_last(&params[CONV1_W], CONV1_FILTERS, shape.channels),
             conv2_t: channels_last(&params[CONV2_W], CONV2_FILTERS, CONV1_FILTERS),
             params,
+            dense16: Default::default(),
+            precision: Precision::F32,
             kernel: Kernel::best(),
         }
     }
@@ -662,7 +759,8 @@ impl PolicyNet {
         write_safetensors(path, &self.tensors(), metadata)
     }
 
-    /// The weights as (name, shape, row-major data), in [`TENSOR_NAMES`] order.
+    /// The weights as (name, shape, row-major data), in [`TENSOR_NAMES`] order: the
+    /// f32 values loaded, whatever the [`Precision`].
     pub fn tensors(&self) -> Vec<(&'static str, Vec<usize>, &[f32])> {
         TENSOR_NAMES
             .into_iter()
@@ -722,6 +820,41 @@ impl PolicyNet {
         self.kernel
     }
 
+    /// How the dense weights are stored ([`Precision::F32`] unless changed).
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// Stores the dense layers' weights at `precision` for [`PolicyNet::forward`]: f16
+    /// copies are made here (allocating; never in `forward`), and dropped again by
+    /// [`Precision::F32`], which restores the exact weights. Fails, leaving the network
+    /// unchanged, on a dense weight beyond f16's range, naming its tensor.
+    pub fn set_precision(&mut self, precision: Precision) -> Result<(), WeightsError> {
+        match precision {
+            Precision::F32 => self.dense16 = Default::default(),
+            Precision::F16 => {
+                for &(k, _) in &DENSE {
+                    let max = f32::from(half::f16::MAX);
+                    if let Some(index) = self.params[k].iter().position(|v| v.abs() > max) {
+                        return Err(WeightsError::F16Overflow {
+                            tensor: TENSOR_NAMES[k].to_string(),
+                            index,
+                            value: self.params[k][index],
+                        });
+                    }
+                }
+                for (d, &(k, _)) in self.dense16.iter_mut().zip(&DENSE) {
+                    *d = self.params[k]
+                        .iter()
+                        .map(|&v| half::f16::from_f32(v))
+                        .collect();
+                }
+            }
+        }
+        self.precision = precision;
+        Ok(())
+    }
+
     /// Makes [`PolicyNet::forward`] run `kernel`, if this CPU can; returns whether it
     /// did (otherwise the kernel is unchanged).
     pub fn set_kernel(&mut self, kernel: Kernel) -> bool {
@@ -767,8 +900,8 @@ impl PolicyNet {
             }
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2Fma => {
-                // SAFETY: `kernel` is Avx2Fma only where the CPU has AVX2 and FMA
-                // (`set_kernel` and `Kernel::best` check); the slices have the sizes
+                // SAFETY: `kernel` is Avx2Fma only where the CPU has AVX2, FMA and
+                // F16C (`set_kernel` and `Kernel::best` check); the slices have the sizes
                 // the kernels require (`build`, and the length checks above).
                 unsafe {
                     avx2::conv1_relu_pool(
@@ -784,35 +917,75 @@ impl PolicyNet {
                     avx2::conv2_relu(&self.pool, d.ph, d.pw, &self.conv2_t, &p[CONV2_B], conv_out);
                 }
             }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => {
+                // SAFETY: `kernel` is Avx512 only where the CPU has AVX-512F besides
+                // what Avx2Fma needs; the slice sizes are as for Avx2Fma (`conv1`
+                // holds 8 x h1 x w1 >= 2 rows).
+                unsafe {
+                    avx512::conv1_relu_pool(
+                        features,
+                        (s.channels, s.height, s.width),
+                        &self.conv1_t,
+                        &p[CONV1_B],
+                        &mut self.conv1,
+                        &mut self.pool,
+                    );
+                    avx2::conv2_relu(&self.pool, d.ph, d.pw, &self.conv2_t, &p[CONV2_B], conv_out);
+                }
+            }
             #[cfg(not(target_arch = "x86_64"))]
-            Kernel::Avx2Fma => unreachable!("Kernel::Avx2Fma is never available here"),
+            Kernel::Avx2Fma | Kernel::Avx512 => {
+                unreachable!("the x86-64 kernels are never available here")
+            }
         }
         vec_in.copy_from_slice(vector);
-        let fc = |w: &[f32], b: &[f32], x: &[f32], out: &mut [f32]| match kernel {
+        let precision = self.precision;
+        let dense16 = &self.dense16;
+        // Dense layer `layer` of DENSE.
+        let fc = |layer: usize, x: &[f32], out: &mut [f32]| {
+            let (w, b) = DENSE[layer];
+            match (kernel, precision) {
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: as above, the CPU has AVX2, FMA and F16C.
+                (Kernel::Avx2Fma | Kernel::Avx512, Precision::F32) => unsafe {
+                    avx2::dense(&p[w], &p[b], x, out)
+                },
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: as above.
+                (Kernel::Avx2Fma | Kernel::Avx512, Precision::F16) => unsafe {
+                    avx2::dense_f16(&dense16[layer], &p[b], x, out)
+                },
+                (_, Precision::F32) => dense(&p[w], &p[b], x, out),
+                (_, Precision::F16) => dense_f16(&dense16[layer], &p[b], x, out),
+            }
+        };
+
+        let tanh = |v: &mut [f32]| match kernel {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as above, the CPU has AVX2 and FMA.
-            Kernel::Avx2Fma => unsafe { avx2::dense(w, b, x, out) },
-            _ => dense(w, b, x, out),
+            Kernel::Avx2Fma | Kernel::Avx512 => unsafe { avx2::tanh_in_place(v) },
+            _ => tanh_in_place(v),
         };
 
         let [v1, v2] = VIEW_HIDDEN;
         let (h1, h2) = (&mut self.hidden1[..v1], &mut self.hidden2[..v2]);
-        fc(&p[VIEW_FC1_W], &p[VIEW_FC1_B], &self.input, h1);
-        tanh_in_place(h1);
-        fc(&p[VIEW_FC2_W], &p[VIEW_FC2_B], h1, h2);
-        tanh_in_place(h2);
+        fc(0, &self.input, h1);
+        tanh(h1);
+        fc(1, h1, h2);
+        tanh(h2);
         let mut view = [0.0f32; 2];
-        fc(&p[VIEW_FC3_W], &p[VIEW_FC3_B], h2, &mut view);
-        tanh_in_place(&mut view);
+        fc(2, h2, &mut view);
+        tanh(&mut view);
 
         let [s1, s2] = STOP_HIDDEN;
         let (h1, h2) = (&mut self.hidden1[..s1], &mut self.hidden2[..s2]);
-        fc(&p[STOP_FC1_W], &p[STOP_FC1_B], &self.input, h1);
-        tanh_in_place(h1);
-        fc(&p[STOP_FC2_W], &p[STOP_FC2_B], h1, h2);
-        tanh_in_place(h2);
+        fc(3, &self.input, h1);
+        tanh(h1);
+        fc(4, h1, h2);
+        tanh(h2);
         let mut logit = [0.0f32; 1];
-        fc(&p[STOP_FC3_W], &p[STOP_FC3_B], h2, &mut logit);
+        fc(5, h2, &mut logit);
         let p_stop = 1.0 / (1.0 + (-logit[0]).exp());
 
         Ok(NetOutput { view, p_stop })
@@ -957,6 +1130,41 @@ fn dense(weight: &[f32], bias: &[f32], x: &[f32], out: &mut [f32]) {
     }
 }
 
+/// [`dense`] with f16 weights, each widened to f32 (exactly) before its product.
+fn dense_f16(weight: &[half::f16], bias: &[f32], x: &[f32], out: &mut [f32]) {
+    use half::slice::HalfFloatSliceExt;
+    const LANES: usize = 16;
+    let (cx, rx) = x.as_chunks::<LANES>();
+    let mut wide = [0.0f32; LANES];
+    for ((o, row), b) in out.iter_mut().zip(weight.chunks_exact(x.len())).zip(bias) {
+        let (cw, rw) = row.as_chunks::<LANES>();
+        let mut acc = [0.0f32; LANES];
+        for (w, xs) in cw.iter().zip(cx) {
+            w.convert_to_f32_slice(&mut wide);
+            for i in 0..LANES {
+                acc[i] += wide[i] * xs[i];
+            }
+        }
+        let mut tail = 0.0f32;
+        for (w, xs) in rw.iter().zip(rx) {
+            tail += w.to_f32() * xs;
+        }
+        *o = b + sum_lanes(acc) + tail;
+    }
+}
+
+/// Sum of 16 partial sums, pairwise (the order [`dot`] uses).
+fn sum_lanes(mut acc: [f32; 16]) -> f32 {
+    let mut width = acc.len();
+    while width > 1 {
+        width /= 2;
+        for i in 0..width {
+            acc[i] += acc[i + width];
+        }
+    }
+    acc[0]
+}
+
 /// Dot product with 16 independent accumulators (vectorised by LLVM).
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     const LANES: usize = 16;
@@ -972,24 +1180,62 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     for (x, y) in ra.iter().zip(rb) {
         tail += x * y;
     }
-    let mut width = LANES;
-    while width > 1 {
-        width /= 2;
-        for i in 0..width {
-            acc[i] += acc[i + width];
-        }
+    sum_lanes(acc) + tail
+}
+
+/// Where [`tanh_f32`] switches from its odd polynomial to `1 - 2 / (exp(2|x|) + 1)`.
+const TANH_SMALL: f32 = 0.625;
+/// |x| beyond which tanh(x) is +-1 in f32 (the exp argument is clamped here).
+const TANH_CLAMP: f32 = 10.0;
+/// Odd polynomial of tanh below [`TANH_SMALL`], highest degree first (Cephes `tanhf`).
+const TANH_POLY: [f32; 5] = [
+    -5.704_988_7e-3,
+    2.063_908_9e-2,
+    -5.373_971_6e-2,
+    1.333_144_2e-1,
+    -3.333_328_2e-1,
+];
+/// Polynomial of exp(r) - 1 - r over r^2 on |r| <= ln(2)/2, highest degree first
+/// (Cephes `expf`).
+const EXP_POLY: [f32; 6] = [
+    1.987_569_1e-4,
+    1.398_199_9e-3,
+    8.333_452e-3,
+    4.166_579_6e-2,
+    1.666_666_5e-1,
+    5.000_000_1e-1,
+];
+/// ln(2) split in a part exact in f32 and the rest, for the range reduction of exp.
+const LN2_HI: f32 = 0.693_359_4;
+const LN2_LO: f32 = -2.121_944_4e-4;
+
+/// tanh in f32 within 1e-7 of the exact value (the unit test's bound over [-20, 20]),
+/// the formula the AVX2 kernel vectorises: an odd polynomial for |x| < 0.625, else
+/// `1 - 2 / (exp(2|x|) + 1)` with the sign of x. NaN stays NaN.
+fn tanh_f32(x: f32) -> f32 {
+    let a = x.abs();
+    if a >= TANH_SMALL {
+        // exp(t) = 2^n * exp(r), t = n ln 2 + r.
+        let t = 2.0 * a.min(TANH_CLAMP);
+        let n = (t * std::f32::consts::LOG2_E + 0.5).floor();
+        let r = t - n * LN2_HI - n * LN2_LO;
+        let y = EXP_POLY.iter().fold(0.0, |p, &c| p * r + c) * (r * r) + r + 1.0;
+        let s = y * f32::from_bits(((n as i32 + 127) as u32) << 23);
+        (1.0 - 2.0 / (s + 1.0)).copysign(x)
+    } else {
+        let z = x * x;
+        TANH_POLY.iter().fold(0.0, |p, &c| p * z + c) * z * x + x
     }
-    acc[0] + tail
 }
 
 fn tanh_in_place(v: &mut [f32]) {
     for x in v {
-        *x = x.tanh();
+        *x = tanh_f32(*x);
     }
 }
 
-/// The AVX2 + FMA kernels of [`Kernel::Avx2Fma`]. Every function requires a CPU with
-/// AVX2 and FMA.
+/// The AVX2 + FMA (+ F16C) kernels of [`Kernel::Avx2Fma`]. Every function requires a
+/// CPU with AVX2 and FMA, and `dense_f16` F16C too.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use super::CONV1_FILTERS;
@@ -1254,6 +1500,289 @@ mod avx2 {
             out[j] = bias[j] + s;
         }
     }
+
+    /// [`super::tanh_f32`] on 8 lanes: both branches, blended.
+    #[target_feature(enable = "avx2,fma")]
+    fn tanh8(x: __m256) -> __m256 {
+        use super::{EXP_POLY, LN2_HI, LN2_LO, TANH_CLAMP, TANH_POLY, TANH_SMALL};
+        let sign = _mm256_set1_ps(-0.0);
+        let a = _mm256_andnot_ps(sign, x);
+        let t = _mm256_mul_ps(
+            _mm256_set1_ps(2.0),
+            _mm256_min_ps(a, _mm256_set1_ps(TANH_CLAMP)),
+        );
+        let n = _mm256_floor_ps(_mm256_fmadd_ps(
+            t,
+            _mm256_set1_ps(std::f32::consts::LOG2_E),
+            _mm256_set1_ps(0.5),
+        ));
+        let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(LN2_HI), t);
+        let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(LN2_LO), r);
+        let mut p = _mm256_setzero_ps();
+        for c in EXP_POLY {
+            p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(c));
+        }
+        let one = _mm256_set1_ps(1.0);
+        let y = _mm256_add_ps(_mm256_fmadd_ps(p, _mm256_mul_ps(r, r), r), one);
+        let pow2 = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
+            _mm256_cvtps_epi32(n),
+            _mm256_set1_epi32(127),
+        )));
+        let s = _mm256_mul_ps(y, pow2);
+        let big = _mm256_sub_ps(
+            one,
+            _mm256_div_ps(_mm256_set1_ps(2.0), _mm256_add_ps(s, one)),
+        );
+        let big = _mm256_or_ps(big, _mm256_and_ps(x, sign));
+        let z = _mm256_mul_ps(x, x);
+        let mut q = _mm256_setzero_ps();
+        for c in TANH_POLY {
+            q = _mm256_fmadd_ps(q, z, _mm256_set1_ps(c));
+        }
+        let small = _mm256_fmadd_ps(_mm256_mul_ps(q, z), x, x);
+        let use_big = _mm256_cmp_ps::<_CMP_GE_OQ>(a, _mm256_set1_ps(TANH_SMALL));
+        _mm256_blendv_ps(small, big, use_big)
+    }
+
+    /// tanh of every value, 8 at a time ([`super::tanh_f32`] for the tail).
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn tanh_in_place(v: &mut [f32]) {
+        let (chunks, tail) = v.as_chunks_mut::<8>();
+        for c in chunks {
+            // SAFETY: 8 floats, unaligned load and store.
+            unsafe { _mm256_storeu_ps(c.as_mut_ptr(), tanh8(_mm256_loadu_ps(c.as_ptr()))) };
+        }
+        for x in tail {
+            *x = super::tanh_f32(*x);
+        }
+    }
+
+    /// Eight f16 values at `p`, widened to f32.
+    ///
+    /// # Safety
+    /// F16C; `p` points at 8 readable values.
+    #[target_feature(enable = "avx2,fma,f16c")]
+    #[inline]
+    unsafe fn load_f16(p: *const half::f16) -> __m256 {
+        // SAFETY: 16 readable bytes, as the caller guarantees (unaligned load).
+        unsafe { _mm256_cvtph_ps(_mm_loadu_si128(p.cast())) }
+    }
+
+    /// [`dense`] with f16 weights, widened 8 at a time with F16C as they stream in.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2, FMA and F16C; `weight` is `[out.len(), x.len()]`, `bias`
+    /// has `out.len()` values.
+    #[target_feature(enable = "avx2,fma,f16c")]
+    pub(super) unsafe fn dense_f16(weight: &[half::f16], bias: &[f32], x: &[f32], out: &mut [f32]) {
+        let (n, rows) = (x.len(), out.len());
+        assert!(weight.len() == n * rows && bias.len() == rows);
+        let n16 = n / 16 * 16;
+        let (wp, xp) = (weight.as_ptr(), x.as_ptr());
+        let tail = |row: &[half::f16], mut s: f32| {
+            for k in n16..n {
+                s += row[k].to_f32() * x[k];
+            }
+            s
+        };
+        let mut r = 0;
+        while r + 4 <= rows {
+            let mut acc = [_mm256_setzero_ps(); 8];
+            let mut i = 0;
+            while i < n16 {
+                // SAFETY: i + 16 <= n, rows r..r + 4 < rows.
+                unsafe {
+                    let xa = _mm256_loadu_ps(xp.add(i));
+                    let xb = _mm256_loadu_ps(xp.add(i + 8));
+                    for j in 0..4 {
+                        let row = wp.add((r + j) * n + i);
+                        acc[2 * j] = _mm256_fmadd_ps(load_f16(row), xa, acc[2 * j]);
+                        acc[2 * j + 1] = _mm256_fmadd_ps(load_f16(row.add(8)), xb, acc[2 * j + 1]);
+                    }
+                }
+                i += 16;
+            }
+            for j in 0..4 {
+                let row = &weight[(r + j) * n..(r + j + 1) * n];
+                let s = hsum(_mm256_add_ps(acc[2 * j], acc[2 * j + 1]));
+                out[r + j] = bias[r + j] + tail(row, s);
+            }
+            r += 4;
+        }
+        for j in r..rows {
+            let row = &weight[j * n..(j + 1) * n];
+            let (mut a, mut b) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+            let mut i = 0;
+            while i < n16 {
+                // SAFETY: i + 16 <= n.
+                unsafe {
+                    a = _mm256_fmadd_ps(
+                        load_f16(row.as_ptr().add(i)),
+                        _mm256_loadu_ps(xp.add(i)),
+                        a,
+                    );
+                    b = _mm256_fmadd_ps(
+                        load_f16(row.as_ptr().add(i + 8)),
+                        _mm256_loadu_ps(xp.add(i + 8)),
+                        b,
+                    );
+                }
+                i += 16;
+            }
+            out[j] = bias[j] + tail(row, hsum(_mm256_add_ps(a, b)));
+        }
+    }
+}
+
+/// The AVX-512F conv1 of [`Kernel::Avx512`]. Every function requires a CPU with
+/// AVX-512F.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::CONV1_FILTERS;
+    use std::arch::x86_64::*;
+
+    /// The first `n` (at most 16) lanes.
+    fn lanes(n: usize) -> __mmask16 {
+        ((1u32 << n.min(16)) - 1) as __mmask16
+    }
+
+    /// Up to `16 * G` consecutive conv1 output pixels of one row, from pixel `x0`, for
+    /// all 8 filters, bias added: `out[f * ow + x0 + i]`. `masks` select the valid
+    /// pixels of each of the `G` registers of 16.
+    ///
+    /// # Safety
+    /// AVX-512F; `row0` points at pixel `x0` of row `oy` of channel 0 of a
+    /// `c_in x h x w` map with `oy + 3 <= h`, and every pixel a mask selects, plus 2,
+    /// is inside its row; `wt` holds `c_in * 72` floats; `out` holds `8 * ow` floats and
+    /// `x0 + 16 * G` stays within `ow` for the selected lanes.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn conv1_pixels<const G: usize>(
+        row0: *const f32,
+        (c_in, plane, w, ow): (usize, usize, usize, usize),
+        wt: *const f32,
+        bias: &[f32],
+        masks: [__mmask16; G],
+        out: *mut f32,
+    ) {
+        let mut acc = [[_mm512_setzero_ps(); G]; CONV1_FILTERS];
+        for c in 0..c_in {
+            for ky in 0..3 {
+                // SAFETY: within the map and the weights, as the caller guarantees;
+                // masked-off lanes are not read.
+                unsafe {
+                    let row = row0.add(c * plane + ky * w);
+                    let wk = wt.add((c * 3 + ky) * 24);
+                    for kx in 0..3 {
+                        let mut x = [_mm512_setzero_ps(); G];
+                        for (g, v) in x.iter_mut().enumerate() {
+                            *v = _mm512_maskz_loadu_ps(masks[g], row.add(kx + 16 * g));
+                        }
+                        for (f, a) in acc.iter_mut().enumerate() {
+                            let wv = _mm512_set1_ps(*wk.add(kx * 8 + f));
+                            for g in 0..G {
+                                a[g] = _mm512_fmadd_ps(wv, x[g], a[g]);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        for (f, a) in acc.iter().enumerate() {
+            let b = _mm512_set1_ps(bias[f]);
+            for g in 0..G {
+                // SAFETY: the selected lanes are inside filter f's row of `out`.
+                unsafe {
+                    _mm512_mask_storeu_ps(
+                        out.add(f * ow + 16 * g),
+                        masks[g],
+                        _mm512_add_ps(b, a[g]),
+                    )
+                };
+            }
+        }
+    }
+
+    /// conv1 output row `oy` (8 filters, bias added, no ReLU), filter-major:
+    /// `out[f * (w - 2) + x]`. `input` is `c x h x w`, `wt` is `[c][3][3][8]`: blocks
+    /// of 32 pixels, the last one masked.
+    #[target_feature(enable = "avx512f")]
+    fn conv1_row(
+        input: &[f32],
+        (c_in, h, w): (usize, usize, usize),
+        oy: usize,
+        wt: &[f32],
+        bias: &[f32],
+        out: &mut [f32],
+    ) {
+        let ow = w - 2;
+        assert!(input.len() >= c_in * h * w && wt.len() >= c_in * 72);
+        assert!(out.len() >= ow * 8 && oy + 3 <= h && bias.len() == CONV1_FILTERS);
+        let dims = (c_in, h * w, w, ow);
+        let (wp, op) = (wt.as_ptr(), out.as_mut_ptr());
+        let mut x0 = 0;
+        while x0 < ow {
+            let n = ow - x0;
+            let at = input[oy * w + x0..].as_ptr();
+            // SAFETY: the masks select pixels x0..x0 + n (n <= 32) < ow, whose taps end
+            // at x0 + n + 1 < w, in row oy + 2 < h; the sizes are asserted above.
+            unsafe {
+                if n > 16 {
+                    let masks = [lanes(16), lanes(n - 16)];
+                    conv1_pixels::<2>(at, dims, wp, bias, masks, op.add(x0));
+                } else {
+                    conv1_pixels::<1>(at, dims, wp, bias, [lanes(n)], op.add(x0));
+                }
+            }
+            x0 += 32;
+        }
+    }
+
+    /// conv1 + bias -> ReLU -> max-pool 2x2 stride 2 (ceil mode), fused per pair of
+    /// conv1 rows: `rows` holds two filter-major conv1 rows (`2 * 8 * (w - 2)` floats),
+    /// `pooled` receives `ceil((h-2)/2) x ceil((w-2)/2) x 8` in HWC order (as the AVX2
+    /// conv2 reads it).
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512F; `input` is `c_in x h x w` (h, w >= 3), `wt` is
+    /// `[c_in][3][3][8]`, `bias` has 8 values, and `rows` and `pooled` are at least as
+    /// long as stated.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn conv1_relu_pool(
+        input: &[f32],
+        (c_in, h, w): (usize, usize, usize),
+        wt: &[f32],
+        bias: &[f32],
+        rows: &mut [f32],
+        pooled: &mut [f32],
+    ) {
+        let (oh, ow) = (h - 2, w - 2);
+        let (ph, pw) = (oh.div_ceil(2), ow.div_ceil(2));
+        assert!(rows.len() >= 2 * ow * 8 && pooled.len() >= ph * pw * 8);
+        let (r0, r1) = rows.split_at_mut(ow * 8);
+        for py in 0..ph {
+            conv1_row(input, (c_in, h, w), 2 * py, wt, bias, r0);
+            // A half window at the bottom pools the one row with itself.
+            let second = if 2 * py + 1 < oh {
+                conv1_row(input, (c_in, h, w), 2 * py + 1, wt, bias, r1);
+                &*r1
+            } else {
+                &*r0
+            };
+            let out = &mut pooled[py * pw * 8..(py + 1) * pw * 8];
+            for f in 0..CONV1_FILTERS {
+                let (a, b) = (&r0[f * ow..(f + 1) * ow], &second[f * ow..(f + 1) * ow]);
+                for px in 0..pw {
+                    let x1 = (2 * px + 1).min(ow - 1);
+                    let m = a[2 * px].max(a[x1]).max(b[2 * px]).max(b[x1]);
+                    out[px * 8 + f] = m.max(0.0);
+                }
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -1323,6 +1852,11 @@ mod tests {
         let s_state = NetShape { vector: 362, ..s };
         assert_eq!(s_state.weight_bytes(), 8_520_892);
         assert_eq!(NetShape { vector: 92, ..s }.weight_bytes(), 6_862_012);
+        assert_eq!(s_state.weight_bytes_at(Precision::F16), 4_284_604);
+        assert_eq!(
+            NetShape { vector: 92, ..s }.weight_bytes_at(Precision::F16),
+            3_455_164
+        );
         assert_eq!(s_state.conv_flops(), 12_458_880);
         assert_eq!(
             s_state.dense_flops(),
@@ -1384,6 +1918,144 @@ mod tests {
         assert_ne!(a, b);
     }
 
+    /// Largest absolute difference between two outputs.
+    fn max_diff(a: &NetOutput, b: &NetOutput) -> f32 {
+        (a.view[0] - b.view[0])
+            .abs()
+            .max((a.view[1] - b.view[1]).abs())
+            .max((a.p_stop - b.p_stop).abs())
+    }
+
+    /// The S state's shape.
+    const S_SHAPE: NetShape = NetShape {
+        channels: 128,
+        height: 23,
+        width: 34,
+        vector: 362,
+    };
+
+    #[test]
+    fn f16_forward_is_f32_forward_on_rounded_weights() {
+        for shape in [SMALL, S_SHAPE] {
+            let exact = PolicyNet::xavier(shape, 21);
+            let mut rounded = owned(&exact);
+            for &(k, _) in &DENSE {
+                for v in rounded[k].2.iter_mut() {
+                    *v = half::f16::from_f32(*v).to_f32();
+                }
+            }
+            let views: Vec<_> = rounded
+                .iter()
+                .map(|(n, s, d)| (*n, s.clone(), d.as_slice()))
+                .collect();
+            let mut reference = PolicyNet::from_tensors(&shape, &views).unwrap();
+            let mut exact = exact;
+            let mut half_net = exact.clone();
+            half_net.set_precision(Precision::F16).unwrap();
+            assert_eq!(half_net.precision(), Precision::F16);
+            // The loaded f32 values are kept, whatever the precision.
+            assert_eq!(half_net.params, exact.params);
+            for kernel in [Kernel::Portable, Kernel::best()] {
+                assert!(half_net.set_kernel(kernel) && reference.set_kernel(kernel));
+                assert!(exact.set_kernel(kernel));
+                let mut moved = 0.0f32;
+                for seed in 0..3 {
+                    let (f, v) = inputs(&shape, seed);
+                    let a = half_net.forward(&f, &v).unwrap();
+                    let b = reference.forward(&f, &v).unwrap();
+                    assert!(
+                        max_diff(&a, &b) <= 1e-6,
+                        "{shape} {kernel:?}: {a:?} vs {b:?}"
+                    );
+                    moved = moved.max(max_diff(&a, &exact.forward(&f, &v).unwrap()));
+                }
+                // The f16 path really reads rounded weights: it moves off the exact one.
+                assert!(moved > 0.0 && moved < 1e-2, "{shape} {kernel:?}: {moved}");
+            }
+            half_net.set_precision(Precision::F32).unwrap();
+            let (f, v) = inputs(&shape, 5);
+            assert_eq!(half_net.forward(&f, &v), exact.forward(&f, &v));
+        }
+    }
+
+    #[test]
+    fn f16_refuses_weights_beyond_its_range() {
+        let mut t = owned(&PolicyNet::xavier(SMALL, 1));
+        t[STOP_FC2_W].2[3] = 65504.0;
+        t[VIEW_FC2_W].2[7] = -70000.0;
+        let views: Vec<_> = t
+            .iter()
+            .map(|(n, s, d)| (*n, s.clone(), d.as_slice()))
+            .collect();
+        let mut net = PolicyNet::from_tensors(&SMALL, &views).unwrap();
+        let e = net.set_precision(Precision::F16).unwrap_err();
+        assert!(
+            matches!(&e, WeightsError::F16Overflow { tensor, index: 7, value }
+                if tensor == "view.fc2.weight" && *value == -70000.0),
+            "{e}"
+        );
+        assert!(e.to_string().contains("view.fc2.weight"), "{e}");
+        assert_eq!(net.precision(), Precision::F32);
+        assert!(net.dense16.iter().all(Vec::is_empty));
+        // f16's largest finite value itself is accepted.
+        t[VIEW_FC2_W].2[7] = -65504.0;
+        let views: Vec<_> = t
+            .iter()
+            .map(|(n, s, d)| (*n, s.clone(), d.as_slice()))
+            .collect();
+        let mut net = PolicyNet::from_tensors(&SMALL, &views).unwrap();
+        net.set_precision(Precision::F16).unwrap();
+        assert_eq!(net.dense16[1][7], half::f16::MIN);
+    }
+
+    #[test]
+    fn tanh_is_within_1e7_of_the_exact_value() {
+        let xs: Vec<f32> = (-200_000..=200_000)
+            .map(|i| i as f32 * 1e-4)
+            .chain([
+                0.625,
+                -0.625,
+                0.624_999_9,
+                8.999,
+                9.0,
+                30.0,
+                f32::MAX,
+                f32::INFINITY,
+            ])
+            .chain([f32::NEG_INFINITY, f32::MIN_POSITIVE, -1e-30])
+            .collect();
+        let mut fast = xs.clone();
+        tanh_in_place(&mut fast);
+        let mut kernels = vec![("portable", fast)];
+        #[cfg(target_arch = "x86_64")]
+        if Kernel::Avx2Fma.available() {
+            let mut v = xs.clone();
+            // SAFETY: the CPU has AVX2 and FMA (checked).
+            unsafe { avx2::tanh_in_place(&mut v) };
+            kernels.push(("avx2", v));
+        }
+        for (name, ys) in &kernels {
+            let worst = xs
+                .iter()
+                .zip(ys)
+                .map(|(&x, &y)| (f64::from(y) - f64::from(x).tanh()).abs())
+                .fold(0.0, f64::max);
+            assert!(worst < 1e-7, "{name}: {worst:e}");
+            assert_eq!(ys[ys.len() - 4], 1.0, "{name}: tanh(inf)");
+            assert_eq!(ys[ys.len() - 3], -1.0, "{name}: tanh(-inf)");
+        }
+        let mut nan = [f32::NAN; 9];
+        tanh_in_place(&mut nan);
+        assert!(nan.iter().all(|v| v.is_nan()));
+        #[cfg(target_arch = "x86_64")]
+        if Kernel::Avx2Fma.available() {
+            let mut nan = [f32::NAN; 9];
+            // SAFETY: as above.
+            unsafe { avx2::tanh_in_place(&mut nan) };
+            assert!(nan.iter().all(|v| v.is_nan()));
+        }
+    }
+
     #[test]
     fn kernels_agree() {
         assert!(Kernel::Portable.available());
@@ -1416,17 +2088,24 @@ mod tests {
         ];
         for (k, shape) in shapes.into_iter().enumerate() {
             let mut net = PolicyNet::xavier(shape, 40 + k as u64);
-            for seed in 0..3 {
-                let (f, v) = inputs(&shape, seed);
-                assert!(net.set_kernel(Kernel::Portable));
-                let a = net.forward(&f, &v).unwrap();
-                assert!(net.set_kernel(Kernel::Avx2Fma));
-                let b = net.forward(&f, &v).unwrap();
-                let d = (a.view[0] - b.view[0])
-                    .abs()
-                    .max((a.view[1] - b.view[1]).abs())
-                    .max((a.p_stop - b.p_stop).abs());
-                assert!(d < 1e-6, "{shape}, seed {seed}: {a:?} vs {b:?}");
+            for precision in [Precision::F32, Precision::F16] {
+                net.set_precision(precision).unwrap();
+                for seed in 0..3 {
+                    let (f, v) = inputs(&shape, seed);
+                    assert!(net.set_kernel(Kernel::Portable));
+                    let a = net.forward(&f, &v).unwrap();
+                    for kernel in [Kernel::Avx2Fma, Kernel::Avx512] {
+                        if !net.set_kernel(kernel) {
+                            continue;
+                        }
+                        let b = net.forward(&f, &v).unwrap();
+                        let d = max_diff(&a, &b);
+                        assert!(
+                            d < 1e-6,
+                            "{shape} {precision:?} {kernel:?}, seed {seed}: {a:?} vs {b:?}"
+                        );
+                    }
+                }
             }
         }
     }

@@ -29,6 +29,10 @@ pub struct BenchArgs {
     /// Pose-DRL weights the loop flies (the shipped M policy by default).
     #[arg(long, default_value = "models/pose-drl-m.safetensors")]
     pub weights: PathBuf,
+    /// Controller config (default: built-in defaults, as in config/gimbal.toml); its
+    /// `[policy] precision` applies to the flight and the isolated decision.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// Iterations of each isolated stage.
     #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(10..))]
     pub iterations: u64,
@@ -185,7 +189,11 @@ fn isolated(args: &BenchArgs) -> anyhow::Result<Vec<BudgetRow>> {
             black_box(planner.step(target, 0.01));
         }),
     ));
-    let mut agent = crate::cli::eval::load_agent(&args.weights, &rig)
+    let precision = match &args.config {
+        Some(p) => crate::config::ControllerConfig::load(p)?.policy.precision,
+        None => crate::config::ControllerConfig::default().policy.precision,
+    };
+    let mut agent = crate::cli::eval::load_agent(&args.weights, &rig, precision)
         .with_context(|| format!("loading {}", args.weights.display()))?;
     let features: &[f32] = match agent.needs() {
         crate::policy::EvidenceNeed::MultiTarget => &obs.image_map,
@@ -245,7 +253,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         weights: args.weights.clone(),
         views: 4,
         active_views: 1,
-        config: None,
+        config: args.config.clone(),
         store: None,
         out: args.out.clone(),
         json: false,

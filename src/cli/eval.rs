@@ -3,7 +3,7 @@
 
 use crate::agent::env::EnvSettings;
 use crate::agent::eval::{EvalConfig, EvalReport, evaluate};
-use crate::agent::network::PolicyNet;
+use crate::agent::network::{PolicyNet, Precision};
 use crate::agent::train::agent_config_of;
 use crate::agent::{Acting, Mode, PoseDrlAgent};
 use crate::plot::{LineChart, Series};
@@ -43,6 +43,9 @@ pub struct EvalArgs {
     /// Also write the report as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// How the network stores its dense weights (f16: rounded at load time).
+    #[arg(long, value_enum, default_value_t = Precision::F32)]
+    pub precision: Precision,
     /// Threads (default: every core).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -73,17 +76,30 @@ pub struct EvalArgs {
 }
 
 /// Loads a policy file into a greedy agent for `rig` (its mode and settings come from
-/// the file's metadata); see [`agent_from_bytes`].
-pub fn load_agent(path: &Path, rig: &Rig) -> anyhow::Result<PoseDrlAgent> {
-    let (net, cfg) = load_net(path)?;
+/// the file's metadata) with its dense weights stored at `precision`; see
+/// [`agent_from_bytes`].
+pub fn load_agent(path: &Path, rig: &Rig, precision: Precision) -> anyhow::Result<PoseDrlAgent> {
+    let (net, cfg) = load_net(path, precision)?;
     Ok(PoseDrlAgent::new(cfg, net, rig, Acting::Greedy, 0)?)
 }
 
-/// Loads a Pose-DRL weights file as a bare network, with the agent configuration that
-/// its metadata records (which fixes the state layout, so the network's shape).
-pub fn load_net(path: &Path) -> anyhow::Result<(PolicyNet, crate::agent::AgentConfig)> {
+/// Loads a Pose-DRL weights file as a bare network with its dense weights stored at
+/// `precision`, with the agent configuration that its metadata records (which fixes
+/// the state layout, so the network's shape).
+pub fn load_net(
+    path: &Path,
+    precision: Precision,
+) -> anyhow::Result<(PolicyNet, crate::agent::AgentConfig)> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    net_from_bytes(&bytes, path)
+    let (mut net, cfg) = net_from_bytes(&bytes, path)?;
+    net.set_precision(precision).with_context(|| {
+        format!(
+            "loading {} at precision {}",
+            path.display(),
+            precision.name()
+        )
+    })?;
+    Ok((net, cfg))
 }
 
 /// Builds a greedy agent for `rig` from the bytes of a policy file
@@ -120,7 +136,7 @@ pub fn net_from_bytes(
 /// Runs `eval`.
 pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let rig = Rig::panoptic_hd();
-    let mut agent = load_agent(&args.policy, &rig)?;
+    let mut agent = load_agent(&args.policy, &rig, args.precision)?;
     if let Some(same_camera) = args.same_camera {
         agent.set_same_camera(same_camera);
     }

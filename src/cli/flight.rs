@@ -239,7 +239,7 @@ pub fn build_policy(
         (PolicyKind::Random, _) => Box::new(RandomPolicy::new(cfg.policy.views, cfg.policy.seed)),
         (PolicyKind::MaxAzim, _) => Box::new(MaxAzimPolicy::new(cfg.policy.views, cfg.policy.seed)),
         (PolicyKind::PoseDrl, Some(path)) => {
-            let mut agent = crate::cli::eval::load_agent(path, rig)?;
+            let mut agent = crate::cli::eval::load_agent(path, rig, cfg.policy.precision)?;
             agent.reseed(cfg.policy.seed);
             loop_cfg.max_views = loop_cfg.max_views.min(agent.config().max_views);
             Box::new(agent)

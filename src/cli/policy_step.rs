@@ -4,7 +4,7 @@
 //! PyTorch, ONNX Runtime and NumPy.
 
 use crate::agent::Mode;
-use crate::agent::network::{Kernel, NetOutput, PolicyNet};
+use crate::agent::network::{Kernel, NetOutput, PolicyNet, Precision};
 use anyhow::{Context, bail};
 use ndarray::ArrayD;
 use ndarray_npy::ReadNpyExt;
@@ -36,6 +36,10 @@ pub struct PolicyStepArgs {
     /// The forward pass's kernel (the fastest this CPU runs by default).
     #[arg(long, value_enum)]
     pub kernel: Option<Kernel>,
+    /// How the network stores its dense weights (f16: rounded at load time, widened in
+    /// the dense layers).
+    #[arg(long, value_enum, default_value_t = Precision::F32)]
+    pub precision: Precision,
     /// Write the outputs and timings as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -99,8 +103,10 @@ pub struct PolicyStepReport {
     pub mode: Mode,
     /// Feature map channels, height, width and vector length.
     pub shape: [usize; 4],
-    /// Bytes of weights one forward pass reads.
+    /// Bytes of weights one forward pass reads (at `precision`).
     pub weight_bytes: usize,
+    /// How the dense weights were stored: "f32" or "f16".
+    pub precision: Precision,
     /// FLOPs of the convolutions.
     pub conv_flops: u64,
     /// FLOPs of the dense layers.
@@ -151,7 +157,7 @@ fn rows_of(a: &ArrayD<f32>, item: &[usize], path: &Path) -> anyhow::Result<Vec<V
 
 /// Runs `policy-step`.
 pub fn run(args: &PolicyStepArgs) -> anyhow::Result<()> {
-    let (mut net, cfg) = super::eval::load_net(&args.weights)?;
+    let (mut net, cfg) = super::eval::load_net(&args.weights, args.precision)?;
     if cfg.mode != args.mode {
         bail!(
             "{} is a {}-mode policy, --mode asks for {}",
@@ -206,7 +212,8 @@ pub fn run(args: &PolicyStepArgs) -> anyhow::Result<()> {
         weights: args.weights.clone(),
         mode: args.mode,
         shape: [s.channels, s.height, s.width, s.vector],
-        weight_bytes: s.weight_bytes(),
+        weight_bytes: s.weight_bytes_at(args.precision),
+        precision: args.precision,
         conv_flops: s.conv_flops(),
         dense_flops: s.dense_flops(),
         kernel: net.kernel().name(),
@@ -216,7 +223,7 @@ pub fn run(args: &PolicyStepArgs) -> anyhow::Result<()> {
     };
     let t = &report.time;
     println!(
-        "{} ({}-mode, {} x {} x {} + {}), kernel {}: {} inputs, {} steps: median {:.1} us, p10 {:.1} us, min {:.1} us",
+        "{} ({}-mode, {} x {} x {} + {}), kernel {}, {} weights: {} inputs, {} steps: median {:.1} us, p10 {:.1} us, min {:.1} us",
         args.weights.display(),
         args.mode.letter(),
         s.channels,
@@ -224,6 +231,7 @@ pub fn run(args: &PolicyStepArgs) -> anyhow::Result<()> {
         s.width,
         s.vector,
         report.kernel,
+        args.precision.name(),
         n,
         t.count,
         t.median_ns / 1e3,
