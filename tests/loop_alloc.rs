@@ -6,7 +6,7 @@
 //! worker's (from its first decision in the window on, hand-over included). The virtual
 //! camera publishing the frames runs on another thread.
 
-use active_pose::agent::network::PolicyNet;
+use active_pose::agent::network::{PolicyNet, Precision};
 use active_pose::agent::{Acting, AgentConfig, Mode, PoseDrlAgent};
 use active_pose::clock::{Clock, ManualClock};
 use active_pose::control_loop::{
@@ -142,22 +142,37 @@ fn ten_thousand_cycles_with_baseline_steps_allocate_nothing() {
     count_allocations(RandomPolicy::new(4, 9), "random");
 }
 
-/// A Pose-DRL agent with seeded random (Xavier) weights: the same code path as a
-/// trained one.
-fn pose_drl(mode: Mode, rig: &Rig) -> PoseDrlAgent {
+/// A Pose-DRL agent with seeded random (Xavier) weights, its dense weights stored at
+/// `precision`: the same code path as a trained one.
+fn pose_drl(mode: Mode, rig: &Rig, precision: Precision) -> PoseDrlAgent {
     let cfg = AgentConfig::paper(mode);
-    let net = PolicyNet::xavier(PoseDrlAgent::net_shape(&cfg, 128), 5);
+    let mut net = PolicyNet::xavier(PoseDrlAgent::net_shape(&cfg, 128), 5);
+    net.set_precision(precision).unwrap();
     PoseDrlAgent::new(cfg, net, rig, Acting::Greedy, 1).unwrap()
 }
 
 #[test]
 fn ten_thousand_cycles_with_single_target_pose_drl_steps_allocate_nothing() {
-    count_allocations(pose_drl(Mode::Single, &Rig::panoptic_hd()), "drl-s");
+    count_allocations(
+        pose_drl(Mode::Single, &Rig::panoptic_hd(), Precision::F32),
+        "drl-s",
+    );
+}
+
+#[test]
+fn ten_thousand_cycles_with_f16_single_target_pose_drl_steps_allocate_nothing() {
+    count_allocations(
+        pose_drl(Mode::Single, &Rig::panoptic_hd(), Precision::F16),
+        "drl-s-f16",
+    );
 }
 
 #[test]
 fn ten_thousand_cycles_with_multi_target_pose_drl_steps_allocate_nothing() {
-    count_allocations(pose_drl(Mode::Multi, &Rig::panoptic_hd()), "drl-m");
+    count_allocations(
+        pose_drl(Mode::Multi, &Rig::panoptic_hd(), Precision::F32),
+        "drl-m",
+    );
 }
 
 /// Runs 2,000 warm-up cycles, then counts the loop thread's allocations and frees over
