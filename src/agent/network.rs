@@ -1190,10 +1190,10 @@ const TANH_CLAMP: f32 = 10.0;
 /// Odd polynomial of tanh below [`TANH_SMALL`], highest degree first (Cephes `tanhf`).
 const TANH_POLY: [f32; 5] = [
     -5.704_988_7e-3,
-    2.063_908_9e-2,
+    2.063_909e-2,
     -5.373_971_6e-2,
     1.333_144_2e-1,
-    -3.333_328_2e-1,
+    -3.333_328e-1,
 ];
 /// Polynomial of exp(r) - 1 - r over r^2 on |r| <= ln(2)/2, highest degree first
 /// (Cephes `expf`).
@@ -1203,7 +1203,7 @@ const EXP_POLY: [f32; 6] = [
     8.333_452e-3,
     4.166_579_6e-2,
     1.666_666_5e-1,
-    5.000_000_1e-1,
+    0.5,
 ];
 /// ln(2) split in a part exact in f32 and the rest, for the range reduction of exp.
 const LN2_HI: f32 = 0.693_359_4;
@@ -1644,6 +1644,9 @@ mod avx512 {
     use super::CONV1_FILTERS;
     use std::arch::x86_64::*;
 
+    /// Channels ahead of the one being convolved whose rows are prefetched.
+    const PREFETCH: usize = 2;
+
     /// The first `n` (at most 16) lanes.
     fn lanes(n: usize) -> __mmask16 {
         ((1u32 << n.min(16)) - 1) as __mmask16
@@ -1670,6 +1673,11 @@ mod avx512 {
     ) {
         let mut acc = [[_mm512_setzero_ps(); G]; CONV1_FILTERS];
         for c in 0..c_in {
+            // The three rows of a channel PREFETCH channels ahead, into L1.
+            let ahead = row0.wrapping_add((c + PREFETCH) * plane);
+            for line in (0..3 * w).step_by(16) {
+                _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(line).cast());
+            }
             for ky in 0..3 {
                 // SAFETY: within the map and the weights, as the caller guarantees;
                 // masked-off lanes are not read.
