@@ -829,6 +829,27 @@ fn eval_refuses_missing_garbage_and_nan_weight_files_by_name() {
     active_pose::agent::network::write_safetensors(&bad, &views, &meta).unwrap();
     let err = eval_failure("m", &bad);
     assert_mentions(&err, &[&shown(&bad), data[6].0, "17"]);
+
+    // A weight beyond f16's range: fine in f32, refused by name with --precision f16.
+    data[6].2[17] = 0.0;
+    data[12].2[5] = 70000.0;
+    let big = s.path("beyond-f16.safetensors");
+    let views: Vec<(&str, Vec<usize>, &[f32])> = data
+        .iter()
+        .map(|(n, d, v)| (*n, d.clone(), v.as_slice()))
+        .collect();
+    active_pose::agent::network::write_safetensors(&big, &views, &meta).unwrap();
+    let step = |precision: &str| {
+        let mut c = active_pose();
+        c.args(["eval", "--mode", "m", "--seeds", "1", "--scenes", "1"])
+            .args(["--sequences", "1", "--no-curve", "--precision", precision])
+            .arg("--policy")
+            .arg(&big);
+        c
+    };
+    success(&mut step("f32"));
+    let err = failure(&mut step("f16"));
+    assert_mentions(&err, &[&shown(&big), data[12].0, "70000", "f16"]);
 }
 
 #[test]
