@@ -147,7 +147,7 @@ impl NetShape {
 
     /// Bytes of weights and biases a forward pass reads at `precision`: the dense
     /// weight matrices take 2 bytes a value in f16, everything else 4. For the S state
-    /// 4,284,604 in f16, for M 3,455,164.
+    /// 4,284,604 in f16, for M (92) 3,455,164.
     pub fn weight_bytes_at(&self, precision: Precision) -> usize {
         let shapes = tensor_shapes(self);
         let dense_bytes = match precision {
@@ -1205,8 +1205,10 @@ const EXP_POLY: [f32; 6] = [
     1.666_666_5e-1,
     0.5,
 ];
-/// ln(2) split in a part exact in f32 and the rest, for the range reduction of exp.
+/// ln(2) split in a part exact in f32 and the rest, for the range reduction of exp:
+/// the exact part.
 const LN2_HI: f32 = 0.693_359_4;
+/// The rest of ln(2) after [`LN2_HI`].
 const LN2_LO: f32 = -2.121_944_4e-4;
 
 /// tanh in f32 within 1e-7 of the exact value (the unit test's bound over [-20, 20]),
