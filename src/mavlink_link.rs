@@ -17,13 +17,16 @@
 //!   heap) through the pure [`VehicleState::apply`].
 //! - Senders encode on the stack (and sign) in the caller's thread, number the frame
 //!   and hand it to a send thread through a second lock-free SPSC queue
-//!   ([`TX_QUEUE_CAPACITY`] frames), waking it with `Thread::unpark` (an atomic swap,
-//!   and a futex wake only when it sleeps). The send thread writes one datagram (UDP,
-//!   to a peer address behind a mutex the receive thread takes only when a `udpin`
-//!   link learns a new vehicle address) or frame (serial), so the control loop makes
-//!   no I/O call and takes no lock: a write the kernel or the host stalls (a CI run saw
-//!   one UDP send take 29 ms) stalls the send thread, not the cycle. A full queue
-//!   drops the frame and counts it.
+//!   ([`TX_QUEUE_CAPACITY`] frames). The send thread polls the queue every
+//!   [`TX_POLL`] and writes one datagram (UDP, to a peer address behind a mutex the
+//!   receive thread takes only when a `udpin` link learns a new vehicle address) or
+//!   frame (serial). So the control loop makes no system call and takes no lock to
+//!   send: a write the kernel or the host stalls (a CI run saw one UDP send take
+//!   29 ms) stalls the send thread, not the cycle. The loop does not wake the send
+//!   thread either: a wake-up takes the other CPU's run-queue lock, and on a VM whose
+//!   other vCPU the host has descheduled the waker can spin for the host's time slice
+//!   (a 100,000-cycle `bench` saw the setpoint stage, whose only system call was
+//!   then that wake-up, take 36 ms once). A full queue drops the frame and counts it.
 //! - No clock is read here: every function that needs the time takes `now_ns` (the
 //!   loop's injected clock, see [`crate::clock`]).
 //!
@@ -88,6 +91,10 @@ const TX_QUEUE_SLOTS: usize = 64;
 /// Frames the send queue holds; a frame sent when it is full is dropped and counted
 /// ([`LinkCounters::send_queue_full`]). A cycle sends at most 3.
 pub const TX_QUEUE_CAPACITY: usize = TX_QUEUE_SLOTS - 1;
+
+/// How often the send thread looks for queued frames: the most a setpoint waits before
+/// its write (polled, so the control loop never has to wake the thread).
+pub const TX_POLL: Duration = Duration::from_micros(200);
 
 /// How long the receive thread may block in one read before it checks for shutdown.
 const RX_WAKE: Duration = Duration::from_millis(100);
@@ -1769,9 +1776,6 @@ impl MavlinkLink {
             self.counts.send_queue_full += 1;
             return self.count_error(SendError::QueueFull);
         }
-        if let Some(t) = &self.tx_thread {
-            t.thread().unpark();
-        }
         self.last_sequence = Some(self.next_sequence);
         self.next_sequence = self.next_sequence.wrapping_add(1);
         Ok(())
@@ -1788,7 +1792,6 @@ impl Drop for MavlinkLink {
         self.stop.store(true, Ordering::Release);
         if let Some(thread) = self.tx_thread.take() {
             // It writes what is queued (a release of gimbal control, say), then stops.
-            thread.thread().unpark();
             let _ = thread.join();
         }
         if let Some(thread) = self.rx_thread.take() {
@@ -1867,8 +1870,8 @@ fn receive_loop(
     }
 }
 
-/// The send thread: writes every queued frame, then sleeps until woken (or 100 ms
-/// pass); returns once `stop` is set and the queue is empty.
+/// The send thread: writes every queued frame, then sleeps for [`TX_POLL`]; returns
+/// once `stop` is set and the queue is empty.
 fn send_loop(
     transport: &Transport,
     mut consumer: heapless::spsc::Consumer<'static, MAVLinkV2MessageRaw>,
@@ -1896,7 +1899,7 @@ fn send_loop(
         if stopping {
             return;
         }
-        std::thread::park_timeout(RX_WAKE);
+        std::thread::sleep(TX_POLL);
     }
 }
 
