@@ -1244,22 +1244,23 @@ mod tests {
 
     type TestLoop = ControlLoop<AtRest, Frames, Nowhere, InlineDecisions<RandomPolicy>, Jump>;
 
-    fn test_loop(
-        fresh: fn(u64) -> bool,
+    /// The loop's I/O: a vehicle at rest at `at` (its first poll `slow`, following the
+    /// setpoints if `following`) and frames from `slot` in the cycles `fresh` says.
+    fn at_rest_io(
+        at: ViewAngles,
+        clock: &std::rc::Rc<ManualClock>,
+        slot: Box<MaybeUninit<Observation>>,
         slow: Option<Slow>,
-    ) -> (TestLoop, std::rc::Rc<ManualClock>) {
-        let rig = Rig::panoptic_hd();
-        let at = rig.angles(0);
-        let clock = std::rc::Rc::new(ManualClock::new(1_000_000_000));
-        let mut slot = Box::new_uninit();
-        Observation::init_in_place(&mut slot);
-        let io = LoopIo {
+        fresh: fn(u64) -> bool,
+        following: bool,
+    ) -> LoopIo<AtRest, Frames, Nowhere> {
+        LoopIo {
             vehicle: AtRest {
                 at,
                 slow,
                 clock: clock.clone(),
                 sent: Vec::new(),
-                following: true,
+                following,
                 steal: None,
             },
             observations: Frames {
@@ -1270,7 +1271,19 @@ mod tests {
                 clock: clock.clone(),
             },
             outputs: Nowhere,
-        };
+        }
+    }
+
+    fn test_loop(
+        fresh: fn(u64) -> bool,
+        slow: Option<Slow>,
+    ) -> (TestLoop, std::rc::Rc<ManualClock>) {
+        let rig = Rig::panoptic_hd();
+        let at = rig.angles(0);
+        let clock = std::rc::Rc::new(ManualClock::new(1_000_000_000));
+        let mut slot = Box::new_uninit();
+        Observation::init_in_place(&mut slot);
+        let io = at_rest_io(at, &clock, slot, slow, fresh, true);
         let decisions = InlineDecisions::new(RandomPolicy::new(4, 1));
         let lp = ControlLoop::new(LoopConfig::default(), rig, io, decisions, Jump, at, 0);
         (lp, clock)
@@ -1300,24 +1313,7 @@ mod tests {
             elevation_max: 1.5,
         };
         let planner = crate::motion::OrbitPlanner::new(limits, start).unwrap();
-        let io = LoopIo {
-            vehicle: AtRest {
-                at: start,
-                slow: None,
-                clock: clock.clone(),
-                sent: Vec::new(),
-                following: false,
-                steal: None,
-            },
-            observations: Frames {
-                slot,
-                cycle: 0,
-                has: false,
-                fresh: |_| true,
-                clock: clock.clone(),
-            },
-            outputs: Nowhere,
-        };
+        let io = at_rest_io(start, &clock, slot, None, |_| true, false);
         let decisions = InlineDecisions::new(RandomPolicy::new(4, 1));
         let mut lp = ControlLoop::new(LoopConfig::default(), rig, io, decisions, planner, start, 0);
         // Out of offboard, at the target: settled, but no view is taken. The vehicle
@@ -1396,24 +1392,7 @@ mod tests {
             let obs = Observation::init_in_place(&mut slot);
             obs.people = 1;
             obs.detections[0].feature[0] = 1.0;
-            let io = LoopIo {
-                vehicle: AtRest {
-                    at,
-                    slow: None,
-                    clock: clock.clone(),
-                    sent: Vec::new(),
-                    following: true,
-                    steal: None,
-                },
-                observations: Frames {
-                    slot,
-                    cycle: 0,
-                    has: false,
-                    fresh: |_| true,
-                    clock: clock.clone(),
-                },
-                outputs: Nowhere,
-            };
+            let io = at_rest_io(at, &clock, slot, None, |_| true, true);
             let decisions = InlineDecisions::new(MapReader(need));
             // Budgets of a whole period: an overrun (a cold first cycle on a loaded
             // machine) would hold a cycle and skip a frame this test counts.
