@@ -229,17 +229,34 @@ pub trait Trajectory {
     fn step(&mut self, target: ViewAngles, dt_s: f64) -> OrbitSetpoint;
 }
 
-/// A missed deadline not explained by a late start or by CPU time, waiting for the
-/// steal count of its CPU.
+/// A slow cycle (a missed deadline, or a cycle over its budget) that neither a late
+/// start nor its CPU time explains, waiting for the host's evidence: the steal count of
+/// its CPU ([`crate::steal`]) and the other CPUs' witnesses ([`crate::stall_witness`]).
 #[derive(Clone, Copy, Debug)]
-struct PendingMiss {
+struct PendingSlow {
     cpu: usize,
-    /// Steal ticks of `cpu` when the cycle woke.
-    ticks: u64,
-    /// Deadlines missed.
-    missed: u64,
-    /// When it was found (monotonic, ns).
-    detected_ns: u64,
+    /// Steal ticks of `cpu` when the cycle woke (misses only: the 10 ms tick is too
+    /// coarse for an overrun of the 2 ms budget).
+    ticks: Option<u64>,
+    /// Deadlines missed (1 for an overrun).
+    count: u64,
+    /// The slow window (monotonic ns).
+    from_ns: u64,
+    to_ns: u64,
+    /// How much of the window a VM stall must cover for the rest to have fitted (in
+    /// the period for a miss, in the budget for an overrun), ns.
+    excess_ns: u64,
+}
+
+/// What the host's evidence makes of a [`PendingSlow`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum SlowCause {
+    /// The steal count of its CPU moved.
+    Steal,
+    /// Every other CPU's witness was not run over the excess: the VM stopped.
+    VmStall,
+    /// Nothing from the host explains it: the loop's own.
+    Own,
 }
 
 /// How long after a miss a steal sample must be taken to clear the host: the kernel
@@ -257,6 +274,11 @@ pub struct LoopCounters {
     /// stalled the cycle (preempted it, or the hypervisor stole its CPU), its own work
     /// did not overrun.
     pub host_stall_overruns: u64,
+    /// Of those, the ones over whose excess the witness of every other CPU was not run
+    /// either ([`crate::stall_witness`]): the whole VM stopped, charging the lost time
+    /// to the cycle as CPU time. The rest (see [`Self::own_cycle_overruns`]) are the
+    /// loop's own.
+    pub vm_stall_overruns: u64,
     /// The largest thread CPU time of one cycle, ns, and that cycle's number.
     pub max_cycle_cpu_ns: u64,
     /// The cycle of `max_cycle_cpu_ns`.
@@ -280,6 +302,9 @@ pub struct LoopCounters {
     /// `/proc/stat` steal count moved; see [`crate::steal`]), which CPU time cannot
     /// show on a kernel without paravirt steal accounting.
     pub steal_misses: u64,
+    /// Of those, the ones over whose excess the witness of every other CPU was not run
+    /// either ([`crate::stall_witness`]): the whole VM stopped.
+    pub vm_stall_misses: u64,
     /// Observations taken in.
     pub observations: u64,
     /// Observations dropped as invalid ([`Observation::validate`]: counts, map shape,
@@ -330,11 +355,21 @@ pub struct LoopCounters {
 }
 
 impl LoopCounters {
-    /// The missed deadlines that no late start, host stall or steal explains: the
-    /// loop's own.
+    /// The missed deadlines that no late start, host stall, steal or VM stall
+    /// explains: the loop's own.
     pub fn own_missed_deadlines(&self) -> u64 {
-        self.missed_deadlines
-            .saturating_sub(self.late_start_misses + self.host_stall_misses + self.steal_misses)
+        self.missed_deadlines.saturating_sub(
+            self.late_start_misses
+                + self.host_stall_misses
+                + self.steal_misses
+                + self.vm_stall_misses,
+        )
+    }
+
+    /// The cycle overruns that no host stall or VM stall explains: the loop's own.
+    pub fn own_cycle_overruns(&self) -> u64 {
+        self.cycle_overruns
+            .saturating_sub(self.host_stall_overruns + self.vm_stall_overruns)
     }
 }
 
@@ -504,8 +539,12 @@ pub struct ControlLoop<V, O, S, P, T> {
     last_cycle_cpu_ns: u64,
     /// Steal time of the loop's CPU (see [`crate::steal`]), when checked.
     steal: Option<crate::steal::StealProbe>,
-    /// A miss waiting for the steal count to say whether the host took the CPU.
-    pending_steal: Option<PendingMiss>,
+    /// The other CPUs' stall witnesses (see [`crate::stall_witness`]), when checked.
+    witness: Option<crate::stall_witness::WitnessProbe>,
+    /// A miss waiting for the host's evidence.
+    pending_miss: Option<PendingSlow>,
+    /// An overrun waiting for the host's evidence.
+    pending_overrun: Option<PendingSlow>,
     fused: FusedEstimate,
     timings: StageTimings,
 }
@@ -552,7 +591,9 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             hold_next: false,
             last_cycle_cpu_ns: 0,
             steal: None,
-            pending_steal: None,
+            witness: None,
+            pending_miss: None,
+            pending_overrun: None,
             fused: FusedEstimate {
                 active_view: 0,
                 frame: 0,
@@ -614,8 +655,17 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         self.steal = Some(probe);
     }
 
+    /// Checks the loop's own missed deadlines and overruns against the stall witnesses
+    /// of the other CPUs ([`crate::stall_witness`]): one over whose excess every other
+    /// CPU's witness was not run either is counted in [`LoopCounters::vm_stall_misses`]
+    /// or [`LoopCounters::vm_stall_overruns`].
+    pub fn check_witness(&mut self, probe: crate::stall_witness::WitnessProbe) {
+        self.witness = Some(probe);
+    }
+
     /// Runs cycles on absolute deadlines until `stop` returns true (checked between
-    /// cycles). The only blocking call is the sleep between cycles.
+    /// cycles). The only blocking call is the sleep between cycles (and, after the
+    /// last, a wait of at most a second for the host's evidence on a slow cycle).
     pub fn run(&mut self, clock: &dyn Clock, mut stop: impl FnMut(&LoopCounters) -> bool) {
         let period = (1e9 / self.cfg.rate_hz) as u64;
         let mut deadline = clock.now_ns();
@@ -623,7 +673,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             clock.sleep_until(deadline);
             let woke = clock.now_ns();
             let woke_real = crate::clock::monotonic_ns();
-            self.resolve_steal(woke_real);
+            self.resolve_pending(woke_real);
             let cpu = crate::steal::current_cpu();
             let steal_at_wake = self.steal.as_ref().and_then(|p| p.ticks(cpu));
             self.cycle(clock, deadline);
@@ -634,44 +684,90 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                 let missed = (now - deadline) / period + 1;
                 self.counters.missed_deadlines += missed;
                 let wall = now - woke;
-                let real = crate::clock::monotonic_ns().saturating_sub(woke_real);
+                let ended_real = crate::clock::monotonic_ns();
+                let real = ended_real.saturating_sub(woke_real);
                 if wall <= period {
                     // The cycle's work fit in a period: it started too late.
                     self.counters.late_start_misses += missed;
                 } else if own_share(wall, self.last_cycle_cpu_ns, real) <= period {
                     // Its CPU time fit in a period: the host stalled it.
                     self.counters.host_stall_misses += missed;
-                } else if let Some(ticks) = steal_at_wake {
-                    // The loop's own, unless the steal count moved meanwhile.
-                    let p = self.pending_steal.get_or_insert(PendingMiss {
+                } else if steal_at_wake.is_some() || self.witness.is_some() {
+                    // The loop's own, unless the host's evidence says otherwise. The
+                    // period in real time (the clock may be scaled): period * real / wall.
+                    let period_real = (period as f64 * real as f64 / wall as f64) as u64;
+                    let slow = PendingSlow {
                         cpu,
-                        ticks,
-                        missed: 0,
-                        detected_ns: crate::clock::monotonic_ns(),
-                    });
-                    p.missed += missed;
+                        ticks: steal_at_wake,
+                        count: missed,
+                        from_ns: woke_real,
+                        to_ns: ended_real,
+                        excess_ns: real.saturating_sub(period_real),
+                    };
+                    match &mut self.pending_miss {
+                        // Back to back with the last one: one slow stretch.
+                        Some(p) if p.cpu == cpu => {
+                            p.count += missed;
+                            p.to_ns = ended_real;
+                            p.excess_ns = p.excess_ns.max(slow.excess_ns);
+                        }
+                        p => *p = Some(slow),
+                    }
                 }
                 deadline += missed * period;
                 self.hold_next = true;
             }
         }
+        // Settle a slow stretch of the last cycles (bounded by `judge`'s second).
+        while self.pending_miss.is_some() || self.pending_overrun.is_some() {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+            self.resolve_pending(crate::clock::monotonic_ns());
+        }
     }
 
-    /// Settles a pending miss: the host's if the steal count of its CPU moved, the
-    /// loop's own once a sample taken [`STEAL_SETTLE_NS`] after it shows no move (or
-    /// after a second without samples).
-    fn resolve_steal(&mut self, now_real_ns: u64) {
-        let (Some(p), Some(probe)) = (self.pending_steal, &self.steal) else {
-            return;
-        };
-        if probe.ticks(p.cpu).is_some_and(|t| t > p.ticks) {
-            self.counters.steal_misses += p.missed;
-            self.pending_steal = None;
-        } else if probe.sampled_ns() >= p.detected_ns + STEAL_SETTLE_NS
-            || now_real_ns >= p.detected_ns + 1_000_000_000
+    /// Settles the pending miss and overrun whose evidence is in (see [`Self::judge`]).
+    fn resolve_pending(&mut self, now_real_ns: u64) {
+        if let Some(p) = self.pending_miss
+            && let Some(cause) = self.judge(&p, now_real_ns)
         {
-            self.pending_steal = None;
+            match cause {
+                SlowCause::Steal => self.counters.steal_misses += p.count,
+                SlowCause::VmStall => self.counters.vm_stall_misses += p.count,
+                SlowCause::Own => {}
+            }
+            self.pending_miss = None;
         }
+        if let Some(p) = self.pending_overrun {
+            let cause = self.judge(&p, now_real_ns);
+            if cause == Some(SlowCause::VmStall) {
+                self.counters.vm_stall_overruns += p.count;
+            }
+            if cause.is_some() {
+                self.pending_overrun = None;
+            }
+        }
+    }
+
+    /// The cause of a slow stretch, once the evidence is in (`None`: not yet): steal
+    /// if its CPU's count moved; a VM stall if every other CPU's witness was not run
+    /// over its excess; else the loop's own, once a steal sample taken
+    /// [`STEAL_SETTLE_NS`] after it and every witness's wake-up after it are in (or a
+    /// second later, whatever arrived).
+    fn judge(&self, p: &PendingSlow, now_real_ns: u64) -> Option<SlowCause> {
+        use crate::stall_witness::Verdict;
+        let steal = p.ticks.and_then(|t| self.steal.as_ref().map(|s| (t, s)));
+        if steal.is_some_and(|(t, s)| s.ticks(p.cpu).is_some_and(|now| now > t)) {
+            return Some(SlowCause::Steal);
+        }
+        let witness = self.witness.as_ref().map_or(Verdict::NoWitness, |w| {
+            w.stalled_elsewhere(p.cpu, p.from_ns, p.to_ns)
+        });
+        if matches!(witness, Verdict::StalledElsewhere(ns) if ns >= p.excess_ns) {
+            return Some(SlowCause::VmStall);
+        }
+        let steal_in = steal.is_none_or(|(_, s)| s.sampled_ns() >= p.to_ns + STEAL_SETTLE_NS);
+        let witness_in = witness != Verdict::Unsettled;
+        (steal_in && witness_in || now_real_ns >= p.to_ns + 1_000_000_000).then_some(SlowCause::Own)
     }
 
     /// One cycle at `deadline_ns` (public for tests that drive time themselves).
@@ -684,6 +780,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         let mut marks = [0u64; STAGES + 1];
         let cpu_start = crate::clock::thread_cpu_ns();
         let faults_start = crate::clock::thread_page_faults();
+        let cpu_id = crate::steal::current_cpu();
         marks[0] = work();
         // 1. Telemetry.
         let tel = self.vehicle.poll(start);
@@ -853,6 +950,17 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             self.counters.cycle_overruns += 1;
             if cpu <= budget {
                 self.counters.host_stall_overruns += 1;
+            } else if self.witness.is_some() {
+                // The loop's own unless the other CPUs' witnesses saw the VM stop. One
+                // still pending (an overrun in the last few cycles) stays own.
+                self.pending_overrun = Some(PendingSlow {
+                    cpu: cpu_id,
+                    ticks: None,
+                    count: 1,
+                    from_ns: marks[0],
+                    to_ns: end,
+                    excess_ns: wall - budget,
+                });
             }
             self.hold_next = true;
         }
@@ -1560,6 +1668,65 @@ mod tests {
         let c = run_with_a_long_first_cycle(false);
         assert_eq!(c.missed_deadlines, 10, "{c:?}");
         assert_eq!((c.late_start_misses, c.host_stall_misses), (0, 10), "{c:?}");
+    }
+
+    /// Runs `run` for 3 cycles, the first poll `slow`, with a witness on another CPU
+    /// that was not run at all if `vm_stopped`, else ran throughout.
+    fn run_witnessed(slow: Slow, vm_stopped: bool) -> LoopCounters {
+        let (mut lp, clock) = test_loop(|_| false, Some(slow));
+        // A CPU id no thread runs on: always another CPU than the loop's.
+        let probe = crate::stall_witness::WitnessProbe::manual(&[100_000]);
+        if vm_stopped {
+            probe.not_run(100_000, 0, u64::MAX / 2, u64::MAX);
+        } else {
+            probe.not_run(100_000, 0, 1, u64::MAX);
+        }
+        lp.check_witness(probe);
+        lp.run(&*clock, |c| c.cycles >= 3);
+        *lp.counters()
+    }
+
+    /// 3 ms of CPU time while the loop's clock moves 10 periods: 10 missed deadlines.
+    const LONG_BUSY: Slow = Slow {
+        busy: true,
+        real_ns: 3_000_000,
+        clock_ns: 100_000_000,
+    };
+
+    #[test]
+    fn a_deadline_missed_while_every_other_cpu_stopped_too_is_a_vm_stall_miss() {
+        let c = run_witnessed(LONG_BUSY, true);
+        assert_eq!(c.missed_deadlines, 10, "{c:?}");
+        assert_eq!(
+            (c.vm_stall_misses, c.own_missed_deadlines()),
+            (10, 0),
+            "{c:?}"
+        );
+        let c = run_witnessed(LONG_BUSY, false);
+        assert_eq!(
+            (c.vm_stall_misses, c.own_missed_deadlines()),
+            (0, 10),
+            "{c:?}"
+        );
+    }
+
+    #[test]
+    fn an_overrun_while_every_other_cpu_stopped_too_is_a_vm_stall_overrun() {
+        // 3 ms of CPU time against the 2 ms budget, within the period.
+        let c = run_witnessed(Slow::busy(3_000_000), true);
+        assert_eq!((c.cycle_overruns, c.missed_deadlines), (1, 0), "{c:?}");
+        assert_eq!(
+            (c.vm_stall_overruns, c.own_cycle_overruns()),
+            (1, 0),
+            "{c:?}"
+        );
+        let c = run_witnessed(Slow::busy(3_000_000), false);
+        assert_eq!(
+            (c.vm_stall_overruns, c.own_cycle_overruns()),
+            (0, 1),
+            "{c:?}"
+        );
+        assert_eq!(c.host_stall_overruns, 0, "{c:?}");
     }
 
     #[test]

@@ -29,6 +29,7 @@ pub mod replay_store;
 pub mod rig;
 pub mod signing;
 pub mod skeleton;
+pub mod stall_witness;
 pub mod steal;
 pub mod transport;
 pub mod virtual_camera;

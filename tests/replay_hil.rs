@@ -110,12 +110,18 @@ fn check(report: &serde_json::Value, record: &serde_json::Value, twin: &serde_js
         "loop work: {}\nworst cycle: {}",
         report["budget_table"], report["worst_cycle"]
     );
-    // The cycle's work within budget at p99 (see `assert_cycle_work_within_budget`);
-    // missed deadlines printed by cause, not asserted: a 100,000-cycle bench saw stalls
-    // of 36-52 ms in stages without a system call that neither CPU time nor the steal
-    // count explains, about one per 500 s. The policy decides off the cycle.
+    // The cycle's work within budget at p99 (see `assert_cycle_work_within_budget`),
+    // and no deadline missed by the loop's own work: a late start, or a stall of the
+    // host (CPU time, the steal count, or the other CPU's stall witness says so; a
+    // 100,000-cycle bench saw the whole VM stop for 36-52 ms about once per 500 s) is
+    // not the loop's. The policy decides off the cycle.
     common::assert_cycle_work_within_budget(report);
-    common::print_deadlines(report);
+    let (own_misses, own_overruns) = common::print_deadlines(report);
+    assert_eq!(
+        own_misses, 0,
+        "deadlines missed by the loop's own work: {c}"
+    );
+    eprintln!("cycle overruns by the loop's own work: {own_overruns}");
     assert_eq!(c["decisions_refused"], 0, "{c}");
     assert!(
         c["decision_wait_cycles"].as_u64().unwrap() > 0,

@@ -61,10 +61,19 @@ pub struct BenchReport {
     pub host_stall_misses: u64,
     /// Of those, misses during which the hypervisor stole the loop's CPU.
     pub steal_misses: u64,
+    /// Of those, misses during which the whole VM stopped (the other CPUs' witnesses).
+    pub vm_stall_misses: u64,
+    /// The missed deadlines none of the above explains: the loop's own.
+    pub own_missed_deadlines: u64,
     /// Cycles whose wall time exceeded the cycle budget.
     pub cycle_overruns: u64,
     /// Of those, cycles whose thread CPU time stayed within the budget (host stalls).
     pub host_stall_overruns: u64,
+    /// Of those, cycles during whose excess the whole VM stopped (the other CPUs'
+    /// witnesses).
+    pub vm_stall_overruns: u64,
+    /// The cycle overruns none of the above explains: the loop's own.
+    pub own_cycle_overruns: u64,
     /// The loop's per-stage work against the budgets, from the flight.
     pub loop_stages: Vec<BudgetRow>,
     /// Frame capture to setpoint read by firmware-sim, stage by stage (real time).
@@ -276,24 +285,32 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         late_start_misses: session.report.counters.late_start_misses,
         host_stall_misses: session.report.counters.host_stall_misses,
         steal_misses: session.report.counters.steal_misses,
+        vm_stall_misses: session.report.counters.vm_stall_misses,
+        own_missed_deadlines: session.report.counters.own_missed_deadlines(),
         cycle_overruns: session.report.counters.cycle_overruns,
         host_stall_overruns: session.report.counters.host_stall_overruns,
+        vm_stall_overruns: session.report.counters.vm_stall_overruns,
+        own_cycle_overruns: session.report.counters.own_cycle_overruns(),
         loop_stages: session.report.budget_table.clone(),
         end_to_end: session.report.end_to_end_table.clone(),
         end_to_end_matched: session.report.end_to_end_matched,
         isolated,
     };
     println!(
-        "loop: {} cycles against firmware-sim at time scale {}, SCHED_FIFO {}, cycle overruns {} ({} host stalls: CPU time within budget), missed deadlines {} ({} after a late start, {} host stalls, {} steal)",
+        "loop: {} cycles against firmware-sim at time scale {}, SCHED_FIFO {}, cycle overruns {} ({} host stalls: CPU time within budget, {} VM stalls; {} own), missed deadlines {} ({} after a late start, {} host stalls, {} steal, {} VM stalls; {} own)",
         report.cycles,
         report.time_scale,
         if report.realtime { "yes" } else { "no" },
         report.cycle_overruns,
         report.host_stall_overruns,
+        report.vm_stall_overruns,
+        report.own_cycle_overruns,
         report.missed_deadlines,
         report.late_start_misses,
         report.host_stall_misses,
-        report.steal_misses
+        report.steal_misses,
+        report.vm_stall_misses,
+        report.own_missed_deadlines
     );
     print!("{}", format_table(&report.loop_stages));
     println!(

@@ -473,7 +473,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(report)?);
     } else {
         println!(
-            "summary: {} active-views, mean error {:.1} mm, {:.1} views, travel {:.2} s per active-view; cycle work p50 {:.1} us p99 {:.1} us max {:.1} us; overruns {} ({} host stalls), missed deadlines {} ({} late starts, {} host stalls, {} steal), frames in motion ignored {}, invalid observations {}; {:.1} s wall",
+            "summary: {} active-views, mean error {:.1} mm, {:.1} views, travel {:.2} s per active-view; cycle work p50 {:.1} us p99 {:.1} us max {:.1} us; overruns {} ({} host stalls, {} VM stalls), missed deadlines {} ({} late starts, {} host stalls, {} steal, {} VM stalls), frames in motion ignored {}, invalid observations {}; {:.1} s wall",
             report.active_views.len(),
             report.mean_error_mm,
             report.mean_views,
@@ -483,10 +483,12 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             report.cycle_us[4],
             counters.cycle_overruns,
             counters.host_stall_overruns,
+            counters.vm_stall_overruns,
             counters.missed_deadlines,
             counters.late_start_misses,
             counters.host_stall_misses,
             counters.steal_misses,
+            counters.vm_stall_misses,
             counters.frames_in_motion,
             counters.invalid_observations,
             session.wall_s

@@ -184,13 +184,21 @@ pub fn fly(
         observations,
         outputs,
     };
-    let realtime = crate::clock::set_realtime_priority(loop_cfg.realtime_priority);
+    let priority = loop_cfg.realtime_priority;
+    let realtime = crate::clock::set_realtime_priority(priority);
     crate::clock::flush_denormals_to_zero();
     let mut lp = ControlLoop::new(loop_cfg, rig.clone(), io, decisions, planner, start, first);
-    // Own misses are checked against the hypervisor's steal count (a VM's host).
+    // Own misses and overruns are checked against the hypervisor's steal count and
+    // the other CPUs' stall witnesses (a VM's host).
     let steal = crate::steal::StealMonitor::start();
     if let Some(m) = &steal {
         lp.check_steal(m.probe());
+    }
+    let witness = realtime
+        .then(|| crate::stall_witness::StallWitness::start(priority))
+        .flatten();
+    if let Some(w) = &witness {
+        lp.check_witness(w.probe());
     }
     tracing::info!(
         rate_hz = cfg.control.rate_hz,
@@ -198,7 +206,7 @@ pub fn fly(
         "control loop running"
     );
     lp.run(clock, stop);
-    drop(steal);
+    drop((steal, witness));
     let counters = *lp.counters();
 
     // Shutdown: release the gimbal and drain the outputs.

@@ -504,7 +504,7 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
         fraction: total as f64 / (published + camera_dropped).max(1) as f64,
         tolerance,
     };
-    let own_overruns = c.cycle_overruns - c.host_stall_overruns;
+    let own_overruns = c.own_cycle_overruns();
     let own_missed = c.own_missed_deadlines();
     let period_s = 1.0 / cfg.control.rate_hz;
     let flown_s = (c.cycles + c.missed_deadlines) as f64 * period_s;
@@ -517,13 +517,15 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
             name: "no overrun and no missed deadline by the loop's own work".into(),
             passed: own_overruns == 0 && own_missed == 0,
             measured: format!(
-                "{own_overruns} own overruns ({} overruns, {} host stalls); {own_missed} own misses ({} missed, {} late starts, {} host stalls, {} steal); most CPU in a cycle {:.0} us",
+                "{own_overruns} own overruns ({} overruns, {} host stalls, {} VM stalls); {own_missed} own misses ({} missed, {} late starts, {} host stalls, {} steal, {} VM stalls); most CPU in a cycle {:.0} us",
                 c.cycle_overruns,
                 c.host_stall_overruns,
+                c.vm_stall_overruns,
                 c.missed_deadlines,
                 c.late_start_misses,
                 c.host_stall_misses,
                 c.steal_misses,
+                c.vm_stall_misses,
                 c.max_cycle_cpu_ns as f64 / 1000.0
             ),
             required: "0 and 0".into(),
@@ -656,13 +658,15 @@ fn print_summary(r: &SoakReport) {
         anon(&r.simulator_anon)
     );
     println!(
-        "loop: overruns {} ({} host stalls), missed deadlines {} ({} late starts, {} host stalls, {} steal), most CPU in a cycle {:.0} us; observations {}, lost frames {}, invalid {}, duplicate {}, out of order {}, future {}, stale-hold cycles {}, setpoints withheld {}",
+        "loop: overruns {} ({} host stalls, {} VM stalls), missed deadlines {} ({} late starts, {} host stalls, {} steal, {} VM stalls), most CPU in a cycle {:.0} us; observations {}, lost frames {}, invalid {}, duplicate {}, out of order {}, future {}, stale-hold cycles {}, setpoints withheld {}",
         c.cycle_overruns,
         c.host_stall_overruns,
+        c.vm_stall_overruns,
         c.missed_deadlines,
         c.late_start_misses,
         c.host_stall_misses,
         c.steal_misses,
+        c.vm_stall_misses,
         c.max_cycle_cpu_ns as f64 / 1000.0,
         c.observations,
         c.lost_frames,

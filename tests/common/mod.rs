@@ -107,24 +107,33 @@ pub fn assert_cycle_work_within_budget(report: &serde_json::Value) {
 }
 
 /// Prints a run's missed deadlines and overruns by cause (a `demo --json` report) and
-/// returns the deadlines missed by the loop's own work.
+/// returns the deadlines missed and the overruns by the loop's own work.
 #[allow(dead_code)] // used by some of the test binaries that include this module
-pub fn print_deadlines(report: &serde_json::Value) -> u64 {
+pub fn print_deadlines(report: &serde_json::Value) -> (u64, u64) {
     let c = &report["counters"];
     let n = |k: &str| c[k].as_u64().unwrap_or_else(|| panic!("counter {k}: {c}"));
     eprintln!(
-        "missed deadlines {} (late starts {}, host stalls {}, steal {}); overruns {} (host stalls {}); \
+        "missed deadlines {} (late starts {}, host stalls {}, steal {}, VM stalls {}); \
+         overruns {} (host stalls {}, VM stalls {}); \
          most CPU in a cycle {} us (cycle {}); page faults in cycles {} (in {} cycles)",
         n("missed_deadlines"),
         n("late_start_misses"),
         n("host_stall_misses"),
         n("steal_misses"),
+        n("vm_stall_misses"),
         n("cycle_overruns"),
         n("host_stall_overruns"),
+        n("vm_stall_overruns"),
         n("max_cycle_cpu_ns") / 1000,
         n("max_cycle_cpu_at"),
         n("cycle_page_faults"),
         n("cycles_with_page_faults"),
     );
-    n("missed_deadlines") - n("late_start_misses") - n("host_stall_misses") - n("steal_misses")
+    let own_misses = n("missed_deadlines")
+        - n("late_start_misses")
+        - n("host_stall_misses")
+        - n("steal_misses")
+        - n("vm_stall_misses");
+    let own_overruns = n("cycle_overruns") - n("host_stall_overruns") - n("vm_stall_overruns");
+    (own_misses, own_overruns)
 }

@@ -1,0 +1,350 @@
+//! Witness threads that tell a stall of the whole VM from the loop's own slowness.
+//!
+//! A host can stop a whole VM for tens of milliseconds (a host-side page fault, a
+//! migration, an overcommitted host) without the guest's `/proc/stat` steal count
+//! moving ([`crate::steal`] misses those): the loop's thread is then charged the lost
+//! time as CPU time and its cycle looks like its own overrun. A second, independent
+//! observer settles it. One witness thread is pinned to each of the first
+//! [`MAX_WITNESSES`] CPUs the process may use; each wakes every [`WITNESS_PERIOD`] under
+//! SCHED_FIFO at the loop's priority (above the decision worker, never preempting the
+//! loop) and records each window in which it was not run although due, in a small
+//! lock-free ring. If, over the window of a slow cycle, the witness of every other CPU
+//! was not run either, nothing of the guest ran there: the host stalled the VM.
+//!
+//! Reading the rings is a few dozen atomic loads, done only for a slow cycle, after
+//! it. Without SCHED_FIFO (no privilege) any normal thread could delay a witness, so
+//! the witnesses do not start.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// CPUs given a witness (the first ones the process may run on).
+pub const MAX_WITNESSES: usize = 4;
+
+/// Between a witness's wake-ups.
+pub const WITNESS_PERIOD: Duration = Duration::from_millis(1);
+
+/// A wake-up later than this after it was due is recorded as a gap.
+const GAP_SLACK_NS: u64 = 500_000;
+
+/// Gaps each witness remembers.
+const RING: usize = 16;
+
+/// One recorded window of a witness not run: `end` is 0 while it is being written.
+struct Gap {
+    start: AtomicU64,
+    end: AtomicU64,
+}
+
+/// One witness's published state.
+struct Witness {
+    cpu: usize,
+    /// Monotonic time of its last wake-up (`crate::clock::monotonic_ns`), 0 before one.
+    seen_ns: AtomicU64,
+    gaps: [Gap; RING],
+    next: AtomicU64,
+}
+
+impl Witness {
+    fn new(cpu: usize) -> Self {
+        Self {
+            cpu,
+            seen_ns: AtomicU64::new(0),
+            gaps: std::array::from_fn(|_| Gap {
+                start: AtomicU64::new(0),
+                end: AtomicU64::new(0),
+            }),
+            next: AtomicU64::new(0),
+        }
+    }
+
+    /// Records that it was not run over `[start, end]` (one writer: its own thread).
+    fn record(&self, start: u64, end: u64) {
+        let k = self.next.load(Ordering::Relaxed);
+        let gap = &self.gaps[(k % RING as u64) as usize];
+        gap.end.store(0, Ordering::SeqCst);
+        gap.start.store(start, Ordering::SeqCst);
+        gap.end.store(end, Ordering::SeqCst);
+        self.next.store(k + 1, Ordering::Release);
+    }
+
+    /// The longest part of `[from, to]` covered by one recorded gap, ns.
+    fn not_run_within(&self, from: u64, to: u64) -> u64 {
+        let mut longest = 0;
+        for gap in &self.gaps {
+            let end = gap.end.load(Ordering::SeqCst);
+            if end == 0 {
+                continue;
+            }
+            let start = gap.start.load(Ordering::SeqCst);
+            if gap.end.load(Ordering::SeqCst) != end {
+                continue; // rewritten meanwhile: the old gap is gone anyway
+            }
+            longest = longest.max(end.min(to).saturating_sub(start.max(from)));
+        }
+        longest
+    }
+}
+
+/// The loop's read side: cheap to clone.
+#[derive(Clone)]
+pub struct WitnessProbe(Arc<[Witness]>);
+
+/// What the witnesses of the other CPUs saw over a window.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Verdict {
+    /// Some witness has not woken since the window ended: ask again later.
+    Unsettled,
+    /// Every other CPU's witness was not run for at least this long (ns) within the
+    /// window, in one stretch (0: at least one of them ran throughout).
+    StalledElsewhere(u64),
+    /// No witness runs on a CPU other than `cpu`.
+    NoWitness,
+}
+
+impl WitnessProbe {
+    /// How long, within `[from_ns, to_ns]` (monotonic), the witness of every CPU other
+    /// than `cpu` was not run.
+    pub fn stalled_elsewhere(&self, cpu: usize, from_ns: u64, to_ns: u64) -> Verdict {
+        let mut stalled = u64::MAX;
+        let mut any = false;
+        for w in self.0.iter().filter(|w| w.cpu != cpu) {
+            if w.seen_ns.load(Ordering::Acquire) < to_ns {
+                return Verdict::Unsettled;
+            }
+            any = true;
+            stalled = stalled.min(w.not_run_within(from_ns, to_ns));
+        }
+        if any {
+            Verdict::StalledElsewhere(stalled)
+        } else {
+            Verdict::NoWitness
+        }
+    }
+}
+
+#[cfg(test)]
+impl WitnessProbe {
+    /// Witnesses on `cpus` that no thread runs, seen up to now: tests record gaps.
+    pub(crate) fn manual(cpus: &[usize]) -> Self {
+        let now = crate::clock::monotonic_ns();
+        let ws: Vec<Witness> = cpus
+            .iter()
+            .map(|&c| {
+                let w = Witness::new(c);
+                w.seen_ns.store(now, Ordering::Release);
+                w
+            })
+            .collect();
+        Self(ws.into())
+    }
+
+    /// Records that the witness of `cpu` was not run over `[start, end]`, seen up to
+    /// `seen`.
+    pub(crate) fn not_run(&self, cpu: usize, start: u64, end: u64, seen: u64) {
+        for w in self.0.iter().filter(|w| w.cpu == cpu) {
+            w.record(start, end);
+            w.seen_ns.store(seen, Ordering::Release);
+        }
+    }
+}
+
+/// The witness threads. Dropping it stops them.
+pub struct StallWitness {
+    stop: Arc<AtomicBool>,
+    handles: Vec<JoinHandle<()>>,
+    probe: WitnessProbe,
+}
+
+impl StallWitness {
+    /// Starts a witness on each of the first [`MAX_WITNESSES`] CPUs this process may
+    /// run on, under SCHED_FIFO at `priority`. `None` (logged) with fewer than two
+    /// CPUs, or if a witness cannot be pinned or made real-time.
+    pub fn start(priority: u8) -> Option<Self> {
+        let cpus = allowed_cpus();
+        if cpus.len() < 2 {
+            tracing::info!("one CPU: no stall witness (a VM stall cannot be told apart)");
+            return None;
+        }
+        let witnesses: Arc<[Witness]> = cpus.iter().map(|&c| Witness::new(c)).collect();
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let mut handles = Vec::new();
+        for i in 0..witnesses.len() {
+            let (stop, witnesses, ready) = (stop.clone(), witnesses.clone(), ready_tx.clone());
+            let spawned = std::thread::Builder::new()
+                .name(format!("stall-witness-{}", witnesses[i].cpu))
+                .spawn(move || {
+                    let w = &witnesses[i];
+                    let ok = pin_to(w.cpu) && crate::clock::set_realtime_priority(priority);
+                    let _ = ready.send(ok);
+                    if ok {
+                        watch(w, &stop);
+                    }
+                });
+            match spawned {
+                Ok(h) => handles.push(h),
+                Err(e) => tracing::warn!("stall witness thread: {e}"),
+            }
+        }
+        drop(ready_tx);
+        let started = handles.len() == witnesses.len()
+            && ready_rx.iter().take(handles.len()).filter(|&ok| ok).count() == handles.len();
+        let witness = Self {
+            stop,
+            handles,
+            probe: WitnessProbe(witnesses),
+        };
+        if !started {
+            tracing::warn!(
+                "stall witnesses not started (pinning or SCHED_FIFO refused): a VM stall counts as the loop's own"
+            );
+            return None; // dropping `witness` stops the ones that run
+        }
+        tracing::info!(?cpus, "stall witnesses running");
+        Some(witness)
+    }
+
+    /// The read side for the loop.
+    pub fn probe(&self) -> WitnessProbe {
+        self.probe.clone()
+    }
+}
+
+impl Drop for StallWitness {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for h in self.handles.drain(..) {
+            let _ = h.join();
+        }
+    }
+}
+
+/// A witness's loop: wake every period, record each late wake-up.
+fn watch(w: &Witness, stop: &AtomicBool) {
+    let period = WITNESS_PERIOD.as_nanos() as u64;
+    let mut last = crate::clock::monotonic_ns();
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(WITNESS_PERIOD);
+        let now = crate::clock::monotonic_ns();
+        if now > last + period + GAP_SLACK_NS {
+            // Due at last + period; not run from then until now.
+            w.record(last + period, now);
+        }
+        w.seen_ns.store(now, Ordering::Release);
+        last = now;
+    }
+}
+
+/// The CPUs the process may run on, at most [`MAX_WITNESSES`].
+fn allowed_cpus() -> Vec<usize> {
+    // SAFETY: a zeroed cpu_set_t is a valid empty set; sched_getaffinity writes at most
+    // size_of::<cpu_set_t>() bytes into it.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    let r = unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) };
+    if r != 0 {
+        return Vec::new();
+    }
+    (0..libc::CPU_SETSIZE as usize)
+        // SAFETY: `c` is below CPU_SETSIZE, the set's capacity.
+        .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+        .take(MAX_WITNESSES)
+        .collect()
+}
+
+/// Pins the calling thread to `cpu`.
+fn pin_to(cpu: usize) -> bool {
+    // SAFETY: a zeroed cpu_set_t is a valid empty set; `cpu` comes from
+    // `allowed_cpus`, below CPU_SETSIZE; pid 0 is the calling thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stall_counts_only_when_every_other_cpu_saw_one_over_the_window() {
+        let t = crate::clock::monotonic_ns();
+        let p = WitnessProbe::manual(&[0, 1, 2]);
+        // CPU 1 not run over [t+10, t+50] ms, CPU 2 over [t+20, t+60]: both other than
+        // CPU 0 stopped over [t+20, t+50].
+        let ms = 1_000_000;
+        p.not_run(1, t + 10 * ms, t + 50 * ms, t + 100 * ms);
+        assert_eq!(
+            p.stalled_elsewhere(0, t, t + 100 * ms),
+            Verdict::Unsettled,
+            "CPU 2's witness has not woken since"
+        );
+        p.not_run(2, t + 20 * ms, t + 60 * ms, t + 100 * ms);
+        assert_eq!(
+            p.stalled_elsewhere(0, t, t + 100 * ms),
+            Verdict::StalledElsewhere(40 * ms),
+            "the shorter of the two: CPU 1's 40 ms"
+        );
+        assert_eq!(
+            p.stalled_elsewhere(0, t + 30 * ms, t + 40 * ms),
+            Verdict::StalledElsewhere(10 * ms),
+            "clipped to the window"
+        );
+        // Seen from CPU 1, CPU 0's witness ran throughout (it last woke at `t` or
+        // later).
+        assert_eq!(p.stalled_elsewhere(1, t, t), Verdict::StalledElsewhere(0));
+        assert_eq!(
+            WitnessProbe::manual(&[3]).stalled_elsewhere(3, t, t),
+            Verdict::NoWitness
+        );
+    }
+
+    #[test]
+    fn the_ring_keeps_the_newest_gaps() {
+        let p = WitnessProbe::manual(&[0, 1]);
+        for k in 0..(RING as u64 + 4) {
+            p.not_run(1, 10 * k + 1, 10 * k + 5, 1_000);
+        }
+        assert_eq!(p.stalled_elsewhere(0, 0, 9), Verdict::StalledElsewhere(0));
+        let newest = 10 * (RING as u64 + 3);
+        assert_eq!(
+            p.stalled_elsewhere(0, newest, newest + 10),
+            Verdict::StalledElsewhere(4)
+        );
+    }
+
+    #[test]
+    fn witnesses_start_on_this_machine_and_see_each_other_run() {
+        let Some(w) = StallWitness::start(1) else {
+            // Needs 2 CPUs and SCHED_FIFO (root, as in CI); say so rather than pass.
+            let cpus = allowed_cpus().len();
+            // SAFETY: geteuid has no preconditions.
+            let root = unsafe { libc::geteuid() } == 0;
+            assert!(
+                cpus < 2 || !root,
+                "{cpus} CPUs as root but the witnesses did not start"
+            );
+            eprintln!("stall witnesses need 2 CPUs and SCHED_FIFO: not tested here");
+            return;
+        };
+        let p = w.probe();
+        let from = crate::clock::monotonic_ns();
+        // Wait (bounded) until every witness woke after `from`.
+        let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        let verdict = loop {
+            match p.stalled_elsewhere(usize::MAX, from, from) {
+                Verdict::Unsettled if std::time::Instant::now() < deadline => {
+                    std::thread::yield_now()
+                }
+                v => break v,
+            }
+        };
+        assert!(
+            matches!(verdict, Verdict::StalledElsewhere(_)),
+            "{verdict:?}"
+        );
+    }
+}
