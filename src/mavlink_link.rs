@@ -3,15 +3,16 @@
 //! encoded and decoded by the `mavlink` crate's generated common dialect.
 //!
 //! Threads and real-time rules:
-//! - [`MavlinkLink::open`] spawns one receive thread. On UDP it owns the socket and
-//!   blocks in `recv_from` (with a read timeout so it notices shutdown), splits each
-//!   datagram into frames itself ([`DatagramFrames`]: bad CRCs, truncated frames,
-//!   unknown message ids, MAVLink 1 frames and garbage are counted by reason); on serial
-//!   it polls the crate's `try_recv()` (the port read times out). It keeps only
-//!   messages from the configured vehicle (see [`classify`]) and pushes them into a
-//!   fixed-capacity lock-free SPSC queue ([`RX_QUEUE_CAPACITY`] messages). When the
-//!   queue is full the message is dropped and counted, the thread never waits for the
-//!   control loop.
+//! - [`MavlinkLink::open`] spawns one receive thread. It owns the socket or the serial
+//!   port and blocks in a read with a timeout (100 ms, so it notices shutdown), and
+//!   frames the bytes itself: on UDP each datagram on its own ([`DatagramFrames`]), on
+//!   serial the byte stream, where a frame may be split across reads
+//!   ([`StreamFrames`], a fixed buffer). Both use the same candidate checks, so on every
+//!   endpoint bad CRCs, truncated frames, unknown message ids, unsupported flags,
+//!   MAVLink 1 frames and garbage are counted by reason. It keeps only messages from the
+//!   configured vehicle (see [`classify`]) and pushes them into a fixed-capacity
+//!   lock-free SPSC queue ([`RX_QUEUE_CAPACITY`] messages). When the queue is full the
+//!   message is dropped and counted, the thread never waits for the control loop.
 //! - The control loop calls [`MavlinkLink::poll`] once per cycle: it drains the queue
 //!   without blocking or allocating and updates a plain [`VehicleState`] (`Copy`, no
 //!   heap) through the pure [`VehicleState::apply`].
@@ -64,11 +65,10 @@ use mavlink::dialects::common::{
 };
 use mavlink::error::MessageReadError;
 use mavlink::{
-    Connectable, Connection, ConnectionAddress, MAVLinkMessageRaw, MAVLinkV1MessageRaw,
-    MAVLinkV2MessageRaw, MavConnection, MavHeader, MavlinkVersion, Message,
+    MAVLinkMessageRaw, MAVLinkV1MessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message,
 };
 use nalgebra::Vector3;
-use std::io;
+use std::io::{self, Read, Write};
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::ptr::NonNull;
@@ -228,6 +228,13 @@ impl LinkConfig {
                 key: "endpoint",
                 value: format!("{:?}", self.endpoint),
                 expected: "udpin:ADDR:PORT, udpout:HOST:PORT, udpbcast:ADDR:PORT or serial:DEVICE:BAUD",
+            });
+        }
+        if scheme == Some("serial") && serial_device(&self.endpoint).is_none() {
+            return Err(LinkConfigError {
+                key: "endpoint",
+                value: format!("{:?}", self.endpoint),
+                expected: "serial:DEVICE:BAUD with a baud rate in 1..=4294967295",
             });
         }
         let ids = [
@@ -1220,10 +1227,12 @@ pub struct LinkCounters {
     /// Frames of a known message with a valid CRC that the common dialect could not
     /// decode (an invalid enum value, a bad payload).
     pub parse_errors: u64,
-    /// Dropped: a MAVLink 2 frame whose CRC is wrong (see [`FrameReject::BadCrc`]).
-    /// Serial endpoints do not count this (see [`receive_loop`]).
+    /// Dropped: a MAVLink 2 frame whose CRC is wrong (see [`FrameReject::BadCrc`]). On
+    /// a serial stream this includes a frame cut short by garbage (the garbage is
+    /// taken as the rest of the frame).
     pub bad_crc: u64,
-    /// Dropped: a frame shorter than its header claims ([`FrameReject::Truncated`]).
+    /// Dropped: a frame shorter than its header claims ([`FrameReject::Truncated`]): on
+    /// a serial stream, one cut short by the next valid frame.
     pub truncated: u64,
     /// Dropped: a message id the common dialect does not know
     /// ([`FrameReject::UnknownMessageId`]).
@@ -1362,7 +1371,7 @@ impl LinkCounters {
     }
 }
 
-/// What the receive path makes of one result of the crate's reader.
+/// What the receive path makes of one frame, frame candidate, garbage run or read.
 #[allow(clippy::large_enum_variant)] // moved by value into the queue: boxing would allocate per message
 #[derive(Debug)]
 pub enum RxEvent {
@@ -1384,13 +1393,13 @@ pub enum RxEvent {
     Rejected(SignatureReject),
     /// Nothing to read yet (read timeout, would block, interrupted).
     Idle,
-    /// Any other transport error (the end of the input, for a byte slice).
+    /// Any other transport error (a serial port whose far end hung up, say).
     IoError,
 }
 
-/// Sorts one result of the crate's reader: accepted (see [`classify`]), dropped,
-/// undecodable, idle or a transport error. Pure; the receive thread of
-/// [`MavlinkLink`] and [`receive_bytes`] both route every read through it.
+/// Sorts one result of a decoder (the `mavlink` crate's reader's type): accepted (see
+/// [`classify`]), dropped, undecodable, idle or a transport error. Pure;
+/// [`route_raw`] routes every decoded frame through it.
 pub fn route(ids: &LinkIds, result: Result<(MavHeader, MavMessage), MessageReadError>) -> RxEvent {
     match result {
         Ok((header, msg)) => match classify(ids, &header, &msg) {
@@ -1414,8 +1423,8 @@ pub fn route(ids: &LinkIds, result: Result<(MavHeader, MavMessage), MessageReadE
 /// `verifier` is given (signing on), then decoding with the common dialect, then
 /// [`route`]. A MAVLink 1 frame that passes the signature checks is dropped as
 /// [`RxEvent::Mavlink1`]. Pure apart from the verifier's per-stream timestamps; the
-/// UDP receive thread of [`MavlinkLink`] and [`receive_bytes_signed`] route every frame
-/// through it.
+/// receive thread of [`MavlinkLink`] (UDP and serial) and [`receive_bytes_signed`]
+/// route every frame through it.
 pub fn route_raw(ids: &LinkIds, verifier: Option<&Verifier>, frame: &MAVLinkMessageRaw) -> RxEvent {
     if let Some(verifier) = verifier {
         let checked = match frame {
@@ -1576,14 +1585,58 @@ unsafe impl<T: Send, const N: usize> Send for QueueAllocation<T, N> {}
 /// Largest UDP datagram the receive thread reads whole (the UDP maximum payload).
 const MAX_DATAGRAM: usize = 65_536;
 
-/// Where frames go to and come from.
+/// Bytes of the serial receive thread's stream buffer ([`StreamFrames`]).
+const SERIAL_BUFFER: usize = 2048;
+
+/// Most bytes the serial receive thread reads from the port at once.
+const SERIAL_READ: usize = 512;
+
+/// Where frames go to and come from, as one thread holds it: the receive and the send
+/// thread each own one (see [`Transport::try_clone`]).
 enum Transport {
     /// A UDP socket of the link's own: each datagram is framed by [`DatagramFrames`],
     /// so every broken frame is counted.
-    Udp(UdpTransport),
-    /// The crate's serial connection: decoded messages from `try_recv` (frames its
-    /// decoder skips are not counted). Boxed: it is far larger than the UDP side.
-    Serial(Box<Connection<MavMessage>>),
+    Udp(Arc<UdpTransport>),
+    /// A serial port of the link's own, with the receive thread's read timeout: the
+    /// byte stream is framed by [`StreamFrames`], so every broken frame is counted.
+    Serial(serialport::TTYPort),
+}
+
+impl Transport {
+    /// Opens `serial:DEVICE:BAUD` (8N1, no flow control, exclusive) or a UDP endpoint
+    /// (see [`UdpTransport::open`]).
+    fn open(endpoint: &str) -> io::Result<Self> {
+        if !endpoint.starts_with("serial:") {
+            return UdpTransport::open(endpoint).map(|udp| Self::Udp(Arc::new(udp)));
+        }
+        let (device, baud) = serial_device(endpoint).ok_or_else(|| {
+            io::Error::new(
+                io::ErrorKind::InvalidInput,
+                "expected serial:DEVICE:BAUD with a baud rate > 0",
+            )
+        })?;
+        let port = serialport::new(device, baud)
+            .timeout(RX_WAKE)
+            .open_native()?;
+        Ok(Self::Serial(port))
+    }
+
+    /// The same transport for the other thread: the same socket, or a duplicate of the
+    /// serial port's descriptor (one reads, the other writes).
+    fn try_clone(&self) -> io::Result<Self> {
+        Ok(match self {
+            Self::Udp(udp) => Self::Udp(udp.clone()),
+            Self::Serial(port) => Self::Serial(port.try_clone_native()?),
+        })
+    }
+}
+
+/// The device and baud rate of `serial:DEVICE:BAUD` (None for anything else, a baud
+/// rate of 0 or one that is not a number).
+fn serial_device(endpoint: &str) -> Option<(&str, u32)> {
+    let (device, baud) = endpoint.strip_prefix("serial:")?.rsplit_once(':')?;
+    let baud = baud.parse().ok().filter(|&baud| baud > 0)?;
+    (!device.is_empty()).then_some((device, baud))
 }
 
 /// The UDP side of a [`Transport`].
@@ -1686,26 +1739,8 @@ impl MavlinkLink {
             endpoint: config.endpoint.clone(),
             source,
         };
-        let transport = if config.endpoint.starts_with("serial:") {
-            let address =
-                ConnectionAddress::parse_address(&config.endpoint).map_err(endpoint_error)?;
-            let ConnectionAddress::Serial(serial) = address else {
-                return Err(endpoint_error(io::Error::new(
-                    io::ErrorKind::InvalidInput,
-                    "not a serial endpoint",
-                )));
-            };
-            let mut connection = serial
-                .timeout(RX_WAKE)
-                .connect::<MavMessage>()
-                .map_err(endpoint_error)?;
-            connection.set_protocol_version(mavlink::MavlinkVersion::V2);
-            connection.set_allow_recv_any_version(false);
-            Transport::Serial(Box::new(connection))
-        } else {
-            Transport::Udp(UdpTransport::open(&config.endpoint).map_err(endpoint_error)?)
-        };
-        let transport = Arc::new(transport);
+        let transport = Transport::open(&config.endpoint).map_err(endpoint_error)?;
+        let tx_transport = transport.try_clone().map_err(endpoint_error)?;
 
         let (rx_queue, producer, consumer) = QueueAllocation::new();
         let (tx_queue, tx_producer, tx_consumer) = QueueAllocation::new();
@@ -1714,18 +1749,18 @@ impl MavlinkLink {
         let tx = Arc::new(TxCounters::default());
         let ids = config.ids();
         let tx_thread = {
-            let (transport, stop, tx) = (transport.clone(), stop.clone(), tx.clone());
+            let (stop, tx) = (stop.clone(), tx.clone());
             std::thread::Builder::new()
                 .name("mavlink-tx".to_string())
-                .spawn(move || send_loop(&transport, tx_consumer, &stop, &tx))
+                .spawn(move || send_loop(tx_transport, tx_consumer, &stop, &tx))
                 .map_err(LinkError::Spawn)?
         };
         let rx_thread = {
-            let (transport, stop, rx) = (transport.clone(), stop.clone(), rx.clone());
+            let (stop, rx) = (stop.clone(), rx.clone());
             std::thread::Builder::new()
                 .name("mavlink-rx".to_string())
                 .spawn(move || {
-                    receive_loop(&transport, ids, verifier.as_ref(), producer, &stop, &rx)
+                    receive_loop(transport, ids, verifier.as_ref(), producer, &stop, &rx)
                 })
                 .map_err(LinkError::Spawn)
         };
@@ -1956,15 +1991,17 @@ impl Drop for MavlinkLink {
     }
 }
 
-/// The receive thread: read, route, queue, count; return when `stop` is set. UDP reads
-/// whole datagrams from the link's own socket and frames them itself
-/// ([`receive_datagram`]), so every broken frame is counted by reason and the
-/// signature checks can count what they reject; a `udpin` link learns its peer from a
-/// datagram only when it held a message accepted from the vehicle. Serial (signing
-/// off, see [`LinkConfig::validate`]) reads decoded messages with the crate's
-/// `try_recv`, whose decoder skips broken frames without a report.
+/// The receive thread: read, route, queue, count; return when `stop` is set (a read
+/// waits at most [`RX_WAKE`]). UDP reads whole datagrams from the link's own socket and
+/// frames each on its own ([`receive_datagram`]); a `udpin` link learns its peer from a
+/// datagram only when it held a message accepted from the vehicle. Serial reads what
+/// the port has (up to [`SERIAL_READ`] bytes) from the link's own port and feeds it to
+/// one [`StreamFrames`] for the life of the link, so a frame split across reads is
+/// put together. Both route every item with [`receive_item`]: every broken frame is
+/// counted by reason, and the signature checks count what they reject. The buffers are
+/// allocated once, before the first read.
 fn receive_loop(
-    transport: &Transport,
+    transport: Transport,
     ids: LinkIds,
     verifier: Option<&Verifier>,
     mut producer: heapless::spsc::Producer<'static, Received>,
@@ -1981,9 +2018,12 @@ fn receive_loop(
             io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
         )
     };
+    let io_error = || {
+        counters.record(&RxEvent::IoError);
+        std::thread::sleep(RX_ERROR_BACKOFF);
+    };
     match transport {
         Transport::Udp(udp) => {
-            // Allocated once, before the first read.
             let mut datagram = vec![0u8; MAX_DATAGRAM];
             let mut learned = None;
             while !stop.load(Ordering::Relaxed) {
@@ -2002,32 +2042,33 @@ fn receive_loop(
                         }
                     }
                     Err(e) if idle(&e) => {}
-                    Err(_) => {
-                        counters.record(&RxEvent::IoError);
-                        std::thread::sleep(RX_ERROR_BACKOFF);
-                    }
+                    Err(_) => io_error(),
                 }
             }
         }
-        Transport::Serial(serial) => {
+        Transport::Serial(mut port) => {
+            let mut stream = StreamFrames::<SERIAL_BUFFER>::new();
+            let mut chunk = [0u8; SERIAL_READ];
             while !stop.load(Ordering::Relaxed) {
-                match route(&ids, serial.try_recv()) {
-                    RxEvent::Accepted(header, msg) => enqueue(header, msg),
-                    RxEvent::IoError => {
-                        counters.record(&RxEvent::IoError);
-                        std::thread::sleep(RX_ERROR_BACKOFF);
-                    }
-                    other => counters.record(&other),
+                match port.read(&mut chunk) {
+                    // The far end hung up (a closed pseudo-terminal, say).
+                    Ok(0) => io_error(),
+                    Ok(n) => stream.feed(&chunk[..n], |item| {
+                        receive_item(&ids, verifier, item, counters, &mut enqueue);
+                    }),
+                    Err(e) if idle(&e) => {}
+                    Err(_) => io_error(),
                 }
             }
         }
     }
 }
 
-/// The send thread: writes every queued frame, then sleeps for [`TX_POLL`]; returns
-/// once `stop` is set and the queue is empty.
+/// The send thread: writes every queued frame (one datagram, or the frame's bytes to
+/// the serial port), then sleeps for [`TX_POLL`]; returns once `stop` is set and the
+/// queue is empty.
 fn send_loop(
-    transport: &Transport,
+    mut transport: Transport,
     mut consumer: heapless::spsc::Consumer<'static, MAVLinkV2MessageRaw>,
     stop: &AtomicBool,
     counters: &TxCounters,
@@ -2035,12 +2076,9 @@ fn send_loop(
     loop {
         let stopping = stop.load(Ordering::Acquire);
         while let Some(frame) = consumer.dequeue() {
-            let written = match transport {
-                Transport::Udp(udp) => udp.send(frame.raw_bytes()).map_err(|_| ()),
-                Transport::Serial(serial) => serial
-                    .send_raw(&MAVLinkMessageRaw::V2(frame))
-                    .map(|_| true)
-                    .map_err(|_| ()),
+            let written = match &mut transport {
+                Transport::Udp(udp) => udp.send(frame.raw_bytes()),
+                Transport::Serial(port) => port.write_all(frame.raw_bytes()).map(|()| true),
             };
             let counter = match written {
                 // A `udpin` endpoint with no peer yet wrote nothing.
@@ -2825,9 +2863,14 @@ mod tests {
     #[test]
     fn config_rejects_each_bad_value_by_key() {
         type Mutation = fn(&mut LinkConfig);
-        let cases: [(Mutation, &str); 6] = [
+        let cases: [(Mutation, &str); 8] = [
             (|c| c.endpoint = "tcp:1.2.3.4:5".into(), "endpoint"),
             (|c| c.endpoint = "udpout:nohostport".into(), "endpoint"),
+            (
+                |c| c.endpoint = "serial:/dev/ttyACM0:fast".into(),
+                "endpoint",
+            ),
+            (|c| c.endpoint = "serial:/dev/ttyACM0:0".into(), "endpoint"),
             (|c| c.system_id = 0, "system_id"),
             (|c| c.gimbal_component = 0, "gimbal_component"),
             (|c| c.component_id = 154, "component_id"),
@@ -3566,5 +3609,195 @@ mod tests {
         assert!(state.autopilot_heartbeat.is_some());
         drop(link);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A pseudo-terminal pair: the link opens the slave's path as its serial port, the
+    /// test plays the vehicle on the master.
+    struct Pty {
+        master: std::fs::File,
+        /// Held open so the terminal stays up whatever the link does.
+        _slave: std::fs::File,
+        /// The slave's path, e.g. `/dev/pts/3`.
+        path: String,
+    }
+
+    impl Pty {
+        /// Opens a pair, or fails the test saying why (no silent pass).
+        fn open() -> Self {
+            use std::os::fd::FromRawFd;
+            let (mut master, mut slave) = (-1, -1);
+            let mut name = [0 as libc::c_char; 256];
+            // SAFETY: the out-pointers are valid; `name` is far longer than the paths
+            // glibc writes there (/dev/pts/N); no termios or window size is given.
+            let rc = unsafe {
+                libc::openpty(
+                    &mut master,
+                    &mut slave,
+                    name.as_mut_ptr(),
+                    std::ptr::null(),
+                    std::ptr::null(),
+                )
+            };
+            assert_eq!(
+                rc,
+                0,
+                "openpty failed ({}): the serial link tests need pseudo-terminals \
+                 (/dev/ptmx and a devpts mount)",
+                io::Error::last_os_error()
+            );
+            // SAFETY: openpty succeeded, so both are open descriptors owned by nobody
+            // else, and `name` is NUL-terminated.
+            let (master, slave, path) = unsafe {
+                (
+                    std::fs::File::from_raw_fd(master),
+                    std::fs::File::from_raw_fd(slave),
+                    std::ffi::CStr::from_ptr(name.as_ptr()),
+                )
+            };
+            let path = path.to_str().expect("a UTF-8 pty path").to_string();
+            Self {
+                master,
+                _slave: slave,
+                path,
+            }
+        }
+
+        /// The link's endpoint for the slave.
+        fn endpoint(&self) -> String {
+            format!("serial:{}:115200", self.path)
+        }
+
+        /// Writes `bytes` to the link, as the vehicle.
+        fn write(&mut self, bytes: &[u8]) {
+            self.master.write_all(bytes).unwrap();
+        }
+
+        /// The first `count` MAVLink 2 frames the link writes (read with the `mavlink`
+        /// crate's reader, which checks each CRC), or a failure after 5 s.
+        fn read_frames(&mut self, count: usize) -> Vec<MAVLinkV2MessageRaw> {
+            use std::os::fd::AsRawFd;
+            let deadline = std::time::Instant::now() + Duration::from_secs(5);
+            let mut bytes = Vec::new();
+            loop {
+                let mut reader = mavlink::MavlinkReader::new(&bytes[..]);
+                let mut frames = Vec::new();
+                while let Ok(MAVLinkMessageRaw::V2(frame)) =
+                    reader.read_raw_message::<MavMessage>(MavlinkVersion::V2)
+                {
+                    frames.push(frame);
+                }
+                if frames.len() >= count {
+                    return frames;
+                }
+                let left = deadline.saturating_duration_since(std::time::Instant::now());
+                assert!(!left.is_zero(), "{} frames in {bytes:02x?}", frames.len());
+                let mut poll = libc::pollfd {
+                    fd: self.master.as_raw_fd(),
+                    events: libc::POLLIN,
+                    revents: 0,
+                };
+                // SAFETY: one valid pollfd.
+                let ready = unsafe { libc::poll(&mut poll, 1, left.as_millis() as libc::c_int) };
+                if ready == 1 {
+                    let mut chunk = [0u8; 512];
+                    let n = self.master.read(&mut chunk).unwrap();
+                    bytes.extend_from_slice(&chunk[..n]);
+                }
+            }
+        }
+    }
+
+    /// Polls `link` into `state` until `done` holds for its counters (or fails after
+    /// 5 s), then once more (a message counted as accepted is already queued).
+    fn poll_until(
+        link: &mut MavlinkLink,
+        state: &mut VehicleState,
+        done: impl Fn(&LinkCounters) -> bool,
+    ) {
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        while !done(&link.counters()) {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "{:?}",
+                link.counters()
+            );
+            link.poll(1, state);
+            std::thread::yield_now();
+        }
+        link.poll(1, state);
+    }
+
+    #[test]
+    fn a_serial_link_frames_the_byte_stream_and_counts_broken_frames_by_reason() {
+        let mut pty = Pty::open();
+        let config = LinkConfig {
+            endpoint: pty.endpoint(),
+            ..LinkConfig::default()
+        };
+        let mut link = MavlinkLink::open(&config).unwrap();
+        let mut state = VehicleState::new(link.ids());
+        let good = frame(1, 1, &heartbeat_message());
+        // The vehicle's heartbeat, in two writes.
+        pty.write(&good[..7]);
+        pty.write(&good[7..]);
+        poll_until(&mut link, &mut state, |c| c.accepted == 1);
+        assert!(state.vehicle_alive(1, 1), "the link sees the vehicle");
+
+        let mut bad_crc = good.clone();
+        bad_crc[12] ^= 0x01;
+        let mut unknown = good.clone();
+        unknown[7..10].copy_from_slice(&[0xde, 0xbc, 0x0a]);
+        let broken: [&[u8]; 7] = [
+            &bad_crc,
+            // Cut short, then garbage: the candidate takes 10 garbage bytes and fails
+            // its CRC; 6 garbage bytes are left.
+            &good[..11],
+            b"garbage-garbage!",
+            // Cut short by the next frame: truncated, and the frame is decoded.
+            &good[..11],
+            &good,
+            &unknown,
+            &good,
+        ];
+        for part in broken {
+            pty.write(part);
+        }
+        poll_until(&mut link, &mut state, |c| c.accepted == 3);
+        let c = link.counters();
+        assert_eq!(
+            (
+                c.bad_crc,
+                c.truncated,
+                c.unknown_message_id,
+                c.garbage_bytes,
+                c.applied,
+                c.io_errors
+            ),
+            (2, 1, 1, 6, 3, 0),
+            "{c:?}"
+        );
+        // The same counts as the stream framer's on the bytes, however they arrived.
+        let expected = stream_counts(&broken);
+        assert_eq!(
+            (expected.bad_crc, expected.truncated, expected.garbage_bytes),
+            (2, 1, 6)
+        );
+
+        // What the link sends reaches the vehicle whole.
+        for _ in 0..3 {
+            link.send_heartbeat().unwrap();
+        }
+        let frames = pty.read_frames(3);
+        for (i, frame) in frames.iter().enumerate() {
+            assert!(frame.has_valid_crc::<MavMessage>());
+            assert_eq!(
+                (frame.sequence(), frame.system_id(), frame.component_id()),
+                (i as u8, 1, 191)
+            );
+            let msg = MavMessage::parse(MavlinkVersion::V2, frame.message_id(), frame.payload());
+            assert!(matches!(msg, Ok(MavMessage::HEARTBEAT(_))), "{msg:?}");
+        }
+        poll_until(&mut link, &mut state, |c| c.sent == 3);
+        assert_eq!(link.counters().send_errors, 0);
     }
 }
