@@ -9,7 +9,8 @@
 //!   serial the byte stream, where a frame may be split across reads
 //!   ([`StreamFrames`], a fixed buffer). Both use the same candidate checks, so on every
 //!   endpoint bad CRCs, truncated frames, unknown message ids, unsupported flags,
-//!   MAVLink 1 frames and garbage are counted by reason. It keeps only messages from the
+//!   MAVLink 1 frames and garbage are counted by reason, and MAVLink 2 signing
+//!   ([`crate::signing`]) is checked the same way. It keeps only messages from the
 //!   configured vehicle (see [`classify`]) and pushes them into a fixed-capacity
 //!   lock-free SPSC queue ([`RX_QUEUE_CAPACITY`] messages). When the queue is full the
 //!   message is dropped and counted, the thread never waits for the control loop.
@@ -176,7 +177,7 @@ pub struct LinkConfig {
     pub max_messages_per_poll: usize,
     /// MAVLink 2 signing (see [`crate::signing`]): `off` (default), `sign` (sign what we
     /// send, accept unsigned frames, reject badly signed ones) or `require` (also
-    /// reject unsigned frames). UDP endpoints only.
+    /// reject unsigned frames), on UDP and serial endpoints alike.
     pub signing: SigningMode,
     /// The signing key file (64 hex digits or `passphrase:TEXT`, owner-only
     /// permissions), needed unless `signing = "off"`. A relative path is relative to the
@@ -285,25 +286,12 @@ impl LinkConfig {
                 expected: "a count in 1..=511 (the receive queue's capacity)",
             });
         }
-        if self.signing != SigningMode::Off {
-            if self.signing_key.is_none() {
-                return Err(LinkConfigError {
-                    key: "signing_key",
-                    value: "(missing)".to_string(),
-                    expected: "a key file when signing is \"sign\" or \"require\"",
-                });
-            }
-            if scheme == Some("serial") {
-                return Err(LinkConfigError {
-                    key: "signing",
-                    value: format!(
-                        "{:?} with endpoint {:?}",
-                        self.signing.as_str(),
-                        self.endpoint
-                    ),
-                    expected: "\"off\" on a serial endpoint (signing is built for UDP endpoints)",
-                });
-            }
+        if self.signing != SigningMode::Off && self.signing_key.is_none() {
+            return Err(LinkConfigError {
+                key: "signing_key",
+                value: "(missing)".to_string(),
+                expected: "a key file when signing is \"sign\" or \"require\"",
+            });
         }
         Ok(())
     }
@@ -3513,7 +3501,7 @@ mod tests {
     }
 
     #[test]
-    fn signing_needs_a_key_file_and_a_udp_endpoint() {
+    fn signing_needs_a_key_file_on_any_endpoint() {
         let mut c = LinkConfig {
             signing: SigningMode::Require,
             ..LinkConfig::default()
@@ -3521,10 +3509,9 @@ mod tests {
         assert_eq!(c.validate().unwrap_err().key, "signing_key");
         c.signing_key = Some("k".into());
         assert!(c.validate().is_ok());
+        // Serial endpoints sign and check signatures as UDP ones do.
         c.endpoint = "serial:/dev/ttyACM0:921600".into();
-        let e = c.validate().unwrap_err();
-        assert_eq!(e.key, "signing");
-        assert!(e.to_string().contains("serial"), "{e}");
+        assert!(c.validate().is_ok());
         // A missing key file is reported when the link opens, naming the file.
         let c = LinkConfig {
             signing: SigningMode::Sign,
@@ -3799,5 +3786,58 @@ mod tests {
         }
         poll_until(&mut link, &mut state, |c| c.sent == 3);
         assert_eq!(link.counters().send_errors, 0);
+    }
+
+    #[test]
+    fn a_serial_link_with_signing_required_rejects_and_counts_unsigned_and_wrongly_signed_frames() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("ap-serial-signing-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let key_file = dir.join("link.key");
+        std::fs::write(&key_file, format!("{}\n", "05".repeat(32))).unwrap();
+        std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let mut pty = Pty::open();
+        let config = LinkConfig {
+            endpoint: pty.endpoint(),
+            signing: SigningMode::Require,
+            signing_key: Some(key_file),
+            signing_link_id: 7,
+            ..LinkConfig::default()
+        };
+        let mut link = MavlinkLink::open(&config).unwrap();
+        let mut state = VehicleState::new(link.ids());
+        let (vehicle_signer, vehicle_verifier) = signing(SigningMode::Require, 5).split();
+        let (stranger, _) = signing(SigningMode::Require, 6).split();
+        pty.write(&vehicle_frame(None, 0));
+        pty.write(&vehicle_frame(Some(&stranger), 1));
+        poll_until(&mut link, &mut state, |c| c.signature_rejects.total() == 2);
+        assert!(state.autopilot_heartbeat.is_none(), "nothing applied yet");
+        let signed = vehicle_frame(Some(&vehicle_signer), 2);
+        pty.write(&signed);
+        poll_until(&mut link, &mut state, |c| c.accepted == 1);
+        pty.write(&signed); // a replay
+        poll_until(&mut link, &mut state, |c| c.signature_rejects.total() == 3);
+        let c = link.counters();
+        assert_eq!(
+            c.signature_rejects,
+            SignatureRejects {
+                unsigned: 1,
+                bad_signature: 1,
+                stale_timestamp: 1
+            },
+            "{c:?}"
+        );
+        assert_eq!((c.applied, c.bad_crc, c.garbage_bytes), (1, 0, 0), "{c:?}");
+        assert!(state.autopilot_heartbeat.is_some());
+
+        link.send_heartbeat().unwrap();
+        let frames = pty.read_frames(1);
+        let frame = &frames[0];
+        assert!(frame.has_valid_crc::<MavMessage>());
+        assert_eq!(frame.incompatibility_flags() & IFLAG_SIGNED, IFLAG_SIGNED);
+        assert_eq!(frame.signature_link_id(), 7);
+        assert_eq!(vehicle_verifier.check(frame), Ok(()));
+        drop(link);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
