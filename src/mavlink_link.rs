@@ -3,15 +3,17 @@
 //! encoded and decoded by the `mavlink` crate's generated common dialect.
 //!
 //! Threads and real-time rules:
-//! - [`MavlinkLink::open`] spawns one receive thread. On UDP it owns the socket and
-//!   blocks in `recv_from` (with a read timeout so it notices shutdown), splits each
-//!   datagram into frames itself ([`DatagramFrames`]: bad CRCs, truncated frames,
-//!   unknown message ids, MAVLink 1 frames and garbage are counted by reason); on serial
-//!   it polls the crate's `try_recv()` (the port read times out). It keeps only
-//!   messages from the configured vehicle (see [`classify`]) and pushes them into a
-//!   fixed-capacity lock-free SPSC queue ([`RX_QUEUE_CAPACITY`] messages). When the
-//!   queue is full the message is dropped and counted, the thread never waits for the
-//!   control loop.
+//! - [`MavlinkLink::open`] spawns one receive thread. It owns the socket or the serial
+//!   port and blocks in a read with a timeout (100 ms, so it notices shutdown), and
+//!   frames the bytes itself: on UDP each datagram on its own ([`DatagramFrames`]), on
+//!   serial the byte stream, where a frame may be split across reads
+//!   ([`StreamFrames`], a fixed buffer). Both use the same candidate checks, so on every
+//!   endpoint bad CRCs, truncated frames, unknown message ids, unsupported flags,
+//!   MAVLink 1 frames and garbage are counted by reason, and MAVLink 2 signing
+//!   ([`crate::signing`]) is checked the same way. It keeps only messages from the
+//!   configured vehicle (see [`classify`]) and pushes them into a fixed-capacity
+//!   lock-free SPSC queue ([`RX_QUEUE_CAPACITY`] messages). When the queue is full the
+//!   message is dropped and counted, the thread never waits for the control loop.
 //! - The control loop calls [`MavlinkLink::poll`] once per cycle: it drains the queue
 //!   without blocking or allocating and updates a plain [`VehicleState`] (`Copy`, no
 //!   heap) through the pure [`VehicleState::apply`].
@@ -64,11 +66,10 @@ use mavlink::dialects::common::{
 };
 use mavlink::error::MessageReadError;
 use mavlink::{
-    Connectable, Connection, ConnectionAddress, MAVLinkMessageRaw, MAVLinkV1MessageRaw,
-    MAVLinkV2MessageRaw, MavConnection, MavHeader, MavlinkVersion, Message,
+    MAVLinkMessageRaw, MAVLinkV1MessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message,
 };
 use nalgebra::Vector3;
-use std::io;
+use std::io::{self, Read, Write};
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::ptr::NonNull;
@@ -176,7 +177,7 @@ pub struct LinkConfig {
     pub max_messages_per_poll: usize,
     /// MAVLink 2 signing (see [`crate::signing`]): `off` (default), `sign` (sign what we
     /// send, accept unsigned frames, reject badly signed ones) or `require` (also
-    /// reject unsigned frames). UDP endpoints only.
+    /// reject unsigned frames), on UDP and serial endpoints alike.
     pub signing: SigningMode,
     /// The signing key file (64 hex digits or `passphrase:TEXT`, owner-only
     /// permissions), needed unless `signing = "off"`. A relative path is relative to the
@@ -230,6 +231,13 @@ impl LinkConfig {
                 expected: "udpin:ADDR:PORT, udpout:HOST:PORT, udpbcast:ADDR:PORT or serial:DEVICE:BAUD",
             });
         }
+        if scheme == Some("serial") && serial_device(&self.endpoint).is_none() {
+            return Err(LinkConfigError {
+                key: "endpoint",
+                value: format!("{:?}", self.endpoint),
+                expected: "serial:DEVICE:BAUD with a baud rate in 1..=4294967295",
+            });
+        }
         let ids = [
             ("system_id", self.system_id),
             ("component_id", self.component_id),
@@ -278,25 +286,12 @@ impl LinkConfig {
                 expected: "a count in 1..=511 (the receive queue's capacity)",
             });
         }
-        if self.signing != SigningMode::Off {
-            if self.signing_key.is_none() {
-                return Err(LinkConfigError {
-                    key: "signing_key",
-                    value: "(missing)".to_string(),
-                    expected: "a key file when signing is \"sign\" or \"require\"",
-                });
-            }
-            if scheme == Some("serial") {
-                return Err(LinkConfigError {
-                    key: "signing",
-                    value: format!(
-                        "{:?} with endpoint {:?}",
-                        self.signing.as_str(),
-                        self.endpoint
-                    ),
-                    expected: "\"off\" on a serial endpoint (signing is built for UDP endpoints)",
-                });
-            }
+        if self.signing != SigningMode::Off && self.signing_key.is_none() {
+            return Err(LinkConfigError {
+                key: "signing_key",
+                value: "(missing)".to_string(),
+                expected: "a key file when signing is \"sign\" or \"require\"",
+            });
         }
         Ok(())
     }
@@ -366,15 +361,16 @@ const V1_HEADER_LEN: usize = 6;
 /// Bytes of a MAVLink 2 signature.
 const SIGNATURE_LEN: usize = 13;
 
-/// Why [`DatagramFrames`] dropped a frame candidate (a MAVLink 2 start byte, 0xFD, and
-/// what follows it) before decoding.
+/// Why [`DatagramFrames`] or [`StreamFrames`] dropped a frame candidate (a MAVLink 2
+/// start byte, 0xFD, and what follows it) before decoding.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FrameReject {
     /// A complete frame of a known message whose checksum does not match (the CRC
     /// covers the header and payload and the message's CRC_EXTRA).
     BadCrc,
     /// A frame that ends before the length its header claims: at the end of the
-    /// datagram, or where a valid frame starts inside it.
+    /// datagram, or where a valid frame starts inside it (on a stream only the latter:
+    /// a frame still arriving is waited for).
     Truncated,
     /// A message id whose CRC_EXTRA the common dialect does not know, so its checksum
     /// cannot be checked.
@@ -384,7 +380,7 @@ pub enum FrameReject {
     UnsupportedFlags,
 }
 
-/// One item of [`DatagramFrames`].
+/// One item of [`DatagramFrames`] or [`StreamFrames`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Framed<'a> {
     /// A MAVLink 2 frame of a known message with a valid CRC: its bytes from the start
@@ -403,11 +399,16 @@ pub enum Framed<'a> {
 enum Candidate {
     /// A valid frame of this many bytes.
     Valid(MavlinkVersion, usize),
-    /// A MAVLink 2 candidate dropped: why, and how many bytes it claims (at most what
-    /// is left of the datagram).
+    /// A MAVLink 2 candidate dropped: why, and how many bytes its header claims (which
+    /// may be more than there are).
     Invalid(FrameReject, usize),
     /// A 0xFE byte that does not start a valid MAVLink 1 frame: a garbage byte.
     NotAFrame,
+    /// The bytes end before the candidate can be judged (its header or the rest of
+    /// the frame its header claims is missing). At the end of a datagram that makes a
+    /// MAVLink 2 candidate [`FrameReject::Truncated`] and a MAVLink 1 one a garbage
+    /// byte; in a stream it waits for more bytes.
+    Incomplete,
 }
 
 /// True when the common dialect knows `message_id` (and so its CRC_EXTRA): the
@@ -417,14 +418,15 @@ fn known_message(message_id: u32) -> bool {
     MavMessage::default_message_from_id(message_id).is_some()
 }
 
-/// Sorts the bytes at `b[0]`, a MAVLink 2 (0xFD) or 1 (0xFE) start byte, that end
-/// where `b` ends (the end of a datagram).
+/// Sorts the bytes at `b[0]`, a MAVLink 2 (0xFD) or 1 (0xFE) start byte, as far as
+/// `b` goes. The flags and the message id are judged from the header alone, the CRC
+/// once the whole frame is there.
 fn candidate(b: &[u8]) -> Candidate {
     if b[0] == mavlink::MAV_STX {
         return v1_candidate(b);
     }
     if b.len() < V2_HEADER_LEN {
-        return Candidate::Invalid(FrameReject::Truncated, b.len());
+        return Candidate::Incomplete;
     }
     let flags = b[2];
     let signature = if flags & IFLAG_SIGNED != 0 {
@@ -434,20 +436,19 @@ fn candidate(b: &[u8]) -> Candidate {
     };
     let crc_at = V2_HEADER_LEN + usize::from(b[1]);
     let len = crc_at + 2 + signature;
-    let claimed = len.min(b.len());
     if flags & !IFLAG_SIGNED != 0 {
-        return Candidate::Invalid(FrameReject::UnsupportedFlags, claimed);
+        return Candidate::Invalid(FrameReject::UnsupportedFlags, len);
     }
     let id = u32::from_le_bytes([b[7], b[8], b[9], 0]);
     if !known_message(id) {
-        return Candidate::Invalid(FrameReject::UnknownMessageId, claimed);
+        return Candidate::Invalid(FrameReject::UnknownMessageId, len);
     }
     if b.len() < len {
-        return Candidate::Invalid(FrameReject::Truncated, claimed);
+        return Candidate::Incomplete;
     }
     let crc = mavlink::calculate_crc(&b[1..crc_at], MavMessage::extra_crc(id));
     if crc.to_le_bytes() != [b[crc_at], b[crc_at + 1]] {
-        return Candidate::Invalid(FrameReject::BadCrc, claimed);
+        return Candidate::Invalid(FrameReject::BadCrc, len);
     }
     Candidate::Valid(MavlinkVersion::V2, len)
 }
@@ -457,12 +458,15 @@ fn candidate(b: &[u8]) -> Candidate {
 /// byte is common in garbage and payloads).
 fn v1_candidate(b: &[u8]) -> Candidate {
     if b.len() < V1_HEADER_LEN {
-        return Candidate::NotAFrame;
+        return Candidate::Incomplete;
     }
     let crc_at = V1_HEADER_LEN + usize::from(b[1]);
     let id = u32::from(b[5]);
-    if b.len() < crc_at + 2 || !known_message(id) {
+    if !known_message(id) {
         return Candidate::NotAFrame;
+    }
+    if b.len() < crc_at + 2 {
+        return Candidate::Incomplete;
     }
     let crc = mavlink::calculate_crc(&b[1..crc_at], MavMessage::extra_crc(id));
     if crc.to_le_bytes() != [b[crc_at], b[crc_at + 1]] {
@@ -471,21 +475,11 @@ fn v1_candidate(b: &[u8]) -> Candidate {
     Candidate::Valid(MavlinkVersion::V1, crc_at + 2)
 }
 
-/// The frames of one UDP datagram, in order, with everything else accounted for: each
-/// byte of the datagram is in exactly one valid frame, one rejected candidate or one
-/// garbage run (their lengths add up to the datagram's). Never panics; the work is bounded by the datagram (each byte is looked
-/// at as a start byte at most once, a CRC covers at most 280 bytes).
-///
-/// Resynchronisation follows the `mavlink` crate's decoder: after a rejected candidate
-/// the search goes on from its second byte, so a frame that starts inside a broken one
-/// (after a truncated frame, in the same datagram) is still found. Such a frame makes
-/// the candidate around it [`FrameReject::Truncated`] (its CRC had been checked over
-/// the next frame's bytes); start bytes inside a rejected candidate that do not begin a
-/// valid frame are part of it and not counted again. A 0xFD byte in garbage is a
-/// candidate too and counts as whatever its header makes it (most often an unknown
-/// message id).
-pub struct DatagramFrames<'a> {
-    bytes: &'a [u8],
+/// The scan shared by [`DatagramFrames`] and [`StreamFrames`]: where it is in a byte
+/// buffer, and the rejected candidate it has not reported yet. Offsets are into the
+/// buffer passed to [`Scan::next`].
+#[derive(Default)]
+struct Scan {
     /// The next byte to look at.
     at: usize,
     /// The end of the last rejected candidate (bytes before it are accounted for).
@@ -495,36 +489,31 @@ pub struct DatagramFrames<'a> {
     pending: Option<(FrameReject, usize)>,
 }
 
-impl<'a> DatagramFrames<'a> {
-    /// Scans `datagram`.
-    pub fn new(datagram: &'a [u8]) -> Self {
-        Self {
-            bytes: datagram,
-            at: 0,
-            covered: 0,
-            pending: None,
-        }
-    }
-}
-
-impl<'a> Iterator for DatagramFrames<'a> {
-    type Item = Framed<'a>;
-
-    fn next(&mut self) -> Option<Framed<'a>> {
+impl Scan {
+    /// The next item of `bytes`, or None when there is none to report yet. `end` says
+    /// that nothing follows `bytes` (a datagram): a candidate cut off by the end is
+    /// judged then. Otherwise (a stream) the scan stops before it, and before the end
+    /// of a rejected candidate still arriving, to go on when more bytes are there.
+    fn next<'a>(&mut self, bytes: &'a [u8], end: bool) -> Option<Framed<'a>> {
         loop {
             if self.at >= self.covered
                 && let Some((reject, start)) = self.pending.take()
             {
                 return Some(Framed::Rejected(reject, self.covered - start));
             }
-            let rest = &self.bytes[self.at..];
+            let rest = bytes.get(self.at..).unwrap_or_default();
             if rest.is_empty() {
                 return None;
             }
-            let skip = rest
+            let mut skip = rest
                 .iter()
                 .position(|&b| b == mavlink::MAV_STX_V2 || b == mavlink::MAV_STX)
                 .unwrap_or(rest.len());
+            if self.at < self.covered {
+                // Stop at the end of the rejected candidate, to report it before the
+                // garbage after it.
+                skip = skip.min(self.covered - self.at);
+            }
             if skip > 0 {
                 let from = self.at.max(self.covered);
                 self.at += skip;
@@ -535,7 +524,15 @@ impl<'a> Iterator for DatagramFrames<'a> {
                 continue;
             }
             let start = self.at;
-            match candidate(rest) {
+            let judged = match candidate(rest) {
+                Candidate::Incomplete if !end => return None,
+                Candidate::Incomplete if rest[0] == mavlink::MAV_STX_V2 => {
+                    Candidate::Invalid(FrameReject::Truncated, rest.len())
+                }
+                Candidate::Incomplete => Candidate::NotAFrame,
+                judged => judged,
+            };
+            match judged {
                 Candidate::Valid(version, len) => {
                     if start < self.covered {
                         // A frame inside a rejected candidate: that one was cut short
@@ -558,10 +555,16 @@ impl<'a> Iterator for DatagramFrames<'a> {
                     self.at = start + 1;
                     if start >= self.covered {
                         self.pending = Some((reject, start));
-                        self.covered = start + claimed;
+                        // A datagram's candidate ends with the datagram at the latest.
+                        self.covered = start
+                            + if end {
+                                claimed.min(rest.len())
+                            } else {
+                                claimed
+                            };
                     }
                 }
-                Candidate::NotAFrame => {
+                Candidate::NotAFrame | Candidate::Incomplete => {
                     self.at = start + 1;
                     if start >= self.covered {
                         return Some(Framed::Garbage(1));
@@ -569,6 +572,134 @@ impl<'a> Iterator for DatagramFrames<'a> {
                 }
             }
         }
+    }
+}
+
+/// The frames of one UDP datagram, in order, with everything else accounted for: each
+/// byte of the datagram is in exactly one valid frame, one rejected candidate or one
+/// garbage run (their lengths add up to the datagram's). Never panics; the work is
+/// bounded by the datagram (each byte is looked at as a start byte at most once, a CRC
+/// covers at most 280 bytes).
+///
+/// Resynchronisation follows the `mavlink` crate's decoder: after a rejected candidate
+/// the search goes on from its second byte, so a frame that starts inside a broken one
+/// (after a truncated frame, in the same datagram) is still found. Such a frame makes
+/// the candidate around it [`FrameReject::Truncated`] (its CRC had been checked over
+/// the next frame's bytes); start bytes inside a rejected candidate that do not begin a
+/// valid frame are part of it and not counted again. A 0xFD byte in garbage is a
+/// candidate too and counts as whatever its header makes it (most often an unknown
+/// message id).
+pub struct DatagramFrames<'a> {
+    bytes: &'a [u8],
+    scan: Scan,
+}
+
+impl<'a> DatagramFrames<'a> {
+    /// Scans `datagram`.
+    pub fn new(datagram: &'a [u8]) -> Self {
+        Self {
+            bytes: datagram,
+            scan: Scan::default(),
+        }
+    }
+}
+
+impl<'a> Iterator for DatagramFrames<'a> {
+    type Item = Framed<'a>;
+
+    fn next(&mut self) -> Option<Framed<'a>> {
+        self.scan.next(self.bytes, true)
+    }
+}
+
+/// Bytes of the longest MAVLink 2 frame (a 255-byte payload, signed).
+pub const MAX_FRAME_LEN: usize = V2_HEADER_LEN + 255 + 2 + SIGNATURE_LEN;
+
+/// The frames of a byte stream (a serial port), fed in pieces as they arrive, in a
+/// buffer of `N` bytes fixed when it is made (no allocation). A stream has no
+/// datagram boundaries: a frame may be split across feeds and garbage may sit between
+/// frames. The items and their reasons are those of [`DatagramFrames`] (the same
+/// candidate checks and resynchronisation), with one difference: a candidate the
+/// buffered bytes end before is not truncated but waited for, until the length its
+/// header claims has arrived. So on a stream a candidate is rejected only for its
+/// flags, its message id or its CRC, and [`FrameReject::Truncated`] means a frame cut
+/// short by a valid frame that starts inside it (a frame cut short by garbage fails
+/// its CRC). Waiting holds back what follows: a stray 0xFD whose header claims a long
+/// frame delays the frames behind it until that many bytes have arrived.
+///
+/// Bounded: the undecided bytes kept between feeds (a rejected candidate not yet left
+/// behind and the incomplete candidate after it) are fewer than 2 x [`MAX_FRAME_LEN`],
+/// and `N` must be larger (checked when it is compiled), so every feed makes
+/// progress however much it brings: it is copied in as room allows and scanned piece
+/// by piece. Every byte fed is reported in exactly one item or is still
+/// [`StreamFrames::buffered`]. Never panics.
+pub struct StreamFrames<const N: usize> {
+    buffer: [u8; N],
+    /// Bytes of `buffer` in use.
+    len: usize,
+    scan: Scan,
+}
+
+impl<const N: usize> StreamFrames<N> {
+    /// `N` holds two of the longest frames (see the type's doc).
+    const ROOMY: () = assert!(N > 2 * MAX_FRAME_LEN, "a stream buffer needs > 560 bytes");
+
+    /// An empty framer.
+    pub fn new() -> Self {
+        let () = Self::ROOMY;
+        Self {
+            buffer: [0; N],
+            len: 0,
+            scan: Scan::default(),
+        }
+    }
+
+    /// Adds `bytes` to the stream and hands every item they complete to `item`, in
+    /// order. A frame item borrows the buffer only for the call.
+    pub fn feed(&mut self, mut bytes: &[u8], mut item: impl FnMut(Framed<'_>)) {
+        while !bytes.is_empty() {
+            let n = (N - self.len).min(bytes.len());
+            self.buffer[self.len..self.len + n].copy_from_slice(&bytes[..n]);
+            self.len += n;
+            bytes = &bytes[n..];
+            while let Some(framed) = self.scan.next(&self.buffer[..self.len], false) {
+                item(framed);
+            }
+            self.compact();
+        }
+    }
+
+    /// Bytes fed but not reported in an item yet: a candidate still arriving, or a
+    /// rejected one whose end has not.
+    pub fn buffered(&self) -> usize {
+        self.len - self.keep_from()
+    }
+
+    /// The first byte the scan may still need: the start of the rejected candidate it
+    /// has not reported, or the next byte it looks at.
+    fn keep_from(&self) -> usize {
+        match self.scan.pending {
+            Some((_, start)) => start.min(self.scan.at),
+            None => self.scan.at,
+        }
+    }
+
+    /// Moves the bytes the scan may still need to the front of the buffer.
+    fn compact(&mut self) {
+        let from = self.keep_from();
+        self.buffer.copy_within(from..self.len, 0);
+        self.len -= from;
+        self.scan.at -= from;
+        self.scan.covered = self.scan.covered.saturating_sub(from);
+        if let Some((_, start)) = &mut self.scan.pending {
+            *start -= from;
+        }
+    }
+}
+
+impl<const N: usize> Default for StreamFrames<N> {
+    fn default() -> Self {
+        Self::new()
     }
 }
 
@@ -1084,10 +1215,12 @@ pub struct LinkCounters {
     /// Frames of a known message with a valid CRC that the common dialect could not
     /// decode (an invalid enum value, a bad payload).
     pub parse_errors: u64,
-    /// Dropped: a MAVLink 2 frame whose CRC is wrong (see [`FrameReject::BadCrc`]).
-    /// Serial endpoints do not count this (see [`receive_loop`]).
+    /// Dropped: a MAVLink 2 frame whose CRC is wrong (see [`FrameReject::BadCrc`]). On
+    /// a serial stream this includes a frame cut short by garbage (the garbage is
+    /// taken as the rest of the frame).
     pub bad_crc: u64,
-    /// Dropped: a frame shorter than its header claims ([`FrameReject::Truncated`]).
+    /// Dropped: a frame shorter than its header claims ([`FrameReject::Truncated`]): on
+    /// a serial stream, one cut short by the next valid frame.
     pub truncated: u64,
     /// Dropped: a message id the common dialect does not know
     /// ([`FrameReject::UnknownMessageId`]).
@@ -1226,7 +1359,7 @@ impl LinkCounters {
     }
 }
 
-/// What the receive path makes of one result of the crate's reader.
+/// What the receive path makes of one frame, frame candidate, garbage run or read.
 #[allow(clippy::large_enum_variant)] // moved by value into the queue: boxing would allocate per message
 #[derive(Debug)]
 pub enum RxEvent {
@@ -1237,7 +1370,8 @@ pub enum RxEvent {
     /// A frame of a known message with a valid CRC that does not decode (an invalid
     /// enum value, a bad payload).
     ParseError,
-    /// A frame candidate dropped by the framing (see [`DatagramFrames`]).
+    /// A frame candidate dropped by the framing (see [`DatagramFrames`] and
+    /// [`StreamFrames`]).
     Framing(FrameReject),
     /// A valid MAVLink 1 frame, dropped (the link speaks MAVLink 2 only).
     Mavlink1,
@@ -1247,13 +1381,13 @@ pub enum RxEvent {
     Rejected(SignatureReject),
     /// Nothing to read yet (read timeout, would block, interrupted).
     Idle,
-    /// Any other transport error (the end of the input, for a byte slice).
+    /// Any other transport error (a serial port whose far end hung up, say).
     IoError,
 }
 
-/// Sorts one result of the crate's reader: accepted (see [`classify`]), dropped,
-/// undecodable, idle or a transport error. Pure; the receive thread of
-/// [`MavlinkLink`] and [`receive_bytes`] both route every read through it.
+/// Sorts one result of a decoder (the `mavlink` crate's reader's type): accepted (see
+/// [`classify`]), dropped, undecodable, idle or a transport error. Pure;
+/// [`route_raw`] routes every decoded frame through it.
 pub fn route(ids: &LinkIds, result: Result<(MavHeader, MavMessage), MessageReadError>) -> RxEvent {
     match result {
         Ok((header, msg)) => match classify(ids, &header, &msg) {
@@ -1277,8 +1411,8 @@ pub fn route(ids: &LinkIds, result: Result<(MavHeader, MavMessage), MessageReadE
 /// `verifier` is given (signing on), then decoding with the common dialect, then
 /// [`route`]. A MAVLink 1 frame that passes the signature checks is dropped as
 /// [`RxEvent::Mavlink1`]. Pure apart from the verifier's per-stream timestamps; the
-/// UDP receive thread of [`MavlinkLink`] and [`receive_bytes_signed`] route every frame
-/// through it.
+/// receive thread of [`MavlinkLink`] (UDP and serial) and [`receive_bytes_signed`]
+/// route every frame through it.
 pub fn route_raw(ids: &LinkIds, verifier: Option<&Verifier>, frame: &MAVLinkMessageRaw) -> RxEvent {
     if let Some(verifier) = verifier {
         let checked = match frame {
@@ -1303,9 +1437,46 @@ pub fn route_raw(ids: &LinkIds, verifier: Option<&Verifier>, frame: &MAVLinkMess
     route(ids, decoded)
 }
 
-/// Routes every item of one datagram ([`DatagramFrames`]) through [`route_raw`], counts
-/// what is dropped into `counters` and hands each accepted message to `accept` (which
-/// counts it). Returns whether any message was accepted. Never panics; no allocation.
+/// Routes one item of a datagram ([`DatagramFrames`]) or of a stream
+/// ([`StreamFrames`]) through [`route_raw`], counts it into `counters` if it is dropped
+/// and hands it to `accept` (which counts it) if it is accepted. Returns whether it was
+/// accepted. Never panics; no allocation (the frame is copied into a raw frame on the
+/// stack).
+fn receive_item(
+    ids: &LinkIds,
+    verifier: Option<&Verifier>,
+    item: Framed<'_>,
+    counters: &RxCounters,
+    accept: &mut impl FnMut(MavHeader, MavMessage),
+) -> bool {
+    let event = match item {
+        Framed::V2(bytes) => {
+            let mut raw = MAVLinkV2MessageRaw::new();
+            raw.as_mut_slice()[..bytes.len()].copy_from_slice(bytes);
+            route_raw(ids, verifier, &MAVLinkMessageRaw::V2(raw))
+        }
+        Framed::V1(bytes) => {
+            let mut raw = MAVLinkV1MessageRaw::new();
+            raw.as_mut_slice()[..bytes.len()].copy_from_slice(bytes);
+            route_raw(ids, verifier, &MAVLinkMessageRaw::V1(raw))
+        }
+        Framed::Rejected(reject, _) => RxEvent::Framing(reject),
+        Framed::Garbage(bytes) => RxEvent::Garbage(bytes),
+    };
+    match event {
+        RxEvent::Accepted(header, msg) => {
+            accept(header, msg);
+            true
+        }
+        other => {
+            counters.record(&other);
+            false
+        }
+    }
+}
+
+/// Routes every item of one datagram ([`DatagramFrames`]) with [`receive_item`].
+/// Returns whether any message was accepted.
 fn receive_datagram(
     ids: &LinkIds,
     verifier: Option<&Verifier>,
@@ -1315,27 +1486,7 @@ fn receive_datagram(
 ) -> bool {
     let mut accepted = false;
     for item in DatagramFrames::new(datagram) {
-        let event = match item {
-            Framed::V2(bytes) => {
-                let mut raw = MAVLinkV2MessageRaw::new();
-                raw.as_mut_slice()[..bytes.len()].copy_from_slice(bytes);
-                route_raw(ids, verifier, &MAVLinkMessageRaw::V2(raw))
-            }
-            Framed::V1(bytes) => {
-                let mut raw = MAVLinkV1MessageRaw::new();
-                raw.as_mut_slice()[..bytes.len()].copy_from_slice(bytes);
-                route_raw(ids, verifier, &MAVLinkMessageRaw::V1(raw))
-            }
-            Framed::Rejected(reject, _) => RxEvent::Framing(reject),
-            Framed::Garbage(bytes) => RxEvent::Garbage(bytes),
-        };
-        match event {
-            RxEvent::Accepted(header, msg) => {
-                accepted = true;
-                accept(header, msg);
-            }
-            other => counters.record(&other),
-        }
+        accepted |= receive_item(ids, verifier, item, counters, &mut accept);
     }
     accepted
 }
@@ -1422,14 +1573,58 @@ unsafe impl<T: Send, const N: usize> Send for QueueAllocation<T, N> {}
 /// Largest UDP datagram the receive thread reads whole (the UDP maximum payload).
 const MAX_DATAGRAM: usize = 65_536;
 
-/// Where frames go to and come from.
+/// Bytes of the serial receive thread's stream buffer ([`StreamFrames`]).
+const SERIAL_BUFFER: usize = 2048;
+
+/// Most bytes the serial receive thread reads from the port at once.
+const SERIAL_READ: usize = 512;
+
+/// Where frames go to and come from, as one thread holds it: the receive and the send
+/// thread each own one (see [`Transport::try_clone`]).
 enum Transport {
     /// A UDP socket of the link's own: each datagram is framed by [`DatagramFrames`],
     /// so every broken frame is counted.
-    Udp(UdpTransport),
-    /// The crate's serial connection: decoded messages from `try_recv` (frames its
-    /// decoder skips are not counted). Boxed: it is far larger than the UDP side.
-    Serial(Box<Connection<MavMessage>>),
+    Udp(Arc<UdpTransport>),
+    /// A serial port of the link's own, with the receive thread's read timeout: the
+    /// byte stream is framed by [`StreamFrames`], so every broken frame is counted.
+    Serial(serialport::TTYPort),
+}
+
+impl Transport {
+    /// Opens `serial:DEVICE:BAUD` (8N1, no flow control, exclusive) or a UDP endpoint
+    /// (see [`UdpTransport::open`]).
+    fn open(endpoint: &str) -> io::Result<Self> {
+        if !endpoint.starts_with("serial:") {
+            return UdpTransport::open(endpoint).map(|udp| Self::Udp(Arc::new(udp)));
+        }
+        let (device, baud) = serial_device(endpoint).ok_or_else(|| {
+            io::Error::new(
+                io::ErrorKind::InvalidInput,
+                "expected serial:DEVICE:BAUD with a baud rate > 0",
+            )
+        })?;
+        let port = serialport::new(device, baud)
+            .timeout(RX_WAKE)
+            .open_native()?;
+        Ok(Self::Serial(port))
+    }
+
+    /// The same transport for the other thread: the same socket, or a duplicate of the
+    /// serial port's descriptor (one reads, the other writes).
+    fn try_clone(&self) -> io::Result<Self> {
+        Ok(match self {
+            Self::Udp(udp) => Self::Udp(udp.clone()),
+            Self::Serial(port) => Self::Serial(port.try_clone_native()?),
+        })
+    }
+}
+
+/// The device and baud rate of `serial:DEVICE:BAUD` (None for anything else, a baud
+/// rate of 0 or one that is not a number).
+fn serial_device(endpoint: &str) -> Option<(&str, u32)> {
+    let (device, baud) = endpoint.strip_prefix("serial:")?.rsplit_once(':')?;
+    let baud = baud.parse().ok().filter(|&baud| baud > 0)?;
+    (!device.is_empty()).then_some((device, baud))
 }
 
 /// The UDP side of a [`Transport`].
@@ -1532,26 +1727,8 @@ impl MavlinkLink {
             endpoint: config.endpoint.clone(),
             source,
         };
-        let transport = if config.endpoint.starts_with("serial:") {
-            let address =
-                ConnectionAddress::parse_address(&config.endpoint).map_err(endpoint_error)?;
-            let ConnectionAddress::Serial(serial) = address else {
-                return Err(endpoint_error(io::Error::new(
-                    io::ErrorKind::InvalidInput,
-                    "not a serial endpoint",
-                )));
-            };
-            let mut connection = serial
-                .timeout(RX_WAKE)
-                .connect::<MavMessage>()
-                .map_err(endpoint_error)?;
-            connection.set_protocol_version(mavlink::MavlinkVersion::V2);
-            connection.set_allow_recv_any_version(false);
-            Transport::Serial(Box::new(connection))
-        } else {
-            Transport::Udp(UdpTransport::open(&config.endpoint).map_err(endpoint_error)?)
-        };
-        let transport = Arc::new(transport);
+        let transport = Transport::open(&config.endpoint).map_err(endpoint_error)?;
+        let tx_transport = transport.try_clone().map_err(endpoint_error)?;
 
         let (rx_queue, producer, consumer) = QueueAllocation::new();
         let (tx_queue, tx_producer, tx_consumer) = QueueAllocation::new();
@@ -1560,18 +1737,18 @@ impl MavlinkLink {
         let tx = Arc::new(TxCounters::default());
         let ids = config.ids();
         let tx_thread = {
-            let (transport, stop, tx) = (transport.clone(), stop.clone(), tx.clone());
+            let (stop, tx) = (stop.clone(), tx.clone());
             std::thread::Builder::new()
                 .name("mavlink-tx".to_string())
-                .spawn(move || send_loop(&transport, tx_consumer, &stop, &tx))
+                .spawn(move || send_loop(tx_transport, tx_consumer, &stop, &tx))
                 .map_err(LinkError::Spawn)?
         };
         let rx_thread = {
-            let (transport, stop, rx) = (transport.clone(), stop.clone(), rx.clone());
+            let (stop, rx) = (stop.clone(), rx.clone());
             std::thread::Builder::new()
                 .name("mavlink-rx".to_string())
                 .spawn(move || {
-                    receive_loop(&transport, ids, verifier.as_ref(), producer, &stop, &rx)
+                    receive_loop(transport, ids, verifier.as_ref(), producer, &stop, &rx)
                 })
                 .map_err(LinkError::Spawn)
         };
@@ -1802,15 +1979,17 @@ impl Drop for MavlinkLink {
     }
 }
 
-/// The receive thread: read, route, queue, count; return when `stop` is set. UDP reads
-/// whole datagrams from the link's own socket and frames them itself
-/// ([`receive_datagram`]), so every broken frame is counted by reason and the
-/// signature checks can count what they reject; a `udpin` link learns its peer from a
-/// datagram only when it held a message accepted from the vehicle. Serial (signing
-/// off, see [`LinkConfig::validate`]) reads decoded messages with the crate's
-/// `try_recv`, whose decoder skips broken frames without a report.
+/// The receive thread: read, route, queue, count; return when `stop` is set (a read
+/// waits at most [`RX_WAKE`]). UDP reads whole datagrams from the link's own socket and
+/// frames each on its own ([`receive_datagram`]); a `udpin` link learns its peer from a
+/// datagram only when it held a message accepted from the vehicle. Serial reads what
+/// the port has (up to [`SERIAL_READ`] bytes) from the link's own port and feeds it to
+/// one [`StreamFrames`] for the life of the link, so a frame split across reads is
+/// put together. Both route every item with [`receive_item`]: every broken frame is
+/// counted by reason, and the signature checks count what they reject. The buffers are
+/// allocated once, before the first read.
 fn receive_loop(
-    transport: &Transport,
+    transport: Transport,
     ids: LinkIds,
     verifier: Option<&Verifier>,
     mut producer: heapless::spsc::Producer<'static, Received>,
@@ -1827,9 +2006,12 @@ fn receive_loop(
             io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
         )
     };
+    let io_error = || {
+        counters.record(&RxEvent::IoError);
+        std::thread::sleep(RX_ERROR_BACKOFF);
+    };
     match transport {
         Transport::Udp(udp) => {
-            // Allocated once, before the first read.
             let mut datagram = vec![0u8; MAX_DATAGRAM];
             let mut learned = None;
             while !stop.load(Ordering::Relaxed) {
@@ -1848,32 +2030,33 @@ fn receive_loop(
                         }
                     }
                     Err(e) if idle(&e) => {}
-                    Err(_) => {
-                        counters.record(&RxEvent::IoError);
-                        std::thread::sleep(RX_ERROR_BACKOFF);
-                    }
+                    Err(_) => io_error(),
                 }
             }
         }
-        Transport::Serial(serial) => {
+        Transport::Serial(mut port) => {
+            let mut stream = StreamFrames::<SERIAL_BUFFER>::new();
+            let mut chunk = [0u8; SERIAL_READ];
             while !stop.load(Ordering::Relaxed) {
-                match route(&ids, serial.try_recv()) {
-                    RxEvent::Accepted(header, msg) => enqueue(header, msg),
-                    RxEvent::IoError => {
-                        counters.record(&RxEvent::IoError);
-                        std::thread::sleep(RX_ERROR_BACKOFF);
-                    }
-                    other => counters.record(&other),
+                match port.read(&mut chunk) {
+                    // The far end hung up (a closed pseudo-terminal, say).
+                    Ok(0) => io_error(),
+                    Ok(n) => stream.feed(&chunk[..n], |item| {
+                        receive_item(&ids, verifier, item, counters, &mut enqueue);
+                    }),
+                    Err(e) if idle(&e) => {}
+                    Err(_) => io_error(),
                 }
             }
         }
     }
 }
 
-/// The send thread: writes every queued frame, then sleeps for [`TX_POLL`]; returns
-/// once `stop` is set and the queue is empty.
+/// The send thread: writes every queued frame (one datagram, or the frame's bytes to
+/// the serial port), then sleeps for [`TX_POLL`]; returns once `stop` is set and the
+/// queue is empty.
 fn send_loop(
-    transport: &Transport,
+    mut transport: Transport,
     mut consumer: heapless::spsc::Consumer<'static, MAVLinkV2MessageRaw>,
     stop: &AtomicBool,
     counters: &TxCounters,
@@ -1881,12 +2064,9 @@ fn send_loop(
     loop {
         let stopping = stop.load(Ordering::Acquire);
         while let Some(frame) = consumer.dequeue() {
-            let written = match transport {
-                Transport::Udp(udp) => udp.send(frame.raw_bytes()).map_err(|_| ()),
-                Transport::Serial(serial) => serial
-                    .send_raw(&MAVLinkMessageRaw::V2(frame))
-                    .map(|_| true)
-                    .map_err(|_| ()),
+            let written = match &mut transport {
+                Transport::Udp(udp) => udp.send(frame.raw_bytes()),
+                Transport::Serial(port) => port.write_all(frame.raw_bytes()).map(|()| true),
             };
             let counter = match written {
                 // A `udpin` endpoint with no peer yet wrote nothing.
@@ -2297,6 +2477,284 @@ mod tests {
         assert_eq!((c.signature_rejects.unsigned, c.mavlink1), (1, 0), "{c:?}");
     }
 
+    /// An owned [`Framed`] item of a stream.
+    #[derive(Clone, Debug, PartialEq, Eq)]
+    enum Item {
+        V2(Vec<u8>),
+        V1(Vec<u8>),
+        Rejected(FrameReject, usize),
+        Garbage(usize),
+    }
+
+    /// Adds `framed` to `items`, merging a garbage run with the one before it (a stream
+    /// reports a run in as many pieces as it arrived in).
+    fn push_item(items: &mut Vec<Item>, framed: Framed<'_>) {
+        let item = match framed {
+            Framed::V2(f) => Item::V2(f.to_vec()),
+            Framed::V1(f) => Item::V1(f.to_vec()),
+            Framed::Rejected(reject, n) => Item::Rejected(reject, n),
+            Framed::Garbage(n) => Item::Garbage(n),
+        };
+        if let (Some(Item::Garbage(before)), Item::Garbage(n)) = (items.last_mut(), &item) {
+            *before += n;
+            return;
+        }
+        items.push(item);
+    }
+
+    /// The items of `parts` fed one after the other into a new stream framer, and a
+    /// check that they and the bytes still buffered add up to what was fed.
+    fn streamed(parts: &[&[u8]]) -> (Vec<Item>, usize) {
+        let mut stream = StreamFrames::<1024>::new();
+        let mut items = Vec::new();
+        for part in parts {
+            stream.feed(part, |framed| push_item(&mut items, framed));
+            assert!(
+                stream.buffered() < 2 * MAX_FRAME_LEN,
+                "{}",
+                stream.buffered()
+            );
+        }
+        let reported: usize = items
+            .iter()
+            .map(|item| match item {
+                Item::V2(f) | Item::V1(f) => f.len(),
+                Item::Rejected(_, n) | Item::Garbage(n) => *n,
+            })
+            .sum();
+        let fed: usize = parts.iter().map(|p| p.len()).sum();
+        assert_eq!(reported + stream.buffered(), fed, "{items:?}");
+        (items, stream.buffered())
+    }
+
+    /// The counts of the serial receive path ([`StreamFrames`] and [`receive_item`]) on
+    /// `parts` fed in turn.
+    fn stream_counts(parts: &[&[u8]]) -> LinkCounters {
+        let ids = ids();
+        let rx = RxCounters::default();
+        let mut stream = StreamFrames::<1024>::new();
+        let mut accept = |_, _| RxCounters::bump(&rx.accepted);
+        for part in parts {
+            stream.feed(part, |item| {
+                receive_item(&ids, None, item, &rx, &mut accept);
+            });
+        }
+        let mut counts = LinkCounters::default();
+        rx.snapshot_into(&mut counts);
+        counts
+    }
+
+    #[test]
+    fn a_frame_split_at_every_byte_across_two_feeds_decodes_once() {
+        let good = frame(1, 1, &heartbeat_message());
+        let (signer, _) = signing(SigningMode::Sign, 5).split();
+        let signed = vehicle_frame(Some(&signer), 1);
+        for f in [&good, &signed] {
+            for k in 0..=f.len() {
+                let mut stream = StreamFrames::<1024>::new();
+                let mut items = Vec::new();
+                stream.feed(&f[..k], |framed| push_item(&mut items, framed));
+                if k < f.len() {
+                    assert!(items.is_empty(), "{k}: {items:?}");
+                    assert_eq!(stream.buffered(), k);
+                }
+                stream.feed(&f[k..], |framed| push_item(&mut items, framed));
+                assert_eq!(items, vec![Item::V2(f.to_vec())], "split at {k}");
+                assert_eq!(stream.buffered(), 0);
+            }
+            // And byte by byte, between other frames.
+            let bytes: Vec<&[u8]> = f.chunks(1).collect();
+            let mut parts = vec![&good[..]];
+            parts.extend(bytes);
+            parts.push(&good);
+            let (items, buffered) = streamed(&parts);
+            assert_eq!(
+                items,
+                vec![
+                    Item::V2(good.clone()),
+                    Item::V2(f.to_vec()),
+                    Item::V2(good.clone())
+                ]
+            );
+            assert_eq!(buffered, 0);
+        }
+    }
+
+    #[test]
+    fn garbage_between_frames_is_counted_as_garbage_bytes() {
+        let good = frame(1, 1, &heartbeat_message());
+        let parts: [&[u8]; 7] = [b"abc", &good, b"xy", b"z12", &good[..4], &good[4..], b"!"];
+        let (items, _) = streamed(&parts);
+        assert_eq!(
+            items,
+            vec![
+                Item::Garbage(3),
+                Item::V2(good.clone()),
+                Item::Garbage(5),
+                Item::V2(good.clone()),
+                Item::Garbage(1),
+            ]
+        );
+        let c = stream_counts(&parts);
+        assert_eq!((c.accepted, c.garbage_bytes), (2, 9), "{c:?}");
+        assert_eq!(c.bad_crc + c.truncated + c.unknown_message_id, 0);
+    }
+
+    #[test]
+    fn a_bad_crc_frame_followed_by_a_good_one_counts_one_bad_crc_and_decodes_the_good_one() {
+        let good = frame(1, 1, &heartbeat_message());
+        let mut bad_crc = good.clone();
+        bad_crc[12] ^= 0x01;
+        let mut both = bad_crc.clone();
+        both.extend(&good);
+        for k in 0..=both.len() {
+            let (items, _) = streamed(&[&both[..k], &both[k..]]);
+            assert_eq!(
+                items,
+                vec![
+                    Item::Rejected(FrameReject::BadCrc, good.len()),
+                    Item::V2(good.clone())
+                ],
+                "split at {k}"
+            );
+        }
+        let c = stream_counts(&[&both]);
+        assert_eq!((c.bad_crc, c.accepted, c.garbage_bytes), (1, 1, 0), "{c:?}");
+    }
+
+    #[test]
+    fn a_start_byte_inside_garbage_does_not_hide_the_next_frame() {
+        let good = frame(1, 1, &heartbeat_message());
+        // A stray 0xFD whose "flags" are the frame's start byte: rejected at once, and
+        // the frame inside what it claims is found.
+        let mut d = b"xx\xfd\x09".to_vec();
+        d.extend(&good);
+        d.extend(b"yy");
+        let (items, buffered) = streamed(&[&d]);
+        assert_eq!(
+            items,
+            vec![
+                Item::Garbage(2),
+                Item::Rejected(FrameReject::UnsupportedFlags, 2),
+                Item::V2(good.clone()),
+                Item::Garbage(2),
+            ]
+        );
+        assert_eq!(buffered, 0);
+        // A stray header of a known message claiming 255 bytes: the frame behind it
+        // waits until they have arrived, then the candidate fails its CRC, is cut short
+        // where the frame starts (truncated) and the frame is decoded.
+        let stray = [0xfd, 0xff, 0x00, 0x00, 0x00, 0x01, 0x01, 0x00, 0x00, 0x00];
+        let mut stream = StreamFrames::<1024>::new();
+        let mut items = Vec::new();
+        stream.feed(&stray, |framed| push_item(&mut items, framed));
+        stream.feed(&good, |framed| push_item(&mut items, framed));
+        assert!(items.is_empty(), "{items:?}");
+        assert_eq!(stream.buffered(), stray.len() + good.len());
+        stream.feed(&[0x55; 300], |framed| push_item(&mut items, framed));
+        assert_eq!(
+            items,
+            vec![
+                Item::Rejected(FrameReject::Truncated, stray.len()),
+                Item::V2(good.clone()),
+                Item::Garbage(300),
+            ]
+        );
+        // A lone 0xFE is a garbage byte once its header shows it is no frame.
+        let (items, _) = streamed(&[b"\xfe\x01\x02\x03\x04\xff", &good]);
+        assert_eq!(items, vec![Item::Garbage(6), Item::V2(good)]);
+    }
+
+    #[test]
+    fn a_feed_larger_than_the_buffer_is_framed_in_pieces_within_the_buffer() {
+        // 50 buffers' worth in one feed: frames, broken frames and start-byte-laden
+        // garbage. The framer takes it in pieces, never keeps more than two frames'
+        // worth undecided, and accounts for every byte (see `streamed`).
+        let good = frame(1, 154, &heartbeat_message());
+        let mut bad_crc = good.clone();
+        bad_crc[12] ^= 0x01;
+        let mut d = Vec::new();
+        let mut planted = 0;
+        while d.len() < 50 * 1024 {
+            d.extend_from_slice(&good);
+            d.extend_from_slice(&bad_crc);
+            d.extend_from_slice(&[0xfd, 0xff, 0x01, 0, 0, 1, 1, 0, 0, 0]);
+            d.extend_from_slice(&[0xfe; 40]);
+            d.extend_from_slice(&good[..15]);
+            planted += 1;
+        }
+        d.extend_from_slice(&[0; 2 * MAX_FRAME_LEN]);
+        let (items, buffered) = streamed(&[&d]);
+        assert_eq!(
+            buffered, 0,
+            "every candidate is judged once enough bytes follow"
+        );
+        // Fed in small pieces (`streamed` checks the bound after each), the same.
+        let pieces: Vec<&[u8]> = d.chunks(7).collect();
+        assert_eq!(streamed(&pieces).0, items);
+        let found = items
+            .iter()
+            .filter(|i| **i == Item::V2(good.clone()))
+            .count();
+        assert_eq!(found, planted);
+        let rejected = items
+            .iter()
+            .filter(|i| matches!(i, Item::Rejected(..)))
+            .count();
+        assert!(rejected >= planted, "{rejected}");
+    }
+
+    #[test]
+    fn random_streams_frame_the_same_however_they_are_split() {
+        // A stream fed whole and in random pieces gives the same items; every good
+        // frame is found once enough bytes follow it (a zero tail).
+        use rand::prelude::*;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let good = frame(1, 154, &heartbeat_message());
+        for _ in 0..2000 {
+            let mut d = Vec::new();
+            let mut planted = 0;
+            for _ in 0..rng.random_range(0..8) {
+                match rng.random_range(0..4) {
+                    0 => {
+                        d.extend_from_slice(&good);
+                        planted += 1;
+                    }
+                    1 => {
+                        let k = rng.random_range(1..good.len());
+                        d.extend_from_slice(&good[..k]);
+                    }
+                    2 => {
+                        let mut f = good.clone();
+                        let i = rng.random_range(0..f.len());
+                        f[i] ^= 1 << rng.random_range(0..8);
+                        d.extend_from_slice(&f);
+                    }
+                    _ => {
+                        let k = rng.random_range(0..300);
+                        d.extend((0..k).map(|_| rng.random::<u8>()));
+                    }
+                }
+            }
+            d.extend_from_slice(&[0; 2 * MAX_FRAME_LEN]);
+            let (whole, buffered) = streamed(&[&d]);
+            assert_eq!(buffered, 0);
+            let mut parts = Vec::new();
+            let mut rest = &d[..];
+            while !rest.is_empty() {
+                let k = rng.random_range(1..=rest.len().min(64));
+                parts.push(&rest[..k]);
+                rest = &rest[k..];
+            }
+            assert_eq!(streamed(&parts).0, whole, "{d:02x?}");
+            let found = whole
+                .iter()
+                .filter(|i| **i == Item::V2(good.clone()))
+                .count();
+            assert!(found >= planted, "{found} of {planted} in {d:02x?}");
+        }
+    }
+
     /// Polls `link` until `done` holds for its counters (or fails after 5 s).
     fn wait_for_counts(link: &mut MavlinkLink, done: impl Fn(&LinkCounters) -> bool) {
         let deadline = std::time::Instant::now() + Duration::from_secs(5);
@@ -2393,9 +2851,14 @@ mod tests {
     #[test]
     fn config_rejects_each_bad_value_by_key() {
         type Mutation = fn(&mut LinkConfig);
-        let cases: [(Mutation, &str); 6] = [
+        let cases: [(Mutation, &str); 8] = [
             (|c| c.endpoint = "tcp:1.2.3.4:5".into(), "endpoint"),
             (|c| c.endpoint = "udpout:nohostport".into(), "endpoint"),
+            (
+                |c| c.endpoint = "serial:/dev/ttyACM0:fast".into(),
+                "endpoint",
+            ),
+            (|c| c.endpoint = "serial:/dev/ttyACM0:0".into(), "endpoint"),
             (|c| c.system_id = 0, "system_id"),
             (|c| c.gimbal_component = 0, "gimbal_component"),
             (|c| c.component_id = 154, "component_id"),
@@ -3038,7 +3501,7 @@ mod tests {
     }
 
     #[test]
-    fn signing_needs_a_key_file_and_a_udp_endpoint() {
+    fn signing_needs_a_key_file_on_any_endpoint() {
         let mut c = LinkConfig {
             signing: SigningMode::Require,
             ..LinkConfig::default()
@@ -3046,10 +3509,9 @@ mod tests {
         assert_eq!(c.validate().unwrap_err().key, "signing_key");
         c.signing_key = Some("k".into());
         assert!(c.validate().is_ok());
+        // Serial endpoints sign and check signatures as UDP ones do.
         c.endpoint = "serial:/dev/ttyACM0:921600".into();
-        let e = c.validate().unwrap_err();
-        assert_eq!(e.key, "signing");
-        assert!(e.to_string().contains("serial"), "{e}");
+        assert!(c.validate().is_ok());
         // A missing key file is reported when the link opens, naming the file.
         let c = LinkConfig {
             signing: SigningMode::Sign,
@@ -3132,6 +3594,249 @@ mod tests {
         );
         assert_eq!((c.accepted, c.applied), (1, 1));
         assert!(state.autopilot_heartbeat.is_some());
+        drop(link);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A pseudo-terminal pair: the link opens the slave's path as its serial port, the
+    /// test plays the vehicle on the master.
+    struct Pty {
+        master: std::fs::File,
+        /// Held open so the terminal stays up whatever the link does.
+        _slave: std::fs::File,
+        /// The slave's path, e.g. `/dev/pts/3`.
+        path: String,
+    }
+
+    impl Pty {
+        /// Opens a pair, or fails the test saying why (no silent pass).
+        fn open() -> Self {
+            use std::os::fd::FromRawFd;
+            let (mut master, mut slave) = (-1, -1);
+            let mut name = [0 as libc::c_char; 256];
+            // SAFETY: the out-pointers are valid; `name` is far longer than the paths
+            // glibc writes there (/dev/pts/N); no termios or window size is given.
+            let rc = unsafe {
+                libc::openpty(
+                    &mut master,
+                    &mut slave,
+                    name.as_mut_ptr(),
+                    std::ptr::null(),
+                    std::ptr::null(),
+                )
+            };
+            assert_eq!(
+                rc,
+                0,
+                "openpty failed ({}): the serial link tests need pseudo-terminals \
+                 (/dev/ptmx and a devpts mount)",
+                io::Error::last_os_error()
+            );
+            // SAFETY: openpty succeeded, so both are open descriptors owned by nobody
+            // else, and `name` is NUL-terminated.
+            let (master, slave, path) = unsafe {
+                (
+                    std::fs::File::from_raw_fd(master),
+                    std::fs::File::from_raw_fd(slave),
+                    std::ffi::CStr::from_ptr(name.as_ptr()),
+                )
+            };
+            let path = path.to_str().expect("a UTF-8 pty path").to_string();
+            Self {
+                master,
+                _slave: slave,
+                path,
+            }
+        }
+
+        /// The link's endpoint for the slave.
+        fn endpoint(&self) -> String {
+            format!("serial:{}:115200", self.path)
+        }
+
+        /// Writes `bytes` to the link, as the vehicle.
+        fn write(&mut self, bytes: &[u8]) {
+            self.master.write_all(bytes).unwrap();
+        }
+
+        /// The first `count` MAVLink 2 frames the link writes (read with the `mavlink`
+        /// crate's reader, which checks each CRC), or a failure after 5 s.
+        fn read_frames(&mut self, count: usize) -> Vec<MAVLinkV2MessageRaw> {
+            use std::os::fd::AsRawFd;
+            let deadline = std::time::Instant::now() + Duration::from_secs(5);
+            let mut bytes = Vec::new();
+            loop {
+                let mut reader = mavlink::MavlinkReader::new(&bytes[..]);
+                let mut frames = Vec::new();
+                while let Ok(MAVLinkMessageRaw::V2(frame)) =
+                    reader.read_raw_message::<MavMessage>(MavlinkVersion::V2)
+                {
+                    frames.push(frame);
+                }
+                if frames.len() >= count {
+                    return frames;
+                }
+                let left = deadline.saturating_duration_since(std::time::Instant::now());
+                assert!(!left.is_zero(), "{} frames in {bytes:02x?}", frames.len());
+                let mut poll = libc::pollfd {
+                    fd: self.master.as_raw_fd(),
+                    events: libc::POLLIN,
+                    revents: 0,
+                };
+                // SAFETY: one valid pollfd.
+                let ready = unsafe { libc::poll(&mut poll, 1, left.as_millis() as libc::c_int) };
+                if ready == 1 {
+                    let mut chunk = [0u8; 512];
+                    let n = self.master.read(&mut chunk).unwrap();
+                    bytes.extend_from_slice(&chunk[..n]);
+                }
+            }
+        }
+    }
+
+    /// Polls `link` into `state` until `done` holds for its counters (or fails after
+    /// 5 s), then once more (a message counted as accepted is already queued).
+    fn poll_until(
+        link: &mut MavlinkLink,
+        state: &mut VehicleState,
+        done: impl Fn(&LinkCounters) -> bool,
+    ) {
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        while !done(&link.counters()) {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "{:?}",
+                link.counters()
+            );
+            link.poll(1, state);
+            std::thread::yield_now();
+        }
+        link.poll(1, state);
+    }
+
+    #[test]
+    fn a_serial_link_frames_the_byte_stream_and_counts_broken_frames_by_reason() {
+        let mut pty = Pty::open();
+        let config = LinkConfig {
+            endpoint: pty.endpoint(),
+            ..LinkConfig::default()
+        };
+        let mut link = MavlinkLink::open(&config).unwrap();
+        let mut state = VehicleState::new(link.ids());
+        let good = frame(1, 1, &heartbeat_message());
+        // The vehicle's heartbeat, in two writes.
+        pty.write(&good[..7]);
+        pty.write(&good[7..]);
+        poll_until(&mut link, &mut state, |c| c.accepted == 1);
+        assert!(state.vehicle_alive(1, 1), "the link sees the vehicle");
+
+        let mut bad_crc = good.clone();
+        bad_crc[12] ^= 0x01;
+        let mut unknown = good.clone();
+        unknown[7..10].copy_from_slice(&[0xde, 0xbc, 0x0a]);
+        let broken: [&[u8]; 7] = [
+            &bad_crc,
+            // Cut short, then garbage: the candidate takes 10 garbage bytes and fails
+            // its CRC; 6 garbage bytes are left.
+            &good[..11],
+            b"garbage-garbage!",
+            // Cut short by the next frame: truncated, and the frame is decoded.
+            &good[..11],
+            &good,
+            &unknown,
+            &good,
+        ];
+        for part in broken {
+            pty.write(part);
+        }
+        poll_until(&mut link, &mut state, |c| c.accepted == 3);
+        let c = link.counters();
+        assert_eq!(
+            (
+                c.bad_crc,
+                c.truncated,
+                c.unknown_message_id,
+                c.garbage_bytes,
+                c.applied,
+                c.io_errors
+            ),
+            (2, 1, 1, 6, 3, 0),
+            "{c:?}"
+        );
+        // The same counts as the stream framer's on the bytes, however they arrived.
+        let expected = stream_counts(&broken);
+        assert_eq!(
+            (expected.bad_crc, expected.truncated, expected.garbage_bytes),
+            (2, 1, 6)
+        );
+
+        // What the link sends reaches the vehicle whole.
+        for _ in 0..3 {
+            link.send_heartbeat().unwrap();
+        }
+        let frames = pty.read_frames(3);
+        for (i, frame) in frames.iter().enumerate() {
+            assert!(frame.has_valid_crc::<MavMessage>());
+            assert_eq!(
+                (frame.sequence(), frame.system_id(), frame.component_id()),
+                (i as u8, 1, 191)
+            );
+            let msg = MavMessage::parse(MavlinkVersion::V2, frame.message_id(), frame.payload());
+            assert!(matches!(msg, Ok(MavMessage::HEARTBEAT(_))), "{msg:?}");
+        }
+        poll_until(&mut link, &mut state, |c| c.sent == 3);
+        assert_eq!(link.counters().send_errors, 0);
+    }
+
+    #[test]
+    fn a_serial_link_with_signing_required_rejects_and_counts_unsigned_and_wrongly_signed_frames() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("ap-serial-signing-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let key_file = dir.join("link.key");
+        std::fs::write(&key_file, format!("{}\n", "05".repeat(32))).unwrap();
+        std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let mut pty = Pty::open();
+        let config = LinkConfig {
+            endpoint: pty.endpoint(),
+            signing: SigningMode::Require,
+            signing_key: Some(key_file),
+            signing_link_id: 7,
+            ..LinkConfig::default()
+        };
+        let mut link = MavlinkLink::open(&config).unwrap();
+        let mut state = VehicleState::new(link.ids());
+        let (vehicle_signer, vehicle_verifier) = signing(SigningMode::Require, 5).split();
+        let (stranger, _) = signing(SigningMode::Require, 6).split();
+        pty.write(&vehicle_frame(None, 0));
+        pty.write(&vehicle_frame(Some(&stranger), 1));
+        poll_until(&mut link, &mut state, |c| c.signature_rejects.total() == 2);
+        assert!(state.autopilot_heartbeat.is_none(), "nothing applied yet");
+        let signed = vehicle_frame(Some(&vehicle_signer), 2);
+        pty.write(&signed);
+        poll_until(&mut link, &mut state, |c| c.accepted == 1);
+        pty.write(&signed); // a replay
+        poll_until(&mut link, &mut state, |c| c.signature_rejects.total() == 3);
+        let c = link.counters();
+        assert_eq!(
+            c.signature_rejects,
+            SignatureRejects {
+                unsigned: 1,
+                bad_signature: 1,
+                stale_timestamp: 1
+            },
+            "{c:?}"
+        );
+        assert_eq!((c.applied, c.bad_crc, c.garbage_bytes), (1, 0, 0), "{c:?}");
+        assert!(state.autopilot_heartbeat.is_some());
+
+        link.send_heartbeat().unwrap();
+        let frames = pty.read_frames(1);
+        let frame = &frames[0];
+        assert!(frame.has_valid_crc::<MavMessage>());
+        assert_eq!(frame.incompatibility_flags() & IFLAG_SIGNED, IFLAG_SIGNED);
+        assert_eq!(frame.signature_link_id(), 7);
+        assert_eq!(vehicle_verifier.check(frame), Ok(()));
         drop(link);
         std::fs::remove_dir_all(&dir).unwrap();
     }
