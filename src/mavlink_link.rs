@@ -64,7 +64,7 @@ use mavlink::dialects::common::{
     MavModeFlag, MavProtocolCapability, MavResult, MavState, MavType, PositionTargetTypemask,
     SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
-use mavlink::error::MessageReadError;
+use mavlink::error::ParserError;
 use mavlink::{
     MAVLinkMessageRaw, MAVLinkV1MessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message,
 };
@@ -1320,7 +1320,6 @@ impl RxCounters {
             RxEvent::Rejected(SignatureReject::BadSignature) => Self::bump(&self.bad_signature),
             RxEvent::Rejected(SignatureReject::StaleTimestamp) => Self::bump(&self.stale_timestamp),
             RxEvent::IoError => Self::bump(&self.io_errors),
-            RxEvent::Idle => {}
         }
     }
 
@@ -1379,31 +1378,20 @@ pub enum RxEvent {
     Garbage(usize),
     /// A frame the signature checks rejected (see [`crate::signing::Verifier`]).
     Rejected(SignatureReject),
-    /// Nothing to read yet (read timeout, would block, interrupted).
-    Idle,
-    /// Any other transport error (a serial port whose far end hung up, say).
+    /// A transport error (a serial port whose far end hung up, say).
     IoError,
 }
 
-/// Sorts one result of a decoder (the `mavlink` crate's reader's type): accepted (see
-/// [`classify`]), dropped, undecodable, idle or a transport error. Pure;
-/// [`route_raw`] routes every decoded frame through it.
-pub fn route(ids: &LinkIds, result: Result<(MavHeader, MavMessage), MessageReadError>) -> RxEvent {
+/// Sorts one decoded frame (the common dialect's decoder's result): accepted (see
+/// [`classify`]), dropped or undecodable. Pure; [`route_raw`] routes every CRC-valid
+/// frame through it.
+pub fn route(ids: &LinkIds, result: Result<(MavHeader, MavMessage), ParserError>) -> RxEvent {
     match result {
         Ok((header, msg)) => match classify(ids, &header, &msg) {
             Ok(()) => RxEvent::Accepted(header, msg),
             Err(reason) => RxEvent::Dropped(reason),
         },
-        Err(MessageReadError::Parse(_)) => RxEvent::ParseError,
-        Err(MessageReadError::Io(e))
-            if matches!(
-                e.kind(),
-                io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
-            ) =>
-        {
-            RxEvent::Idle
-        }
-        Err(MessageReadError::Io(_)) => RxEvent::IoError,
+        Err(_) => RxEvent::ParseError,
     }
 }
 
@@ -1432,8 +1420,7 @@ pub fn route_raw(ids: &LinkIds, verifier: Option<&Verifier>, frame: &MAVLinkMess
         sequence: frame.sequence(),
     };
     let decoded = MavMessage::parse(frame.version(), frame.message_id(), frame.payload())
-        .map(|msg| (header, msg))
-        .map_err(MessageReadError::Parse);
+        .map(|msg| (header, msg));
     route(ids, decoded)
 }
 
