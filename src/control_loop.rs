@@ -231,7 +231,7 @@ pub trait Trajectory {
 
 /// A slow cycle (a missed deadline, or a cycle over its budget) that neither a late
 /// start nor its CPU time explains, waiting for the host's evidence: the steal count of
-/// its CPU ([`crate::steal`]) and the other CPUs' witnesses ([`crate::stall_witness`]).
+/// its CPU ([`crate::steal`]) and that CPU's stall witness ([`crate::stall_witness`]).
 #[derive(Clone, Copy, Debug)]
 struct PendingSlow {
     cpu: usize,
@@ -253,7 +253,7 @@ struct PendingSlow {
 enum SlowCause {
     /// The steal count of its CPU moved.
     Steal,
-    /// Every other CPU's witness was not run over the excess: the VM stopped.
+    /// Its CPU's witness was not run over the excess: the CPU did not run the guest.
     VmStall,
     /// Nothing from the host explains it: the loop's own.
     Own,
@@ -274,10 +274,10 @@ pub struct LoopCounters {
     /// stalled the cycle (preempted it, or the hypervisor stole its CPU), its own work
     /// did not overrun.
     pub host_stall_overruns: u64,
-    /// Of those, the ones over whose excess the witness of every other CPU was not run
-    /// either ([`crate::stall_witness`]): the whole VM stopped, charging the lost time
-    /// to the cycle as CPU time. The rest (see [`Self::own_cycle_overruns`]) are the
-    /// loop's own.
+    /// Of those, the ones over whose excess the top-priority witness on the loop's CPU
+    /// was not run either ([`crate::stall_witness`]): the host stopped that virtual CPU
+    /// (or the whole VM), charging the lost time to the cycle as CPU time. The rest
+    /// (see [`Self::own_cycle_overruns`]) are the loop's own.
     pub vm_stall_overruns: u64,
     /// The largest thread CPU time of one cycle, ns, and that cycle's number.
     pub max_cycle_cpu_ns: u64,
@@ -302,8 +302,9 @@ pub struct LoopCounters {
     /// `/proc/stat` steal count moved; see [`crate::steal`]), which CPU time cannot
     /// show on a kernel without paravirt steal accounting.
     pub steal_misses: u64,
-    /// Of those, the ones over whose excess the witness of every other CPU was not run
-    /// either ([`crate::stall_witness`]): the whole VM stopped.
+    /// Of those, the ones over whose excess the top-priority witness on the loop's CPU
+    /// was not run either ([`crate::stall_witness`]): the host stopped that virtual CPU
+    /// (or the whole VM).
     pub vm_stall_misses: u64,
     /// Observations taken in.
     pub observations: u64,
@@ -539,7 +540,7 @@ pub struct ControlLoop<V, O, S, P, T> {
     last_cycle_cpu_ns: u64,
     /// Steal time of the loop's CPU (see [`crate::steal`]), when checked.
     steal: Option<crate::steal::StealProbe>,
-    /// The other CPUs' stall witnesses (see [`crate::stall_witness`]), when checked.
+    /// The CPUs' stall witnesses (see [`crate::stall_witness`]), when checked.
     witness: Option<crate::stall_witness::WitnessProbe>,
     /// A miss waiting for the host's evidence.
     pending_miss: Option<PendingSlow>,
@@ -655,10 +656,10 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         self.steal = Some(probe);
     }
 
-    /// Checks the loop's own missed deadlines and overruns against the stall witnesses
-    /// of the other CPUs ([`crate::stall_witness`]): one over whose excess every other
-    /// CPU's witness was not run either is counted in [`LoopCounters::vm_stall_misses`]
-    /// or [`LoopCounters::vm_stall_overruns`].
+    /// Checks the loop's own missed deadlines and overruns against the stall witness of
+    /// the loop's CPU ([`crate::stall_witness`]): one over whose excess that witness
+    /// was not run either is counted in [`LoopCounters::vm_stall_misses`] or
+    /// [`LoopCounters::vm_stall_overruns`].
     pub fn check_witness(&mut self, probe: crate::stall_witness::WitnessProbe) {
         self.witness = Some(probe);
     }
@@ -749,8 +750,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
     }
 
     /// The cause of a slow stretch, once the evidence is in (`None`: not yet): steal
-    /// if its CPU's count moved; a VM stall if every other CPU's witness was not run
-    /// over its excess; else the loop's own, once a steal sample taken
+    /// if its CPU's count moved; a VM stall if its CPU's witness was not run over its
+    /// excess; else the loop's own, once a steal sample taken
     /// [`STEAL_SETTLE_NS`] after it and every witness's wake-up after it are in (or a
     /// second later, whatever arrived).
     fn judge(&self, p: &PendingSlow, now_real_ns: u64) -> Option<SlowCause> {
@@ -759,10 +760,11 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         if steal.is_some_and(|(t, s)| s.ticks(p.cpu).is_some_and(|now| now > t)) {
             return Some(SlowCause::Steal);
         }
-        let witness = self.witness.as_ref().map_or(Verdict::NoWitness, |w| {
-            w.stalled_elsewhere(p.cpu, p.from_ns, p.to_ns)
-        });
-        if matches!(witness, Verdict::StalledElsewhere(ns) if ns >= p.excess_ns) {
+        let witness = self
+            .witness
+            .as_ref()
+            .map_or(Verdict::NoWitness, |w| w.not_run(p.cpu, p.from_ns, p.to_ns));
+        if matches!(witness, Verdict::NotRun(ns) if ns >= p.excess_ns) {
             return Some(SlowCause::VmStall);
         }
         let steal_in = steal.is_none_or(|(_, s)| s.sampled_ns() >= p.to_ns + STEAL_SETTLE_NS);
@@ -951,8 +953,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             if cpu <= budget {
                 self.counters.host_stall_overruns += 1;
             } else if self.witness.is_some() {
-                // The loop's own unless the other CPUs' witnesses saw the VM stop. One
-                // still pending (an overrun in the last few cycles) stays own.
+                // The loop's own unless its CPU's witness saw the CPU stop. One still
+                // pending (an overrun in the last few cycles) stays own.
                 self.pending_overrun = Some(PendingSlow {
                     cpu: cpu_id,
                     ticks: None,
@@ -1670,16 +1672,16 @@ mod tests {
         assert_eq!((c.late_start_misses, c.host_stall_misses), (0, 10), "{c:?}");
     }
 
-    /// Runs `run` for 3 cycles, the first poll `slow`, with a witness on another CPU
-    /// that was not run at all if `vm_stopped`, else ran throughout.
+    /// Runs `run` for 3 cycles, the first poll `slow`, with a witness on every CPU
+    /// that was not run at all if `vm_stopped`, else ran whenever due.
     fn run_witnessed(slow: Slow, vm_stopped: bool) -> LoopCounters {
         let (mut lp, clock) = test_loop(|_| false, Some(slow));
-        // A CPU id no thread runs on: always another CPU than the loop's.
-        let probe = crate::stall_witness::WitnessProbe::manual(&[100_000]);
-        if vm_stopped {
-            probe.not_run(100_000, 0, u64::MAX / 2, u64::MAX);
-        } else {
-            probe.not_run(100_000, 0, 1, u64::MAX);
+        // Whichever CPU the loop runs on.
+        let cpus: Vec<usize> = (0..crate::steal::MAX_CPUS).collect();
+        let probe = crate::stall_witness::WitnessProbe::manual(&cpus);
+        for &cpu in &cpus {
+            let end = if vm_stopped { u64::MAX / 2 } else { 1 };
+            probe.record(cpu, 0, end, u64::MAX);
         }
         lp.check_witness(probe);
         lp.run(&*clock, |c| c.cycles >= 3);
@@ -1694,7 +1696,7 @@ mod tests {
     };
 
     #[test]
-    fn a_deadline_missed_while_every_other_cpu_stopped_too_is_a_vm_stall_miss() {
+    fn a_deadline_missed_while_its_cpus_witness_was_not_run_either_is_a_vm_stall_miss() {
         let c = run_witnessed(LONG_BUSY, true);
         assert_eq!(c.missed_deadlines, 10, "{c:?}");
         assert_eq!(
@@ -1711,7 +1713,7 @@ mod tests {
     }
 
     #[test]
-    fn an_overrun_while_every_other_cpu_stopped_too_is_a_vm_stall_overrun() {
+    fn an_overrun_while_its_cpus_witness_was_not_run_either_is_a_vm_stall_overrun() {
         // 3 ms of CPU time against the 2 ms budget, within the period.
         let c = run_witnessed(Slow::busy(3_000_000), true);
         assert_eq!((c.cycle_overruns, c.missed_deadlines), (1, 0), "{c:?}");

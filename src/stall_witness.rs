@@ -1,27 +1,31 @@
-//! Witness threads that tell a stall of the whole VM from the loop's own slowness.
+//! Witness threads that tell a stalled virtual CPU from the loop's own slowness.
 //!
-//! A host can stop a whole VM for tens of milliseconds (a host-side page fault, a
-//! migration, an overcommitted host) without the guest's `/proc/stat` steal count
-//! moving ([`crate::steal`] misses those): the loop's thread is then charged the lost
-//! time as CPU time and its cycle looks like its own overrun. A second, independent
-//! observer settles it. One witness thread is pinned to each of the first
-//! [`MAX_WITNESSES`] CPUs the process may use; each wakes every [`WITNESS_PERIOD`] under
-//! SCHED_FIFO at the loop's priority (above the decision worker, never preempting the
-//! loop) and records each window in which it was not run although due, in a small
-//! lock-free ring. If, over the window of a slow cycle, the witness of every other CPU
-//! was not run either, nothing of the guest ran there: the host stalled the VM.
+//! A host can stop a virtual CPU, or the whole VM, for tens of milliseconds (a
+//! host-side page fault, an overcommitted host) without the guest's `/proc/stat` steal
+//! count moving ([`crate::steal`] misses those, and its 10 ms tick cannot see shorter
+//! ones): the loop's thread is then charged the lost time as CPU time and its cycle
+//! looks like its own overrun. An independent observer on the same CPU settles it. One
+//! witness thread is pinned to each of the first [`MAX_WITNESSES`] CPUs the process may
+//! use; each wakes every [`WITNESS_PERIOD`] under SCHED_FIFO at the highest priority, so
+//! it preempts the loop (for a few microseconds) whenever it is due, and records each
+//! window in which it was due but not run, in a small lock-free ring. If, over a slow
+//! cycle, the witness of the loop's own CPU was not run either, that CPU did not run
+//! the guest's threads at all: the host (or the guest kernel with preemption off, not
+//! the loop's work either) took it. If the loop was merely busy, its witness preempted
+//! it on time.
 //!
-//! Reading the rings is a few dozen atomic loads, done only for a slow cycle, after
-//! it. Without SCHED_FIFO (no privilege) any normal thread could delay a witness, so
-//! the witnesses do not start.
+//! Reading a ring is a few dozen atomic loads, done only for a slow cycle, after it.
+//! Without SCHED_FIFO (no privilege) the witness could not preempt the loop and any
+//! normal thread could delay it, so the witnesses do not start.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-/// CPUs given a witness (the first ones the process may run on).
-pub const MAX_WITNESSES: usize = 4;
+/// CPUs given a witness (the first ones the process may run on; a loop on another
+/// CPU is not checked).
+pub const MAX_WITNESSES: usize = 16;
 
 /// Between a witness's wake-ups.
 pub const WITNESS_PERIOD: Duration = Duration::from_millis(1);
@@ -92,36 +96,29 @@ impl Witness {
 #[derive(Clone)]
 pub struct WitnessProbe(Arc<[Witness]>);
 
-/// What the witnesses of the other CPUs saw over a window.
+/// What the witness of a CPU saw over a window.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Verdict {
-    /// Some witness has not woken since the window ended: ask again later.
+    /// The witness has not woken since the window ended: ask again later.
     Unsettled,
-    /// Every other CPU's witness was not run for at least this long (ns) within the
-    /// window, in one stretch (0: at least one of them ran throughout).
-    StalledElsewhere(u64),
-    /// No witness runs on a CPU other than `cpu`.
+    /// The witness was not run for this long (ns) within the window, in one stretch
+    /// (0: it ran whenever due).
+    NotRun(u64),
+    /// No witness runs on that CPU.
     NoWitness,
 }
 
 impl WitnessProbe {
-    /// How long, within `[from_ns, to_ns]` (monotonic), the witness of every CPU other
-    /// than `cpu` was not run.
-    pub fn stalled_elsewhere(&self, cpu: usize, from_ns: u64, to_ns: u64) -> Verdict {
-        let mut stalled = u64::MAX;
-        let mut any = false;
-        for w in self.0.iter().filter(|w| w.cpu != cpu) {
-            if w.seen_ns.load(Ordering::Acquire) < to_ns {
-                return Verdict::Unsettled;
-            }
-            any = true;
-            stalled = stalled.min(w.not_run_within(from_ns, to_ns));
+    /// How long, within `[from_ns, to_ns]` (monotonic), the witness of `cpu` was not
+    /// run although due.
+    pub fn not_run(&self, cpu: usize, from_ns: u64, to_ns: u64) -> Verdict {
+        let Some(w) = self.0.iter().find(|w| w.cpu == cpu) else {
+            return Verdict::NoWitness;
+        };
+        if w.seen_ns.load(Ordering::Acquire) < to_ns {
+            return Verdict::Unsettled;
         }
-        if any {
-            Verdict::StalledElsewhere(stalled)
-        } else {
-            Verdict::NoWitness
-        }
+        Verdict::NotRun(w.not_run_within(from_ns, to_ns))
     }
 }
 
@@ -143,7 +140,7 @@ impl WitnessProbe {
 
     /// Records that the witness of `cpu` was not run over `[start, end]`, seen up to
     /// `seen`.
-    pub(crate) fn not_run(&self, cpu: usize, start: u64, end: u64, seen: u64) {
+    pub(crate) fn record(&self, cpu: usize, start: u64, end: u64, seen: u64) {
         for w in self.0.iter().filter(|w| w.cpu == cpu) {
             w.record(start, end);
             w.seen_ns.store(seen, Ordering::Release);
@@ -160,14 +157,13 @@ pub struct StallWitness {
 
 impl StallWitness {
     /// Starts a witness on each of the first [`MAX_WITNESSES`] CPUs this process may
-    /// run on, under SCHED_FIFO at `priority`. `None` (logged) with fewer than two
-    /// CPUs, or if a witness cannot be pinned or made real-time.
-    pub fn start(priority: u8) -> Option<Self> {
+    /// run on, under SCHED_FIFO at its highest priority. `None` (logged) if a witness
+    /// cannot be pinned or made real-time.
+    pub fn start() -> Option<Self> {
         let cpus = allowed_cpus();
-        if cpus.len() < 2 {
-            tracing::info!("one CPU: no stall witness (a VM stall cannot be told apart)");
-            return None;
-        }
+        // SAFETY: sched_get_priority_max has no preconditions.
+        let top = unsafe { libc::sched_get_priority_max(libc::SCHED_FIFO) };
+        let priority = u8::try_from(top).unwrap_or(99);
         let witnesses: Arc<[Witness]> = cpus.iter().map(|&c| Witness::new(c)).collect();
         let stop = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
@@ -199,7 +195,7 @@ impl StallWitness {
         };
         if !started {
             tracing::warn!(
-                "stall witnesses not started (pinning or SCHED_FIFO refused): a VM stall counts as the loop's own"
+                "stall witnesses not started (pinning or SCHED_FIFO refused): a stalled CPU counts as the loop's own"
             );
             return None; // dropping `witness` stops the ones that run
         }
@@ -270,81 +266,66 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_stall_counts_only_when_every_other_cpu_saw_one_over_the_window() {
+    fn the_longest_gap_of_the_cpus_own_witness_within_the_window_is_reported() {
         let t = crate::clock::monotonic_ns();
-        let p = WitnessProbe::manual(&[0, 1, 2]);
-        // CPU 1 not run over [t+10, t+50] ms, CPU 2 over [t+20, t+60]: both other than
-        // CPU 0 stopped over [t+20, t+50].
+        let p = WitnessProbe::manual(&[0, 1]);
         let ms = 1_000_000;
-        p.not_run(1, t + 10 * ms, t + 50 * ms, t + 100 * ms);
+        // CPU 1 not run over [t+10, t+50] ms and [t+60, t+65] ms.
+        p.record(1, t + 10 * ms, t + 50 * ms, t + 100 * ms);
+        p.record(1, t + 60 * ms, t + 65 * ms, t + 100 * ms);
+        assert_eq!(p.not_run(1, t, t + 100 * ms), Verdict::NotRun(40 * ms));
         assert_eq!(
-            p.stalled_elsewhere(0, t, t + 100 * ms),
-            Verdict::Unsettled,
-            "CPU 2's witness has not woken since"
-        );
-        p.not_run(2, t + 20 * ms, t + 60 * ms, t + 100 * ms);
-        assert_eq!(
-            p.stalled_elsewhere(0, t, t + 100 * ms),
-            Verdict::StalledElsewhere(40 * ms),
-            "the shorter of the two: CPU 1's 40 ms"
-        );
-        assert_eq!(
-            p.stalled_elsewhere(0, t + 30 * ms, t + 40 * ms),
-            Verdict::StalledElsewhere(10 * ms),
+            p.not_run(1, t + 30 * ms, t + 62 * ms),
+            Verdict::NotRun(20 * ms),
             "clipped to the window"
         );
-        // Seen from CPU 1, CPU 0's witness ran throughout (it last woke at `t` or
-        // later).
-        assert_eq!(p.stalled_elsewhere(1, t, t), Verdict::StalledElsewhere(0));
         assert_eq!(
-            WitnessProbe::manual(&[3]).stalled_elsewhere(3, t, t),
-            Verdict::NoWitness
+            p.not_run(0, t, t),
+            Verdict::NotRun(0),
+            "CPU 0's witness ran whenever due (it woke at `t` or later)"
         );
+        assert_eq!(
+            p.not_run(0, t, t + 100 * ms),
+            Verdict::Unsettled,
+            "CPU 0's witness has not woken since"
+        );
+        assert_eq!(p.not_run(2, t, t), Verdict::NoWitness);
     }
 
     #[test]
     fn the_ring_keeps_the_newest_gaps() {
-        let p = WitnessProbe::manual(&[0, 1]);
+        let p = WitnessProbe::manual(&[0]);
         for k in 0..(RING as u64 + 4) {
-            p.not_run(1, 10 * k + 1, 10 * k + 5, 1_000);
+            p.record(0, 10 * k + 1, 10 * k + 5, 1_000);
         }
-        assert_eq!(p.stalled_elsewhere(0, 0, 9), Verdict::StalledElsewhere(0));
+        assert_eq!(p.not_run(0, 0, 9), Verdict::NotRun(0));
         let newest = 10 * (RING as u64 + 3);
-        assert_eq!(
-            p.stalled_elsewhere(0, newest, newest + 10),
-            Verdict::StalledElsewhere(4)
-        );
+        assert_eq!(p.not_run(0, newest, newest + 10), Verdict::NotRun(4));
     }
 
     #[test]
-    fn witnesses_start_on_this_machine_and_see_each_other_run() {
-        let Some(w) = StallWitness::start(1) else {
-            // Needs 2 CPUs and SCHED_FIFO (root, as in CI); say so rather than pass.
-            let cpus = allowed_cpus().len();
+    fn witnesses_start_on_this_machine_and_run_whenever_due() {
+        let Some(w) = StallWitness::start() else {
+            // Needs SCHED_FIFO (root, as in CI); say so rather than pass.
             // SAFETY: geteuid has no preconditions.
             let root = unsafe { libc::geteuid() } == 0;
-            assert!(
-                cpus < 2 || !root,
-                "{cpus} CPUs as root but the witnesses did not start"
-            );
-            eprintln!("stall witnesses need 2 CPUs and SCHED_FIFO: not tested here");
+            assert!(!root, "running as root but the witnesses did not start");
+            eprintln!("stall witnesses need SCHED_FIFO: not tested here");
             return;
         };
         let p = w.probe();
+        let cpu = allowed_cpus()[0];
         let from = crate::clock::monotonic_ns();
-        // Wait (bounded) until every witness woke after `from`.
+        // Wait (bounded) until the witness woke after `from`.
         let deadline = std::time::Instant::now() + Duration::from_secs(10);
         let verdict = loop {
-            match p.stalled_elsewhere(usize::MAX, from, from) {
+            match p.not_run(cpu, from, from) {
                 Verdict::Unsettled if std::time::Instant::now() < deadline => {
                     std::thread::yield_now()
                 }
                 v => break v,
             }
         };
-        assert!(
-            matches!(verdict, Verdict::StalledElsewhere(_)),
-            "{verdict:?}"
-        );
+        assert_eq!(verdict, Verdict::NotRun(0));
     }
 }

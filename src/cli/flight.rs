@@ -184,18 +184,17 @@ pub fn fly(
         observations,
         outputs,
     };
-    let priority = loop_cfg.realtime_priority;
-    let realtime = crate::clock::set_realtime_priority(priority);
+    let realtime = crate::clock::set_realtime_priority(loop_cfg.realtime_priority);
     crate::clock::flush_denormals_to_zero();
     let mut lp = ControlLoop::new(loop_cfg, rig.clone(), io, decisions, planner, start, first);
     // Own misses and overruns are checked against the hypervisor's steal count and
-    // the other CPUs' stall witnesses (a VM's host).
+    // the stall witness of the loop's CPU (a VM's host).
     let steal = crate::steal::StealMonitor::start();
     if let Some(m) = &steal {
         lp.check_steal(m.probe());
     }
     let witness = realtime
-        .then(|| crate::stall_witness::StallWitness::start(priority))
+        .then(crate::stall_witness::StallWitness::start)
         .flatten();
     if let Some(w) = &witness {
         lp.check_witness(w.probe());
