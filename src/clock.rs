@@ -160,6 +160,25 @@ pub fn flush_denormals_to_zero() {
     }
 }
 
+/// Locks every page mapped now into RAM, faulting each in (`mlockall(MCL_CURRENT)`).
+/// Call it once set-up has mapped what the process will use: after it, touching the
+/// iceoryx2 sample pools, the stacks or the heap mapped so far takes no page fault in
+/// a cycle, and the resident set holds those pages from the start (an observation slot
+/// of the shared pool first used an hour in would otherwise add its 3.6 MB then).
+/// Returns whether it worked; a refusal (no `CAP_IPC_LOCK` and a low
+/// `RLIMIT_MEMLOCK`) is logged, not fatal.
+pub fn lock_memory() -> bool {
+    // SAFETY: mlockall takes flags only and changes no memory contents.
+    let r = unsafe { libc::mlockall(libc::MCL_CURRENT) };
+    if r != 0 {
+        tracing::warn!(
+            "mlockall refused ({}): pages may be faulted in (and counted resident) on first use",
+            std::io::Error::last_os_error()
+        );
+    }
+    r == 0
+}
+
 /// Puts the calling thread under SCHED_FIFO at `priority` (0: leaves it
 /// alone). Returns whether it runs real-time; a refusal is logged, not fatal.
 pub fn set_realtime_priority(priority: u8) -> bool {

@@ -224,6 +224,9 @@ fn main() -> ExitCode {
                 Ok(c) => c,
                 Err(e) => return fail(1, &e),
             };
+            // The camera's sample pool (tens of 3.6 MB observations) resident from the
+            // start, not slot by slot as the publisher first uses each.
+            active_pose::clock::lock_memory();
             let (f, s) = sim::run(&cfg, &clock, &mut transport, &mut cam, &stop);
             (f, s, Some(cam.counters()))
         }

@@ -186,6 +186,8 @@ pub fn fly(
     };
     let realtime = crate::clock::set_realtime_priority(loop_cfg.realtime_priority);
     crate::clock::flush_denormals_to_zero();
+    // Every page mapped by now (the sample pools, the policy's weights) stays resident.
+    let memory_locked = crate::clock::lock_memory();
     let mut lp = ControlLoop::new(loop_cfg, rig.clone(), io, decisions, planner, start, first);
     // Own misses and overruns are checked against the hypervisor's steal count and
     // the stall witness of the loop's CPU (a VM's host).
@@ -202,6 +204,7 @@ pub fn fly(
     tracing::info!(
         rate_hz = cfg.control.rate_hz,
         realtime,
+        memory_locked,
         "control loop running"
     );
     lp.run(clock, stop);
