@@ -2409,6 +2409,41 @@ mod tests {
         assert!(framed(&[]).is_empty());
     }
 
+    /// Up to `pieces - 1` random pieces around `good`: whole copies (counted), cut-short
+    /// copies, copies with one bit flipped and random bytes.
+    fn random_traffic(
+        rng: &mut rand_chacha::ChaCha8Rng,
+        good: &[u8],
+        pieces: usize,
+    ) -> (Vec<u8>, usize) {
+        use rand::prelude::*;
+        let mut d = Vec::new();
+        let mut planted = 0;
+        for _ in 0..rng.random_range(0..pieces) {
+            match rng.random_range(0..4) {
+                0 => {
+                    d.extend_from_slice(good);
+                    planted += 1;
+                }
+                1 => {
+                    let k = rng.random_range(1..good.len());
+                    d.extend_from_slice(&good[..k]);
+                }
+                2 => {
+                    let mut f = good.to_vec();
+                    let i = rng.random_range(0..f.len());
+                    f[i] ^= 1 << rng.random_range(0..8);
+                    d.extend_from_slice(&f);
+                }
+                _ => {
+                    let k = rng.random_range(0..300);
+                    d.extend((0..k).map(|_| rng.random::<u8>()));
+                }
+            }
+        }
+        (d, planted)
+    }
+
     #[test]
     fn random_datagrams_never_lose_a_frame_and_account_for_every_byte() {
         // Good frames between random bytes, truncated frames and flipped bits: the
@@ -2418,30 +2453,7 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
         let good = frame(1, 154, &heartbeat_message());
         for _ in 0..3000 {
-            let mut d = Vec::new();
-            let mut planted = 0;
-            for _ in 0..rng.random_range(0..6) {
-                match rng.random_range(0..4) {
-                    0 => {
-                        d.extend_from_slice(&good);
-                        planted += 1;
-                    }
-                    1 => {
-                        let k = rng.random_range(1..good.len());
-                        d.extend_from_slice(&good[..k]);
-                    }
-                    2 => {
-                        let mut f = good.clone();
-                        let i = rng.random_range(0..f.len());
-                        f[i] ^= 1 << rng.random_range(0..8);
-                        d.extend_from_slice(&f);
-                    }
-                    _ => {
-                        let k = rng.random_range(0..300);
-                        d.extend((0..k).map(|_| rng.random::<u8>()));
-                    }
-                }
-            }
+            let (d, planted) = random_traffic(&mut rng, &good, 6);
             let found = framed(&d)
                 .iter()
                 .filter(|item| **item == Framed::V2(&good))
@@ -2699,30 +2711,7 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let good = frame(1, 154, &heartbeat_message());
         for _ in 0..2000 {
-            let mut d = Vec::new();
-            let mut planted = 0;
-            for _ in 0..rng.random_range(0..8) {
-                match rng.random_range(0..4) {
-                    0 => {
-                        d.extend_from_slice(&good);
-                        planted += 1;
-                    }
-                    1 => {
-                        let k = rng.random_range(1..good.len());
-                        d.extend_from_slice(&good[..k]);
-                    }
-                    2 => {
-                        let mut f = good.clone();
-                        let i = rng.random_range(0..f.len());
-                        f[i] ^= 1 << rng.random_range(0..8);
-                        d.extend_from_slice(&f);
-                    }
-                    _ => {
-                        let k = rng.random_range(0..300);
-                        d.extend((0..k).map(|_| rng.random::<u8>()));
-                    }
-                }
-            }
+            let (mut d, planted) = random_traffic(&mut rng, &good, 8);
             d.extend_from_slice(&[0; 2 * MAX_FRAME_LEN]);
             let (whole, buffered) = streamed(&[&d]);
             assert_eq!(buffered, 0);
