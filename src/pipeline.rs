@@ -39,7 +39,12 @@ pub struct PublisherMonitor {
     stop: Arc<AtomicBool>,
     status: Arc<[AtomicU64; 3]>,
     thread: Option<JoinHandle<()>>,
+    /// Disconnected when the thread ends, so stopping can wait for it with a timeout.
+    ended: std::sync::mpsc::Receiver<()>,
 }
+
+/// How long stopping waits for the monitor thread before leaving it behind.
+const MONITOR_STOP_TIMEOUT: Duration = Duration::from_secs(2);
 
 impl PublisherMonitor {
     /// Starts watching `<prefix>/observation` with a node of its own.
@@ -47,12 +52,14 @@ impl PublisherMonitor {
         let stop = Arc::new(AtomicBool::new(false));
         let status: Arc<[AtomicU64; 3]> = Arc::new(std::array::from_fn(|_| AtomicU64::new(0)));
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let (ended_tx, ended) = std::sync::mpsc::channel::<()>();
         let prefix = prefix.to_string();
         let thread = {
             let (stop, status) = (stop.clone(), status.clone());
             std::thread::Builder::new()
                 .name("publisher-monitor".into())
                 .spawn(move || {
+                    let _ended = ended_tx;
                     // iceoryx2 nodes are not Send: create it on this thread.
                     let transport = match Transport::new(&prefix, "publisher-monitor")
                         .and_then(|t| t.publishers::<Observation>(topic::OBSERVATION).map(|_| t))
@@ -110,6 +117,7 @@ impl PublisherMonitor {
             stop,
             status,
             thread: Some(thread),
+            ended,
         })
     }
 
@@ -128,11 +136,20 @@ impl PublisherMonitor {
         self.status()
     }
 
+    /// Stops the thread; one stuck in iceoryx2 for [`MONITOR_STOP_TIMEOUT`] is left
+    /// behind (and reported) so that the controller can still exit.
     fn halt(&mut self) {
         self.stop.store(true, Ordering::Release);
         if let Some(t) = self.thread.take() {
             t.thread().unpark();
-            let _ = t.join();
+            match self.ended.recv_timeout(MONITOR_STOP_TIMEOUT) {
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => tracing::warn!(
+                    "the publisher monitor did not stop within {MONITOR_STOP_TIMEOUT:?}; left behind"
+                ),
+                _ => {
+                    let _ = t.join();
+                }
+            }
         }
     }
 }

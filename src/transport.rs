@@ -7,6 +7,13 @@
 //!
 //! Signal handling is left to the application (iceoryx2's own handler is disabled), so
 //! Ctrl-C goes through one path that drops the node and removes its shared memory.
+//!
+//! Dead nodes (crashed processes) are cleaned up here, not by iceoryx2 on its own: its
+//! automatic clean-ups are off, and [`Transport::new`] and
+//! [`Transport::cleanup_dead_nodes`] first remove what a process killed in the middle of
+//! a creation left behind (see `abandoned`), on which iceoryx2 0.10 would hang forever.
+
+mod abandoned;
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -82,26 +89,40 @@ impl Debug for Transport {
 }
 
 impl Transport {
-    /// Creates this process's node, named `<prefix>/<node>`. Dead nodes of crashed
-    /// processes are cleaned up by iceoryx2 when services are opened.
+    /// Creates this process's node, named `<prefix>/<node>`, after removing the dead
+    /// nodes of crashed processes on this host. Waits (at most
+    /// [`abandoned::ABANDONED_AFTER`] and a second) while a half-created object may
+    /// still be in its creator's hands.
     pub fn new(prefix: &str, node: &str) -> Result<Self, TransportError> {
         let full = format!("{prefix}/{node}");
         let name = NodeName::new(&full).map_err(|e| TransportError::Name {
             name: full.clone(),
             message: format!("{e:?}"),
         })?;
+        let mut config = Config::global_config().clone();
+        config.global.node.cleanup_dead_nodes_on_creation = false;
+        config.global.node.cleanup_dead_nodes_on_destruction = false;
+        config.global.service.cleanup_dead_nodes_on_open = false;
+        let give_up = std::time::Instant::now() + abandoned::ABANDONED_AFTER * 2;
+        while abandoned::repair(&config).young > 0 && std::time::Instant::now() < give_up {
+            // Start-up only: the creator finishes in microseconds or the object ages out.
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
         let node = NodeBuilder::new()
             .name(&name)
+            .config(&config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| TransportError::Node {
                 name: full,
                 message: format!("{e:?}"),
             })?;
-        Ok(Self {
+        let transport = Self {
             node,
             prefix: prefix.to_string(),
-        })
+        };
+        transport.cleanup_dead_nodes();
+        Ok(transport)
     }
 
     /// The service prefix.
@@ -187,8 +208,12 @@ impl Transport {
     }
 
     /// Removes the resources of dead nodes (crashed processes) on this host and returns
-    /// how many were cleaned up. Not for use inside a cycle.
+    /// how many were cleaned up; none while a half-created object is young enough to be
+    /// in its creator's hands (the next call tries again). Not for use inside a cycle.
     pub fn cleanup_dead_nodes(&self) -> u64 {
+        if abandoned::repair(self.node.config()).young > 0 {
+            return 0;
+        }
         self.node.try_cleanup_dead_nodes().cleanups
     }
 }
