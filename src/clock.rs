@@ -16,6 +16,11 @@ pub trait Clock: Send + Sync {
     /// Blocks the calling thread until `deadline_ns` (this clock's time) has passed.
     /// Called only between cycles, never inside one.
     fn sleep_until(&self, deadline_ns: u64);
+
+    /// This clock's seconds per real second (`--time-scale`; 1 unless scaled).
+    fn time_scale(&self) -> f64 {
+        1.0
+    }
 }
 
 /// Raw `CLOCK_MONOTONIC` in nanoseconds.
@@ -45,11 +50,47 @@ pub fn thread_cpu_ns() -> u64 {
 /// Page faults the calling thread has taken so far (minor plus major, from
 /// `getrusage(RUSAGE_THREAD)`): a real-time cycle should take none.
 pub fn thread_page_faults() -> u64 {
+    thread_usage().page_faults
+}
+
+/// What the calling thread has used so far (`getrusage(RUSAGE_THREAD)`), counts only.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ThreadUsage {
+    /// Minor plus major page faults.
+    pub page_faults: u64,
+    /// Voluntary context switches (the thread blocked).
+    pub voluntary_switches: u64,
+    /// Involuntary context switches (the thread was preempted).
+    pub involuntary_switches: u64,
+}
+
+impl ThreadUsage {
+    /// The counts since `earlier`.
+    pub fn since(&self, earlier: &Self) -> Self {
+        Self {
+            page_faults: self.page_faults.saturating_sub(earlier.page_faults),
+            voluntary_switches: self
+                .voluntary_switches
+                .saturating_sub(earlier.voluntary_switches),
+            involuntary_switches: self
+                .involuntary_switches
+                .saturating_sub(earlier.involuntary_switches),
+        }
+    }
+}
+
+/// The calling thread's [`ThreadUsage`] so far (one system call, no allocation).
+pub fn thread_usage() -> ThreadUsage {
     // SAFETY: `usage` is a valid, writable rusage (all-zero is a valid value);
     // RUSAGE_THREAD is always available on Linux, so the call cannot fail.
     let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
     unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut usage) };
-    (usage.ru_minflt + usage.ru_majflt) as u64
+    let count = |v: libc::c_long| u64::try_from(v).unwrap_or(0);
+    ThreadUsage {
+        page_faults: count(usage.ru_minflt) + count(usage.ru_majflt),
+        voluntary_switches: count(usage.ru_nvcsw),
+        involuntary_switches: count(usage.ru_nivcsw),
+    }
 }
 
 /// The real monotonic clock scaled by a factor: `now = monotonic * scale`. Scale 1 is
@@ -86,6 +127,10 @@ impl ScaledClock {
 }
 
 impl Clock for ScaledClock {
+    fn time_scale(&self) -> f64 {
+        self.scale
+    }
+
     fn now_ns(&self) -> u64 {
         if self.scale == 1.0 {
             monotonic_ns()

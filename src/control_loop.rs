@@ -240,6 +240,8 @@ struct PendingSlow {
     ticks: Option<u64>,
     /// Deadlines missed (1 for an overrun).
     count: u64,
+    /// The (last) slow cycle's number.
+    cycle: u64,
     /// The slow window (monotonic ns).
     from_ns: u64,
     to_ns: u64,
@@ -262,6 +264,82 @@ enum SlowCause {
 /// How long after a miss a steal sample must be taken to clear the host: the kernel
 /// folds steal into `/proc/stat` at its next tick on that CPU (10 ms at HZ = 100).
 const STEAL_SETTLE_NS: u64 = 12_000_000;
+
+/// Cycle overruns an [`OverrunLog`] keeps.
+pub const OVERRUN_LOG: usize = 8;
+
+/// What a cycle overrun was put down to.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OverrunCause {
+    /// Waiting for its CPU's stall witness.
+    #[default]
+    Pending,
+    /// Its thread CPU time fit in the budget: the host preempted or stalled it.
+    HostStall,
+    /// Its CPU's stall witness was not run over the excess either.
+    VmStall,
+    /// Nothing from the host explains it: the loop's own work.
+    Own,
+}
+
+/// One cycle overrun, as measured in the cycle.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct OverrunRecord {
+    /// The cycle's number (0-based).
+    pub cycle: u64,
+    /// The CPU it ran on.
+    pub cpu: u32,
+    /// Its wall time, ns.
+    pub wall_ns: u64,
+    /// Its thread CPU time, ns.
+    pub cpu_ns: u64,
+    /// Wall time per stage, ns, in `messages::STAGE_NAMES` order.
+    pub stage_ns: [u32; STAGES],
+    /// Page faults taken in it.
+    pub page_faults: u32,
+    /// Times the thread blocked in it (voluntary context switches).
+    pub voluntary_switches: u32,
+    /// Times the thread was preempted in it (involuntary context switches).
+    pub involuntary_switches: u32,
+    /// What it was put down to.
+    pub cause: OverrunCause,
+}
+
+/// The newest [`OVERRUN_LOG`] cycle overruns (a fixed ring: no allocation in a cycle).
+/// Serialised as a list, oldest first.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct OverrunLog {
+    ring: [OverrunRecord; OVERRUN_LOG],
+    /// Overruns ever recorded.
+    recorded: u64,
+}
+
+impl OverrunLog {
+    /// The kept records, oldest first.
+    pub fn records(&self) -> impl Iterator<Item = &OverrunRecord> {
+        let kept = self.recorded.min(OVERRUN_LOG as u64);
+        (self.recorded - kept..self.recorded).map(|k| &self.ring[(k % OVERRUN_LOG as u64) as usize])
+    }
+
+    fn push(&mut self, record: OverrunRecord) {
+        self.ring[(self.recorded % OVERRUN_LOG as u64) as usize] = record;
+        self.recorded += 1;
+    }
+
+    /// Sets the cause of cycle `cycle`'s record, if still kept.
+    fn settle(&mut self, cycle: u64, cause: OverrunCause) {
+        if let Some(r) = self.ring.iter_mut().find(|r| r.cycle == cycle) {
+            r.cause = cause;
+        }
+    }
+}
+
+impl serde::Serialize for OverrunLog {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(self.records())
+    }
+}
 
 /// Counters the loop keeps (all visible in status and reports).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
@@ -289,6 +367,8 @@ pub struct LoopCounters {
     pub cycles_with_page_faults: u64,
     /// Stage budget overruns, per stage.
     pub stage_overruns: [u64; STAGES],
+    /// The newest cycle overruns, each with what it spent where, for diagnosis.
+    pub overrun_log: OverrunLog,
     /// Deadlines skipped because a cycle ended after the next deadline.
     pub missed_deadlines: u64,
     /// Of those, the ones whose cycle took less than a period of wall time: the thread
@@ -701,6 +781,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                         cpu,
                         ticks: steal_at_wake,
                         count: missed,
+                        cycle: self.counters.cycles.saturating_sub(1),
                         from_ns: woke_real,
                         to_ns: ended_real,
                         excess_ns: real.saturating_sub(period_real),
@@ -709,6 +790,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                         // Back to back with the last one: one slow stretch.
                         Some(p) if p.cpu == cpu => {
                             p.count += missed;
+                            p.cycle = slow.cycle;
                             p.to_ns = ended_real;
                             p.excess_ns = p.excess_ns.max(slow.excess_ns);
                         }
@@ -738,14 +820,18 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             }
             self.pending_miss = None;
         }
-        if let Some(p) = self.pending_overrun {
-            let cause = self.judge(&p, now_real_ns);
-            if cause == Some(SlowCause::VmStall) {
+        if let Some(p) = self.pending_overrun
+            && let Some(cause) = self.judge(&p, now_real_ns)
+        {
+            if cause == SlowCause::VmStall {
                 self.counters.vm_stall_overruns += p.count;
             }
-            if cause.is_some() {
-                self.pending_overrun = None;
-            }
+            let logged = match cause {
+                SlowCause::VmStall => OverrunCause::VmStall,
+                SlowCause::Steal | SlowCause::Own => OverrunCause::Own,
+            };
+            self.counters.overrun_log.settle(p.cycle, logged);
+            self.pending_overrun = None;
         }
     }
 
@@ -781,7 +867,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         let dt = 1.0 / self.cfg.rate_hz;
         let mut marks = [0u64; STAGES + 1];
         let cpu_start = crate::clock::thread_cpu_ns();
-        let faults_start = crate::clock::thread_page_faults();
+        let usage_start = crate::clock::thread_usage();
         let cpu_id = crate::steal::current_cpu();
         marks[0] = work();
         // 1. Telemetry.
@@ -935,7 +1021,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             self.counters.stage_overruns[STAGES - 1] += 1;
         }
         let cpu = crate::clock::thread_cpu_ns().saturating_sub(cpu_start);
-        let faults = crate::clock::thread_page_faults().saturating_sub(faults_start);
+        let usage = crate::clock::thread_usage().since(&usage_start);
+        let faults = usage.page_faults;
         if faults > 0 {
             self.counters.cycle_page_faults += faults;
             self.counters.cycles_with_page_faults += 1;
@@ -950,20 +1037,43 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         if wall > budget {
             // Held either way: the cycle's data is late, whoever stretched it.
             self.counters.cycle_overruns += 1;
-            if cpu <= budget {
+            let cycle = self.counters.cycles - 1;
+            let cause = if cpu <= budget {
                 self.counters.host_stall_overruns += 1;
+                OverrunCause::HostStall
             } else if self.witness.is_some() {
                 // The loop's own unless its CPU's witness saw the CPU stop. One still
                 // pending (an overrun in the last few cycles) stays own.
+                if let Some(old) = self.pending_overrun.take() {
+                    self.counters
+                        .overrun_log
+                        .settle(old.cycle, OverrunCause::Own);
+                }
                 self.pending_overrun = Some(PendingSlow {
                     cpu: cpu_id,
                     ticks: None,
                     count: 1,
+                    cycle,
                     from_ns: marks[0],
                     to_ns: end,
                     excess_ns: wall - budget,
                 });
-            }
+                OverrunCause::Pending
+            } else {
+                OverrunCause::Own
+            };
+            let narrow = |v: u64| v.min(u64::from(u32::MAX)) as u32;
+            self.counters.overrun_log.push(OverrunRecord {
+                cycle,
+                cpu: cpu_id as u32,
+                wall_ns: wall,
+                cpu_ns: cpu,
+                stage_ns: self.timings.stage_ns,
+                page_faults: narrow(usage.page_faults),
+                voluntary_switches: narrow(usage.voluntary_switches),
+                involuntary_switches: narrow(usage.involuntary_switches),
+                cause,
+            });
             self.hold_next = true;
         }
     }
@@ -1722,6 +1832,15 @@ mod tests {
             (1, 0),
             "{c:?}"
         );
+        let logged: Vec<_> = c.overrun_log.records().collect();
+        assert_eq!(logged.len(), 1, "{c:?}");
+        assert_eq!(logged[0].cause, OverrunCause::VmStall);
+        assert!(logged[0].cpu_ns >= 3_000_000 && logged[0].wall_ns >= logged[0].cpu_ns);
+        let stages: u64 = logged[0].stage_ns.iter().map(|&ns| u64::from(ns)).sum();
+        assert!(
+            stages <= logged[0].wall_ns && stages >= 3_000_000,
+            "{logged:?}"
+        );
         let c = run_witnessed(Slow::busy(3_000_000), false);
         assert_eq!(
             (c.vm_stall_overruns, c.own_cycle_overruns()),
@@ -1729,6 +1848,37 @@ mod tests {
             "{c:?}"
         );
         assert_eq!(c.host_stall_overruns, 0, "{c:?}");
+        let causes: Vec<_> = c.overrun_log.records().map(|r| r.cause).collect();
+        assert_eq!(causes, [OverrunCause::Own]);
+    }
+
+    #[test]
+    fn the_overrun_log_keeps_the_newest_records_oldest_first() {
+        let mut log = OverrunLog::default();
+        assert_eq!(log.records().count(), 0);
+        for cycle in 0..OVERRUN_LOG as u64 + 3 {
+            log.push(OverrunRecord {
+                cycle,
+                ..OverrunRecord::default()
+            });
+        }
+        let kept: Vec<u64> = log.records().map(|r| r.cycle).collect();
+        assert_eq!(kept, (3..OVERRUN_LOG as u64 + 3).collect::<Vec<_>>());
+        log.settle(5, OverrunCause::HostStall);
+        log.settle(1, OverrunCause::Own); // no longer kept: nothing changes
+        let causes: Vec<_> = log.records().map(|r| r.cause).collect();
+        assert_eq!(causes[2], OverrunCause::HostStall);
+        assert_eq!(
+            causes
+                .iter()
+                .filter(|&&c| c == OverrunCause::Pending)
+                .count(),
+            7
+        );
+        let json = serde_json::to_value(log).unwrap();
+        assert_eq!(json.as_array().unwrap().len(), OVERRUN_LOG);
+        assert_eq!(json[0]["cycle"], 3);
+        assert_eq!(json[2]["cause"], "host_stall");
     }
 
     #[test]

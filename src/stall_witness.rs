@@ -6,7 +6,7 @@
 //! ones): the loop's thread is then charged the lost time as CPU time and its cycle
 //! looks like its own overrun. An independent observer on the same CPU settles it. One
 //! witness thread is pinned to each of the first [`MAX_WITNESSES`] CPUs the process may
-//! use; each wakes every [`WITNESS_PERIOD`] under SCHED_FIFO at the highest priority, so
+//! use; each wakes every [`witness_period`] under SCHED_FIFO at the highest priority, so
 //! it preempts the loop (for a few microseconds) whenever it is due, and records each
 //! window in which it was due but not run, in a small lock-free ring. If, over a slow
 //! cycle, the witness of the loop's own CPU was not run either, that CPU did not run
@@ -27,11 +27,20 @@ use std::time::Duration;
 /// CPU is not checked).
 pub const MAX_WITNESSES: usize = 16;
 
-/// Between a witness's wake-ups.
-pub const WITNESS_PERIOD: Duration = Duration::from_millis(1);
+/// Longest time between a witness's wake-ups (a loop of 250 Hz real time or slower).
+pub const MAX_WITNESS_PERIOD: Duration = Duration::from_millis(1);
 
-/// A wake-up later than this after it was due is recorded as a gap.
-const GAP_SLACK_NS: u64 = 500_000;
+/// Shortest time between a witness's wake-ups (a loop of 2.5 kHz real time or faster).
+pub const MIN_WITNESS_PERIOD: Duration = Duration::from_micros(100);
+
+/// Between a witness's wake-ups, for a loop period of `loop_period` (real time): a
+/// quarter of it within [`MIN_WITNESS_PERIOD`, `MAX_WITNESS_PERIOD`]. A wake-up more
+/// than half a witness period late is recorded as a gap, so a stall of half a loop
+/// period is seen (at 100 Hz: 1 ms, gaps from 1.5 ms; an accelerated 1 ms loop: 250 us,
+/// gaps from 375 us, each witness then waking 4,000 times a second).
+pub fn witness_period(loop_period: Duration) -> Duration {
+    (loop_period / 4).clamp(MIN_WITNESS_PERIOD, MAX_WITNESS_PERIOD)
+}
 
 /// Gaps each witness remembers.
 const RING: usize = 16;
@@ -157,9 +166,11 @@ pub struct StallWitness {
 
 impl StallWitness {
     /// Starts a witness on each of the first [`MAX_WITNESSES`] CPUs this process may
-    /// run on, under SCHED_FIFO at its highest priority. `None` (logged) if a witness
+    /// run on, under SCHED_FIFO at its highest priority, waking every
+    /// [`witness_period`] of `loop_period` (real time). `None` (logged) if a witness
     /// cannot be pinned or made real-time.
-    pub fn start() -> Option<Self> {
+    pub fn start(loop_period: Duration) -> Option<Self> {
+        let period = witness_period(loop_period);
         let cpus = allowed_cpus();
         // SAFETY: sched_get_priority_max has no preconditions.
         let top = unsafe { libc::sched_get_priority_max(libc::SCHED_FIFO) };
@@ -177,7 +188,7 @@ impl StallWitness {
                     let ok = pin_to(w.cpu) && crate::clock::set_realtime_priority(priority);
                     let _ = ready.send(ok);
                     if ok {
-                        watch(w, &stop);
+                        watch(w, &stop, period);
                     }
                 });
             match spawned {
@@ -199,7 +210,7 @@ impl StallWitness {
             );
             return None; // dropping `witness` stops the ones that run
         }
-        tracing::info!(?cpus, "stall witnesses running");
+        tracing::info!(?cpus, ?period, "stall witnesses running");
         Some(witness)
     }
 
@@ -218,16 +229,17 @@ impl Drop for StallWitness {
     }
 }
 
-/// A witness's loop: wake every period, record each late wake-up.
-fn watch(w: &Witness, stop: &AtomicBool) {
-    let period = WITNESS_PERIOD.as_nanos() as u64;
+/// A witness's loop: wake every `period`, record each wake-up more than half a period
+/// late.
+fn watch(w: &Witness, stop: &AtomicBool, period: Duration) {
+    let (period_ns, slack_ns) = (period.as_nanos() as u64, period.as_nanos() as u64 / 2);
     let mut last = crate::clock::monotonic_ns();
     while !stop.load(Ordering::Relaxed) {
-        std::thread::sleep(WITNESS_PERIOD);
+        std::thread::sleep(period);
         let now = crate::clock::monotonic_ns();
-        if now > last + period + GAP_SLACK_NS {
+        if now > last + period_ns + slack_ns {
             // Due at last + period; not run from then until now.
-            w.record(last + period, now);
+            w.record(last + period_ns, now);
         }
         w.seen_ns.store(now, Ordering::Release);
         last = now;
@@ -293,6 +305,18 @@ mod tests {
     }
 
     #[test]
+    fn the_witness_period_is_a_quarter_of_the_loop_period_within_bounds() {
+        let ms = Duration::from_millis;
+        assert_eq!(witness_period(ms(10)), MAX_WITNESS_PERIOD);
+        assert_eq!(witness_period(ms(4)), ms(1));
+        assert_eq!(witness_period(ms(1)), Duration::from_micros(250));
+        assert_eq!(
+            witness_period(Duration::from_micros(100)),
+            MIN_WITNESS_PERIOD
+        );
+    }
+
+    #[test]
     fn the_ring_keeps_the_newest_gaps() {
         let p = WitnessProbe::manual(&[0]);
         for k in 0..(RING as u64 + 4) {
@@ -305,7 +329,7 @@ mod tests {
 
     #[test]
     fn witnesses_start_on_this_machine_and_run_whenever_due() {
-        let Some(w) = StallWitness::start() else {
+        let Some(w) = StallWitness::start(Duration::from_millis(1)) else {
             // Needs SCHED_FIFO (root, as in CI); say so rather than pass.
             // SAFETY: geteuid has no preconditions.
             let root = unsafe { libc::geteuid() } == 0;

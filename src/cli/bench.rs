@@ -82,6 +82,30 @@ pub struct BenchReport {
     pub end_to_end_matched: usize,
     /// Isolated stages, timed in-process on this thread.
     pub isolated: Vec<BudgetRow>,
+    /// The newest cycle overruns of the flight, each with its stages, CPU time, page
+    /// faults, context switches and cause.
+    pub overruns: Vec<crate::control_loop::OverrunRecord>,
+}
+
+/// One line for an overrun: where its time went and what it was put down to.
+fn describe_overrun(o: &crate::control_loop::OverrunRecord) -> String {
+    let stages: Vec<String> = crate::messages::STAGE_NAMES
+        .iter()
+        .zip(o.stage_ns)
+        .map(|(name, ns)| format!("{name} {:.1}", f64::from(ns) / 1000.0))
+        .collect();
+    format!(
+        "overrun in cycle {} on CPU {}: {:.1} us wall, {:.1} us CPU ({} us), {} page faults, {} blocked, {} preempted: {:?}",
+        o.cycle,
+        o.cpu,
+        o.wall_ns as f64 / 1000.0,
+        o.cpu_ns as f64 / 1000.0,
+        stages.join(", "),
+        o.page_faults,
+        o.voluntary_switches,
+        o.involuntary_switches,
+        o.cause
+    )
 }
 
 fn histogram() -> Histogram<u64> {
@@ -295,6 +319,13 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         end_to_end: session.report.end_to_end_table.clone(),
         end_to_end_matched: session.report.end_to_end_matched,
         isolated,
+        overruns: session
+            .report
+            .counters
+            .overrun_log
+            .records()
+            .copied()
+            .collect(),
     };
     println!(
         "loop: {} cycles against firmware-sim at time scale {}, SCHED_FIFO {}, cycle overruns {} ({} host stalls: CPU time within budget, {} VM stalls; {} own), missed deadlines {} ({} after a late start, {} host stalls, {} steal, {} VM stalls; {} own)",
@@ -313,6 +344,9 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         report.own_missed_deadlines
     );
     print!("{}", format_table(&report.loop_stages));
+    for o in &report.overruns {
+        println!("  {}", describe_overrun(o));
+    }
     println!(
         "end to end, frame capture to setpoint read by firmware-sim ({} setpoints matched):",
         report.end_to_end_matched

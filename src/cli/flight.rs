@@ -195,8 +195,10 @@ pub fn fly(
     if let Some(m) = &steal {
         lp.check_steal(m.probe());
     }
+    let period_real = Duration::try_from_secs_f64(1.0 / (cfg.control.rate_hz * clock.time_scale()))
+        .unwrap_or(crate::stall_witness::MAX_WITNESS_PERIOD);
     let witness = realtime
-        .then(crate::stall_witness::StallWitness::start)
+        .then(|| crate::stall_witness::StallWitness::start(period_real))
         .flatten();
     if let Some(w) = &witness {
         lp.check_witness(w.probe());
