@@ -30,9 +30,9 @@ pub struct SoakArgs {
     /// 720,000 cycles at 100 Hz).
     #[arg(long, default_value_t = 2.0)]
     pub hours: f64,
-    /// Clock speed-up of both processes. 10 is the fastest at which the loop's own work
-    /// never missed a 1 ms period on the 2-core machine it was measured on (README,
-    /// "Soak").
+    /// Clock speed-up of both processes. At 10 (a 1 ms period) the gimbal loop's own
+    /// work never missed a deadline on the 2-core machine it was measured on; the
+    /// drone's did, 4 times in 2 h, so the drone is soaked at 5 (README, "Soak").
     #[arg(long, default_value_t = 10.0)]
     pub time_scale: f64,
     /// Time-freeze (the scene waits while the camera moves) or real time.
