@@ -12,7 +12,7 @@
 //! [`ControlLoop::new`].
 
 use crate::clock::Clock;
-use crate::decisions::{DecisionDone, Decisions};
+use crate::decisions::Decisions;
 use crate::fusion::fuse;
 use crate::matching::{COST_THRESHOLD, assign, cost};
 use crate::messages::{FusedEstimate, MAX_VIEWS, Observation, STAGES, StageTimings};
@@ -211,6 +211,17 @@ pub trait ObservationIo {
     fn superseded(&self) -> u64 {
         0
     }
+    /// Whether [`Self::lend_current`] keeps an observation in place: its memory neither
+    /// reused nor moved while newer ones arrive, so the decision worker can read its
+    /// feature map there. A source that reuses one buffer does not; the loop then
+    /// copies the map a decision reads. Default: false.
+    const LENDS: bool = false;
+    /// Keeps the current observation as it is (see [`Self::LENDS`]) until
+    /// [`Self::release_lent`]; [`Self::current`] is then `None` until the next one
+    /// arrives. At most one is lent at a time. Default: nothing.
+    fn lend_current(&mut self) {}
+    /// Ends the lending of [`Self::lend_current`]. Default: nothing.
+    fn release_lent(&mut self) {}
 }
 
 /// The output side: iceoryx2 publishers in the product.
@@ -249,6 +260,9 @@ struct PendingSlow {
     /// the period for a miss, in the budget for an overrun), ns.
     excess_ns: u64,
 }
+
+/// Overruns waiting for the host's evidence at once, each on its own window.
+const PENDING_OVERRUNS: usize = 4;
 
 /// What the host's evidence makes of a [`PendingSlow`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -556,6 +570,20 @@ impl Track {
     }
 }
 
+/// The loop's state before a view was taken: a view whose feature map turns out not
+/// finite is not taken (the next frame at that viewpoint is).
+#[derive(Clone)]
+struct ViewUndo {
+    phase: Phase,
+    tracks: [Track; MAX_PEOPLE],
+    visited: heapless::Vec<usize, MAX_VIEWS>,
+    frame: u64,
+    active_view_start_ns: u64,
+    travel_ns: u64,
+    views: u64,
+    free_camera_views: u64,
+}
+
 /// Appearance samples averaged into a track's model (POSE_DRL.md: L = 10).
 const MODEL_SAMPLES: u32 = 10;
 
@@ -592,12 +620,14 @@ pub struct LoopIo<V, O, S> {
 
 /// The loop's state. Generic over its I/O so the product and the tests run the same code.
 pub struct ControlLoop<V, O, S, P, T> {
+    /// First, so it is dropped (its worker joined) before the maps it may be reading:
+    /// the lent observation and `view_map` (fields drop in declaration order).
+    decisions: P,
     cfg: LoopConfig,
     rig: Rig,
     vehicle: V,
     observations: O,
     outputs: S,
-    decisions: P,
     needs: EvidenceNeed,
     trajectory: T,
     counters: LoopCounters,
@@ -608,6 +638,11 @@ pub struct ControlLoop<V, O, S, P, T> {
     history: [Pose; POSE_HISTORY],
     /// An all-zero feature map for a view where the target was not matched.
     zero_map: Box<[f32]>,
+    /// The map a pending decision reads, copied for a source that does not lend
+    /// ([`ObservationIo::LENDS`]; empty for one that does).
+    view_map: Box<[f32]>,
+    /// What the pending decision's view changed, put back if its map is not finite.
+    view_undo: Box<Option<ViewUndo>>,
     visited: heapless::Vec<usize, MAX_VIEWS>,
     frame: u64,
     active_view_start_ns: u64,
@@ -625,7 +660,7 @@ pub struct ControlLoop<V, O, S, P, T> {
     /// A miss waiting for the host's evidence.
     pending_miss: Option<PendingSlow>,
     /// An overrun waiting for the host's evidence.
-    pending_overrun: Option<PendingSlow>,
+    pending_overruns: [Option<PendingSlow>; PENDING_OVERRUNS],
     fused: FusedEstimate,
     timings: StageTimings,
 }
@@ -662,6 +697,12 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             tracks: [Track::empty(); MAX_PEOPLE],
             history: [Pose::missing(); POSE_HISTORY],
             zero_map: crate::messages::resident_map(),
+            view_map: if O::LENDS {
+                Box::new([])
+            } else {
+                crate::messages::resident_map()
+            },
+            view_undo: Box::new(None),
             visited: heapless::Vec::new(),
             frame: 0,
             active_view_start_ns: 0,
@@ -674,7 +715,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             steal: None,
             witness: None,
             pending_miss: None,
-            pending_overrun: None,
+            pending_overruns: [None; PENDING_OVERRUNS],
             fused: FusedEstimate {
                 active_view: 0,
                 frame: 0,
@@ -802,7 +843,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             }
         }
         // Settle a slow stretch of the last cycles (bounded by `judge`'s second).
-        while self.pending_miss.is_some() || self.pending_overrun.is_some() {
+        while self.pending_miss.is_some() || self.pending_overruns.iter().any(Option::is_some) {
             std::thread::sleep(std::time::Duration::from_millis(1));
             self.resolve_pending(crate::clock::monotonic_ns());
         }
@@ -820,18 +861,20 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             }
             self.pending_miss = None;
         }
-        if let Some(p) = self.pending_overrun
-            && let Some(cause) = self.judge(&p, now_real_ns)
-        {
-            if cause == SlowCause::VmStall {
-                self.counters.vm_stall_overruns += p.count;
+        for k in 0..PENDING_OVERRUNS {
+            if let Some(p) = self.pending_overruns[k]
+                && let Some(cause) = self.judge(&p, now_real_ns)
+            {
+                if cause == SlowCause::VmStall {
+                    self.counters.vm_stall_overruns += p.count;
+                }
+                let logged = match cause {
+                    SlowCause::VmStall => OverrunCause::VmStall,
+                    SlowCause::Steal | SlowCause::Own => OverrunCause::Own,
+                };
+                self.counters.overrun_log.settle(p.cycle, logged);
+                self.pending_overruns[k] = None;
             }
-            let logged = match cause {
-                SlowCause::VmStall => OverrunCause::VmStall,
-                SlowCause::Steal | SlowCause::Own => OverrunCause::Own,
-            };
-            self.counters.overrun_log.settle(p.cycle, logged);
-            self.pending_overrun = None;
         }
     }
 
@@ -956,11 +999,15 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         if let (Phase::Deciding { requested_ns }, false) = (self.phase, holding) {
             match self.decisions.poll() {
                 Some(done) => {
+                    self.observations.release_lent();
                     let clamp = |ns: u64| ns.min(u64::from(u32::MAX)) as u32;
                     self.timings.decision_compute_ns = clamp(done.compute_ns.max(1));
                     self.timings.decision_wait_ns =
                         clamp(work().saturating_sub(requested_ns).max(1));
-                    self.apply(done, now);
+                    match done.decision {
+                        Some(decision) => self.apply(decision, now),
+                        None => self.untake_view(),
+                    }
                 }
                 None => self.counters.decision_wait_cycles += 1,
             }
@@ -1042,14 +1089,24 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                 self.counters.host_stall_overruns += 1;
                 OverrunCause::HostStall
             } else if self.witness.is_some() {
-                // The loop's own unless its CPU's witness saw the CPU stop. One still
-                // pending (an overrun in the last few cycles) stays own.
-                if let Some(old) = self.pending_overrun.take() {
-                    self.counters
-                        .overrun_log
-                        .settle(old.cycle, OverrunCause::Own);
-                }
-                self.pending_overrun = Some(PendingSlow {
+                // The loop's own unless its CPU's witness saw the CPU stop. Each waits
+                // for its own evidence; with every slot taken (overruns back to back
+                // faster than the witnesses wake), the oldest stays own.
+                let slot = match self.pending_overruns.iter().position(Option::is_none) {
+                    Some(k) => k,
+                    None => {
+                        let k = (0..PENDING_OVERRUNS)
+                            .min_by_key(|&k| self.pending_overruns[k].map_or(0, |p| p.cycle))
+                            .unwrap_or(0);
+                        if let Some(old) = self.pending_overruns[k] {
+                            self.counters
+                                .overrun_log
+                                .settle(old.cycle, OverrunCause::Own);
+                        }
+                        k
+                    }
+                };
+                self.pending_overruns[slot] = Some(PendingSlow {
                     cpu: cpu_id,
                     ticks: None,
                     count: 1,
@@ -1126,17 +1183,19 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         // The single-target agent's target is the first tracked person.
         let target_det = if cols > 0 { assigned[0] } else { None };
         let need = self.needs;
-        // Validation does not scan the 3.6 MB of maps; the one map the policy will read
-        // is checked here, and a view whose map is not finite is not taken.
-        let map: Option<&[f32]> = match (need, target_det) {
-            (EvidenceNeed::MultiTarget, _) => Some(&obs.image_map),
-            (EvidenceNeed::SingleTarget, Some(r)) => Some(&obs.crop_maps[r]),
-            _ => None,
-        };
-        if map.is_some_and(|m| !all_finite(m)) {
-            self.counters.invalid_feature_maps += 1;
-            return;
-        }
+        // Neither validation nor the loop reads the 3.6 MB of maps: the decision reads
+        // the one its policy needs and checks it first; if it is not finite, this view
+        // is put back as it was (`untake_view`).
+        *self.view_undo = Some(ViewUndo {
+            phase: self.phase,
+            tracks: self.tracks,
+            visited: self.visited.clone(),
+            frame: self.frame,
+            active_view_start_ns: self.active_view_start_ns,
+            travel_ns: self.travel_ns,
+            views: self.counters.views,
+            free_camera_views: self.counters.free_camera_views,
+        });
         let cam = if obs.camera_index >= 0 {
             obs.camera_index as usize
         } else {
@@ -1188,11 +1247,16 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         } else {
             Pose::missing()
         };
-        let features: &[f32] = match (need, target_det) {
+        let mut features: &[f32] = match (need, target_det) {
             (EvidenceNeed::MultiTarget, _) => &obs.image_map,
             (EvidenceNeed::SingleTarget, Some(r)) => &obs.crop_maps[r],
             _ => &self.zero_map,
         };
+        if !O::LENDS && need != EvidenceNeed::Nothing {
+            // The source reuses its buffer: the decision reads a copy.
+            self.view_map.copy_from_slice(features);
+            features = &self.view_map;
+        }
         let evidence = ViewEvidence {
             features,
             people_detected: rows,
@@ -1214,7 +1278,14 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             evidence: (need != EvidenceNeed::Nothing).then_some(&evidence),
             oracle: None,
         };
-        if self.decisions.request(starts, &state) {
+        // SAFETY: the map is the lent observation's (kept in place until the decision
+        // is polled: `lend_current` below, `release_lent` on the decision), `view_map`
+        // or `zero_map` (not written while a decision is pending); all of them outlive
+        // the worker (see the field order of `ControlLoop`).
+        if unsafe { self.decisions.request(starts, &state) } {
+            if O::LENDS {
+                self.observations.lend_current();
+            }
             self.phase = Phase::Deciding {
                 requested_ns: crate::clock::monotonic_ns(),
             };
@@ -1224,9 +1295,24 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         }
     }
 
+    /// Puts back what taking the pending view changed: its feature map was not finite.
+    fn untake_view(&mut self) {
+        self.counters.invalid_feature_maps += 1;
+        if let Some(u) = self.view_undo.take() {
+            self.phase = u.phase;
+            self.tracks = u.tracks;
+            self.visited = u.visited;
+            self.frame = u.frame;
+            self.active_view_start_ns = u.active_view_start_ns;
+            self.travel_ns = u.travel_ns;
+            self.counters.views = u.views;
+            self.counters.free_camera_views = u.free_camera_views;
+        }
+    }
+
     /// Acts on the policy's decision: fly to the next view or end the active-view.
-    fn apply(&mut self, done: DecisionDone, now: u64) {
-        match done.decision {
+    fn apply(&mut self, decision: Decision, now: u64) {
+        match decision {
             Decision::Next(a) => {
                 self.target = if self.cfg.snap_to_cameras {
                     self.rig.angles(self.rig.nearest_camera(a))
@@ -1275,12 +1361,6 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             after_frame: Some(self.frame),
         };
     }
-}
-
-/// Whether every value is finite: `v * 0` is 0 for a finite `v` and NaN otherwise, so
-/// the sum is 0 exactly when all are finite (no early exit, so it vectorises).
-fn all_finite(values: &[f32]) -> bool {
-    values.iter().map(|v| v * 0.0).sum::<f32>() == 0.0
 }
 
 /// A detection's pose estimate.
@@ -1378,13 +1458,16 @@ mod tests {
         clock: std::rc::Rc<ManualClock>,
         sent: Vec<OrbitSetpoint>,
         following: bool,
+        /// Polls that are `slow` (the first ones).
+        slow_polls: u32,
         /// Stolen (ten ticks on every CPU) during the slow poll, if given.
         steal: Option<crate::steal::StealProbe>,
     }
 
     impl VehicleIo for AtRest {
         fn poll(&mut self, _now: u64) -> Telemetry {
-            if let Some(slow) = self.slow.take() {
+            if let (Some(slow), 1..) = (self.slow, self.slow_polls) {
+                self.slow_polls -= 1;
                 if slow.busy {
                     let t0 = crate::clock::thread_cpu_ns();
                     while crate::clock::thread_cpu_ns() - t0 < slow.real_ns {
@@ -1481,6 +1564,7 @@ mod tests {
                 clock: clock.clone(),
                 sent: Vec::new(),
                 following,
+                slow_polls: 1,
                 steal: None,
             },
             observations: Frames {
@@ -1785,7 +1869,13 @@ mod tests {
     /// Runs `run` for 3 cycles, the first poll `slow`, with a witness on every CPU
     /// that was not run at all if `vm_stopped`, else ran whenever due.
     fn run_witnessed(slow: Slow, vm_stopped: bool) -> LoopCounters {
+        run_witnessed_times(slow, 1, vm_stopped)
+    }
+
+    /// As [`run_witnessed`], with the first `times` cycles slow.
+    fn run_witnessed_times(slow: Slow, times: u32, vm_stopped: bool) -> LoopCounters {
         let (mut lp, clock) = test_loop(|_| false, Some(slow));
+        lp.vehicle.slow_polls = times;
         // Whichever CPU the loop runs on.
         let cpus: Vec<usize> = (0..crate::steal::MAX_CPUS).collect();
         let probe = crate::stall_witness::WitnessProbe::manual(&cpus);
@@ -1852,6 +1942,26 @@ mod tests {
         assert_eq!(c.host_stall_overruns, 0, "{c:?}");
         let causes: Vec<_> = c.overrun_log.records().map(|r| r.cause).collect();
         assert_eq!(causes, [OverrunCause::Own]);
+    }
+
+    #[test]
+    fn back_to_back_overruns_are_each_judged_on_their_own_evidence() {
+        // Before, a second overrun settled the first one, still waiting, as own.
+        let c = run_witnessed_times(Slow::busy(3_000_000), 2, true);
+        assert_eq!(c.cycle_overruns, 2, "{c:?}");
+        assert_eq!(
+            (c.vm_stall_overruns, c.own_cycle_overruns()),
+            (2, 0),
+            "{c:?}"
+        );
+        let causes: Vec<_> = c.overrun_log.records().map(|r| r.cause).collect();
+        assert_eq!(causes, [OverrunCause::VmStall; 2]);
+        let c = run_witnessed_times(Slow::busy(3_000_000), 2, false);
+        assert_eq!(
+            (c.vm_stall_overruns, c.own_cycle_overruns()),
+            (0, 2),
+            "{c:?}"
+        );
     }
 
     #[test]

@@ -4,11 +4,17 @@
 //!
 //! The learned policy's forward pass takes 0.9 ms warm and several ms after the loop
 //! idled between views or when another process shares the core, which is most of a
-//! 10 ms period. On the worker the cycle only hands over the view's state (a copy into a
-//! preallocated request) and, in a later cycle, takes the decision back; the camera
-//! holds at the settled viewpoint meanwhile. The hand-over moves one boxed request
-//! through two bounded `std::sync::mpsc` channels (`try_send` / `try_recv`: no lock
-//! held across a decision, no allocation, never blocking the loop).
+//! 10 ms period. On the worker the cycle only hands over the view's state (its small
+//! parts copied into a preallocated request, its 400 KB feature map by reference, read
+//! in place where the loop holds it) and, in a later cycle, takes the decision back; the
+//! camera holds at the settled viewpoint meanwhile. The hand-over moves one boxed
+//! request through two bounded `std::sync::mpsc` channels (`try_send` / `try_recv`: no
+//! lock held across a decision, no allocation, never blocking the loop).
+//!
+//! The map is checked where it is read: a map that is not finite is not given to the
+//! policy ([`DecisionDone::decision`] is `None`). Scanning and copying the map took the
+//! cycle 100-500 us per view, and up to 2.5 ms in a 100,000-cycle bench (shared memory
+//! written by the camera's core, read cold); the worker's forward pass reads it anyway.
 
 use crate::messages::MAX_VIEWS;
 use crate::policy::{
@@ -21,8 +27,9 @@ use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
 /// A decision the policy made, with its compute time.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DecisionDone {
-    /// What the policy chose.
-    pub decision: Decision,
+    /// What the policy chose; `None` if the view's feature map was not finite (the
+    /// policy was not asked).
+    pub decision: Option<Decision>,
     /// Time the policy took to decide, ns (measured where it ran).
     pub compute_ns: u64,
 }
@@ -36,7 +43,12 @@ pub trait Decisions {
     /// Asks for a decision on `state`. `starts` is `Some(first camera)` when this view
     /// is the first of a new active-view. Never blocks; false if a request is still
     /// pending (the loop makes one request at a time, so this means a broken worker).
-    fn request(&mut self, starts: Option<usize>, state: &ViewState) -> bool;
+    ///
+    /// # Safety
+    /// The evidence's feature map may be read after this returns, in place, until
+    /// [`Self::poll`] has returned the decision: if this returns true, the caller keeps
+    /// that memory allocated and unchanged until then (forever if it never returns it).
+    unsafe fn request(&mut self, starts: Option<usize>, state: &ViewState) -> bool;
     /// The decision of the pending request once it is made. Never blocks.
     fn poll(&mut self) -> Option<DecisionDone>;
 }
@@ -65,7 +77,7 @@ impl<P: Policy> Decisions for InlineDecisions<P> {
         self.policy.needs()
     }
 
-    fn request(&mut self, starts: Option<usize>, state: &ViewState) -> bool {
+    unsafe fn request(&mut self, starts: Option<usize>, state: &ViewState) -> bool {
         if self.done.is_some() {
             return false;
         }
@@ -84,24 +96,52 @@ fn decide<P: Policy + ?Sized>(
     state: &ViewState,
 ) -> DecisionDone {
     let t0 = crate::clock::monotonic_ns();
-    if let Some(first) = starts {
-        policy.start_active_view(state.rig, first);
-    }
-    let decision = policy.decide(state);
+    let finite = state.evidence.is_none_or(|e| all_finite(e.features));
+    let decision = finite.then(|| {
+        if let Some(first) = starts {
+            policy.start_active_view(state.rig, first);
+        }
+        policy.decide(state)
+    });
     DecisionDone {
         decision,
         compute_ns: crate::clock::monotonic_ns().saturating_sub(t0),
     }
 }
 
-/// A view's state, owned: what crosses to the worker (allocated once, reused).
+/// Whether every value is finite: `v * 0` is 0 for a finite `v` and NaN otherwise, so
+/// the sum is 0 exactly when all are finite (no early exit, so it vectorises).
+fn all_finite(values: &[f32]) -> bool {
+    values.iter().map(|v| v * 0.0).sum::<f32>() == 0.0
+}
+
+/// A feature map read in place by the worker: the caller of [`Decisions::request`]
+/// keeps it allocated and unchanged until the decision is returned.
+#[derive(Clone, Copy)]
+struct MapRef {
+    ptr: *const f32,
+    len: usize,
+}
+
+impl MapRef {
+    /// No map (a valid empty slice).
+    const EMPTY: Self = Self {
+        ptr: std::ptr::NonNull::dangling().as_ptr(),
+        len: 0,
+    };
+}
+
+// SAFETY: a MapRef is only read, by one thread at a time (the worker, while the request
+// is in its hands), from memory `request`'s contract keeps alive and unchanged.
+unsafe impl Send for MapRef {}
+
+/// A view's state: what crosses to the worker (allocated once, reused).
 struct Request {
     starts: Option<usize>,
     current: usize,
     visited: heapless::Vec<usize, MAX_VIEWS>,
     has_evidence: bool,
-    features: Box<[f32]>,
-    features_len: usize,
+    features: MapRef,
     people_detected: usize,
     first_of_sequence: bool,
     pose: Option<OwnedPoses>,
@@ -122,8 +162,7 @@ impl Request {
             current: 0,
             visited: heapless::Vec::new(),
             has_evidence: false,
-            features: crate::messages::resident_map(),
-            features_len: 0,
+            features: MapRef::EMPTY,
             people_detected: 0,
             first_of_sequence: false,
             pose: None,
@@ -131,7 +170,8 @@ impl Request {
         })
     }
 
-    /// Copies `state` in (its oracle is not carried: the worker serves the product).
+    /// Copies `state` in, its feature map by reference (its oracle is not carried: the
+    /// worker serves the product).
     fn fill(&mut self, starts: Option<usize>, state: &ViewState) {
         self.starts = starts;
         self.current = state.current;
@@ -141,13 +181,15 @@ impl Request {
         }
         self.done = None;
         self.has_evidence = state.evidence.is_some();
+        self.features = MapRef::EMPTY;
         let Some(ev) = state.evidence else {
             self.pose = None;
             return;
         };
-        let n = ev.features.len().min(self.features.len());
-        self.features[..n].copy_from_slice(&ev.features[..n]);
-        self.features_len = n;
+        self.features = MapRef {
+            ptr: ev.features.as_ptr(),
+            len: ev.features.len(),
+        };
         self.people_detected = ev.people_detected;
         self.first_of_sequence = ev.first_of_sequence;
         self.pose = ev.pose.map(|p| OwnedPoses {
@@ -164,8 +206,12 @@ impl Request {
             partial: &p.partial,
             history: &p.history,
         });
+        // SAFETY: `fill` set the map to an empty one or took it from a live slice that
+        // `request`'s caller keeps allocated and unchanged until this request's
+        // decision is back (see `Decisions::request`).
+        let features = unsafe { std::slice::from_raw_parts(self.features.ptr, self.features.len) };
         let evidence = ViewEvidence {
-            features: &self.features[..self.features_len],
+            features,
             people_detected: self.people_detected,
             first_of_sequence: self.first_of_sequence,
             pose,
@@ -250,7 +296,7 @@ impl Decisions for DecisionWorker {
         self.needs
     }
 
-    fn request(&mut self, starts: Option<usize>, state: &ViewState) -> bool {
+    unsafe fn request(&mut self, starts: Option<usize>, state: &ViewState) -> bool {
         let (Some(mut req), Some(tx)) = (self.spare.take(), self.to_worker.as_ref()) else {
             return false;
         };
@@ -333,14 +379,14 @@ mod tests {
                 evidence: None,
                 oracle: None,
             };
-            assert!(inline.request(starts, &state));
-            assert!(!inline.request(starts, &state), "one request at a time");
-            assert!(worker.request(starts, &state));
-            assert!(!worker.request(starts, &state), "one request at a time");
+            assert!(ask(&mut inline, starts, &state));
+            assert!(!ask(&mut inline, starts, &state), "one request at a time");
+            assert!(ask(&mut worker, starts, &state));
+            assert!(!ask(&mut worker, starts, &state), "one request at a time");
             let a = inline.poll().expect("inline decides at once");
             let b = wait(&mut worker);
             assert_eq!(a.decision, b.decision, "request {k}");
-            if let Decision::Next(to) = a.decision {
+            if let Some(Decision::Next(to)) = a.decision {
                 visited.push(rig.nearest_camera(to));
             }
         }
@@ -366,13 +412,83 @@ mod tests {
             evidence: None,
             oracle: None,
         };
-        assert!(worker.request(Some(0), &state));
+        assert!(ask(&mut worker, Some(0), &state));
         let until = Instant::now() + Duration::from_secs(10);
         while !worker.lost {
             assert_eq!(worker.poll(), None);
             assert!(Instant::now() < until, "the stop was not noticed");
             std::thread::yield_now();
         }
-        assert!(!worker.request(None, &state), "no request without a worker");
+        assert!(
+            !ask(&mut worker, None, &state),
+            "no request without a worker"
+        );
+    }
+
+    /// Requests a decision on a state without evidence (no map to keep alive).
+    fn ask(d: &mut impl Decisions, starts: Option<usize>, state: &ViewState) -> bool {
+        assert!(state.evidence.is_none());
+        // SAFETY: the state carries no feature map.
+        unsafe { d.request(starts, state) }
+    }
+
+    /// Counts the map's values above zero, so the decision says what it read.
+    struct CountsMap;
+
+    impl Policy for CountsMap {
+        fn name(&self) -> &'static str {
+            "counts-map"
+        }
+        fn needs(&self) -> EvidenceNeed {
+            EvidenceNeed::MultiTarget
+        }
+        fn decide(&mut self, s: &ViewState) -> Decision {
+            let e = s.evidence.expect("evidence");
+            let n = e.features.iter().filter(|&&v| v > 0.0).count();
+            Decision::Next(crate::rig::ViewAngles {
+                azimuth: n as f64,
+                elevation: 0.0,
+            })
+        }
+    }
+
+    #[test]
+    fn the_worker_reads_the_map_in_place_and_refuses_one_that_is_not_finite() {
+        let rig = Rig::panoptic_hd();
+        let mut worker = DecisionWorker::spawn(Box::new(CountsMap), rig.clone(), 0).unwrap();
+        let mut map = crate::messages::resident_map();
+        map[..5].fill(1.0);
+        for (k, bad) in [0.0, f32::NAN, 2.0, f32::INFINITY, f32::NEG_INFINITY]
+            .into_iter()
+            .enumerate()
+        {
+            map[crate::messages::MAP_LEN - 1] = bad;
+            let evidence = ViewEvidence {
+                features: &map,
+                people_detected: 1,
+                first_of_sequence: false,
+                pose: None,
+            };
+            let state = ViewState {
+                rig: &rig,
+                current: 0,
+                visited: &[0],
+                evidence: Some(&evidence),
+                oracle: None,
+            };
+            // SAFETY: `map` is neither changed nor dropped before `wait` has the decision.
+            assert!(unsafe { worker.request(None, &state) });
+            let done = wait(&mut worker);
+            let expected = match k {
+                0 => Some(5.0),
+                2 => Some(6.0),
+                _ => None,
+            };
+            let got = done.decision.map(|d| match d {
+                Decision::Next(a) => a.azimuth,
+                Decision::Stop => f64::NAN,
+            });
+            assert_eq!(got, expected, "map {k} ends in {bad}");
+        }
     }
 }

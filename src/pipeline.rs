@@ -161,10 +161,12 @@ impl Drop for PublisherMonitor {
 }
 
 /// Observations from iceoryx2, read in place: the newest sample is held (borrowed from
-/// shared memory) until a newer one arrives.
+/// shared memory) until a newer one arrives, and one lent to a pending decision until
+/// it is back.
 pub struct IceoryxObservations {
     subscriber: Subscriber<ipc::Service, Observation, ()>,
     current: Option<Sample<ipc::Service, Observation, ()>>,
+    lent: Option<Sample<ipc::Service, Observation, ()>>,
     receive_errors: u64,
     superseded: u64,
 }
@@ -175,6 +177,7 @@ impl IceoryxObservations {
         Ok(Self {
             subscriber: transport.subscriber::<Observation>(topic::OBSERVATION)?,
             current: None,
+            lent: None,
             receive_errors: 0,
             superseded: 0,
         })
@@ -197,6 +200,18 @@ impl ObservationIo for IceoryxObservations {
         let mut fresh = false;
         // Bounded: the subscriber buffers at most SUBSCRIBER_BUFFER samples.
         for _ in 0..=crate::transport::SUBSCRIBER_BUFFER {
+            if self.lent.is_some() {
+                // Two may be borrowed (`subscriber_max_borrowed_samples`): with one lent,
+                // the current one goes before the next is taken (if there is one).
+                match self.subscriber.has_samples() {
+                    Ok(true) => self.current = None,
+                    Ok(false) => break,
+                    Err(_) => {
+                        self.receive_errors += 1;
+                        break;
+                    }
+                }
+            }
             match self.subscriber.receive() {
                 Ok(Some(sample)) => {
                     if fresh {
@@ -214,7 +229,9 @@ impl ObservationIo for IceoryxObservations {
                 }
             }
         }
-        fresh
+        // A newer one taken back by the publisher (safe overflow) after `has_samples`
+        // leaves none: lost, as its sequence number will show.
+        fresh && self.current.is_some()
     }
 
     fn current(&self) -> Option<&Observation> {
@@ -223,6 +240,18 @@ impl ObservationIo for IceoryxObservations {
 
     fn superseded(&self) -> u64 {
         self.superseded
+    }
+
+    /// A sample's payload stays where it is in shared memory, unused by the publisher,
+    /// while the sample is held.
+    const LENDS: bool = true;
+
+    fn lend_current(&mut self) {
+        self.lent = self.current.take();
+    }
+
+    fn release_lent(&mut self) {
+        self.lent = None;
     }
 }
 

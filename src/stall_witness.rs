@@ -83,9 +83,10 @@ impl Witness {
         self.next.store(k + 1, Ordering::Release);
     }
 
-    /// The longest part of `[from, to]` covered by one recorded gap, ns.
+    /// The part of `[from, to]` covered by recorded gaps, ns (they never overlap: one
+    /// witness records them one after another).
     fn not_run_within(&self, from: u64, to: u64) -> u64 {
-        let mut longest = 0;
+        let mut covered = 0;
         for gap in &self.gaps {
             let end = gap.end.load(Ordering::SeqCst);
             if end == 0 {
@@ -95,9 +96,9 @@ impl Witness {
             if gap.end.load(Ordering::SeqCst) != end {
                 continue; // rewritten meanwhile: the old gap is gone anyway
             }
-            longest = longest.max(end.min(to).saturating_sub(start.max(from)));
+            covered += end.min(to).saturating_sub(start.max(from));
         }
-        longest
+        covered
     }
 }
 
@@ -110,8 +111,8 @@ pub struct WitnessProbe(Arc<[Witness]>);
 pub enum Verdict {
     /// The witness has not woken since the window ended: ask again later.
     Unsettled,
-    /// The witness was not run for this long (ns) within the window, in one stretch
-    /// (0: it ran whenever due).
+    /// The witness was not run for this long (ns) within the window, all its gaps
+    /// together (0: it ran whenever due). A cycle stalled twice needs both.
     NotRun(u64),
     /// No witness runs on that CPU.
     NoWitness,
@@ -278,19 +279,20 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_longest_gap_of_the_cpus_own_witness_within_the_window_is_reported() {
+    fn the_gaps_of_the_cpus_own_witness_within_the_window_are_summed() {
         let t = crate::clock::monotonic_ns();
         let p = WitnessProbe::manual(&[0, 1]);
         let ms = 1_000_000;
         // CPU 1 not run over [t+10, t+50] ms and [t+60, t+65] ms.
         p.record(1, t + 10 * ms, t + 50 * ms, t + 100 * ms);
         p.record(1, t + 60 * ms, t + 65 * ms, t + 100 * ms);
-        assert_eq!(p.not_run(1, t, t + 100 * ms), Verdict::NotRun(40 * ms));
+        assert_eq!(p.not_run(1, t, t + 100 * ms), Verdict::NotRun(45 * ms));
         assert_eq!(
             p.not_run(1, t + 30 * ms, t + 62 * ms),
-            Verdict::NotRun(20 * ms),
+            Verdict::NotRun(22 * ms),
             "clipped to the window"
         );
+        assert_eq!(p.not_run(1, t + 51 * ms, t + 59 * ms), Verdict::NotRun(0));
         assert_eq!(
             p.not_run(0, t, t),
             Verdict::NotRun(0),
