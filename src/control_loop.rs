@@ -259,6 +259,9 @@ struct PendingSlow {
     /// How much of the window a VM stall must cover for the rest to have fitted (in
     /// the period for a miss, in the budget for an overrun), ns.
     excess_ns: u64,
+    /// An overrun already put down to a host stall by its CPU time: it waits only for
+    /// the witness's figure in its record.
+    host_stall: bool,
 }
 
 /// Overruns waiting for the host's evidence at once, each on its own window.
@@ -318,6 +321,10 @@ pub struct OverrunRecord {
     pub involuntary_switches: u32,
     /// What it was put down to.
     pub cause: OverrunCause,
+    /// How long within it its CPU's stall witness was not run although due, ns, all
+    /// gaps together (`None`: no witness, or none settled). A host stall whose CPU
+    /// was stopped shows it here; 0 says the guest ran something else instead.
+    pub witness_not_run_ns: Option<u64>,
 }
 
 /// The newest [`OVERRUN_LOG`] cycle overruns (a fixed ring: no allocation in a cycle).
@@ -341,10 +348,12 @@ impl OverrunLog {
         self.recorded += 1;
     }
 
-    /// Sets the cause of cycle `cycle`'s record, if still kept.
-    fn settle(&mut self, cycle: u64, cause: OverrunCause) {
+    /// Sets the cause of cycle `cycle`'s record, if still kept, and the witness's
+    /// figure if there is one.
+    fn settle(&mut self, cycle: u64, cause: OverrunCause, witness_not_run_ns: Option<u64>) {
         if let Some(r) = self.ring.iter_mut().find(|r| r.cycle == cycle) {
             r.cause = cause;
+            r.witness_not_run_ns = witness_not_run_ns.or(r.witness_not_run_ns);
         }
     }
 }
@@ -826,6 +835,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                         from_ns: woke_real,
                         to_ns: ended_real,
                         excess_ns: real.saturating_sub(period_real),
+                        host_stall: false,
                     };
                     match &mut self.pending_miss {
                         // Back to back with the last one: one slow stretch.
@@ -865,14 +875,23 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             if let Some(p) = self.pending_overruns[k]
                 && let Some(cause) = self.judge(&p, now_real_ns)
             {
-                if cause == SlowCause::VmStall {
+                if cause == SlowCause::VmStall && !p.host_stall {
                     self.counters.vm_stall_overruns += p.count;
                 }
                 let logged = match cause {
+                    _ if p.host_stall => OverrunCause::HostStall,
                     SlowCause::VmStall => OverrunCause::VmStall,
                     SlowCause::Steal | SlowCause::Own => OverrunCause::Own,
                 };
-                self.counters.overrun_log.settle(p.cycle, logged);
+                let not_run = match self
+                    .witness
+                    .as_ref()
+                    .map(|w| w.not_run(p.cpu, p.from_ns, p.to_ns))
+                {
+                    Some(crate::stall_witness::Verdict::NotRun(ns)) => Some(ns),
+                    _ => None,
+                };
+                self.counters.overrun_log.settle(p.cycle, logged, not_run);
                 self.pending_overruns[k] = None;
             }
         }
@@ -1085,28 +1104,14 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             // Held either way: the cycle's data is late, whoever stretched it.
             self.counters.cycle_overruns += 1;
             let cycle = self.counters.cycles - 1;
-            let cause = if cpu <= budget {
+            let host_stall = cpu <= budget;
+            if host_stall {
                 self.counters.host_stall_overruns += 1;
-                OverrunCause::HostStall
-            } else if self.witness.is_some() {
-                // The loop's own unless its CPU's witness saw the CPU stop. Each waits
-                // for its own evidence; with every slot taken (overruns back to back
-                // faster than the witnesses wake), the oldest stays own.
-                let slot = match self.pending_overruns.iter().position(Option::is_none) {
-                    Some(k) => k,
-                    None => {
-                        let k = (0..PENDING_OVERRUNS)
-                            .min_by_key(|&k| self.pending_overruns[k].map_or(0, |p| p.cycle))
-                            .unwrap_or(0);
-                        if let Some(old) = self.pending_overruns[k] {
-                            self.counters
-                                .overrun_log
-                                .settle(old.cycle, OverrunCause::Own);
-                        }
-                        k
-                    }
-                };
-                self.pending_overruns[slot] = Some(PendingSlow {
+            }
+            let cause = if self.witness.is_some() {
+                // The loop's own unless its CPU's witness saw the CPU stop (a host stall
+                // waits only for the witness's figure).
+                self.queue_overrun(PendingSlow {
                     cpu: cpu_id,
                     ticks: None,
                     count: 1,
@@ -1114,8 +1119,15 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                     from_ns: marks[0],
                     to_ns: end,
                     excess_ns: wall - budget,
+                    host_stall,
                 });
-                OverrunCause::Pending
+                if host_stall {
+                    OverrunCause::HostStall
+                } else {
+                    OverrunCause::Pending
+                }
+            } else if host_stall {
+                OverrunCause::HostStall
             } else {
                 OverrunCause::Own
             };
@@ -1130,9 +1142,34 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                 voluntary_switches: narrow(usage.voluntary_switches),
                 involuntary_switches: narrow(usage.involuntary_switches),
                 cause,
+                witness_not_run_ns: None,
             });
             self.hold_next = true;
         }
+    }
+
+    /// Queues an overrun for the host's evidence. Each waits for its own; with every
+    /// slot taken (overruns back to back faster than the witnesses wake), the oldest
+    /// is settled without it (own, or a host stall by its CPU time).
+    fn queue_overrun(&mut self, p: PendingSlow) {
+        let slot = match self.pending_overruns.iter().position(Option::is_none) {
+            Some(k) => k,
+            None => {
+                let k = (0..PENDING_OVERRUNS)
+                    .min_by_key(|&k| self.pending_overruns[k].map_or(0, |p| p.cycle))
+                    .unwrap_or(0);
+                if let Some(old) = self.pending_overruns[k] {
+                    let cause = if old.host_stall {
+                        OverrunCause::HostStall
+                    } else {
+                        OverrunCause::Own
+                    };
+                    self.counters.overrun_log.settle(old.cycle, cause, None);
+                }
+                k
+            }
+        };
+        self.pending_overruns[slot] = Some(p);
     }
 
     /// Updates the settled state from telemetry; returns when the camera settled.
@@ -1945,6 +1982,32 @@ mod tests {
     }
 
     #[test]
+    fn a_host_stall_overrun_records_whether_its_cpus_witness_was_run() {
+        // 3 ms asleep in the cycle: CPU time within budget, a host stall either way.
+        let asleep = Slow {
+            busy: false,
+            real_ns: 3_000_000,
+            clock_ns: 3_000_000,
+        };
+        for vm_stopped in [true, false] {
+            let c = run_witnessed(asleep, vm_stopped);
+            assert_eq!(
+                (c.cycle_overruns, c.host_stall_overruns, c.vm_stall_overruns),
+                (1, 1, 0),
+                "{c:?}"
+            );
+            let r: Vec<_> = c.overrun_log.records().collect();
+            assert_eq!(r[0].cause, OverrunCause::HostStall);
+            let not_run = r[0].witness_not_run_ns.expect("the witness's figure");
+            if vm_stopped {
+                assert!(not_run >= 3_000_000, "{r:?}");
+            } else {
+                assert_eq!(not_run, 0, "{r:?}");
+            }
+        }
+    }
+
+    #[test]
     fn back_to_back_overruns_are_each_judged_on_their_own_evidence() {
         // Before, a second overrun settled the first one, still waiting, as own.
         let c = run_witnessed_times(Slow::busy(3_000_000), 2, true);
@@ -1976,8 +2039,8 @@ mod tests {
         }
         let kept: Vec<u64> = log.records().map(|r| r.cycle).collect();
         assert_eq!(kept, (3..OVERRUN_LOG as u64 + 3).collect::<Vec<_>>());
-        log.settle(5, OverrunCause::HostStall);
-        log.settle(1, OverrunCause::Own); // no longer kept: nothing changes
+        log.settle(5, OverrunCause::HostStall, Some(7));
+        log.settle(1, OverrunCause::Own, None); // no longer kept: nothing changes
         let causes: Vec<_> = log.records().map(|r| r.cause).collect();
         assert_eq!(causes[2], OverrunCause::HostStall);
         assert_eq!(
@@ -1991,6 +2054,8 @@ mod tests {
         assert_eq!(json.as_array().unwrap().len(), OVERRUN_LOG);
         assert_eq!(json[0]["cycle"], 3);
         assert_eq!(json[2]["cause"], "host_stall");
+        assert_eq!(json[2]["witness_not_run_ns"], 7);
+        assert!(json[3]["witness_not_run_ns"].is_null());
     }
 
     #[test]

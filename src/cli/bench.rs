@@ -94,8 +94,14 @@ fn describe_overrun(o: &crate::control_loop::OverrunRecord) -> String {
         .zip(o.stage_ns)
         .map(|(name, ns)| format!("{name} {:.1}", f64::from(ns) / 1000.0))
         .collect();
+    let witness = o.witness_not_run_ns.map_or(String::new(), |ns| {
+        format!(
+            ", its CPU's witness not run for {:.1} us",
+            ns as f64 / 1000.0
+        )
+    });
     format!(
-        "overrun in cycle {} on CPU {}: {:.1} us wall, {:.1} us CPU ({} us), {} page faults, {} blocked, {} preempted: {:?}",
+        "overrun in cycle {} on CPU {}: {:.1} us wall, {:.1} us CPU ({} us), {} page faults, {} blocked, {} preempted{witness}: {:?}",
         o.cycle,
         o.cpu,
         o.wall_ns as f64 / 1000.0,
