@@ -258,14 +258,27 @@ mod tests {
     use super::*;
 
     #[test]
-    fn scaled_clock_runs_faster_by_its_scale() {
+    fn scaled_clock_reads_the_monotonic_clock_times_its_scale() {
+        let c = ScaledClock::new(50.0).unwrap();
+        for _ in 0..1000 {
+            // Bracketed by the real reads before and after, however long the thread
+            // is preempted between them (1 us of slack for the float product).
+            let r0 = monotonic_ns() as f64 * 50.0;
+            let s = c.now_ns() as f64;
+            let r1 = monotonic_ns() as f64 * 50.0;
+            assert!(s >= r0 - 1e3 && s <= r1 + 1e3, "{r0} <= {s} <= {r1}");
+        }
+    }
+
+    #[test]
+    fn scaled_sleep_returns_at_or_after_its_deadline_and_not_before_the_real_time() {
         let c = ScaledClock::new(50.0).unwrap();
         let (r0, s0) = (monotonic_ns(), c.now_ns());
         c.sleep_until(s0 + 100_000_000); // 0.1 s of scaled time = 2 ms real
-        let (r1, s1) = (monotonic_ns(), c.now_ns());
-        assert!(s1 >= s0 + 100_000_000);
-        let ratio = (s1 - s0) as f64 / (r1 - r0) as f64;
-        assert!((ratio - 50.0).abs() < 1.0, "{ratio}");
+        let r1 = monotonic_ns();
+        assert!(c.now_ns() >= s0 + 100_000_000);
+        // Only "at least": a loaded machine may oversleep by any amount.
+        assert!(r1 - r0 >= 1_999_000, "slept {} ns", r1 - r0);
     }
 
     #[test]
