@@ -3,18 +3,18 @@
 //! validation, as the loop's observation stage does), Hungarian matching, median
 //! fusion and the rsruckig trajectory update.
 
-use active_pose::config::ControllerConfig;
-use active_pose::control_loop::{ObservationIo, Trajectory};
-use active_pose::fusion::fuse;
-use active_pose::matching::{assign, cost};
-use active_pose::messages::Observation;
-use active_pose::motion::OrbitPlanner;
-use active_pose::pipeline::IceoryxObservations;
-use active_pose::rig::Rig;
-use active_pose::skeleton::{MAX_PEOPLE, Pose};
-use active_pose::transport::{Transport, topic};
-use active_pose::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
-use active_pose::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
+use active_pose::algo::fusion::fuse;
+use active_pose::algo::matching::{assign, cost};
+use active_pose::algo::motion::OrbitPlanner;
+use active_pose::algo::rig::Rig;
+use active_pose::algo::skeleton::{MAX_PEOPLE, Pose};
+use active_pose::app::config::ControllerConfig;
+use active_pose::io::loop_io::IceoryxObservations;
+use active_pose::io::transport::{Transport, topic};
+use active_pose::msg::Observation;
+use active_pose::rt::control_loop::{ObservationIo, Trajectory};
+use active_pose::sim::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
+use active_pose::sim::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 
@@ -94,7 +94,7 @@ fn trajectory(c: &mut Criterion) {
     let rig = Rig::panoptic_hd();
     let cfg = ControllerConfig::default();
     let (lo, hi) = rig.elevation_range();
-    let limits = active_pose::motion::OrbitLimits {
+    let limits = active_pose::algo::motion::OrbitLimits {
         azimuth: cfg.motion.azimuth,
         elevation: cfg.motion.elevation,
         elevation_min: lo - 0.02,

@@ -5,11 +5,11 @@
 //! the AVX2/FMA kernel) and, where AVX-512 is the fastest, with AVX2/FMA; and one whole
 //! agent step.
 
-use active_pose::agent::network::{Kernel, NetShape, PolicyNet, Precision};
-use active_pose::agent::{Acting, AgentConfig, Mode, PoseDrlAgent};
-use active_pose::policy::{POSE_HISTORY, Policy, PoseEvidence, ViewEvidence, ViewState};
-use active_pose::rig::Rig;
-use active_pose::skeleton::Pose;
+use active_pose::algo::agent::network::{Kernel, NetShape, PolicyNet, Precision};
+use active_pose::algo::agent::{Acting, AgentConfig, Mode, PoseDrlAgent};
+use active_pose::algo::policy::{POSE_HISTORY, Policy, PoseEvidence, ViewEvidence, ViewState};
+use active_pose::algo::rig::Rig;
+use active_pose::algo::skeleton::Pose;
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 
@@ -128,9 +128,9 @@ fn step(c: &mut Criterion) {
 /// The shipped M policy on a frame the virtual camera rendered (mafia test scene 0,
 /// camera 16), with the FPU as it starts and with denormals flushed to zero.
 fn shipped(c: &mut Criterion) {
-    use active_pose::messages::Observation;
-    use active_pose::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
-    use active_pose::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
+    use active_pose::msg::Observation;
+    use active_pose::sim::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
+    use active_pose::sim::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
     let rig = Rig::panoptic_hd();
     let path =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/pose-drl-m.safetensors");
@@ -161,7 +161,7 @@ fn shipped(c: &mut Criterion) {
     group.bench_function("M", |b| {
         b.iter(|| black_box(net.forward(&obs.image_map, &vector).unwrap()))
     });
-    active_pose::clock::flush_denormals_to_zero();
+    active_pose::platform::clock::flush_denormals_to_zero();
     group.bench_function("M/ftz", |b| {
         b.iter(|| black_box(net.forward(&obs.image_map, &vector).unwrap()))
     });

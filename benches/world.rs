@@ -2,10 +2,10 @@
 //! (camera, person, instant) estimates per second on one core), body generation and
 //! feature map rendering.
 
-use active_pose::rig::Rig;
-use active_pose::world::body::Body;
-use active_pose::world::features::{Crop, FEATURE_C, FEATURE_H, FEATURE_W, render};
-use active_pose::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
+use active_pose::algo::rig::Rig;
+use active_pose::sim::world::body::Body;
+use active_pose::sim::world::features::{Crop, FEATURE_C, FEATURE_H, FEATURE_W, render};
+use active_pose::sim::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use std::hint::black_box;
 

@@ -1,36 +1,25 @@
 //! active-pose: a real-time Pose-DRL controller that flies one camera to the viewpoints
 //! from which a 3D human pose is estimated best, plus the world it is tested in.
 //!
-//! Layers (arrows point down only):
-//! - application: the `active-pose` binary (`src/main.rs`, [`cli`]);
-//! - adapters that touch the outside: [`panoptic`] (data files), [`config`] (TOML),
-//!   [`plot`] (SVG output);
-//! - pure algorithms: [`skeleton`], [`rig`], [`fusion`], [`world`].
+//! The crate is layered; a module imports only from its own layer and the layers below
+//! it (`tests/layers.rs` checks this, see `docs/architecture.md`):
+//!
+//! | layer | holds | may import |
+//! |---|---|---|
+//! | [`msg`] | the messages between processes and their sizes | nothing |
+//! | [`platform`] | clocks, real-time thread set-up, steal and stall witnesses | nothing |
+//! | [`algo`] | pure algorithms: no I/O, no clock | `msg` |
+//! | [`rt`] | the real-time core: control loop, decision worker, latency figures | `msg`, `algo`, `platform` |
+//! | [`io`] | adapters: MAVLink, iceoryx2, Panoptic files, replay-store loader, plots | the above |
+//! | [`sim`] | the synthetic world, virtual camera, store export, headless loop | the above |
+//! | [`train`] | REINFORCE training and the Table-1 evaluation (candle only here) | the above |
+//! | [`app`] | the CLI, the controller config, the wiring of the subcommands | everything |
 
-pub mod agent;
-pub mod cli;
-pub mod clock;
-pub mod config;
-pub mod control_loop;
-pub mod decisions;
-pub mod evaluation;
-pub mod fusion;
-pub mod headless;
-pub mod latency;
-pub mod matching;
-pub mod mavlink_link;
-pub mod messages;
-pub mod motion;
-pub mod panoptic;
-pub mod pipeline;
-pub mod plot;
-pub mod policy;
-pub mod replay_store;
-pub mod rig;
-pub mod signing;
-pub mod skeleton;
-pub mod stall_witness;
-pub mod steal;
-pub mod transport;
-pub mod virtual_camera;
-pub mod world;
+pub mod algo;
+pub mod app;
+pub mod io;
+pub mod msg;
+pub mod platform;
+pub mod rt;
+pub mod sim;
+pub mod train;

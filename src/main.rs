@@ -13,8 +13,8 @@ fn main() -> ExitCode {
         .init();
     // iceoryx2 logs to stderr on its own; keep only its errors.
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
-    let cli = active_pose::cli::Cli::parse();
-    match active_pose::cli::run(cli) {
+    let cli = active_pose::app::Cli::parse();
+    match active_pose::app::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");

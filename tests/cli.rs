@@ -811,10 +811,10 @@ fn eval_refuses_missing_garbage_and_nan_weight_files_by_name() {
     let bytes = std::fs::read(&policy).unwrap();
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let meta = meta.metadata().clone().unwrap_or_default();
-    let cfg = active_pose::agent::train::agent_config_of(&meta, &policy).unwrap();
-    let shape = active_pose::agent::PoseDrlAgent::net_shape(&cfg, 128);
+    let cfg = active_pose::train::reinforce::agent_config_of(&meta, &policy).unwrap();
+    let shape = active_pose::algo::agent::PoseDrlAgent::net_shape(&cfg, 128);
     let (net, _) =
-        active_pose::agent::network::PolicyNet::from_safetensors(&bytes, &shape).unwrap();
+        active_pose::algo::agent::network::PolicyNet::from_safetensors(&bytes, &shape).unwrap();
     let mut data: Vec<(&str, Vec<usize>, Vec<f32>)> = net
         .tensors()
         .into_iter()
@@ -826,7 +826,7 @@ fn eval_refuses_missing_garbage_and_nan_weight_files_by_name() {
         .iter()
         .map(|(n, d, v)| (*n, d.clone(), v.as_slice()))
         .collect();
-    active_pose::agent::network::write_safetensors(&bad, &views, &meta).unwrap();
+    active_pose::algo::agent::network::write_safetensors(&bad, &views, &meta).unwrap();
     let err = eval_failure("m", &bad);
     assert_mentions(&err, &[&shown(&bad), data[6].0, "17"]);
 
@@ -838,7 +838,7 @@ fn eval_refuses_missing_garbage_and_nan_weight_files_by_name() {
         .iter()
         .map(|(n, d, v)| (*n, d.clone(), v.as_slice()))
         .collect();
-    active_pose::agent::network::write_safetensors(&big, &views, &meta).unwrap();
+    active_pose::algo::agent::network::write_safetensors(&big, &views, &meta).unwrap();
     let step = |precision: &str| {
         let mut c = active_pose();
         c.args(["eval", "--mode", "m", "--seeds", "1", "--scenes", "1"])

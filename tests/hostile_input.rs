@@ -18,22 +18,22 @@
 
 mod common;
 
-use active_pose::clock::{Clock, ManualClock};
-use active_pose::config::{ControllerConfig, VehicleKind};
-use active_pose::control_loop::{
-    ControlLoop, LoopCounters, LoopIo, ObservationIo, OrbitSetpoint, OutputIo, Telemetry, VehicleIo,
-};
-use active_pose::decisions::InlineDecisions;
-use active_pose::mavlink_link::{
+use active_pose::algo::motion::{NedFrame, Orbit, OrbitLimits, OrbitPlanner, check_speed};
+use active_pose::algo::policy::RandomPolicy;
+use active_pose::algo::rig::{Rig, ViewAngles};
+use active_pose::algo::skeleton::JOINTS;
+use active_pose::app::config::{ControllerConfig, VehicleKind};
+use active_pose::io::mavlink::{
     LinkConfig, MavlinkLink, VehicleState, quaternion_from_pitch_yaw, receive_bytes,
 };
-use active_pose::messages::{FusedEstimate, Observation, StageTimings};
-use active_pose::motion::{NedFrame, Orbit, OrbitLimits, OrbitPlanner, check_speed};
-use active_pose::policy::RandomPolicy;
-use active_pose::rig::{Rig, ViewAngles};
-use active_pose::skeleton::JOINTS;
-use active_pose::world::estimator::FEATURE_DIM;
-use active_pose::world::features::{FEATURE_C, FEATURE_H, FEATURE_W};
+use active_pose::msg::FEATURE_DIM;
+use active_pose::msg::{FEATURE_C, FEATURE_H, FEATURE_W};
+use active_pose::msg::{FusedEstimate, Observation, StageTimings};
+use active_pose::platform::clock::{Clock, ManualClock};
+use active_pose::rt::control_loop::{
+    ControlLoop, LoopCounters, LoopIo, ObservationIo, OrbitSetpoint, OutputIo, Telemetry, VehicleIo,
+};
+use active_pose::rt::decisions::InlineDecisions;
 use mavlink::dialects::common::{
     COMMAND_ACK_DATA, GIMBAL_DEVICE_ATTITUDE_STATUS_DATA, GimbalDeviceErrorFlags,
     GimbalDeviceFlags, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavResult,
@@ -338,7 +338,7 @@ fn hostile_observations_are_counted_and_never_steer(vehicle: VehicleKind, cycles
     let rig = Rig::panoptic_hd();
     let mut cfg = ControllerConfig::default();
     cfg.motion.vehicle = vehicle;
-    let limits: OrbitLimits = active_pose::cli::flight::orbit_limits(&cfg, &rig);
+    let limits: OrbitLimits = active_pose::app::flight::orbit_limits(&cfg, &rig);
     let start = rig.angles(0);
     let at = Rc::new(RefCell::new((start, [0.0; 2])));
     let clock = Rc::new(ManualClock::new(1_000_000_000));

@@ -6,21 +6,21 @@
 //! worker's (from its first decision in the window on, hand-over included). The virtual
 //! camera publishing the frames runs on another thread.
 
-use active_pose::agent::network::{PolicyNet, Precision};
-use active_pose::agent::{Acting, AgentConfig, Mode, PoseDrlAgent};
-use active_pose::clock::{Clock, ManualClock};
-use active_pose::control_loop::{
+use active_pose::algo::agent::network::{PolicyNet, Precision};
+use active_pose::algo::agent::{Acting, AgentConfig, Mode, PoseDrlAgent};
+use active_pose::algo::motion::{AxisLimits, OrbitLimits, OrbitPlanner};
+use active_pose::algo::policy::{Decision, EvidenceNeed, Policy, RandomPolicy, ViewState};
+use active_pose::algo::rig::{Rig, ViewAngles};
+use active_pose::io::loop_io::{IceoryxObservations, OutputThread};
+use active_pose::io::transport::{Transport, topic};
+use active_pose::msg::{FusedEstimate, Observation};
+use active_pose::platform::clock::{Clock, ManualClock};
+use active_pose::rt::control_loop::{
     ControlLoop, LoopConfig, LoopIo, OrbitSetpoint, Telemetry, VehicleIo,
 };
-use active_pose::decisions::DecisionWorker;
-use active_pose::messages::{FusedEstimate, Observation};
-use active_pose::motion::{AxisLimits, OrbitLimits, OrbitPlanner};
-use active_pose::pipeline::{IceoryxObservations, OutputThread};
-use active_pose::policy::{Decision, EvidenceNeed, Policy, RandomPolicy, ViewState};
-use active_pose::rig::{Rig, ViewAngles};
-use active_pose::transport::{Transport, topic};
-use active_pose::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
-use active_pose::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
+use active_pose::rt::decisions::DecisionWorker;
+use active_pose::sim::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
+use active_pose::sim::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::Arc;

@@ -1,15 +1,15 @@
 //! Headless simulation of the whole control loop in one process (copper-style sim mode,
-//! `active_pose::headless`): the same `ControlLoop` the product runs, with an ideal
+//! `active_pose::sim::headless`): the same `ControlLoop` the product runs, with an ideal
 //! vehicle, the virtual camera over the synthetic world and a manual clock.
 
-use active_pose::control_loop::LoopConfig;
-use active_pose::evaluation::score;
-use active_pose::headless;
-use active_pose::motion::{AxisLimits, OrbitLimits, OrbitPlanner};
-use active_pose::policy::RandomPolicy;
-use active_pose::rig::{Rig, ViewAngles};
-use active_pose::virtual_camera::{CameraConfig, VirtualCamera};
-use active_pose::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
+use active_pose::algo::motion::{AxisLimits, OrbitLimits, OrbitPlanner};
+use active_pose::algo::policy::RandomPolicy;
+use active_pose::algo::rig::{Rig, ViewAngles};
+use active_pose::algo::scoring::score;
+use active_pose::rt::control_loop::LoopConfig;
+use active_pose::sim::headless;
+use active_pose::sim::virtual_camera::{CameraConfig, VirtualCamera};
+use active_pose::sim::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
 
 fn planner(rig: &Rig, start: ViewAngles) -> OrbitPlanner {
     let axis = AxisLimits {

@@ -15,8 +15,8 @@
 //! polling, with a wall-clock watchdog that fails the test with what it was waiting
 //! for. Child processes are killed when a test fails (the `Sim` guard's `Drop`).
 
-use active_pose::clock::{Clock, ScaledClock};
-use active_pose::mavlink_link::{LinkConfig, MavlinkLink, VehicleState, px4};
+use active_pose::io::mavlink::{LinkConfig, MavlinkLink, VehicleState, px4};
+use active_pose::platform::clock::{Clock, ScaledClock};
 use mavlink::dialects::common::{MavCmd, MavProtocolCapability, MavResult, MavState, MavType};
 use nalgebra::Vector3;
 use std::path::{Path, PathBuf};

@@ -1,7 +1,9 @@
 //! The orbit planner's update does not allocate: a counting global allocator counts the
 //! allocations of this test's thread while it plans, re-plans and steps trajectories.
 
-use active_pose::motion::{Angles, AxisLimits, OrbitInput, OrbitLimits, OrbitOutput, OrbitPlanner};
+use active_pose::algo::motion::{
+    Angles, AxisLimits, OrbitInput, OrbitLimits, OrbitOutput, OrbitPlanner,
+};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 

@@ -1,11 +1,11 @@
 //! Integration tests on the real CMU Panoptic sample files in tests/fixtures/panoptic
 //! (sequence 160906_band1: the full rig calibration and 20 skeleton frames).
 
-use active_pose::panoptic::{
+use active_pose::algo::rig::{Camera, Rig};
+use active_pose::algo::skeleton::JOINTS;
+use active_pose::io::panoptic::{
     CalibratedCamera, load_body_frame, load_body_sequence, load_calibration,
 };
-use active_pose::rig::{Camera, Rig};
-use active_pose::skeleton::JOINTS;
 use nalgebra::Vector3;
 use std::path::PathBuf;
 use std::process::Command;

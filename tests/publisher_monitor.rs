@@ -5,9 +5,9 @@
 
 mod common;
 
-use active_pose::messages::Observation;
-use active_pose::pipeline::{PublisherMonitor, PublisherStatus};
-use active_pose::transport::{Transport, topic};
+use active_pose::io::loop_io::{PublisherMonitor, PublisherStatus};
+use active_pose::io::transport::{Transport, topic};
+use active_pose::msg::Observation;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 

@@ -16,8 +16,10 @@
 
 mod common;
 
-use active_pose::messages::Observation;
-use active_pose::motion::{Angles, AxisLimits, OrbitInput, OrbitLimits, OrbitOutput, OrbitPlanner};
+use active_pose::algo::motion::{
+    Angles, AxisLimits, OrbitInput, OrbitLimits, OrbitOutput, OrbitPlanner,
+};
+use active_pose::msg::Observation;
 use rand::prelude::*;
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::{PI, TAU};

@@ -119,7 +119,7 @@ impl Watcher {
 
     /// Waits until the autopilot's HEARTBEAT shows the PX4 main and sub mode `mode`.
     fn wait_for_mode(&self, mode: (u8, u8), what: &str) {
-        use active_pose::mavlink_link::px4;
+        use active_pose::io::mavlink::px4;
         use mavlink::dialects::common::MavMessage;
         self.wait_for(what, |msg| {
             matches!(msg, MavMessage::HEARTBEAT(h)
@@ -286,7 +286,7 @@ fn run_takes_control_again_after_the_vehicle_restarts_and_releases_it_on_sigterm
 /// where the drone holds and, with `reenter_offboard`, brings it back to offboard.
 #[test]
 fn run_brings_the_drone_back_to_offboard_after_a_stall_put_it_in_hold() {
-    use active_pose::mavlink_link::px4;
+    use active_pose::io::mavlink::px4;
     let dir = std::env::temp_dir().join(format!("ap-run-reenter-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let port = std::net::UdpSocket::bind("127.0.0.1:0")

@@ -156,8 +156,8 @@ fn run_flies_when_controller_and_sim_require_the_same_key() {
     let sim_key = rig.key("sim.key", "passphrase:correct horse\n");
     let hex = "4104d36f8da2c254349f85836793ebe029e0c957063a34c91c2e9203187b5631";
     assert_eq!(
-        active_pose::signing::SigningKey::from_passphrase("correct horse").bytes()[..],
-        active_pose::signing::SigningKey::parse(hex.as_bytes(), Path::new("x"))
+        active_pose::io::mavlink::signing::SigningKey::from_passphrase("correct horse").bytes()[..],
+        active_pose::io::mavlink::signing::SigningKey::parse(hex.as_bytes(), Path::new("x"))
             .unwrap()
             .bytes()[..],
         "the hex below is sha256(\"correct horse\")"

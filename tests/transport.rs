@@ -1,10 +1,10 @@
 //! iceoryx2 transport: observations written in place arrive intact, the newest wins,
 //! prefixes keep vehicles apart, and a late subscriber gets the last sample.
 
-use active_pose::control_loop::ObservationIo;
-use active_pose::messages::Observation;
-use active_pose::pipeline::IceoryxObservations;
-use active_pose::transport::{Transport, topic};
+use active_pose::io::loop_io::IceoryxObservations;
+use active_pose::io::transport::{Transport, topic};
+use active_pose::msg::Observation;
+use active_pose::rt::control_loop::ObservationIo;
 use iceoryx2::port::update_connections::UpdateConnections;
 
 fn publish(

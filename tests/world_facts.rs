@@ -1,9 +1,9 @@
 //! The synthetic world shows the paper's qualitative facts (DESIGN.md, POSE_DRL.md) on
 //! several seeds of every scene kind. Without them an agent would have nothing to learn.
 
-use active_pose::rig::Rig;
-use active_pose::world::stats::{StatsConfig, WorldStats, world_stats};
-use active_pose::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
+use active_pose::algo::rig::Rig;
+use active_pose::sim::world::stats::{StatsConfig, WorldStats, world_stats};
+use active_pose::sim::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
 
 const SEEDS: u32 = 6;
 

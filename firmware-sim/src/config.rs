@@ -75,10 +75,10 @@ pub struct MavlinkConfig {
     /// Most peers (ground stations, companions) answered at once, 1-64. Default 8;
     /// when full, the peer heard from least recently is replaced.
     pub max_peers: usize,
-    /// MAVLink 2 signing (`active_pose::signing`): `off` (default), `sign` (sign what
+    /// MAVLink 2 signing (`active_pose::io::mavlink::signing`): `off` (default), `sign` (sign what
     /// the vehicle sends, accept unsigned frames, reject badly signed ones) or
     /// `require` (also reject unsigned frames). `--signing` overrides it.
-    pub signing: active_pose::signing::SigningMode,
+    pub signing: active_pose::io::mavlink::signing::SigningMode,
     /// The key file (64 hex digits or `passphrase:TEXT`, owner-only permissions),
     /// needed unless signing is off. Relative to the working directory.
     /// `--signing-key` overrides it.
@@ -95,7 +95,7 @@ impl Default for MavlinkConfig {
             autopilot_component: 1,
             gimbal_component: 154,
             max_peers: 8,
-            signing: active_pose::signing::SigningMode::Off,
+            signing: active_pose::io::mavlink::signing::SigningMode::Off,
             signing_key: None,
             signing_link_id: 0,
         }
@@ -452,7 +452,9 @@ impl SimConfig {
         if !(1..=64).contains(&m.max_peers) {
             return Err(c.fail("mavlink.max_peers", m.max_peers, "a count in 1..=64"));
         }
-        if m.signing != active_pose::signing::SigningMode::Off && m.signing_key.is_none() {
+        if m.signing != active_pose::io::mavlink::signing::SigningMode::Off
+            && m.signing_key.is_none()
+        {
             return Err(c.fail(
                 "mavlink.signing_key",
                 "(missing)",

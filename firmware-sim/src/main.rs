@@ -6,20 +6,15 @@
 //!
 //! Layers: `main` (CLI, signals, files) -> `sim` (the loop) -> `transport` (UDP) and
 //! `firmware` (MAVLink behaviour) -> `gimbal`, `multicopter`, `axis`, `record` (pure).
-//! The virtual camera plugs in through [`pose::CameraSink`] (see `sim.rs`).
+//! The virtual camera plugs in through [`vehicle::pose::CameraSink`] (see `sim.rs`).
 
-mod axis;
-mod camera;
 mod config;
 mod firmware;
-mod gimbal;
-mod multicopter;
-mod pose;
-mod record;
+mod io;
 mod sim;
-mod transport;
+mod vehicle;
 
-use active_pose::clock::ScaledClock;
+use active_pose::platform::clock::ScaledClock;
 use clap::Parser;
 use serde::Serialize;
 use std::path::PathBuf;
@@ -53,7 +48,7 @@ struct Cli {
     /// Overrides [mavlink] signing: off, sign (sign what we send, reject badly signed
     /// frames) or require (also reject unsigned frames).
     #[arg(long, value_enum, value_name = "MODE")]
-    signing: Option<active_pose::signing::SigningMode>,
+    signing: Option<active_pose::io::mavlink::signing::SigningMode>,
 
     /// Overrides [mavlink] signing_key: the key file (64 hex digits or
     /// passphrase:TEXT, owner-only permissions).
@@ -70,20 +65,20 @@ struct Cli {
     prefix: Option<String>,
 
     /// Scene kind of the synthetic world the camera shows.
-    #[arg(long, value_enum, default_value_t = active_pose::world::SceneKind::Mafia)]
-    scene: active_pose::world::SceneKind,
+    #[arg(long, value_enum, default_value_t = active_pose::sim::world::SceneKind::Mafia)]
+    scene: active_pose::sim::world::SceneKind,
 
     /// Seed stream of the scene.
-    #[arg(long, value_enum, default_value_t = active_pose::world::Split::Test)]
-    split: active_pose::world::Split,
+    #[arg(long, value_enum, default_value_t = active_pose::sim::world::Split::Test)]
+    split: active_pose::sim::world::Split,
 
     /// Scene index in the seed stream.
     #[arg(long, default_value_t = 0)]
     seed: u32,
 
     /// Time-freeze (the scene waits while the camera moves) or real time.
-    #[arg(long, value_enum, default_value_t = active_pose::virtual_camera::ClockMode::TimeFreeze)]
-    clock: active_pose::virtual_camera::ClockMode,
+    #[arg(long, value_enum, default_value_t = active_pose::sim::virtual_camera::ClockMode::TimeFreeze)]
+    clock: active_pose::sim::virtual_camera::ClockMode,
 
     /// Replays this Panoptic replay store (the directory with store.toml) instead of
     /// the synthetic world: the stored view of the physical camera nearest to the
@@ -105,7 +100,7 @@ struct Summary<'a> {
     time_scale: f64,
     run: sim::LoopStats,
     firmware: firmware::FirmwareCounters,
-    transport: transport::TransportCounters,
+    transport: io::transport::TransportCounters,
 }
 
 fn main() -> ExitCode {
@@ -133,7 +128,7 @@ fn main() -> ExitCode {
             return fail(2, &format!("--signing/--signing-key: {e}"));
         }
     }
-    let signing = match active_pose::signing::SigningSettings::load(
+    let signing = match active_pose::io::mavlink::signing::SigningSettings::load(
         cfg.mavlink.signing,
         cfg.mavlink
             .signing_key
@@ -157,10 +152,11 @@ fn main() -> ExitCode {
         Err(e) => return fail(2, &format!("--time-scale: {e}")),
     };
     let m = &cfg.mavlink;
-    let mut transport = match transport::UdpTransport::open(&m.endpoint, m.system_id, m.max_peers) {
-        Ok(t) => t.with_signing(signing.as_ref()),
-        Err(e) => return fail(1, &e),
-    };
+    let mut transport =
+        match io::transport::UdpTransport::open(&m.endpoint, m.system_id, m.max_peers) {
+            Ok(t) => t.with_signing(signing.as_ref()),
+            Err(e) => return fail(1, &e),
+        };
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -185,34 +181,42 @@ fn main() -> ExitCode {
 
     let (firmware, stats, frames) = match &cli.prefix {
         None => {
-            let (f, s) = sim::run(&cfg, &clock, &mut transport, &mut pose::NoCamera, &stop);
+            let (f, s) = sim::run(
+                &cfg,
+                &clock,
+                &mut transport,
+                &mut vehicle::pose::NoCamera,
+                &stop,
+            );
             (f, s, None)
         }
         Some(prefix) => {
             let world = match &cli.world_config {
-                Some(p) => match active_pose::config::WorldConfig::load(p) {
+                Some(p) => match active_pose::app::config::WorldConfig::load(p) {
                     Ok(w) => w,
                     Err(e) => return fail(2, &e),
                 },
-                None => active_pose::config::WorldConfig::default(),
+                None => active_pose::app::config::WorldConfig::default(),
             };
-            let camera_cfg = active_pose::virtual_camera::CameraConfig {
+            let camera_cfg = active_pose::sim::virtual_camera::CameraConfig {
                 mode: cli.clock,
                 ..Default::default()
             };
             let source = match &cli.store {
-                Some(dir) => match active_pose::replay_store::ReplayStore::open(dir) {
+                Some(dir) => match active_pose::io::replay_store::ReplayStore::open(dir) {
                     Ok(store) => {
-                        active_pose::virtual_camera::VirtualCamera::replay(store, &camera_cfg)
+                        active_pose::sim::virtual_camera::VirtualCamera::replay(store, &camera_cfg)
                     }
                     Err(e) => return fail(2, &e),
                 },
                 None => {
-                    let rig = active_pose::rig::Rig::panoptic_hd();
-                    let scene =
-                        active_pose::world::Scene::generate(cli.scene, cli.split, cli.seed, &rig);
-                    let estimator = active_pose::world::Estimator::new(&scene, world.estimator);
-                    active_pose::virtual_camera::VirtualCamera::new(
+                    let rig = active_pose::algo::rig::Rig::panoptic_hd();
+                    let scene = active_pose::sim::world::Scene::generate(
+                        cli.scene, cli.split, cli.seed, &rig,
+                    );
+                    let estimator =
+                        active_pose::sim::world::Estimator::new(&scene, world.estimator);
+                    active_pose::sim::virtual_camera::VirtualCamera::new(
                         rig,
                         scene,
                         estimator,
@@ -220,13 +224,14 @@ fn main() -> ExitCode {
                     )
                 }
             };
-            let mut cam = match camera::CameraPublisher::new(prefix, source, &camera_cfg, clock) {
+            let mut cam = match io::camera::CameraPublisher::new(prefix, source, &camera_cfg, clock)
+            {
                 Ok(c) => c,
                 Err(e) => return fail(1, &e),
             };
             // The camera's sample pool (tens of 3.6 MB observations) resident from the
             // start, not slot by slot as the publisher first uses each.
-            active_pose::clock::lock_memory();
+            active_pose::platform::clock::lock_memory();
             let (f, s) = sim::run(&cfg, &clock, &mut transport, &mut cam, &stop);
             (f, s, Some(cam.counters()))
         }
@@ -243,7 +248,7 @@ fn main() -> ExitCode {
             c.frames, c.dropped, c.advances
         ));
     }
-    if cfg.mavlink.signing != active_pose::signing::SigningMode::Off {
+    if cfg.mavlink.signing != active_pose::io::mavlink::signing::SigningMode::Off {
         let r = transport.counters().signature_rejects;
         line.push_str(&format!(
             "; signing {}: rejected {} unsigned, {} bad signature, {} stale timestamp",

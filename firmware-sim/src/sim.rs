@@ -16,9 +16,9 @@
 
 use crate::config::SimConfig;
 use crate::firmware::Firmware;
-use crate::pose::CameraSink;
-use crate::transport::UdpTransport;
-use active_pose::clock::{Clock, ScaledClock};
+use crate::io::transport::UdpTransport;
+use crate::vehicle::pose::CameraSink;
+use active_pose::platform::clock::{Clock, ScaledClock};
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;

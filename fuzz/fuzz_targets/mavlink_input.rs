@@ -1,5 +1,5 @@
 //! Arbitrary bytes into the controller's MAVLink receive path, as one UDP datagram
-//! ([`active_pose::mavlink_link::receive_bytes`]: the link's framing
+//! ([`active_pose::io::mavlink::receive_bytes`]: the link's framing
 //! ([`DatagramFrames`]), [`route`], and [`VehicleState::apply`], the functions the
 //! link's receive thread and `poll` use).
 //!
@@ -15,13 +15,13 @@
 //! limits, gimbal angles in range) stamped with the time of this call; the same bytes
 //! give the same state and counts again.
 //!
-//! [`route`]: active_pose::mavlink_link::route
-//! [`DatagramFrames`]: active_pose::mavlink_link::DatagramFrames
-//! [`VehicleState::apply`]: active_pose::mavlink_link::VehicleState::apply
+//! [`route`]: active_pose::io::mavlink::route
+//! [`DatagramFrames`]: active_pose::io::mavlink::DatagramFrames
+//! [`VehicleState::apply`]: active_pose::io::mavlink::VehicleState::apply
 
 #![no_main]
 
-use active_pose::mavlink_link::{DatagramFrames, Framed, LinkConfig, VehicleState, receive_bytes};
+use active_pose::io::mavlink::{DatagramFrames, Framed, LinkConfig, VehicleState, receive_bytes};
 use libfuzzer_sys::fuzz_target;
 use mavlink::Message;
 use mavlink::dialects::common::MavMessage;

@@ -18,13 +18,13 @@
 
 #![no_main]
 
-use active_pose::fusion::fuse;
-use active_pose::matching::{COST_THRESHOLD, assign, cost};
-use active_pose::messages::{FREE_CAMERA, MAP_LEN, Observation, ObservationError};
-use active_pose::rig::Rig;
-use active_pose::skeleton::{JOINTS, MAX_PEOPLE, Pose, ROOT};
-use active_pose::world::estimator::FEATURE_DIM;
-use active_pose::world::features::{FEATURE_C, FEATURE_H, FEATURE_W};
+use active_pose::algo::fusion::fuse;
+use active_pose::algo::matching::{COST_THRESHOLD, assign, cost};
+use active_pose::msg::{FREE_CAMERA, MAP_LEN, Observation, ObservationError};
+use active_pose::algo::rig::Rig;
+use active_pose::algo::skeleton::{JOINTS, MAX_PEOPLE, Pose, ROOT};
+use active_pose::msg::FEATURE_DIM;
+use active_pose::msg::{FEATURE_C, FEATURE_H, FEATURE_W};
 use libfuzzer_sys::fuzz_target;
 use nalgebra::{Quaternion, Vector3};
 use std::mem::MaybeUninit;
@@ -115,7 +115,7 @@ fn reset(obs: &mut Observation) {
 }
 
 /// A detection's pose as the control loop reads it.
-fn pose_of(d: &active_pose::messages::Detection) -> Pose {
+fn pose_of(d: &active_pose::msg::Detection) -> Pose {
     let mut p = Pose::missing();
     for (dst, s) in p.joints.iter_mut().zip(d.pose_mm.iter()) {
         *dst = Vector3::new(s[0], s[1], s[2]);

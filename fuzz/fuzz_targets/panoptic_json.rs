@@ -9,12 +9,12 @@
 //! time, unique ids, every joint finite where its confidence is not negative and NaN
 //! where it is.
 //!
-//! [`parse_calibration`]: active_pose::panoptic::parse_calibration
-//! [`parse_body_frame`]: active_pose::panoptic::parse_body_frame
+//! [`parse_calibration`]: active_pose::io::panoptic::parse_calibration
+//! [`parse_body_frame`]: active_pose::io::panoptic::parse_body_frame
 
 #![no_main]
 
-use active_pose::panoptic::{parse_body_frame, parse_calibration};
+use active_pose::io::panoptic::{parse_body_frame, parse_calibration};
 use libfuzzer_sys::fuzz_target;
 use nalgebra::Matrix3;
 use std::path::Path;

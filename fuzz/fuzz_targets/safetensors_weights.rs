@@ -14,9 +14,9 @@
 
 #![no_main]
 
-use active_pose::agent::network::{NetShape, PolicyNet};
-use active_pose::cli::eval::agent_from_bytes;
-use active_pose::rig::Rig;
+use active_pose::algo::agent::network::{NetShape, PolicyNet};
+use active_pose::app::policy_file::agent_from_bytes;
+use active_pose::algo::rig::Rig;
 use libfuzzer_sys::fuzz_target;
 use std::path::Path;
 use std::sync::OnceLock;

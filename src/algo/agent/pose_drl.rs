@@ -1,0 +1,454 @@
+//! The Pose-DRL agent behind the common [`Policy`] interface: the state encoder, the
+//! policy network and the action distributions (POSE_DRL.md, "Actions").
+//!
+//! Per decision: encode the state, run the network, then either stop (Bernoulli on
+//! P(stop), or P >= 0.5 when greedy) or pick a viewpoint: azimuth = current camera's
+//! azimuth + a von Mises draw around pi * tanh(.), elevation = origin + a von Mises draw
+//! around kappa * tanh(.), re-drawn until the target elevation lies within the rig's
+//! [mean - kappa, mean + kappa]. The caller maps the angles to the nearest camera on the
+//! fitted sphere. Allocation-free after [`PoseDrlAgent::new`] (unless recording for
+//! training).
+
+use super::config::{AgentConfig, ElevationMode, Mode, SameCamera};
+use super::network::{NetShape, PolicyNet};
+use super::state::{StateEncoder, StepFacts};
+use super::von_mises;
+use crate::algo::policy::{Decision, EvidenceNeed, Policy, ViewState};
+use crate::algo::rig::{Rig, ViewAngles};
+use rand::prelude::*;
+use rand_chacha::ChaCha8Rng;
+use std::f64::consts::PI;
+
+/// How the agent acts.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Acting {
+    /// Training: sample angles and the stop action.
+    Sample {
+        /// Azimuth precision m_a.
+        azimuth_precision: f64,
+        /// Elevation precision m_e.
+        elevation_precision: f64,
+    },
+    /// Evaluation: mean angles, stop when P(stop) >= 0.5.
+    Greedy,
+    /// Evaluation at a fixed number of views: mean angles, stop exactly at `views`.
+    Fixed {
+        /// Views per active-view.
+        views: usize,
+    },
+}
+
+/// One decision as the training needs it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepSample {
+    /// The feature map the decision saw.
+    pub features: Vec<f32>,
+    /// The state vector the decision saw.
+    pub vector: Vec<f32>,
+    /// Whether the agent stopped.
+    pub stop: bool,
+    /// Sampled azimuth offset (rad), relative to the current camera.
+    pub azimuth: f32,
+    /// Sampled elevation offset (rad) from the elevation origin.
+    pub elevation: f32,
+    /// The precisions it was sampled with.
+    pub precision: [f32; 2],
+}
+
+/// The learned agent.
+#[derive(Clone)]
+pub struct PoseDrlAgent {
+    cfg: AgentConfig,
+    net: PolicyNet,
+    encoder: StateEncoder,
+    vector: Vec<f32>,
+    zeros: Vec<f32>,
+    rng: ChaCha8Rng,
+    acting: Acting,
+    detections_sum: f32,
+    detections_views: f32,
+    recording: Option<Vec<StepSample>>,
+}
+
+/// A network whose input sizes do not fit the agent's configuration.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[error("policy network takes a state vector of {found}, the agent configuration gives {expected}")]
+pub struct ShapeMismatch {
+    /// From the configuration.
+    pub expected: usize,
+    /// From the network.
+    pub found: usize,
+}
+
+impl std::fmt::Debug for PoseDrlAgent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PoseDrlAgent")
+            .field("cfg", &self.cfg)
+            .field("shape", &self.net.shape())
+            .field("acting", &self.acting)
+            .finish()
+    }
+}
+
+impl PoseDrlAgent {
+    /// The agent for `rig` with a network whose vector input matches `cfg`.
+    pub fn new(
+        cfg: AgentConfig,
+        net: PolicyNet,
+        rig: &Rig,
+        acting: Acting,
+        seed: u64,
+    ) -> Result<Self, ShapeMismatch> {
+        let encoder = StateEncoder::new(cfg.clone(), rig);
+        let shape = net.shape();
+        if shape.vector != encoder.len() {
+            return Err(ShapeMismatch {
+                expected: encoder.len(),
+                found: shape.vector,
+            });
+        }
+        Ok(Self {
+            vector: vec![0.0; encoder.len()],
+            zeros: vec![0.0; shape.feature_len()],
+            cfg,
+            net,
+            encoder,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            acting,
+            detections_sum: 0.0,
+            detections_views: 0.0,
+            recording: None,
+        })
+    }
+
+    /// The network's input shape for `cfg` with `channels` feature channels.
+    pub fn net_shape(cfg: &AgentConfig, channels: usize) -> NetShape {
+        NetShape {
+            channels,
+            height: crate::msg::FEATURE_H,
+            width: crate::msg::FEATURE_W,
+            vector: super::state::vector_len(cfg),
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &AgentConfig {
+        &self.cfg
+    }
+
+    /// Changes how it acts (e.g. the precision schedule during training).
+    pub fn set_acting(&mut self, acting: Acting) {
+        self.acting = acting;
+    }
+
+    /// Sets what a greedy agent does on a revisit (overriding the weights' metadata).
+    pub fn set_same_camera(&mut self, same_camera: SameCamera) {
+        self.cfg.same_camera = same_camera;
+    }
+
+    /// Re-seeds the action sampler.
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+    }
+
+    /// Starts (or stops, with false) recording every decision for training.
+    pub fn record(&mut self, on: bool) {
+        self.recording = on.then(Vec::new);
+    }
+
+    /// The decisions recorded since the last call.
+    pub fn take_samples(&mut self) -> Vec<StepSample> {
+        self.recording
+            .as_mut()
+            .map(std::mem::take)
+            .unwrap_or_default()
+    }
+}
+
+impl Policy for PoseDrlAgent {
+    fn name(&self) -> &'static str {
+        "pose-drl"
+    }
+
+    fn needs(&self) -> EvidenceNeed {
+        match self.cfg.mode {
+            Mode::Single => EvidenceNeed::SingleTarget,
+            Mode::Multi => EvidenceNeed::MultiTarget,
+        }
+    }
+
+    fn decide(&mut self, s: &ViewState) -> Decision {
+        let rig = s.rig;
+        let (features, people, first_of_sequence, pose) = match s.evidence {
+            Some(e) if e.features.len() == self.zeros.len() => {
+                (e.features, e.people_detected, e.first_of_sequence, e.pose)
+            }
+            _ => (&self.zeros[..], 0, false, None),
+        };
+        if s.visited.len() == 1 && first_of_sequence {
+            self.detections_sum = 0.0;
+            self.detections_views = 0.0;
+        }
+        self.detections_sum += people as f32;
+        self.detections_views += 1.0;
+        let facts = StepFacts {
+            visited: s.visited,
+            people_detected: people,
+            first_of_sequence,
+            mean_detections: self.detections_sum / self.detections_views,
+            pose,
+        };
+        self.encoder.encode(rig, &facts, &mut self.vector);
+        let Ok(out) = self.net.forward(features, &self.vector) else {
+            return Decision::Stop;
+        };
+        // Non-finite input (a feature map is not scanned by validation) gives
+        // non-finite output: end the active-view where the camera is, never fly on it.
+        if !(out.view.iter().all(|v| v.is_finite()) && out.p_stop.is_finite()) {
+            return Decision::Stop;
+        }
+        let kappa = rig.kappa();
+        let mu_a = PI * f64::from(out.view[0]);
+        let mu_e = kappa * f64::from(out.view[1]);
+        let p_stop = f64::from(out.p_stop);
+        let (stop, a, e, precision) = match self.acting {
+            Acting::Greedy => (p_stop >= 0.5, mu_a, mu_e, [0.0; 2]),
+            Acting::Fixed { views } => (s.visited.len() >= views, mu_a, mu_e, [0.0; 2]),
+            Acting::Sample {
+                azimuth_precision,
+                elevation_precision,
+            } => {
+                let stop = self.rng.random_bool(p_stop.clamp(0.0, 1.0));
+                let a = von_mises::sample(&mut self.rng, mu_a, azimuth_precision);
+                (
+                    stop,
+                    a,
+                    mu_e,
+                    [azimuth_precision as f32, elevation_precision as f32],
+                )
+            }
+        };
+        let current = rig.angles(s.current);
+        let origin = match self.cfg.elevation {
+            ElevationMode::Relative => current.elevation,
+            ElevationMode::Absolute => rig.mean_elevation(),
+        };
+        // The target elevation stays within the rig's band: offsets in [lo, hi].
+        let lo = rig.mean_elevation() - kappa - origin;
+        let hi = rig.mean_elevation() + kappa - origin;
+        let e = match self.acting {
+            Acting::Sample {
+                elevation_precision,
+                ..
+            } => von_mises::sample_truncated(&mut self.rng, e, elevation_precision, lo, hi),
+            _ => e.clamp(lo, hi),
+        };
+        if let Some(rec) = self.recording.as_mut() {
+            rec.push(StepSample {
+                features: features.to_vec(),
+                vector: self.vector.clone(),
+                stop,
+                azimuth: a as f32,
+                elevation: e as f32,
+                precision,
+            });
+        }
+        if stop {
+            return Decision::Stop;
+        }
+        let target = ViewAngles {
+            azimuth: current.azimuth + a,
+            elevation: origin + e,
+        };
+        let greedy = matches!(self.acting, Acting::Greedy | Acting::Fixed { .. });
+        if greedy
+            && self.cfg.same_camera == SameCamera::Random
+            && s.visited.contains(&rig.nearest_camera(target))
+        {
+            let c = crate::algo::policy::random_unvisited(&mut self.rng, rig, s.visited);
+            return Decision::Next(rig.angles(c));
+        }
+        Decision::Next(target)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::world::{SceneKind, Split};
+    use crate::train::env::{
+        ActiveSequence, EnvSettings, PlaySettings, Player, SequenceSpec, play,
+    };
+
+    fn agent(mode: Mode, acting: Acting) -> PoseDrlAgent {
+        let rig = Rig::panoptic_hd();
+        let cfg = AgentConfig::paper(mode);
+        let net = PolicyNet::xavier(PoseDrlAgent::net_shape(&cfg, 128), 11);
+        PoseDrlAgent::new(cfg, net, &rig, acting, 5).unwrap()
+    }
+
+    #[test]
+    fn a_non_finite_feature_map_stops_instead_of_flying_on_nan() {
+        let rig = Rig::panoptic_hd();
+        let mut a = agent(Mode::Multi, Acting::Greedy);
+        let mut features = vec![0.1f32; crate::msg::MAP_LEN];
+        let state = |features: &[f32], f: &mut dyn FnMut(&ViewState) -> Decision| {
+            let evidence = crate::algo::policy::ViewEvidence {
+                features,
+                people_detected: 1,
+                first_of_sequence: true,
+                pose: None,
+            };
+            f(&ViewState {
+                rig: &rig,
+                current: 3,
+                visited: &[3],
+                evidence: Some(&evidence),
+                oracle: None,
+            })
+        };
+        a.start_active_view(&rig, 3);
+        let finite = state(&features, &mut |s| a.decide(s));
+        if let Decision::Next(to) = finite {
+            assert!(to.azimuth.is_finite() && to.elevation.is_finite());
+        }
+        features[777] = f32::NAN;
+        a.start_active_view(&rig, 3);
+        assert_eq!(state(&features, &mut |s| a.decide(s)), Decision::Stop);
+    }
+
+    #[test]
+    fn a_network_of_the_wrong_size_is_refused() {
+        let rig = Rig::panoptic_hd();
+        let net = PolicyNet::xavier(
+            PoseDrlAgent::net_shape(&AgentConfig::paper(Mode::Multi), 128),
+            1,
+        );
+        let e = PoseDrlAgent::new(
+            AgentConfig::paper(Mode::Single),
+            net,
+            &rig,
+            Acting::Greedy,
+            0,
+        )
+        .unwrap_err();
+        assert_eq!(e.found, 92);
+    }
+
+    #[test]
+    fn sampled_play_records_one_sample_per_decision_and_targets_stay_in_band() {
+        let rig = Rig::panoptic_hd();
+        let env = EnvSettings {
+            active_views: 3,
+            ..EnvSettings::default()
+        };
+        let mut a = agent(
+            Mode::Single,
+            Acting::Sample {
+                azimuth_precision: 1.0,
+                elevation_precision: 10.0,
+            },
+        );
+        a.record(true);
+        let seq = ActiveSequence::new(
+            SequenceSpec {
+                kind: SceneKind::Ultimatum,
+                split: Split::Train,
+                scene: 0,
+                seed: 3,
+            },
+            &rig,
+            &env,
+        );
+        let ps = PlaySettings {
+            mode: Mode::Single,
+            max_views: 8,
+            multi_reward: crate::algo::agent::config::MultiReward::Mean,
+        };
+        let rec = play(&seq, &rig, &mut a, &ps, &mut Player::new(&env));
+        let samples = a.take_samples();
+        let decisions: usize = rec
+            .iter()
+            .map(|r| r.views() - usize::from(r.forced_stop))
+            .sum();
+        assert_eq!(samples.len(), decisions);
+        let k = rig.kappa();
+        let decided = rec
+            .iter()
+            .flat_map(|r| r.cameras[..r.views() - usize::from(r.forced_stop)].iter());
+        for (s, r) in samples.iter().zip(decided) {
+            let cur = rig.angles(*r).elevation;
+            let target = cur + f64::from(s.elevation);
+            assert!(
+                (rig.mean_elevation() - k - 1e-6..=rig.mean_elevation() + k + 1e-6)
+                    .contains(&target)
+                    || s.stop
+            );
+            assert_eq!(s.features.len(), 128 * 23 * 34);
+        }
+    }
+
+    #[test]
+    fn greedy_revisits_go_to_an_unvisited_camera_with_the_random_strategy() {
+        let rig = Rig::panoptic_hd();
+        let env = EnvSettings {
+            active_views: 3,
+            ..EnvSettings::default()
+        };
+        let seq = ActiveSequence::new(
+            SequenceSpec {
+                kind: SceneKind::Mafia,
+                split: Split::Val,
+                scene: 0,
+                seed: 4,
+            },
+            &rig,
+            &env,
+        );
+        let ps = PlaySettings {
+            mode: Mode::Multi,
+            max_views: 10,
+            multi_reward: crate::algo::agent::config::MultiReward::Mean,
+        };
+        let revisits = |same_camera| {
+            let mut a = agent(Mode::Multi, Acting::Fixed { views: 10 });
+            a.cfg.same_camera = same_camera;
+            let rec = play(&seq, &rig, &mut a, &ps, &mut Player::new(&env));
+            assert!(rec.iter().all(|r| r.views() == 10));
+            rec.iter()
+                .map(|r| r.revisits.iter().filter(|&&x| x).count())
+                .sum::<usize>()
+        };
+        // An untrained greedy agent turns by about the same angle each step, so it
+        // comes back to cameras it has seen; the random strategy never does.
+        assert!(revisits(SameCamera::Keep) > 0);
+        assert_eq!(revisits(SameCamera::Random), 0);
+    }
+
+    #[test]
+    fn fixed_acting_takes_exactly_k_views() {
+        let rig = Rig::panoptic_hd();
+        let env = EnvSettings {
+            active_views: 2,
+            ..EnvSettings::default()
+        };
+        let mut a = agent(Mode::Multi, Acting::Fixed { views: 3 });
+        let seq = ActiveSequence::new(
+            SequenceSpec {
+                kind: SceneKind::Mafia,
+                split: Split::Val,
+                scene: 0,
+                seed: 1,
+            },
+            &rig,
+            &env,
+        );
+        let ps = PlaySettings {
+            mode: Mode::Multi,
+            max_views: 10,
+            multi_reward: crate::algo::agent::config::MultiReward::Mean,
+        };
+        let rec = play(&seq, &rig, &mut a, &ps, &mut Player::new(&env));
+        assert!(rec.iter().all(|r| r.views() == 3 && !r.forced_stop));
+    }
+}

@@ -1,0 +1,320 @@
+//! `active-pose eval`: the Table 1 analog of a trained policy on the synthetic world,
+//! with an SVG of error versus views (the paper's Fig. 4 left).
+
+use crate::algo::agent::network::Precision;
+use crate::algo::agent::{Mode, PoseDrlAgent};
+use crate::algo::rig::{Rig, ViewAngles};
+use crate::io::plot::{LineChart, Series};
+use crate::sim::world::Split;
+use crate::train::env::EnvSettings;
+use crate::train::eval::{EvalConfig, EvalReport, evaluate};
+use anyhow::{Context, bail};
+use indicatif::ProgressBar;
+use std::path::{Path, PathBuf};
+
+/// Arguments of `eval`.
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// The policy's weights (safetensors written by `train`).
+    #[arg(long)]
+    pub policy: PathBuf,
+    /// Single-target (s) or multi-target (m); must match the policy.
+    #[arg(long, value_enum)]
+    pub mode: Mode,
+    /// Seed stream to evaluate on.
+    #[arg(long, value_enum, default_value_t = Split::Test)]
+    pub split: Split,
+    /// Evaluation seeds.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=100))]
+    pub seeds: u64,
+    /// Scenes per kind.
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub scenes: u32,
+    /// Active-sequences per scene and seed.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=100))]
+    pub sequences: u32,
+    /// Skip the error-versus-views curve (faster).
+    #[arg(long)]
+    pub no_curve: bool,
+    /// Where to write the SVG of error versus views.
+    #[arg(long, default_value = "out/eval/views.svg")]
+    pub svg: PathBuf,
+    /// Also write the report as JSON to this file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// How the network stores its dense weights (f16: rounded at load time).
+    #[arg(long, value_enum, default_value_t = Precision::F32)]
+    pub precision: Precision,
+    /// Threads (default: every core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// What the greedy agent does when its viewpoint maps to a camera it already
+    /// visited: keep the revisit, or go to a random unvisited camera (the released
+    /// code's eval-time `agent_eval_same_cam_strategy`). Default: the weights' setting.
+    #[arg(long, value_enum)]
+    pub same_camera: Option<crate::algo::agent::config::SameCamera>,
+    /// Instead of the table: run this one scene through the control loop offline (an
+    /// ideal vehicle, the camera in-process, a manual clock), the demo's offline twin.
+    /// With `--scene-seed`, `--active-views` and `--policy-seed` equal to the demo's
+    /// `--seed`, `--active-views` and `[policy] seed`, it scores the same active-views.
+    #[arg(long, value_enum)]
+    pub scene: Option<crate::sim::world::SceneKind>,
+    /// Scene index of `--scene` within `--split`.
+    #[arg(long, default_value_t = 0)]
+    pub scene_seed: u32,
+    /// Active-views of the `--scene` run.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=100000))]
+    pub active_views: u64,
+    /// The agent's seed in the `--scene` run (the demo's `[policy] seed`).
+    #[arg(long, default_value_t = 0)]
+    pub policy_seed: u64,
+    /// Like `--scene`, but replaying this Panoptic replay store (the directory with
+    /// store.toml), as `demo --store` does.
+    #[arg(long, conflicts_with = "scene")]
+    pub store: Option<PathBuf>,
+}
+
+/// Runs `eval`.
+pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
+    let rig = Rig::panoptic_hd();
+    let mut agent = crate::app::policy_file::load_agent(&args.policy, &rig, args.precision)?;
+    if let Some(same_camera) = args.same_camera {
+        agent.set_same_camera(same_camera);
+    }
+    if agent.config().mode != args.mode {
+        bail!(
+            "{} is a {}-mode policy, --mode asks for {}",
+            args.policy.display(),
+            agent.config().mode.letter(),
+            args.mode.letter()
+        );
+    }
+    if args.scene.is_some() || args.store.is_some() {
+        return run_scene(args, agent);
+    }
+    let cfg = EvalConfig {
+        split: args.split,
+        seeds: args.seeds,
+        scenes: args.scenes,
+        sequences: args.sequences,
+        env: EnvSettings::default(),
+        threads: args
+            .threads
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+            .max(1),
+    };
+    let steps = 7 + if args.no_curve {
+        0
+    } else {
+        agent.config().max_views
+    };
+    let bar = ProgressBar::new(steps as u64);
+    let started = std::time::Instant::now();
+    let report = evaluate(&agent, &rig, &cfg, !args.no_curve, &mut |what| {
+        bar.set_message(what.to_string());
+        bar.inc(1);
+    });
+    bar.finish_and_clear();
+    println!(
+        "{} on the synthetic {} split: {} seeds x 3 kinds x {} scenes x {} sequences of 10 active-views ({:.0} s)",
+        args.policy.display(),
+        format!("{:?}", args.split).to_lowercase(),
+        args.seeds,
+        args.scenes,
+        args.sequences,
+        started.elapsed().as_secs_f64()
+    );
+    println!(
+        "mean error, mm/joint; fixed rows at k = {}; revisits: {:?}",
+        report.k,
+        agent.config().same_camera
+    );
+    print!("{}", report.table());
+    if !report.curve.is_empty() {
+        write_curve(&report, &args.svg)?;
+        println!("curve: {}", args.svg.display());
+    }
+    if let Some(path) = &args.json {
+        write_json(path, &report)?;
+    }
+    Ok(())
+}
+
+/// Writes `value` as pretty JSON to `path`, creating its folder.
+fn write_json(path: &Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    std::fs::write(path, serde_json::to_string_pretty(value)?)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+fn write_curve(r: &EvalReport, path: &Path) -> anyhow::Result<()> {
+    let pts = |f: &dyn Fn(&crate::train::eval::CurvePoint) -> f64| {
+        r.curve
+            .iter()
+            .map(|p| (p.k as f64, f(p)))
+            .collect::<Vec<_>>()
+    };
+    let m = r.mode.letter();
+    let auto = r.rows[0].all();
+    let chart = LineChart {
+        title: format!("Pose-DRL-{m}: error against views (all scenes)"),
+        x_label: "views per active-view".into(),
+        y_label: "mean error (mm/joint)".into(),
+        series: vec![
+            Series::line(format!("Pose-DRL-{m} fixed k"), pts(&|p| p.agent_mm)),
+            Series::line("Random", pts(&|p| p.random_mm)),
+            Series::line("Max-Azim", pts(&|p| p.max_azim_mm)),
+            Series::line("Oracle", pts(&|p| p.oracle_mm)),
+            Series::markers(
+                format!("Pose-DRL-{m} auto"),
+                vec![(auto.views, auto.error_mm)],
+            ),
+        ],
+    };
+    chart.write_svg(path)?;
+    Ok(())
+}
+
+/// One scored active-view of an `eval --scene` run.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SceneActiveView {
+    /// Active-view index.
+    pub index: u64,
+    /// Scene time of its time-freeze, s.
+    pub scene_time_s: f64,
+    /// Rig cameras visited, in order.
+    pub cameras: Vec<i32>,
+    /// Score against the ground truth.
+    pub score: Option<crate::algo::scoring::ActiveViewScore>,
+}
+
+/// The report of an `eval --scene` run (`--json`).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SceneReport {
+    /// The policy file.
+    pub policy: PathBuf,
+    /// The replay store, when one was replayed instead of a synthetic scene.
+    pub store: Option<PathBuf>,
+    /// Scene kind (of the synthetic world).
+    pub scene: crate::sim::world::SceneKind,
+    /// Scene index.
+    pub scene_seed: u32,
+    /// Seed stream.
+    pub split: Split,
+    /// Mean fused error over the scored active-views, mm.
+    pub mean_error_mm: f64,
+    /// Mean views per active-view.
+    pub mean_views: f64,
+    /// The loop's counters.
+    pub counters: crate::rt::control_loop::LoopCounters,
+    /// Every active-view.
+    pub active_views: Vec<SceneActiveView>,
+}
+
+/// `eval --scene` / `--store`: the demo's active-sequence, offline.
+fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent) -> anyhow::Result<()> {
+    use crate::sim::virtual_camera::{CameraConfig, VirtualCamera};
+    use crate::sim::world::{Estimator, EstimatorParams, Scene};
+    let rig = &Rig::panoptic_hd();
+    let kind = args.scene.unwrap_or(crate::sim::world::SceneKind::Mafia);
+    agent.reseed(args.policy_seed);
+    let mut cfg = crate::app::config::ControllerConfig::default();
+    cfg.control.max_views = cfg.control.max_views.min(agent.config().max_views);
+    let cam_cfg = CameraConfig::default();
+    let camera = match &args.store {
+        Some(dir) => {
+            let store = crate::io::replay_store::ReplayStore::open(dir)?;
+            if (store.len() as u64) < args.active_views {
+                bail!(
+                    "{} has {} frames: fewer than --active-views {}",
+                    dir.display(),
+                    store.len(),
+                    args.active_views
+                );
+            }
+            VirtualCamera::replay(store, &cam_cfg)
+        }
+        None => {
+            let scene = Scene::generate(kind, args.split, args.scene_seed, rig);
+            let estimator = Estimator::new(&scene, EstimatorParams::default());
+            VirtualCamera::new(rig.clone(), scene, estimator, &cam_cfg)
+        }
+    };
+    let start = ViewAngles {
+        azimuth: 0.0,
+        elevation: 0.0,
+    };
+    let planner =
+        crate::algo::motion::OrbitPlanner::new(crate::app::flight::orbit_limits(&cfg, rig), start)?;
+    let first = crate::app::flight::first_camera(args.policy_seed, args.scene_seed, rig);
+    let run = crate::sim::headless::run(
+        rig,
+        camera,
+        cam_cfg.fps,
+        cfg.control.clone(),
+        agent,
+        planner,
+        start,
+        first,
+        args.active_views,
+    );
+    let active_views: Vec<SceneActiveView> = run
+        .estimates
+        .iter()
+        .map(|(e, gt)| SceneActiveView {
+            index: e.active_view,
+            scene_time_s: gt.scene_time_s,
+            cameras: e.view_cameras[..e.views as usize].to_vec(),
+            score: crate::algo::scoring::score(e, gt),
+        })
+        .collect();
+    let scored: Vec<f64> = active_views
+        .iter()
+        .filter_map(|a| a.score.map(|s| s.error_mm))
+        .collect();
+    let report = SceneReport {
+        policy: args.policy.clone(),
+        store: args.store.clone(),
+        scene: kind,
+        scene_seed: args.scene_seed,
+        split: args.split,
+        mean_error_mm: scored.iter().sum::<f64>() / scored.len().max(1) as f64,
+        mean_views: active_views
+            .iter()
+            .map(|a| a.cameras.len() as f64)
+            .sum::<f64>()
+            / active_views.len().max(1) as f64,
+        counters: run.counters,
+        active_views,
+    };
+    for a in &report.active_views {
+        println!(
+            "active-view {:3}  t = {:6.2} s  views {:2} {:?}  error {:6.1} mm",
+            a.index,
+            a.scene_time_s,
+            a.cameras.len(),
+            a.cameras,
+            a.score.map_or(f64::NAN, |s| s.error_mm)
+        );
+    }
+    println!(
+        "summary: {} active-views, mean error {:.1} mm, {:.1} views (offline: ideal vehicle, manual clock)",
+        report.active_views.len(),
+        report.mean_error_mm,
+        report.mean_views
+    );
+    if report.counters.active_views < args.active_views {
+        bail!(
+            "the loop finished {} of {} active-views: {:?}",
+            report.counters.active_views,
+            args.active_views,
+            report.counters
+        );
+    }
+    if let Some(path) = &args.json {
+        write_json(path, &report)?;
+    }
+    Ok(())
+}

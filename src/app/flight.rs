@@ -1,0 +1,426 @@
+//! Flying a vehicle with the controller: the MAVLink start-up handshake and the control
+//! loop with its iceoryx2 I/O, shared by `demo` (against firmware-sim) and `run`
+//! (against real hardware).
+
+use crate::algo::motion::{NedFrame, Orbit, OrbitLimits, OrbitPlanner};
+use crate::algo::policy::{MaxAzimPolicy, Policy, RandomPolicy};
+use crate::algo::rig::{Rig, ViewAngles};
+use crate::app::config::{ControllerConfig, PolicyKind, VehicleKind};
+use crate::io::loop_io::{IceoryxObservations, MavlinkDrone, MavlinkGimbal, OutputThread};
+use crate::io::mavlink::{LinkConfig, MavlinkLink};
+use crate::io::transport::Transport;
+use crate::platform::clock::Clock;
+use crate::rt::control_loop::{
+    ControlLoop, LoopCounters, LoopIo, OrbitSetpoint, Telemetry, VehicleIo,
+};
+use crate::rt::decisions::DecisionWorker;
+use anyhow::bail;
+use std::time::{Duration, Instant};
+
+/// The vehicle flown: the orbital rig or the drone, behind one interface.
+pub enum FlightVehicle {
+    /// An orbital pan-tilt rig.
+    Gimbal(MavlinkGimbal),
+    /// A drone orbiting the subject.
+    Drone(MavlinkDrone),
+}
+
+impl FlightVehicle {
+    /// The MAVLink side shared by both.
+    pub fn mavlink(&mut self) -> &mut MavlinkGimbal {
+        match self {
+            FlightVehicle::Gimbal(g) => g,
+            FlightVehicle::Drone(d) => d.mavlink(),
+        }
+    }
+}
+
+impl VehicleIo for FlightVehicle {
+    fn poll(&mut self, now_ns: u64) -> Telemetry {
+        match self {
+            FlightVehicle::Gimbal(g) => g.poll(now_ns),
+            FlightVehicle::Drone(d) => d.poll(now_ns),
+        }
+    }
+
+    fn sent_sequence(&self) -> Option<u8> {
+        match self {
+            FlightVehicle::Gimbal(g) => g.sent_sequence(),
+            FlightVehicle::Drone(d) => d.sent_sequence(),
+        }
+    }
+
+    fn send(&mut self, now_ns: u64, sp: &OrbitSetpoint) -> bool {
+        match self {
+            FlightVehicle::Gimbal(g) => g.send(now_ns, sp),
+            FlightVehicle::Drone(d) => d.send(now_ns, sp),
+        }
+    }
+}
+
+/// Connects to the vehicle of `cfg.motion.vehicle` over `link_cfg` and runs the start-up
+/// handshake (outside the loop): heartbeat, GIMBAL_MANAGER_INFORMATION, gimbal control,
+/// attitude, and for a drone the offboard switch. Returns the vehicle and the angles the
+/// camera starts from.
+pub fn connect(
+    cfg: &ControllerConfig,
+    link_cfg: &LinkConfig,
+    rig: &Rig,
+    clock: &dyn Clock,
+) -> anyhow::Result<(FlightVehicle, ViewAngles)> {
+    // A drone orbit that leaves the geofence is refused before anything is sent.
+    let orbit = match cfg.motion.vehicle {
+        VehicleKind::Drone => Some(drone_orbit(cfg, rig)?),
+        VehicleKind::Gimbal => None,
+    };
+    let mut gimbal = MavlinkGimbal::new(MavlinkLink::open(link_cfg)?);
+    let startup = Duration::from_secs(20);
+    wait_for(
+        &mut gimbal,
+        clock,
+        startup,
+        "the vehicle's heartbeat",
+        |g| g.state().autopilot_heartbeat.is_some(),
+    )?;
+    // 280 = GIMBAL_MANAGER_INFORMATION.
+    let _ = gimbal
+        .link_mut()
+        .request_message(link_cfg.gimbal_component, 280);
+    wait_for(
+        &mut gimbal,
+        clock,
+        startup,
+        "GIMBAL_MANAGER_INFORMATION",
+        |g| g.state().gimbal_manager.is_some(),
+    )?;
+    let _ = gimbal.link_mut().take_gimbal_control();
+    wait_for(&mut gimbal, clock, startup, "gimbal control", |g| {
+        g.state().in_gimbal_control()
+    })?;
+    gimbal.keep_control(true);
+    wait_for(&mut gimbal, clock, startup, "the gimbal attitude", |g| {
+        g.state().gimbal_attitude.is_some()
+    })?;
+    let (vehicle, start) = match orbit {
+        None => {
+            let a = gimbal
+                .state()
+                .gimbal_attitude
+                .map_or(rig.angles(0), |a| ViewAngles {
+                    azimuth: a.yaw_rad,
+                    elevation: a.pitch_rad,
+                });
+            (FlightVehicle::Gimbal(gimbal), a)
+        }
+        Some(orbit) => drone_startup(gimbal, orbit, cfg, clock, startup)?,
+    };
+
+    Ok((vehicle, start))
+}
+
+/// What a flight ended with.
+pub struct Flight {
+    /// The loop's counters.
+    pub counters: LoopCounters,
+    /// Setpoints refused before sending (limits, geofence, speed).
+    pub refused: u64,
+    /// Outputs the output thread could not publish.
+    pub publish_errors: u64,
+    /// The policy's name.
+    pub policy: String,
+    /// What the observation publisher monitor saw.
+    pub publisher: crate::io::loop_io::PublisherStatus,
+    /// Whether the loop thread ran under SCHED_FIFO (`[loop] realtime_priority`).
+    pub realtime: bool,
+    /// Times gimbal control was taken again after the vehicle dropped it (a reboot).
+    pub control_retakes: u64,
+    /// Drone only: offboard losses and re-entries in flight.
+    pub offboard: Option<crate::io::loop_io::OffboardCounters>,
+    /// What the MAVLink link counted: accepted, dropped by reason (signature
+    /// rejections too), deferred.
+    pub link: crate::io::mavlink::LinkCounters,
+}
+
+/// Runs the control loop on `vehicle` until `stop` says so (checked between cycles),
+/// then releases gimbal control and drains the outputs. Observations and outputs use
+/// the iceoryx2 services under `prefix`; the first view is at rig camera `first`.
+#[allow(clippy::too_many_arguments)] // the flight's whole context, each used once
+pub fn fly(
+    cfg: &ControllerConfig,
+    rig: &Rig,
+    clock: &dyn Clock,
+    prefix: &str,
+    vehicle: FlightVehicle,
+    start: ViewAngles,
+    first: usize,
+    stop: impl FnMut(&LoopCounters) -> bool,
+) -> anyhow::Result<Flight> {
+    let transport = Transport::new(prefix, "controller")?;
+    let (outputs_thread, outputs) = OutputThread::start(prefix)?;
+    let monitor = crate::io::loop_io::PublisherMonitor::start(prefix, Duration::from_millis(500))?;
+    let planner = OrbitPlanner::new(orbit_limits(cfg, rig), start)?;
+    let (policy, loop_cfg) = build_policy(cfg, rig)?;
+    let policy_name = policy.name().to_string();
+    let observations = IceoryxObservations::new(&transport)?;
+    // The policy decides on its own thread, one priority below the loop's.
+    let decisions = DecisionWorker::spawn(
+        policy,
+        rig.clone(),
+        loop_cfg.realtime_priority.saturating_sub(1),
+    )?;
+    let mut vehicle = vehicle;
+    if let FlightVehicle::Drone(drone) = &mut vehicle {
+        // Loading the policy took time without a setpoint stream: a vehicle whose
+        // offboard-loss timeout is shorter (1 s of its clock, 0.1 s of real time at
+        // time scale 10) has left offboard by now. Stream the start point and switch
+        // back (if allowed) before the loop starts, as at start-up.
+        enter_offboard(drone, cfg, clock, start, Duration::from_secs(20))?;
+    }
+    // The send thread writes the loop's setpoints: it runs at the loop's priority.
+    vehicle
+        .mavlink()
+        .link_mut()
+        .set_send_priority(loop_cfg.realtime_priority);
+    let io = LoopIo {
+        vehicle,
+        observations,
+        outputs,
+    };
+    let realtime = crate::platform::clock::set_realtime_priority(loop_cfg.realtime_priority);
+    crate::platform::clock::flush_denormals_to_zero();
+    // Every page mapped by now (the sample pools, the policy's weights) stays resident.
+    let memory_locked = crate::platform::clock::lock_memory();
+    let mut lp = ControlLoop::new(loop_cfg, rig.clone(), io, decisions, planner, start, first);
+    // Own misses and overruns are checked against the hypervisor's steal count and
+    // the stall witness of the loop's CPU (a VM's host).
+    let steal = crate::platform::steal::StealMonitor::start();
+    if let Some(m) = &steal {
+        lp.check_steal(m.probe());
+    }
+    let period_real = Duration::try_from_secs_f64(1.0 / (cfg.control.rate_hz * clock.time_scale()))
+        .unwrap_or(crate::platform::stall_witness::MAX_WITNESS_PERIOD);
+    let witness = realtime
+        .then(|| crate::platform::stall_witness::StallWitness::start(period_real))
+        .flatten();
+    if let Some(w) = &witness {
+        lp.check_witness(w.probe());
+    }
+    tracing::info!(
+        rate_hz = cfg.control.rate_hz,
+        realtime,
+        memory_locked,
+        "control loop running"
+    );
+    lp.run(clock, stop);
+    drop((steal, witness));
+    let counters = *lp.counters();
+
+    // Shutdown: release the gimbal and drain the outputs.
+    let control_retakes = lp.vehicle_mut().mavlink().control_retakes();
+    let offboard = match lp.vehicle_mut() {
+        FlightVehicle::Drone(d) => Some(d.offboard_counters()),
+        FlightVehicle::Gimbal(_) => None,
+    };
+    lp.vehicle_mut().mavlink().keep_control(false);
+    let _ = lp
+        .vehicle_mut()
+        .mavlink()
+        .link_mut()
+        .release_gimbal_control();
+    let refused = lp.vehicle_mut().mavlink().refused();
+    let link = lp.vehicle_mut().mavlink().link_mut().counters();
+    let _ = wait_for(
+        lp.vehicle_mut().mavlink(),
+        clock,
+        Duration::from_secs(2),
+        "control release",
+        |g| !g.state().in_gimbal_control(),
+    );
+    let publish_errors = outputs_thread.stop();
+    Ok(Flight {
+        counters,
+        refused,
+        publish_errors,
+        policy: policy_name,
+        link,
+        publisher: monitor.stop(),
+        realtime,
+        control_retakes,
+        offboard,
+    })
+}
+
+/// The trajectory limits the loop plans with: the configured axes, and for a drone both
+/// angle rates capped so that the orbit speed (rates times radius) stays within
+/// `max_speed_m_s` and no setpoint needs refusing.
+pub fn orbit_limits(cfg: &ControllerConfig, rig: &Rig) -> OrbitLimits {
+    let (lo, hi) = rig.elevation_range();
+    let (mut azimuth, mut elevation) = (cfg.motion.azimuth, cfg.motion.elevation);
+    if cfg.motion.vehicle == VehicleKind::Drone {
+        let cap =
+            0.95 * cfg.motion.max_speed_m_s / (cfg.motion.radius_m * std::f64::consts::SQRT_2);
+        azimuth.max_velocity = azimuth.max_velocity.min(cap);
+        elevation.max_velocity = elevation.max_velocity.min(cap);
+    }
+    OrbitLimits {
+        azimuth,
+        elevation,
+        elevation_min: lo - 0.02,
+        elevation_max: hi + 0.02,
+    }
+}
+
+/// The configured policy (a Pose-DRL agent loaded from its weights, or a baseline) and
+/// the loop settings for it (the agent's own view cap applies).
+pub fn build_policy(
+    cfg: &ControllerConfig,
+    rig: &Rig,
+) -> anyhow::Result<(Box<dyn Policy>, crate::rt::control_loop::LoopConfig)> {
+    let mut loop_cfg = cfg.control.clone();
+    let policy: Box<dyn Policy> = match (cfg.policy.kind, &cfg.policy.weights) {
+        (PolicyKind::Random, _) => Box::new(RandomPolicy::new(cfg.policy.views, cfg.policy.seed)),
+        (PolicyKind::MaxAzim, _) => Box::new(MaxAzimPolicy::new(cfg.policy.views, cfg.policy.seed)),
+        (PolicyKind::PoseDrl, Some(path)) => {
+            let mut agent = crate::app::policy_file::load_agent(path, rig, cfg.policy.precision)?;
+            agent.reseed(cfg.policy.seed);
+            loop_cfg.max_views = loop_cfg.max_views.min(agent.config().max_views);
+            Box::new(agent)
+        }
+        (PolicyKind::PoseDrl, None) => {
+            anyhow::bail!("[policy] kind = \"pose-drl\" needs `weights`")
+        }
+    };
+    Ok((policy, loop_cfg))
+}
+
+/// The rig camera of a sequence's very first view: random in Pose-DRL, so drawn from
+/// the policy seed and the scene seed (the demo and its offline twin agree on it).
+pub fn first_camera(policy_seed: u64, scene_seed: u32, rig: &Rig) -> usize {
+    (crate::sim::world::scene::mix64(policy_seed ^ u64::from(scene_seed)) % rig.len() as u64)
+        as usize
+}
+
+/// Services the link until `done` holds or `timeout` (real time) passes. The timeout's
+/// error says how many frames the signature checks rejected, if any (a wrong key).
+pub fn wait_for(
+    gimbal: &mut MavlinkGimbal,
+    clock: &dyn Clock,
+    timeout: Duration,
+    what: &str,
+    mut done: impl FnMut(&MavlinkGimbal) -> bool,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    while !done(gimbal) {
+        if t0.elapsed() > timeout {
+            let c = gimbal.link_mut().counters();
+            let r = c.signature_rejects;
+            let signing = if r.total() > 0 {
+                format!(
+                    "; the MAVLink signature checks rejected {} frames ({} unsigned, {} bad signature, {} stale timestamp): check [mavlink] signing and signing_key against the vehicle's",
+                    r.total(),
+                    r.unsigned,
+                    r.bad_signature,
+                    r.stale_timestamp
+                )
+            } else {
+                String::new()
+            };
+            bail!(
+                "timed out after {:.1} s waiting for {what} ({} messages accepted from the vehicle){signing}",
+                timeout.as_secs_f64(),
+                c.accepted
+            );
+        }
+        gimbal.service(clock.now_ns());
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(())
+}
+
+/// The drone's orbit: about the rig's sphere centre at `[motion] radius_m`, in the NED
+/// frame whose origin is the floor under the subject. Refused when it leaves the
+/// geofence at an elevation the planner may fly ([`orbit_limits`],
+/// [`ControllerConfig::check_drone_orbit`]); the message names the keys and values.
+pub fn drone_orbit(cfg: &ControllerConfig, rig: &Rig) -> anyhow::Result<Orbit> {
+    let c = rig.sphere().centre_mm;
+    let frame = NedFrame {
+        origin_mm: nalgebra::Vector3::new(c.x, 0.0, c.z),
+    };
+    let orbit = Orbit::from_sphere(&frame, &c, cfg.motion.radius_m * 1000.0)?;
+    let limits = orbit_limits(cfg, rig);
+    cfg.check_drone_orbit(
+        -orbit.centre_ned[2],
+        limits.elevation_min,
+        limits.elevation_max,
+    )
+    .map_err(anyhow::Error::msg)?;
+    Ok(orbit)
+}
+
+/// Drone start-up (outside the loop): wait for the local position, stream the orbit
+/// point nearest to the drone for 1.5 s (PX4 needs a setpoint stream > 2 Hz for 1 s
+/// before it accepts offboard), switch to offboard and wait until the heartbeat shows
+/// it. Returns the vehicle and the angles the drone starts from.
+fn drone_startup(
+    gimbal: MavlinkGimbal,
+    orbit: Orbit,
+    cfg: &ControllerConfig,
+    clock: &dyn Clock,
+    timeout: Duration,
+) -> anyhow::Result<(FlightVehicle, ViewAngles)> {
+    let mut drone = MavlinkDrone::new(gimbal, orbit, cfg.motion.geofence, cfg.motion.max_speed_m_s);
+    drone.reenter_offboard(cfg.motion.reenter_offboard);
+    wait_for(drone.mavlink(), clock, timeout, "LOCAL_POSITION_NED", |g| {
+        g.state().local_position.is_some()
+    })?;
+    let p = drone
+        .mavlink()
+        .state()
+        .local_position
+        .map(|l| l.position_ned_m)
+        .unwrap_or_default();
+    let (start, _) = drone.orbit().angles_of([p.x, p.y, p.z]);
+    enter_offboard(&mut drone, cfg, clock, start, timeout)?;
+    Ok((FlightVehicle::Drone(drone), start))
+}
+
+/// Streams the orbit point `start` until the vehicle's heartbeat shows offboard mode:
+/// after 1.5 s of stream (PX4 needs a setpoint stream > 2 Hz for 1 s before it accepts
+/// offboard) it asks for the switch, once, if `allow_offboard`. Returns when a heartbeat
+/// received after the stream began shows offboard.
+fn enter_offboard(
+    drone: &mut MavlinkDrone,
+    cfg: &ControllerConfig,
+    clock: &dyn Clock,
+    start: ViewAngles,
+    timeout: Duration,
+) -> anyhow::Result<()> {
+    let t0 = clock.now_ns();
+    let t_real = Instant::now();
+    let mut asked = false;
+    loop {
+        let now = clock.now_ns();
+        drone.mavlink().service(now);
+        drone.send_orbit(now, start, [0.0; 2]);
+        // Only a heartbeat sent after the stream began tells the mode now.
+        let offboard = drone
+            .mavlink()
+            .state()
+            .autopilot_heartbeat
+            .is_some_and(|h| h.received_ns >= t0 && h.is_px4_offboard());
+        if offboard {
+            return Ok(());
+        }
+        if now.saturating_sub(t0) > 1_500_000_000 && !asked && cfg.motion.allow_offboard {
+            drone.mavlink().link_mut().set_offboard_mode()?;
+            asked = true;
+        }
+        if t_real.elapsed() > timeout {
+            bail!(
+                "timed out waiting for the drone to enter offboard mode (allow_offboard = {}: if false, switch it yourself)",
+                cfg.motion.allow_offboard
+            );
+        }
+        clock.sleep_until(now + 50_000_000);
+    }
+}

@@ -1,0 +1,190 @@
+//! `active-pose train`: REINFORCE training of a Pose-DRL policy on the synthetic world's
+//! train split, validated on the val split, the best weights written to `--out`.
+
+use crate::algo::agent::config::{
+    ElevationMode, Mode, PoseFrame, ReturnNorm, RewardKind, SameCamera,
+};
+use crate::algo::rig::Rig;
+use crate::train::reinforce::{TrainConfig, Trainer};
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Arguments of `train`.
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Single-target (s) or multi-target (m).
+    #[arg(long, value_enum)]
+    pub mode: Mode,
+    /// Where the best (by val error) weights go (safetensors). A resumable checkpoint
+    /// is written beside it as NAME.ckpt.safetensors.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Active-sequences to train on (5 per update).
+    #[arg(long, default_value_t = 2000)]
+    pub episodes: usize,
+    /// Seed of the initial weights, the sequences and the action draws.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Resume from a checkpoint written by an earlier run with the same settings.
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// Adam learning rate (halved at 1/3 and 2/3 of the updates).
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f64,
+    /// Updates between validations.
+    #[arg(long, default_value_t = 20)]
+    pub val_every: usize,
+    /// Val active-sequences per validation.
+    #[arg(long, default_value_t = 30)]
+    pub val_sequences: usize,
+    /// The continue reward: the paper's (tau) or the code's (step penalty).
+    #[arg(long, value_enum, default_value_t = RewardArg::Paper)]
+    pub reward: RewardArg,
+    /// The paper's tau.
+    #[arg(long, default_value_t = 0.07, allow_hyphen_values = true)]
+    pub tau: f64,
+    /// The code reward's penalty per non-stop step.
+    #[arg(long, default_value_t = 0.0625)]
+    pub step_penalty: f64,
+    /// Use the released code's options instead of the paper's: 4 aux inputs, no pose
+    /// features, absolute elevation, per-step return normalisation.
+    #[arg(long)]
+    pub code_variant: bool,
+    /// Frame of the single-target pose features.
+    #[arg(long, value_enum, default_value_t = PoseFrame::Ego)]
+    pub pose_frame: PoseFrame,
+    /// What the greedy agent (validation, eval, the loop) does on a revisit; stored in
+    /// the weights. Training keeps every sampled revisit and its penalty.
+    #[arg(long, value_enum, default_value_t = SameCamera::Keep)]
+    pub same_camera: SameCamera,
+    /// Threads playing episodes (default: every core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Print one JSON line per validation instead of a progress bar.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The continue-reward choice.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum RewardArg {
+    /// 1 - min_{j>t} err_j / err_t - tau on each non-stop step.
+    Paper,
+    /// A constant step penalty of 0.0625.
+    Code,
+}
+
+/// Runs `train`.
+pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
+    let mut cfg = TrainConfig::new(args.mode);
+    cfg.episodes = args.episodes;
+    cfg.seed = args.seed;
+    cfg.learning_rate = args.lr;
+    cfg.val_every = args.val_every;
+    cfg.val_sequences = args.val_sequences;
+    cfg.agent.tau = args.tau;
+    cfg.agent.step_penalty = args.step_penalty;
+    cfg.agent.pose_frame = args.pose_frame;
+    cfg.agent.same_camera = args.same_camera;
+    cfg.agent.reward = match args.reward {
+        RewardArg::Paper => RewardKind::Paper,
+        RewardArg::Code => RewardKind::Code,
+    };
+    if args.code_variant {
+        cfg.agent.aux = crate::algo::agent::config::AuxInputs::Code;
+        cfg.agent.pose_features = false;
+        cfg.agent.elevation = ElevationMode::Absolute;
+        cfg.agent.return_norm = ReturnNorm::PerStep;
+    }
+    if let Some(t) = args.threads {
+        cfg.threads = t.max(1);
+    }
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let started = Instant::now();
+    let mut trainer = Trainer::new(cfg.clone(), Rig::panoptic_hd(), args.resume.as_deref())?;
+    let updates = cfg.updates();
+    let command: Vec<String> = std::env::args().collect();
+    let mut meta = HashMap::from([
+        ("command".to_string(), command.join(" ")),
+        ("seed".to_string(), args.seed.to_string()),
+        ("episodes".to_string(), args.episodes.to_string()),
+        ("learning_rate".to_string(), args.lr.to_string()),
+        ("train_config".to_string(), serde_json::to_string(&cfg)?),
+    ]);
+    let bar = if args.json {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(updates as u64)
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} updates (eta {eta}) {msg}",
+        )?
+        .progress_chars("=> "),
+    );
+    bar.set_position(trainer.update() as u64);
+    let ckpt = Trainer::checkpoint_path(&args.out);
+    let (mut reward, mut error, mut views) = (f64::NAN, f64::NAN, f64::NAN);
+    let mut last_val = (f64::NAN, f64::NAN, f64::NAN);
+    while trainer.update() < updates {
+        let p = trainer.step()?;
+        // Running means over about 20 updates.
+        let a = 0.05;
+        let ema = |old: f64, new: f64| {
+            if old.is_nan() {
+                new
+            } else {
+                old + a * (new - old)
+            }
+        };
+        reward = ema(reward, p.reward);
+        error = ema(error, p.error_mm);
+        views = ema(views, p.views);
+        bar.set_position(trainer.update() as u64);
+        if trainer.update() % cfg.val_every == 0 || trainer.update() == updates {
+            meta.insert(
+                "training_time_s".to_string(),
+                format!("{:.0}", started.elapsed().as_secs_f64()),
+            );
+            let (e, v, score, _) = trainer.validate_and_keep(&args.out, &meta)?;
+            trainer.save_checkpoint(&ckpt)?;
+            last_val = (e, v, score);
+            if args.json {
+                println!(
+                    "{}",
+                    serde_json::json!({
+                        "update": trainer.update(),
+                        "reward": reward,
+                        "error_mm": error,
+                        "views": views,
+                        "val_error_mm": e,
+                        "val_views": v,
+                        "val_score": score,
+                        "best_val_score": trainer.best_val(),
+                        "elapsed_s": started.elapsed().as_secs_f64(),
+                    })
+                );
+            }
+        }
+        bar.set_message(format!(
+            "reward {reward:+.3} err {error:.1} mm views {views:.2} | val {:.1} mm {:.2} views score {:.3} (best {:.3})",
+            last_val.0,
+            last_val.1,
+            last_val.2,
+            trainer.best_val()
+        ));
+    }
+    bar.finish();
+    eprintln!(
+        "trained {updates} updates in {:.0} s; best val score {:.3} (error over the better baseline's) -> {}",
+        started.elapsed().as_secs_f64(),
+        trainer.best_val(),
+        args.out.display()
+    );
+    Ok(())
+}

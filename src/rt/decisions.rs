@@ -1,0 +1,494 @@
+//! Where the loop's decisions are made: in the cycle ([`InlineDecisions`], for the
+//! offline twin and tests on a manual clock) or on a worker thread
+//! ([`DecisionWorker`], the product).
+//!
+//! The learned policy's forward pass takes 0.9 ms warm and several ms after the loop
+//! idled between views or when another process shares the core, which is most of a
+//! 10 ms period. On the worker the cycle only hands over the view's state (its small
+//! parts copied into a preallocated request, its 400 KB feature map by reference, read
+//! in place where the loop holds it) and, in a later cycle, takes the decision back; the
+//! camera holds at the settled viewpoint meanwhile. The hand-over moves one boxed
+//! request through two bounded `std::sync::mpsc` channels (`try_send` / `try_recv`: no
+//! lock held across a decision, no allocation, never blocking the loop).
+//!
+//! The map is checked where it is read: a map that is not finite is not given to the
+//! policy ([`DecisionDone::decision`] is `None`). Scanning and copying the map took the
+//! cycle 100-500 us per view, and up to 2.5 ms in a 100,000-cycle bench (shared memory
+//! written by the camera's core, read cold); the worker's forward pass reads it anyway.
+
+use crate::algo::policy::{
+    Decision, EvidenceNeed, POSE_HISTORY, Policy, PoseEvidence, ViewEvidence, ViewState,
+};
+use crate::algo::rig::Rig;
+use crate::algo::skeleton::Pose;
+use crate::msg::MAX_VIEWS;
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
+
+/// A decision the policy made, with its compute time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DecisionDone {
+    /// What the policy chose; `None` if the view's feature map was not finite (the
+    /// policy was not asked).
+    pub decision: Option<Decision>,
+    /// Time the policy took to decide, ns (measured where it ran).
+    pub compute_ns: u64,
+}
+
+/// The loop's access to its policy.
+pub trait Decisions {
+    /// The policy's short name.
+    fn name(&self) -> &'static str;
+    /// The evidence the policy decides on.
+    fn needs(&self) -> EvidenceNeed;
+    /// Asks for a decision on `state`. `starts` is `Some(first camera)` when this view
+    /// is the first of a new active-view. Never blocks; false if a request is still
+    /// pending (the loop makes one request at a time, so this means a broken worker).
+    ///
+    /// # Safety
+    /// The evidence's feature map may be read after this returns, in place, until
+    /// [`Self::poll`] has returned the decision: if this returns true, the caller keeps
+    /// that memory allocated and unchanged until then (forever if it never returns it).
+    unsafe fn request(&mut self, starts: Option<usize>, state: &ViewState) -> bool;
+    /// The decision of the pending request once it is made. Never blocks.
+    fn poll(&mut self) -> Option<DecisionDone>;
+}
+
+/// Decides in the caller's thread: `request` runs the policy, the next `poll` returns
+/// its decision (the same cycle, for the loop).
+#[derive(Debug)]
+pub struct InlineDecisions<P> {
+    policy: P,
+    done: Option<DecisionDone>,
+}
+
+impl<P: Policy> InlineDecisions<P> {
+    /// Wraps `policy`.
+    pub fn new(policy: P) -> Self {
+        Self { policy, done: None }
+    }
+}
+
+impl<P: Policy> Decisions for InlineDecisions<P> {
+    fn name(&self) -> &'static str {
+        self.policy.name()
+    }
+
+    fn needs(&self) -> EvidenceNeed {
+        self.policy.needs()
+    }
+
+    unsafe fn request(&mut self, starts: Option<usize>, state: &ViewState) -> bool {
+        if self.done.is_some() {
+            return false;
+        }
+        self.done = Some(decide(&mut self.policy, starts, state));
+        true
+    }
+
+    fn poll(&mut self) -> Option<DecisionDone> {
+        self.done.take()
+    }
+}
+
+fn decide<P: Policy + ?Sized>(
+    policy: &mut P,
+    starts: Option<usize>,
+    state: &ViewState,
+) -> DecisionDone {
+    let t0 = crate::platform::clock::monotonic_ns();
+    let finite = state.evidence.is_none_or(|e| all_finite(e.features));
+    let decision = finite.then(|| {
+        if let Some(first) = starts {
+            policy.start_active_view(state.rig, first);
+        }
+        policy.decide(state)
+    });
+    DecisionDone {
+        decision,
+        compute_ns: crate::platform::clock::monotonic_ns().saturating_sub(t0),
+    }
+}
+
+/// Whether every value is finite: `v * 0` is 0 for a finite `v` and NaN otherwise, so
+/// the sum is 0 exactly when all are finite (no early exit, so it vectorises).
+fn all_finite(values: &[f32]) -> bool {
+    values.iter().map(|v| v * 0.0).sum::<f32>() == 0.0
+}
+
+/// A feature map read in place by the worker: the caller of [`Decisions::request`]
+/// keeps it allocated and unchanged until the decision is returned.
+#[derive(Clone, Copy)]
+struct MapRef {
+    ptr: *const f32,
+    len: usize,
+}
+
+impl MapRef {
+    /// No map (a valid empty slice).
+    const EMPTY: Self = Self {
+        ptr: std::ptr::NonNull::dangling().as_ptr(),
+        len: 0,
+    };
+}
+
+// SAFETY: a MapRef is only read, by one thread at a time (the worker, while the request
+// is in its hands), from memory `request`'s contract keeps alive and unchanged.
+unsafe impl Send for MapRef {}
+
+/// A view's state: what crosses to the worker (allocated once, reused).
+struct Request {
+    starts: Option<usize>,
+    current: usize,
+    visited: heapless::Vec<usize, MAX_VIEWS>,
+    has_evidence: bool,
+    features: MapRef,
+    people_detected: usize,
+    first_of_sequence: bool,
+    pose: Option<OwnedPoses>,
+    done: Option<DecisionDone>,
+}
+
+#[derive(Clone, Copy)]
+struct OwnedPoses {
+    current: Pose,
+    partial: Pose,
+    history: [Pose; POSE_HISTORY],
+}
+
+impl Request {
+    fn new() -> Box<Self> {
+        Box::new(Self {
+            starts: None,
+            current: 0,
+            visited: heapless::Vec::new(),
+            has_evidence: false,
+            features: MapRef::EMPTY,
+            people_detected: 0,
+            first_of_sequence: false,
+            pose: None,
+            done: None,
+        })
+    }
+
+    /// Copies `state` in, its feature map by reference (its oracle is not carried: the
+    /// worker serves the product).
+    fn fill(&mut self, starts: Option<usize>, state: &ViewState) {
+        self.starts = starts;
+        self.current = state.current;
+        self.visited.clear();
+        for &v in state.visited.iter().take(MAX_VIEWS) {
+            let _ = self.visited.push(v);
+        }
+        self.done = None;
+        self.has_evidence = state.evidence.is_some();
+        self.features = MapRef::EMPTY;
+        let Some(ev) = state.evidence else {
+            self.pose = None;
+            return;
+        };
+        self.features = MapRef {
+            ptr: ev.features.as_ptr(),
+            len: ev.features.len(),
+        };
+        self.people_detected = ev.people_detected;
+        self.first_of_sequence = ev.first_of_sequence;
+        self.pose = ev.pose.map(|p| OwnedPoses {
+            current: *p.current,
+            partial: *p.partial,
+            history: *p.history,
+        });
+    }
+
+    /// Runs `policy` on the carried state and stores its decision.
+    fn decide(&mut self, policy: &mut dyn Policy, rig: &Rig) {
+        let pose = self.pose.as_ref().map(|p| PoseEvidence {
+            current: &p.current,
+            partial: &p.partial,
+            history: &p.history,
+        });
+        // SAFETY: `fill` set the map to an empty one or took it from a live slice that
+        // `request`'s caller keeps allocated and unchanged until this request's
+        // decision is back (see `Decisions::request`).
+        let features = unsafe { std::slice::from_raw_parts(self.features.ptr, self.features.len) };
+        let evidence = ViewEvidence {
+            features,
+            people_detected: self.people_detected,
+            first_of_sequence: self.first_of_sequence,
+            pose,
+        };
+        let state = ViewState {
+            rig,
+            current: self.current,
+            visited: &self.visited,
+            evidence: self.has_evidence.then_some(&evidence),
+            oracle: None,
+        };
+        self.done = Some(decide(policy, self.starts, &state));
+    }
+}
+
+/// The policy on its own thread. Dropping it stops and joins the thread.
+pub struct DecisionWorker {
+    name: &'static str,
+    needs: EvidenceNeed,
+    /// The request buffer while no request is pending.
+    spare: Option<Box<Request>>,
+    to_worker: Option<SyncSender<Box<Request>>>,
+    from_worker: Receiver<Box<Request>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    lost: bool,
+}
+
+impl std::fmt::Debug for DecisionWorker {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DecisionWorker")
+            .field("name", &self.name)
+            .field("pending", &self.spare.is_none())
+            .finish()
+    }
+}
+
+impl DecisionWorker {
+    /// Starts the worker thread with `policy` and its own copy of `rig`. With
+    /// `realtime_priority` > 0 the thread runs under SCHED_FIFO at that priority (give
+    /// it one below the loop's, so the loop preempts it on a shared core); a refusal
+    /// is logged and it runs on the normal scheduler.
+    pub fn spawn(
+        policy: Box<dyn Policy>,
+        rig: Rig,
+        realtime_priority: u8,
+    ) -> std::io::Result<Self> {
+        let name = policy.name();
+        let needs = policy.needs();
+        let (to_worker, requests) = sync_channel::<Box<Request>>(1);
+        let (replies, from_worker) = sync_channel::<Box<Request>>(1);
+        let thread = std::thread::Builder::new()
+            .name("decisions".into())
+            .spawn(move || {
+                let mut policy = policy;
+                crate::platform::clock::set_realtime_priority(realtime_priority);
+                crate::platform::clock::flush_denormals_to_zero();
+                while let Ok(mut req) = requests.recv() {
+                    req.decide(policy.as_mut(), &rig);
+                    if replies.send(req).is_err() {
+                        break;
+                    }
+                }
+            })?;
+        Ok(Self {
+            name,
+            needs,
+            spare: Some(Request::new()),
+            to_worker: Some(to_worker),
+            from_worker,
+            thread: Some(thread),
+            lost: false,
+        })
+    }
+}
+
+impl Decisions for DecisionWorker {
+    fn name(&self) -> &'static str {
+        self.name
+    }
+
+    fn needs(&self) -> EvidenceNeed {
+        self.needs
+    }
+
+    unsafe fn request(&mut self, starts: Option<usize>, state: &ViewState) -> bool {
+        let (Some(mut req), Some(tx)) = (self.spare.take(), self.to_worker.as_ref()) else {
+            return false;
+        };
+        req.fill(starts, state);
+        match tx.try_send(req) {
+            Ok(()) => true,
+            Err(e) => {
+                // Unreachable while the worker lives (one request, a channel of one).
+                self.spare = Some(match e {
+                    std::sync::mpsc::TrySendError::Full(r)
+                    | std::sync::mpsc::TrySendError::Disconnected(r) => r,
+                });
+                false
+            }
+        }
+    }
+
+    fn poll(&mut self) -> Option<DecisionDone> {
+        match self.from_worker.try_recv() {
+            Ok(mut req) => {
+                let done = req.done.take();
+                self.spare = Some(req);
+                done
+            }
+            Err(TryRecvError::Empty) => None,
+            Err(TryRecvError::Disconnected) => {
+                if !std::mem::replace(&mut self.lost, true) {
+                    tracing::error!("the decision worker stopped: the loop holds its target");
+                }
+                None
+            }
+        }
+    }
+}
+
+impl Drop for DecisionWorker {
+    fn drop(&mut self) {
+        self.to_worker = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algo::policy::RandomPolicy;
+    use crate::algo::rig::Rig;
+    use std::time::{Duration, Instant};
+
+    fn wait(w: &mut DecisionWorker) -> DecisionDone {
+        let until = Instant::now() + Duration::from_secs(10);
+        loop {
+            if let Some(d) = w.poll() {
+                return d;
+            }
+            assert!(Instant::now() < until, "no decision within 10 s");
+            std::thread::yield_now();
+        }
+    }
+
+    #[test]
+    fn the_worker_decides_as_the_policy_does_inline() {
+        let rig = Rig::panoptic_hd();
+        let mut inline = InlineDecisions::new(RandomPolicy::new(4, 7));
+        let mut worker =
+            DecisionWorker::spawn(Box::new(RandomPolicy::new(4, 7)), rig.clone(), 0).unwrap();
+        assert_eq!(worker.name(), inline.name());
+        let mut visited: Vec<usize> = vec![3];
+        for k in 0..12 {
+            let starts = (k % 4 == 0).then_some(3);
+            if starts.is_some() {
+                visited = vec![3];
+            }
+            let state = ViewState {
+                rig: &rig,
+                current: *visited.last().unwrap(),
+                visited: &visited,
+                evidence: None,
+                oracle: None,
+            };
+            assert!(ask(&mut inline, starts, &state));
+            assert!(!ask(&mut inline, starts, &state), "one request at a time");
+            assert!(ask(&mut worker, starts, &state));
+            assert!(!ask(&mut worker, starts, &state), "one request at a time");
+            let a = inline.poll().expect("inline decides at once");
+            let b = wait(&mut worker);
+            assert_eq!(a.decision, b.decision, "request {k}");
+            if let Some(Decision::Next(to)) = a.decision {
+                visited.push(rig.nearest_camera(to));
+            }
+        }
+    }
+
+    #[test]
+    fn a_worker_that_stopped_leaves_the_loop_waiting() {
+        struct Panics;
+        impl Policy for Panics {
+            fn name(&self) -> &'static str {
+                "panics"
+            }
+            fn decide(&mut self, _: &ViewState) -> Decision {
+                panic!("policy failure (expected by the test)")
+            }
+        }
+        let rig = Rig::panoptic_hd();
+        let mut worker = DecisionWorker::spawn(Box::new(Panics), rig.clone(), 0).unwrap();
+        let state = ViewState {
+            rig: &rig,
+            current: 0,
+            visited: &[0],
+            evidence: None,
+            oracle: None,
+        };
+        assert!(ask(&mut worker, Some(0), &state));
+        let until = Instant::now() + Duration::from_secs(10);
+        while !worker.lost {
+            assert_eq!(worker.poll(), None);
+            assert!(Instant::now() < until, "the stop was not noticed");
+            std::thread::yield_now();
+        }
+        assert!(
+            !ask(&mut worker, None, &state),
+            "no request without a worker"
+        );
+    }
+
+    /// Requests a decision on a state without evidence (no map to keep alive).
+    fn ask(d: &mut impl Decisions, starts: Option<usize>, state: &ViewState) -> bool {
+        assert!(state.evidence.is_none());
+        // SAFETY: the state carries no feature map.
+        unsafe { d.request(starts, state) }
+    }
+
+    /// Counts the map's values above zero, so the decision says what it read.
+    struct CountsMap;
+
+    impl Policy for CountsMap {
+        fn name(&self) -> &'static str {
+            "counts-map"
+        }
+        fn needs(&self) -> EvidenceNeed {
+            EvidenceNeed::MultiTarget
+        }
+        fn decide(&mut self, s: &ViewState) -> Decision {
+            let e = s.evidence.expect("evidence");
+            let n = e.features.iter().filter(|&&v| v > 0.0).count();
+            Decision::Next(crate::algo::rig::ViewAngles {
+                azimuth: n as f64,
+                elevation: 0.0,
+            })
+        }
+    }
+
+    #[test]
+    fn the_worker_reads_the_map_in_place_and_refuses_one_that_is_not_finite() {
+        let rig = Rig::panoptic_hd();
+        let mut worker = DecisionWorker::spawn(Box::new(CountsMap), rig.clone(), 0).unwrap();
+        let mut map = crate::msg::resident_map();
+        map[..5].fill(1.0);
+        for (k, bad) in [0.0, f32::NAN, 2.0, f32::INFINITY, f32::NEG_INFINITY]
+            .into_iter()
+            .enumerate()
+        {
+            map[crate::msg::MAP_LEN - 1] = bad;
+            let evidence = ViewEvidence {
+                features: &map,
+                people_detected: 1,
+                first_of_sequence: false,
+                pose: None,
+            };
+            let state = ViewState {
+                rig: &rig,
+                current: 0,
+                visited: &[0],
+                evidence: Some(&evidence),
+                oracle: None,
+            };
+            // SAFETY: `map` is neither changed nor dropped before `wait` has the decision.
+            assert!(unsafe { worker.request(None, &state) });
+            let done = wait(&mut worker);
+            let expected = match k {
+                0 => Some(5.0),
+                2 => Some(6.0),
+                _ => None,
+            };
+            let got = done.decision.map(|d| match d {
+                Decision::Next(a) => a.azimuth,
+                Decision::Stop => f64::NAN,
+            });
+            assert_eq!(got, expected, "map {k} ends in {bad}");
+        }
+    }
+}

@@ -1,0 +1,562 @@
+//! The offline Pose-DRL environment: active-sequences on the synthetic world, played by
+//! any [`Policy`] exactly as POSE_DRL.md describes. Used by training and evaluation; the
+//! real-time loop runs the same policies against live observations instead.
+//!
+//! An active-sequence is `active_views` time-freezes `spacing_s` apart. In each, the
+//! first view is the last view of the previous active-view (the very first is drawn at
+//! random); each visited view's detections are matched to the people's appearance
+//! models (median of 10 instance features from outside the sequence's time span,
+//! Hungarian, cost threshold 0.5); the fused estimate is the NaN-aware median of the
+//! active-view's matched estimates plus the previous fused pose. A revisited camera
+//! adds no estimate (it is the same image) but costs a view.
+
+use crate::algo::agent::config::{Mode, MultiReward};
+use crate::algo::fusion::fuse;
+use crate::algo::matching::{COST_THRESHOLD, assign, cost};
+use crate::algo::policy::{
+    Decision, Oracle, POSE_HISTORY, Policy, PoseEvidence, ViewEvidence, ViewState,
+};
+use crate::algo::rig::Rig;
+use crate::algo::skeleton::{MAX_PEOPLE, Pose};
+use crate::msg::FEATURE_DIM;
+use crate::sim::world::body::Body;
+use crate::sim::world::features::{Crop, FEATURE_H, FEATURE_W, render};
+use crate::sim::world::scene::mix64;
+use crate::sim::world::{Estimator, EstimatorParams, Scene, SceneKind, Split, ViewEstimate};
+use rand::prelude::*;
+use rand_chacha::ChaCha8Rng;
+
+/// Instance features per appearance model (POSE_DRL.md: L = 10).
+pub const MODEL_SAMPLES: usize = 10;
+
+/// How active-sequences are laid out.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct EnvSettings {
+    /// Active-views per active-sequence (paper: 10).
+    pub active_views: usize,
+    /// Scene time between time-freezes, s (paper: 2 fps).
+    pub spacing_s: f64,
+    /// Channels of the feature map B.
+    pub channels: usize,
+    /// The simulated estimator.
+    pub estimator: EstimatorParams,
+}
+
+impl Default for EnvSettings {
+    fn default() -> Self {
+        Self {
+            active_views: 10,
+            spacing_s: 0.5,
+            channels: crate::msg::FEATURE_C,
+            estimator: EstimatorParams::default(),
+        }
+    }
+}
+
+impl EnvSettings {
+    /// Length of one feature map.
+    pub fn feature_len(&self) -> usize {
+        self.channels * FEATURE_H * FEATURE_W
+    }
+}
+
+/// Which active-sequence to play; everything random in it derives from `seed`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct SequenceSpec {
+    /// Scene kind.
+    pub kind: SceneKind,
+    /// Seed stream.
+    pub split: Split,
+    /// Scene index in the stream.
+    pub scene: u32,
+    /// Seed of the start time, target, first camera and appearance samples.
+    pub seed: u64,
+}
+
+/// One time-freeze: every camera's estimates of every person, and their matching.
+#[derive(Clone, Debug)]
+struct Freeze {
+    truth: Vec<Pose>,
+    /// `[camera * people + person]`.
+    estimates: Vec<ViewEstimate>,
+    /// Per `[camera * people + person]`: the person index of the detection assigned to
+    /// that person by appearance (it may be someone else: a mismatch).
+    matched: Vec<Option<u8>>,
+    /// Detections per camera.
+    detections: Vec<u8>,
+}
+
+/// A prepared active-sequence.
+#[derive(Clone, Debug)]
+pub struct ActiveSequence {
+    spec: SequenceSpec,
+    people: usize,
+    target: usize,
+    first_camera: usize,
+    start_s: f64,
+    freezes: Vec<Freeze>,
+}
+
+/// Per-dimension median of instance features.
+fn median_feature(samples: &[[f32; FEATURE_DIM]]) -> [f32; FEATURE_DIM] {
+    let mut out = [0.0; FEATURE_DIM];
+    let mut col = Vec::with_capacity(samples.len());
+    for (d, o) in out.iter_mut().enumerate() {
+        col.clear();
+        col.extend(samples.iter().map(|s| s[d]));
+        col.sort_by(f32::total_cmp);
+        let n = col.len();
+        if n > 0 {
+            *o = if n % 2 == 1 {
+                col[n / 2]
+            } else {
+                0.5 * (col[n / 2 - 1] + col[n / 2])
+            };
+        }
+    }
+    out
+}
+
+impl ActiveSequence {
+    /// Generates the scene and every time-freeze of the sequence.
+    pub fn new(spec: SequenceSpec, rig: &Rig, settings: &EnvSettings) -> Self {
+        let scene = Scene::generate(spec.kind, spec.split, spec.scene, rig);
+        let estimator = Estimator::new(&scene, settings.estimator.clone());
+        let mut rng = ChaCha8Rng::seed_from_u64(mix64(spec.seed ^ 0xA5EC_0000));
+        let people = scene.people.len().min(MAX_PEOPLE);
+        let span = settings.spacing_s * settings.active_views as f64;
+        let start_s = rng.random_range(0.5..30.0);
+        let target = rng.random_range(0..people.max(1));
+        let first_camera = rng.random_range(0..rig.len());
+        let mut bodies: Vec<Body> = Vec::new();
+        // Appearance models from instants outside [start - 2, start + span + 2].
+        let mut models = vec![[0.0f32; FEATURE_DIM]; people];
+        for (p, model) in models.iter_mut().enumerate() {
+            let mut samples = Vec::with_capacity(MODEL_SAMPLES);
+            for _ in 0..20 * MODEL_SAMPLES {
+                if samples.len() == MODEL_SAMPLES {
+                    break;
+                }
+                let t = if rng.random_bool(0.5) && start_s > 3.0 {
+                    rng.random_range(0.0..start_s - 2.0)
+                } else {
+                    start_s + span + 2.0 + rng.random_range(0.0..30.0)
+                };
+                scene.bodies_at(t, &mut bodies);
+                let cam = &rig.cameras()[rng.random_range(0..rig.len())];
+                let e = estimator.estimate(cam, &bodies, p, t, &scene.ground);
+                if e.detected {
+                    samples.push(e.feature);
+                }
+            }
+            *model = median_feature(&samples);
+        }
+        let n_cam = rig.len();
+        let freezes = (0..settings.active_views)
+            .map(|i| {
+                let t = start_s + settings.spacing_s * i as f64;
+                scene.bodies_at(t, &mut bodies);
+                let truth = bodies.iter().take(people).map(|b| b.pose).collect();
+                let mut estimates = Vec::with_capacity(n_cam * people);
+                let mut matched = vec![None; n_cam * people];
+                let mut detections = vec![0u8; n_cam];
+                for (c, cam) in rig.cameras().iter().enumerate() {
+                    let row0 = estimates.len();
+                    for p in 0..people {
+                        estimates.push(estimator.estimate(cam, &bodies, p, t, &scene.ground));
+                    }
+                    let view = &estimates[row0..];
+                    let dets: heapless::Vec<usize, MAX_PEOPLE> =
+                        (0..people).filter(|&p| view[p].detected).collect();
+                    detections[c] = dets.len() as u8;
+                    let mut cm = [[f32::INFINITY; MAX_PEOPLE]; MAX_PEOPLE];
+                    for (r, &d) in dets.iter().enumerate() {
+                        for (p, m) in models.iter().enumerate() {
+                            cm[r][p] = cost(&view[d].feature, m);
+                        }
+                    }
+                    let a = assign(&cm, dets.len(), people, COST_THRESHOLD);
+                    for p in 0..people {
+                        matched[c * people + p] = a[p].map(|r| dets[r] as u8);
+                    }
+                }
+                Freeze {
+                    truth,
+                    estimates,
+                    matched,
+                    detections,
+                }
+            })
+            .collect();
+        Self {
+            spec,
+            people,
+            target,
+            first_camera,
+            start_s,
+            freezes,
+        }
+    }
+
+    /// What it was made from.
+    pub fn spec(&self) -> &SequenceSpec {
+        &self.spec
+    }
+
+    /// People in the scene.
+    pub fn people(&self) -> usize {
+        self.people
+    }
+
+    /// The single-target mode's target person.
+    pub fn target(&self) -> usize {
+        self.target
+    }
+
+    /// Scene time of the first time-freeze, s.
+    pub fn start_s(&self) -> f64 {
+        self.start_s
+    }
+
+    /// The matched estimate of `person` in `camera` at freeze `f` (all-missing if none).
+    fn matched_pose(&self, f: usize, camera: usize, person: usize) -> Pose {
+        let fr = &self.freezes[f];
+        match fr.matched[camera * self.people + person] {
+            Some(d) => fr.estimates[camera * self.people + d as usize].pose,
+            None => Pose::missing(),
+        }
+    }
+}
+
+/// The outcome of one active-view.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct ActiveViewRecord {
+    /// Cameras visited, in order (revisits included).
+    pub cameras: Vec<usize>,
+    /// Whether each view after the first chose an already visited camera.
+    pub revisits: Vec<bool>,
+    /// The reward error after each view, mm (single-target: the target; multi-target:
+    /// the mean or worst over people, per [`MultiReward`]).
+    pub reward_errors: Vec<f64>,
+    /// The reported error of the final fused estimate, mm (single-target: the target;
+    /// multi-target: the mean over people).
+    pub error_mm: f64,
+    /// Whether the active-view ended at the most views rather than by the policy.
+    pub forced_stop: bool,
+}
+
+impl ActiveViewRecord {
+    /// Views taken.
+    pub fn views(&self) -> usize {
+        self.cameras.len()
+    }
+}
+
+/// How a sequence is played.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlaySettings {
+    /// Single- or multi-target.
+    pub mode: Mode,
+    /// Most views per active-view.
+    pub max_views: usize,
+    /// How the multi-target reward error combines people.
+    pub multi_reward: MultiReward,
+}
+
+/// Work buffers of [`play`], reusable across sequences.
+#[derive(Clone, Debug)]
+pub struct Player {
+    features: Vec<f32>,
+}
+
+impl Player {
+    /// Buffers for `settings`.
+    pub fn new(settings: &EnvSettings) -> Self {
+        Self {
+            features: vec![0.0; settings.feature_len()],
+        }
+    }
+}
+
+/// The people a mode tracks and scores.
+fn scored(seq: &ActiveSequence, mode: Mode) -> std::ops::Range<usize> {
+    match mode {
+        Mode::Single => seq.target..seq.target + 1,
+        Mode::Multi => 0..seq.people,
+    }
+}
+
+/// Errors of fused poses against the truth of freeze `f`: (mean, worst) over `people`.
+fn errors(
+    seq: &ActiveSequence,
+    f: usize,
+    fused: &[Pose],
+    people: std::ops::Range<usize>,
+) -> (f64, f64) {
+    let (mut sum, mut worst, mut n) = (0.0, 0.0f64, 0);
+    for p in people {
+        let e = fused[p]
+            .mpjpe_root_aligned(&seq.freezes[f].truth[p])
+            .unwrap_or(0.0);
+        sum += e;
+        worst = worst.max(e);
+        n += 1;
+    }
+    (sum / f64::from(n.max(1)), worst)
+}
+
+/// The Oracle's view of an active-view in progress.
+struct GroundTruthOracle<'a> {
+    seq: &'a ActiveSequence,
+    freeze: usize,
+    mode: Mode,
+    previous: &'a [Option<Pose>],
+    views: &'a [Vec<Pose>],
+    visited: &'a [usize],
+}
+
+impl Oracle for GroundTruthOracle<'_> {
+    fn error_with(&self, camera: usize) -> f64 {
+        let people = scored(self.seq, self.mode);
+        let mut fused = vec![Pose::missing(); self.seq.people];
+        let new = !self.visited.contains(&camera);
+        for p in people.clone() {
+            let mut v = self.views[p].clone();
+            if new {
+                v.push(self.seq.matched_pose(self.freeze, camera, p));
+            }
+            fused[p] = fuse(self.previous[p].as_ref(), &v);
+        }
+        errors(self.seq, self.freeze, &fused, people).0
+    }
+}
+
+/// Plays `seq` with `policy`; returns one record per active-view.
+pub fn play(
+    seq: &ActiveSequence,
+    rig: &Rig,
+    policy: &mut dyn Policy,
+    settings: &PlaySettings,
+    player: &mut Player,
+) -> Vec<ActiveViewRecord> {
+    let people = scored(seq, settings.mode);
+    let n = seq.people;
+    let mut previous: Vec<Option<Pose>> = vec![None; n];
+    let mut history = [Pose::missing(); POSE_HISTORY];
+    let mut camera = seq.first_camera;
+    let mut out = Vec::with_capacity(seq.freezes.len());
+    for f in 0..seq.freezes.len() {
+        let freeze = &seq.freezes[f];
+        policy.start_active_view(rig, camera);
+        let mut visited = vec![camera];
+        let mut revisits = Vec::new();
+        let mut views: Vec<Vec<Pose>> = vec![Vec::new(); n];
+        let mut fused = vec![Pose::missing(); n];
+        let mut reward_errors = Vec::new();
+        let mut new_view = true;
+        let forced_stop = loop {
+            let cam = *visited.last().unwrap_or(&camera);
+            if new_view {
+                for (p, v) in views
+                    .iter_mut()
+                    .enumerate()
+                    .take(people.end)
+                    .skip(people.start)
+                {
+                    v.push(seq.matched_pose(f, cam, p));
+                }
+            }
+            for p in people.clone() {
+                fused[p] = fuse(previous[p].as_ref(), &views[p]);
+            }
+            let (mean, worst) = errors(seq, f, &fused, people.clone());
+            reward_errors.push(match (settings.mode, settings.multi_reward) {
+                (Mode::Multi, MultiReward::Worst) => worst,
+                _ => mean,
+            });
+            if visited.len() >= settings.max_views {
+                break true;
+            }
+            // The state of this view.
+            let view = &freeze.estimates[cam * n..(cam + 1) * n];
+            let crop = match settings.mode {
+                Mode::Multi => Some(Crop::WholeImage),
+                Mode::Single => {
+                    freeze.matched[cam * n + seq.target].map(|d| Crop::Person(d as usize))
+                }
+            };
+            let features = &mut player.features;
+            let drawn =
+                crop.is_some_and(|c| render(&rig.cameras()[cam], view, c, features).is_ok());
+            if !drawn {
+                features.fill(0.0);
+            }
+            let current = seq.matched_pose(f, cam, seq.target);
+            let pose = (settings.mode == Mode::Single).then_some(PoseEvidence {
+                current: &current,
+                partial: &fused[seq.target],
+                history: &history,
+            });
+            let evidence = ViewEvidence {
+                features: &player.features,
+                people_detected: usize::from(freeze.detections[cam]),
+                first_of_sequence: f == 0,
+                pose,
+            };
+            let oracle = GroundTruthOracle {
+                seq,
+                freeze: f,
+                mode: settings.mode,
+                previous: &previous,
+                views: &views,
+                visited: &visited,
+            };
+            let decision = policy.decide(&ViewState {
+                rig,
+                current: cam,
+                visited: &visited,
+                evidence: Some(&evidence),
+                oracle: Some(&oracle),
+            });
+            match decision {
+                Decision::Stop => break false,
+                Decision::Next(a) => {
+                    let next = rig.nearest_camera(a);
+                    new_view = !visited.contains(&next);
+                    revisits.push(!new_view);
+                    visited.push(next);
+                }
+            }
+        };
+        let error_mm = errors(seq, f, &fused, people.clone()).0;
+        for p in people.clone() {
+            previous[p] = Some(fused[p]);
+        }
+        history.rotate_right(1);
+        history[0] = fused[seq.target];
+        camera = *visited.last().unwrap_or(&camera);
+        out.push(ActiveViewRecord {
+            cameras: visited,
+            revisits,
+            reward_errors,
+            error_mm,
+            forced_stop,
+        });
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algo::policy::{OraclePolicy, RandomPolicy};
+
+    fn settings(k: usize) -> EnvSettings {
+        EnvSettings {
+            active_views: k,
+            ..EnvSettings::default()
+        }
+    }
+
+    fn spec(kind: SceneKind, seed: u64) -> SequenceSpec {
+        SequenceSpec {
+            kind,
+            split: Split::Train,
+            scene: 1,
+            seed,
+        }
+    }
+
+    #[test]
+    fn a_sequence_chains_its_active_views_and_records_every_view() {
+        let rig = Rig::panoptic_hd();
+        let env = settings(3);
+        let seq = ActiveSequence::new(spec(SceneKind::Ultimatum, 5), &rig, &env);
+        let play_settings = PlaySettings {
+            mode: Mode::Multi,
+            max_views: 10,
+            multi_reward: MultiReward::Mean,
+        };
+        let mut p = RandomPolicy::new(4, 9);
+        let rec = play(&seq, &rig, &mut p, &play_settings, &mut Player::new(&env));
+        assert_eq!(rec.len(), 3);
+        assert_eq!(rec[0].cameras[0], seq.first_camera);
+        for w in rec.windows(2) {
+            assert_eq!(w[1].cameras[0], *w[0].cameras.last().unwrap());
+        }
+        for r in &rec {
+            assert_eq!(r.views(), 4);
+            assert_eq!(r.reward_errors.len(), 4);
+            assert_eq!(r.revisits, vec![false; 3]);
+            assert!(!r.forced_stop);
+            assert!(r.error_mm > 0.0 && r.error_mm < 1000.0, "{r:?}");
+        }
+    }
+
+    #[test]
+    fn the_oracle_beats_random_views() {
+        let rig = Rig::panoptic_hd();
+        let env = settings(4);
+        let ps = PlaySettings {
+            mode: Mode::Single,
+            max_views: 8,
+            multi_reward: MultiReward::Mean,
+        };
+        let (mut oracle, mut random) = (0.0, 0.0);
+        for s in 0..4 {
+            let seq = ActiveSequence::new(spec(SceneKind::Mafia, s), &rig, &env);
+            let mut player = Player::new(&env);
+            let o = play(&seq, &rig, &mut OraclePolicy::new(3), &ps, &mut player);
+            let r = play(&seq, &rig, &mut RandomPolicy::new(3, s), &ps, &mut player);
+            oracle += o.iter().map(|r| r.error_mm).sum::<f64>();
+            random += r.iter().map(|r| r.error_mm).sum::<f64>();
+        }
+        assert!(oracle < 0.8 * random, "oracle {oracle} random {random}");
+    }
+
+    #[test]
+    fn the_most_views_force_a_stop() {
+        let rig = Rig::panoptic_hd();
+        let env = settings(1);
+        let seq = ActiveSequence::new(spec(SceneKind::Pose, 2), &rig, &env);
+        let ps = PlaySettings {
+            mode: Mode::Single,
+            max_views: 3,
+            multi_reward: MultiReward::Mean,
+        };
+        let rec = play(
+            &seq,
+            &rig,
+            &mut RandomPolicy::new(20, 1),
+            &ps,
+            &mut Player::new(&env),
+        );
+        assert_eq!(rec[0].views(), 3);
+        assert!(rec[0].forced_stop);
+    }
+
+    #[test]
+    fn appearance_models_are_per_dimension_medians() {
+        let mut a = [[0.0f32; FEATURE_DIM]; 3];
+        a[0][0] = 3.0;
+        a[1][0] = 1.0;
+        a[2][0] = 2.0;
+        a[0][1] = 5.0;
+        let m = median_feature(&a);
+        assert_eq!((m[0], m[1], m[2]), (2.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn sequences_are_deterministic_in_their_seed() {
+        let rig = Rig::panoptic_hd();
+        let env = settings(2);
+        let a = ActiveSequence::new(spec(SceneKind::Mafia, 7), &rig, &env);
+        let b = ActiveSequence::new(spec(SceneKind::Mafia, 7), &rig, &env);
+        let c = ActiveSequence::new(spec(SceneKind::Mafia, 8), &rig, &env);
+        assert_eq!(
+            (a.target, a.first_camera, a.start_s),
+            (b.target, b.first_camera, b.start_s)
+        );
+        assert_ne!(a.start_s, c.start_s);
+    }
+}

@@ -1,0 +1,373 @@
+//! The Table 1 analog of POSE_DRL.md on the synthetic world, and the error-versus-views
+//! curve (the paper's Fig. 4 left).
+//!
+//! Rows: Pose-DRL auto (greedy, its own stop), Pose-DRL fixed at k = the auto mode's
+//! average views rounded up, and the baselines Random, Max-Azim, Oracle at that k
+//! (plus all cameras). Columns: mafia, ultimatum, pose, maf+ult, all. Every row plays
+//! the same active-sequences (10 active-views each) with the same first views.
+
+use super::env::{
+    ActiveSequence, ActiveViewRecord, EnvSettings, PlaySettings, Player, SequenceSpec, play,
+};
+use crate::algo::agent::config::Mode;
+use crate::algo::agent::pose_drl::{Acting, PoseDrlAgent};
+use crate::algo::policy::{AllCamerasPolicy, MaxAzimPolicy, OraclePolicy, Policy, RandomPolicy};
+use crate::algo::rig::Rig;
+use crate::sim::world::scene::mix64;
+use crate::sim::world::{SceneKind, Split};
+
+/// The table's columns.
+pub const COLUMNS: [&str; 5] = ["mafia", "ultimatum", "pose", "maf+ult", "all"];
+
+/// Which sequences are played.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct EvalConfig {
+    /// Seed stream (test for the table, val for tuning).
+    pub split: Split,
+    /// Evaluation seeds (each draws its own start times, targets and first views).
+    pub seeds: u64,
+    /// Scenes per kind.
+    pub scenes: u32,
+    /// Active-sequences per scene and seed.
+    pub sequences: u32,
+    /// The environment.
+    pub env: EnvSettings,
+    /// Threads.
+    pub threads: usize,
+}
+
+/// One cell: mean error and views over the column's active-views.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Cell {
+    /// Mean error, mm/joint.
+    pub error_mm: f64,
+    /// Mean views per active-view.
+    pub views: f64,
+    /// Active-views scored.
+    pub active_views: usize,
+}
+
+/// One row of the table.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Row {
+    /// Model name as in the paper ("Pose-DRL-S auto", "Rand-S", ...).
+    pub model: String,
+    /// Cells in [`COLUMNS`] order.
+    pub cells: Vec<Cell>,
+    /// Per evaluation seed, the `all` error (for the spread).
+    pub seed_errors: Vec<f64>,
+}
+
+impl Row {
+    /// The `all` cell.
+    pub fn all(&self) -> Cell {
+        self.cells[4]
+    }
+}
+
+/// A point of the error-versus-views curve.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct CurvePoint {
+    /// Views per active-view.
+    pub k: usize,
+    /// Pose-DRL at fixed k, mm.
+    pub agent_mm: f64,
+    /// Random, mm.
+    pub random_mm: f64,
+    /// Max-Azim, mm.
+    pub max_azim_mm: f64,
+    /// Oracle, mm.
+    pub oracle_mm: f64,
+}
+
+/// The evaluation's result.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct EvalReport {
+    /// Single- or multi-target.
+    pub mode: Mode,
+    /// The k of the fixed rows.
+    pub k: usize,
+    /// The rows.
+    pub rows: Vec<Row>,
+    /// Error against views, all scenes.
+    pub curve: Vec<CurvePoint>,
+    /// What was played.
+    pub config: EvalConfig,
+}
+
+impl EvalReport {
+    /// The row of a model.
+    pub fn row(&self, model: &str) -> Option<&Row> {
+        self.rows.iter().find(|r| r.model == model)
+    }
+
+    /// The table as text.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "{:<22} {:>6} {:>10} {:>10} {:>10} {:>10} {:>10}\n",
+            "model", "views", COLUMNS[0], COLUMNS[1], COLUMNS[2], COLUMNS[3], COLUMNS[4]
+        );
+        for r in &self.rows {
+            s += &format!("{:<22} {:>6.2}", r.model, r.all().views);
+            for c in &r.cells {
+                s += &format!(" {:>10.1}", c.error_mm);
+            }
+            s += "\n";
+        }
+        s
+    }
+}
+
+/// Prepares the evaluation's active-sequences (seed-major).
+pub fn sequences(cfg: &EvalConfig, rig: &Rig) -> Vec<(u64, ActiveSequence)> {
+    let mut specs = Vec::new();
+    for seed in 0..cfg.seeds {
+        for kind in SceneKind::ALL {
+            for scene in 0..cfg.scenes {
+                for q in 0..cfg.sequences {
+                    let key = (seed << 40)
+                        ^ ((kind as u64) << 32)
+                        ^ (u64::from(scene) << 8)
+                        ^ u64::from(q);
+                    specs.push((
+                        seed,
+                        SequenceSpec {
+                            kind,
+                            split: cfg.split,
+                            scene,
+                            seed: mix64(key ^ 0xE7A1),
+                        },
+                    ));
+                }
+            }
+        }
+    }
+    parallel_map(&specs, cfg.threads, |(seed, spec)| {
+        (*seed, ActiveSequence::new(*spec, rig, &cfg.env))
+    })
+}
+
+/// `f` over `items` on `threads` threads, results in order.
+fn parallel_map<I: Sync, T: Send>(
+    items: &[I],
+    threads: usize,
+    f: impl Fn(&I) -> T + Sync,
+) -> Vec<T> {
+    let per = items.len().div_ceil(threads.max(1)).max(1);
+    std::thread::scope(|s| {
+        let handles: Vec<_> = items
+            .chunks(per)
+            .map(|chunk| s.spawn(|| chunk.iter().map(&f).collect::<Vec<T>>()))
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap_or_default())
+            .collect()
+    })
+}
+
+/// Plays every sequence with a fresh policy from `make(sequence index)`.
+fn play_every(
+    seqs: &[(u64, ActiveSequence)],
+    rig: &Rig,
+    cfg: &EvalConfig,
+    ps: &PlaySettings,
+    make: &(dyn Fn(usize) -> Box<dyn Policy> + Sync),
+) -> Vec<Vec<ActiveViewRecord>> {
+    let idx: Vec<usize> = (0..seqs.len()).collect();
+    parallel_map(&idx, cfg.threads, |&i| {
+        let mut p = make(i);
+        let mut player = Player::new(&cfg.env);
+        play(&seqs[i].1, rig, p.as_mut(), ps, &mut player)
+    })
+}
+
+/// Aggregates played records into a row.
+fn row(
+    model: String,
+    seqs: &[(u64, ActiveSequence)],
+    played: &[Vec<ActiveViewRecord>],
+    seeds: u64,
+) -> Row {
+    let mut sums = [(0.0, 0.0, 0usize); 5];
+    let mut per_seed = vec![(0.0, 0usize); seeds as usize];
+    for ((seed, seq), recs) in seqs.iter().zip(played) {
+        let k = seq.spec().kind;
+        let cols: &[usize] = match k {
+            SceneKind::Mafia => &[0, 3, 4],
+            SceneKind::Ultimatum => &[1, 3, 4],
+            SceneKind::Pose => &[2, 4],
+        };
+        for r in recs {
+            for &c in cols {
+                sums[c].0 += r.error_mm;
+                sums[c].1 += r.views() as f64;
+                sums[c].2 += 1;
+            }
+            if let Some(s) = per_seed.get_mut(*seed as usize) {
+                s.0 += r.error_mm;
+                s.1 += 1;
+            }
+        }
+    }
+    Row {
+        model,
+        cells: sums
+            .iter()
+            .map(|&(e, v, n)| Cell {
+                error_mm: e / n.max(1) as f64,
+                views: v / n.max(1) as f64,
+                active_views: n,
+            })
+            .collect(),
+        seed_errors: per_seed.iter().map(|&(e, n)| e / n.max(1) as f64).collect(),
+    }
+}
+
+/// Runs the evaluation of `agent` (its configuration gives the mode and most views).
+/// `progress` is told the name of each row or curve point as it starts.
+pub fn evaluate(
+    agent: &PoseDrlAgent,
+    rig: &Rig,
+    cfg: &EvalConfig,
+    curve: bool,
+    progress: &mut dyn FnMut(&str),
+) -> EvalReport {
+    let acfg = agent.config().clone();
+    let m = acfg.mode.letter();
+    let ps = PlaySettings {
+        mode: acfg.mode,
+        max_views: acfg.max_views,
+        multi_reward: acfg.multi_reward,
+    };
+    progress("sequences");
+    let seqs = sequences(cfg, rig);
+    let seed_of = |i: usize| seqs[i].1.spec().seed;
+    let agent_with = |acting: Acting| {
+        move |i: usize| -> Box<dyn Policy> {
+            let mut a = agent.clone();
+            a.set_acting(acting);
+            a.reseed(seed_of(i));
+            Box::new(a)
+        }
+    };
+    let run = |name: &str,
+               make: &(dyn Fn(usize) -> Box<dyn Policy> + Sync),
+               progress: &mut dyn FnMut(&str)| {
+        progress(name);
+        row(
+            name.to_string(),
+            &seqs,
+            &play_every(&seqs, rig, cfg, &ps, make),
+            cfg.seeds,
+        )
+    };
+    let auto = run(
+        &format!("Pose-DRL-{m} auto"),
+        &agent_with(Acting::Greedy),
+        progress,
+    );
+    let k = (auto.all().views - 1e-9).ceil().max(1.0) as usize;
+    let fixed = run(
+        &format!("Pose-DRL-{m} fixed"),
+        &agent_with(Acting::Fixed { views: k }),
+        progress,
+    );
+    let random = |k: usize| {
+        move |i: usize| -> Box<dyn Policy> { Box::new(RandomPolicy::new(k, mix64(seed_of(i) ^ 1))) }
+    };
+    let max_azim = |k: usize| {
+        move |i: usize| -> Box<dyn Policy> {
+            Box::new(MaxAzimPolicy::new(k, mix64(seed_of(i) ^ 2)))
+        }
+    };
+    let oracle = |k: usize| move |_: usize| -> Box<dyn Policy> { Box::new(OraclePolicy::new(k)) };
+    let rows = vec![
+        auto,
+        fixed,
+        run(&format!("Rand-{m}"), &random(k), progress),
+        run(&format!("Max-Azim-{m}"), &max_azim(k), progress),
+        run(&format!("Oracle-{m}"), &oracle(k), progress),
+        {
+            let all_ps = PlaySettings {
+                max_views: rig.len(),
+                ..ps
+            };
+            progress("all cameras");
+            let played = play_every(&seqs, rig, cfg, &all_ps, &|_| Box::new(AllCamerasPolicy));
+            row(format!("All-cameras-{m}"), &seqs, &played, cfg.seeds)
+        },
+    ];
+    let mut points = Vec::new();
+    if curve {
+        for k in 1..=acfg.max_views {
+            progress(&format!("curve k={k}"));
+            let e = |make: &(dyn Fn(usize) -> Box<dyn Policy> + Sync)| {
+                row(
+                    String::new(),
+                    &seqs,
+                    &play_every(&seqs, rig, cfg, &ps, make),
+                    cfg.seeds,
+                )
+                .all()
+                .error_mm
+            };
+            points.push(CurvePoint {
+                k,
+                agent_mm: e(&agent_with(Acting::Fixed { views: k })),
+                random_mm: e(&random(k)),
+                max_azim_mm: e(&max_azim(k)),
+                oracle_mm: e(&oracle(k)),
+            });
+        }
+    }
+    EvalReport {
+        mode: acfg.mode,
+        k,
+        rows,
+        curve: points,
+        config: cfg.clone(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algo::agent::config::AgentConfig;
+    use crate::algo::agent::network::PolicyNet;
+
+    #[test]
+    fn a_small_evaluation_has_every_row_and_the_oracle_is_lowest() {
+        let rig = Rig::panoptic_hd();
+        let acfg = AgentConfig::paper(Mode::Single);
+        let net = PolicyNet::xavier(PoseDrlAgent::net_shape(&acfg, 128), 3);
+        let agent = PoseDrlAgent::new(acfg, net, &rig, Acting::Greedy, 0).unwrap();
+        let cfg = EvalConfig {
+            split: Split::Val,
+            seeds: 1,
+            scenes: 1,
+            sequences: 1,
+            env: EnvSettings {
+                active_views: 3,
+                ..EnvSettings::default()
+            },
+            threads: 2,
+        };
+        let mut seen = Vec::new();
+        let r = evaluate(&agent, &rig, &cfg, false, &mut |s| seen.push(s.to_string()));
+        assert_eq!(r.rows.len(), 6);
+        assert!(seen.iter().any(|s| s == "Rand-S"));
+        for row in &r.rows {
+            assert_eq!(row.cells[4].active_views, 9, "{}", row.model);
+            assert_eq!(row.cells[3].active_views, 6);
+        }
+        let oracle = r.row("Oracle-S").unwrap().all().error_mm;
+        for name in ["Rand-S", "Max-Azim-S", "Pose-DRL-S fixed"] {
+            assert!(
+                oracle <= r.row(name).unwrap().all().error_mm + 1e-9,
+                "{name}"
+            );
+        }
+        assert!(r.table().contains("Max-Azim-S"));
+    }
+}

@@ -1,0 +1,8 @@
+//! Offline learning: the environment the agent is trained and evaluated in, its rewards,
+//! REINFORCE training (candle, used only in this layer) and the Table-1 evaluation.
+
+pub mod env;
+pub mod eval;
+pub mod net;
+pub mod reinforce;
+pub mod rewards;

@@ -1,0 +1,690 @@
+//! The policy network in candle, for training with autodiff: the same architecture,
+//! tensor names and initial weights as [`PolicyNet`], batched.
+//!
+//! Both convolutions are custom candle ops (`Conv3x3`) built on the hand-written kernel
+//! of [`PolicyNet`]: with candle 0.11's CPU `conv2d` (and the `conv_transpose2d` of its
+//! backward pass) a forward + backward of 256 S-shaped states took about 6 s on two
+//! cores, against about 0.6 s with these ops. The feature map gets no gradient (it is
+//! data, never trained). The ops split the batch over `RAYON_NUM_THREADS` threads
+//! (default: the physical cores, as for candle itself) in fixed blocks of samples, so
+//! results do not depend on the thread count. CPU only.
+//!
+//! Ceil-mode max-pooling is zero-padding of the odd bottom row / right column (exact
+//! because its input is a ReLU output, >= 0), a reshape and two `max` reductions.
+//! candle's `max_pool2d` is not used: its backward pass scales the gradient of a
+//! window's unique maximum by 1/4.
+
+use crate::algo::agent::network::{NetShape, PolicyNet, TENSOR_NAMES, conv3x3_acc};
+use candle_core::{CpuStorage, CustomOp2, Device, Error, Layout, Result, Shape, Tensor, Var, bail};
+use candle_nn::{Linear, Module, VarMap};
+
+/// The trainable policy network; its variables live in the [`VarMap`] given to
+/// [`TrainNet::new`] under the names of [`TENSOR_NAMES`].
+pub struct TrainNet {
+    shape: NetShape,
+    /// The variables, in [`TENSOR_NAMES`] order.
+    vars: Vec<Var>,
+    conv1: ConvLayer,
+    conv2: ConvLayer,
+    /// Viewpoint head: FC1, FC2, FC3.
+    view: [Linear; 3],
+    /// Stop head: FC1, FC2, FC3.
+    stop: [Linear; 3],
+}
+
+impl TrainNet {
+    /// Creates the 16 variables in `varmap`, initialised exactly like
+    /// [`PolicyNet::xavier`] with the same `seed` (deterministic, not candle's RNG).
+    /// Fails if `shape` is invalid or `varmap` already holds one of the names.
+    pub fn new(varmap: &VarMap, shape: NetShape, seed: u64, device: &Device) -> Result<TrainNet> {
+        shape.validate().map_err(Error::wrap)?;
+        let init = PolicyNet::xavier(shape, seed);
+        let mut map = varmap
+            .data()
+            .lock()
+            .map_err(|_| Error::msg("the VarMap lock is poisoned"))?;
+        if let Some(name) = TENSOR_NAMES.iter().find(|n| map.contains_key(**n)) {
+            bail!("the VarMap already holds a variable named {name}");
+        }
+        let mut vars = Vec::with_capacity(TENSOR_NAMES.len());
+        for (name, dims, values) in init.tensors() {
+            let var = Var::from_slice(values, dims, device)?;
+            map.insert(name.to_string(), var.clone());
+            vars.push(var);
+        }
+        let t = |k: usize| vars[k].as_tensor().clone();
+        let conv = |k: usize, input_grad| ConvLayer {
+            weight: t(k),
+            bias: t(k + 1),
+            op: Conv3x3 { input_grad },
+        };
+        let linear = |k: usize| Linear::new(t(k), Some(t(k + 1)));
+        Ok(TrainNet {
+            shape,
+            conv1: conv(0, false),
+            conv2: conv(2, true),
+            view: [linear(4), linear(6), linear(8)],
+            stop: [linear(10), linear(12), linear(14)],
+            vars,
+        })
+    }
+
+    /// The input sizes of the network.
+    pub fn shape(&self) -> NetShape {
+        self.shape
+    }
+
+    /// Batched forward pass: `features` is `[N, C, H, W]`, `vector` is `[N, V]` (f32, on
+    /// the CPU). Returns the viewpoint tanh outputs `[N, 2]` and the stop probabilities
+    /// `[N, 1]`.
+    pub fn forward(&self, features: &Tensor, vector: &Tensor) -> Result<(Tensor, Tensor)> {
+        let s = self.shape;
+        let (n, c, h, w) = features.dims4()?;
+        if (c, h, w) != (s.channels, s.height, s.width) {
+            bail!(
+                "features have shape {:?}, the network expects [N, {}, {}, {}]",
+                features.dims(),
+                s.channels,
+                s.height,
+                s.width
+            );
+        }
+        if vector.dims() != [n, s.vector] {
+            bail!(
+                "vector has shape {:?}, the network expects [{n}, {}]",
+                vector.dims(),
+                s.vector
+            );
+        }
+        let x = self.conv1.forward(features)?.relu()?;
+        let x = max_pool2_ceil(&x)?;
+        let x = self.conv2.forward(&x)?.relu()?.flatten_from(1)?;
+        let x = if s.vector == 0 {
+            x
+        } else {
+            Tensor::cat(&[&x, vector], 1)?
+        };
+        let [v1, v2, v3] = &self.view;
+        let view = v3
+            .forward(&v2.forward(&v1.forward(&x)?.tanh()?)?.tanh()?)?
+            .tanh()?;
+        let [s1, s2, s3] = &self.stop;
+        let logit = s3.forward(&s2.forward(&s1.forward(&x)?.tanh()?)?.tanh()?)?;
+        Ok((view, candle_nn::ops::sigmoid(&logit)?))
+    }
+
+    /// The current weights as an inference network. Fails (naming the tensor and the
+    /// index) if a weight is NaN or infinite.
+    pub fn to_policy(&self) -> Result<PolicyNet> {
+        let data = self
+            .vars
+            .iter()
+            .map(|v| Ok((v.dims().to_vec(), v.flatten_all()?.to_vec1::<f32>()?)))
+            .collect::<Result<Vec<_>>>()?;
+        let tensors: Vec<(&str, Vec<usize>, &[f32])> = TENSOR_NAMES
+            .iter()
+            .zip(&data)
+            .map(|(name, (dims, values))| (*name, dims.clone(), values.as_slice()))
+            .collect();
+        PolicyNet::from_tensors(&self.shape, &tensors).map_err(Error::wrap)
+    }
+
+    /// Sets the variables to the weights of `net` (e.g. loaded with
+    /// [`PolicyNet::load`] to resume training), which must have the same shape.
+    pub fn load_from(&self, net: &PolicyNet) -> Result<()> {
+        if net.shape() != self.shape {
+            bail!(
+                "cannot load weights for a network of shape ({}) into one of shape ({})",
+                net.shape(),
+                self.shape
+            );
+        }
+        for (var, (_, dims, values)) in self.vars.iter().zip(net.tensors()) {
+            var.set(&Tensor::from_slice(values, dims, var.device())?)?;
+        }
+        Ok(())
+    }
+}
+
+/// A 3x3 convolution layer (stride 1, no padding) with bias.
+struct ConvLayer {
+    /// `[F, C, 3, 3]`.
+    weight: Tensor,
+    /// `[F]`.
+    bias: Tensor,
+    op: Conv3x3,
+}
+
+impl ConvLayer {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        x.contiguous()?
+            .apply_op2(&self.weight, self.op)?
+            .broadcast_add(&self.bias.reshape((1, (), 1, 1))?)
+    }
+}
+
+/// Max-pool 2x2 stride 2 in ceil mode of a non-negative `[N, C, H, W]` tensor.
+fn max_pool2_ceil(x: &Tensor) -> Result<Tensor> {
+    let (n, c, h, w) = x.dims4()?;
+    let x = x.pad_with_zeros(2, 0, h % 2)?.pad_with_zeros(3, 0, w % 2)?;
+    x.reshape((n, c, h.div_ceil(2), 2, w.div_ceil(2), 2))?
+        .max(5)?
+        .max(3)
+}
+
+/// Samples per block of work of the convolution ops (fixed, so that the summation
+/// order of the kernel gradient does not depend on the thread count).
+const SAMPLES_PER_BLOCK: usize = 8;
+
+/// The contiguous f32 data and the 4 dimensions of a custom op argument.
+fn data4<'a>(s: &'a CpuStorage, l: &Layout) -> Result<(&'a [f32], [usize; 4])> {
+    let (n, c, h, w) = l.shape().dims4()?;
+    let Some((start, end)) = l.contiguous_offsets() else {
+        bail!("policy conv: non-contiguous argument");
+    };
+    Ok((&s.as_slice::<f32>()?[start..end], [n, c, h, w]))
+}
+
+/// Runs `job` for every block of `n` samples (block `b` holds samples `8b .. 8b + 8`),
+/// spreading contiguous runs of blocks over scoped threads; results in block order.
+fn par_blocks<T: Send>(n: usize, job: impl Fn(std::ops::Range<usize>) -> T + Sync) -> Vec<T> {
+    let n_blocks = n.div_ceil(SAMPLES_PER_BLOCK);
+    let threads = candle_core::utils::get_num_threads().clamp(1, n_blocks.max(1));
+    let per = n_blocks.div_ceil(threads).max(1);
+    let block = |b: usize| job(b * SAMPLES_PER_BLOCK..((b + 1) * SAMPLES_PER_BLOCK).min(n));
+    if threads == 1 {
+        return (0..n_blocks).map(block).collect();
+    }
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..n_blocks)
+            .step_by(per)
+            .map(|b0| {
+                let block = &block;
+                scope.spawn(move || {
+                    (b0..(b0 + per).min(n_blocks))
+                        .map(block)
+                        .collect::<Vec<T>>()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+            .collect()
+    })
+}
+
+/// 3x3 convolution (stride 1, no padding, no bias) of `[N, C, H, W]` by an
+/// `[F, C, 3, 3]` kernel (F a multiple of 4), giving `[N, F, H - 2, W - 2]`. The
+/// backward pass gives the kernel gradient, and the input gradient if `input_grad`.
+#[derive(Clone, Copy)]
+struct Conv3x3 {
+    input_grad: bool,
+}
+
+impl CustomOp2 for Conv3x3 {
+    fn name(&self) -> &'static str {
+        "policy-conv3x3"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, [n, c, h, w]) = data4(s1, l1)?;
+        let (k, [f, kc, kh, kw]) = data4(s2, l2)?;
+        if (kc, kh, kw) != (c, 3, 3) || !f.is_multiple_of(4) || h < 3 || w < 3 {
+            bail!(
+                "policy conv: kernel {:?} does not fit input {:?}",
+                l2.dims(),
+                l1.dims()
+            );
+        }
+        let (sample_in, sample_out) = (c * h * w, f * (h - 2) * (w - 2));
+        let blocks = par_blocks(n, |samples| {
+            let mut out = vec![0.0f32; samples.len() * sample_out];
+            for (i, o) in samples.zip(out.chunks_exact_mut(sample_out)) {
+                conv3x3_acc(&x[i * sample_in..(i + 1) * sample_in], h, w, k, o);
+            }
+            out
+        });
+        Ok((
+            CpuStorage::F32(blocks.concat()),
+            Shape::from((n, f, h - 2, w - 2)),
+        ))
+    }
+
+    fn bwd(
+        &self,
+        input: &Tensor,
+        kernel: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let grad = grad.contiguous()?;
+        let grad_kernel = input.apply_op2_no_bwd(&grad, &KernelGrad)?;
+        let grad_input = if self.input_grad {
+            Some(grad.apply_op2_no_bwd(kernel, &InputGrad)?)
+        } else {
+            None
+        };
+        Ok((grad_input, Some(grad_kernel)))
+    }
+}
+
+/// Kernel gradient of [`Conv3x3`]: arguments are the input `[N, C, H, W]` and the
+/// output gradient `[N, F, H - 2, W - 2]`; the result is `[F, C, 3, 3]`.
+struct KernelGrad;
+
+impl CustomOp2 for KernelGrad {
+    fn name(&self) -> &'static str {
+        "policy-conv3x3-kernel-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, [n, c, h, w]) = data4(s1, l1)?;
+        let (g, [gn, f, oh, ow]) = data4(s2, l2)?;
+        if (gn, oh + 2, ow + 2) != (n, h, w) {
+            bail!(
+                "policy conv: gradient {:?} does not fit input {:?}",
+                l2.dims(),
+                l1.dims()
+            );
+        }
+        let (sample_in, sample_g) = (c * h * w, f * oh * ow);
+        let partials = par_blocks(n, |samples| {
+            let (mut gk_t, mut xt) = (vec![0.0f32; f * 9 * c], Vec::new());
+            for i in samples {
+                let xi = &x[i * sample_in..(i + 1) * sample_in];
+                let gi = &g[i * sample_g..(i + 1) * sample_g];
+                kernel_grad_acc(xi, h, w, gi, &mut gk_t, &mut xt);
+            }
+            gk_t
+        });
+        let mut total_t = vec![0.0f32; f * 9 * c];
+        for p in &partials {
+            for (t, v) in total_t.iter_mut().zip(p) {
+                *t += v;
+            }
+        }
+        // [F, 3, 3, C] -> [F, C, 3, 3].
+        let mut total = vec![0.0f32; f * c * 9];
+        for (ft, row) in total_t.chunks_exact(c).enumerate() {
+            let (fi, t) = (ft / 9, ft % 9);
+            for (ci, v) in row.iter().enumerate() {
+                total[(fi * c + ci) * 9 + t] = *v;
+            }
+        }
+        Ok((CpuStorage::F32(total), Shape::from((f, c, 3, 3))))
+    }
+}
+
+/// Input gradient of [`Conv3x3`]: arguments are the output gradient
+/// `[N, F, H - 2, W - 2]` and the kernel `[F, C, 3, 3]`; the result is `[N, C, H, W]`.
+struct InputGrad;
+
+impl CustomOp2 for InputGrad {
+    fn name(&self) -> &'static str {
+        "policy-conv3x3-input-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (g, [n, f, oh, ow]) = data4(s1, l1)?;
+        let (k, [kf, c, kh, kw]) = data4(s2, l2)?;
+        if (kf, kh, kw) != (f, 3, 3) {
+            bail!(
+                "policy conv: kernel {:?} does not fit gradient {:?}",
+                l2.dims(),
+                l1.dims()
+            );
+        }
+        let (h, w) = (oh + 2, ow + 2);
+        let (sample_g, sample_in) = (f * oh * ow, c * h * w);
+        let blocks = par_blocks(n, |samples| {
+            let mut out = vec![0.0f32; samples.len() * sample_in];
+            for (i, o) in samples.zip(out.chunks_exact_mut(sample_in)) {
+                input_grad_acc(&g[i * sample_g..(i + 1) * sample_g], oh, ow, k, o);
+            }
+            out
+        });
+        Ok((CpuStorage::F32(blocks.concat()), Shape::from((n, c, h, w))))
+    }
+}
+
+/// Adds the kernel gradient of one sample to `gk_t`, stored tap-major as
+/// `[F, 3, 3, C]`: `gk_t[f, ky, kx, c] += sum over (oy, ox) of grad[f, oy, ox] *
+/// input[c, oy + ky, ox + kx]`, with `input` `C x h x w` and `grad`
+/// `F x (h - 2) x (w - 2)`. `xt` is scratch space.
+///
+/// The input is first made channel-last, so that every (filter, tap, output position)
+/// adds one contiguous run of channels scaled by one gradient value: the vectorised
+/// axpy of the forward kernel, with 32 channels of accumulators held in registers.
+/// Zero gradient values (most of them: ReLU and max-pooling) are skipped.
+fn kernel_grad_acc(
+    input: &[f32],
+    h: usize,
+    w: usize,
+    grad: &[f32],
+    gk_t: &mut [f32],
+    xt: &mut Vec<f32>,
+) {
+    const CB: usize = 32;
+    let (oh, ow) = (h - 2, w - 2);
+    let c_in = input.len() / (h * w);
+    xt.resize(input.len(), 0.0);
+    for (c, chan) in input.chunks_exact(h * w).enumerate() {
+        for (p, v) in chan.iter().enumerate() {
+            xt[p * c_in + c] = *v;
+        }
+    }
+    for (f, gf) in grad.chunks_exact(oh * ow).enumerate() {
+        for t in 0..9 {
+            let (ky, kx) = (t / 3, t % 3);
+            let dst = &mut gk_t[(f * 9 + t) * c_in..(f * 9 + t + 1) * c_in];
+            let mut c0 = 0;
+            while c0 + CB <= c_in {
+                let mut acc = [0.0f32; CB];
+                for (oy, grow) in gf.chunks_exact(ow).enumerate() {
+                    for (ox, &g) in grow.iter().enumerate() {
+                        if g != 0.0 {
+                            let base = ((oy + ky) * w + ox + kx) * c_in + c0;
+                            let x = &xt[base..base + CB];
+                            for i in 0..CB {
+                                acc[i] += g * x[i];
+                            }
+                        }
+                    }
+                }
+                for (d, a) in dst[c0..c0 + CB].iter_mut().zip(acc) {
+                    *d += a;
+                }
+                c0 += CB;
+            }
+            if c0 < c_in {
+                let rest = &mut dst[c0..];
+                for (oy, grow) in gf.chunks_exact(ow).enumerate() {
+                    for (ox, &g) in grow.iter().enumerate() {
+                        if g != 0.0 {
+                            let base = ((oy + ky) * w + ox + kx) * c_in + c0;
+                            for (d, x) in rest.iter_mut().zip(&xt[base..base + c_in - c0]) {
+                                *d += g * x;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Adds the input gradient of one sample to `gin` (`C x (oh + 2) x (ow + 2)`):
+/// `gin[c, oy + ky, ox + kx] += kernel[f, c, ky, kx] * grad[f, oy, ox]`, with `grad`
+/// `F x oh x ow` and `kernel` `[F, C, 3, 3]`.
+fn input_grad_acc(grad: &[f32], oh: usize, ow: usize, kernel: &[f32], gin: &mut [f32]) {
+    let w = ow + 2;
+    let plane_in = (oh + 2) * w;
+    let c_in = gin.len() / plane_in;
+    for (f, gf) in grad.chunks_exact(oh * ow).enumerate() {
+        for (c, gc) in gin.chunks_exact_mut(plane_in).enumerate() {
+            let k = &kernel[(f * c_in + c) * 9..(f * c_in + c + 1) * 9];
+            for (oy, grow) in gf.chunks_exact(ow).enumerate() {
+                for ky in 0..3 {
+                    for kx in 0..3 {
+                        let kv = k[ky * 3 + kx];
+                        let start = (oy + ky) * w + kx;
+                        for (d, g) in gc[start..start + ow].iter_mut().zip(grow) {
+                            *d += kv * g;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    const S_SHAPE: NetShape = NetShape {
+        channels: 128,
+        height: 23,
+        width: 34,
+        vector: 362,
+    };
+
+    /// All values of a tensor, flattened.
+    fn values(t: &Tensor) -> Vec<f32> {
+        t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+    }
+
+    /// `a` and `b` agree within `tol * (1 + |b|)` element-wise.
+    fn assert_close(a: &[f32], b: &[f32], tol: f32, what: &str) {
+        assert_eq!(a.len(), b.len(), "{what}");
+        for (u, v) in a.iter().zip(b) {
+            assert!((u - v).abs() <= tol * (1.0 + v.abs()), "{what}: {u} vs {v}");
+        }
+    }
+
+    /// A network with Xavier weights and random (non-zero) biases.
+    fn random_policy(shape: NetShape, seed: u64) -> PolicyNet {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xb1a5);
+        let base = PolicyNet::xavier(shape, seed);
+        let owned: Vec<(&str, Vec<usize>, Vec<f32>)> = base
+            .tensors()
+            .into_iter()
+            .map(|(n, s, d)| {
+                let d = if s.len() == 1 {
+                    d.iter().map(|_| rng.random_range(-0.3f32..0.3)).collect()
+                } else {
+                    d.to_vec()
+                };
+                (n, s, d)
+            })
+            .collect();
+        let views: Vec<_> = owned
+            .iter()
+            .map(|(n, s, d)| (*n, s.clone(), d.as_slice()))
+            .collect();
+        PolicyNet::from_tensors(&shape, &views).unwrap()
+    }
+
+    /// A batch of `n` states: features in [0, 1] with about 25 % zeros, vector in
+    /// [-1, 1].
+    fn batch(shape: &NetShape, n: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let f = (0..n * shape.feature_len())
+            .map(|_| rng.random_range(-0.33f32..1.0).max(0.0))
+            .collect();
+        let v = (0..n * shape.vector)
+            .map(|_| rng.random_range(-1.0f32..1.0))
+            .collect();
+        (f, v)
+    }
+
+    /// Largest absolute difference between candle (batched) and the hand-written
+    /// forward (one by one).
+    fn max_diff(train: &TrainNet, net: &mut PolicyNet, seed: u64) -> f32 {
+        let shape = net.shape();
+        let n = 3;
+        let (f, v) = batch(&shape, n, seed);
+        let dev = Device::Cpu;
+        let ft = Tensor::from_slice(&f, (n, shape.channels, shape.height, shape.width), &dev);
+        let vt = Tensor::from_slice(&v, (n, shape.vector), &dev).unwrap();
+        let (view, stop) = train.forward(&ft.unwrap(), &vt).unwrap();
+        let view = view.to_vec2::<f32>().unwrap();
+        let stop = stop.to_vec2::<f32>().unwrap();
+        let mut worst = 0.0f32;
+        for i in 0..n {
+            let fi = &f[i * shape.feature_len()..(i + 1) * shape.feature_len()];
+            let vi = &v[i * shape.vector..(i + 1) * shape.vector];
+            let out = net.forward(fi, vi).unwrap();
+            worst = worst
+                .max((out.view[0] - view[i][0]).abs())
+                .max((out.view[1] - view[i][1]).abs())
+                .max((out.p_stop - stop[i][0]).abs());
+        }
+        worst
+    }
+
+    #[test]
+    fn same_init_as_policy_net() {
+        let shape = NetShape {
+            channels: 3,
+            height: 9,
+            width: 10,
+            vector: 5,
+        };
+        let varmap = VarMap::new();
+        let train = TrainNet::new(&varmap, shape, 11, &Device::Cpu).unwrap();
+        let a = train.to_policy().unwrap();
+        let b = PolicyNet::xavier(shape, 11);
+        assert_eq!(a.tensors(), b.tensors());
+        let names = varmap.data().lock().unwrap().len();
+        assert_eq!(names, TENSOR_NAMES.len());
+        assert!(TrainNet::new(&varmap, shape, 11, &Device::Cpu).is_err());
+    }
+
+    #[test]
+    fn candle_matches_hand_written_forward() {
+        let shapes = [
+            S_SHAPE,
+            NetShape {
+                channels: 5,
+                height: 10,
+                width: 11,
+                vector: 7,
+            },
+            NetShape {
+                channels: 2,
+                height: 8,
+                width: 9,
+                vector: 0,
+            },
+        ];
+        for (k, shape) in shapes.into_iter().enumerate() {
+            for seed in [1, 2] {
+                let seed = seed + 10 * k as u64;
+                let mut net = random_policy(shape, seed);
+                let train = TrainNet::new(&VarMap::new(), shape, 0, &Device::Cpu).unwrap();
+                train.load_from(&net).unwrap();
+                let d = max_diff(&train, &mut net, seed + 100);
+                assert!(d < 1e-5, "{shape}, seed {seed}: {d}");
+            }
+        }
+    }
+
+    #[test]
+    fn candle_matches_after_safetensors_round_trip() {
+        let train = TrainNet::new(&VarMap::new(), S_SHAPE, 4, &Device::Cpu).unwrap();
+        train.load_from(&random_policy(S_SHAPE, 4)).unwrap();
+        let path = std::env::temp_dir().join(format!(
+            "active-pose-{}-train-roundtrip.safetensors",
+            std::process::id()
+        ));
+        train
+            .to_policy()
+            .unwrap()
+            .save(&path, &Default::default())
+            .unwrap();
+        let (mut net, _) = PolicyNet::load(&path, &S_SHAPE).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        let d = max_diff(&train, &mut net, 5);
+        assert!(d < 1e-5, "{d}");
+        let fresh = TrainNet::new(&VarMap::new(), S_SHAPE, 9, &Device::Cpu).unwrap();
+        fresh.load_from(&net).unwrap();
+        assert_eq!(fresh.to_policy().unwrap().tensors(), net.tensors());
+        let wrong = PolicyNet::xavier(
+            NetShape {
+                vector: 3,
+                ..S_SHAPE
+            },
+            1,
+        );
+        assert!(fresh.load_from(&wrong).is_err());
+    }
+
+    #[test]
+    fn gradient_reaches_every_variable() {
+        let varmap = VarMap::new();
+        let train = TrainNet::new(&varmap, S_SHAPE, 3, &Device::Cpu).unwrap();
+        train.load_from(&random_policy(S_SHAPE, 3)).unwrap();
+        let n = 2;
+        let (f, v) = batch(&S_SHAPE, n, 8);
+        let dev = Device::Cpu;
+        let ft = Tensor::from_slice(&f, (n, 128, 23, 34), &dev).unwrap();
+        let vt = Tensor::from_slice(&v, (n, 362), &dev).unwrap();
+        let (view, stop) = train.forward(&ft, &vt).unwrap();
+        let loss = (view.sum_all().unwrap() + stop.sum_all().unwrap()).unwrap();
+        let grads = loss.backward().unwrap();
+        for (name, var) in TENSOR_NAMES.iter().zip(&train.vars) {
+            let g = values(grads.get(var).expect("every variable has a gradient"));
+            assert!(g.iter().all(|x| x.is_finite()), "{name}");
+            assert!(g.iter().any(|&x| x != 0.0), "{name}: zero gradient");
+        }
+        assert!(train.forward(&vt, &vt).is_err());
+    }
+
+    #[test]
+    fn ceil_pool_values_and_gradient() {
+        // 3 x 3 input: the bottom-right half window holds the global maximum.
+        let dev = Device::Cpu;
+        let x = [1.0f32, 0.0, 2.0, 5.0, 3.0, 0.0, 0.5, 4.0, 9.0];
+        let v = Var::from_slice(&x, (1, 1, 3, 3), &dev).unwrap();
+        let y = max_pool2_ceil(v.as_tensor()).unwrap();
+        assert_eq!(values(&y), [5.0, 2.0, 4.0, 9.0]);
+        let grads = y.sum_all().unwrap().backward().unwrap();
+        let g = values(grads.get(&v).unwrap());
+        assert_eq!(g, [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0]);
+    }
+
+    #[test]
+    fn conv_op_gradients_match_candle_conv2d() {
+        let dev = Device::Cpu;
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        for (n, c, h, w) in [(2, 5, 7, 9), (3, 40, 8, 13)] {
+            let mut uniform = |len: usize, zeros: f32| -> Vec<f32> {
+                (0..len)
+                    .map(|_| {
+                        let v = rng.random_range(-1.0f32..1.0);
+                        if v.abs() < zeros { 0.0 } else { v }
+                    })
+                    .collect()
+            };
+            let x = Var::from_slice(&uniform(n * c * h * w, 0.0), (n, c, h, w), &dev).unwrap();
+            let k = Var::from_slice(&uniform(4 * c * 9, 0.0), (4, c, 3, 3), &dev).unwrap();
+            let r = uniform(n * 4 * (h - 2) * (w - 2), 0.5);
+            let r = Tensor::from_slice(&r, (n, 4, h - 2, w - 2), &dev).unwrap();
+            let ours = x
+                .as_tensor()
+                .apply_op2(k.as_tensor(), Conv3x3 { input_grad: true })
+                .unwrap();
+            let reference = x.as_tensor().conv2d(k.as_tensor(), 0, 1, 1, 1).unwrap();
+            assert_close(&values(&ours), &values(&reference), 1e-5, "forward");
+            let g1 = (ours * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            let g2 = (reference * &r).unwrap().sum_all().unwrap();
+            let g2 = g2.backward().unwrap();
+            for (var, what) in [(&x, "input gradient"), (&k, "kernel gradient")] {
+                let (a, b) = (values(g1.get(var).unwrap()), values(g2.get(var).unwrap()));
+                assert_close(&a, &b, 1e-4, what);
+            }
+        }
+    }
+}

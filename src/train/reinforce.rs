@@ -1,0 +1,683 @@
+//! REINFORCE training of the Pose-DRL agent (POSE_DRL.md, "Training") with candle.
+//!
+//! Each update plays `batch_sequences` active-sequences of the train split with the
+//! sampling agent (the hand-written network, on every core), computes the returns,
+//! normalises them over the batch and takes one Adam step on
+//! `-mean(R_v (m_a cos(a - mu_a) + m_e cos(e - mu_e)) + R_c log p(c))`, with the
+//! gradient from candle's autodiff of the same network. The precisions rise linearly
+//! from `precision_start` to `precision_end`; the learning rate halves at 1/3 and 2/3 of
+//! the updates (the paper halves twice). Every `val_every` updates the greedy agent is
+//! scored on a fixed set of val sequences and the best weights are written out.
+//!
+//! Adam is written here (a few tensor ops) rather than taken from candle-nn because its
+//! moments must go into the checkpoint for `--resume`.
+//!
+//! Deterministic for a seed: every sequence and every action draw derives from
+//! (seed, update, sequence index), whatever thread plays it.
+
+use super::env::{ActiveSequence, EnvSettings, PlaySettings, Player, SequenceSpec, play};
+use super::net::TrainNet;
+use super::rewards::{normalise, returns};
+use crate::algo::agent::config::{AgentConfig, Mode};
+use crate::algo::agent::network::{NetShape, PolicyNet};
+use crate::algo::agent::pose_drl::{Acting, PoseDrlAgent, StepSample};
+use crate::algo::rig::Rig;
+use crate::sim::world::scene::mix64;
+use crate::sim::world::{SceneKind, Split};
+use anyhow::{Context, Result, bail};
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::VarMap;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// Training settings.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct TrainConfig {
+    /// The agent being trained.
+    pub agent: AgentConfig,
+    /// The environment.
+    pub env: EnvSettings,
+    /// Active-sequences in total (an update takes `batch_sequences`).
+    pub episodes: usize,
+    /// Active-sequences per update (paper: 5).
+    pub batch_sequences: usize,
+    /// Adam learning rate at the start.
+    pub learning_rate: f64,
+    /// Von Mises precisions (azimuth, elevation) at the start (paper: 1, 10).
+    pub precision_start: [f64; 2],
+    /// ... and at the end (paper: 25, 50).
+    pub precision_end: [f64; 2],
+    /// Updates between validations.
+    pub val_every: usize,
+    /// Val active-sequences per validation.
+    pub val_sequences: usize,
+    /// Train scenes per kind the sequences are drawn from.
+    pub train_scenes: u32,
+    /// Val scenes per kind.
+    pub val_scenes: u32,
+    /// Seed of everything.
+    pub seed: u64,
+    /// Threads playing episodes.
+    pub threads: usize,
+}
+
+impl TrainConfig {
+    /// Defaults for a mode (the learning rate and episode count are ours, tuned on val).
+    pub fn new(mode: Mode) -> Self {
+        Self {
+            agent: AgentConfig::paper(mode),
+            env: EnvSettings::default(),
+            episodes: 2000,
+            batch_sequences: 5,
+            learning_rate: 1e-4,
+            precision_start: [1.0, 10.0],
+            precision_end: [25.0, 50.0],
+            val_every: 20,
+            val_sequences: 30,
+            train_scenes: 200,
+            val_scenes: 10,
+            seed: 0,
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        }
+    }
+
+    /// Number of updates.
+    pub fn updates(&self) -> usize {
+        self.episodes.div_ceil(self.batch_sequences.max(1))
+    }
+
+    fn validate(&self) -> Result<()> {
+        self.agent.validate().map_err(anyhow::Error::msg)?;
+        if self.episodes == 0 || self.batch_sequences == 0 || self.val_every == 0 {
+            bail!("episodes, batch_sequences and val_every must be at least 1");
+        }
+        if !(self.learning_rate > 0.0 && self.learning_rate < 1.0) {
+            bail!("learning rate {}: expected 0 < lr < 1", self.learning_rate);
+        }
+        if self.train_scenes == 0 || self.val_scenes == 0 || self.val_sequences == 0 {
+            bail!("train_scenes, val_scenes and val_sequences must be at least 1");
+        }
+        Ok(())
+    }
+}
+
+/// What one update or validation measured.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Progress {
+    /// Updates done.
+    pub update: usize,
+    /// Mean end reward 1 - err_k / err_1 over the batch's active-views.
+    pub reward: f64,
+    /// Mean error of the batch's active-views, mm.
+    pub error_mm: f64,
+    /// Mean views per active-view.
+    pub views: f64,
+    /// The latest validation error (greedy), mm.
+    pub val_error_mm: f64,
+    /// The latest validation views.
+    pub val_views: f64,
+    /// The best validation score so far (error over the better baseline's).
+    pub best_val_score: f64,
+}
+
+/// The trainer's state.
+pub struct Trainer {
+    cfg: TrainConfig,
+    rig: Rig,
+    shape: NetShape,
+    device: Device,
+    net: TrainNet,
+    vars: Vec<(String, Var)>,
+    adam_m: Vec<Tensor>,
+    adam_v: Vec<Tensor>,
+    update: usize,
+    best_val: f64,
+    val_specs: Vec<SequenceSpec>,
+    val_baseline: Vec<f64>,
+}
+
+/// A played decision with its normalised returns.
+struct Scored {
+    sample: StepSample,
+    view: Option<f64>,
+    stop: f64,
+}
+
+fn lerp(a: [f64; 2], b: [f64; 2], f: f64) -> [f64; 2] {
+    [a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f]
+}
+
+/// The spec of sequence `i` of a stream (train: update-dependent; val: fixed).
+fn spec_for(seed: u64, split: Split, scenes: u32, i: u64) -> SequenceSpec {
+    let s = mix64(seed ^ mix64(i ^ ((split as u64) << 56)));
+    SequenceSpec {
+        kind: SceneKind::ALL[(s % 3) as usize],
+        split,
+        scene: ((s >> 8) % u64::from(scenes)) as u32,
+        seed: mix64(s),
+    }
+}
+
+/// Plays `specs` on `threads` threads with copies of `agent`; results in spec order.
+pub fn play_all<T: Send>(
+    specs: &[SequenceSpec],
+    threads: usize,
+    agent: &PoseDrlAgent,
+    rig: &Rig,
+    env: &EnvSettings,
+    work: impl Fn(&mut PoseDrlAgent, &ActiveSequence, &mut Player, usize) -> T + Sync,
+) -> Vec<T> {
+    let threads = threads.clamp(1, specs.len().max(1));
+    let mut slots: Vec<Option<T>> = (0..specs.len()).map(|_| None).collect();
+    std::thread::scope(|scope| {
+        let chunks: Vec<_> = slots
+            .chunks_mut(specs.len().div_ceil(threads).max(1))
+            .enumerate()
+            .map(|(c, chunk)| {
+                let mut a = agent.clone();
+                let work = &work;
+                let base = c * specs.len().div_ceil(threads).max(1);
+                scope.spawn(move || {
+                    let mut player = Player::new(env);
+                    for (j, slot) in chunk.iter_mut().enumerate() {
+                        let seq = ActiveSequence::new(specs[base + j], rig, env);
+                        *slot = Some(work(&mut a, &seq, &mut player, base + j));
+                    }
+                })
+            })
+            .collect();
+        for h in chunks {
+            let _ = h.join();
+        }
+    });
+    slots.into_iter().flatten().collect()
+}
+
+impl Trainer {
+    /// A fresh trainer (Xavier init from the seed), or one resumed from a checkpoint.
+    pub fn new(cfg: TrainConfig, rig: Rig, resume: Option<&Path>) -> Result<Self> {
+        cfg.validate()?;
+        let device = Device::Cpu;
+        let shape = PoseDrlAgent::net_shape(&cfg.agent, cfg.env.channels);
+        let varmap = VarMap::new();
+        let net = TrainNet::new(&varmap, shape, cfg.seed, &device)?;
+        let mut vars: Vec<(String, Var)> = varmap
+            .data()
+            .lock()
+            .map_err(|_| anyhow::anyhow!("variable map poisoned"))?
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let zeros = |v: &Var| v.as_tensor().zeros_like();
+        let adam_m = vars
+            .iter()
+            .map(|(_, v)| zeros(v))
+            .collect::<candle_core::Result<_>>()?;
+        let adam_v = vars
+            .iter()
+            .map(|(_, v)| zeros(v))
+            .collect::<candle_core::Result<_>>()?;
+        let val_specs = (0..cfg.val_sequences as u64)
+            .map(|i| spec_for(cfg.seed, Split::Val, cfg.val_scenes, i))
+            .collect();
+        let mut t = Self {
+            cfg,
+            rig,
+            shape,
+            device,
+            net,
+            vars,
+            adam_m,
+            adam_v,
+            update: 0,
+            best_val: f64::INFINITY,
+            val_specs,
+            val_baseline: Vec::new(),
+        };
+        if let Some(path) = resume {
+            t.load_checkpoint(path)?;
+        }
+        Ok(t)
+    }
+
+    /// Updates done so far.
+    pub fn update(&self) -> usize {
+        self.update
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+
+    fn policy(&self) -> Result<PolicyNet> {
+        Ok(self.net.to_policy()?)
+    }
+
+    fn agent(&self, acting: Acting) -> Result<PoseDrlAgent> {
+        Ok(PoseDrlAgent::new(
+            self.cfg.agent.clone(),
+            self.policy()?,
+            &self.rig,
+            acting,
+            0,
+        )?)
+    }
+
+    fn play_settings(&self) -> PlaySettings {
+        PlaySettings {
+            mode: self.cfg.agent.mode,
+            max_views: self.cfg.agent.max_views,
+            multi_reward: self.cfg.agent.multi_reward,
+        }
+    }
+
+    /// One REINFORCE update; returns the batch's figures.
+    pub fn step(&mut self) -> Result<Progress> {
+        let updates = self.cfg.updates();
+        let frac = self.update as f64 / (updates.max(2) - 1) as f64;
+        let [ma, me] = lerp(
+            self.cfg.precision_start,
+            self.cfg.precision_end,
+            frac.min(1.0),
+        );
+        let agent = self.agent(Acting::Sample {
+            azimuth_precision: ma,
+            elevation_precision: me,
+        })?;
+        let b = self.cfg.batch_sequences;
+        let specs: Vec<SequenceSpec> = (0..b)
+            .map(|i| {
+                spec_for(
+                    self.cfg.seed,
+                    Split::Train,
+                    self.cfg.train_scenes,
+                    (self.update * b + i) as u64,
+                )
+            })
+            .collect();
+        let ps = self.play_settings();
+        let agent_cfg = self.cfg.agent.clone();
+        let played = play_all(
+            &specs,
+            self.cfg.threads,
+            &agent,
+            &self.rig,
+            &self.cfg.env,
+            |a, seq, player, i| {
+                a.reseed(mix64(specs[i].seed ^ 0xAC7));
+                a.record(true);
+                let rec = play(seq, &self.rig, a, &ps, player);
+                (rec, a.take_samples())
+            },
+        );
+        // Returns, aligned with the recorded decisions.
+        let mut scored = Vec::new();
+        let (mut reward, mut error, mut views, mut n_av) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for (records, samples) in played {
+            let mut samples = samples.into_iter();
+            for r in &records {
+                let e = &r.reward_errors;
+                reward += 1.0 - e[e.len() - 1] / e[0].max(1e-6);
+                error += r.error_mm;
+                views += r.views() as f64;
+                n_av += 1.0;
+                for d in returns(r, &agent_cfg) {
+                    let Some(sample) = samples.next() else {
+                        bail!("internal: fewer recorded decisions than the play made");
+                    };
+                    scored.push((d.step, sample, d.view, d.stop));
+                }
+            }
+        }
+        let mut view_returns: Vec<(usize, f64)> = scored
+            .iter()
+            .filter_map(|s| s.2.map(|v| (s.0, v)))
+            .collect();
+        let mut stop_returns: Vec<(usize, f64)> = scored.iter().map(|s| (s.0, s.3)).collect();
+        normalise(&mut view_returns, agent_cfg.return_norm);
+        normalise(&mut stop_returns, agent_cfg.return_norm);
+        let mut vi = view_returns.into_iter();
+        let batch: Vec<Scored> = scored
+            .into_iter()
+            .zip(stop_returns)
+            .map(|((_, sample, view, _), (_, stop))| Scored {
+                view: view.and_then(|_| vi.next().map(|v| v.1)),
+                stop,
+                sample,
+            })
+            .collect();
+        self.apply_gradient(&batch)?;
+        self.update += 1;
+        Ok(Progress {
+            update: self.update,
+            reward: reward / n_av.max(1.0),
+            error_mm: error / n_av.max(1.0),
+            views: views / n_av.max(1.0),
+            val_error_mm: f64::NAN,
+            val_views: f64::NAN,
+            best_val_score: self.best_val,
+        })
+    }
+
+    /// Learning rate at the current update.
+    fn learning_rate(&self) -> f64 {
+        let third = self.cfg.updates().div_ceil(3).max(1);
+        self.cfg.learning_rate * 0.5f64.powi((self.update / third).min(2) as i32)
+    }
+
+    fn apply_gradient(&mut self, batch: &[Scored]) -> Result<()> {
+        if batch.is_empty() {
+            return Ok(());
+        }
+        const CHUNK: usize = 48;
+        let n_total = batch.len() as f64;
+        let kappa = self.rig.kappa();
+        let mut grads: Vec<Option<Tensor>> = vec![None; self.vars.len()];
+        let s = self.shape;
+        for chunk in batch.chunks(CHUNK) {
+            let n = chunk.len();
+            let mut feats = Vec::with_capacity(n * s.feature_len());
+            let mut vecs = Vec::with_capacity(n * s.vector);
+            let mut cols = [const { Vec::new() }; 7];
+            for x in chunk {
+                feats.extend_from_slice(&x.sample.features);
+                vecs.extend_from_slice(&x.sample.vector);
+                let vals = [
+                    x.sample.azimuth,
+                    x.sample.elevation,
+                    x.sample.precision[0],
+                    x.sample.precision[1],
+                    x.view.unwrap_or(0.0) as f32,
+                    x.stop as f32,
+                    f32::from(u8::from(x.sample.stop)),
+                ];
+                for (c, v) in cols.iter_mut().zip(vals) {
+                    c.push(v);
+                }
+            }
+            let dev = &self.device;
+            let col = |i: usize| Tensor::from_slice(&cols[i], (n, 1), dev);
+            let f = Tensor::from_vec(feats, (n, s.channels, s.height, s.width), dev)?;
+            let v = Tensor::from_vec(vecs, (n, s.vector), dev)?;
+            let (view, p) = self.net.forward(&f, &v)?;
+            let mu_a = view.narrow(1, 0, 1)?.affine(std::f64::consts::PI, 0.0)?;
+            let mu_e = view.narrow(1, 1, 1)?.affine(kappa, 0.0)?;
+            let va = (col(0)? - mu_a)?.cos()?.mul(&col(2)?)?;
+            let ve = (col(1)? - mu_e)?.cos()?.mul(&col(3)?)?;
+            let view_term = (va + ve)?.mul(&col(4)?)?;
+            let p = p.clamp(1e-6, 1.0 - 1e-6)?;
+            let c = col(6)?;
+            let log_like =
+                (c.mul(&p.log()?)? + c.affine(-1.0, 1.0)?.mul(&p.affine(-1.0, 1.0)?.log()?)?)?;
+            let stop_term = log_like.mul(&col(5)?)?;
+            let loss = ((view_term + stop_term)?
+                .sum_all()?
+                .affine(-1.0 / n_total, 0.0))?;
+            let g = loss.backward()?;
+            for ((_, var), acc) in self.vars.iter().zip(grads.iter_mut()) {
+                // Detached: a gradient must not keep the chunk's graph alive.
+                if let Some(gi) = g.get(var.as_tensor()).map(Tensor::detach) {
+                    *acc = Some(match acc.take() {
+                        Some(a) => (a + gi)?.detach(),
+                        None => gi,
+                    });
+                }
+            }
+        }
+        // Adam (beta 0.9 / 0.999, eps 1e-8).
+        let t = (self.update + 1) as i32;
+        let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8);
+        let lr = self.learning_rate();
+        for (i, (_, var)) in self.vars.iter().enumerate() {
+            let Some(g) = grads[i].take() else { continue };
+            let m = ((self.adam_m[i].affine(b1, 0.0))? + g.affine(1.0 - b1, 0.0)?)?;
+            let v = ((self.adam_v[i].affine(b2, 0.0))? + g.sqr()?.affine(1.0 - b2, 0.0)?)?;
+            let m_hat = m.affine(1.0 / (1.0 - b1.powi(t)), 0.0)?;
+            let v_hat = v.affine(1.0 / (1.0 - b2.powi(t)), 0.0)?;
+            let delta = m_hat.div(&(v_hat.sqrt()? + eps)?)?.affine(lr, 0.0)?;
+            var.set(&(var.as_tensor() - delta)?.detach())?;
+            self.adam_m[i] = m.detach();
+            self.adam_v[i] = v.detach();
+        }
+        Ok(())
+    }
+
+    /// Scores the greedy agent on the fixed val sequences: (mean error mm, mean views).
+    pub fn validate(&self) -> Result<(f64, f64)> {
+        let agent = self.agent(Acting::Greedy)?;
+        let ps = self.play_settings();
+        let per_seq = play_all(
+            &self.val_specs,
+            self.cfg.threads,
+            &agent,
+            &self.rig,
+            &self.cfg.env,
+            |a, seq, player, _| {
+                let rec = play(seq, &self.rig, a, &ps, player);
+                let e: f64 = rec.iter().map(|r| r.error_mm).sum();
+                let v: f64 = rec.iter().map(|r| r.views() as f64).sum();
+                (e, v, rec.len() as f64)
+            },
+        );
+        let n: f64 = per_seq.iter().map(|x| x.2).sum::<f64>().max(1.0);
+        Ok((
+            per_seq.iter().map(|x| x.0).sum::<f64>() / n,
+            per_seq.iter().map(|x| x.1).sum::<f64>() / n,
+        ))
+    }
+
+    /// The better baseline's val error (min of Random and Max-Azim) for k = 1..=max
+    /// views, on the same val sequences and first views.
+    fn baseline_errors(&self) -> Vec<f64> {
+        let ps = self.play_settings();
+        let seqs: Vec<ActiveSequence> = self
+            .val_specs
+            .iter()
+            .map(|s| ActiveSequence::new(*s, &self.rig, &self.cfg.env))
+            .collect();
+        let mut player = Player::new(&self.cfg.env);
+        (1..=self.cfg.agent.max_views)
+            .map(|k| {
+                let mut mean = |make: &dyn Fn(u64) -> Box<dyn crate::algo::policy::Policy>| {
+                    let (mut e, mut n) = (0.0, 0.0);
+                    for seq in &seqs {
+                        let mut p = make(seq.spec().seed);
+                        for r in play(seq, &self.rig, p.as_mut(), &ps, &mut player) {
+                            e += r.error_mm;
+                            n += 1.0;
+                        }
+                    }
+                    e / f64::max(n, 1.0)
+                };
+                let random = mean(&|s| Box::new(crate::algo::policy::RandomPolicy::new(k, s)));
+                let max_azim = mean(&|s| Box::new(crate::algo::policy::MaxAzimPolicy::new(k, s)));
+                random.min(max_azim)
+            })
+            .collect()
+    }
+
+    /// Validates; writes `out` when the val score is the best so far. The score is the
+    /// greedy agent's val error over the better baseline's (Random or Max-Azim) at
+    /// k = its average views rounded up: the done-when criterion of the method,
+    /// measured on val. Returns (error, views, score, whether it was the best).
+    pub fn validate_and_keep(
+        &mut self,
+        out: &Path,
+        meta: &HashMap<String, String>,
+    ) -> Result<(f64, f64, f64, bool)> {
+        if self.val_baseline.is_empty() {
+            self.val_baseline = self.baseline_errors();
+        }
+        let (e, v) = self.validate()?;
+        let k = ((v - 1e-9).ceil().max(1.0) as usize).min(self.val_baseline.len());
+        let score = e / self.val_baseline[k - 1].max(1e-9);
+        let best = score < self.best_val;
+        if best {
+            self.best_val = score;
+            let mut m = meta.clone();
+            m.insert("val_error_mm".into(), format!("{e:.2}"));
+            m.insert("val_views".into(), format!("{v:.3}"));
+            m.insert("val_score".into(), format!("{score:.4}"));
+            m.insert("update".into(), self.update.to_string());
+            self.save_weights(out, &m)?;
+        }
+        Ok((e, v, score, best))
+    }
+
+    /// The best validation score so far (error over the better baseline's).
+    pub fn best_val(&self) -> f64 {
+        self.best_val
+    }
+
+    /// Writes the current weights with `meta` (plus the agent configuration).
+    pub fn save_weights(&self, path: &Path, meta: &HashMap<String, String>) -> Result<()> {
+        let mut m = meta.clone();
+        m.insert(
+            "agent_config".into(),
+            serde_json::to_string(&self.cfg.agent)?,
+        );
+        m.insert("channels".into(), self.shape.channels.to_string());
+        self.policy()?
+            .save(path, &m)
+            .with_context(|| format!("writing {}", path.display()))
+    }
+
+    /// Where the resumable checkpoint of `out` goes.
+    pub fn checkpoint_path(out: &Path) -> PathBuf {
+        out.with_extension("ckpt.safetensors")
+    }
+
+    /// Writes weights, Adam moments and counters for `--resume`.
+    pub fn save_checkpoint(&self, path: &Path) -> Result<()> {
+        let mut tensors: HashMap<String, Tensor> = HashMap::new();
+        for (i, (name, var)) in self.vars.iter().enumerate() {
+            tensors.insert(name.clone(), var.as_tensor().clone());
+            tensors.insert(format!("adam.m.{name}"), self.adam_m[i].clone());
+            tensors.insert(format!("adam.v.{name}"), self.adam_v[i].clone());
+        }
+        tensors.insert(
+            "trainer.state".into(),
+            Tensor::new(&[self.update as f64, self.best_val], &self.device)?,
+        );
+        candle_core::safetensors::save(&tensors, path)
+            .with_context(|| format!("writing checkpoint {}", path.display()))
+    }
+
+    fn load_checkpoint(&mut self, path: &Path) -> Result<()> {
+        let t = candle_core::safetensors::load(path, &self.device)
+            .with_context(|| format!("reading checkpoint {}", path.display()))?;
+        let get = |name: &str| {
+            t.get(name)
+                .with_context(|| format!("checkpoint {}: no tensor `{name}`", path.display()))
+        };
+        for (i, (name, var)) in self.vars.iter().enumerate() {
+            for (what, dst) in [
+                (name.clone(), None),
+                (format!("adam.m.{name}"), Some(0)),
+                (format!("adam.v.{name}"), Some(1)),
+            ] {
+                let x = get(&what)?;
+                if x.dims() != var.as_tensor().dims() || x.dtype() != DType::F32 {
+                    bail!(
+                        "checkpoint {}: `{what}` is {:?} {:?}, expected {:?} f32",
+                        path.display(),
+                        x.dims(),
+                        x.dtype(),
+                        var.as_tensor().dims()
+                    );
+                }
+                match dst {
+                    None => var.set(x)?,
+                    Some(0) => self.adam_m[i] = x.clone(),
+                    Some(_) => self.adam_v[i] = x.clone(),
+                }
+            }
+        }
+        let state = get("trainer.state")?.to_vec1::<f64>()?;
+        if state.len() != 2 {
+            bail!(
+                "checkpoint {}: `trainer.state` must hold 2 values",
+                path.display()
+            );
+        }
+        self.update = state[0] as usize;
+        self.best_val = state[1];
+        Ok(())
+    }
+}
+
+/// Loads the configuration stored in a weights file's metadata.
+pub fn agent_config_of(meta: &HashMap<String, String>, path: &Path) -> Result<AgentConfig> {
+    let s = meta.get("agent_config").with_context(|| {
+        format!(
+            "{}: no `agent_config` in the safetensors metadata",
+            path.display()
+        )
+    })?;
+    let cfg: AgentConfig = serde_json::from_str(s)
+        .with_context(|| format!("{}: metadata `agent_config` is not valid", path.display()))?;
+    cfg.validate()
+        .map_err(|e| anyhow::anyhow!("{}: agent_config: {e}", path.display()))?;
+    Ok(cfg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny(mode: Mode) -> TrainConfig {
+        let mut c = TrainConfig::new(mode);
+        c.env.active_views = 2;
+        c.batch_sequences = 2;
+        c.episodes = 4;
+        c.val_sequences = 2;
+        c.threads = 2;
+        c
+    }
+
+    #[test]
+    fn training_is_deterministic_for_a_seed_and_changes_the_weights() {
+        let run = || {
+            let mut t = Trainer::new(tiny(Mode::Single), Rig::panoptic_hd(), None).unwrap();
+            let before = t.policy().unwrap();
+            t.step().unwrap();
+            (before, t.policy().unwrap())
+        };
+        let (a0, a1) = run();
+        let (_, b1) = run();
+        let flat = |p: &PolicyNet| -> Vec<f32> {
+            p.tensors()
+                .iter()
+                .flat_map(|t| t.2.iter().copied())
+                .collect()
+        };
+        assert_eq!(flat(&a1), flat(&b1), "same seed, different weights");
+        assert_ne!(flat(&a0), flat(&a1), "the update changed nothing");
+    }
+
+    #[test]
+    fn a_checkpoint_resumes_where_it_left_off() {
+        let dir = std::env::temp_dir().join(format!("ap-train-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let ck = dir.join("m.ckpt.safetensors");
+        let mut a = Trainer::new(tiny(Mode::Multi), Rig::panoptic_hd(), None).unwrap();
+        a.step().unwrap();
+        a.save_checkpoint(&ck).unwrap();
+        a.step().unwrap();
+        let mut b = Trainer::new(tiny(Mode::Multi), Rig::panoptic_hd(), Some(&ck)).unwrap();
+        assert_eq!(b.update(), 1);
+        b.step().unwrap();
+        let flat = |t: &Trainer| -> Vec<f32> {
+            t.policy()
+                .unwrap()
+                .tensors()
+                .iter()
+                .flat_map(|t| t.2.iter().copied())
+                .collect()
+        };
+        assert_eq!(flat(&a), flat(&b));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

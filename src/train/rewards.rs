@@ -1,0 +1,160 @@
+//! Rewards and returns of one active-view (POSE_DRL.md, "Rewards"), and their
+//! normalisation over a training batch.
+//!
+//! With errors err_1..err_k after each view and the end reward E = 1 - err_k / err_1:
+//! - viewpoint: 0 for a new camera, -epsilon for an already visited one, E at the end;
+//! - continue (paper): `1 - min_{j>t} err_j / err_t - tau` on each non-stop step, E at the
+//!   end; (code): a constant `-step_penalty` per non-stop step, E at the end.
+//!
+//! Returns are the undiscounted sums of the rewards from a step to the end.
+
+use super::env::ActiveViewRecord;
+use crate::algo::agent::config::{AgentConfig, ReturnNorm, RewardKind};
+
+/// The returns of one decision.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DecisionReturn {
+    /// Return of the viewpoint action (None when the decision was to stop).
+    pub view: Option<f64>,
+    /// Return of the continue action.
+    pub stop: f64,
+    /// Step index within the active-view (0 = decided at the first view).
+    pub step: usize,
+}
+
+/// The returns of every decision the policy made in `r` (a forced stop at the most
+/// views is no decision).
+pub fn returns(r: &ActiveViewRecord, cfg: &AgentConfig) -> Vec<DecisionReturn> {
+    let e = &r.reward_errors;
+    let k = e.len();
+    if k == 0 {
+        return Vec::new();
+    }
+    let end = 1.0 - e[k - 1] / e[0].max(1e-6);
+    // Rewards of the k - 1 "take another view" steps.
+    let view_reward: Vec<f64> = (0..k - 1)
+        .map(|t| {
+            if r.revisits.get(t).copied().unwrap_or(false) {
+                -cfg.revisit_penalty
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let stop_reward: Vec<f64> = (0..k - 1)
+        .map(|t| match cfg.reward {
+            RewardKind::Paper => {
+                let best_later = e[t + 1..].iter().copied().fold(f64::INFINITY, f64::min);
+                1.0 - best_later / e[t].max(1e-6) - cfg.tau
+            }
+            RewardKind::Code => -cfg.step_penalty,
+        })
+        .collect();
+    let decisions = k - usize::from(r.forced_stop);
+    (0..decisions)
+        .map(|t| {
+            let later = t.min(k - 1);
+            DecisionReturn {
+                view: (t < k - 1).then(|| view_reward[t..].iter().sum::<f64>() + end),
+                stop: stop_reward[later..].iter().sum::<f64>() + end,
+                step: t,
+            }
+        })
+        .collect()
+}
+
+/// Normalises returns in place to zero mean and unit variance: over everything
+/// (`Batch`) or per step index (`PerStep`). Groups of one value become 0.
+pub fn normalise(values: &mut [(usize, f64)], how: ReturnNorm) {
+    let groups: Vec<usize> = match how {
+        ReturnNorm::Batch => vec![usize::MAX],
+        ReturnNorm::PerStep => {
+            let mut s: Vec<usize> = values.iter().map(|v| v.0).collect();
+            s.sort_unstable();
+            s.dedup();
+            s
+        }
+    };
+    for g in groups {
+        let member = |step: usize| g == usize::MAX || step == g;
+        let (mut n, mut sum) = (0.0, 0.0);
+        for v in values.iter().filter(|v| member(v.0)) {
+            n += 1.0;
+            sum += v.1;
+        }
+        if n == 0.0 {
+            continue;
+        }
+        let mean = sum / n;
+        let var = values
+            .iter()
+            .filter(|v| member(v.0))
+            .map(|v| (v.1 - mean).powi(2))
+            .sum::<f64>()
+            / n;
+        let sd = var.sqrt().max(1e-8);
+        for v in values.iter_mut().filter(|v| member(v.0)) {
+            v.1 = if n > 1.0 { (v.1 - mean) / sd } else { 0.0 };
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algo::agent::config::Mode;
+
+    fn record(errors: &[f64], revisits: &[bool], forced: bool) -> ActiveViewRecord {
+        ActiveViewRecord {
+            cameras: (0..errors.len()).collect(),
+            revisits: revisits.to_vec(),
+            reward_errors: errors.to_vec(),
+            error_mm: *errors.last().unwrap(),
+            forced_stop: forced,
+        }
+    }
+
+    #[test]
+    fn paper_returns_of_a_three_view_active_view() {
+        let cfg = AgentConfig::paper(Mode::Single);
+        let r = returns(&record(&[100.0, 80.0, 90.0], &[false, true], false), &cfg);
+        assert_eq!(r.len(), 3);
+        let end = 1.0 - 90.0 / 100.0;
+        // Step 0: later best 80 -> 1 - 0.8 - tau; step 1: later best 90 -> 1 - 90/80 - tau.
+        let c0 = 1.0 - 0.8 - 0.07;
+        let c1 = 1.0 - 90.0 / 80.0 - 0.07;
+        assert!((r[0].stop - (c0 + c1 + end)).abs() < 1e-12);
+        assert!((r[1].stop - (c1 + end)).abs() < 1e-12);
+        assert!((r[2].stop - end).abs() < 1e-12);
+        assert!((r[0].view.unwrap() - (-2.5 + end)).abs() < 1e-12);
+        assert!((r[1].view.unwrap() - (-2.5 + end)).abs() < 1e-12);
+        assert_eq!(r[2].view, None);
+    }
+
+    #[test]
+    fn a_forced_stop_is_no_decision_and_code_rewards_are_step_penalties() {
+        let mut cfg = AgentConfig::paper(Mode::Multi);
+        cfg.reward = RewardKind::Code;
+        let r = returns(&record(&[100.0, 50.0], &[false], true), &cfg);
+        assert_eq!(r.len(), 1);
+        assert!((r[0].stop - (-0.0625 + 0.5)).abs() < 1e-12);
+        assert_eq!(r[0].view, Some(0.5));
+        // A single view that stopped at once: E = 0.
+        let r = returns(&record(&[100.0], &[], false), &cfg);
+        assert_eq!((r.len(), r[0].stop, r[0].view), (1, 0.0, None));
+    }
+
+    #[test]
+    fn normalisation_gives_zero_mean_unit_variance() {
+        let mut v = vec![(0, 1.0), (1, 2.0), (0, 3.0), (1, 6.0)];
+        normalise(&mut v, ReturnNorm::Batch);
+        let mean: f64 = v.iter().map(|x| x.1).sum::<f64>() / 4.0;
+        let var: f64 = v.iter().map(|x| (x.1 - mean).powi(2)).sum::<f64>() / 4.0;
+        assert!(mean.abs() < 1e-12 && (var - 1.0).abs() < 1e-12);
+        let mut v = vec![(0, 1.0), (1, 2.0), (0, 3.0), (1, 6.0), (2, 9.0)];
+        normalise(&mut v, ReturnNorm::PerStep);
+        assert_eq!(v[0].1, -1.0);
+        assert_eq!(v[2].1, 1.0);
+        assert_eq!(v[4].1, 0.0);
+    }
+}
