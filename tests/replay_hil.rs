@@ -114,7 +114,9 @@ fn check(report: &serde_json::Value, record: &serde_json::Value, twin: &serde_js
     // and no deadline missed by the loop's own work: a late start, or a stall of the
     // host (CPU time, the steal count, or the other CPU's stall witness says so; a
     // 100,000-cycle bench saw the whole VM stop for 36-52 ms about once per 500 s) is
-    // not the loop's. The policy decides off the cycle.
+    // not the loop's. An own miss needs a cycle's CPU time beyond the 10 ms period, over
+    // 50x the typical p99 of its work (about 180 us), and the policy decides off the
+    // cycle, so a loaded machine does not make one.
     common::assert_cycle_work_within_budget(report);
     let (own_misses, own_overruns) = common::print_deadlines(report);
     assert_eq!(

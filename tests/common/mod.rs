@@ -87,9 +87,12 @@ pub fn services_with_prefix(prefix: &str) -> Vec<String> {
 }
 
 /// Asserts that a run's (a `demo --json` report) cycle work stayed within its budget at
-/// p99. Single cycles over budget are not asserted: this VM's kernel charges CPU time
-/// stolen by the hypervisor to the running thread (no paravirt steal accounting), and
-/// the steal count's 10 ms tick is too coarse to excuse a 2-10 ms stall.
+/// p99. The margin is wide: the cycle's work is about 25 us at p50 and 180 us at p99 on
+/// a 2-core AMD EPYC (`active-pose demo`), against the 2 ms budget, so the p99 may grow
+/// 10x on a slower or loaded machine before this fails. Single cycles over budget are
+/// not asserted: this VM's kernel charges CPU time stolen by the hypervisor to the
+/// running thread (no paravirt steal accounting), and the steal count's 10 ms tick is
+/// too coarse to excuse a 2-10 ms stall.
 #[allow(dead_code)] // used by some of the test binaries that include this module
 pub fn assert_cycle_work_within_budget(report: &serde_json::Value) {
     let cycle = report["budget_table"]
