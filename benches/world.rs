@@ -1,5 +1,5 @@
-//! Synthetic world benchmarks: simulated estimates per second (issue: at least 20,000
-//! (camera, person, instant) estimates per second on one core), body generation and
+//! Synthetic world benchmarks: simulated estimates per second (the target is at least
+//! 20,000 (camera, person, instant) estimates per second on one core), body generation and
 //! feature map rendering.
 
 use active_pose::algo::rig::Rig;

@@ -1,4 +1,4 @@
-//! Hostile and broken input (issue #6, item 2): every kind is dropped and counted, or
+//! Hostile and broken input: every kind is dropped and counted, or
 //! refused with an error naming the file, the field and the value; never a panic and
 //! never an unsafe setpoint.
 //!

@@ -1,16 +1,16 @@
 //! The soak's short version: `active-pose soak` for 2.4 minutes of the loop's clock at
 //! time scale 5 (gimbal and drone, about 30 s of real time each), plus start-up,
-//! one after the other. The long run (2 h each) is done by hand; its figures are in the
-//! README ("Soak").
+//! one after the other. The long run (2 h each) is done by hand; its figures are in
+//! benches/REPORT.md.
 //!
 //! What holds: the anonymous resident memory (heap, stacks) of the controller and of
-//! firmware-sim grew less than 256 KiB after a 1-minute warm-up (the issue allows 1 MiB
-//! over 2 hours; a leak of 32 bytes per cycle would show here); their whole VmRSS less
+//! firmware-sim grew less than 256 KiB after a 1-minute warm-up (the 2-hour soak allows
+//! 1 MiB; a leak of 32 bytes per cycle would show here); their whole VmRSS less
 //! than 4 MiB (after so short a warm-up, a slot of iceoryx2's shared sample pool, one
 //! 3.6 MB observation, may still be touched for the first time); the vehicle flown
 //! throughout; and every active-view produced a scored estimate. Overruns, missed
 //! deadlines and dropped frames are printed, not asserted: at these periods (1-2 ms of
-//! real time) a host stall counts against them (README "Soak").
+//! real time) a host stall counts against them (docs/safety.md, "Soak").
 
 mod common;
 
@@ -70,7 +70,7 @@ fn soak(mode: &str, time_scale: &str) -> serde_json::Value {
     // The criteria one by one, for a message that says which failed.
     let counters = &report["session"]["counters"];
     // Printed, not asserted: at a 1-2 ms period a stolen vCPU, which this VM charges to
-    // the running thread, counts as the loop's own work (README "Soak").
+    // the running thread, counts as the loop's own work (docs/safety.md, "Soak").
     common::print_deadlines(&report["session"]);
     for process in ["controller_rss", "simulator_rss"] {
         let g = &report[process];
@@ -128,10 +128,9 @@ fn a_short_gimbal_soak_keeps_memory_flat_and_scores_every_active_view() {
 
 #[test]
 fn a_short_drone_soak_keeps_memory_flat_and_scores_every_active_view() {
-    // At time scale 5 the drone's 1 s offboard-loss failsafe is 0.2 s of real time:
-    // shorter than loading the policy, which used to leave the vehicle in Hold and the
-    // loop withholding every setpoint (0 active-views). The flight now switches back
-    // to offboard before the loop starts. (At 10, a 0.1 s host stall in flight would
-    // still strand it: not fixed, README "Soak".)
+    // At time scale 5 the drone's 1 s offboard-loss failsafe is 0.2 s of real time,
+    // shorter than loading the policy: the flight switches back to offboard before the
+    // loop starts. (At 10, a 0.1 s host stall in flight strands it in Hold; see
+    // docs/safety.md, "Soak".)
     soak("drone", "5");
 }

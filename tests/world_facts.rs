@@ -1,4 +1,4 @@
-//! The synthetic world shows the paper's qualitative facts (DESIGN.md, POSE_DRL.md) on
+//! The synthetic world shows the paper's qualitative facts (docs/world.md, docs/method.md) on
 //! several seeds of every scene kind. Without them an agent would have nothing to learn.
 
 use active_pose::algo::rig::Rig;

@@ -1,4 +1,4 @@
-//! Fusion of per-view pose estimates (POSE_DRL.md): the NaN-aware per-joint,
+//! Fusion of per-view pose estimates (docs/method.md): the NaN-aware per-joint,
 //! per-coordinate median over the visited views' estimates plus the previous fused pose.
 //!
 //! Allocation-free: the work buffers live on the stack, sized by [`MAX_FUSED`].
@@ -23,7 +23,7 @@ fn median(v: &mut [f32]) -> Option<f32> {
 }
 
 /// Fuses `views` (estimates of one person; an all-NaN pose is a view without a
-/// matched detection) with the `previous` fused pose, following POSE_DRL.md:
+/// matched detection) with the `previous` fused pose, following docs/method.md:
 /// per joint and coordinate the median of the present values; if no view has the
 /// person, the previous pose is carried forward; joints still missing get the mean of
 /// the present joints. Returns an all-missing pose only when nothing at all is known.

@@ -1,4 +1,4 @@
-//! Matching detections to people by appearance (POSE_DRL.md): the Hungarian algorithm on
+//! Matching detections to people by appearance (docs/method.md): the Hungarian algorithm on
 //! the cost c = ||u_j - m_l||^2 between a detection's instance feature and a person's
 //! appearance model; an assignment costing more than the threshold (0.5) means the
 //! person is not visible in this view.
@@ -8,7 +8,7 @@
 
 use crate::algo::skeleton::MAX_PEOPLE;
 
-/// Cost above which an assignment means "not visible here" (POSE_DRL.md: C = 0.5).
+/// Cost above which an assignment means "not visible here" (docs/method.md: C = 0.5).
 pub const COST_THRESHOLD: f32 = 0.5;
 
 /// Squared Euclidean distance between two features.

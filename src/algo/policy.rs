@@ -1,5 +1,5 @@
 //! Viewpoint policies behind one interface: given the active-view so far, pick the next
-//! viewpoint or stop. The baselines of POSE_DRL.md live here (Random, Max-Azim); the
+//! viewpoint or stop. The baselines of the paper (docs/method.md) live here (Random, Max-Azim); the
 //! learned Pose-DRL agent implements the same trait.
 //!
 //! Policies run inside the control cycle: `decide` must not allocate or block.
@@ -50,7 +50,7 @@ pub struct ViewEvidence<'a> {
     pub pose: Option<PoseEvidence<'a>>,
 }
 
-/// The target's poses that the single-target state may include (POSE_DRL.md).
+/// The target's poses that the single-target state may include (docs/method.md).
 #[derive(Clone, Copy, Debug)]
 pub struct PoseEvidence<'a> {
     /// The current view's estimate of the target (all-missing if not matched).

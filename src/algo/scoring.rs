@@ -1,7 +1,7 @@
 //! Scoring fused estimates against ground truth (simulation only): each true person is
 //! matched to the fused track whose root is nearest (Hungarian on root distance), and
 //! scored with root-aligned MPJPE; a person without a track within reach counts as the
-//! placeholder (POSE_DRL.md), so misses are penalised.
+//! placeholder (docs/method.md), so misses are penalised.
 
 use crate::algo::matching::assign;
 use crate::algo::skeleton::{JOINTS, MAX_PEOPLE, Pose, ROOT};

@@ -82,7 +82,7 @@ impl Pose {
         (0..JOINTS).filter(|&j| self.has(j)).count()
     }
 
-    /// Replaces missing joints by the mean of the present ones (POSE_DRL.md fill rule).
+    /// Replaces missing joints by the mean of the present ones (docs/method.md fill rule).
     /// Returns false and leaves the pose unchanged when no joint is present.
     pub fn fill_missing(&mut self) -> bool {
         let mut sum = Vector3::zeros();
@@ -113,7 +113,7 @@ impl Pose {
         }
     }
 
-    /// Root-aligned mean per-joint position error in mm (POSE_DRL.md): the estimate is
+    /// Root-aligned mean per-joint position error in mm (docs/method.md): the estimate is
     /// translated so its BodyCenter coincides with the ground truth's, then the Euclidean
     /// distances are averaged over the joints present in the ground truth. A missing
     /// estimate joint is filled first; an estimate without a root counts as the

@@ -1,4 +1,4 @@
-//! The messages between processes (DESIGN.md, "Data flow"). Every one is a fixed-size
+//! The messages between processes (docs/architecture.md, "Data flow"). Every one is a fixed-size
 //! `#[repr(C)]` type sent zero-copy over iceoryx2 shared memory and read in place.
 //! Every field states its unit and frame; every message is timestamped with the
 //! monotonic clock of the sender ([`crate::platform::clock`]), in ns.

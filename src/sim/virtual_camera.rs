@@ -5,7 +5,7 @@
 //! is served as that physical camera, exactly as the Panoptic replay serves the nearest
 //! real camera; any other pose is rendered as a free camera.
 //!
-//! Two clock modes (DESIGN.md): in time-freeze mode the scene shows one instant until
+//! Two clock modes (docs/world.md): in time-freeze mode the scene shows one instant until
 //! [`VirtualCamera::advance`] moves it to the next time-freeze (the controller has
 //! finished an active-view); in real-time mode the scene moves on with the clock, so
 //! travel time costs accuracy.

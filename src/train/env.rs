@@ -1,5 +1,5 @@
 //! The offline Pose-DRL environment: active-sequences on the synthetic world, played by
-//! any [`Policy`] exactly as POSE_DRL.md describes. Used by training and evaluation; the
+//! any [`Policy`] exactly as docs/method.md describes. Used by training and evaluation; the
 //! real-time loop runs the same policies against live observations instead.
 //!
 //! An active-sequence is `active_views` time-freezes `spacing_s` apart. In each, the
@@ -26,7 +26,7 @@ use crate::sim::world::{Estimator, EstimatorParams, Scene, SceneKind, Split, Vie
 use rand::prelude::*;
 use rand_chacha::ChaCha8Rng;
 
-/// Instance features per appearance model (POSE_DRL.md: L = 10).
+/// Instance features per appearance model (docs/method.md: L = 10).
 pub const MODEL_SAMPLES: usize = 10;
 
 /// How active-sequences are laid out.

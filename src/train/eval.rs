@@ -1,4 +1,4 @@
-//! The Table 1 analog of POSE_DRL.md on the synthetic world, and the error-versus-views
+//! The Table 1 analog of the paper (docs/method.md) on the synthetic world, and the error-versus-views
 //! curve (the paper's Fig. 4 left).
 //!
 //! Rows: Pose-DRL auto (greedy, its own stop), Pose-DRL fixed at k = the auto mode's

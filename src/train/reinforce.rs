@@ -1,4 +1,4 @@
-//! REINFORCE training of the Pose-DRL agent (POSE_DRL.md, "Training") with candle.
+//! REINFORCE training of the Pose-DRL agent (docs/method.md, "Training") with candle.
 //!
 //! Each update plays `batch_sequences` active-sequences of the train split with the
 //! sampling agent (the hand-written network, on every core), computes the returns,

@@ -1,4 +1,4 @@
-//! Rewards and returns of one active-view (POSE_DRL.md, "Rewards"), and their
+//! Rewards and returns of one active-view (docs/method.md, "Rewards"), and their
 //! normalisation over a training batch.
 //!
 //! With errors err_1..err_k after each view and the end reward E = 1 - err_k / err_1:

@@ -1,5 +1,5 @@
 //! The agent's settings: the state it sees, its action parameterisation and its rewards
-//! (POSE_DRL.md). Where the paper and the released code differ, the paper's choice is
+//! (docs/method.md). Where the paper and the released code differ, the paper's choice is
 //! the default and the code's is an option. Stored in the weights file's metadata, so a
 //! policy always runs with the settings it was trained with.
 

@@ -1,5 +1,5 @@
 //! The Pose-DRL agent behind the common [`Policy`] interface: the state encoder, the
-//! policy network and the action distributions (POSE_DRL.md, "Actions").
+//! policy network and the action distributions (docs/method.md, "Actions").
 //!
 //! Per decision: encode the state, run the network, then either stop (Bernoulli on
 //! P(stop), or P >= 0.5 when greedy) or pick a viewpoint: azimuth = current camera's

@@ -1,4 +1,4 @@
-//! The Pose-DRL state's vector part (POSE_DRL.md, "State"): the ego-centric angle canvas
+//! The Pose-DRL state's vector part (docs/method.md, "State"): the ego-centric angle canvas
 //! of visits, the rig canvas shifted the same way, the auxiliary inputs and, in
 //! single-target mode, the pose features. The feature map B is passed beside it.
 //!

@@ -1,4 +1,4 @@
-//! The base feature map B of one view (POSE_DRL.md: C x 23 x 34, default C = 128), as the
+//! The base feature map B of one view (docs/method.md: C x 23 x 34, default C = 128), as the
 //! simulated estimator's backbone would produce it.
 //!
 //! It carries only what the image shows: the 2D joint evidence of the detector (heat

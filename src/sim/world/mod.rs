@@ -1,6 +1,6 @@
 //! The synthetic Panoptic world: the real HD rig, people with real bone lengths moving
 //! plausibly, and a simulated monocular 3D pose estimator whose errors depend on what
-//! the camera sees (see DESIGN.md, "The world a replay test plays").
+//! the camera sees (see docs/world.md).
 //!
 //! Everything is deterministic from a seed. Scenes come in three kinds mirroring the
 //! paper's splits and from three disjoint seed streams (train / val / test).

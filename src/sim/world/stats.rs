@@ -3,7 +3,7 @@
 //! error against the number of views for random and for oracle-sorted views.
 //!
 //! These are the facts the world must show for an agent to have something to learn
-//! (DESIGN.md): views differ a lot, random views fuse worse than well-chosen ones, and
+//! (docs/world.md): views differ a lot, random views fuse worse than well-chosen ones, and
 //! past a point more (worse) views make the fused estimate worse ("less is more").
 
 use super::body::Body;
