@@ -150,6 +150,13 @@ pub fn run<P: Policy, T: Trajectory>(
     };
     // Decisions in the cycle: on the manual clock a worker's timing would change the run.
     let decisions = crate::rt::decisions::InlineDecisions::new(policy);
+    // No budget: on the manual clock a cycle's wall time says nothing about the run, and
+    // an overrun's hold would make the run depend on how fast (or loaded) the machine is.
+    let loop_cfg = LoopConfig {
+        stage_budget_us: [u32::MAX; crate::msg::STAGES],
+        cycle_budget_us: u32::MAX,
+        ..loop_cfg
+    };
     let mut lp = ControlLoop::new(
         loop_cfg,
         rig.clone(),
