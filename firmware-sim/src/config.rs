@@ -406,6 +406,230 @@ impl Check<'_> {
             ))
         }
     }
+
+    /// `[mavlink]`: the endpoint's scheme, the ids, the peer count and the signing key.
+    fn mavlink(&self, m: &MavlinkConfig) -> Result<(), SimConfigError> {
+        if !(m.endpoint.starts_with("udpin:") || m.endpoint.starts_with("udpout:")) {
+            return Err(self.fail(
+                "mavlink.endpoint",
+                format!("{:?}", m.endpoint),
+                "udpin:ADDR:PORT or udpout:HOST:PORT",
+            ));
+        }
+        self.id("mavlink.system_id", m.system_id)?;
+        self.id("mavlink.autopilot_component", m.autopilot_component)?;
+        self.id("mavlink.gimbal_component", m.gimbal_component)?;
+        if m.gimbal_component == m.autopilot_component {
+            return Err(self.fail(
+                "mavlink.gimbal_component",
+                m.gimbal_component,
+                "a component id other than the autopilot's",
+            ));
+        }
+        if !(1..=64).contains(&m.max_peers) {
+            return Err(self.fail("mavlink.max_peers", m.max_peers, "a count in 1..=64"));
+        }
+        if m.signing != active_pose::io::mavlink::signing::SigningMode::Off
+            && m.signing_key.is_none()
+        {
+            return Err(self.fail(
+                "mavlink.signing_key",
+                "(missing)",
+                "a key file when signing is \"sign\" or \"require\"",
+            ));
+        }
+        Ok(())
+    }
+
+    /// `[vehicle]`: the physics step, the gimbal's axes and, for a drone, its tables.
+    fn vehicle(&self, v: &VehicleConfig) -> Result<(), SimConfigError> {
+        self.range(
+            "vehicle.physics_step_s",
+            v.physics_step_s,
+            0.0005,
+            0.05,
+            "s in [0.0005, 0.05]",
+        )?;
+        self.axis("vehicle.gimbal.pitch", &v.gimbal.pitch)?;
+        self.axis("vehicle.gimbal.yaw", &v.gimbal.yaw)?;
+        if v.kind == VehicleKind::Drone {
+            let Some(d) = &v.drone else {
+                return Err(self.fail(
+                    "vehicle.drone",
+                    "(missing)",
+                    "a [vehicle.drone] table when kind = \"drone\"",
+                ));
+            };
+            self.drone(d)?;
+            let Some(g) = &v.geofence else {
+                return Err(self.fail(
+                    "vehicle.geofence",
+                    "(missing)",
+                    "a [vehicle.geofence] table when kind = \"drone\"",
+                ));
+            };
+            self.geofence(g)?;
+        }
+        Ok(())
+    }
+
+    /// `[vehicle.drone]`.
+    fn drone(&self, d: &DroneConfig) -> Result<(), SimConfigError> {
+        self.positive(
+            "vehicle.drone.max_speed_m_s",
+            d.max_speed_m_s,
+            30.0,
+            "m/s in (0, 30]",
+        )?;
+        self.positive(
+            "vehicle.drone.max_accel_m_s2",
+            d.max_accel_m_s2,
+            30.0,
+            "m/s^2 in (0, 30]",
+        )?;
+        self.positive(
+            "vehicle.drone.position_gain_1_s",
+            d.position_gain_1_s,
+            20.0,
+            "1/s in (0, 20]",
+        )?;
+        self.positive(
+            "vehicle.drone.velocity_gain_1_s",
+            d.velocity_gain_1_s,
+            50.0,
+            "1/s in (0, 50]",
+        )?;
+        self.positive(
+            "vehicle.drone.offboard_loss_timeout_s",
+            d.offboard_loss_timeout_s,
+            60.0,
+            "s in (0, 60]",
+        )?;
+        self.vector(
+            "vehicle.drone.initial_position_ned_m",
+            &d.initial_position_ned_m,
+        )?;
+        if d.initial_position_ned_m[2] > 0.0 {
+            return Err(self.fail(
+                "vehicle.drone.initial_position_ned_m",
+                format!("{:?}", d.initial_position_ned_m),
+                "z <= 0 (NED: the ground is z = 0)",
+            ));
+        }
+        self.range(
+            "vehicle.drone.initial_yaw_rad",
+            d.initial_yaw_rad,
+            -std::f64::consts::PI,
+            std::f64::consts::PI,
+            "rad in [-pi, pi]",
+        )?;
+        self.positive(
+            "vehicle.drone.yaw.max_rate_rad_s",
+            d.yaw.max_rate_rad_s,
+            20.0,
+            "rad/s in (0, 20]",
+        )?;
+        self.positive(
+            "vehicle.drone.yaw.max_accel_rad_s2",
+            d.yaw.max_accel_rad_s2,
+            200.0,
+            "rad/s^2 in (0, 200]",
+        )?;
+        self.range(
+            "vehicle.drone.yaw.lag_time_constant_s",
+            d.yaw.lag_time_constant_s,
+            0.0,
+            1.0,
+            "s in [0, 1]",
+        )
+    }
+
+    /// `[vehicle.geofence]`.
+    fn geofence(&self, g: &Geofence) -> Result<(), SimConfigError> {
+        self.range(
+            "vehicle.geofence.min_altitude_m",
+            g.min_altitude_m,
+            0.0,
+            1000.0,
+            "m in [0, 1000]",
+        )?;
+        self.range(
+            "vehicle.geofence.max_altitude_m",
+            g.max_altitude_m,
+            0.0,
+            1000.0,
+            "m in [0, 1000]",
+        )?;
+        if g.max_altitude_m <= g.min_altitude_m {
+            return Err(self.fail(
+                "vehicle.geofence.max_altitude_m",
+                g.max_altitude_m,
+                "a value above min_altitude_m",
+            ));
+        }
+        self.range(
+            "vehicle.geofence.min_distance_to_subject_m",
+            g.min_distance_to_subject_m,
+            0.0,
+            1000.0,
+            "m in [0, 1000]",
+        )?;
+        self.vector(
+            "vehicle.geofence.subject_centre_ned_m",
+            &g.subject_centre_ned_m,
+        )
+    }
+
+    /// `[telemetry]`: the stream rates.
+    fn telemetry(&self, t: &TelemetryConfig) -> Result<(), SimConfigError> {
+        self.range(
+            "telemetry.heartbeat_hz",
+            t.heartbeat_hz,
+            0.2,
+            10.0,
+            "Hz in [0.2, 10]",
+        )?;
+        self.range(
+            "telemetry.gimbal_manager_status_hz",
+            t.gimbal_manager_status_hz,
+            1.0,
+            5.0,
+            "Hz in [1, 5]",
+        )?;
+        self.range(
+            "telemetry.gimbal_attitude_hz",
+            t.gimbal_attitude_hz,
+            1.0,
+            100.0,
+            "Hz in [1, 100]",
+        )?;
+        self.range(
+            "telemetry.local_position_hz",
+            t.local_position_hz,
+            30.0,
+            250.0,
+            "Hz in [30, 250]",
+        )?;
+        self.range(
+            "telemetry.attitude_hz",
+            t.attitude_hz,
+            30.0,
+            250.0,
+            "Hz in [30, 250]",
+        )
+    }
+
+    /// `[record]`.
+    fn record(&self, r: &RecordConfig) -> Result<(), SimConfigError> {
+        if !(1..=10_000_000).contains(&r.max_setpoints) {
+            return Err(self.fail(
+                "record.max_setpoints",
+                r.max_setpoints,
+                "a count in 1..=10000000",
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl SimConfig {
@@ -431,205 +655,10 @@ impl SimConfig {
     /// Checks every value; `path` names the file in the error.
     pub fn validate(&self, path: &Path) -> Result<(), SimConfigError> {
         let c = Check { path };
-        let m = &self.mavlink;
-        if !(m.endpoint.starts_with("udpin:") || m.endpoint.starts_with("udpout:")) {
-            return Err(c.fail(
-                "mavlink.endpoint",
-                format!("{:?}", m.endpoint),
-                "udpin:ADDR:PORT or udpout:HOST:PORT",
-            ));
-        }
-        c.id("mavlink.system_id", m.system_id)?;
-        c.id("mavlink.autopilot_component", m.autopilot_component)?;
-        c.id("mavlink.gimbal_component", m.gimbal_component)?;
-        if m.gimbal_component == m.autopilot_component {
-            return Err(c.fail(
-                "mavlink.gimbal_component",
-                m.gimbal_component,
-                "a component id other than the autopilot's",
-            ));
-        }
-        if !(1..=64).contains(&m.max_peers) {
-            return Err(c.fail("mavlink.max_peers", m.max_peers, "a count in 1..=64"));
-        }
-        if m.signing != active_pose::io::mavlink::signing::SigningMode::Off
-            && m.signing_key.is_none()
-        {
-            return Err(c.fail(
-                "mavlink.signing_key",
-                "(missing)",
-                "a key file when signing is \"sign\" or \"require\"",
-            ));
-        }
-        let v = &self.vehicle;
-        c.range(
-            "vehicle.physics_step_s",
-            v.physics_step_s,
-            0.0005,
-            0.05,
-            "s in [0.0005, 0.05]",
-        )?;
-        c.axis("vehicle.gimbal.pitch", &v.gimbal.pitch)?;
-        c.axis("vehicle.gimbal.yaw", &v.gimbal.yaw)?;
-        if v.kind == VehicleKind::Drone {
-            let Some(d) = &v.drone else {
-                return Err(c.fail(
-                    "vehicle.drone",
-                    "(missing)",
-                    "a [vehicle.drone] table when kind = \"drone\"",
-                ));
-            };
-            c.positive(
-                "vehicle.drone.max_speed_m_s",
-                d.max_speed_m_s,
-                30.0,
-                "m/s in (0, 30]",
-            )?;
-            c.positive(
-                "vehicle.drone.max_accel_m_s2",
-                d.max_accel_m_s2,
-                30.0,
-                "m/s^2 in (0, 30]",
-            )?;
-            c.positive(
-                "vehicle.drone.position_gain_1_s",
-                d.position_gain_1_s,
-                20.0,
-                "1/s in (0, 20]",
-            )?;
-            c.positive(
-                "vehicle.drone.velocity_gain_1_s",
-                d.velocity_gain_1_s,
-                50.0,
-                "1/s in (0, 50]",
-            )?;
-            c.positive(
-                "vehicle.drone.offboard_loss_timeout_s",
-                d.offboard_loss_timeout_s,
-                60.0,
-                "s in (0, 60]",
-            )?;
-            c.vector(
-                "vehicle.drone.initial_position_ned_m",
-                &d.initial_position_ned_m,
-            )?;
-            if d.initial_position_ned_m[2] > 0.0 {
-                return Err(c.fail(
-                    "vehicle.drone.initial_position_ned_m",
-                    format!("{:?}", d.initial_position_ned_m),
-                    "z <= 0 (NED: the ground is z = 0)",
-                ));
-            }
-            c.range(
-                "vehicle.drone.initial_yaw_rad",
-                d.initial_yaw_rad,
-                -std::f64::consts::PI,
-                std::f64::consts::PI,
-                "rad in [-pi, pi]",
-            )?;
-            c.positive(
-                "vehicle.drone.yaw.max_rate_rad_s",
-                d.yaw.max_rate_rad_s,
-                20.0,
-                "rad/s in (0, 20]",
-            )?;
-            c.positive(
-                "vehicle.drone.yaw.max_accel_rad_s2",
-                d.yaw.max_accel_rad_s2,
-                200.0,
-                "rad/s^2 in (0, 200]",
-            )?;
-            c.range(
-                "vehicle.drone.yaw.lag_time_constant_s",
-                d.yaw.lag_time_constant_s,
-                0.0,
-                1.0,
-                "s in [0, 1]",
-            )?;
-            let Some(g) = &v.geofence else {
-                return Err(c.fail(
-                    "vehicle.geofence",
-                    "(missing)",
-                    "a [vehicle.geofence] table when kind = \"drone\"",
-                ));
-            };
-            c.range(
-                "vehicle.geofence.min_altitude_m",
-                g.min_altitude_m,
-                0.0,
-                1000.0,
-                "m in [0, 1000]",
-            )?;
-            c.range(
-                "vehicle.geofence.max_altitude_m",
-                g.max_altitude_m,
-                0.0,
-                1000.0,
-                "m in [0, 1000]",
-            )?;
-            if g.max_altitude_m <= g.min_altitude_m {
-                return Err(c.fail(
-                    "vehicle.geofence.max_altitude_m",
-                    g.max_altitude_m,
-                    "a value above min_altitude_m",
-                ));
-            }
-            c.range(
-                "vehicle.geofence.min_distance_to_subject_m",
-                g.min_distance_to_subject_m,
-                0.0,
-                1000.0,
-                "m in [0, 1000]",
-            )?;
-            c.vector(
-                "vehicle.geofence.subject_centre_ned_m",
-                &g.subject_centre_ned_m,
-            )?;
-        }
-        let t = &self.telemetry;
-        c.range(
-            "telemetry.heartbeat_hz",
-            t.heartbeat_hz,
-            0.2,
-            10.0,
-            "Hz in [0.2, 10]",
-        )?;
-        c.range(
-            "telemetry.gimbal_manager_status_hz",
-            t.gimbal_manager_status_hz,
-            1.0,
-            5.0,
-            "Hz in [1, 5]",
-        )?;
-        c.range(
-            "telemetry.gimbal_attitude_hz",
-            t.gimbal_attitude_hz,
-            1.0,
-            100.0,
-            "Hz in [1, 100]",
-        )?;
-        c.range(
-            "telemetry.local_position_hz",
-            t.local_position_hz,
-            30.0,
-            250.0,
-            "Hz in [30, 250]",
-        )?;
-        c.range(
-            "telemetry.attitude_hz",
-            t.attitude_hz,
-            30.0,
-            250.0,
-            "Hz in [30, 250]",
-        )?;
-        if !(1..=10_000_000).contains(&self.record.max_setpoints) {
-            return Err(c.fail(
-                "record.max_setpoints",
-                self.record.max_setpoints,
-                "a count in 1..=10000000",
-            ));
-        }
-        Ok(())
+        c.mavlink(&self.mavlink)?;
+        c.vehicle(&self.vehicle)?;
+        c.telemetry(&self.telemetry)?;
+        c.record(&self.record)
     }
 
     /// The drone's settings and geofence, when the vehicle is a drone (validated to
