@@ -107,14 +107,51 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     // iceoryx2 logs to stderr on its own; keep only its errors.
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
-    let mut cfg = match config::SimConfig::load(&cli.config) {
-        Ok(c) => c,
-        Err(e) => return fail(2, &e),
+    match simulate(&cli) {
+        Ok(code) | Err(code) => code,
+    }
+}
+
+/// The whole run, step by step. `Err` is the exit code of the step that failed (its
+/// error already printed); `Ok` the exit code after the summary.
+fn simulate(cli: &Cli) -> Result<ExitCode, ExitCode> {
+    let cfg = load_config(cli)?;
+    let signing = load_signing(&cfg)?;
+    let clock =
+        ScaledClock::new(cli.time_scale).map_err(|e| fail(2, &format!("--time-scale: {e}")))?;
+    let mut transport = open_transport(&cfg, signing.as_ref())?;
+    let stop = stop_on_signal()?;
+    announce(cli, &cfg, &transport);
+    let (firmware, stats, frames) = match &cli.prefix {
+        None => {
+            let (f, s) = sim::run(
+                &cfg,
+                &clock,
+                &mut transport,
+                &mut vehicle::pose::NoCamera,
+                &stop,
+            );
+            (f, s, None)
+        }
+        Some(prefix) => {
+            let mut cam = start_camera(cli, prefix, clock)?;
+            // The camera's sample pool (tens of 3.6 MB observations) resident from the
+            // start, not slot by slot as the publisher first uses each.
+            active_pose::platform::clock::lock_memory();
+            let (f, s) = sim::run(&cfg, &clock, &mut transport, &mut cam, &stop);
+            (f, s, Some(cam.counters()))
+        }
     };
+    Ok(report(cli, &cfg, &firmware, stats, frames, &transport))
+}
+
+/// The config file with the command line's overrides, validated again after each.
+fn load_config(cli: &Cli) -> Result<config::SimConfig, ExitCode> {
+    let mut cfg = config::SimConfig::load(&cli.config).map_err(|e| fail(2, &e))?;
     if let Some(endpoint) = &cli.endpoint {
         cfg.mavlink.endpoint.clone_from(endpoint);
         if let Err(e) = cfg.validate(&cli.config) {
-            return fail(2, &format!("--endpoint: {e}"));
+            return Err(fail(2, &format!("--endpoint: {e}")));
         }
     }
     if cli.signing.is_some() || cli.signing_key.is_some() {
@@ -125,45 +162,65 @@ fn main() -> ExitCode {
             cfg.mavlink.signing_key = Some(key.clone());
         }
         if let Err(e) = cfg.validate(&cli.config) {
-            return fail(2, &format!("--signing/--signing-key: {e}"));
+            return Err(fail(2, &format!("--signing/--signing-key: {e}")));
         }
     }
-    let signing = match active_pose::io::mavlink::signing::SigningSettings::load(
+    Ok(cfg)
+}
+
+/// The signing key and settings (none when signing is off).
+fn load_signing(
+    cfg: &config::SimConfig,
+) -> Result<Option<active_pose::io::mavlink::signing::SigningSettings>, ExitCode> {
+    active_pose::io::mavlink::signing::SigningSettings::load(
         cfg.mavlink.signing,
         cfg.mavlink
             .signing_key
             .as_deref()
             .unwrap_or(std::path::Path::new("")),
         cfg.mavlink.signing_link_id,
-    ) {
-        Ok(s) => s,
-        Err(e) => {
-            return fail(
-                2,
-                &format!(
-                    "[mavlink] signing = {:?}: {e}",
-                    cfg.mavlink.signing.as_str()
-                ),
-            );
-        }
-    };
-    let clock = match ScaledClock::new(cli.time_scale) {
-        Ok(c) => c,
-        Err(e) => return fail(2, &format!("--time-scale: {e}")),
-    };
+    )
+    .map_err(|e| {
+        fail(
+            2,
+            &format!(
+                "[mavlink] signing = {:?}: {e}",
+                cfg.mavlink.signing.as_str()
+            ),
+        )
+    })
+}
+
+/// The UDP socket of `[mavlink] endpoint`, signing with `signing`.
+fn open_transport(
+    cfg: &config::SimConfig,
+    signing: Option<&active_pose::io::mavlink::signing::SigningSettings>,
+) -> Result<io::transport::UdpTransport, ExitCode> {
     let m = &cfg.mavlink;
-    let mut transport =
-        match io::transport::UdpTransport::open(&m.endpoint, m.system_id, m.max_peers) {
-            Ok(t) => t.with_signing(signing.as_ref()),
-            Err(e) => return fail(1, &e),
-        };
+    match io::transport::UdpTransport::open(&m.endpoint, m.system_id, m.max_peers) {
+        Ok(t) => Ok(t.with_signing(signing)),
+        Err(e) => Err(fail(1, &e)),
+    }
+}
+
+/// The flag SIGINT and SIGTERM set to stop the run.
+fn stop_on_signal() -> Result<Arc<AtomicBool>, ExitCode> {
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
         if let Err(e) = ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed)) {
-            return fail(1, &format!("installing the SIGINT/SIGTERM handler: {e}"));
+            return Err(fail(
+                1,
+                &format!("installing the SIGINT/SIGTERM handler: {e}"),
+            ));
         }
     }
+    Ok(stop)
+}
+
+/// Says on stderr what is simulated, where, and how.
+fn announce(cli: &Cli, cfg: &config::SimConfig, transport: &io::transport::UdpTransport) {
+    let m = &cfg.mavlink;
     let bound = transport
         .local_addr()
         .map_or_else(|_| "?".to_string(), |a| a.to_string());
@@ -178,65 +235,51 @@ fn main() -> ExitCode {
         cli.time_scale,
         m.signing.as_str()
     );
+}
 
-    let (firmware, stats, frames) = match &cli.prefix {
+/// The virtual camera publishing under `prefix`: the replay store of `--store`, or the
+/// synthetic scene of `--scene`, `--split` and `--seed`.
+fn start_camera(
+    cli: &Cli,
+    prefix: &str,
+    clock: ScaledClock,
+) -> Result<io::camera::CameraPublisher, ExitCode> {
+    let world = match &cli.world_config {
+        Some(p) => active_pose::app::config::WorldConfig::load(p).map_err(|e| fail(2, &e))?,
+        None => active_pose::app::config::WorldConfig::default(),
+    };
+    let camera_cfg = active_pose::sim::virtual_camera::CameraConfig {
+        mode: cli.clock,
+        ..Default::default()
+    };
+    let source = match &cli.store {
+        Some(dir) => match active_pose::io::replay_store::ReplayStore::open(dir) {
+            Ok(store) => {
+                active_pose::sim::virtual_camera::VirtualCamera::replay(store, &camera_cfg)
+            }
+            Err(e) => return Err(fail(2, &e)),
+        },
         None => {
-            let (f, s) = sim::run(
-                &cfg,
-                &clock,
-                &mut transport,
-                &mut vehicle::pose::NoCamera,
-                &stop,
-            );
-            (f, s, None)
-        }
-        Some(prefix) => {
-            let world = match &cli.world_config {
-                Some(p) => match active_pose::app::config::WorldConfig::load(p) {
-                    Ok(w) => w,
-                    Err(e) => return fail(2, &e),
-                },
-                None => active_pose::app::config::WorldConfig::default(),
-            };
-            let camera_cfg = active_pose::sim::virtual_camera::CameraConfig {
-                mode: cli.clock,
-                ..Default::default()
-            };
-            let source = match &cli.store {
-                Some(dir) => match active_pose::io::replay_store::ReplayStore::open(dir) {
-                    Ok(store) => {
-                        active_pose::sim::virtual_camera::VirtualCamera::replay(store, &camera_cfg)
-                    }
-                    Err(e) => return fail(2, &e),
-                },
-                None => {
-                    let rig = active_pose::algo::rig::Rig::panoptic_hd();
-                    let scene = active_pose::sim::world::Scene::generate(
-                        cli.scene, cli.split, cli.seed, &rig,
-                    );
-                    let estimator =
-                        active_pose::sim::world::Estimator::new(&scene, world.estimator);
-                    active_pose::sim::virtual_camera::VirtualCamera::new(
-                        rig,
-                        scene,
-                        estimator,
-                        &camera_cfg,
-                    )
-                }
-            };
-            let mut cam = match io::camera::CameraPublisher::new(prefix, source, &camera_cfg, clock)
-            {
-                Ok(c) => c,
-                Err(e) => return fail(1, &e),
-            };
-            // The camera's sample pool (tens of 3.6 MB observations) resident from the
-            // start, not slot by slot as the publisher first uses each.
-            active_pose::platform::clock::lock_memory();
-            let (f, s) = sim::run(&cfg, &clock, &mut transport, &mut cam, &stop);
-            (f, s, Some(cam.counters()))
+            let rig = active_pose::algo::rig::Rig::panoptic_hd();
+            let scene =
+                active_pose::sim::world::Scene::generate(cli.scene, cli.split, cli.seed, &rig);
+            let estimator = active_pose::sim::world::Estimator::new(&scene, world.estimator);
+            active_pose::sim::virtual_camera::VirtualCamera::new(rig, scene, estimator, &camera_cfg)
         }
     };
+    io::camera::CameraPublisher::new(prefix, source, &camera_cfg, clock).map_err(|e| fail(1, &e))
+}
 
+/// Prints the one-line summary on stderr and writes the record (`--record`); the exit
+/// code is a failure if the record could not be written.
+fn report(
+    cli: &Cli,
+    cfg: &config::SimConfig,
+    firmware: &firmware::Firmware,
+    stats: sim::LoopStats,
+    frames: Option<io::camera::CameraCounters>,
+    transport: &io::transport::UdpTransport,
+) -> ExitCode {
     let totals = firmware.recorder().totals();
     let mut line = format!(
         "firmware-sim: {} setpoints received ({} obeyed, {} ignored), {} violations, {:.1} s simulated",
