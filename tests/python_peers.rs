@@ -537,7 +537,7 @@ fn pymavlink_signs_with_the_sims_key_and_rejects_another() {
     );
 }
 
-/// `motion.rs`'s private angle wrap, to (-pi, pi].
+/// `algo::motion`'s private angle wrap, to (-pi, pi].
 fn wrap_angle(x: f64) -> f64 {
     if x > -PI && x <= PI {
         return x;

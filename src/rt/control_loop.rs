@@ -13,6 +13,7 @@
 
 use crate::algo::fusion::fuse;
 use crate::algo::matching::{COST_THRESHOLD, assign, cost};
+use crate::algo::motion::StepStatus;
 use crate::algo::policy::{
     Decision, EvidenceNeed, POSE_HISTORY, PoseEvidence, ViewEvidence, ViewState,
 };
@@ -238,8 +239,9 @@ pub trait OutputIo {
 pub trait Trajectory {
     /// Starts at rest at `at`.
     fn reset(&mut self, at: ViewAngles);
-    /// Advances by `dt_s` toward `target` and returns the new setpoint.
-    fn step(&mut self, target: ViewAngles, dt_s: f64) -> OrbitSetpoint;
+    /// Advances by `dt_s` toward `target` and returns the new setpoint with the planner's
+    /// status; on [`StepStatus::Error`] the setpoint holds where the trajectory is, at rest.
+    fn step(&mut self, target: ViewAngles, dt_s: f64) -> (OrbitSetpoint, StepStatus);
 }
 
 /// A slow cycle (a missed deadline, or a cycle over its budget) that neither a late
@@ -1040,7 +1042,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             self.trajectory.reset(at);
             self.counters.not_following_cycles += 1;
         }
-        let sp = self.trajectory.step(self.target, dt);
+        // A refused step's setpoint already holds (`Trajectory::step`): it is sent as is.
+        let (sp, _status) = self.trajectory.step(self.target, dt);
         if !matches!(
             self.phase,
             Phase::Moving {
@@ -1432,19 +1435,9 @@ impl Trajectory for crate::algo::motion::OrbitPlanner {
         let _ = crate::algo::motion::OrbitPlanner::reset(self, at);
     }
 
-    fn step(&mut self, target: ViewAngles, dt_s: f64) -> OrbitSetpoint {
-        let mut out = crate::algo::motion::OrbitOutput::at_rest(self.position());
-        match self.update(&crate::algo::motion::OrbitInput { target }, dt_s, &mut out) {
-            Ok(_) => OrbitSetpoint {
-                angles: out.position,
-                rates: out.velocity,
-            },
-            // A target the planner refuses: hold where the camera is.
-            Err(_) => OrbitSetpoint {
-                angles: self.position(),
-                rates: [0.0; 2],
-            },
-        }
+    fn step(&mut self, target: ViewAngles, dt_s: f64) -> (OrbitSetpoint, StepStatus) {
+        let (angles, rates, status) = self.step_toward(target, dt_s);
+        (OrbitSetpoint { angles, rates }, status)
     }
 }
 
@@ -1576,11 +1569,12 @@ mod tests {
     struct Jump;
     impl Trajectory for Jump {
         fn reset(&mut self, _: ViewAngles) {}
-        fn step(&mut self, target: ViewAngles, _: f64) -> OrbitSetpoint {
-            OrbitSetpoint {
+        fn step(&mut self, target: ViewAngles, _: f64) -> (OrbitSetpoint, StepStatus) {
+            let sp = OrbitSetpoint {
                 angles: target,
                 rates: [0.0; 2],
-            }
+            };
+            (sp, StepStatus::Finished)
         }
     }
 

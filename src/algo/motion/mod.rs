@@ -4,7 +4,9 @@
 //!   axis 1 = elevation) under per-axis velocity, acceleration and jerk limits with
 //!   `rsruckig` (2 DoF, stack storage, no heap allocation per update). It follows the
 //!   Ruckig update triad: an [`OrbitInput`] (the target), an [`OrbitOutput`] (the new
-//!   state) and [`OrbitPlanner::update`] once per cycle with the elapsed time injected.
+//!   state) and [`OrbitPlanner::update`] once per cycle with the elapsed time injected;
+//!   [`OrbitPlanner::step_toward`] is that cycle as the control loop runs it, returning
+//!   the command and a [`StepStatus`] (holding where it is when the planner refuses).
 //! - [`gimbal_angles`] / [`angles_from_gimbal`] map angles to the yaw and pitch of an
 //!   orbital pan-tilt rig.
 //! - [`Orbit`] maps angles and angle rates to a drone setpoint in local NED (metres) that
@@ -55,4 +57,4 @@ pub use limits::{AxisLimits, LimitsError, OrbitLimits};
 pub use motion_error::{MotionError, PlannerFailure};
 pub use ned_frame::NedFrame;
 pub use orbit_planner::{MAX_DT_S, OrbitPlanner};
-pub use planner_io::{MotionStatus, OrbitInput, OrbitOutput};
+pub use planner_io::{MotionStatus, OrbitInput, OrbitOutput, StepStatus};

@@ -4,7 +4,7 @@
 use crate::algo::motion::angles::{Angles, wrap_angle};
 use crate::algo::motion::limits::OrbitLimits;
 use crate::algo::motion::motion_error::{MotionError, PlannerFailure};
-use crate::algo::motion::planner_io::{MotionStatus, OrbitInput, OrbitOutput};
+use crate::algo::motion::planner_io::{MotionStatus, OrbitInput, OrbitOutput, StepStatus};
 use rsruckig::prelude::{
     DataArrayOrVec, InputParameter, OutputParameter, Ruckig, RuckigError, RuckigErrorHandler,
     RuckigResult,
@@ -243,6 +243,20 @@ impl OrbitPlanner {
             dt_clamped,
             elevation_bounds_relaxed: self.relaxed,
         })
+    }
+
+    /// One control cycle: [`OrbitPlanner::update`] toward `target` by `dt_s`, returning
+    /// the position (rad) and angle rates (rad/s) to command with the step's status. When
+    /// the planner refuses the step ([`StepStatus::Error`]) its state is unchanged and the
+    /// command holds: the current position, at rest.
+    pub fn step_toward(&mut self, target: Angles, dt_s: f64) -> (Angles, [f64; 2], StepStatus) {
+        let mut out = OrbitOutput::at_rest(self.position());
+        let result = self.update(&OrbitInput { target }, dt_s, &mut out);
+        let status = StepStatus::of(&result);
+        match result {
+            Ok(_) => (out.position, out.velocity, status),
+            Err(_) => (self.position(), [0.0; 2], status),
+        }
     }
 
     /// Sets up a re-plan toward `target`: re-bases the current azimuth to (-pi, pi] (a
@@ -769,5 +783,49 @@ mod tests {
             )
             .unwrap();
         assert!(!out.new_calculation);
+    }
+
+    #[test]
+    fn step_toward_commands_the_update_and_reports_its_status() {
+        let start = angles(0.0, 0.0);
+        let target = angles(1.0, 0.5);
+        let mut planner = OrbitPlanner::new(limits(), start).unwrap();
+        let mut twin = planner.clone();
+        let mut out = OrbitOutput::at_rest(start);
+        let input = OrbitInput { target };
+        for _ in 0..10_000 {
+            let (position, rates, status) = planner.step_toward(target, 0.01);
+            let s = twin.update(&input, 0.01, &mut out).unwrap();
+            assert_eq!((position, rates), (out.position, out.velocity));
+            assert_eq!(status, StepStatus::of(&Ok(s)));
+            if s.finished {
+                assert_eq!(status, StepStatus::Finished);
+                return;
+            }
+            assert_eq!(status, StepStatus::Working);
+        }
+        panic!("not finished toward {target:?}");
+    }
+
+    #[test]
+    fn step_toward_holds_at_rest_where_it_is_when_the_planner_refuses() {
+        let mut planner = OrbitPlanner::new(limits(), angles(0.5, 0.1)).unwrap();
+        for _ in 0..50 {
+            planner.step_toward(angles(2.0, 0.8), 0.01);
+        }
+        assert!(planner.velocity()[0] > 0.1);
+        let state = |p: &OrbitPlanner| (p.position(), p.velocity(), p.acceleration());
+        let before = state(&planner);
+        let (position, rates, status) = planner.step_toward(angles(f64::NAN, 0.1), 0.01);
+        assert!(
+            matches!(
+                status,
+                StepStatus::Error(MotionError::NonFiniteTarget { .. })
+            ),
+            "{status:?}"
+        );
+        assert!(status.is_error() && !StepStatus::Working.is_error());
+        assert_eq!((position, rates), (before.0, [0.0; 2]));
+        assert_eq!(state(&planner), before);
     }
 }

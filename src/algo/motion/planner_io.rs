@@ -1,6 +1,8 @@
-//! The input, output and status of one orbit planner update.
+//! The input, output and status of one orbit planner update, and the status of one
+//! trajectory step of the control cycle.
 
 use crate::algo::motion::angles::Angles;
+use crate::algo::motion::motion_error::MotionError;
 use serde::Serialize;
 
 /// What happened in one
@@ -71,5 +73,34 @@ impl OrbitOutput {
             time_left_s: 0.0,
             finished: true,
         }
+    }
+}
+
+/// How one trajectory step went: the planner's status, for the caller to see.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum StepStatus {
+    /// On the way to the target.
+    Working,
+    /// At rest at the (clamped) target.
+    Finished,
+    /// The planner refused the step (a non-finite target, or no trajectory found): its
+    /// state is unchanged and the step's setpoint holds where it is, at rest.
+    Error(MotionError),
+}
+
+impl StepStatus {
+    /// The status of an
+    /// [`OrbitPlanner::update`](crate::algo::motion::OrbitPlanner::update) result.
+    pub fn of(result: &Result<MotionStatus, MotionError>) -> Self {
+        match result {
+            Ok(s) if s.finished => Self::Finished,
+            Ok(_) => Self::Working,
+            Err(e) => Self::Error(*e),
+        }
+    }
+
+    /// Whether the planner refused the step (the setpoint holds).
+    pub fn is_error(&self) -> bool {
+        matches!(self, Self::Error(_))
     }
 }
