@@ -1,0 +1,361 @@
+//! The forward pass ([`PolicyNet::forward`]): the convolutional stack and the two heads
+//! on the kernel the network runs, allocation-free, and its output and input errors.
+
+use super::architecture::{CONV1_B, CONV1_W, CONV2_B, CONV2_W, DENSE, STOP_HIDDEN, VIEW_HIDDEN};
+use super::math::tanh_in_place;
+use super::portable::{conv3x3_relu, dense, max_pool2_ceil};
+use super::{Kernel, PolicyNet, Precision};
+#[cfg(target_arch = "x86_64")]
+use super::{avx2, avx512};
+
+/// The two outputs of the network.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NetOutput {
+    /// tanh outputs of the viewpoint head (azimuth, elevation), in [-1, 1]; the caller
+    /// scales them by pi and kappa.
+    pub view: [f32; 2],
+    /// Sigmoid output of the stop head, in [0, 1].
+    pub p_stop: f32,
+}
+
+/// Wrong input lengths given to [`PolicyNet::forward`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum InputError {
+    /// The feature map has the wrong number of floats.
+    #[error("feature map has {found} floats, the network expects {expected}")]
+    Features {
+        /// `C * H * W`.
+        expected: usize,
+        /// The length given.
+        found: usize,
+    },
+    /// The vector input has the wrong length.
+    #[error("vector input has {found} floats, the network expects {expected}")]
+    Vector {
+        /// `V`.
+        expected: usize,
+        /// The length given.
+        found: usize,
+    },
+}
+
+impl PolicyNet {
+    /// Runs the network on one state: `features` is the `C x H x W` map, row-major and
+    /// channel-first; `vector` has `V` floats. Never allocates. Non-finite inputs give
+    /// non-finite outputs (they are not checked).
+    pub fn forward(&mut self, features: &[f32], vector: &[f32]) -> Result<NetOutput, InputError> {
+        self.check_inputs(features, vector)?;
+        self.convolutions(features);
+        let conv_out = self.dims.conv_out_len();
+        self.input[conv_out..].copy_from_slice(vector);
+        Ok(self.heads())
+    }
+
+    /// Checks the lengths of the inputs against the network's shape.
+    fn check_inputs(&self, features: &[f32], vector: &[f32]) -> Result<(), InputError> {
+        let s = self.shape;
+        if features.len() != s.feature_len() {
+            return Err(InputError::Features {
+                expected: s.feature_len(),
+                found: features.len(),
+            });
+        }
+        if vector.len() != s.vector {
+            return Err(InputError::Vector {
+                expected: s.vector,
+                found: vector.len(),
+            });
+        }
+        Ok(())
+    }
+
+    /// The convolutional stack on `features` (of checked length) into the first
+    /// `conv_out_len` floats of the FC input, on the network's kernel.
+    fn convolutions(&mut self, features: &[f32]) {
+        let s = self.shape;
+        let d = self.dims;
+        let p = &self.params;
+        let kernel = self.kernel;
+        let conv_out = &mut self.input[..d.conv_out_len()];
+        match kernel {
+            Kernel::Portable => {
+                conv3x3_relu(
+                    features,
+                    s.height,
+                    s.width,
+                    &p[CONV1_W],
+                    &p[CONV1_B],
+                    &mut self.conv1,
+                );
+                max_pool2_ceil(&self.conv1, d.h1, d.w1, &mut self.pool);
+                conv3x3_relu(&self.pool, d.ph, d.pw, &p[CONV2_W], &p[CONV2_B], conv_out);
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2Fma => {
+                // SAFETY: `kernel` is Avx2Fma only where the CPU has AVX2, FMA and
+                // F16C (`set_kernel` and `Kernel::best` check); the slices have the sizes
+                // the kernels require (`build`, and `check_inputs`).
+                unsafe {
+                    avx2::conv1_relu_pool(
+                        features,
+                        s.channels,
+                        s.height,
+                        s.width,
+                        &self.conv1_t,
+                        &p[CONV1_B],
+                        &mut self.conv1,
+                        &mut self.pool,
+                    );
+                    avx2::conv2_relu(&self.pool, d.ph, d.pw, &self.conv2_t, &p[CONV2_B], conv_out);
+                }
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => {
+                // SAFETY: `kernel` is Avx512 only where the CPU has AVX-512F besides
+                // what Avx2Fma needs; the slice sizes are as for Avx2Fma (`conv1`
+                // holds 8 x h1 x w1 >= 2 rows).
+                unsafe {
+                    avx512::conv1_relu_pool(
+                        features,
+                        (s.channels, s.height, s.width),
+                        &self.conv1_t,
+                        &p[CONV1_B],
+                        &mut self.conv1,
+                        &mut self.pool,
+                    );
+                    avx2::conv2_relu(&self.pool, d.ph, d.pw, &self.conv2_t, &p[CONV2_B], conv_out);
+                }
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            Kernel::Avx2Fma | Kernel::Avx512 => {
+                unreachable!("the x86-64 kernels are never available here")
+            }
+        }
+    }
+
+    /// The viewpoint and stop heads on the FC input.
+    fn heads(&mut self) -> NetOutput {
+        let p = &self.params;
+        let kernel = self.kernel;
+        let precision = self.precision;
+        let dense16 = &self.dense16;
+        // Dense layer `layer` of DENSE.
+        let fc = |layer: usize, x: &[f32], out: &mut [f32]| {
+            let (w, b) = DENSE[layer];
+            match (kernel, precision) {
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: `kernel` is Avx2Fma or Avx512 only where the CPU has AVX2, FMA
+                // and F16C (`set_kernel` and `Kernel::best` check); the weights are
+                // `[out.len(), x.len()]` (`build`, `set_precision`).
+                (Kernel::Avx2Fma | Kernel::Avx512, Precision::F32) => unsafe {
+                    avx2::dense(&p[w], &p[b], x, out)
+                },
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: as above.
+                (Kernel::Avx2Fma | Kernel::Avx512, Precision::F16) => unsafe {
+                    avx2::dense(&dense16[layer], &p[b], x, out)
+                },
+                (_, Precision::F32) => dense(&p[w], &p[b], x, out),
+                (_, Precision::F16) => dense(&dense16[layer], &p[b], x, out),
+            }
+        };
+
+        let tanh = |v: &mut [f32]| match kernel {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as for `fc`, the CPU has AVX2 and FMA.
+            Kernel::Avx2Fma | Kernel::Avx512 => unsafe { avx2::tanh_in_place(v) },
+            _ => tanh_in_place(v),
+        };
+
+        let [v1, v2] = VIEW_HIDDEN;
+        let (h1, h2) = (&mut self.hidden1[..v1], &mut self.hidden2[..v2]);
+        fc(0, &self.input, h1);
+        tanh(h1);
+        fc(1, h1, h2);
+        tanh(h2);
+        let mut view = [0.0f32; 2];
+        fc(2, h2, &mut view);
+        tanh(&mut view);
+
+        let [s1, s2] = STOP_HIDDEN;
+        let (h1, h2) = (&mut self.hidden1[..s1], &mut self.hidden2[..s2]);
+        fc(3, &self.input, h1);
+        tanh(h1);
+        fc(4, h1, h2);
+        tanh(h2);
+        let mut logit = [0.0f32; 1];
+        fc(5, h2, &mut logit);
+        let p_stop = 1.0 / (1.0 + (-logit[0]).exp());
+
+        NetOutput { view, p_stop }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algo::agent::network::NetShape;
+    use crate::algo::agent::network::test_support::{SMALL, inputs, owned};
+
+    #[test]
+    fn last_conv1_row_reaches_the_output() {
+        // Only the last input row differs, so only the last conv1 output row (a half
+        // pooling window) differs: floor-mode pooling would drop it.
+        let shape = NetShape {
+            channels: 2,
+            height: 23,
+            width: 34,
+            vector: 3,
+        };
+        let mut net = PolicyNet::xavier(shape, 3);
+        let (mut f, v) = inputs(&shape, 1);
+        let a = net.forward(&f, &v).unwrap();
+        let row = (shape.height - 1) * shape.width;
+        for c in 0..shape.channels {
+            let plane = c * shape.height * shape.width;
+            f[plane + row..plane + row + shape.width].fill(3.0);
+        }
+        let b = net.forward(&f, &v).unwrap();
+        assert_ne!(a, b);
+    }
+
+    /// Largest absolute difference between two outputs.
+    fn max_diff(a: &NetOutput, b: &NetOutput) -> f32 {
+        (a.view[0] - b.view[0])
+            .abs()
+            .max((a.view[1] - b.view[1]).abs())
+            .max((a.p_stop - b.p_stop).abs())
+    }
+
+    /// The S state's shape.
+    const S_SHAPE: NetShape = NetShape {
+        channels: 128,
+        height: 23,
+        width: 34,
+        vector: 362,
+    };
+
+    #[test]
+    fn f16_forward_is_f32_forward_on_rounded_weights() {
+        for shape in [SMALL, S_SHAPE] {
+            let exact = PolicyNet::xavier(shape, 21);
+            let mut rounded = owned(&exact);
+            for &(k, _) in &DENSE {
+                for v in rounded[k].2.iter_mut() {
+                    *v = half::f16::from_f32(*v).to_f32();
+                }
+            }
+            let views: Vec<_> = rounded
+                .iter()
+                .map(|(n, s, d)| (*n, s.clone(), d.as_slice()))
+                .collect();
+            let mut reference = PolicyNet::from_tensors(&shape, &views).unwrap();
+            let mut exact = exact;
+            let mut half_net = exact.clone();
+            half_net.set_precision(Precision::F16).unwrap();
+            assert_eq!(half_net.precision(), Precision::F16);
+            // The loaded f32 values are kept, whatever the precision.
+            assert_eq!(half_net.params, exact.params);
+            for kernel in [Kernel::Portable, Kernel::best()] {
+                assert!(half_net.set_kernel(kernel) && reference.set_kernel(kernel));
+                assert!(exact.set_kernel(kernel));
+                let mut moved = 0.0f32;
+                for seed in 0..3 {
+                    let (f, v) = inputs(&shape, seed);
+                    let a = half_net.forward(&f, &v).unwrap();
+                    let b = reference.forward(&f, &v).unwrap();
+                    assert!(
+                        max_diff(&a, &b) <= 1e-6,
+                        "{shape} {kernel:?}: {a:?} vs {b:?}"
+                    );
+                    moved = moved.max(max_diff(&a, &exact.forward(&f, &v).unwrap()));
+                }
+                // The f16 path really reads rounded weights: it moves off the exact one.
+                assert!(moved > 0.0 && moved < 1e-2, "{shape} {kernel:?}: {moved}");
+            }
+            half_net.set_precision(Precision::F32).unwrap();
+            let (f, v) = inputs(&shape, 5);
+            assert_eq!(half_net.forward(&f, &v), exact.forward(&f, &v));
+        }
+    }
+
+    #[test]
+    fn kernels_agree() {
+        assert!(Kernel::Portable.available());
+        assert!(Kernel::best().available());
+        if !Kernel::Avx2Fma.available() {
+            eprintln!("skipped: no AVX2/FMA on this CPU, only the portable kernel runs");
+            return;
+        }
+        if !Kernel::Avx512.available() {
+            eprintln!("skipped in part: no AVX-512F on this CPU, its kernel is not compared");
+        }
+        // Odd and even sides, widths with and without a partial 8-pixel block.
+        let shapes = [
+            SMALL,
+            NetShape {
+                channels: 128,
+                height: 23,
+                width: 34,
+                vector: 362,
+            },
+            NetShape {
+                channels: 5,
+                height: 8,
+                width: 19,
+                vector: 0,
+            },
+            NetShape {
+                channels: 2,
+                height: 12,
+                width: 7,
+                vector: 4,
+            },
+        ];
+        for (k, shape) in shapes.into_iter().enumerate() {
+            let mut net = PolicyNet::xavier(shape, 40 + k as u64);
+            for precision in [Precision::F32, Precision::F16] {
+                net.set_precision(precision).unwrap();
+                for seed in 0..3 {
+                    let (f, v) = inputs(&shape, seed);
+                    assert!(net.set_kernel(Kernel::Portable));
+                    let a = net.forward(&f, &v).unwrap();
+                    for kernel in [Kernel::Avx2Fma, Kernel::Avx512] {
+                        if !net.set_kernel(kernel) {
+                            continue;
+                        }
+                        let b = net.forward(&f, &v).unwrap();
+                        let d = max_diff(&a, &b);
+                        assert!(
+                            d < 1e-6,
+                            "{shape} {precision:?} {kernel:?}, seed {seed}: {a:?} vs {b:?}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn forward_rejects_wrong_lengths() {
+        let mut net = PolicyNet::xavier(SMALL, 1);
+        let (f, v) = inputs(&SMALL, 2);
+        assert_eq!(
+            net.forward(&f[1..], &v),
+            Err(InputError::Features {
+                expected: SMALL.feature_len(),
+                found: SMALL.feature_len() - 1
+            })
+        );
+        assert_eq!(
+            net.forward(&f, &[0.0; 6]),
+            Err(InputError::Vector {
+                expected: 5,
+                found: 6
+            })
+        );
+        let out = net.forward(&f, &v).unwrap();
+        assert!(out.view.iter().all(|x| x.abs() <= 1.0));
+        assert!((0.0..=1.0).contains(&out.p_stop));
+    }
+}
