@@ -1,0 +1,642 @@
+//! The loop itself: [`ControlLoop`], which runs cycles on absolute deadlines
+//! ([`ControlLoop::run`]), and one cycle's stages in order (telemetry, observation,
+//! decision, trajectory, setpoint, publish) with their timing.
+
+use crate::algo::policy::{
+    Decision, EvidenceNeed, POSE_HISTORY, PoseEvidence, ViewEvidence, ViewState,
+};
+use crate::algo::rig::{Rig, ViewAngles};
+use crate::algo::skeleton::{JOINTS, MAX_PEOPLE, Pose};
+use crate::msg::{FusedEstimate, MAX_VIEWS, STAGES, StageTimings};
+use crate::platform::clock::{Clock, ThreadUsage, monotonic_ns};
+use crate::rt::control_loop::config::LoopConfig;
+use crate::rt::control_loop::counters::{LoopCounters, OverrunCause, OverrunRecord};
+use crate::rt::control_loop::io::{
+    LoopIo, ObservationIo, OrbitSetpoint, OutputIo, Telemetry, VehicleIo,
+};
+use crate::rt::control_loop::order::{ObservationOrder, OrderVerdict};
+use crate::rt::control_loop::overrun::{LateCycle, SlowDiagnosis};
+use crate::rt::control_loop::trajectory::Trajectory;
+use crate::rt::control_loop::view::{ActiveView, Phase, ViewUndo, evidence_map};
+use crate::rt::decisions::Decisions;
+use nalgebra::Vector3;
+
+/// The loop's state. Generic over its I/O so the product and the tests run the same code.
+pub struct ControlLoop<V, O, S, P, T> {
+    /// First, so it is dropped (its worker joined) before the maps it may be reading:
+    /// the lent observation and `view_map` (fields drop in declaration order).
+    decisions: P,
+    cfg: LoopConfig,
+    rig: Rig,
+    vehicle: V,
+    observations: O,
+    outputs: S,
+    needs: EvidenceNeed,
+    trajectory: T,
+    counters: LoopCounters,
+    target: ViewAngles,
+    /// The active-view in progress.
+    view: ActiveView,
+    /// The single-target agent's previous fused estimates of the target (track 0).
+    history: [Pose; POSE_HISTORY],
+    /// An all-zero feature map for a view where the target was not matched.
+    zero_map: Box<[f32]>,
+    /// The map a pending decision reads, copied for a source that does not lend
+    /// ([`ObservationIo::LENDS`]; empty for one that does).
+    view_map: Box<[f32]>,
+    /// What the pending decision's view changed, put back if its map is not finite.
+    view_undo: Box<Option<ViewUndo>>,
+    last_observation_ns: Option<u64>,
+    order: ObservationOrder,
+    superseded: u64,
+    hold_next: bool,
+    /// The last cycle's thread CPU time (real ns).
+    last_cycle_cpu_ns: u64,
+    /// The host's evidence on slow cycles, and the slow cycles waiting for it.
+    diagnosis: SlowDiagnosis,
+    fused: FusedEstimate,
+    timings: StageTimings,
+}
+
+/// What the observation stage saw: whether a view is due, and the accepted
+/// observation's times (0 without one).
+#[derive(Clone, Copy, Debug, Default)]
+struct Seen {
+    take_view: bool,
+    capture_ns: u64,
+    publish_ns: u64,
+    receive_ns: u64,
+}
+
+/// Saturates `ns` to the `u32` of the messages.
+#[inline]
+fn narrow(ns: u64) -> u32 {
+    ns.min(u64::from(u32::MAX)) as u32
+}
+
+impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
+    ControlLoop<V, O, S, P, T>
+{
+    /// Builds the loop; every buffer is allocated here. `start` is the viewpoint the
+    /// camera is at; the first view is taken at rig camera `first_camera` (Pose-DRL:
+    /// the very first view of a sequence is random, so callers draw it).
+    pub fn new(
+        cfg: LoopConfig,
+        rig: Rig,
+        io: LoopIo<V, O, S>,
+        decisions: P,
+        mut trajectory: T,
+        start: ViewAngles,
+        first_camera: usize,
+    ) -> Self {
+        trajectory.reset(start);
+        let target = rig.angles(first_camera.min(rig.len().saturating_sub(1)));
+        Self {
+            cfg,
+            rig,
+            vehicle: io.vehicle,
+            observations: io.observations,
+            outputs: io.outputs,
+            needs: decisions.needs(),
+            decisions,
+            trajectory,
+            counters: LoopCounters::default(),
+            target,
+            view: ActiveView::new(),
+            history: [Pose::missing(); POSE_HISTORY],
+            zero_map: crate::msg::resident_map(),
+            view_map: if O::LENDS {
+                Box::new([])
+            } else {
+                crate::msg::resident_map()
+            },
+            view_undo: Box::new(None),
+            last_observation_ns: None,
+            order: ObservationOrder::default(),
+            superseded: 0,
+            hold_next: false,
+            last_cycle_cpu_ns: 0,
+            diagnosis: SlowDiagnosis::new(),
+            fused: FusedEstimate {
+                active_view: 0,
+                frame: 0,
+                start_ns: 0,
+                done_ns: 0,
+                travel_ns: 0,
+                views: 0,
+                people: 0,
+                view_cameras: [0; MAX_VIEWS],
+                view_angles: [[0.0; 2]; MAX_VIEWS],
+                poses: [[[f32::NAN; 3]; JOINTS]; MAX_PEOPLE],
+            },
+            timings: StageTimings {
+                cycle: 0,
+                deadline_ns: 0,
+                start_ns: 0,
+                stage_ns: [0; STAGES],
+                overruns: 0,
+                observation_capture_ns: 0,
+                observation_publish_ns: 0,
+                observation_receive_ns: 0,
+                setpoint_sent_ns: 0,
+                setpoint_sequence: -1,
+                decision_compute_ns: 0,
+                decision_wait_ns: 0,
+            },
+        }
+    }
+
+    /// The counters so far.
+    pub fn counters(&self) -> &LoopCounters {
+        &self.counters
+    }
+
+    /// The outputs (e.g. to read what a test recorder collected).
+    pub fn outputs(&self) -> &S {
+        &self.outputs
+    }
+
+    /// The vehicle I/O.
+    pub fn vehicle(&self) -> &V {
+        &self.vehicle
+    }
+
+    /// The vehicle I/O, for commands outside the cycle (e.g. releasing control).
+    pub fn vehicle_mut(&mut self) -> &mut V {
+        &mut self.vehicle
+    }
+
+    /// The observation side.
+    pub fn observations(&self) -> &O {
+        &self.observations
+    }
+
+    /// Checks the loop's own missed deadlines against the hypervisor's steal count of
+    /// its CPU ([`crate::platform::steal`]): a miss during which the count moved is counted in
+    /// [`LoopCounters::steal_misses`].
+    pub fn check_steal(&mut self, probe: crate::platform::steal::StealProbe) {
+        self.diagnosis.check_steal(probe);
+    }
+
+    /// Checks the loop's own missed deadlines and overruns against the stall witness of
+    /// the loop's CPU ([`crate::platform::stall_witness`]): one over whose excess that witness
+    /// was not run either is counted in [`LoopCounters::vm_stall_misses`] or
+    /// [`LoopCounters::vm_stall_overruns`].
+    pub fn check_witness(&mut self, probe: crate::platform::stall_witness::WitnessProbe) {
+        self.diagnosis.check_witness(probe);
+    }
+
+    /// Runs cycles on absolute deadlines until `stop` returns true (checked between
+    /// cycles). The only blocking call is the sleep between cycles (and, after the
+    /// last, a wait of at most a second for the host's evidence on a slow cycle).
+    pub fn run(&mut self, clock: &dyn Clock, mut stop: impl FnMut(&LoopCounters) -> bool) {
+        let period = (1e9 / self.cfg.rate_hz) as u64;
+        let mut deadline = clock.now_ns();
+        while !stop(&self.counters) {
+            clock.sleep_until(deadline);
+            let woke = clock.now_ns();
+            let woke_real = monotonic_ns();
+            self.diagnosis.resolve(&mut self.counters, woke_real);
+            let cpu = crate::platform::steal::current_cpu();
+            let steal_at_wake = self.diagnosis.steal_ticks(cpu);
+            self.cycle(clock, deadline);
+            deadline += period;
+            let now = clock.now_ns();
+            if now > deadline {
+                // Never catch up: skip to the next deadline in the future.
+                let missed = (now - deadline) / period + 1;
+                self.counters.missed_deadlines += missed;
+                let late = LateCycle {
+                    missed,
+                    period,
+                    wall: now - woke,
+                    cpu_ns: self.last_cycle_cpu_ns,
+                    cpu,
+                    steal_at_wake,
+                    woke_real,
+                    ended_real: monotonic_ns(),
+                };
+                self.diagnosis.late(&mut self.counters, &late);
+                deadline += missed * period;
+                self.hold_next = true;
+            }
+        }
+        // Settle a slow stretch of the last cycles (bounded by `judge`'s second).
+        while self.diagnosis.pending() {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+            self.diagnosis.resolve(&mut self.counters, monotonic_ns());
+        }
+    }
+
+    /// One cycle at `deadline_ns` (public for tests that drive time themselves).
+    /// Decisions use `clock`'s time; stage durations are measured on the real
+    /// monotonic clock (work time, whatever the time scale).
+    pub fn cycle(&mut self, clock: &dyn Clock, deadline_ns: u64) {
+        let work = monotonic_ns;
+        let start = clock.now_ns();
+        let dt = 1.0 / self.cfg.rate_hz;
+        let mut marks = [0u64; STAGES + 1];
+        let cpu_start = crate::platform::clock::thread_cpu_ns();
+        let usage_start = crate::platform::clock::thread_usage();
+        let cpu_id = crate::platform::steal::current_cpu();
+        marks[0] = work();
+        // 1. Telemetry.
+        let tel = self.vehicle.poll(start);
+        marks[1] = work();
+        // 2. Newest observation; 3. decision when a view is due.
+        let holding = std::mem::take(&mut self.hold_next);
+        let now = clock.now_ns();
+        let settled = self.update_settled(&tel, now);
+        let seen = self.observe(now, settled);
+        marks[2] = work();
+        self.decide(&tel, now, holding, seen.take_view);
+        marks[3] = work();
+        // 4. Trajectory (hold = keep the current target; a vehicle that does not
+        // follow sets where the trajectory starts).
+        let sp = self.advance(&tel, dt);
+        marks[4] = work();
+        // 5. Setpoint out (never while the vehicle is lost).
+        self.send_setpoint(clock, &tel, &sp);
+        marks[5] = work();
+        // 6. Timings.
+        let end = self.publish_timings(deadline_ns, start, &seen, &marks);
+        self.account(cpu_start, &usage_start, cpu_id, marks[0], end);
+    }
+
+    /// Stage 2: takes in the newest observation, drops it if invalid or out of order,
+    /// and says whether a view is due on it.
+    #[inline]
+    fn observe(&mut self, now: u64, settled: Option<u64>) -> Seen {
+        let mut out = Seen::default();
+        let rig_len = self.rig.len();
+        let fresh = self.observations.receive();
+        let superseded = self.observations.superseded();
+        self.order
+            .seen_dropped(superseded.saturating_sub(self.superseded));
+        self.superseded = superseded;
+        let horizon_ns = (self.cfg.observation_timeout_s * 1e9) as u64;
+        let seen = self.observations.current().filter(|_| fresh).map(|obs| {
+            let verdict = match obs.validate(rig_len) {
+                Ok(()) => Some(
+                    self.order
+                        .check(obs.sequence, obs.capture_ns, now, horizon_ns),
+                ),
+                Err(_) => None,
+            };
+            (verdict, obs.capture_ns, obs.publish_ns, obs.frame)
+        });
+        if let Some((verdict, cap, published, frame)) = seen {
+            self.counters.observations += 1;
+            if self.accept(verdict) {
+                (out.capture_ns, out.publish_ns, out.receive_ns) = (cap, published, now);
+                self.last_observation_ns = Some(now);
+                out.take_view = self.view_due(frame, cap, settled);
+            }
+        }
+        out
+    }
+
+    /// Counts an observation's verdict (`None`: invalid); true if it is accepted.
+    #[inline]
+    fn accept(&mut self, verdict: Option<OrderVerdict>) -> bool {
+        let c = &mut self.counters;
+        match verdict {
+            None => {
+                c.invalid_observations += 1;
+                self.order.seen_dropped(1);
+                false
+            }
+            Some(OrderVerdict::Duplicate) => {
+                c.duplicate_observations += 1;
+                false
+            }
+            Some(OrderVerdict::Backwards) => {
+                c.out_of_order_observations += 1;
+                false
+            }
+            Some(OrderVerdict::Future) => {
+                c.future_observations += 1;
+                false
+            }
+            Some(OrderVerdict::Accept { lost, restart }) => {
+                c.lost_frames += lost;
+                c.sequence_restarts += u64::from(restart);
+                true
+            }
+        }
+    }
+
+    /// Whether an accepted frame `frame` captured at `cap` is due as a view: the first
+    /// of a new active-view at the settled camera, or one captured after the camera
+    /// settled at the next view's target.
+    #[inline]
+    fn view_due(&mut self, frame: u64, cap: u64, settled: Option<u64>) -> bool {
+        match self.view.phase {
+            Phase::AwaitFirst { after_frame } => {
+                settled.is_some() && after_frame.is_none_or(|f| frame > f)
+            }
+            Phase::Moving {
+                settled_ns: Some(s),
+            } => cap >= s,
+            Phase::Moving { settled_ns: None } => {
+                self.counters.frames_in_motion += 1;
+                false
+            }
+            Phase::Deciding { .. } => false,
+        }
+    }
+
+    /// Stage 3: holds on stale observations, takes a due view (unless holding), and
+    /// takes the pending decision once it is made.
+    #[inline]
+    fn decide(&mut self, tel: &Telemetry, now: u64, holding: bool, take_view: bool) {
+        self.timings.decision_compute_ns = 0;
+        self.timings.decision_wait_ns = 0;
+        let stale = self
+            .last_observation_ns
+            .is_none_or(|t| now.saturating_sub(t) as f64 > self.cfg.observation_timeout_s * 1e9);
+        if stale {
+            self.counters.stale_hold_cycles += 1;
+        }
+        if take_view && !holding && !stale && tel.following {
+            self.take_view(now);
+        }
+        if let (Phase::Deciding { requested_ns }, false) = (self.view.phase, holding) {
+            match self.decisions.poll() {
+                Some(done) => {
+                    self.observations.release_lent();
+                    self.timings.decision_compute_ns = narrow(done.compute_ns.max(1));
+                    self.timings.decision_wait_ns =
+                        narrow(monotonic_ns().saturating_sub(requested_ns).max(1));
+                    match done.decision {
+                        Some(decision) => self.apply(decision, now),
+                        None => self.untake_view(),
+                    }
+                }
+                None => self.counters.decision_wait_cycles += 1,
+            }
+        }
+    }
+
+    /// Stage 4: advances the trajectory toward the target (restarting it where the
+    /// vehicle is while the vehicle does not follow).
+    #[inline]
+    fn advance(&mut self, tel: &Telemetry, dt: f64) -> OrbitSetpoint {
+        if let (false, Some(at)) = (tel.following, tel.angles) {
+            self.trajectory.reset(at);
+            self.counters.not_following_cycles += 1;
+        }
+        let sp = self.trajectory.step(self.target, dt);
+        if !matches!(
+            self.view.phase,
+            Phase::Moving {
+                settled_ns: Some(_)
+            }
+        ) && matches!(self.view.phase, Phase::Moving { .. })
+        {
+            self.view.travel_ns += (dt * 1e9) as u64;
+        }
+        sp
+    }
+
+    /// Stage 5: sends the setpoint (never while the vehicle is lost).
+    #[inline]
+    fn send_setpoint(&mut self, clock: &dyn Clock, tel: &Telemetry, sp: &OrbitSetpoint) {
+        let sent = tel.alive && self.vehicle.send(clock.now_ns(), sp);
+        if sent {
+            self.timings.setpoint_sent_ns = clock.now_ns();
+            self.timings.setpoint_sequence = self.vehicle.sent_sequence().map_or(-1, i32::from);
+        } else {
+            self.counters.setpoints_withheld += 1;
+            self.timings.setpoint_sent_ns = 0;
+            self.timings.setpoint_sequence = -1;
+        }
+    }
+
+    /// Stage 6: fills in the cycle's timings from the stage `marks`, counts stage
+    /// overruns and publishes the timings; returns when publishing ended (real ns).
+    #[inline]
+    fn publish_timings(
+        &mut self,
+        deadline_ns: u64,
+        start: u64,
+        seen: &Seen,
+        marks: &[u64; STAGES + 1],
+    ) -> u64 {
+        self.counters.cycles += 1;
+        self.timings.cycle = self.counters.cycles - 1;
+        self.timings.deadline_ns = deadline_ns;
+        self.timings.start_ns = start;
+        self.timings.observation_capture_ns = seen.capture_ns;
+        self.timings.observation_publish_ns = seen.publish_ns;
+        self.timings.observation_receive_ns = seen.receive_ns;
+        let mut overruns = 0u32;
+        for s in 0..STAGES - 1 {
+            let d = marks[s + 1].saturating_sub(marks[s]);
+            self.timings.stage_ns[s] = narrow(d);
+            if d > u64::from(self.cfg.stage_budget_us[s]) * 1000 {
+                overruns |= 1 << s;
+                self.counters.stage_overruns[s] += 1;
+            }
+        }
+        let before_publish = monotonic_ns();
+        self.timings.overruns = overruns;
+        self.outputs.timings(&self.timings);
+        let end = monotonic_ns();
+        let publish = end.saturating_sub(before_publish);
+        self.timings.stage_ns[STAGES - 1] = narrow(publish);
+        if publish > u64::from(self.cfg.stage_budget_us[STAGES - 1]) * 1000 {
+            self.counters.stage_overruns[STAGES - 1] += 1;
+        }
+        end
+    }
+
+    /// The cycle's cost, from `begin` to `end` (real ns) on CPU `cpu_id`: its CPU time
+    /// and page faults, and an overrun of the cycle budget (which holds the next cycle).
+    #[inline]
+    fn account(
+        &mut self,
+        cpu_start: u64,
+        usage_start: &ThreadUsage,
+        cpu_id: usize,
+        begin: u64,
+        end: u64,
+    ) {
+        let cpu = crate::platform::clock::thread_cpu_ns().saturating_sub(cpu_start);
+        let usage = crate::platform::clock::thread_usage().since(usage_start);
+        let faults = usage.page_faults;
+        if faults > 0 {
+            self.counters.cycle_page_faults += faults;
+            self.counters.cycles_with_page_faults += 1;
+        }
+        let wall = end.saturating_sub(begin);
+        self.last_cycle_cpu_ns = cpu;
+        if cpu > self.counters.max_cycle_cpu_ns {
+            self.counters.max_cycle_cpu_ns = cpu;
+            self.counters.max_cycle_cpu_at = self.counters.cycles - 1;
+        }
+        let budget = u64::from(self.cfg.cycle_budget_us) * 1000;
+        if wall > budget {
+            // Held either way: the cycle's data is late, whoever stretched it.
+            let record = OverrunRecord {
+                cycle: self.counters.cycles - 1,
+                cpu: cpu_id as u32,
+                wall_ns: wall,
+                cpu_ns: cpu,
+                stage_ns: self.timings.stage_ns,
+                page_faults: narrow(usage.page_faults),
+                voluntary_switches: narrow(usage.voluntary_switches),
+                involuntary_switches: narrow(usage.involuntary_switches),
+                cause: OverrunCause::Pending,
+                witness_not_run_ns: None,
+            };
+            self.diagnosis
+                .overrun(&mut self.counters, record, cpu_id, (begin, end), budget);
+            self.hold_next = true;
+        }
+    }
+
+    /// Updates the settled state from telemetry; returns when the camera settled.
+    #[inline]
+    fn update_settled(&mut self, tel: &Telemetry, now: u64) -> Option<u64> {
+        let at_target = tel.angles.is_some_and(|a| {
+            let d_az = (a.azimuth - self.target.azimuth + std::f64::consts::PI)
+                .rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            d_az.abs() < self.cfg.settle_angle_rad
+                && (a.elevation - self.target.elevation).abs() < self.cfg.settle_angle_rad
+                && tel
+                    .rates
+                    .iter()
+                    .all(|r| r.abs() < self.cfg.settle_rate_rad_s)
+        });
+        match &mut self.view.phase {
+            Phase::Moving { settled_ns } => {
+                if at_target {
+                    settled_ns.get_or_insert(now);
+                } else {
+                    *settled_ns = None;
+                }
+                *settled_ns
+            }
+            Phase::AwaitFirst { .. } => at_target.then_some(now),
+            Phase::Deciding { .. } => None,
+        }
+    }
+
+    /// Fuses the newest observation into the active-view and asks the policy (or ends
+    /// the active-view at its most views).
+    fn take_view(&mut self, now: u64) {
+        let Some(obs) = self.observations.current() else {
+            return;
+        };
+        let rig = &self.rig;
+        // Match this view's detections to the tracked people by appearance.
+        let matching = self.view.match_detections(obs);
+        let need = self.needs;
+        // Neither validation nor the loop reads the 3.6 MB of maps: the decision reads
+        // the one its policy needs and checks it first; if it is not finite, this view
+        // is put back as it was (`untake_view`).
+        *self.view_undo = Some(ViewUndo {
+            view: self.view.clone(),
+            views: self.counters.views,
+            free_camera_views: self.counters.free_camera_views,
+        });
+        let cam = if obs.camera_index >= 0 {
+            obs.camera_index as usize
+        } else {
+            self.counters.free_camera_views += 1;
+            let p = obs.camera_position_mm;
+            rig.nearest_camera_to_point(&Vector3::new(p[0], p[1], p[2]))
+        };
+        let (starts, full) = self.view.add_view(obs, &matching, cam, now);
+        self.counters.views += 1;
+        // Only the single-target agent reads the target's poses.
+        let single = need == EvidenceNeed::SingleTarget;
+        let [current, partial] = self.view.target_poses(single, obs, &matching);
+        let mut features = evidence_map(need, matching.target(), obs, &self.zero_map);
+        if !O::LENDS && need != EvidenceNeed::Nothing {
+            // The source reuses its buffer: the decision reads a copy.
+            self.view_map.copy_from_slice(features);
+            features = &self.view_map;
+        }
+        let evidence = ViewEvidence {
+            features,
+            people_detected: matching.rows,
+            first_of_sequence: self.counters.active_views == 0,
+            pose: single.then_some(PoseEvidence {
+                current: &current,
+                partial: &partial,
+                history: &self.history,
+            }),
+        };
+        if full || self.view.visited.len() >= self.cfg.max_views {
+            self.finish(now);
+            return;
+        }
+        let state = ViewState {
+            rig,
+            current: cam,
+            visited: &self.view.visited,
+            evidence: (need != EvidenceNeed::Nothing).then_some(&evidence),
+            oracle: None,
+        };
+        // SAFETY: the map is the lent observation's (kept in place until the decision
+        // is polled: `lend_current` below, `release_lent` on the decision), `view_map`
+        // or `zero_map` (not written while a decision is pending); all of them outlive
+        // the worker (see the field order of `ControlLoop`).
+        if unsafe { self.decisions.request(starts, &state) } {
+            if O::LENDS {
+                self.observations.lend_current();
+            }
+            self.view.phase = Phase::Deciding {
+                requested_ns: monotonic_ns(),
+            };
+        } else {
+            self.counters.decisions_refused += 1;
+            self.finish(now);
+        }
+    }
+
+    /// Puts back what taking the pending view changed: its feature map was not finite.
+    fn untake_view(&mut self) {
+        self.counters.invalid_feature_maps += 1;
+        if let Some(u) = self.view_undo.take() {
+            self.view = u.view;
+            self.counters.views = u.views;
+            self.counters.free_camera_views = u.free_camera_views;
+        }
+    }
+
+    /// Acts on the policy's decision: fly to the next view or end the active-view.
+    fn apply(&mut self, decision: Decision, now: u64) {
+        match decision {
+            Decision::Next(a) => {
+                self.target = if self.cfg.snap_to_cameras {
+                    self.rig.angles(self.rig.nearest_camera(a))
+                } else {
+                    a
+                };
+                self.view.phase = Phase::Moving { settled_ns: None };
+            }
+            Decision::Stop => self.finish(now),
+        }
+    }
+
+    /// Closes the active-view: fuses every track and publishes the estimate.
+    fn finish(&mut self, now: u64) {
+        let active_view = self.counters.active_views;
+        self.view
+            .close(&self.rig, active_view, now, &mut self.fused);
+        self.history.rotate_right(1);
+        self.history[0] = self.view.tracks[0].fused();
+        self.outputs.fused(&self.fused);
+        self.counters.active_views += 1;
+        self.view.phase = Phase::AwaitFirst {
+            after_frame: Some(self.view.frame),
+        };
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,41 @@
+//! The fixed-period control loop (DESIGN.md, "The control loop"): the application layer
+//! that wires vehicle I/O, observations, the policy and the trajectory.
+//!
+//! Each cycle, in order and with bounded work: read telemetry; take the newest
+//! observation; if a view is due (a frame captured after the camera settled at the
+//! target), match -> fuse -> hand the state to the policy ([`Decisions`]: in the cycle
+//! or on a worker thread, whose decision a later cycle takes; the camera holds at the
+//! settled viewpoint meanwhile); advance the jerk-limited trajectory and send
+//! the setpoint; record stage timings. Deadlines are absolute (`start + k * period`); a
+//! late cycle never tries to catch up: missed deadlines are skipped and counted, and the
+//! next cycle holds the current target instead of deciding. No allocation after
+//! [`ControlLoop::new`].
+//!
+//! | module | holds |
+//! |---|---|
+//! | `config` | [`LoopConfig`] and its checks |
+//! | `io` | the I/O sides ([`VehicleIo`], [`ObservationIo`], [`OutputIo`]) and what crosses them |
+//! | `trajectory` | the [`Trajectory`] the loop advances, on the orbit planner |
+//! | `counters` | [`LoopCounters`] and the [`OverrunLog`] |
+//! | `order` | the [`ObservationOrder`] of accepted observations |
+//! | `view` | the active-view in progress: tracks, visited cameras, what a view changes |
+//! | `overrun` | what a missed deadline or an overrun is put down to |
+//! | `cycle` | [`ControlLoop`]: its run on deadlines and one cycle's stages |
+//!
+//! [`Decisions`]: crate::rt::decisions::Decisions
+
+mod config;
+mod counters;
+mod cycle;
+mod io;
+mod order;
+mod overrun;
+mod trajectory;
+mod view;
+
+pub use config::{LoopConfig, LoopConfigError};
+pub use counters::{LoopCounters, OVERRUN_LOG, OverrunCause, OverrunLog, OverrunRecord};
+pub use cycle::ControlLoop;
+pub use io::{LoopIo, ObservationIo, OrbitSetpoint, OutputIo, Telemetry, VehicleIo};
+pub use order::{ObservationOrder, OrderVerdict};
+pub use trajectory::Trajectory;
