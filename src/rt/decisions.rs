@@ -40,15 +40,12 @@ pub trait Decisions {
     fn name(&self) -> &'static str;
     /// The evidence the policy decides on.
     fn needs(&self) -> EvidenceNeed;
-    /// Asks for a decision on `state`. `starts` is `Some(first camera)` when this view
-    /// is the first of a new active-view. Never blocks; false if a request is still
-    /// pending (the loop makes one request at a time, so this means a broken worker).
-    ///
-    /// # Safety
-    /// The evidence's feature map may be read after this returns, in place, until
-    /// [`Self::poll`] has returned the decision: if this returns true, the caller keeps
-    /// that memory allocated and unchanged until then (forever if it never returns it).
-    unsafe fn request(&mut self, starts: Option<usize>, state: &ViewState) -> bool;
+    /// Asks for a decision on the `view`'s state. `starts` is `Some(first camera)` when
+    /// this view is the first of a new active-view. Never blocks; false if a request is
+    /// still pending (the loop makes one request at a time, so this means a broken
+    /// worker). If this returns true, the view's feature map may be read in place until
+    /// [`Self::poll`] has returned the decision (see [`LentView`]).
+    fn request(&mut self, starts: Option<usize>, view: LentView) -> bool;
     /// The decision of the pending request once it is made. Never blocks.
     fn poll(&mut self) -> Option<DecisionDone>;
 }
@@ -77,11 +74,11 @@ impl<P: Policy> Decisions for InlineDecisions<P> {
         self.policy.needs()
     }
 
-    unsafe fn request(&mut self, starts: Option<usize>, state: &ViewState) -> bool {
+    fn request(&mut self, starts: Option<usize>, view: LentView) -> bool {
         if self.done.is_some() {
             return false;
         }
-        self.done = Some(decide(&mut self.policy, starts, state));
+        self.done = Some(decide(&mut self.policy, starts, view.state()));
         true
     }
 
@@ -115,8 +112,40 @@ fn all_finite(values: &[f32]) -> bool {
     values.iter().map(|v| v * 0.0).sum::<f32>() == 0.0
 }
 
-/// A feature map read in place by the worker: the caller of [`Decisions::request`]
-/// keeps it allocated and unchanged until the decision is returned.
+/// A view's state handed to [`Decisions::request`] with its feature map lent: the
+/// lender keeps the map allocated and unchanged until the request's decision is back, so
+/// a worker reads it in place after `request` has returned (no copy of its 400 KB in the
+/// cycle). Building one is the only unsafe step of a request; [`MapRef`] is how the
+/// worker holds the map meanwhile.
+#[derive(Clone, Copy)]
+pub struct LentView<'s, 'a> {
+    state: &'s ViewState<'a>,
+}
+
+impl<'s, 'a> LentView<'s, 'a> {
+    /// Lends `state`'s feature map.
+    ///
+    /// # Safety
+    /// If [`Decisions::request`] accepts this view (returns true), the evidence's
+    /// feature map stays allocated and unchanged until [`Decisions::poll`] has returned
+    /// the request's decision (forever if it never does).
+    pub unsafe fn new(state: &'s ViewState<'a>) -> Self {
+        Self { state }
+    }
+
+    /// A state without evidence, so without a map to keep; `None` if it has evidence.
+    pub fn without_map(state: &'s ViewState<'a>) -> Option<Self> {
+        state.evidence.is_none().then_some(Self { state })
+    }
+
+    /// The view's state.
+    pub fn state(&self) -> &'s ViewState<'a> {
+        self.state
+    }
+}
+
+/// A lent feature map as the worker holds it: taken from a [`LentView`] by
+/// [`MapRef::lent`], read by [`MapRef::get`] while the request is out.
 #[derive(Clone, Copy)]
 struct MapRef {
     ptr: *const f32,
@@ -129,10 +158,27 @@ impl MapRef {
         ptr: std::ptr::NonNull::dangling().as_ptr(),
         len: 0,
     };
+
+    /// The feature map of `view`'s evidence (empty without evidence).
+    fn lent(view: &LentView) -> Self {
+        view.state.evidence.map_or(Self::EMPTY, |ev| Self {
+            ptr: ev.features.as_ptr(),
+            len: ev.features.len(),
+        })
+    }
+
+    /// The map, read in place. Called only while the request that carries it is out
+    /// (between an accepted `request` and the `poll` that returns its decision).
+    fn get(&self) -> &[f32] {
+        // SAFETY: `EMPTY` is a valid empty slice; any other map was taken from a
+        // `LentView`, whose lender keeps it allocated and unchanged until the decision
+        // of the request carrying it is back, which is after this read.
+        unsafe { std::slice::from_raw_parts(self.ptr, self.len) }
+    }
 }
 
 // SAFETY: a MapRef is only read, by one thread at a time (the worker, while the request
-// is in its hands), from memory `request`'s contract keeps alive and unchanged.
+// is in its hands), from memory a `LentView`'s contract keeps alive and unchanged.
 unsafe impl Send for MapRef {}
 
 /// A view's state: what crosses to the worker (allocated once, reused).
@@ -172,7 +218,8 @@ impl Request {
 
     /// Copies `state` in, its feature map by reference (its oracle is not carried: the
     /// worker serves the product).
-    fn fill(&mut self, starts: Option<usize>, state: &ViewState) {
+    fn fill(&mut self, starts: Option<usize>, view: LentView) {
+        let state = view.state();
         self.starts = starts;
         self.current = state.current;
         self.visited.clear();
@@ -181,14 +228,10 @@ impl Request {
         }
         self.done = None;
         self.has_evidence = state.evidence.is_some();
-        self.features = MapRef::EMPTY;
+        self.features = MapRef::lent(&view);
         let Some(ev) = state.evidence else {
             self.pose = None;
             return;
-        };
-        self.features = MapRef {
-            ptr: ev.features.as_ptr(),
-            len: ev.features.len(),
         };
         self.people_detected = ev.people_detected;
         self.first_of_sequence = ev.first_of_sequence;
@@ -206,12 +249,8 @@ impl Request {
             partial: &p.partial,
             history: &p.history,
         });
-        // SAFETY: `fill` set the map to an empty one or took it from a live slice that
-        // `request`'s caller keeps allocated and unchanged until this request's
-        // decision is back (see `Decisions::request`).
-        let features = unsafe { std::slice::from_raw_parts(self.features.ptr, self.features.len) };
         let evidence = ViewEvidence {
-            features,
+            features: self.features.get(),
             people_detected: self.people_detected,
             first_of_sequence: self.first_of_sequence,
             pose,
@@ -296,11 +335,11 @@ impl Decisions for DecisionWorker {
         self.needs
     }
 
-    unsafe fn request(&mut self, starts: Option<usize>, state: &ViewState) -> bool {
+    fn request(&mut self, starts: Option<usize>, view: LentView) -> bool {
         let (Some(mut req), Some(tx)) = (self.spare.take(), self.to_worker.as_ref()) else {
             return false;
         };
-        req.fill(starts, state);
+        req.fill(starts, view);
         match tx.try_send(req) {
             Ok(()) => true,
             Err(e) => {
@@ -428,8 +467,7 @@ mod tests {
     /// Requests a decision on a state without evidence (no map to keep alive).
     fn ask(d: &mut impl Decisions, starts: Option<usize>, state: &ViewState) -> bool {
         assert!(state.evidence.is_none());
-        // SAFETY: the state carries no feature map.
-        unsafe { d.request(starts, state) }
+        d.request(starts, LentView::without_map(state).expect("no map"))
     }
 
     /// Counts the map's values above zero, so the decision says what it read.
@@ -477,7 +515,8 @@ mod tests {
                 oracle: None,
             };
             // SAFETY: `map` is neither changed nor dropped before `wait` has the decision.
-            assert!(unsafe { worker.request(None, &state) });
+            let view = unsafe { LentView::new(&state) };
+            assert!(worker.request(None, view));
             let done = wait(&mut worker);
             let expected = match k {
                 0 => Some(5.0),

@@ -18,7 +18,7 @@ use crate::rt::control_loop::order::{ObservationOrder, OrderVerdict};
 use crate::rt::control_loop::overrun::{LateCycle, SlowDiagnosis};
 use crate::rt::control_loop::trajectory::Trajectory;
 use crate::rt::control_loop::view::{ActiveView, Phase, ViewUndo, evidence_map};
-use crate::rt::decisions::Decisions;
+use crate::rt::decisions::{Decisions, LentView};
 use nalgebra::Vector3;
 
 /// The loop's state. Generic over its I/O so the product and the tests run the same code.
@@ -585,7 +585,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         // is polled: `lend_current` below, `release_lent` on the decision), `view_map`
         // or `zero_map` (not written while a decision is pending); all of them outlive
         // the worker (see the field order of `ControlLoop`).
-        if unsafe { self.decisions.request(starts, &state) } {
+        let view = unsafe { LentView::new(&state) };
+        if self.decisions.request(starts, view) {
             if O::LENDS {
                 self.observations.lend_current();
             }
