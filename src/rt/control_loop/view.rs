@@ -175,8 +175,8 @@ impl ActiveView {
         }
         // Detections like nobody tracked start new tracks while slots last.
         let mut n_active = cols;
-        for r in 0..rows {
-            let new = !used[r] && m.cost[r][..cols].iter().all(|&v| v > COST_THRESHOLD);
+        for (r, &taken) in used.iter().enumerate().take(rows) {
+            let new = !taken && m.cost[r][..cols].iter().all(|&v| v > COST_THRESHOLD);
             if new && n_active < MAX_PEOPLE {
                 let t = &mut self.tracks[n_active];
                 *t = Track::empty();
