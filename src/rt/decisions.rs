@@ -115,7 +115,7 @@ fn all_finite(values: &[f32]) -> bool {
 /// A view's state handed to [`Decisions::request`] with its feature map lent: the
 /// lender keeps the map allocated and unchanged until the request's decision is back, so
 /// a worker reads it in place after `request` has returned (no copy of its 400 KB in the
-/// cycle). Building one is the only unsafe step of a request; [`MapRef`] is how the
+/// cycle). Building one is the only unsafe step of a request; `MapRef` is how the
 /// worker holds the map meanwhile.
 #[derive(Clone, Copy)]
 pub struct LentView<'s, 'a> {
@@ -167,8 +167,8 @@ impl MapRef {
         })
     }
 
-    /// The map, read in place. Called only while the request that carries it is out
-    /// (between an accepted `request` and the `poll` that returns its decision).
+    /// The map, read in place. A map other than `EMPTY` is held only while the request
+    /// that carries it is out (from `fill` to the `poll` that returns its decision).
     fn get(&self) -> &[f32] {
         // SAFETY: `EMPTY` is a valid empty slice; any other map was taken from a
         // `LentView`, whose lender keeps it allocated and unchanged until the decision
@@ -356,6 +356,8 @@ impl Decisions for DecisionWorker {
     fn poll(&mut self) -> Option<DecisionDone> {
         match self.from_worker.try_recv() {
             Ok(mut req) => {
+                // The map is no longer lent: drop the reference to it.
+                req.features = MapRef::EMPTY;
                 let done = req.done.take();
                 self.spare = Some(req);
                 done
