@@ -354,13 +354,48 @@ impl Estimator {
         let p = &self.params;
         let body = &bodies[target];
         let model = &self.people[target];
-        let c = camera.centre_mm;
-        let root = body.pose.joints[ROOT].cast::<f64>();
-        let to_cam = c - root;
-        let dist = to_cam.norm().max(1.0);
-        let depth = -to_cam / dist;
+        let view = Viewpoint::of(p, camera, body, ground);
+        let mut rng = self.noise_rng(&view.c, target, t);
+        let seen = ImageEvidence::of(camera, bodies, target);
 
-        // Independent noise, keyed by scene, camera position (1 mm grid), person, time (1 ms).
+        // Detection.
+        let (n_occ, n_trunc) = (seen.n_occ, seen.n_trunc);
+        let miss = p.miss_base + p.miss_occluded * n_occ * n_occ + 0.9 * n_trunc * n_trunc;
+        let u_miss: f64 = rng.random();
+        let bbox = seen.bbox;
+        let visible_box = bbox[2] > bbox[0] && bbox[3] > bbox[1];
+        if !visible_box || n_trunc > 0.6 || u_miss < miss {
+            return ViewEstimate::missed();
+        }
+
+        // Smooth fields at this viewpoint and time.
+        let mut basis = [0.0; FIELD_TERMS];
+        model.basis.eval(&view.v, t, &mut basis);
+        let pose = estimated_pose(p, model, body, &view, &seen, &basis, &mut rng);
+
+        // 2D evidence and the detection record.
+        let joint_confidence = joint_confidences(&view, &seen, &mut rng);
+        let bbox = padded_box(camera, &bbox);
+        let confidence = (0.97 - 0.6 * n_occ - 0.5 * n_trunc
+            + 0.03 * rng.sample::<f64, _>(StandardNormal))
+        .clamp(0.05, 1.0) as f32;
+        let feature = self.appearance(model, &view, &seen, &mut rng);
+
+        ViewEstimate {
+            detected: true,
+            pose,
+            joint_confidence,
+            occluded: seen.occluded,
+            truncated: seen.truncated,
+            bbox,
+            confidence,
+            feature,
+        }
+    }
+
+    /// The generator of a view's independent noise, keyed by scene, camera position
+    /// (1 mm grid), person and time (1 ms).
+    fn noise_rng(&self, c: &Vector3<f64>, target: usize, t: f64) -> ChaCha8Rng {
         let cam_key = mix64(
             (c.x.round() as i64 as u64)
                 ^ mix64((c.y.round() as i64 as u64) ^ mix64(c.z.round() as i64 as u64)),
@@ -368,8 +403,73 @@ impl Estimator {
         let key = mix64(
             self.seed ^ cam_key ^ mix64(target as u64 ^ ((t * 1000.0).round() as i64 as u64) << 8),
         );
-        let mut rng = ChaCha8Rng::seed_from_u64(key);
+        ChaCha8Rng::seed_from_u64(key)
+    }
 
+    /// The unit appearance feature: the front/back blend of the person's appearance,
+    /// leakage from the main occluder, and noise (one draw per dimension).
+    fn appearance(
+        &self,
+        model: &PersonModel,
+        view: &Viewpoint,
+        seen: &ImageEvidence,
+        rng: &mut ChaCha8Rng,
+    ) -> [f32; FEATURE_DIM] {
+        let p = &self.params;
+        let back = ((1.0 - view.cos_facing) / 2.0) as f32;
+        let occluder = seen
+            .occluder_hits
+            .iter()
+            .enumerate()
+            .max_by_key(|(_, h)| **h)
+            .filter(|(_, h)| **h > 0)
+            .map(|(o, _)| o);
+        let leak = (p.feature_contamination * seen.n_occ) as f32;
+        let noise = p.feature_noise as f32;
+        let mut feature = [0f32; FEATURE_DIM];
+        for (k, f) in feature.iter_mut().enumerate() {
+            let own = model.appearance_front[k] * (1.0 - 0.45 * back)
+                + model.appearance_back[k] * 0.45 * back;
+            let other = occluder.map_or(0.0, |o| {
+                let m = &self.people[o];
+                m.appearance_front[k] * leak
+            });
+            *f = own + other + noise * rng.sample::<f32, _>(StandardNormal);
+        }
+        let n = feature.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-6);
+        feature.iter_mut().for_each(|x| *x /= n);
+        feature
+    }
+}
+
+/// Where one camera sees one person from, and the quality loss that implies.
+struct Viewpoint {
+    /// Camera centre, mm.
+    c: Vector3<f64>,
+    /// The person's root joint, mm.
+    root: Vector3<f64>,
+    /// Unit depth axis: from the camera toward the root.
+    depth: Vector3<f64>,
+    /// The person frame: columns forward, left, up.
+    frame: Matrix3<f64>,
+    /// Unit direction to the camera in the person frame.
+    v: Vector3<f64>,
+    /// Cosine of the horizontal angle between facing and the camera (1 = in front).
+    cos_facing: f64,
+    /// Error factor from facing and elevation (1 = best).
+    quality: f64,
+    /// `quality` times the distance factor.
+    scale: f64,
+}
+
+impl Viewpoint {
+    /// The viewpoint of `camera` on `body`.
+    fn of(p: &EstimatorParams, camera: &Camera, body: &Body, ground: &Ground) -> Self {
+        let c = camera.centre_mm;
+        let root = body.pose.joints[ROOT].cast::<f64>();
+        let to_cam = c - root;
+        let dist = to_cam.norm().max(1.0);
+        let depth = -to_cam / dist;
         // The viewing direction in the person frame (forward, left, up).
         let fwd = body.facing;
         let left = ground.up.cross(&fwd);
@@ -381,9 +481,43 @@ impl Estimator {
         let steep = ((elevation - p.steep_elevation_rad) / 0.25).clamp(0.0, 1.0);
         let quality = 1.0 + p.facing_quality * (1.0 - cos_facing) / 2.0 + p.steep_quality * steep;
         let distance = 0.5 + 0.5 * dist / p.reference_distance_mm;
-        let scale = quality * distance;
+        Self {
+            c,
+            root,
+            depth,
+            frame,
+            v,
+            cos_facing,
+            quality,
+            scale: quality * distance,
+        }
+    }
+}
 
-        // What the image shows: projections, truncation, occlusion.
+/// What the image shows of the target: its box, and which joints are truncated,
+/// occluded by other people or hidden behind the own torso or head.
+struct ImageEvidence {
+    /// Bit j: joint j is outside the image.
+    truncated: u16,
+    /// Bit j: joint j is covered by another person.
+    occluded: u16,
+    /// Bit j: limb joint j is behind the own torso or head.
+    self_occluded: u16,
+    /// Per other person, the target's joints it covers.
+    occluder_hits: [u8; crate::algo::skeleton::MAX_PEOPLE],
+    /// Box of the joints in the image, px (x0, y0, x1, y1; empty if none is).
+    bbox: [f64; 4],
+    /// Fraction of the joints occluded.
+    n_occ: f64,
+    /// Fraction of the joints truncated.
+    n_trunc: f64,
+}
+
+impl ImageEvidence {
+    /// Projects every joint of `bodies[target]` into `camera` and casts its ray.
+    fn of(camera: &Camera, bodies: &[Body], target: usize) -> Self {
+        let body = &bodies[target];
+        let c = camera.centre_mm;
         let mut truncated = 0u16;
         let mut occluded = 0u16;
         let mut self_occluded = 0u16;
@@ -405,171 +539,172 @@ impl Estimator {
                 }
                 _ => truncated |= 1 << j,
             }
-            for (o, other) in bodies.iter().enumerate() {
-                if o == target || o >= occluder_hits.len() {
-                    continue;
-                }
-                let (d2, _) = segment_distance_sq(&c, &x, &other.bound_centre, &other.bound_centre);
-                if d2 > other.bound_radius * other.bound_radius {
-                    continue;
-                }
-                if other.capsules.iter().any(|cap| {
-                    segment_distance_sq(&c, &x, &cap.a, &cap.b).0 < cap.radius * cap.radius
-                }) {
-                    occluded |= 1 << j;
-                    occluder_hits[o] += 1;
-                    break;
-                }
+            if let Some(o) = first_occluder(&c, &x, bodies, target, occluder_hits.len()) {
+                occluded |= 1 << j;
+                occluder_hits[o] += 1;
             }
             // Limbs hidden behind the own torso or head.
-            if !matches!(j, 0..=2) {
-                for &ci in &[TORSO_CAPSULE, HEAD_CAPSULE] {
-                    let cap = &body.capsules[ci];
-                    let inside =
-                        segment_distance_sq(&x, &x, &cap.a, &cap.b).0 < (cap.radius * 1.15).powi(2);
-                    if !inside
-                        && segment_distance_sq(&c, &x, &cap.a, &cap.b).0 < cap.radius * cap.radius
-                    {
-                        self_occluded |= 1 << j;
-                    }
-                }
+            if !matches!(j, 0..=2) && behind_own_trunk(&c, &x, body) {
+                self_occluded |= 1 << j;
             }
         }
-        let n_occ = occluded.count_ones() as f64 / JOINTS as f64;
-        let n_trunc = truncated.count_ones() as f64 / JOINTS as f64;
-
-        // Detection.
-        let miss = p.miss_base + p.miss_occluded * n_occ * n_occ + 0.9 * n_trunc * n_trunc;
-        let u_miss: f64 = rng.random();
-        let visible_box = bbox[2] > bbox[0] && bbox[3] > bbox[1];
-        if !visible_box || n_trunc > 0.6 || u_miss < miss {
-            return ViewEstimate::missed();
-        }
-
-        // Smooth fields at this viewpoint and time.
-        let mut basis = [0.0; FIELD_TERMS];
-        model.basis.eval(&v, t, &mut basis);
-        let swap_u = normal_cdf(dot(&model.swap, &basis));
-        let from_behind = ((0.3 - cos_facing) / 1.3).clamp(0.0, 1.0);
-        let swapped = swap_u < p.swap_probability * from_behind;
-
-        // Root-relative pose: pulled toward the mean pose where uncertain, plus errors.
-        let mut pose = Pose::missing();
-        let lateral_to_depth = p.depth_ratio - 1.0;
-        for (j, &mirror) in MIRROR.iter().enumerate() {
-            if j == ROOT {
-                continue;
-            }
-            let src = if swapped { mirror } else { j };
-            let truth_rel = body.pose.joints[src].cast::<f64>() - root;
-            let mean_rel = frame * model.mean_pose[j];
-            let bit = 1u16 << j;
-            let hidden = (occluded | truncated) & bit != 0;
-            let mut w = p.quality_pull * (quality - 1.0);
-            if occluded & bit != 0 {
-                w += p.occlusion_pull;
-            }
-            if self_occluded & bit != 0 {
-                w += p.self_occlusion_pull;
-            }
-            if truncated & bit != 0 {
-                w += p.truncation_pull;
-            }
-            let w = w.clamp(0.0, 0.95);
-            let gain = if hidden { p.hidden_noise_gain } else { 1.0 };
-            let bias_p = Vector3::new(
-                dot(&model.bias[j][0], &basis),
-                dot(&model.bias[j][1], &basis),
-                dot(&model.bias[j][2], &basis),
-            );
-            let noise = Vector3::new(
-                rng.sample::<f64, _>(StandardNormal),
-                rng.sample::<f64, _>(StandardNormal),
-                rng.sample::<f64, _>(StandardNormal),
-            );
-            let mut e = (frame * bias_p) * p.bias_mm + noise * p.noise_mm;
-            e += depth * (e.dot(&depth) * lateral_to_depth);
-            let est_rel = truth_rel * (1.0 - w) + mean_rel * w + e * (scale * gain);
-            pose.joints[j] = est_rel.cast::<f32>();
-        }
-        // Absolute placement: the person's position errs along depth.
-        let root_err = (dot(&model.root, &basis) * 0.8
-            + 0.6 * rng.sample::<f64, _>(StandardNormal))
-            * p.root_depth_mm
-            * scale;
-        let placed = root + depth * root_err;
-        pose.joints[ROOT] = Vector3::zeros();
-        for j in pose.joints.iter_mut() {
-            *j += placed.cast::<f32>();
-        }
-
-        // 2D evidence and the detection record.
-        let mut joint_confidence = [0f32; JOINTS];
-        for (j, jc) in joint_confidence.iter_mut().enumerate() {
-            let bit = 1u16 << j;
-            let mut conf = 0.92 - 0.08 * (quality - 1.0);
-            if occluded & bit != 0 {
-                conf -= 0.55;
-            }
-            if self_occluded & bit != 0 {
-                conf -= 0.3;
-            }
-            if truncated & bit != 0 {
-                conf = 0.02;
-            }
-            if j == 1 {
-                // The face is visible only from the front half.
-                conf -= 0.5 * (1.0 - cos_facing) / 2.0;
-            }
-            conf += 0.05 * rng.sample::<f64, _>(StandardNormal);
-            *jc = conf.clamp(0.0, 1.0) as f32;
-        }
-        let margin = 0.08 * (bbox[2] - bbox[0]).max(bbox[3] - bbox[1]);
-        let (w_img, h_img) = (f64::from(camera.width), f64::from(camera.height));
-        let bbox = [
-            (bbox[0] - margin).clamp(0.0, w_img) as f32,
-            (bbox[1] - margin).clamp(0.0, h_img) as f32,
-            (bbox[2] + margin).clamp(0.0, w_img) as f32,
-            (bbox[3] + margin).clamp(0.0, h_img) as f32,
-        ];
-        let confidence = (0.97 - 0.6 * n_occ - 0.5 * n_trunc
-            + 0.03 * rng.sample::<f64, _>(StandardNormal))
-        .clamp(0.05, 1.0) as f32;
-
-        // Appearance: front/back blend, noise, and leakage from the main occluder.
-        let back = ((1.0 - cos_facing) / 2.0) as f32;
-        let occluder = occluder_hits
-            .iter()
-            .enumerate()
-            .max_by_key(|(_, h)| **h)
-            .filter(|(_, h)| **h > 0)
-            .map(|(o, _)| o);
-        let leak = (p.feature_contamination * n_occ) as f32;
-        let noise = p.feature_noise as f32;
-        let mut feature = [0f32; FEATURE_DIM];
-        for (k, f) in feature.iter_mut().enumerate() {
-            let own = model.appearance_front[k] * (1.0 - 0.45 * back)
-                + model.appearance_back[k] * 0.45 * back;
-            let other = occluder.map_or(0.0, |o| {
-                let m = &self.people[o];
-                m.appearance_front[k] * leak
-            });
-            *f = own + other + noise * rng.sample::<f32, _>(StandardNormal);
-        }
-        let n = feature.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-6);
-        feature.iter_mut().for_each(|x| *x /= n);
-
-        ViewEstimate {
-            detected: true,
-            pose,
-            joint_confidence,
-            occluded,
+        Self {
             truncated,
+            occluded,
+            self_occluded,
+            occluder_hits,
             bbox,
-            confidence,
-            feature,
+            n_occ: occluded.count_ones() as f64 / JOINTS as f64,
+            n_trunc: truncated.count_ones() as f64 / JOINTS as f64,
         }
     }
+}
+
+/// The first of the other people (in scene order, below `max` of them) whose capsules
+/// cross the ray from the camera centre `c` to joint `x`.
+fn first_occluder(
+    c: &Vector3<f64>,
+    x: &Vector3<f64>,
+    bodies: &[Body],
+    target: usize,
+    max: usize,
+) -> Option<usize> {
+    for (o, other) in bodies.iter().enumerate() {
+        if o == target || o >= max {
+            continue;
+        }
+        let (d2, _) = segment_distance_sq(c, x, &other.bound_centre, &other.bound_centre);
+        if d2 > other.bound_radius * other.bound_radius {
+            continue;
+        }
+        if other
+            .capsules
+            .iter()
+            .any(|cap| segment_distance_sq(c, x, &cap.a, &cap.b).0 < cap.radius * cap.radius)
+        {
+            return Some(o);
+        }
+    }
+    None
+}
+
+/// Whether the ray from `c` to joint `x` (not inside them) crosses the own torso or head.
+fn behind_own_trunk(c: &Vector3<f64>, x: &Vector3<f64>, body: &Body) -> bool {
+    [TORSO_CAPSULE, HEAD_CAPSULE].iter().any(|&ci| {
+        let cap = &body.capsules[ci];
+        let inside = segment_distance_sq(x, x, &cap.a, &cap.b).0 < (cap.radius * 1.15).powi(2);
+        !inside && segment_distance_sq(c, x, &cap.a, &cap.b).0 < cap.radius * cap.radius
+    })
+}
+
+/// The estimated pose in the world frame: root-relative joints pulled toward the mean
+/// pose where uncertain plus bias and noise (three draws per joint but the root), then
+/// placed with a depth error (one draw). Left and right swap in a confused view.
+fn estimated_pose(
+    p: &EstimatorParams,
+    model: &PersonModel,
+    body: &Body,
+    view: &Viewpoint,
+    seen: &ImageEvidence,
+    basis: &[f64; FIELD_TERMS],
+    rng: &mut ChaCha8Rng,
+) -> Pose {
+    let (root, depth, frame) = (view.root, view.depth, view.frame);
+    let (occluded, truncated, self_occluded) = (seen.occluded, seen.truncated, seen.self_occluded);
+    let swap_u = normal_cdf(dot(&model.swap, basis));
+    let from_behind = ((0.3 - view.cos_facing) / 1.3).clamp(0.0, 1.0);
+    let swapped = swap_u < p.swap_probability * from_behind;
+
+    // Root-relative pose: pulled toward the mean pose where uncertain, plus errors.
+    let mut pose = Pose::missing();
+    let lateral_to_depth = p.depth_ratio - 1.0;
+    for (j, &mirror) in MIRROR.iter().enumerate() {
+        if j == ROOT {
+            continue;
+        }
+        let src = if swapped { mirror } else { j };
+        let truth_rel = body.pose.joints[src].cast::<f64>() - root;
+        let mean_rel = frame * model.mean_pose[j];
+        let bit = 1u16 << j;
+        let hidden = (occluded | truncated) & bit != 0;
+        let mut w = p.quality_pull * (view.quality - 1.0);
+        if occluded & bit != 0 {
+            w += p.occlusion_pull;
+        }
+        if self_occluded & bit != 0 {
+            w += p.self_occlusion_pull;
+        }
+        if truncated & bit != 0 {
+            w += p.truncation_pull;
+        }
+        let w = w.clamp(0.0, 0.95);
+        let gain = if hidden { p.hidden_noise_gain } else { 1.0 };
+        let bias_p = Vector3::new(
+            dot(&model.bias[j][0], basis),
+            dot(&model.bias[j][1], basis),
+            dot(&model.bias[j][2], basis),
+        );
+        let noise = Vector3::new(
+            rng.sample::<f64, _>(StandardNormal),
+            rng.sample::<f64, _>(StandardNormal),
+            rng.sample::<f64, _>(StandardNormal),
+        );
+        let mut e = (frame * bias_p) * p.bias_mm + noise * p.noise_mm;
+        e += depth * (e.dot(&depth) * lateral_to_depth);
+        let est_rel = truth_rel * (1.0 - w) + mean_rel * w + e * (view.scale * gain);
+        pose.joints[j] = est_rel.cast::<f32>();
+    }
+    // Absolute placement: the person's position errs along depth.
+    let root_err = (dot(&model.root, basis) * 0.8 + 0.6 * rng.sample::<f64, _>(StandardNormal))
+        * p.root_depth_mm
+        * view.scale;
+    let placed = root + depth * root_err;
+    pose.joints[ROOT] = Vector3::zeros();
+    for j in pose.joints.iter_mut() {
+        *j += placed.cast::<f32>();
+    }
+    pose
+}
+
+/// The 2D detector's confidence in each joint (one draw per joint).
+fn joint_confidences(
+    view: &Viewpoint,
+    seen: &ImageEvidence,
+    rng: &mut ChaCha8Rng,
+) -> [f32; JOINTS] {
+    let mut joint_confidence = [0f32; JOINTS];
+    for (j, jc) in joint_confidence.iter_mut().enumerate() {
+        let bit = 1u16 << j;
+        let mut conf = 0.92 - 0.08 * (view.quality - 1.0);
+        if seen.occluded & bit != 0 {
+            conf -= 0.55;
+        }
+        if seen.self_occluded & bit != 0 {
+            conf -= 0.3;
+        }
+        if seen.truncated & bit != 0 {
+            conf = 0.02;
+        }
+        if j == 1 {
+            // The face is visible only from the front half.
+            conf -= 0.5 * (1.0 - view.cos_facing) / 2.0;
+        }
+        conf += 0.05 * rng.sample::<f64, _>(StandardNormal);
+        *jc = conf.clamp(0.0, 1.0) as f32;
+    }
+    joint_confidence
+}
+
+/// The joints' box grown by a margin of 8% of its longer side, clipped to the image.
+fn padded_box(camera: &Camera, bbox: &[f64; 4]) -> [f32; 4] {
+    let margin = 0.08 * (bbox[2] - bbox[0]).max(bbox[3] - bbox[1]);
+    let (w_img, h_img) = (f64::from(camera.width), f64::from(camera.height));
+    [
+        (bbox[0] - margin).clamp(0.0, w_img) as f32,
+        (bbox[1] - margin).clamp(0.0, h_img) as f32,
+        (bbox[2] + margin).clamp(0.0, w_img) as f32,
+        (bbox[3] + margin).clamp(0.0, h_img) as f32,
+    ]
 }
 
 #[cfg(test)]
