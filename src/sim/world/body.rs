@@ -472,131 +472,19 @@ fn build_body(
     heading: f64,
     ground: &Ground,
 ) -> Body {
-    let up = ground.up;
-    let fwd = ground.heading(heading);
-    let left = up.cross(&fwd);
-    // Trunk axis leans forward and sideways; the shoulders twist about it.
-    let trunk = rotate(rotate(up, left, a.lean_forward), fwd, a.lean_side);
-    let t_fwd = rotate(rotate(fwd, left, a.lean_forward), fwd, a.lean_side);
-    let t_fwd = rotate(t_fwd, trunk, a.twist);
-    let t_left = trunk.cross(&t_fwd);
+    let f = BodyFrame::new(a, ground, heading);
     let mut j = [Vector3::<f64>::zeros(); JOINTS];
-    let root = Vector3::zeros();
-    j[2] = root;
-    j[0] = root + trunk * bones.torso;
-    let head_dir = rotate(
-        rotate((trunk * 0.8 + t_fwd * 0.6).normalize(), trunk, a.head_yaw),
-        t_left,
-        -a.head_pitch,
-    );
-    j[1] = j[0] + head_dir * bones.head;
+    let head_dir = trunk_joints(bones, a, &f, &mut j);
     for side in 0..2 {
-        let (sgn, sh, el, wr, hp, kn, an) = if side == 0 {
-            (1.0, 3, 4, 5, 6, 7, 8)
-        } else {
-            (-1.0, 9, 10, 11, 12, 13, 14)
-        };
-        let out = t_left * sgn;
-        j[sh] = j[0] + out * bones.shoulder;
-        let arm = &a.arms[side];
-        let raise_dir = t_fwd * arm.azimuth.cos() + out * arm.azimuth.sin();
-        let upper = -trunk * arm.elevation.cos() + raise_dir * arm.elevation.sin();
-        j[el] = j[sh] + upper * bones.upper_arm;
-        // The forearm bends toward the front/up of the upper arm.
-        let bend = {
-            let p = t_fwd + trunk * 0.3;
-            let perp = p - upper * upper.dot(&p);
-            if perp.norm() > 1e-6 {
-                perp.normalize()
-            } else {
-                trunk
-            }
-        };
-        let fore = upper * arm.elbow.cos() + bend * arm.elbow.sin();
-        j[wr] = j[el] + fore * bones.forearm;
-        let hip_out = left * sgn;
-        j[hp] = root + hip_out * bones.hip;
-        let leg = &a.legs[side];
-        let thigh_axis = rotate(-up, left, -leg.flexion);
-        let thigh = rotate(thigh_axis, fwd, sgn * leg.abduction);
-        j[kn] = j[hp] + thigh * bones.thigh;
-        let shin = rotate(thigh, left, leg.knee);
-        j[an] = j[kn] + shin * bones.shin;
+        arm_joints(bones, &a.arms[side], &f, side, &mut j);
+        leg_joints(bones, &a.legs[side], &f, side, &mut j);
     }
-    // Feet on the floor: lift the pelvis so the lowest ankle is at ankle height.
-    let ankle_height = 0.18 * bones.shin;
-    let lowest = j[8].dot(&up).min(j[14].dot(&up));
-    let base = ground.at(pos[0], pos[1]);
-    let lift = up * (ankle_height - lowest);
+    let jw = on_the_floor(bones, &j, f.up, ground.at(pos[0], pos[1]));
     let mut pose = Pose::missing();
-    for (p, q) in pose.joints.iter_mut().zip(j.iter()) {
-        *p = (base + lift + q).cast::<f32>();
+    for (p, q) in pose.joints.iter_mut().zip(jw.iter()) {
+        *p = q.cast::<f32>();
     }
-    let jw = |i: usize| base + lift + j[i];
-    let s = bones.torso / 470.0;
-    let head_top = jw(1) + head_dir * 40.0 * s + trunk * 50.0 * s;
-    let capsules = [
-        Capsule {
-            a: jw(2),
-            b: jw(0) - trunk * 40.0 * s,
-            radius: 135.0 * s,
-        },
-        Capsule {
-            a: jw(6),
-            b: jw(12),
-            radius: 95.0 * s,
-        },
-        Capsule {
-            a: jw(3),
-            b: jw(9),
-            radius: 60.0 * s,
-        },
-        Capsule {
-            a: jw(0) + trunk * 60.0 * s,
-            b: head_top,
-            radius: 95.0 * s,
-        },
-        Capsule {
-            a: jw(3),
-            b: jw(4),
-            radius: 48.0 * s,
-        },
-        Capsule {
-            a: jw(4),
-            b: jw(5),
-            radius: 40.0 * s,
-        },
-        Capsule {
-            a: jw(6),
-            b: jw(7),
-            radius: 72.0 * s,
-        },
-        Capsule {
-            a: jw(7),
-            b: jw(8),
-            radius: 52.0 * s,
-        },
-        Capsule {
-            a: jw(9),
-            b: jw(10),
-            radius: 48.0 * s,
-        },
-        Capsule {
-            a: jw(10),
-            b: jw(11),
-            radius: 40.0 * s,
-        },
-        Capsule {
-            a: jw(12),
-            b: jw(13),
-            radius: 72.0 * s,
-        },
-        Capsule {
-            a: jw(13),
-            b: jw(14),
-            radius: 52.0 * s,
-        },
-    ];
+    let capsules = body_capsules(bones, &jw, f.trunk, head_dir);
     let centre = capsules.iter().map(|c| c.a + c.b).sum::<Vector3<f64>>() / (2.0 * CAPSULES as f64);
     let bound_radius = capsules
         .iter()
@@ -604,11 +492,166 @@ fn build_body(
         .fold(0.0, f64::max);
     Body {
         pose,
-        facing: fwd,
+        facing: f.fwd,
         capsules,
         bound_centre: centre,
         bound_radius,
     }
+}
+
+/// The directions a body is built along: the pelvis frame on the ground (up, forward,
+/// left) and the trunk frame, leaning forward and sideways and twisted about its axis.
+struct BodyFrame {
+    up: Vector3<f64>,
+    fwd: Vector3<f64>,
+    left: Vector3<f64>,
+    trunk: Vector3<f64>,
+    t_fwd: Vector3<f64>,
+    t_left: Vector3<f64>,
+}
+
+impl BodyFrame {
+    /// The frames of a body facing `heading` in the pose `a`.
+    fn new(a: &Angles, ground: &Ground, heading: f64) -> Self {
+        let up = ground.up;
+        let fwd = ground.heading(heading);
+        let left = up.cross(&fwd);
+        // Trunk axis leans forward and sideways; the shoulders twist about it.
+        let trunk = rotate(rotate(up, left, a.lean_forward), fwd, a.lean_side);
+        let t_fwd = rotate(rotate(fwd, left, a.lean_forward), fwd, a.lean_side);
+        let t_fwd = rotate(t_fwd, trunk, a.twist);
+        let t_left = trunk.cross(&t_fwd);
+        Self {
+            up,
+            fwd,
+            left,
+            trunk,
+            t_fwd,
+            t_left,
+        }
+    }
+}
+
+/// Writes the BodyCenter (at the origin), Neck and Nose into `j`; returns the unit
+/// direction from the neck to the nose.
+fn trunk_joints(
+    bones: &BoneLengths,
+    a: &Angles,
+    f: &BodyFrame,
+    j: &mut [Vector3<f64>; JOINTS],
+) -> Vector3<f64> {
+    let root = Vector3::<f64>::zeros();
+    j[2] = root;
+    j[0] = root + f.trunk * bones.torso;
+    let head_dir = rotate(
+        rotate(
+            (f.trunk * 0.8 + f.t_fwd * 0.6).normalize(),
+            f.trunk,
+            a.head_yaw,
+        ),
+        f.t_left,
+        -a.head_pitch,
+    );
+    j[1] = j[0] + head_dir * bones.head;
+    head_dir
+}
+
+/// Writes the shoulder, elbow and wrist of `side` (0 left, 1 right) into `j`; needs
+/// the neck in `j`.
+fn arm_joints(
+    bones: &BoneLengths,
+    arm: &Arm,
+    f: &BodyFrame,
+    side: usize,
+    j: &mut [Vector3<f64>; JOINTS],
+) {
+    let (sgn, sh, el, wr) = if side == 0 {
+        (1.0, 3, 4, 5)
+    } else {
+        (-1.0, 9, 10, 11)
+    };
+    let (trunk, t_fwd) = (f.trunk, f.t_fwd);
+    let out = f.t_left * sgn;
+    j[sh] = j[0] + out * bones.shoulder;
+    let raise_dir = t_fwd * arm.azimuth.cos() + out * arm.azimuth.sin();
+    let upper = -trunk * arm.elevation.cos() + raise_dir * arm.elevation.sin();
+    j[el] = j[sh] + upper * bones.upper_arm;
+    // The forearm bends toward the front/up of the upper arm.
+    let bend = {
+        let p = t_fwd + trunk * 0.3;
+        let perp = p - upper * upper.dot(&p);
+        if perp.norm() > 1e-6 {
+            perp.normalize()
+        } else {
+            trunk
+        }
+    };
+    let fore = upper * arm.elbow.cos() + bend * arm.elbow.sin();
+    j[wr] = j[el] + fore * bones.forearm;
+}
+
+/// Writes the hip, knee and ankle of `side` (0 left, 1 right) into `j`.
+fn leg_joints(
+    bones: &BoneLengths,
+    leg: &Leg,
+    f: &BodyFrame,
+    side: usize,
+    j: &mut [Vector3<f64>; JOINTS],
+) {
+    let (sgn, hp, kn, an) = if side == 0 {
+        (1.0, 6, 7, 8)
+    } else {
+        (-1.0, 12, 13, 14)
+    };
+    let root = Vector3::<f64>::zeros();
+    let hip_out = f.left * sgn;
+    j[hp] = root + hip_out * bones.hip;
+    let thigh_axis = rotate(-f.up, f.left, -leg.flexion);
+    let thigh = rotate(thigh_axis, f.fwd, sgn * leg.abduction);
+    j[kn] = j[hp] + thigh * bones.thigh;
+    let shin = rotate(thigh, f.left, leg.knee);
+    j[an] = j[kn] + shin * bones.shin;
+}
+
+/// The joints `j` (relative to the BodyCenter) moved to the floor point `base`, the
+/// pelvis lifted so that the lowest ankle is at ankle height.
+fn on_the_floor(
+    bones: &BoneLengths,
+    j: &[Vector3<f64>; JOINTS],
+    up: Vector3<f64>,
+    base: Vector3<f64>,
+) -> [Vector3<f64>; JOINTS] {
+    let ankle_height = 0.18 * bones.shin;
+    let lowest = j[8].dot(&up).min(j[14].dot(&up));
+    let lift = up * (ankle_height - lowest);
+    std::array::from_fn(|i| base + lift + j[i])
+}
+
+/// The body volumes around the world joints `jw` (see [`Body::capsules`]), scaled
+/// with the torso length.
+fn body_capsules(
+    bones: &BoneLengths,
+    jw: &[Vector3<f64>; JOINTS],
+    trunk: Vector3<f64>,
+    head_dir: Vector3<f64>,
+) -> [Capsule; CAPSULES] {
+    let s = bones.torso / 470.0;
+    let cap = |a: Vector3<f64>, b: Vector3<f64>, radius: f64| Capsule { a, b, radius };
+    let head_top = jw[1] + head_dir * 40.0 * s + trunk * 50.0 * s;
+    [
+        cap(jw[2], jw[0] - trunk * 40.0 * s, 135.0 * s),
+        cap(jw[6], jw[12], 95.0 * s),
+        cap(jw[3], jw[9], 60.0 * s),
+        cap(jw[0] + trunk * 60.0 * s, head_top, 95.0 * s),
+        cap(jw[3], jw[4], 48.0 * s),
+        cap(jw[4], jw[5], 40.0 * s),
+        cap(jw[6], jw[7], 72.0 * s),
+        cap(jw[7], jw[8], 52.0 * s),
+        cap(jw[9], jw[10], 48.0 * s),
+        cap(jw[10], jw[11], 40.0 * s),
+        cap(jw[12], jw[13], 72.0 * s),
+        cap(jw[13], jw[14], 52.0 * s),
+    ]
 }
 
 /// The neutral standing pose (arms relaxed, legs straight) of a person with these
