@@ -185,103 +185,134 @@ fn map_file(dir: &Path, name: &str, expected: &[usize]) -> Result<Mmap, StoreErr
     Ok(mmap)
 }
 
+/// Reads the manifest at `mpath` and checks its format, version and `max_people`.
+fn read_manifest(mpath: &Path) -> Result<Manifest, StoreError> {
+    let text = std::fs::read_to_string(mpath).map_err(|source| StoreError::Io {
+        path: mpath.to_path_buf(),
+        source,
+    })?;
+    let manifest: Manifest = toml::from_str(&text).map_err(|e| invalid(mpath, e.to_string()))?;
+    if manifest.format != FORMAT {
+        return Err(invalid(
+            mpath,
+            format!("format = {:?}: expected {FORMAT:?}", manifest.format),
+        ));
+    }
+    if manifest.version != VERSION {
+        return Err(invalid(
+            mpath,
+            format!("version = {}: this build reads {VERSION}", manifest.version),
+        ));
+    }
+    let p = manifest.max_people;
+    if !(1..=MAX_PEOPLE).contains(&p) {
+        return Err(invalid(
+            mpath,
+            format!("max_people = {p}: expected 1..={MAX_PEOPLE}"),
+        ));
+    }
+    Ok(manifest)
+}
+
+/// The rig camera index of each of the manifest's columns: every name an hd camera of
+/// the calibration, none twice, at least one.
+fn camera_columns(mpath: &Path, manifest: &Manifest, rig: &Rig) -> Result<Vec<usize>, StoreError> {
+    let mut columns = Vec::with_capacity(manifest.cameras.len());
+    for (i, name) in manifest.cameras.iter().enumerate() {
+        let Some(c) = rig.cameras().iter().position(|c| &c.name == name) else {
+            return Err(invalid(
+                mpath,
+                format!("cameras[{i}] = {name:?}: no hd camera of that name in the calibration"),
+            ));
+        };
+        if columns.contains(&c) {
+            return Err(invalid(
+                mpath,
+                format!("cameras[{i}] = {name:?}: listed twice"),
+            ));
+        }
+        columns.push(c);
+    }
+    if columns.is_empty() {
+        return Err(invalid(mpath, "cameras = []: at least one camera"));
+    }
+    Ok(columns)
+}
+
+/// For each rig camera, the column whose camera is nearest to it.
+fn nearest_columns(rig: &Rig, columns: &[usize]) -> Vec<usize> {
+    (0..rig.len())
+        .map(|r| {
+            let centre = rig.cameras()[r].centre_mm;
+            (0..columns.len())
+                .min_by(|&a, &b| {
+                    let da = (rig.cameras()[columns[a]].centre_mm - centre).norm();
+                    let db = (rig.cameras()[columns[b]].centre_mm - centre).norm();
+                    da.total_cmp(&db)
+                })
+                .unwrap_or(0)
+        })
+        .collect()
+}
+
+/// Reads `frames.npy` and `times_s.npy`: at least one frame, frame numbers increasing,
+/// one finite, increasing time per frame.
+fn read_timeline(dir: &Path) -> Result<(ndarray::Array1<i64>, ndarray::Array1<f64>), StoreError> {
+    let frames: ndarray::Array1<i64> = read_array(dir, "frames.npy")?;
+    let times: ndarray::Array1<f64> = read_array(dir, "times_s.npy")?;
+    let f = frames.len();
+    if f == 0 {
+        return Err(invalid(&dir.join("frames.npy"), "no frames"));
+    }
+    if frames.windows(2).into_iter().any(|w| w[1] <= w[0]) {
+        return Err(invalid(
+            &dir.join("frames.npy"),
+            "frame numbers must increase",
+        ));
+    }
+    check_shape(&dir.join("times_s.npy"), times.shape(), &[f])?;
+    if times.iter().any(|t| !t.is_finite()) || times.windows(2).into_iter().any(|w| w[1] <= w[0]) {
+        return Err(invalid(
+            &dir.join("times_s.npy"),
+            "times must be finite and increase",
+        ));
+    }
+    Ok((frames, times))
+}
+
+/// The ground truth of each of `frames` from the skeleton directory `skdir` (at most
+/// [`MAX_PEOPLE`] people a frame).
+fn read_truth(skdir: &Path, frames: &ndarray::Array1<i64>) -> Result<Vec<Vec<Pose>>, StoreError> {
+    let mut per_frame = Vec::with_capacity(frames.len());
+    for &n in frames.iter() {
+        let path = skdir.join(format!("body3DScene_{n:08}.json"));
+        let frame = panoptic::load_body_frame(&path)?;
+        per_frame.push(
+            frame
+                .bodies
+                .into_iter()
+                .map(|b| b.pose)
+                .take(MAX_PEOPLE)
+                .collect(),
+        );
+    }
+    Ok(per_frame)
+}
+
 impl ReplayStore {
     /// Opens and validates the store in `dir`.
     pub fn open(dir: &Path) -> Result<Self, StoreError> {
         let mpath = dir.join(MANIFEST);
-        let text = std::fs::read_to_string(&mpath).map_err(|source| StoreError::Io {
-            path: mpath.clone(),
-            source,
-        })?;
-        let manifest: Manifest =
-            toml::from_str(&text).map_err(|e| invalid(&mpath, e.to_string()))?;
-        if manifest.format != FORMAT {
-            return Err(invalid(
-                &mpath,
-                format!("format = {:?}: expected {FORMAT:?}", manifest.format),
-            ));
-        }
-        if manifest.version != VERSION {
-            return Err(invalid(
-                &mpath,
-                format!("version = {}: this build reads {VERSION}", manifest.version),
-            ));
-        }
+        let manifest = read_manifest(&mpath)?;
         let p = manifest.max_people;
-        if !(1..=MAX_PEOPLE).contains(&p) {
-            return Err(invalid(
-                &mpath,
-                format!("max_people = {p}: expected 1..={MAX_PEOPLE}"),
-            ));
-        }
         let cams = panoptic::load_calibration(&dir.join(&manifest.calibration))?;
         let rig = Rig::from_calibration(&cams, "hd")?;
-        let mut columns = Vec::with_capacity(manifest.cameras.len());
-        for (i, name) in manifest.cameras.iter().enumerate() {
-            let Some(c) = rig.cameras().iter().position(|c| &c.name == name) else {
-                return Err(invalid(
-                    &mpath,
-                    format!(
-                        "cameras[{i}] = {name:?}: no hd camera of that name in the calibration"
-                    ),
-                ));
-            };
-            if columns.contains(&c) {
-                return Err(invalid(
-                    &mpath,
-                    format!("cameras[{i}] = {name:?}: listed twice"),
-                ));
-            }
-            columns.push(c);
-        }
-        if columns.is_empty() {
-            return Err(invalid(&mpath, "cameras = []: at least one camera"));
-        }
-        let served_by = (0..rig.len())
-            .map(|r| {
-                let centre = rig.cameras()[r].centre_mm;
-                (0..columns.len())
-                    .min_by(|&a, &b| {
-                        let da = (rig.cameras()[columns[a]].centre_mm - centre).norm();
-                        let db = (rig.cameras()[columns[b]].centre_mm - centre).norm();
-                        da.total_cmp(&db)
-                    })
-                    .unwrap_or(0)
-            })
-            .collect();
-
-        let frames: ndarray::Array1<i64> = read_array(dir, "frames.npy")?;
-        let times: ndarray::Array1<f64> = read_array(dir, "times_s.npy")?;
+        let columns = camera_columns(&mpath, &manifest, &rig)?;
+        let served_by = nearest_columns(&rig, &columns);
+        let (frames, times) = read_timeline(dir)?;
         let f = frames.len();
         let c = columns.len();
-        if f == 0 {
-            return Err(invalid(&dir.join("frames.npy"), "no frames"));
-        }
-        if frames.windows(2).into_iter().any(|w| w[1] <= w[0]) {
-            return Err(invalid(
-                &dir.join("frames.npy"),
-                "frame numbers must increase",
-            ));
-        }
-        check_shape(&dir.join("times_s.npy"), times.shape(), &[f])?;
-        if times.iter().any(|t| !t.is_finite())
-            || times.windows(2).into_iter().any(|w| w[1] <= w[0])
-        {
-            return Err(invalid(
-                &dir.join("times_s.npy"),
-                "times must be finite and increase",
-            ));
-        }
-        let small = SmallArrays {
-            people: read_array(dir, "people.npy")?,
-            bbox: read_array(dir, "bbox.npy")?,
-            confidence: read_array(dir, "confidence.npy")?,
-            joint_confidence: read_array(dir, "joint_confidence.npy")?,
-            occluded: read_array(dir, "occluded.npy")?,
-            truncated: read_array(dir, "truncated.npy")?,
-            feature: read_array(dir, "feature.npy")?,
-            pose_mm: read_array(dir, "pose_mm.npy")?,
-        };
+        let small = SmallArrays::read(dir)?;
         small.validate(dir, f, c, p)?;
         let image_map = map_file(
             dir,
@@ -295,23 +326,7 @@ impl ReplayStore {
         )?;
         let truth = match &manifest.skeletons {
             None => None,
-            Some(sk) => {
-                let skdir = dir.join(sk);
-                let mut per_frame = Vec::with_capacity(f);
-                for &n in frames.iter() {
-                    let path = skdir.join(format!("body3DScene_{n:08}.json"));
-                    let frame = panoptic::load_body_frame(&path)?;
-                    per_frame.push(
-                        frame
-                            .bodies
-                            .into_iter()
-                            .map(|b| b.pose)
-                            .take(MAX_PEOPLE)
-                            .collect(),
-                    );
-                }
-                Some(per_frame)
-            }
+            Some(sk) => Some(read_truth(&dir.join(sk), &frames)?),
         };
         Ok(Self {
             dir: dir.to_path_buf(),
@@ -424,6 +439,20 @@ impl ReplayStore {
 }
 
 impl SmallArrays {
+    /// Reads the per-detection arrays of the store in `dir` (shapes unchecked).
+    fn read(dir: &Path) -> Result<Self, StoreError> {
+        Ok(Self {
+            people: read_array(dir, "people.npy")?,
+            bbox: read_array(dir, "bbox.npy")?,
+            confidence: read_array(dir, "confidence.npy")?,
+            joint_confidence: read_array(dir, "joint_confidence.npy")?,
+            occluded: read_array(dir, "occluded.npy")?,
+            truncated: read_array(dir, "truncated.npy")?,
+            feature: read_array(dir, "feature.npy")?,
+            pose_mm: read_array(dir, "pose_mm.npy")?,
+        })
+    }
+
     fn validate(&self, dir: &Path, f: usize, c: usize, p: usize) -> Result<(), StoreError> {
         let path = |n: &str| dir.join(n);
         check_shape(&path("people.npy"), self.people.shape(), &[f, c])?;
