@@ -1,0 +1,124 @@
+//! `active-pose demo`: the main job on the built-in world. Starts `firmware-sim` as a
+//! child process (the vehicle over MAVLink on loopback, the camera over iceoryx2), runs
+//! the controller against it exactly as against real hardware, scores every
+//! active-view against the simulator's ground truth, and writes a report and plots.
+
+mod report;
+mod session;
+
+pub use report::{ActiveViewRecord, DemoReport, EvaluatorTotals};
+pub(crate) use session::sim_config;
+pub use session::{
+    Session, SessionOptions, SessionProgress, StopAt, fly_session, fly_session_with,
+};
+
+use crate::algo::rig::Rig;
+use crate::app::config::{PolicyKind, VehicleKind};
+use crate::sim::virtual_camera::ClockMode;
+use anyhow::bail;
+use report::write_outputs;
+use std::path::PathBuf;
+
+/// Arguments of `active-pose demo`.
+#[derive(Debug, clap::Args)]
+pub struct DemoArgs {
+    /// Vehicle carrying the camera.
+    #[arg(long, value_enum, default_value_t = VehicleKind::Gimbal)]
+    pub mode: VehicleKind,
+    /// The synthetic scene.
+    #[command(flatten)]
+    pub world: crate::app::SceneArgs,
+    /// Clock speed-up of both processes (1 = real time).
+    #[arg(long, default_value_t = 4.0)]
+    pub time_scale: f64,
+    /// Time-freeze (the scene waits while the camera moves) or real time.
+    #[arg(long, value_enum, default_value_t = ClockMode::TimeFreeze)]
+    pub clock: ClockMode,
+    /// Viewpoint policy: the shipped Pose-DRL agent or a baseline.
+    #[arg(long, value_enum, default_value_t = PolicyKind::PoseDrl)]
+    pub policy: PolicyKind,
+    /// Pose-DRL weights (for `--policy pose-drl`): the shipped multi-target policy by
+    /// default, which estimates everyone in the scene.
+    #[arg(long, default_value = "models/pose-drl-m.safetensors")]
+    pub weights: PathBuf,
+    /// Views per active-view for the fixed-k policies.
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=16))]
+    pub views: u32,
+    /// Active-views to run (one active-sequence of the paper is 10).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=100000))]
+    pub active_views: u32,
+    /// Controller config (default: built-in defaults, as in config/gimbal.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Replay this Panoptic replay store (the directory with store.toml; see `store
+    /// export`) instead of the synthetic scene: firmware-sim serves the stored view of
+    /// the physical camera nearest to the vehicle's camera.
+    #[arg(long)]
+    pub store: Option<PathBuf>,
+    /// Output folder for report.json and the plots.
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    /// Print the report as JSON on stdout instead of the per-active-view lines.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs the demo.
+pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
+    let session = fly_session(
+        args,
+        StopAt::ActiveViews(u64::from(args.active_views)),
+        !args.json,
+    )?;
+    let report = &session.report;
+    let counters = report.counters;
+    let rig = Rig::panoptic_hd();
+    write_outputs(report, &rig, &args.out)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(report)?);
+    } else {
+        println!(
+            "summary: {} active-views, mean error {:.1} mm, {:.1} views, travel {:.2} s per active-view; cycle work p50 {:.1} us p99 {:.1} us max {:.1} us; overruns {} ({} host stalls, {} VM stalls), missed deadlines {} ({} late starts, {} host stalls, {} steal, {} VM stalls), frames in motion ignored {}, invalid observations {}; {:.1} s wall",
+            report.active_views.len(),
+            report.mean_error_mm,
+            report.mean_views,
+            report.mean_travel_s,
+            report.cycle_us[0],
+            report.cycle_us[2],
+            report.cycle_us[4],
+            counters.cycle_overruns,
+            counters.host_stall_overruns,
+            counters.vm_stall_overruns,
+            counters.missed_deadlines,
+            counters.late_start_misses,
+            counters.host_stall_misses,
+            counters.steal_misses,
+            counters.vm_stall_misses,
+            counters.frames_in_motion,
+            counters.invalid_observations,
+            session.wall_s
+        );
+        print!(
+            "loop work against the [loop] budgets:\n{}",
+            crate::rt::latency::format_table(&report.budget_table)
+        );
+        print!(
+            "end to end, frame capture to setpoint read by the vehicle ({} of {} setpoints matched):\n{}",
+            report.end_to_end_matched,
+            report.end_to_end_table.get(1).map_or(0, |r| r.count),
+            crate::rt::latency::format_table(&report.end_to_end_table)
+        );
+        println!("simulator: {}", report.simulator);
+        println!(
+            "wrote {}/{{report.json, path.svg, error.svg, latency.svg}}",
+            args.out.display()
+        );
+    }
+    if session.interrupted {
+        bail!(
+            "interrupted after {} active-views (cleaned up)",
+            report.active_views.len()
+        );
+    }
+    Ok(())
+}
