@@ -6,9 +6,10 @@ use crate::algo::motion::{NedFrame, Orbit, OrbitLimits, OrbitPlanner};
 use crate::algo::policy::{MaxAzimPolicy, Policy, RandomPolicy};
 use crate::algo::rig::{Rig, ViewAngles};
 use crate::app::config::{ControllerConfig, PolicyKind, VehicleKind};
-use crate::io::loop_io::{IceoryxObservations, MavlinkDrone, MavlinkGimbal, OutputThread};
+use crate::io::loop_io::{IceoryxObservations, OutputThread};
 use crate::io::mavlink::{LinkConfig, MavlinkLink};
 use crate::io::transport::Transport;
+use crate::io::vehicle_io::{MavlinkDrone, MavlinkGimbal};
 use crate::platform::clock::Clock;
 use crate::rt::control_loop::{
     ControlLoop, LoopCounters, LoopIo, OrbitSetpoint, Telemetry, VehicleIo,
@@ -135,7 +136,7 @@ pub struct Flight {
     /// Times gimbal control was taken again after the vehicle dropped it (a reboot).
     pub control_retakes: u64,
     /// Drone only: offboard losses and re-entries in flight.
-    pub offboard: Option<crate::io::loop_io::OffboardCounters>,
+    pub offboard: Option<crate::io::vehicle_io::OffboardCounters>,
     /// What the MAVLink link counted: accepted, dropped by reason (signature
     /// rejections too), deferred.
     pub link: crate::io::mavlink::LinkCounters,

@@ -56,7 +56,7 @@ pub struct RunSummary {
     /// Times gimbal control was taken again after the vehicle dropped it (a reboot).
     pub control_retakes: u64,
     /// Drone only: offboard losses and re-entries in flight.
-    pub offboard: Option<crate::io::loop_io::OffboardCounters>,
+    pub offboard: Option<crate::io::vehicle_io::OffboardCounters>,
     /// What the MAVLink link counted: accepted, dropped by reason (signature rejections
     /// too), deferred.
     pub mavlink: crate::io::mavlink::LinkCounters,

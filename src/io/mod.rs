@@ -7,3 +7,4 @@ pub mod panoptic;
 pub mod plot;
 pub mod replay_store;
 pub mod transport;
+pub mod vehicle_io;

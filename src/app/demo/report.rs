@@ -66,7 +66,7 @@ pub struct DemoReport {
     /// The controller's MAVLink counters at the end (drops and signature rejections).
     pub mavlink: crate::io::mavlink::LinkCounters,
     /// Drone only: offboard losses and re-entries in flight.
-    pub offboard: Option<crate::io::loop_io::OffboardCounters>,
+    pub offboard: Option<crate::io::vehicle_io::OffboardCounters>,
     /// Loop counters at the end.
     pub counters: LoopCounters,
     /// Mean fused error over scored active-views, mm.
