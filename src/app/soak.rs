@@ -7,7 +7,8 @@
 
 use crate::app::config::{ControllerConfig, PolicyKind, VehicleKind};
 use crate::app::demo::{
-    DemoArgs, DemoReport, SessionOptions, SessionProgress, StopAt, fly_session_with, sim_config,
+    DemoArgs, DemoReport, Session, SessionOptions, SessionProgress, StopAt, fly_session_with,
+    sim_config,
 };
 use crate::io::plot::{LineChart, Series};
 use crate::sim::virtual_camera::ClockMode;
@@ -366,6 +367,7 @@ fn soak_sim_config(mode: VehicleKind, max_setpoints: u64, out: &Path) -> anyhow:
     Ok(path)
 }
 
+/// The memory criterion of one process: peak growth after warm-up below `max_kib`.
 fn growth_criterion(name: &str, g: Option<Growth>, max_kib: u64) -> Criterion {
     match g {
         Some(g) => Criterion {
@@ -393,6 +395,87 @@ fn growth_criterion(name: &str, g: Option<Growth>, max_kib: u64) -> Criterion {
 
 /// Runs the soak.
 pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
+    check_args(args)?;
+    let cfg = match &args.config {
+        Some(p) => ControllerConfig::load(p)?,
+        None => ControllerConfig::default(),
+    };
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let sim_cfg = soak_sim_config(args.mode, args.sim_record_setpoints, &args.out)?;
+    let requested_s = args.hours * 3600.0;
+    let warmup_s = args.warmup_minutes * 60.0;
+    let progress = Arc::new(SessionProgress::default());
+    let opts = SessionOptions {
+        stop_at: StopAt::ClockTime((requested_s * 1e9) as u64),
+        print: false,
+        keep_records: 64,
+        keep_end_to_end: 0,
+        sim_config: Some(sim_cfg),
+        progress: Some(progress.clone()),
+    };
+    let (session, samples) = fly_sampled(args, &opts, progress, requested_s)?;
+    let r = &session.report;
+    let c = r.counters;
+
+    let series = |f: fn(&RssSample) -> Option<Rss>, anon: bool| -> Vec<(f64, u64)> {
+        samples
+            .iter()
+            .filter_map(|s| f(s).map(|m| (s.clock_s, if anon { m.anon_kib } else { m.vm_rss_kib })))
+            .collect()
+    };
+    let controller_rss = Growth::of(&series(|s| s.controller, false), warmup_s);
+    let simulator_rss = Growth::of(&series(|s| s.simulator, false), warmup_s);
+    let controller_anon = Growth::of(&series(|s| s.controller, true), warmup_s);
+    let simulator_anon = Growth::of(&series(|s| s.simulator, true), warmup_s);
+
+    let dropped = dropped_frames(r, cfg.tolerance.max_dropped_frame_fraction);
+    let period_s = 1.0 / cfg.control.rate_hz;
+    let flown_s = (c.cycles + c.missed_deadlines) as f64 * period_s;
+    let mut criteria = vec![
+        growth_criterion("controller", controller_rss, args.max_growth_kib),
+        growth_criterion("firmware-sim", simulator_rss, args.max_growth_kib),
+    ];
+    criteria.extend(loop_criteria(r, &dropped));
+    let passed = criteria.iter().all(|c| c.passed);
+    let report = SoakReport {
+        command: std::env::args().collect::<Vec<_>>().join(" "),
+        mode: args.mode,
+        clock: args.clock,
+        time_scale: args.time_scale,
+        requested_s,
+        flown_s,
+        last_scene_time_s: r.evaluated.last_scene_time_s,
+        wall_s: session.wall_s,
+        warmup_s,
+        max_growth_kib: args.max_growth_kib,
+        controller_rss,
+        simulator_rss,
+        controller_anon,
+        simulator_anon,
+        dropped_frames: dropped,
+        own_overruns: c.own_cycle_overruns(),
+        own_missed_deadlines: c.own_missed_deadlines(),
+        criteria,
+        passed,
+        samples,
+        session: session.report.clone(),
+    };
+    write_outputs(&report, &args.out)?;
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    print_summary(&report);
+    println!(
+        "wrote {}/{{report.json, rss.svg, rss-growth.svg, firmware-sim.log}}",
+        args.out.display()
+    );
+    verdict(&report, session.interrupted)
+}
+
+/// Checks the ranges of `--hours`, `--warmup-minutes` and `--sample-seconds`.
+fn check_args(args: &SoakArgs) -> anyhow::Result<()> {
     if !(args.hours > 0.0 && args.hours <= 100.0) {
         bail!("--hours {}: expected (0, 100]", args.hours);
     }
@@ -409,15 +492,18 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
             args.sample_seconds
         );
     }
-    let cfg = match &args.config {
-        Some(p) => ControllerConfig::load(p)?,
-        None => ControllerConfig::default(),
-    };
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    let sim_cfg = soak_sim_config(args.mode, args.sim_record_setpoints, &args.out)?;
-    let requested_s = args.hours * 3600.0;
-    let warmup_s = args.warmup_minutes * 60.0;
+    Ok(())
+}
+
+/// Flies the session of `opts` while the sampler thread measures both processes'
+/// memory and shows the progress bar; returns the session and the samples.
+fn fly_sampled(
+    args: &SoakArgs,
+    opts: &SessionOptions,
+    progress: Arc<SessionProgress>,
+    requested_s: f64,
+) -> anyhow::Result<(Session, Vec<RssSample>)> {
+    // The demo's arguments, with the shipped policy and 4 views.
     let demo = DemoArgs {
         mode: args.mode,
         world: args.world,
@@ -432,15 +518,6 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
         out: args.out.clone(),
         json: false,
     };
-    let progress = Arc::new(SessionProgress::default());
-    let opts = SessionOptions {
-        stop_at: StopAt::ClockTime((requested_s * 1e9) as u64),
-        print: false,
-        keep_records: 64,
-        keep_end_to_end: 0,
-        sim_config: Some(sim_cfg),
-        progress: Some(progress.clone()),
-    };
     let bar = ProgressBar::new(requested_s as u64);
     bar.set_style(
         ProgressStyle::with_template(
@@ -453,7 +530,7 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
     let capacity = (requested_s / args.time_scale / args.sample_seconds * 3.0) as usize + 64;
     let (stop_tx, stop_rx): (Sender<()>, _) = std::sync::mpsc::channel();
     let sampler_thread = {
-        let (progress, bar) = (progress.clone(), bar.clone());
+        let bar = bar.clone();
         let every = Duration::from_secs_f64(args.sample_seconds);
         std::thread::Builder::new()
             .name("rss-sampler".into())
@@ -467,35 +544,25 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
         args.time_scale,
         requested_s / args.time_scale / 60.0
     );
-    let session = fly_session_with(&demo, &opts);
+    let session = fly_session_with(&demo, opts);
     let _ = stop_tx.send(());
     let samples = sampler_thread
         .join()
         .map_err(|_| anyhow::anyhow!("the memory sampler panicked"))?;
     bar.finish_and_clear();
-    let session = session?;
-    let r = &session.report;
+    Ok((session?, samples))
+}
+
+/// The frames the session dropped, against the tolerance.
+fn dropped_frames(r: &DemoReport, tolerance: f64) -> DroppedFrames {
     let c = r.counters;
-
-    let series = |f: fn(&RssSample) -> Option<Rss>, anon: bool| -> Vec<(f64, u64)> {
-        samples
-            .iter()
-            .filter_map(|s| f(s).map(|m| (s.clock_s, if anon { m.anon_kib } else { m.vm_rss_kib })))
-            .collect()
-    };
-    let controller_rss = Growth::of(&series(|s| s.controller, false), warmup_s);
-    let simulator_rss = Growth::of(&series(|s| s.simulator, false), warmup_s);
-    let controller_anon = Growth::of(&series(|s| s.controller, true), warmup_s);
-    let simulator_anon = Growth::of(&series(|s| s.simulator, true), warmup_s);
-
     let (published, camera_dropped) = camera_frames(&r.simulator).unwrap_or((0, 0));
     let refused = c.invalid_observations
         + c.duplicate_observations
         + c.out_of_order_observations
         + c.future_observations;
     let total = camera_dropped + c.lost_frames + refused;
-    let tolerance = cfg.tolerance.max_dropped_frame_fraction;
-    let dropped = DroppedFrames {
+    DroppedFrames {
         published,
         camera_dropped,
         lost: c.lost_frames,
@@ -503,16 +570,17 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
         total,
         fraction: total as f64 / (published + camera_dropped).max(1) as f64,
         tolerance,
-    };
+    }
+}
+
+/// The criteria on the loop: no overrun or miss of its own, dropped frames within the
+/// tolerance, the vehicle flown throughout, an estimate from every active-view.
+fn loop_criteria(r: &DemoReport, dropped: &DroppedFrames) -> [Criterion; 4] {
+    let c = r.counters;
+    let e = r.evaluated;
     let own_overruns = c.own_cycle_overruns();
     let own_missed = c.own_missed_deadlines();
-    let period_s = 1.0 / cfg.control.rate_hz;
-    let flown_s = (c.cycles + c.missed_deadlines) as f64 * period_s;
-    let e = r.evaluated;
-
-    let criteria = vec![
-        growth_criterion("controller", controller_rss, args.max_growth_kib),
-        growth_criterion("firmware-sim", simulator_rss, args.max_growth_kib),
+    [
         Criterion {
             name: "no overrun and no missed deadline by the loop's own work".into(),
             passed: own_overruns == 0 && own_missed == 0,
@@ -532,14 +600,17 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
         },
         Criterion {
             name: "dropped frames within [tolerance] max_dropped_frame_fraction".into(),
-            passed: published > 0 && dropped.fraction <= tolerance,
+            passed: dropped.published > 0 && dropped.fraction <= dropped.tolerance,
             measured: format!(
-                "{total} of {} ({:.6}): camera {camera_dropped}, lost {}, refused {refused}",
-                published + camera_dropped,
+                "{} of {} ({:.6}): camera {}, lost {}, refused {}",
+                dropped.total,
+                dropped.published + dropped.camera_dropped,
                 dropped.fraction,
-                c.lost_frames
+                dropped.camera_dropped,
+                c.lost_frames,
+                dropped.refused
             ),
-            required: format!("<= {tolerance}"),
+            required: format!("<= {}", dropped.tolerance),
         },
         Criterion {
             name: "the vehicle was flown throughout: setpoints withheld or not followed in at most 1% of cycles"
@@ -562,48 +633,18 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
             ),
             required: "all scored".into(),
         },
-    ];
-    let passed = criteria.iter().all(|c| c.passed);
-    let report = SoakReport {
-        command: std::env::args().collect::<Vec<_>>().join(" "),
-        mode: args.mode,
-        clock: args.clock,
-        time_scale: args.time_scale,
-        requested_s,
-        flown_s,
-        last_scene_time_s: e.last_scene_time_s,
-        wall_s: session.wall_s,
-        warmup_s,
-        max_growth_kib: args.max_growth_kib,
-        controller_rss,
-        simulator_rss,
-        controller_anon,
-        simulator_anon,
-        dropped_frames: dropped,
-        own_overruns,
-        own_missed_deadlines: own_missed,
-        criteria,
-        passed,
-        samples,
-        session: session.report.clone(),
-    };
-    write_outputs(&report, &args.out)?;
-    if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    print_summary(&report);
-    println!(
-        "wrote {}/{{report.json, rss.svg, rss-growth.svg, firmware-sim.log}}",
-        args.out.display()
-    );
-    if session.interrupted {
+    ]
+}
+
+/// The soak's exit: an error if Ctrl-C stopped it or a criterion failed.
+fn verdict(report: &SoakReport, interrupted: bool) -> anyhow::Result<()> {
+    if interrupted {
         bail!(
             "interrupted after {:.0} s of loop clock (cleaned up)",
-            flown_s
+            report.flown_s
         );
     }
-    if !passed {
+    if !report.passed {
         let failed: Vec<&str> = report
             .criteria
             .iter()
@@ -615,6 +656,7 @@ pub fn run(args: &SoakArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Prints the report's summary and every criterion.
 fn print_summary(r: &SoakReport) {
     let c = &r.session.counters;
     println!(
@@ -689,6 +731,7 @@ fn print_summary(r: &SoakReport) {
     }
 }
 
+/// Writes `report.json` and the memory plots into `out`.
 fn write_outputs(r: &SoakReport, out: &Path) -> anyhow::Result<()> {
     let path = out.join("report.json");
     std::fs::write(&path, serde_json::to_string_pretty(r)?)
