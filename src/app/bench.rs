@@ -154,10 +154,9 @@ fn time(n: u64, mut f: impl FnMut()) -> Histogram<u64> {
 
 /// The isolated stages: what one cycle's stages do, on realistic inputs.
 fn isolated(args: &BenchArgs) -> anyhow::Result<Vec<BudgetRow>> {
-    use crate::algo::policy::{Policy, ViewEvidence, ViewState};
     use crate::algo::rig::Rig;
     use crate::msg::Observation;
-    use crate::rt::control_loop::{LoopConfig, Trajectory};
+    use crate::rt::control_loop::LoopConfig;
     use crate::sim::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
     use crate::sim::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
     let budgets = LoopConfig::default();
@@ -179,6 +178,26 @@ fn isolated(args: &BenchArgs) -> anyhow::Result<Vec<BudgetRow>> {
         }),
     ));
     let people = (obs.people as usize).min(crate::algo::skeleton::MAX_PEOPLE);
+    rows.push(time_matching(obs, people, n, budgets.stage_budget_us[2]));
+    rows.push(time_fusion(obs, people, n, budgets.stage_budget_us[2]));
+    rows.push(time_trajectory(&rig, n, budgets.stage_budget_us[3])?);
+    rows.extend(time_decisions(
+        args,
+        &rig,
+        obs,
+        people,
+        budgets.stage_budget_us[2],
+    )?);
+    Ok(rows)
+}
+
+/// The Hungarian matching of the `people` detections of `obs` with themselves.
+fn time_matching(
+    obs: &crate::msg::Observation,
+    people: usize,
+    n: u64,
+    budget_us: u32,
+) -> BudgetRow {
     let mut cost =
         [[f32::INFINITY; crate::algo::skeleton::MAX_PEOPLE]; crate::algo::skeleton::MAX_PEOPLE];
     for (r, d) in obs.detections[..people].iter().enumerate() {
@@ -186,9 +205,9 @@ fn isolated(args: &BenchArgs) -> anyhow::Result<Vec<BudgetRow>> {
             cost[r][c] = crate::algo::matching::cost(&d.feature, &e.feature);
         }
     }
-    rows.push(row(
+    row(
         "matching (Hungarian)",
-        budgets.stage_budget_us[2],
+        budget_us,
         &time(n, || {
             black_box(crate::algo::matching::assign(
                 black_box(&cost),
@@ -197,7 +216,11 @@ fn isolated(args: &BenchArgs) -> anyhow::Result<Vec<BudgetRow>> {
                 0.5,
             ));
         }),
-    ));
+    )
+}
+
+/// The median fusion of up to 4 of the detections' poses.
+fn time_fusion(obs: &crate::msg::Observation, people: usize, n: u64, budget_us: u32) -> BudgetRow {
     let views: Vec<crate::algo::skeleton::Pose> = obs.detections[..people.min(4)]
         .iter()
         .map(|d| {
@@ -208,29 +231,50 @@ fn isolated(args: &BenchArgs) -> anyhow::Result<Vec<BudgetRow>> {
             p
         })
         .collect();
-    rows.push(row(
+    row(
         "fusion (median)",
-        budgets.stage_budget_us[2],
+        budget_us,
         &time(n, || {
             black_box(crate::algo::fusion::fuse(None, black_box(&views)));
         }),
-    ));
+    )
+}
+
+/// One step of the orbit planner, with a new target every 200 steps.
+fn time_trajectory(
+    rig: &crate::algo::rig::Rig,
+    n: u64,
+    budget_us: u32,
+) -> anyhow::Result<BudgetRow> {
+    use crate::rt::control_loop::Trajectory;
     let cfg = crate::app::config::ControllerConfig::default();
     let mut planner = crate::algo::motion::OrbitPlanner::new(
-        crate::app::flight::orbit_limits(&cfg, &rig),
+        crate::app::flight::orbit_limits(&cfg, rig),
         rig.angles(0),
     )?;
     let mut k = 0usize;
-    rows.push(row(
+    Ok(row(
         "trajectory step",
-        budgets.stage_budget_us[3],
+        budget_us,
         &time(n, || {
             k += 1;
             // A new target every 200 steps, as views come.
             let target = rig.angles((k / 200) % rig.len());
             black_box(planner.step(target, 0.01));
         }),
-    ));
+    ))
+}
+
+/// The policy's decision on `obs`, back to back and after 30 ms idle each time.
+fn time_decisions(
+    args: &BenchArgs,
+    rig: &crate::algo::rig::Rig,
+    obs: &crate::msg::Observation,
+    people: usize,
+    budget_us: u32,
+) -> anyhow::Result<[BudgetRow; 2]> {
+    use crate::algo::policy::{Policy, ViewEvidence, ViewState};
+    let n = args.iterations;
     let precision = match &args.config {
         Some(p) => {
             crate::app::config::ControllerConfig::load(p)?
@@ -243,7 +287,7 @@ fn isolated(args: &BenchArgs) -> anyhow::Result<Vec<BudgetRow>> {
                 .precision
         }
     };
-    let mut agent = crate::app::policy_file::load_agent(&args.weights, &rig, precision)
+    let mut agent = crate::app::policy_file::load_agent(&args.weights, rig, precision)
         .with_context(|| format!("loading {}", args.weights.display()))?;
     let features: &[f32] = match agent.needs() {
         crate::algo::policy::EvidenceNeed::MultiTarget => &obs.image_map,
@@ -258,7 +302,7 @@ fn isolated(args: &BenchArgs) -> anyhow::Result<Vec<BudgetRow>> {
             pose: None,
         };
         black_box(agent.decide(&ViewState {
-            rig: &rig,
+            rig,
             current: 16,
             visited: &visited,
             evidence: Some(&evidence),
@@ -266,11 +310,6 @@ fn isolated(args: &BenchArgs) -> anyhow::Result<Vec<BudgetRow>> {
         }));
     };
     let back_to_back = time(n.min(500), &mut decide);
-    rows.push(row(
-        "policy decision",
-        budgets.stage_budget_us[2],
-        &back_to_back,
-    ));
     // The loop decides once per view, after tens of ms of sleeping: the same decision
     // after 30 ms idle each time (caches and clock as the loop finds them).
     let mut idle = histogram();
@@ -280,12 +319,10 @@ fn isolated(args: &BenchArgs) -> anyhow::Result<Vec<BudgetRow>> {
         decide();
         let _ = idle.record((crate::platform::clock::monotonic_ns() - t0).max(1));
     }
-    rows.push(row(
-        "policy decision, idle",
-        budgets.stage_budget_us[2],
-        &idle,
-    ));
-    Ok(rows)
+    Ok([
+        row("policy decision", budget_us, &back_to_back),
+        row("policy decision, idle", budget_us, &idle),
+    ])
 }
 
 /// Runs `bench`.
