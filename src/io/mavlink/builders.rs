@@ -14,7 +14,8 @@ use nalgebra::Vector3;
 /// MAVLink version field of HEARTBEAT (MAVLink 2 framing, protocol version 3).
 const HEARTBEAT_MAVLINK_VERSION: u8 = 3;
 
-/// The SET_POSITION_TARGET_LOCAL_NED type mask of [`MavlinkLink::send_position_target`]:
+/// The SET_POSITION_TARGET_LOCAL_NED type mask of
+/// [`MavlinkLink::send_position_target`](super::MavlinkLink::send_position_target):
 /// position, velocity and yaw used; acceleration (64 + 128 + 256) and yaw rate (2048)
 /// ignored; the force bit (512) clear. Equals 2496.
 pub const POSITION_VELOCITY_YAW_TYPE_MASK: PositionTargetTypemask =
@@ -23,7 +24,8 @@ pub const POSITION_VELOCITY_YAW_TYPE_MASK: PositionTargetTypemask =
         .union(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE)
         .union(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE);
 
-/// The gimbal manager flags of [`MavlinkLink::send_gimbal_pitch_yaw`].
+/// The gimbal manager flags of
+/// [`MavlinkLink::send_gimbal_pitch_yaw`](super::MavlinkLink::send_gimbal_pitch_yaw).
 const PITCH_YAW_FLAGS: GimbalManagerFlags = GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_ROLL_LOCK
     .union(GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_PITCH_LOCK)
     .union(GimbalManagerFlags::GIMBAL_MANAGER_FLAGS_YAW_IN_VEHICLE_FRAME);

@@ -41,15 +41,16 @@ pub struct LinkConfig {
     /// T_hb, seconds, in (0, 60]: a vehicle whose autopilot HEARTBEAT is older than this
     /// is considered lost (stop streaming, report). Default 3 s.
     pub heartbeat_timeout_s: f64,
-    /// Most received messages one [`MavlinkLink::poll`] (one control cycle) applies,
-    /// 1..=[`RX_QUEUE_CAPACITY`]. The rest wait in the queue for the next cycle and are
-    /// counted ([`LinkCounters::deferred`]), so a flood of frames that pass the id
-    /// filter cannot stretch a cycle. Default 64 (a vehicle sends about 150 messages a
-    /// second; at 100 Hz that is 2 a cycle).
+    /// Most received messages one [`MavlinkLink::poll`](super::MavlinkLink::poll) (one
+    /// control cycle) applies, 1..=[`RX_QUEUE_CAPACITY`]. The rest wait in the queue for
+    /// the next cycle and are counted
+    /// ([`LinkCounters::deferred`](super::LinkCounters::deferred)), so a flood of frames
+    /// that pass the id filter cannot stretch a cycle. Default 64 (a vehicle sends about
+    /// 150 messages a second; at 100 Hz that is 2 a cycle).
     pub max_messages_per_poll: usize,
-    /// MAVLink 2 signing (see [`crate::io::mavlink::signing`]): `off` (default), `sign` (sign what we
-    /// send, accept unsigned frames, reject badly signed ones) or `require` (also
-    /// reject unsigned frames), on UDP and serial endpoints alike.
+    /// MAVLink 2 signing (see [`crate::io::mavlink::signing`]): `off` (default), `sign`
+    /// (sign what we send, accept unsigned frames, reject badly signed ones) or `require`
+    /// (also reject unsigned frames), on UDP and serial endpoints alike.
     pub signing: SigningMode,
     /// The signing key file (64 hex digits or `passphrase:TEXT`, owner-only
     /// permissions), needed unless `signing = "off"`. A relative path is relative to the

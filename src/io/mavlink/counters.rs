@@ -37,7 +37,8 @@ pub struct LinkCounters {
     /// Dropped: a valid MAVLink 1 frame (the link speaks MAVLink 2 only). With
     /// `signing = "require"` it is counted as unsigned instead.
     pub mavlink1: u64,
-    /// Bytes outside any frame or frame candidate ([`Framed::Garbage`]).
+    /// Bytes outside any frame or frame candidate
+    /// ([`Framed::Garbage`](super::Framed::Garbage)).
     pub garbage_bytes: u64,
     /// Frames rejected by the signature checks (`[mavlink] signing`), by reason. They
     /// are checked before anything else, so a rejected frame is counted only here.
@@ -46,20 +47,21 @@ pub struct LinkCounters {
     pub io_errors: u64,
     /// Dropped because the receive queue was full.
     pub queue_overflow: u64,
-    /// Messages left in the receive queue by a [`MavlinkLink::poll`] that reached its
-    /// budget (`max_messages_per_poll`); they are applied by a later poll (a message
-    /// deferred twice counts twice).
+    /// Messages left in the receive queue by a
+    /// [`MavlinkLink::poll`](super::MavlinkLink::poll) that reached its budget
+    /// (`max_messages_per_poll`); they are applied by a later poll (a message deferred
+    /// twice counts twice).
     pub deferred: u64,
-    /// Messages applied to the state by [`MavlinkLink::poll`].
+    /// Messages applied to the state by [`MavlinkLink::poll`](super::MavlinkLink::poll).
     pub applied: u64,
-    /// Messages [`VehicleState::apply`] rejected as invalid.
+    /// Messages [`VehicleState::apply`](super::VehicleState::apply) rejected as invalid.
     pub invalid: u64,
     /// Messages of a type the state does not track.
     pub unhandled: u64,
     /// Frames written by the send thread.
     pub sent: u64,
-    /// Messages not sent (any [`SendError`], a full send queue, or a write the send
-    /// thread could not make).
+    /// Messages not sent (any [`SendError`](super::SendError), a full send queue, or a
+    /// write the send thread could not make).
     pub send_errors: u64,
     /// Of those, frames dropped because the send queue was full.
     pub send_queue_full: u64,
@@ -154,7 +156,8 @@ impl RxCounters {
 }
 
 impl LinkCounters {
-    /// Counts what [`VehicleState::apply`] did with one message.
+    /// Counts what [`VehicleState::apply`](super::VehicleState::apply) did with one
+    /// message.
     pub(super) fn count_applied(&mut self, applied: Applied) {
         match applied {
             Applied::Updated => self.applied += 1,

@@ -31,7 +31,7 @@ pub enum LinkError {
     },
 }
 
-/// A message could not be sent. Counted in [`LinkCounters`] as well.
+/// A message could not be sent. Counted in [`LinkCounters`](super::LinkCounters) as well.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum SendError {
     /// A value to send is NaN or infinite; nothing was sent.

@@ -280,9 +280,11 @@ impl MavlinkLink {
 
     /// Streams one offboard setpoint (SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED)
     /// with position (m), velocity feed-forward (m/s) and yaw (rad) controlled and
-    /// acceleration, force and yaw rate ignored ([`POSITION_VELOCITY_YAW_TYPE_MASK`]),
-    /// their fields NaN ("not controlled"). `now_ns` fills `time_boot_ms`. Non-finite values are refused. PX4 needs this
-    /// stream at more than 2 Hz (DESIGN: 10 Hz or more) to enter and stay in offboard.
+    /// acceleration, force and yaw rate ignored
+    /// ([`POSITION_VELOCITY_YAW_TYPE_MASK`](super::POSITION_VELOCITY_YAW_TYPE_MASK)), their
+    /// fields NaN ("not controlled"). `now_ns` fills `time_boot_ms`. Non-finite values are
+    /// refused. PX4 needs this stream at more than 2 Hz (DESIGN: 10 Hz or more) to enter
+    /// and stay in offboard.
     pub fn send_position_target(
         &mut self,
         now_ns: u64,
@@ -376,14 +378,14 @@ impl Drop for MavlinkLink {
     }
 }
 
-/// The receive thread: read, route, queue, count; return when `stop` is set (a read
-/// waits at most [`RX_WAKE`]). UDP reads whole datagrams from the link's own socket and
-/// frames each on its own ([`receive_datagram`]); a `udpin` link learns its peer from a
-/// datagram only when it held a message accepted from the vehicle. Serial reads what
-/// the port has (up to [`SERIAL_READ`] bytes) from the link's own port and feeds it to
-/// one [`StreamFrames`] for the life of the link, so a frame split across reads is
-/// put together. Both route every item with [`receive_item`]: every broken frame is
-/// counted by reason, and the signature checks count what they reject. The buffers are
+/// The receive thread: read, route, queue, count; return when `stop` is set (a read waits
+/// at most [`RX_WAKE`](super::transport::RX_WAKE)). UDP reads whole datagrams from the
+/// link's own socket and frames each on its own ([`receive_datagram`]); a `udpin` link
+/// learns its peer from a datagram only when it held a message accepted from the vehicle.
+/// Serial reads what the port has (up to [`SERIAL_READ`] bytes) from the link's own port
+/// and feeds it to one [`StreamFrames`] for the life of the link, so a frame split across
+/// reads is put together. Both route every item with [`receive_item`]: every broken frame
+/// is counted by reason, and the signature checks count what they reject. The buffers are
 /// allocated once, before the first read.
 fn receive_loop(
     transport: Transport,

@@ -7,19 +7,20 @@ use std::ptr::NonNull;
 pub(super) const RX_QUEUE_SLOTS: usize = 512;
 
 /// Messages the receive queue holds before new ones are dropped (and counted as
-/// [`LinkCounters::queue_overflow`]). At 100 Hz polling this absorbs a burst of
-/// about 51,000 messages/s.
+/// [`LinkCounters::queue_overflow`](super::LinkCounters::queue_overflow)). At 100 Hz
+/// polling this absorbs a burst of about 51,000 messages/s.
 pub const RX_QUEUE_CAPACITY: usize = RX_QUEUE_SLOTS - 1;
 
 /// Slots of the send queue (heapless keeps one slot free).
 pub(super) const TX_QUEUE_SLOTS: usize = 64;
 
 /// Frames the send queue holds; a frame sent when it is full is dropped and counted
-/// ([`LinkCounters::send_queue_full`]). A cycle sends at most 3.
+/// ([`LinkCounters::send_queue_full`](super::LinkCounters::send_queue_full)). A cycle sends
+/// at most 3.
 pub const TX_QUEUE_CAPACITY: usize = TX_QUEUE_SLOTS - 1;
 
 /// The heap allocation of one SPSC queue (receive or send), shared by its producer
-/// and consumer threads for the lifetime of a [`MavlinkLink`].
+/// and consumer threads for the lifetime of a [`MavlinkLink`](super::MavlinkLink).
 pub(super) struct QueueAllocation<T, const N: usize>(NonNull<heapless::spsc::Queue<T, N>>);
 
 impl<T, const N: usize> QueueAllocation<T, N> {

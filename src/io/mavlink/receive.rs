@@ -12,10 +12,10 @@ use mavlink::dialects::common::MavMessage;
 use mavlink::{MAVLinkMessageRaw, MAVLinkV1MessageRaw, MAVLinkV2MessageRaw, MavHeader};
 
 /// Routes one item of a datagram ([`DatagramFrames`]) or of a stream
-/// ([`StreamFrames`]) through [`route_raw`], counts it into `counters` if it is dropped
-/// and hands it to `accept` (which counts it) if it is accepted. Returns whether it was
-/// accepted. Never panics; no allocation (the frame is copied into a raw frame on the
-/// stack).
+/// ([`StreamFrames`](super::StreamFrames)) through [`route_raw`], counts it into `counters`
+/// if it is dropped and hands it to `accept` (which counts it) if it is accepted. Returns
+/// whether it was accepted. Never panics; no allocation (the frame is copied into a raw
+/// frame on the stack).
 pub(super) fn receive_item(
     ids: &LinkIds,
     verifier: Option<&Verifier>,
@@ -76,13 +76,14 @@ pub fn receive_bytes(
 }
 
 /// The whole UDP receive path on one datagram, without a thread or a socket: splits
-/// `datagram` into frames, broken candidates and garbage ([`DatagramFrames`]), routes
-/// each frame through [`route_raw`] (signature checks with `verifier`, decoding,
-/// [`route`]) and applies every accepted message to `state` at `now_ns`, as the link's
-/// receive thread and [`MavlinkLink::poll`] do. Returns the counts the link would show
-/// for this datagram; the queue is not modelled (`queue_overflow` stays 0). Nothing is
-/// kept between calls but `state` (each datagram is framed on its own, so a truncated
-/// frame never holds back the next datagram). Never panics.
+/// `datagram` into frames, broken candidates and garbage ([`DatagramFrames`]), routes each
+/// frame through [`route_raw`] (signature checks with `verifier`, decoding,
+/// [`route`](super::route)) and applies every accepted message to `state` at `now_ns`, as
+/// the link's receive thread and [`MavlinkLink::poll`](super::MavlinkLink::poll) do.
+/// Returns the counts the link would show for this datagram; the queue is not modelled
+/// (`queue_overflow` stays 0). Nothing is kept between calls but `state` (each datagram is
+/// framed on its own, so a truncated frame never holds back the next datagram). Never
+/// panics.
 pub fn receive_bytes_signed(
     ids: &LinkIds,
     verifier: Option<&Verifier>,

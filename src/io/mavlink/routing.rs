@@ -54,14 +54,16 @@ pub enum RxEvent {
     /// A frame of a known message with a valid CRC that does not decode (an invalid
     /// enum value, a bad payload).
     ParseError,
-    /// A frame candidate dropped by the framing (see [`DatagramFrames`] and
-    /// [`StreamFrames`]).
+    /// A frame candidate dropped by the framing (see
+    /// [`DatagramFrames`](super::DatagramFrames) and
+    /// [`StreamFrames`](super::StreamFrames)).
     Framing(FrameReject),
     /// A valid MAVLink 1 frame, dropped (the link speaks MAVLink 2 only).
     Mavlink1,
     /// Bytes outside any frame.
     Garbage(usize),
-    /// A frame the signature checks rejected (see [`crate::io::mavlink::signing::Verifier`]).
+    /// A frame the signature checks rejected (see
+    /// [`crate::io::mavlink::signing::Verifier`]).
     Rejected(SignatureReject),
     /// A transport error (a serial port whose far end hung up, say).
     IoError,
@@ -80,12 +82,12 @@ pub fn route(ids: &LinkIds, result: Result<(MavHeader, MavMessage), ParserError>
     }
 }
 
-/// Sorts one CRC-valid frame, not yet decoded: the signature checks first when
-/// `verifier` is given (signing on), then decoding with the common dialect, then
-/// [`route`]. A MAVLink 1 frame that passes the signature checks is dropped as
-/// [`RxEvent::Mavlink1`]. Pure apart from the verifier's per-stream timestamps; the
-/// receive thread of [`MavlinkLink`] (UDP and serial) and [`receive_bytes_signed`]
-/// route every frame through it.
+/// Sorts one CRC-valid frame, not yet decoded: the signature checks first when `verifier`
+/// is given (signing on), then decoding with the common dialect, then [`route`]. A MAVLink
+/// 1 frame that passes the signature checks is dropped as [`RxEvent::Mavlink1`]. Pure apart
+/// from the verifier's per-stream timestamps; the receive thread of
+/// [`MavlinkLink`](super::MavlinkLink) (UDP and serial) and
+/// [`receive_bytes_signed`](super::receive_bytes_signed) route every frame through it.
 pub fn route_raw(ids: &LinkIds, verifier: Option<&Verifier>, frame: &MAVLinkMessageRaw) -> RxEvent {
     if let Some(verifier) = verifier {
         let checked = match frame {

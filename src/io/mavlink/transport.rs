@@ -7,16 +7,17 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
 /// How long the receive thread may block in one read before it checks for shutdown.
-const RX_WAKE: Duration = Duration::from_millis(100);
+pub(super) const RX_WAKE: Duration = Duration::from_millis(100);
 
 /// Where frames go to and come from, as one thread holds it: the receive and the send
 /// thread each own one (see [`Transport::try_clone`]).
 pub(super) enum Transport {
-    /// A UDP socket of the link's own: each datagram is framed by [`DatagramFrames`],
-    /// so every broken frame is counted.
+    /// A UDP socket of the link's own: each datagram is framed by
+    /// [`DatagramFrames`](super::DatagramFrames), so every broken frame is counted.
     Udp(Arc<UdpTransport>),
-    /// A serial port of the link's own, with the receive thread's read timeout: the
-    /// byte stream is framed by [`StreamFrames`], so every broken frame is counted.
+    /// A serial port of the link's own, with the receive thread's read timeout: the byte
+    /// stream is framed by [`StreamFrames`](super::StreamFrames), so every broken frame is
+    /// counted.
     Serial(serialport::TTYPort),
 }
 

@@ -235,9 +235,9 @@ impl VehicleState {
             .is_some_and(|s| s.primary == (0, 0))
     }
 
-    /// Updates the state from one message that [`classify`] accepted. Values that are
-    /// not finite (or limits with min > max) are rejected whole: the previous value
-    /// stays. Never panics.
+    /// Updates the state from one message that [`classify`](super::classify) accepted.
+    /// Values that are not finite (or limits with min > max) are rejected whole: the
+    /// previous value stays. Never panics.
     pub fn apply(&mut self, header: &MavHeader, msg: &MavMessage, now_ns: u64) -> Applied {
         let from = header.component_id;
         let ids = self.ids;
@@ -407,7 +407,7 @@ impl VehicleState {
         Applied::Updated
     }
 
-    /// A COMMAND_ACK ([`classify`] has dropped those addressed elsewhere).
+    /// A COMMAND_ACK ([`classify`](super::classify) has dropped those addressed elsewhere).
     fn apply_command_ack(&mut self, from: u8, a: &COMMAND_ACK_DATA, now_ns: u64) -> Applied {
         self.last_ack = Some(CommandAck {
             received_ns: now_ns,
