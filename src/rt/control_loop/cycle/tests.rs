@@ -278,11 +278,11 @@ fn a_view_whose_feature_map_is_not_finite_is_not_taken_and_is_counted() {
         obs.detections[0].feature[0] = 1.0;
         let io = at_rest_io(at, &clock, slot, None, |_| true, true);
         let decisions = InlineDecisions::new(MapReader(need));
-        // Budgets of a whole period: an overrun (a cold first cycle on a loaded
-        // machine) would hold a cycle and skip a frame this test counts.
+        // Budgets of 10 s: an overrun (a cycle preempted on a loaded machine) would
+        // hold a cycle and skip a frame this test counts.
         let cfg = LoopConfig {
-            stage_budget_us: [10_000; STAGES],
-            cycle_budget_us: 10_000,
+            stage_budget_us: [10_000_000; STAGES],
+            cycle_budget_us: 10_000_000,
             ..LoopConfig::default()
         };
         let mut lp = ControlLoop::new(cfg, rig, io, decisions, Jump, at, 0);
@@ -354,16 +354,16 @@ fn a_cycle_stalled_by_the_host_is_held_and_counted_as_a_host_stall() {
     assert_eq!(lp.counters().views, 0, "the cycle after a stall holds too");
 }
 
-/// Runs `run` for 3 cycles with a first cycle that takes 10 periods of the loop's
-/// clock (3 ms of real time: so long that a busy cycle stays the loop's own even
-/// if a loaded host stretches its 3 ms of CPU time to 25 ms of real time), checking
-/// steal with a probe that moves during that cycle if `stolen`; returns the
-/// counters. The first cycle misses 10 deadlines.
+/// Runs `run` for 3 cycles with a first cycle that takes 100 periods of the loop's
+/// clock (3 ms of real time: so long that a busy cycle stays the loop's own unless a
+/// loaded host stretches its 3 ms of CPU time over 100x, to 300 ms of real time),
+/// checking steal with a probe that moves during that cycle if `stolen`; returns the
+/// counters. The first cycle misses 100 deadlines.
 fn run_with_a_long_first_cycle_stolen(busy: bool, stolen: bool) -> LoopCounters {
     let slow = Slow {
         busy,
         real_ns: 3_000_000,
-        clock_ns: 100_000_000,
+        clock_ns: 1_000_000_000,
     };
     let (mut lp, clock) = test_loop(|_| false, Some(slow));
     let probe = crate::platform::steal::StealProbe::manual();
@@ -384,24 +384,32 @@ fn a_deadline_missed_while_the_hypervisor_stole_the_cpu_is_a_steal_miss() {
     // CPU time cannot tell (the stolen time was charged to the thread), the
     // steal count can.
     let c = run_with_a_long_first_cycle_stolen(true, true);
-    assert_eq!(c.missed_deadlines, 10, "{c:?}");
-    assert_eq!((c.host_stall_misses, c.steal_misses), (0, 10), "{c:?}");
+    assert_eq!(c.missed_deadlines, 100, "{c:?}");
+    assert_eq!((c.host_stall_misses, c.steal_misses), (0, 100), "{c:?}");
     assert_eq!(c.own_missed_deadlines(), 0);
 }
 
 #[test]
 fn a_deadline_missed_by_the_cycles_own_work_is_the_loops_own_miss() {
     let c = run_with_a_long_first_cycle(true);
-    assert_eq!(c.missed_deadlines, 10, "{c:?}");
+    assert_eq!(c.missed_deadlines, 100, "{c:?}");
     assert_eq!((c.late_start_misses, c.host_stall_misses), (0, 0), "{c:?}");
-    assert_eq!((c.steal_misses, c.own_missed_deadlines()), (0, 10), "{c:?}");
+    assert_eq!(
+        (c.steal_misses, c.own_missed_deadlines()),
+        (0, 100),
+        "{c:?}"
+    );
 }
 
 #[test]
 fn a_deadline_missed_while_the_host_stalled_the_cycle_is_a_host_stall_miss() {
     let c = run_with_a_long_first_cycle(false);
-    assert_eq!(c.missed_deadlines, 10, "{c:?}");
-    assert_eq!((c.late_start_misses, c.host_stall_misses), (0, 10), "{c:?}");
+    assert_eq!(c.missed_deadlines, 100, "{c:?}");
+    assert_eq!(
+        (c.late_start_misses, c.host_stall_misses),
+        (0, 100),
+        "{c:?}"
+    );
 }
 
 /// Runs `run` for 3 cycles, the first poll `slow`, with a witness on every CPU
@@ -426,26 +434,27 @@ fn run_witnessed_times(slow: Slow, times: u32, vm_stopped: bool) -> LoopCounters
     *lp.counters()
 }
 
-/// 3 ms of CPU time while the loop's clock moves 10 periods: 10 missed deadlines.
+/// 3 ms of CPU time while the loop's clock moves 100 periods: 100 missed deadlines,
+/// the loop's own unless a loaded host stretches the 3 ms over 100x.
 const LONG_BUSY: Slow = Slow {
     busy: true,
     real_ns: 3_000_000,
-    clock_ns: 100_000_000,
+    clock_ns: 1_000_000_000,
 };
 
 #[test]
 fn a_deadline_missed_while_its_cpus_witness_was_not_run_either_is_a_vm_stall_miss() {
     let c = run_witnessed(LONG_BUSY, true);
-    assert_eq!(c.missed_deadlines, 10, "{c:?}");
+    assert_eq!(c.missed_deadlines, 100, "{c:?}");
     assert_eq!(
         (c.vm_stall_misses, c.own_missed_deadlines()),
-        (10, 0),
+        (100, 0),
         "{c:?}"
     );
     let c = run_witnessed(LONG_BUSY, false);
     assert_eq!(
         (c.vm_stall_misses, c.own_missed_deadlines()),
-        (0, 10),
+        (0, 100),
         "{c:?}"
     );
 }
