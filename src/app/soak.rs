@@ -33,7 +33,7 @@ pub struct SoakArgs {
     pub hours: f64,
     /// Clock speed-up of both processes. At 10 (a 1 ms period) the gimbal loop's own
     /// work never missed a deadline on the 2-core machine it was measured on; the
-    /// drone's did, 4 times in 2 h, so the drone is soaked at 5 (README, "Soak").
+    /// drone's did, 4 times in 2 h, so the drone is soaked at 5 (docs/safety.md, "Soak").
     #[arg(long, default_value_t = 10.0)]
     pub time_scale: f64,
     /// Time-freeze (the scene waits while the camera moves) or real time.
@@ -48,7 +48,7 @@ pub struct SoakArgs {
     /// Real seconds between two memory samples.
     #[arg(long, default_value_t = 2.0)]
     pub sample_seconds: f64,
-    /// Most resident-memory growth after warm-up, KiB, per process (the issue: 1 MiB).
+    /// Most resident-memory growth after warm-up, KiB, per process (default 1 MiB).
     #[arg(long, default_value_t = 1024)]
     pub max_growth_kib: u64,
     /// Pose-DRL weights the loop flies (the shipped M policy by default).

@@ -1,5 +1,5 @@
 //! The Panoptic replay store: per-(frame, camera) perception outputs on disk, the
-//! real-data source of the virtual camera (DESIGN.md, "The world a replay test plays").
+//! real-data source of the virtual camera (docs/world.md).
 //!
 //! A store is a directory of NumPy `.npy` arrays (write them with `np.save`, C order)
 //! and a `store.toml` manifest, kept beside the Panoptic calibration and skeleton files

@@ -163,7 +163,7 @@ mod tests {
 
     #[test]
     fn position_target_type_mask_follows_the_px4_bit_values() {
-        // Ignore bits (DESIGN.md): pos 1/2/4, vel 8/16/32, acc 64/128/256, force 512,
+        // Ignore bits (PX4): pos 1/2/4, vel 8/16/32, acc 64/128/256, force 512,
         // yaw 1024, yaw rate 2048.
         assert_eq!(
             POSITION_VELOCITY_YAW_TYPE_MASK.bits(),

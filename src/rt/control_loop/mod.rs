@@ -1,4 +1,4 @@
-//! The fixed-period control loop (DESIGN.md, "The control loop"): the application layer
+//! The fixed-period control loop (docs/realtime.md): the application layer
 //! that wires vehicle I/O, observations, the policy and the trajectory.
 //!
 //! Each cycle, in order and with bounded work: read telemetry; take the newest

@@ -39,7 +39,7 @@ impl Track {
     }
 }
 
-/// Appearance samples averaged into a track's model (POSE_DRL.md: L = 10).
+/// Appearance samples averaged into a track's model (docs/method.md: L = 10).
 const MODEL_SAMPLES: u32 = 10;
 
 /// Where the active-view is.

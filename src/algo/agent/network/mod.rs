@@ -1,4 +1,4 @@
-//! The Pose-DRL policy network (POSE_DRL.md, "Network"): a hand-written, allocation-free
+//! The Pose-DRL policy network (docs/method.md, "Network"): a hand-written, allocation-free
 //! forward pass for the control loop, plus safetensors I/O of its weights.
 //!
 //! Architecture, for a `C x H x W` feature map and a vector of `V` floats:
