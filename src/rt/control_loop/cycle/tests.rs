@@ -354,16 +354,25 @@ fn a_cycle_stalled_by_the_host_is_held_and_counted_as_a_host_stall() {
     assert_eq!(lp.counters().views, 0, "the cycle after a stall holds too");
 }
 
-/// Runs `run` for 3 cycles with a first cycle that takes 100 periods of the loop's
-/// clock (3 ms of real time: so long that a busy cycle stays the loop's own unless a
-/// loaded host stretches its 3 ms of CPU time over 100x, to 300 ms of real time),
-/// checking steal with a probe that moves during that cycle if `stolen`; returns the
-/// counters. The first cycle misses 100 deadlines.
+/// Runs `run` for 3 cycles with a long first cycle, checking steal with a probe that
+/// moves during that cycle if `stolen`; returns the counters. A `busy` first cycle is
+/// 3 ms of CPU time over 100 periods of the loop's clock (100 misses): the loop's own
+/// unless a loaded host stretches the 3 ms over 100x, to 300 ms of real time. A sleeping
+/// one is 30 ms of real time over 10 periods (10 misses): a host stall unless the
+/// cycle's own CPU time (tens of us) grows over 3 ms, 60x.
 fn run_with_a_long_first_cycle_stolen(busy: bool, stolen: bool) -> LoopCounters {
-    let slow = Slow {
-        busy,
-        real_ns: 3_000_000,
-        clock_ns: 1_000_000_000,
+    let slow = if busy {
+        Slow {
+            busy,
+            real_ns: 3_000_000,
+            clock_ns: 1_000_000_000,
+        }
+    } else {
+        Slow {
+            busy,
+            real_ns: 30_000_000,
+            clock_ns: 100_000_000,
+        }
     };
     let (mut lp, clock) = test_loop(|_| false, Some(slow));
     let probe = crate::platform::steal::StealProbe::manual();
@@ -404,12 +413,8 @@ fn a_deadline_missed_by_the_cycles_own_work_is_the_loops_own_miss() {
 #[test]
 fn a_deadline_missed_while_the_host_stalled_the_cycle_is_a_host_stall_miss() {
     let c = run_with_a_long_first_cycle(false);
-    assert_eq!(c.missed_deadlines, 100, "{c:?}");
-    assert_eq!(
-        (c.late_start_misses, c.host_stall_misses),
-        (0, 100),
-        "{c:?}"
-    );
+    assert_eq!(c.missed_deadlines, 10, "{c:?}");
+    assert_eq!((c.late_start_misses, c.host_stall_misses), (0, 10), "{c:?}");
 }
 
 /// Runs `run` for 3 cycles, the first poll `slow`, with a witness on every CPU
