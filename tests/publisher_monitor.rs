@@ -118,7 +118,13 @@ fn a_service_left_half_created_by_a_killed_process_hangs_nothing() {
     let monitor = PublisherMonitor::start(&prefix, Duration::from_millis(10)).unwrap();
     let mut sim = start_sim(&prefix);
     wait_status(&monitor, "the simulator's camera", |s| s.publishers >= 1);
-    monitor.stop();
+    // The monitor's thread must be gone before the service's shared memory is emptied
+    // below: a thread still mapping it would fault (SIGBUS). On a loaded machine it may
+    // take longer than the product's 2 s stop bound, so wait up to 60 s.
+    assert!(
+        monitor.stop_within(Duration::from_secs(60)).is_some(),
+        "the publisher monitor did not stop within 60 s"
+    );
     sim.kill().unwrap();
     sim.wait().unwrap();
     let dynamic = dynamic_config_of(&format!("{prefix}/{}", topic::OBSERVATION));

@@ -132,23 +132,35 @@ impl PublisherMonitor {
 
     /// Stops the thread and returns the final status.
     pub fn stop(mut self) -> PublisherStatus {
-        self.halt();
+        self.halt(MONITOR_STOP_TIMEOUT);
         self.status()
     }
 
-    /// Stops the thread; one stuck in iceoryx2 for [`MONITOR_STOP_TIMEOUT`] is left
-    /// behind (and reported) so that the controller can still exit.
-    fn halt(&mut self) {
+    /// Stops the thread, waiting up to `timeout` for it to end; the final status, or
+    /// `None` if the thread was still running (and was left behind). For callers that
+    /// must know the monitor no longer maps the services (tests that alter them).
+    pub fn stop_within(mut self, timeout: Duration) -> Option<PublisherStatus> {
+        self.halt(timeout).then(|| self.status())
+    }
+
+    /// Stops the thread; one stuck in iceoryx2 for `timeout` is left behind (and
+    /// reported) so that the controller can still exit. Whether the thread ended.
+    fn halt(&mut self, timeout: Duration) -> bool {
         self.stop.store(true, Ordering::Release);
-        if let Some(t) = self.thread.take() {
-            t.thread().unpark();
-            match self.ended.recv_timeout(MONITOR_STOP_TIMEOUT) {
-                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => tracing::warn!(
-                    "the publisher monitor did not stop within {MONITOR_STOP_TIMEOUT:?}; left behind"
-                ),
-                _ => {
-                    let _ = t.join();
-                }
+        let Some(t) = self.thread.take() else {
+            return true;
+        };
+        t.thread().unpark();
+        match self.ended.recv_timeout(timeout) {
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                tracing::warn!(
+                    "the publisher monitor did not stop within {timeout:?}; left behind"
+                );
+                false
+            }
+            _ => {
+                let _ = t.join();
+                true
             }
         }
     }
@@ -156,7 +168,7 @@ impl PublisherMonitor {
 
 impl Drop for PublisherMonitor {
     fn drop(&mut self) {
-        self.halt();
+        self.halt(MONITOR_STOP_TIMEOUT);
     }
 }
 
