@@ -20,6 +20,7 @@ fn stats(kind: SceneKind, split: Split, seed: u32) -> WorldStats {
 }
 
 fn check_kind(kind: SceneKind) {
+    let mut accuracy = 0.0;
     for (split, seed) in
         (0..SEEDS).map(|s| ([Split::Train, Split::Val, Split::Test][s as usize % 3], s))
     {
@@ -49,7 +50,27 @@ fn check_kind(kind: SceneKind) {
             "{tag}: random curve dips below the sorted one: {:?}",
             s.curve
         );
+        let m = &s.matching;
+        assert!(m.detections >= 40, "{tag}: {m:?}");
+        if kind == SceneKind::Pose {
+            assert_eq!(
+                m.correct, m.detections,
+                "{tag}: the only person, always: {m:?}"
+            );
+        } else {
+            // Measured: 0.984 on the worst of these seeds, 1.0 on most; a detection the
+            // tracker drops is a mostly hidden one.
+            assert!(m.accuracy() >= 0.95, "{tag}: matching accuracy {m:?}");
+            assert_eq!(m.false_merges, 0, "{tag}: {m:?}");
+        }
+        accuracy += m.accuracy();
     }
+    let mean = accuracy / f64::from(SEEDS);
+    assert!(
+        mean >= 0.98,
+        "{}: mean matching accuracy {mean:.3}",
+        kind.name()
+    );
 }
 
 #[test]

@@ -9,3 +9,4 @@ pub mod policy;
 pub mod rig;
 pub mod scoring;
 pub mod skeleton;
+pub mod tracking;

@@ -12,7 +12,7 @@ use nalgebra::Vector3;
 pub const MATCH_RADIUS_MM: f32 = 1000.0;
 
 /// The score of one active-view.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct ActiveViewScore {
     /// Mean root-aligned MPJPE over the true people, mm.
     pub error_mm: f64,
@@ -20,6 +20,17 @@ pub struct ActiveViewScore {
     pub people: usize,
     /// People for whom no track was close enough (scored as the placeholder).
     pub missed: usize,
+    /// Per true person scored, the views fused into the track scored as them (0 if
+    /// missed), against the views taken ([`FusedEstimate::views`]).
+    pub views_fused: Vec<u32>,
+}
+
+impl ActiveViewScore {
+    /// Mean views fused per person scored.
+    pub fn mean_views_fused(&self) -> f64 {
+        let n = self.views_fused.len().max(1) as f64;
+        self.views_fused.iter().map(|&v| f64::from(v)).sum::<f64>() / n
+    }
 }
 
 /// Converts a message pose to a [`Pose`].
@@ -55,6 +66,7 @@ pub fn score(fused: &FusedEstimate, truth: &GroundTruth) -> Option<ActiveViewSco
     let mut sum = 0.0;
     let mut missed = 0;
     let mut scored = 0;
+    let mut views_fused = Vec::with_capacity(n_true);
     for (p, a) in assigned.iter().enumerate().take(n_true) {
         let gt = pose_of(&truth.poses[p]);
         let Some(e) = a.map_or_else(
@@ -66,6 +78,7 @@ pub fn score(fused: &FusedEstimate, truth: &GroundTruth) -> Option<ActiveViewSco
         if a.is_none() {
             missed += 1;
         }
+        views_fused.push(a.map_or(0, |j| fused.person_views[j]));
         sum += e;
         scored += 1;
     }
@@ -73,6 +86,7 @@ pub fn score(fused: &FusedEstimate, truth: &GroundTruth) -> Option<ActiveViewSco
         error_mm: sum / scored as f64,
         people: scored,
         missed,
+        views_fused,
     })
 }
 
@@ -111,9 +125,11 @@ mod tests {
             view_cameras: [0; MAX_VIEWS],
             view_angles: [[0.0; 2]; MAX_VIEWS],
             poses: [[[f32::NAN; 3]; JOINTS]; MAX_PEOPLE],
+            person_views: [0; MAX_PEOPLE],
         };
         for (i, &x) in xs.iter().enumerate() {
             f.poses[i] = person(x);
+            f.person_views[i] = i as u32 + 3;
         }
         f
     }
@@ -122,6 +138,8 @@ mod tests {
     fn perfect_tracks_in_any_order_score_zero() {
         let s = score(&fused(&[2000.0, 0.0]), &truth(&[0.0, 2000.0])).unwrap();
         assert!(s.error_mm < 1e-6 && s.people == 2 && s.missed == 0, "{s:?}");
+        assert_eq!(s.views_fused, [4, 3], "each person's track's views");
+        assert_eq!(s.mean_views_fused(), 3.5);
     }
 
     #[test]
@@ -129,6 +147,7 @@ mod tests {
         let s = score(&fused(&[0.0]), &truth(&[0.0, 3000.0])).unwrap();
         assert_eq!((s.people, s.missed), (2, 1));
         assert!(s.error_mm > 10.0);
+        assert_eq!(s.views_fused, [3, 0], "a missed person has no view fused");
     }
 
     #[test]

@@ -190,23 +190,43 @@ pub struct SceneActiveView {
     pub score: Option<crate::algo::scoring::ActiveViewScore>,
 }
 
+/// What an `eval --scene` or `--store` run replayed.
+#[derive(Clone, Debug, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReplayedWorld {
+    /// A scene of the synthetic world.
+    Synthetic {
+        /// Scene kind.
+        scene: crate::sim::world::SceneKind,
+        /// Scene index.
+        scene_seed: u32,
+        /// Seed stream.
+        split: Split,
+    },
+    /// A replay store.
+    Store {
+        /// Its directory.
+        path: PathBuf,
+        /// The scene its manifest names, if any.
+        scene: Option<String>,
+        /// What produced it (the manifest's `source`).
+        source: String,
+    },
+}
+
 /// The report of an `eval --scene` run (`--json`).
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct SceneReport {
     /// The policy file.
     pub policy: PathBuf,
-    /// The replay store, when one was replayed instead of a synthetic scene.
-    pub store: Option<PathBuf>,
-    /// Scene kind (of the synthetic world).
-    pub scene: crate::sim::world::SceneKind,
-    /// Scene index.
-    pub scene_seed: u32,
-    /// Seed stream.
-    pub split: Split,
+    /// What was replayed.
+    pub world: ReplayedWorld,
     /// Mean fused error over the scored active-views, mm.
     pub mean_error_mm: f64,
-    /// Mean views per active-view.
+    /// Mean views taken per active-view.
     pub mean_views: f64,
+    /// Mean views fused per scored person and active-view.
+    pub mean_views_fused: f64,
     /// The loop's counters.
     pub counters: crate::rt::control_loop::LoopCounters,
     /// Every active-view.
@@ -223,9 +243,19 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent) -> anyhow::Result<()> {
     let mut cfg = crate::app::config::ControllerConfig::default();
     cfg.control.max_views = cfg.control.max_views.min(agent.config().max_views);
     let cam_cfg = CameraConfig::default();
+    let mut world = ReplayedWorld::Synthetic {
+        scene: kind,
+        scene_seed: args.scene_seed,
+        split: args.split,
+    };
     let camera = match &args.store {
         Some(dir) => {
             let store = crate::io::replay_store::ReplayStore::open(dir)?;
+            world = ReplayedWorld::Store {
+                path: dir.clone(),
+                scene: store.manifest().scene.clone(),
+                source: store.manifest().source.clone(),
+            };
             if (store.len() as u64) < args.active_views {
                 bail!(
                     "{} has {} frames: fewer than --active-views {}",
@@ -270,17 +300,16 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent) -> anyhow::Result<()> {
             score: crate::algo::scoring::score(e, gt),
         })
         .collect();
-    let scored: Vec<f64> = active_views
+    let scored: Vec<(f64, f64)> = active_views
         .iter()
-        .filter_map(|a| a.score.map(|s| s.error_mm))
+        .filter_map(|a| a.score.as_ref().map(|s| (s.error_mm, s.mean_views_fused())))
         .collect();
+    let n_scored = scored.len().max(1) as f64;
     let report = SceneReport {
         policy: args.policy.clone(),
-        store: args.store.clone(),
-        scene: kind,
-        scene_seed: args.scene_seed,
-        split: args.split,
-        mean_error_mm: scored.iter().sum::<f64>() / scored.len().max(1) as f64,
+        world,
+        mean_error_mm: scored.iter().map(|s| s.0).sum::<f64>() / n_scored,
+        mean_views_fused: scored.iter().map(|s| s.1).sum::<f64>() / n_scored,
         mean_views: active_views
             .iter()
             .map(|a| a.cameras.len() as f64)
@@ -291,19 +320,21 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent) -> anyhow::Result<()> {
     };
     for a in &report.active_views {
         println!(
-            "active-view {:3}  t = {:6.2} s  views {:2} {:?}  error {:6.1} mm",
+            "active-view {:3}  t = {:6.2} s  views {:2} {:?}  fused {:?}  error {:6.1} mm",
             a.index,
             a.scene_time_s,
             a.cameras.len(),
             a.cameras,
-            a.score.map_or(f64::NAN, |s| s.error_mm)
+            a.score.as_ref().map_or(&[][..], |s| &s.views_fused[..]),
+            a.score.as_ref().map_or(f64::NAN, |s| s.error_mm)
         );
     }
     println!(
-        "summary: {} active-views, mean error {:.1} mm, {:.1} views (offline: ideal vehicle, manual clock)",
+        "summary: {} active-views, mean error {:.1} mm, {:.1} views ({:.1} fused per person) (offline: ideal vehicle, manual clock)",
         report.active_views.len(),
         report.mean_error_mm,
-        report.mean_views
+        report.mean_views,
+        report.mean_views_fused
     );
     if report.counters.active_views < args.active_views {
         bail!(

@@ -137,6 +137,16 @@ fn print_table(s: &WorldStats, args: &StatsArgs) {
         "worst/best view ratio     median {:.2}  p90 {:.2}",
         s.best_worst_ratio.median, s.best_worst_ratio.p90
     );
+    let m = &s.matching;
+    println!(
+        "matching ({} views/freeze)  accuracy {:.3}  false merges {}  false splits {}  dropped {}  (of {} detections)",
+        s.config.matching_views,
+        m.accuracy(),
+        m.false_merges,
+        m.false_splits,
+        m.dropped,
+        m.detections
+    );
     println!("fused error vs k (mm):");
     println!("    k   random   oracle-sorted");
     for p in &s.curve {

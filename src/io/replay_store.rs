@@ -86,6 +86,10 @@ pub struct Manifest {
     pub version: u32,
     /// What produced the store (free text: the estimator, the command).
     pub source: String,
+    /// The scene it holds, if named: a Panoptic sequence (e.g. `160422_ultimatum1`) or
+    /// a synthetic scene (`pose test 9001`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene: Option<String>,
     /// The Panoptic calibration file, relative to the store directory.
     pub calibration: PathBuf,
     /// The Panoptic skeleton directory (ground truth), relative to the store directory.

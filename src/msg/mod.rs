@@ -120,7 +120,7 @@ pub struct FusedEstimate {
     pub done_ns: u64,
     /// Time the camera spent travelling between views, ns.
     pub travel_ns: u64,
-    /// Number of views fused.
+    /// Number of views taken (flown to), revisits included.
     pub views: u32,
     /// Number of valid entries in `poses`.
     pub people: u32,
@@ -130,6 +130,9 @@ pub struct FusedEstimate {
     pub view_angles: [[f32; 2]; MAX_VIEWS],
     /// Fused 3D pose of each tracked person, world frame, mm.
     pub poses: [[[f32; 3]; JOINTS]; MAX_PEOPLE],
+    /// Per tracked person, the views of this active-view fused into their pose (views
+    /// in which they were detected and matched).
+    pub person_views: [u32; MAX_PEOPLE],
 }
 
 /// Number of timed stages of a control cycle.

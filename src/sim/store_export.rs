@@ -172,6 +172,12 @@ pub fn export_synthetic(spec: &ExportSpec, out: &Path) -> Result<PathBuf, StoreE
         format: FORMAT.into(),
         version: VERSION,
         source: format!("active-pose synthetic world: {}", spec.command),
+        scene: Some(format!(
+            "{} {} {}",
+            spec.kind.name(),
+            format!("{:?}", spec.split).to_lowercase(),
+            spec.index
+        )),
         calibration: PathBuf::from("../calibration_synthetic.json"),
         skeletons: Some(PathBuf::from("../hdPose3d_stage1_coco19")),
         cameras: rig.cameras().iter().map(|c| c.name.clone()).collect(),

@@ -243,6 +243,9 @@ pub struct ActiveViewRecord {
     pub error_mm: f64,
     /// Whether the active-view ended at the most views rather than by the policy.
     pub forced_stop: bool,
+    /// Mean over the scored people of the views fused into their estimate (distinct
+    /// cameras in which a detection was matched to them).
+    pub views_fused: f64,
 }
 
 impl ActiveViewRecord {
@@ -429,6 +432,11 @@ pub fn play(
             }
         };
         let error_mm = errors(seq, f, &fused, people.clone()).0;
+        let fused_views: usize = people
+            .clone()
+            .map(|p| views[p].iter().filter(|v| v.present() > 0).count())
+            .sum();
+        let views_fused = fused_views as f64 / people.len().max(1) as f64;
         for p in people.clone() {
             previous[p] = Some(fused[p]);
         }
@@ -441,6 +449,7 @@ pub fn play(
             reward_errors,
             error_mm,
             forced_stop,
+            views_fused,
         });
     }
     out
@@ -533,6 +542,35 @@ mod tests {
         );
         assert_eq!(rec[0].views(), 3);
         assert!(rec[0].forced_stop);
+    }
+
+    #[test]
+    fn in_single_person_scenes_every_camera_that_detects_the_person_is_fused() {
+        let rig = Rig::panoptic_hd();
+        let env = settings(4);
+        let ps = PlaySettings {
+            mode: Mode::Single,
+            max_views: 8,
+            multi_reward: MultiReward::Mean,
+        };
+        for seed in 0..4 {
+            let seq = ActiveSequence::new(spec(SceneKind::Pose, seed), &rig, &env);
+            let mut p = RandomPolicy::new(7, seed);
+            let rec = play(&seq, &rig, &mut p, &ps, &mut Player::new(&env));
+            for (f, r) in rec.iter().enumerate() {
+                let mut cams = r.cameras.clone();
+                cams.sort_unstable();
+                cams.dedup();
+                let detected = cams
+                    .iter()
+                    .filter(|&&c| seq.freezes[f].estimates[c].detected)
+                    .count();
+                assert_eq!(
+                    r.views_fused, detected as f64,
+                    "seed {seed} freeze {f}: {r:?}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -41,8 +41,10 @@ pub struct EvalConfig {
 pub struct Cell {
     /// Mean error, mm/joint.
     pub error_mm: f64,
-    /// Mean views per active-view.
+    /// Mean views taken per active-view.
     pub views: f64,
+    /// Mean views fused per scored person and active-view.
+    pub views_fused: f64,
     /// Active-views scored.
     pub active_views: usize,
 }
@@ -104,11 +106,15 @@ impl EvalReport {
     /// The table as text.
     pub fn table(&self) -> String {
         let mut s = format!(
-            "{:<22} {:>6} {:>10} {:>10} {:>10} {:>10} {:>10}\n",
-            "model", "views", COLUMNS[0], COLUMNS[1], COLUMNS[2], COLUMNS[3], COLUMNS[4]
+            "{:<22} {:>6} {:>6} {:>10} {:>10} {:>10} {:>10} {:>10}\n",
+            "model", "views", "fused", COLUMNS[0], COLUMNS[1], COLUMNS[2], COLUMNS[3], COLUMNS[4]
         );
         for r in &self.rows {
-            s += &format!("{:<22} {:>6.2}", r.model, r.all().views);
+            let all = r.all();
+            s += &format!(
+                "{:<22} {:>6.2} {:>6.2}",
+                r.model, all.views, all.views_fused
+            );
             for c in &r.cells {
                 s += &format!(" {:>10.1}", c.error_mm);
             }
@@ -189,7 +195,7 @@ fn row(
     played: &[Vec<ActiveViewRecord>],
     seeds: u64,
 ) -> Row {
-    let mut sums = [(0.0, 0.0, 0usize); 5];
+    let mut sums = [(0.0, 0.0, 0.0, 0usize); 5];
     let mut per_seed = vec![(0.0, 0usize); seeds as usize];
     for ((seed, seq), recs) in seqs.iter().zip(played) {
         let k = seq.spec().kind;
@@ -202,7 +208,8 @@ fn row(
             for &c in cols {
                 sums[c].0 += r.error_mm;
                 sums[c].1 += r.views() as f64;
-                sums[c].2 += 1;
+                sums[c].2 += r.views_fused;
+                sums[c].3 += 1;
             }
             if let Some(s) = per_seed.get_mut(*seed as usize) {
                 s.0 += r.error_mm;
@@ -214,9 +221,10 @@ fn row(
         model,
         cells: sums
             .iter()
-            .map(|&(e, v, n)| Cell {
+            .map(|&(e, v, fv, n)| Cell {
                 error_mm: e / n.max(1) as f64,
                 views: v / n.max(1) as f64,
+                views_fused: fv / n.max(1) as f64,
                 active_views: n,
             })
             .collect(),

@@ -111,6 +111,7 @@ mod tests {
             reward_errors: errors.to_vec(),
             error_mm: *errors.last().unwrap(),
             forced_stop: forced,
+            views_fused: errors.len() as f64,
         }
     }
 

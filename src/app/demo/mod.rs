@@ -78,10 +78,11 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(report)?);
     } else {
         println!(
-            "summary: {} active-views, mean error {:.1} mm, {:.1} views, travel {:.2} s per active-view; cycle work p50 {:.1} us p99 {:.1} us max {:.1} us; overruns {} ({} host stalls, {} VM stalls), missed deadlines {} ({} late starts, {} host stalls, {} steal, {} VM stalls), frames in motion ignored {}, invalid observations {}; {:.1} s wall",
+            "summary: {} active-views, mean error {:.1} mm, {:.1} views ({:.1} fused per person), travel {:.2} s per active-view; cycle work p50 {:.1} us p99 {:.1} us max {:.1} us; overruns {} ({} host stalls, {} VM stalls), missed deadlines {} ({} late starts, {} host stalls, {} steal, {} VM stalls), frames in motion ignored {}, invalid observations {}; {:.1} s wall",
             report.active_views.len(),
             report.mean_error_mm,
             report.mean_views,
+            report.mean_views_fused,
             report.mean_travel_s,
             report.cycle_us[0],
             report.cycle_us[2],

@@ -26,7 +26,7 @@ pub struct ActiveViewRecord {
     pub frame: u64,
     /// Scene time, s.
     pub scene_time_s: f64,
-    /// Views fused.
+    /// Views taken (flown to), revisits included.
     pub views: u32,
     /// Rig cameras visited, in order.
     pub cameras: Vec<i32>,
@@ -71,8 +71,11 @@ pub struct DemoReport {
     pub counters: LoopCounters,
     /// Mean fused error over scored active-views, mm.
     pub mean_error_mm: f64,
-    /// Mean views per active-view.
+    /// Mean views taken per active-view.
     pub mean_views: f64,
+    /// Mean views fused per scored person and active-view (views in which the person
+    /// was detected and matched).
+    pub mean_views_fused: f64,
     /// Mean travel time per active-view, s (scaled clock).
     pub mean_travel_s: f64,
     /// Cycle work percentiles, us: p50, p90, p99, p99.9, max.
@@ -120,8 +123,10 @@ pub struct EvaluatorTotals {
     pub without_truth: u64,
     /// Sum of the scored errors, mm.
     pub error_sum_mm: f64,
-    /// Sum of the views fused.
+    /// Sum of the views taken.
     pub views_sum: u64,
+    /// Sum over the scored active-views of the mean views fused per person.
+    pub views_fused_sum: f64,
     /// Sum of the travel times, s (scaled clock).
     pub travel_sum_s: f64,
     /// Scene time of the last active-view received, s.
@@ -135,9 +140,10 @@ impl EvaluatorTotals {
         self.views_sum += u64::from(rec.views);
         self.travel_sum_s += rec.travel_s;
         self.last_scene_time_s = rec.scene_time_s;
-        if let Some(sc) = rec.score {
+        if let Some(sc) = &rec.score {
             self.scored += 1;
             self.error_sum_mm += sc.error_mm;
+            self.views_fused_sum += sc.mean_views_fused();
         }
     }
 }
@@ -163,12 +169,13 @@ fn record_of(f: &FusedEstimate, gt: &GroundTruth, cycle_p99_us: f64) -> ActiveVi
 /// Prints the line of one active-view.
 fn print_record(rec: &ActiveViewRecord) {
     println!(
-        "active-view {:3}  t = {:6.2} s  views {:2} {:?}  error {:6.1} mm  travel {:5.2} s  cycle p99 {:6.1} us",
+        "active-view {:3}  t = {:6.2} s  views {:2} {:?}  fused {:?}  error {:6.1} mm  travel {:5.2} s  cycle p99 {:6.1} us",
         rec.index,
         rec.scene_time_s,
         rec.views,
         rec.cameras,
-        rec.score.map_or(f64::NAN, |s| s.error_mm),
+        rec.score.as_ref().map_or(&[][..], |s| &s.views_fused[..]),
+        rec.score.as_ref().map_or(f64::NAN, |s| s.error_mm),
         rec.travel_s,
         rec.cycle_p99_us
     );
@@ -334,7 +341,7 @@ pub(super) fn write_outputs(report: &DemoReport, rig: &Rig, out: &Path) -> anyho
             report
                 .active_views
                 .iter()
-                .filter_map(|r| r.score.map(|s| (r.index as f64, s.error_mm)))
+                .filter_map(|r| r.score.as_ref().map(|s| (r.index as f64, s.error_mm)))
                 .collect(),
         )],
     }

@@ -465,6 +465,7 @@ fn build_report(
         counters: flight.counters,
         mean_error_mm: totals.error_sum_mm / totals.scored.max(1) as f64,
         mean_views: totals.views_sum as f64 / n,
+        mean_views_fused: totals.views_fused_sum / totals.scored.max(1) as f64,
         mean_travel_s: totals.travel_sum_s / n,
         evaluated: totals,
         cycle_us: [0.5, 0.9, 0.99, 0.999, 1.0].map(|q| collected.stages.cycle_quantile_us(q)),

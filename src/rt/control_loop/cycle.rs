@@ -128,6 +128,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                 view_cameras: [0; MAX_VIEWS],
                 view_angles: [[0.0; 2]; MAX_VIEWS],
                 poses: [[[f32::NAN; 3]; JOINTS]; MAX_PEOPLE],
+                person_views: [0; MAX_PEOPLE],
             },
             timings: StageTimings {
                 cycle: 0,
@@ -535,8 +536,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             return;
         };
         let rig = &self.rig;
-        // Match this view's detections to the tracked people by appearance.
-        let matching = self.view.match_detections(obs);
+        // Match this view's detections to the tracked people.
+        let matching = self.view.match_detections(obs, now);
         let need = self.needs;
         // Neither validation nor the loop reads the 3.6 MB of maps: the decision reads
         // the one its policy needs and checks it first; if it is not finite, this view
@@ -566,7 +567,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         }
         let evidence = ViewEvidence {
             features,
-            people_detected: matching.rows,
+            people_detected: matching.detections(),
             first_of_sequence: self.counters.active_views == 0,
             pose: single.then_some(PoseEvidence {
                 current: &current,

@@ -3,19 +3,17 @@
 //! those people and added to them. Pure state and arithmetic: no I/O, no allocation.
 
 use crate::algo::fusion::fuse;
-use crate::algo::matching::{COST_THRESHOLD, assign, cost};
 use crate::algo::policy::EvidenceNeed;
 use crate::algo::rig::Rig;
-use crate::algo::skeleton::{JOINTS, MAX_PEOPLE, Pose};
-use crate::msg::{Detection, FEATURE_DIM, FusedEstimate, MAX_VIEWS, Observation};
+use crate::algo::skeleton::{JOINTS, MAX_PEOPLE, Pose, ROOT};
+use crate::algo::tracking::{Sighting, Tracker, ViewMatch, ViewTime};
+use crate::msg::{Detection, FusedEstimate, MAX_VIEWS, Observation};
 use nalgebra::Vector3;
 
-/// One tracked person: appearance model and views of the current active-view.
+/// One tracked person's views of the current active-view and last fused estimate
+/// (who is who lives in the [`Tracker`], slot for slot).
 #[derive(Clone, Copy, Debug)]
 pub(super) struct Track {
-    active: bool,
-    model: [f32; FEATURE_DIM],
-    model_samples: u32,
     fused: Pose,
     views: [Pose; MAX_VIEWS],
     n_views: usize,
@@ -24,9 +22,6 @@ pub(super) struct Track {
 impl Track {
     fn empty() -> Self {
         Self {
-            active: false,
-            model: [0.0; FEATURE_DIM],
-            model_samples: 0,
             fused: Pose::missing(),
             views: [Pose::missing(); MAX_VIEWS],
             n_views: 0,
@@ -38,9 +33,6 @@ impl Track {
         self.fused
     }
 }
-
-/// Appearance samples averaged into a track's model (docs/method.md: L = 10).
-const MODEL_SAMPLES: u32 = 10;
 
 /// Where the active-view is.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -67,6 +59,9 @@ pub(super) enum Phase {
 #[derive(Clone)]
 pub(super) struct ActiveView {
     pub(super) phase: Phase,
+    /// Who is who.
+    pub(super) tracker: Tracker,
+    /// Per tracked person (the tracker's slots), the views of this active-view.
     pub(super) tracks: [Track; MAX_PEOPLE],
     pub(super) visited: heapless::Vec<usize, MAX_VIEWS>,
     /// The scene frame of the active-view's first view.
@@ -86,21 +81,22 @@ pub(super) struct ViewUndo {
     pub(super) free_camera_views: u64,
 }
 
-/// A view's detections matched to the tracked people by appearance.
+/// A view's detections matched to the tracked people.
 pub(super) struct Matching {
-    cost: [[f32; MAX_PEOPLE]; MAX_PEOPLE],
-    assigned: [Option<usize>; MAX_PEOPLE],
-    /// Detections considered.
-    pub(super) rows: usize,
-    /// People tracked.
-    cols: usize,
+    m: ViewMatch,
+    at: ViewTime,
 }
 
 impl Matching {
+    /// Detections considered.
+    pub(super) fn detections(&self) -> usize {
+        self.m.detections
+    }
+
     /// The single-target agent's target (the first tracked person)'s detection.
     pub(super) fn target(&self) -> Option<usize> {
-        if self.cols > 0 {
-            self.assigned[0]
+        if self.m.people > 0 {
+            self.m.assigned[0]
         } else {
             None
         }
@@ -112,6 +108,7 @@ impl ActiveView {
     pub(super) fn new() -> Self {
         Self {
             phase: Phase::AwaitFirst { after_frame: None },
+            tracker: Tracker::new(),
             tracks: [Track::empty(); MAX_PEOPLE],
             visited: heapless::Vec::new(),
             frame: 0,
@@ -120,30 +117,26 @@ impl ActiveView {
         }
     }
 
-    /// Matches `obs`'s detections to the tracked people (pure: the tracks change only
-    /// once the view is taken, [`Self::add_view`]).
+    /// Matches `obs`'s detections, seen at `now`, to the tracked people (pure: the
+    /// tracks change only once the view is taken, [`Self::add_view`]).
     #[inline]
-    pub(super) fn match_detections(&self, obs: &Observation) -> Matching {
-        let rows = (obs.people as usize).min(MAX_PEOPLE);
-        let cols = self.tracks.iter().take_while(|t| t.active).count();
-        let mut c = [[f32::INFINITY; MAX_PEOPLE]; MAX_PEOPLE];
-        for (r, d) in obs.detections[..rows].iter().enumerate() {
-            for (j, t) in self.tracks[..cols].iter().enumerate() {
-                c[r][j] = cost(&d.feature, &t.model);
-            }
-        }
-        let assigned = assign(&c, rows, cols, COST_THRESHOLD);
+    pub(super) fn match_detections(&self, obs: &Observation, now: u64) -> Matching {
+        let at = ViewTime {
+            frame: obs.frame,
+            ns: now,
+        };
+        let mut s = [EMPTY_SIGHTING; MAX_PEOPLE];
+        let sightings = sightings(obs, &mut s);
         Matching {
-            cost: c,
-            assigned,
-            rows,
-            cols,
+            m: self.tracker.match_view(sightings, at),
+            at,
         }
     }
 
     /// Adds the view of `obs` from rig camera `cam` at `now`: starts a new active-view
     /// if one is awaited, records the camera, adds the matched detections to their
-    /// tracks and starts tracks for new people while slots last. Returns the first
+    /// tracks and starts tracks for new people while slots last (unless the view is a
+    /// revisit of the same image). Returns the first
     /// camera if this view started the active-view, and whether the visited cameras were
     /// already full.
     #[inline]
@@ -164,25 +157,23 @@ impl ActiveView {
             self.start_ns = now;
             self.travel_ns = 0;
         }
+        // A camera revisited in the same scene frame (a time-freeze) shows the same
+        // image: it costs a view but adds no estimate (docs/method.md#fusion).
+        let same_image = self.visited.contains(&cam) && obs.frame == self.frame;
         let full = self.visited.push(cam).is_err();
-        let (rows, cols) = (m.rows, m.cols);
-        let mut used = [false; MAX_PEOPLE];
-        for (j, a) in m.assigned[..cols].iter().enumerate() {
-            if let Some(r) = *a {
-                used[r] = true;
-                add_view(&mut self.tracks[j], &obs.detections[r]);
-            }
+        if same_image {
+            return (starts, full);
         }
-        // Detections like nobody tracked start new tracks while slots last.
-        let mut n_active = cols;
-        for (r, &taken) in used.iter().enumerate().take(rows) {
-            let new = !taken && m.cost[r][..cols].iter().all(|&v| v > COST_THRESHOLD);
-            if new && n_active < MAX_PEOPLE {
-                let t = &mut self.tracks[n_active];
-                *t = Track::empty();
-                t.active = true;
-                add_view(t, &obs.detections[r]);
-                n_active += 1;
+        let mut s = [EMPTY_SIGHTING; MAX_PEOPLE];
+        let sightings = sightings(obs, &mut s);
+        let known = self.tracker.people();
+        let person_of = self.tracker.add(sightings, &m.m, m.at);
+        for (r, j) in person_of.iter().enumerate().take(m.m.detections) {
+            if let Some(j) = *j {
+                if j >= known {
+                    self.tracks[j] = Track::empty();
+                }
+                add_view(&mut self.tracks[j], &obs.detections[r]);
             }
         }
         (starts, full)
@@ -197,7 +188,7 @@ impl ActiveView {
             Some(r) if single => pose_of_detection(&obs.detections[r]),
             _ => Pose::missing(),
         };
-        let partial = if single && target.active {
+        let partial = if single && self.tracker.people() > 0 {
             let prev = (target.fused.present() > 0).then_some(target.fused);
             fuse(prev.as_ref(), &target.views[..target.n_views])
         } else {
@@ -221,10 +212,11 @@ impl ActiveView {
             f.view_cameras[k] = cam as i32;
             f.view_angles[k] = [a.azimuth as f32, a.elevation as f32];
         }
-        let mut people = 0;
+        let people = self.tracker.people();
         for (j, t) in self.tracks.iter_mut().enumerate() {
-            if !t.active {
+            if j >= people {
                 f.poses[j] = [[f32::NAN; 3]; JOINTS];
+                f.person_views[j] = 0;
                 continue;
             }
             let prev = (t.fused.present() > 0).then_some(t.fused);
@@ -232,7 +224,7 @@ impl ActiveView {
             for (d, s) in f.poses[j].iter_mut().zip(t.fused.joints.iter()) {
                 *d = [s.x, s.y, s.z];
             }
-            people = j + 1;
+            f.person_views[j] = t.n_views as u32;
         }
         f.people = people as u32;
     }
@@ -263,17 +255,37 @@ fn pose_of_detection(d: &Detection) -> Pose {
     p
 }
 
-/// Adds a detection's pose to a track's views and its feature to the track's model.
+/// Adds a detection's pose to a track's views.
 fn add_view(t: &mut Track, d: &Detection) {
     if t.n_views < MAX_VIEWS {
         t.views[t.n_views] = pose_of_detection(d);
         t.n_views += 1;
     }
-    if t.model_samples < MODEL_SAMPLES {
-        let n = t.model_samples as f32;
-        for (m, u) in t.model.iter_mut().zip(d.feature.iter()) {
-            *m = (*m * n + u) / (n + 1.0);
-        }
-        t.model_samples += 1;
+}
+
+/// A placeholder for the sightings array.
+const EMPTY_SIGHTING: Sighting<'static> = Sighting {
+    feature: &[0.0; crate::msg::FEATURE_DIM],
+    root_mm: None,
+    occluded: 0.0,
+};
+
+/// What the tracker reads of `obs`'s detections, in `buf`.
+fn sightings<'o, 'b>(
+    obs: &'o Observation,
+    buf: &'b mut [Sighting<'o>; MAX_PEOPLE],
+) -> &'b [Sighting<'o>] {
+    let rows = (obs.people as usize).min(MAX_PEOPLE);
+    for (s, d) in buf.iter_mut().zip(&obs.detections[..rows]) {
+        let r = d.pose_mm[ROOT];
+        *s = Sighting {
+            feature: &d.feature,
+            root_mm: r
+                .iter()
+                .all(|v| v.is_finite())
+                .then(|| Vector3::new(r[0], r[1], r[2])),
+            occluded: d.occluded.count_ones() as f32 / JOINTS as f32,
+        };
     }
+    &buf[..rows]
 }

@@ -76,6 +76,9 @@ pub struct EstimatorParams {
     pub miss_occluded: f64,
     /// Noise of the appearance feature (per dimension of a unit vector).
     pub feature_noise: f64,
+    /// How much the appearance feature changes from the front to the back of a person,
+    /// relative to their identity (0: a perfect re-identification feature).
+    pub feature_view_change: f64,
     /// How strongly an occluder's appearance leaks into the feature, per occluded fraction.
     pub feature_contamination: f64,
 }
@@ -102,6 +105,7 @@ impl Default for EstimatorParams {
             miss_base: 0.02,
             miss_occluded: 0.9,
             feature_noise: 0.05,
+            feature_view_change: 0.35,
             feature_contamination: 0.9,
         }
     }
@@ -122,7 +126,7 @@ pub struct ParamError {
 impl EstimatorParams {
     /// Checks every parameter against its range (NaN never passes).
     pub fn validate(&self) -> Result<(), ParamError> {
-        let checks: [(&'static str, f64, f64, f64, &'static str); 20] = [
+        let checks: [(&'static str, f64, f64, f64, &'static str); 21] = [
             ("noise_mm", self.noise_mm, 0.0, 500.0, "0..=500"),
             ("bias_mm", self.bias_mm, 0.0, 500.0, "0..=500"),
             ("bias_angle_rad", self.bias_angle_rad, 0.05, 3.0, "0.05..=3"),
@@ -166,6 +170,13 @@ impl EstimatorParams {
             ("miss_base", self.miss_base, 0.0, 1.0, "0..=1"),
             ("miss_occluded", self.miss_occluded, 0.0, 1.0, "0..=1"),
             ("feature_noise", self.feature_noise, 0.0, 1.0, "0..=1"),
+            (
+                "feature_view_change",
+                self.feature_view_change,
+                0.0,
+                2.0,
+                "0..=2",
+            ),
             (
                 "feature_contamination",
                 self.feature_contamination,
@@ -268,8 +279,11 @@ struct PersonModel {
     bias: [[[f64; FIELD_TERMS]; 3]; JOINTS],
     swap: [f64; FIELD_TERMS],
     root: [f64; FIELD_TERMS],
-    appearance_front: [f32; FEATURE_DIM],
-    appearance_back: [f32; FEATURE_DIM],
+    /// Unit appearance identity: what a re-identification feature of this person
+    /// looks like from the front.
+    identity: [f32; FEATURE_DIM],
+    /// Unit direction the feature drifts in as the person is seen from behind.
+    back_change: [f32; FEATURE_DIM],
     /// Mean (neutral standing) pose relative to the root in the person frame
     /// (forward, left, up), mm.
     mean_pose: [Vector3<f64>; JOINTS],
@@ -282,8 +296,33 @@ fn unit_vector(rng: &mut ChaCha8Rng) -> [f32; FEATURE_DIM] {
     v
 }
 
+/// How much of a person's appearance identity all people share (features of two
+/// people have cosine similarity of about its square, as real re-identification
+/// features of different people are positively correlated).
+const SHARED_APPEARANCE: f32 = 0.5;
+
+/// The appearance all people share, the same in every scene.
+fn shared_appearance() -> [f32; FEATURE_DIM] {
+    unit_vector(&mut ChaCha8Rng::seed_from_u64(0x5EA5_0A99))
+}
+
+/// A person's unit identity: the shared appearance plus their own.
+fn identity(shared: &[f32; FEATURE_DIM], own: &[f32; FEATURE_DIM]) -> [f32; FEATURE_DIM] {
+    let w = (1.0 - SHARED_APPEARANCE * SHARED_APPEARANCE).sqrt();
+    let mut v: [f32; FEATURE_DIM] =
+        std::array::from_fn(|k| SHARED_APPEARANCE * shared[k] + w * own[k]);
+    let n = v.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-6);
+    v.iter_mut().for_each(|x| *x /= n);
+    v
+}
+
 impl PersonModel {
-    fn new(seed: u64, bones: &BoneLengths, params: &EstimatorParams) -> Self {
+    fn new(
+        seed: u64,
+        bones: &BoneLengths,
+        params: &EstimatorParams,
+        shared: &[f32; FEATURE_DIM],
+    ) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let basis = FieldBasis::new(&mut rng, params.bias_angle_rad, params.bias_time_s);
         let bias = std::array::from_fn(|_| std::array::from_fn(|_| random_amplitudes(&mut rng)));
@@ -294,8 +333,8 @@ impl PersonModel {
             bias,
             swap,
             root,
-            appearance_front: unit_vector(&mut rng),
-            appearance_back: unit_vector(&mut rng),
+            identity: identity(shared, &unit_vector(&mut rng)),
+            back_change: unit_vector(&mut rng),
             mean_pose: neutral_pose(bones),
         }
     }
@@ -317,6 +356,7 @@ fn normal_cdf(x: f64) -> f64 {
 impl Estimator {
     /// The estimator for `scene` with validated `params`.
     pub fn new(scene: &Scene, params: EstimatorParams) -> Self {
+        let shared = shared_appearance();
         let people = scene
             .people
             .iter()
@@ -326,6 +366,7 @@ impl Estimator {
                     mix64(scene.seed ^ (0xE571_0000 + i as u64)),
                     &p.bones,
                     &params,
+                    &shared,
                 )
             })
             .collect();
@@ -406,8 +447,8 @@ impl Estimator {
         ChaCha8Rng::seed_from_u64(key)
     }
 
-    /// The unit appearance feature: the front/back blend of the person's appearance,
-    /// leakage from the main occluder, and noise (one draw per dimension).
+    /// The unit appearance feature: the person's identity, drifting as they are seen
+    /// from behind, leakage from the main occluder, and noise (one draw per dimension).
     fn appearance(
         &self,
         model: &PersonModel,
@@ -426,14 +467,11 @@ impl Estimator {
             .map(|(o, _)| o);
         let leak = (p.feature_contamination * seen.n_occ) as f32;
         let noise = p.feature_noise as f32;
+        let drift = p.feature_view_change as f32 * back;
         let mut feature = [0f32; FEATURE_DIM];
         for (k, f) in feature.iter_mut().enumerate() {
-            let own = model.appearance_front[k] * (1.0 - 0.45 * back)
-                + model.appearance_back[k] * 0.45 * back;
-            let other = occluder.map_or(0.0, |o| {
-                let m = &self.people[o];
-                m.appearance_front[k] * leak
-            });
+            let own = model.identity[k] + drift * model.back_change[k];
+            let other = occluder.map_or(0.0, |o| self.people[o].identity[k] * leak);
             *f = own + other + noise * rng.sample::<f32, _>(StandardNormal);
         }
         let n = feature.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-6);
@@ -909,7 +947,7 @@ mod tests {
                     if !v.detected || v.occluded != 0 {
                         continue;
                     }
-                    let m = &est.people[p].appearance_front;
+                    let m = &est.people[p].identity;
                     own += v
                         .feature
                         .iter()
@@ -917,7 +955,7 @@ mod tests {
                         .map(|(a, b)| (a - b).powi(2))
                         .sum::<f32>() as f64;
                     let q = (p + 1) % bodies.len();
-                    let m = &est.people[q].appearance_front;
+                    let m = &est.people[q].identity;
                     other += v
                         .feature
                         .iter()

@@ -11,7 +11,8 @@ use super::estimator::Estimator;
 use super::scene::{Scene, SceneKind, Split};
 use crate::algo::fusion::fuse;
 use crate::algo::rig::Rig;
-use crate::algo::skeleton::{Pose, ROOT};
+use crate::algo::skeleton::{JOINTS, MAX_PEOPLE, Pose, ROOT};
+use crate::algo::tracking::{Sighting, Tracker, ViewTime};
 use rand::prelude::*;
 use rand_chacha::ChaCha8Rng;
 
@@ -26,6 +27,8 @@ pub struct StatsConfig {
     pub spacing_s: f64,
     /// Random subsets drawn per (target, instant, k) for the random curve.
     pub random_draws: usize,
+    /// Views per time-freeze flown for the matching statistics.
+    pub matching_views: usize,
 }
 
 impl Default for StatsConfig {
@@ -35,6 +38,7 @@ impl Default for StatsConfig {
             start_s: 1.0,
             spacing_s: 2.0,
             random_draws: 30,
+            matching_views: 8,
         }
     }
 }
@@ -107,6 +111,63 @@ pub struct WorldStats {
     pub curve: Vec<CurvePoint>,
     /// The k at which the oracle-sorted curve is lowest.
     pub sorted_best_k: usize,
+    /// How the loop's tracker matched the detections of random views.
+    pub matching: MatchingStats,
+}
+
+/// How the tracker of the control loop ([`Tracker`]) matched detections to people over
+/// `matching_views` random views of each time-freeze, the tracks carried over from one
+/// time-freeze to the next as in flight. A track is the person of its first detection;
+/// a person's first track is theirs.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize, PartialEq)]
+pub struct MatchingStats {
+    /// Detections seen.
+    pub detections: usize,
+    /// Of those, matched to (or starting) their own person's track.
+    pub correct: usize,
+    /// Matched to another person's track.
+    pub false_merges: usize,
+    /// Starting or joining a second track of a person already tracked.
+    pub false_splits: usize,
+    /// Matched to nobody (like someone tracked but not assigned, or no track left).
+    pub dropped: usize,
+}
+
+impl MatchingStats {
+    /// Fraction of the detections matched to their own person.
+    pub fn accuracy(&self) -> f64 {
+        self.correct as f64 / self.detections.max(1) as f64
+    }
+
+    /// Counts one view's outcome: `truth[r]` is detection r's person, `went[r]` the
+    /// track it went to, `owner[j]` track j's person, `first[p]` person p's first track.
+    fn count(
+        &mut self,
+        truth: &[usize],
+        went: &[Option<usize>],
+        owner: &mut Vec<usize>,
+        first: &mut [Option<usize>],
+    ) {
+        for (r, &p) in truth.iter().enumerate() {
+            self.detections += 1;
+            let Some(j) = went[r] else {
+                self.dropped += 1;
+                continue;
+            };
+            if j == owner.len() {
+                owner.push(p);
+            }
+            match (owner[j] == p, first[p]) {
+                (true, None) => {
+                    first[p] = Some(j);
+                    self.correct += 1;
+                }
+                (true, Some(f)) if f == j => self.correct += 1,
+                (true, Some(_)) => self.false_splits += 1,
+                (false, _) => self.false_merges += 1,
+            }
+        }
+    }
 }
 
 impl WorldStats {
@@ -226,6 +287,7 @@ pub fn world_stats(
             }
         }
     }
+    let matching = matching_stats(scene, rig, estimator, cfg, &mut rng);
     let curve: Vec<CurvePoint> = (0..n_cam)
         .map(|k| CurvePoint {
             k: k + 1,
@@ -249,5 +311,53 @@ pub fn world_stats(
         best_worst_ratio: Distribution::of(&mut ratios),
         curve,
         sorted_best_k,
+        matching,
     }
+}
+
+/// Flies `cfg.matching_views` random cameras over each time-freeze with the loop's
+/// tracker and counts how it matched (see [`MatchingStats`]).
+fn matching_stats(
+    scene: &Scene,
+    rig: &Rig,
+    estimator: &Estimator,
+    cfg: &StatsConfig,
+    rng: &mut ChaCha8Rng,
+) -> MatchingStats {
+    let mut stats = MatchingStats::default();
+    let mut tracker = Tracker::new();
+    let mut owner = Vec::new();
+    let mut first = [None; MAX_PEOPLE];
+    let mut bodies: Vec<Body> = Vec::new();
+    let mut order: Vec<usize> = (0..rig.len()).collect();
+    for i in 0..cfg.instants {
+        let t = cfg.start_s + cfg.spacing_s * i as f64;
+        scene.bodies_at(t, &mut bodies);
+        order.shuffle(rng);
+        for (v, &cam) in order.iter().take(cfg.matching_views).enumerate() {
+            let camera = &rig.cameras()[cam];
+            let seen: Vec<_> = (0..bodies.len().min(MAX_PEOPLE))
+                .map(|p| (p, estimator.estimate(camera, &bodies, p, t, &scene.ground)))
+                .filter(|(_, e)| e.detected)
+                .collect();
+            let sightings: Vec<Sighting> = seen
+                .iter()
+                .map(|(_, e)| Sighting {
+                    feature: &e.feature,
+                    root_mm: e.pose.has(ROOT).then_some(e.pose.joints[ROOT]),
+                    occluded: e.occluded.count_ones() as f32 / JOINTS as f32,
+                })
+                .collect();
+            // Views of one time-freeze share its frame and scene time.
+            let at = ViewTime {
+                frame: i as u64,
+                ns: (t * 1e9) as u64 + v as u64,
+            };
+            let m = tracker.match_view(&sightings, at);
+            let went = tracker.add(&sightings, &m, at);
+            let truth: Vec<usize> = seen.iter().map(|(p, _)| *p).collect();
+            stats.count(&truth, &went[..truth.len()], &mut owner, &mut first);
+        }
+    }
+    stats
 }
