@@ -6,7 +6,78 @@
 //! scale, so two processes started with the same scale agree on the time without
 //! sharing an epoch.
 
+use std::ops::{Add, AddAssign};
 use std::time::Duration;
+
+/// A time on the loop's clock ([`Clock`]), ns: scaled by `--time-scale`. Deadlines and
+/// the capture, receive and send stamps of messages are loop times.
+#[repr(transparent)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct LoopNs(u64);
+
+impl LoopNs {
+    /// The loop time `ns` (e.g. a message's stamp).
+    pub const fn new(ns: u64) -> Self {
+        Self(ns)
+    }
+
+    /// The time as plain ns, for a message, a link or a report.
+    pub const fn get(self) -> u64 {
+        self.0
+    }
+
+    /// Loop-clock ns from `earlier` to `self` (0 if `earlier` is later).
+    pub const fn saturating_sub(self, earlier: Self) -> u64 {
+        self.0.saturating_sub(earlier.0)
+    }
+}
+
+/// `ns` of the loop's clock later.
+impl Add<u64> for LoopNs {
+    type Output = Self;
+    fn add(self, ns: u64) -> Self {
+        Self(self.0 + ns)
+    }
+}
+
+/// Moves the time `ns` of the loop's clock on.
+impl AddAssign<u64> for LoopNs {
+    fn add_assign(&mut self, ns: u64) {
+        self.0 += ns;
+    }
+}
+
+/// A real time, ns: `CLOCK_MONOTONIC` ([`monotonic_ns`]) or a thread's CPU time
+/// ([`thread_cpu_ns`]), whatever the time scale. Work durations, the host's evidence
+/// on slow cycles and the decision's wait are real times.
+#[repr(transparent)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct RealNs(u64);
+
+impl RealNs {
+    /// The real time `ns` (e.g. read back from an atomic).
+    pub const fn new(ns: u64) -> Self {
+        Self(ns)
+    }
+
+    /// The time as plain ns (e.g. to store in an atomic).
+    pub const fn get(self) -> u64 {
+        self.0
+    }
+
+    /// Real ns from `earlier` to `self` (0 if `earlier` is later).
+    pub const fn saturating_sub(self, earlier: Self) -> u64 {
+        self.0.saturating_sub(earlier.0)
+    }
+}
+
+/// `ns` of real time later.
+impl Add<u64> for RealNs {
+    type Output = Self;
+    fn add(self, ns: u64) -> Self {
+        Self(self.0 + ns)
+    }
+}
 
 /// A source of monotonic time in nanoseconds.
 pub trait Clock: Send + Sync {
@@ -290,6 +361,34 @@ mod tests {
         assert_eq!(c.now_ns(), 100);
         c.advance(7);
         assert_eq!(c.now_ns(), 107);
+    }
+
+    #[test]
+    fn loop_times_add_ns_and_subtract_to_saturated_ns() {
+        let t = LoopNs::new(1_000);
+        assert_eq!((t + 500).get(), 1_500);
+        assert_eq!((t + 500).saturating_sub(t), 500);
+        assert_eq!(t.saturating_sub(t + 500), 0, "earlier minus later: 0");
+        let mut d = t;
+        d += 250;
+        assert_eq!(d, LoopNs::new(1_250));
+        assert!(t < d && d < t + 251);
+        assert_eq!(LoopNs::default().get(), 0);
+    }
+
+    #[test]
+    fn real_times_add_ns_and_subtract_to_saturated_ns() {
+        let t = RealNs::new(7);
+        assert_eq!((t + 3).get(), 10);
+        assert_eq!((t + 3).saturating_sub(t), 3);
+        assert_eq!(t.saturating_sub(t + 3), 0, "earlier minus later: 0");
+        assert!(t < t + 1);
+    }
+
+    #[test]
+    fn the_time_types_are_plain_u64s_in_memory() {
+        assert_eq!(std::mem::size_of::<LoopNs>(), std::mem::size_of::<u64>());
+        assert_eq!(std::mem::align_of::<RealNs>(), std::mem::align_of::<u64>());
     }
 
     #[test]
