@@ -147,7 +147,11 @@ fn time(n: u64, mut f: impl FnMut()) -> Histogram<u64> {
     for _ in 0..n {
         let t0 = crate::platform::clock::monotonic_ns();
         f();
-        let _ = h.record((crate::platform::clock::monotonic_ns() - t0).max(1));
+        let _ = h.record(
+            crate::platform::clock::monotonic_ns()
+                .saturating_sub(t0)
+                .max(1),
+        );
     }
     h
 }
@@ -317,7 +321,11 @@ fn time_decisions(
         std::thread::sleep(std::time::Duration::from_millis(30));
         let t0 = crate::platform::clock::monotonic_ns();
         decide();
-        let _ = idle.record((crate::platform::clock::monotonic_ns() - t0).max(1));
+        let _ = idle.record(
+            crate::platform::clock::monotonic_ns()
+                .saturating_sub(t0)
+                .max(1),
+        );
     }
     Ok([
         row("policy decision", budget_us, &back_to_back),

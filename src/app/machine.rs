@@ -135,10 +135,14 @@ fn read_bandwidth(bytes: usize) -> Bandwidth {
     black_box(sum(black_box(&data)));
     let mut rates = Vec::new();
     let t_start = crate::platform::clock::monotonic_ns();
-    while rates.len() < 3 || crate::platform::clock::monotonic_ns() - t_start < 400_000_000 {
+    while rates.len() < 3
+        || crate::platform::clock::monotonic_ns().saturating_sub(t_start) < 400_000_000
+    {
         let t0 = crate::platform::clock::monotonic_ns();
         black_box(sum(black_box(&data)));
-        let dt = (crate::platform::clock::monotonic_ns() - t0).max(1);
+        let dt = crate::platform::clock::monotonic_ns()
+            .saturating_sub(t0)
+            .max(1);
         rates.push((n * 4) as f64 / dt as f64);
     }
     rates.sort_by(f64::total_cmp);
@@ -221,7 +225,9 @@ fn fma_peaks() -> Vec<FmaPeak> {
                 .map(|k| {
                     let t0 = crate::platform::clock::monotonic_ns();
                     black_box(run(black_box(FMA_ITERS), k as f32));
-                    let dt = (crate::platform::clock::monotonic_ns() - t0).max(1);
+                    let dt = crate::platform::clock::monotonic_ns()
+                        .saturating_sub(t0)
+                        .max(1);
                     (FMA_ITERS * CHAINS * lanes * 2) as f64 / dt as f64
                 })
                 .collect();
@@ -386,7 +392,7 @@ fn ping_pong<T: Stamped>(prefix: &str, iterations: u64, fill: bool) -> anyhow::R
             break;
         }
         if seq > 20 {
-            samples.push((crate::platform::clock::monotonic_ns() - t0) / 2);
+            samples.push(crate::platform::clock::monotonic_ns().saturating_sub(t0) / 2);
         }
     }
     stop.store(true, Ordering::Release);
@@ -407,7 +413,7 @@ fn time_calls(n: u64, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Resu
     for _ in 0..n {
         let t0 = crate::platform::clock::monotonic_ns();
         f()?;
-        samples.push(crate::platform::clock::monotonic_ns() - t0);
+        samples.push(crate::platform::clock::monotonic_ns().saturating_sub(t0));
     }
     Ok(TimeStats::of(&mut samples))
 }

@@ -206,7 +206,7 @@ pub fn run(args: &PolicyStepArgs) -> anyhow::Result<()> {
         let k = i as usize % n;
         let t0 = crate::platform::clock::monotonic_ns();
         black_box(step(&mut net, black_box(k)));
-        samples.push(crate::platform::clock::monotonic_ns() - t0);
+        samples.push(crate::platform::clock::monotonic_ns().saturating_sub(t0));
     }
     let report = PolicyStepReport {
         weights: args.weights.clone(),

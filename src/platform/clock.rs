@@ -94,9 +94,9 @@ pub trait Clock: Send + Sync {
     }
 }
 
-/// Raw `CLOCK_MONOTONIC` in nanoseconds.
-pub fn monotonic_ns() -> u64 {
-    clock_ns(libc::CLOCK_MONOTONIC)
+/// Real `CLOCK_MONOTONIC`, unscaled.
+pub fn monotonic_ns() -> RealNs {
+    RealNs(clock_ns(libc::CLOCK_MONOTONIC))
 }
 
 /// `clock_gettime(clock)` in nanoseconds, for clocks that always exist on Linux.
@@ -111,11 +111,11 @@ fn clock_ns(clock: libc::clockid_t) -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
-/// CPU time the calling thread has run, ns (`CLOCK_THREAD_CPUTIME_ID`). Time the
-/// thread was preempted, blocked or had its virtual CPU stolen by the hypervisor does
-/// not count, so it tells a cycle's own work from the host's stalls.
-pub fn thread_cpu_ns() -> u64 {
-    clock_ns(libc::CLOCK_THREAD_CPUTIME_ID)
+/// CPU time the calling thread has run (`CLOCK_THREAD_CPUTIME_ID`). Time the thread
+/// was preempted, blocked or had its virtual CPU stolen by the hypervisor does not
+/// count, so it tells a cycle's own work from the host's stalls.
+pub fn thread_cpu_ns() -> RealNs {
+    RealNs(clock_ns(libc::CLOCK_THREAD_CPUTIME_ID))
 }
 
 /// Page faults the calling thread has taken so far (minor plus major, from
@@ -203,10 +203,11 @@ impl Clock for ScaledClock {
     }
 
     fn now_ns(&self) -> u64 {
+        let real = monotonic_ns().get();
         if self.scale == 1.0 {
-            monotonic_ns()
+            real
         } else {
-            (monotonic_ns() as f64 * self.scale) as u64
+            (real as f64 * self.scale) as u64
         }
     }
 
@@ -334,9 +335,9 @@ mod tests {
         for _ in 0..1000 {
             // Bracketed by the real reads before and after, however long the thread
             // is preempted between them (1 us of slack for the float product).
-            let r0 = monotonic_ns() as f64 * 50.0;
+            let r0 = monotonic_ns().get() as f64 * 50.0;
             let s = c.now_ns() as f64;
-            let r1 = monotonic_ns() as f64 * 50.0;
+            let r1 = monotonic_ns().get() as f64 * 50.0;
             assert!(s >= r0 - 1e3 && s <= r1 + 1e3, "{r0} <= {s} <= {r1}");
         }
     }
@@ -346,10 +347,10 @@ mod tests {
         let c = ScaledClock::new(50.0).unwrap();
         let (r0, s0) = (monotonic_ns(), c.now_ns());
         c.sleep_until(s0 + 100_000_000); // 0.1 s of scaled time = 2 ms real
-        let r1 = monotonic_ns();
+        let slept = monotonic_ns().saturating_sub(r0);
         assert!(c.now_ns() >= s0 + 100_000_000);
         // Only "at least": a loaded machine may oversleep by any amount.
-        assert!(r1 - r0 >= 1_999_000, "slept {} ns", r1 - r0);
+        assert!(slept >= 1_999_000, "slept {slept} ns");
     }
 
     #[test]
@@ -383,6 +384,10 @@ mod tests {
         assert_eq!((t + 3).saturating_sub(t), 3);
         assert_eq!(t.saturating_sub(t + 3), 0, "earlier minus later: 0");
         assert!(t < t + 1);
+        let (a, b) = (monotonic_ns(), monotonic_ns());
+        assert!(b >= a, "CLOCK_MONOTONIC never goes back");
+        let cpu = thread_cpu_ns();
+        assert!(thread_cpu_ns() >= cpu);
     }
 
     #[test]

@@ -18,6 +18,7 @@
 //! Without SCHED_FIFO (no privilege) the witness could not preempt the loop and any
 //! normal thread could delay it, so the witnesses do not start.
 
+use crate::platform::clock::{RealNs, monotonic_ns};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
@@ -45,7 +46,8 @@ pub fn witness_period(loop_period: Duration) -> Duration {
 /// Gaps each witness remembers.
 const RING: usize = 16;
 
-/// One recorded window of a witness not run: `end` is 0 while it is being written.
+/// One recorded window of a witness not run ([`RealNs::get`] of monotonic times): `end`
+/// is 0 while it is being written.
 struct Gap {
     start: AtomicU64,
     end: AtomicU64,
@@ -54,7 +56,7 @@ struct Gap {
 /// One witness's published state.
 struct Witness {
     cpu: usize,
-    /// Monotonic time of its last wake-up (`crate::platform::clock::monotonic_ns`), 0 before one.
+    /// Monotonic time of its last wake-up ([`RealNs::get`] of [`monotonic_ns`]), 0 before one.
     seen_ns: AtomicU64,
     gaps: [Gap; RING],
     next: AtomicU64,
@@ -74,18 +76,18 @@ impl Witness {
     }
 
     /// Records that it was not run over `[start, end]` (one writer: its own thread).
-    fn record(&self, start: u64, end: u64) {
+    fn record(&self, start: RealNs, end: RealNs) {
         let k = self.next.load(Ordering::Relaxed);
         let gap = &self.gaps[(k % RING as u64) as usize];
         gap.end.store(0, Ordering::SeqCst);
-        gap.start.store(start, Ordering::SeqCst);
-        gap.end.store(end, Ordering::SeqCst);
+        gap.start.store(start.get(), Ordering::SeqCst);
+        gap.end.store(end.get(), Ordering::SeqCst);
         self.next.store(k + 1, Ordering::Release);
     }
 
     /// The part of `[from, to]` covered by recorded gaps, ns (they never overlap: one
     /// witness records them one after another).
-    fn not_run_within(&self, from: u64, to: u64) -> u64 {
+    fn not_run_within(&self, from: RealNs, to: RealNs) -> u64 {
         let mut covered = 0;
         for gap in &self.gaps {
             let end = gap.end.load(Ordering::SeqCst);
@@ -96,6 +98,7 @@ impl Witness {
             if gap.end.load(Ordering::SeqCst) != end {
                 continue; // rewritten meanwhile: the old gap is gone anyway
             }
+            let (start, end) = (RealNs::new(start), RealNs::new(end));
             covered += end.min(to).saturating_sub(start.max(from));
         }
         covered
@@ -121,11 +124,11 @@ pub enum Verdict {
 impl WitnessProbe {
     /// How long, within `[from_ns, to_ns]` (monotonic), the witness of `cpu` was not
     /// run although due.
-    pub fn not_run(&self, cpu: usize, from_ns: u64, to_ns: u64) -> Verdict {
+    pub fn not_run(&self, cpu: usize, from_ns: RealNs, to_ns: RealNs) -> Verdict {
         let Some(w) = self.0.iter().find(|w| w.cpu == cpu) else {
             return Verdict::NoWitness;
         };
-        if w.seen_ns.load(Ordering::Acquire) < to_ns {
+        if RealNs::new(w.seen_ns.load(Ordering::Acquire)) < to_ns {
             return Verdict::Unsettled;
         }
         Verdict::NotRun(w.not_run_within(from_ns, to_ns))
@@ -136,12 +139,12 @@ impl WitnessProbe {
 impl WitnessProbe {
     /// Witnesses on `cpus` that no thread runs, seen up to now: tests record gaps.
     pub(crate) fn manual(cpus: &[usize]) -> Self {
-        let now = crate::platform::clock::monotonic_ns();
+        let now = monotonic_ns();
         let ws: Vec<Witness> = cpus
             .iter()
             .map(|&c| {
                 let w = Witness::new(c);
-                w.seen_ns.store(now, Ordering::Release);
+                w.seen_ns.store(now.get(), Ordering::Release);
                 w
             })
             .collect();
@@ -150,10 +153,10 @@ impl WitnessProbe {
 
     /// Records that the witness of `cpu` was not run over `[start, end]`, seen up to
     /// `seen`.
-    pub(crate) fn record(&self, cpu: usize, start: u64, end: u64, seen: u64) {
+    pub(crate) fn record(&self, cpu: usize, start: RealNs, end: RealNs, seen: RealNs) {
         for w in self.0.iter().filter(|w| w.cpu == cpu) {
             w.record(start, end);
-            w.seen_ns.store(seen, Ordering::Release);
+            w.seen_ns.store(seen.get(), Ordering::Release);
         }
     }
 }
@@ -235,15 +238,15 @@ impl Drop for StallWitness {
 /// late.
 fn watch(w: &Witness, stop: &AtomicBool, period: Duration) {
     let (period_ns, slack_ns) = (period.as_nanos() as u64, period.as_nanos() as u64 / 2);
-    let mut last = crate::platform::clock::monotonic_ns();
+    let mut last = monotonic_ns();
     while !stop.load(Ordering::Relaxed) {
         std::thread::sleep(period);
-        let now = crate::platform::clock::monotonic_ns();
+        let now = monotonic_ns();
         if now > last + period_ns + slack_ns {
             // Due at last + period; not run from then until now.
             w.record(last + period_ns, now);
         }
-        w.seen_ns.store(now, Ordering::Release);
+        w.seen_ns.store(now.get(), Ordering::Release);
         last = now;
     }
 }
@@ -281,7 +284,7 @@ mod tests {
 
     #[test]
     fn the_gaps_of_the_cpus_own_witness_within_the_window_are_summed() {
-        let t = crate::platform::clock::monotonic_ns();
+        let t = monotonic_ns();
         let p = WitnessProbe::manual(&[0, 1]);
         let ms = 1_000_000;
         // CPU 1 not run over [t+10, t+50] ms and [t+60, t+65] ms.
@@ -322,11 +325,12 @@ mod tests {
     #[test]
     fn the_ring_keeps_the_newest_gaps() {
         let p = WitnessProbe::manual(&[0]);
+        let t = RealNs::new;
         for k in 0..(RING as u64 + 4) {
-            p.record(0, 10 * k + 1, 10 * k + 5, 1_000);
+            p.record(0, t(10 * k + 1), t(10 * k + 5), t(1_000));
         }
-        assert_eq!(p.not_run(0, 0, 9), Verdict::NotRun(0));
-        let newest = 10 * (RING as u64 + 3);
+        assert_eq!(p.not_run(0, t(0), t(9)), Verdict::NotRun(0));
+        let newest = t(10 * (RING as u64 + 3));
         assert_eq!(p.not_run(0, newest, newest + 10), Verdict::NotRun(4));
     }
 
@@ -342,7 +346,7 @@ mod tests {
         };
         let p = w.probe();
         let cpu = allowed_cpus()[0];
-        let from = crate::platform::clock::monotonic_ns();
+        let from = monotonic_ns();
         // Wait (bounded) until the witness woke after `from`.
         let deadline = std::time::Instant::now() + Duration::from_secs(10);
         let verdict = loop {

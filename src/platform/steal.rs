@@ -13,6 +13,7 @@
 //! which is enough for a missed deadline at 100 Hz, not for a single overrun of the
 //! 2 ms cycle budget.
 
+use crate::platform::clock::{RealNs, monotonic_ns};
 use std::os::unix::fs::FileExt;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -29,7 +30,7 @@ const SAMPLE_PERIOD: Duration = Duration::from_millis(2);
 struct Shared {
     /// Steal ticks per CPU; `u64::MAX` until the first sample.
     ticks: [AtomicU64; MAX_CPUS],
-    /// Monotonic time of the last sample (`crate::platform::clock::monotonic_ns`), 0 before one.
+    /// Monotonic time of the last sample ([`RealNs::get`] of [`monotonic_ns`]), 0 before one.
     sampled_ns: AtomicU64,
 }
 
@@ -44,9 +45,9 @@ impl StealProbe {
         (t != u64::MAX).then_some(t)
     }
 
-    /// Monotonic time of the last sample, ns (0 before the first).
-    pub fn sampled_ns(&self) -> u64 {
-        self.0.sampled_ns.load(Ordering::Acquire)
+    /// Monotonic time of the last sample (0 before the first).
+    pub fn sampled_ns(&self) -> RealNs {
+        RealNs::new(self.0.sampled_ns.load(Ordering::Acquire))
     }
 }
 
@@ -67,7 +68,7 @@ impl StealProbe {
         }
         self.0
             .sampled_ns
-            .store(crate::platform::clock::monotonic_ns(), Ordering::Release);
+            .store(monotonic_ns().get(), Ordering::Release);
     }
 }
 
@@ -164,7 +165,7 @@ fn sample(file: &std::fs::File, buf: &mut [u8], shared: &Shared) -> bool {
     if found {
         shared
             .sampled_ns
-            .store(crate::platform::clock::monotonic_ns(), Ordering::Release);
+            .store(monotonic_ns().get(), Ordering::Release);
     }
     found
 }
@@ -202,7 +203,7 @@ intr 123 0 0\nctxt 999\n";
         assert!(cpus >= 1, "no per-CPU steal in /proc/stat");
         let monitor = StealMonitor::start().expect("monitor");
         let probe = monitor.probe();
-        assert!(probe.sampled_ns() > 0);
+        assert!(probe.sampled_ns() > RealNs::default());
         assert!((0..cpus).all(|c| probe.ticks(c).is_some()));
         assert_eq!(probe.ticks(MAX_CPUS), None);
         assert!(current_cpu() < cpus);

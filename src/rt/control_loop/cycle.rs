@@ -8,7 +8,7 @@ use crate::algo::policy::{
 use crate::algo::rig::{Rig, ViewAngles};
 use crate::algo::skeleton::{JOINTS, MAX_PEOPLE, Pose};
 use crate::msg::{FusedEstimate, MAX_VIEWS, STAGES, StageTimings};
-use crate::platform::clock::{Clock, ThreadUsage, monotonic_ns};
+use crate::platform::clock::{Clock, RealNs, ThreadUsage, monotonic_ns, thread_cpu_ns};
 use crate::rt::control_loop::config::LoopConfig;
 use crate::rt::control_loop::counters::{LoopCounters, OverrunCause, OverrunRecord};
 use crate::rt::control_loop::io::{
@@ -235,8 +235,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         let work = monotonic_ns;
         let start = clock.now_ns();
         let dt = 1.0 / self.cfg.rate_hz;
-        let mut marks = [0u64; STAGES + 1];
-        let cpu_start = crate::platform::clock::thread_cpu_ns();
+        let mut marks = [RealNs::default(); STAGES + 1];
+        let cpu_start = thread_cpu_ns();
         let usage_start = crate::platform::clock::thread_usage();
         let cpu_id = crate::platform::steal::current_cpu();
         marks[0] = work();
@@ -418,15 +418,15 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
     }
 
     /// Stage 6: fills in the cycle's timings from the stage `marks`, counts stage
-    /// overruns and publishes the timings; returns when publishing ended (real ns).
+    /// overruns and publishes the timings; returns when publishing ended.
     #[inline]
     fn publish_timings(
         &mut self,
         deadline_ns: u64,
         start: u64,
         seen: &Seen,
-        marks: &[u64; STAGES + 1],
-    ) -> u64 {
+        marks: &[RealNs; STAGES + 1],
+    ) -> RealNs {
         self.counters.cycles += 1;
         self.timings.cycle = self.counters.cycles - 1;
         self.timings.deadline_ns = deadline_ns;
@@ -455,18 +455,18 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         end
     }
 
-    /// The cycle's cost, from `begin` to `end` (real ns) on CPU `cpu_id`: its CPU time
-    /// and page faults, and an overrun of the cycle budget (which holds the next cycle).
+    /// The cycle's cost, from `begin` to `end` on CPU `cpu_id`: its CPU time and page
+    /// faults, and an overrun of the cycle budget (which holds the next cycle).
     #[inline]
     fn account(
         &mut self,
-        cpu_start: u64,
+        cpu_start: RealNs,
         usage_start: &ThreadUsage,
         cpu_id: usize,
-        begin: u64,
-        end: u64,
+        begin: RealNs,
+        end: RealNs,
     ) {
-        let cpu = crate::platform::clock::thread_cpu_ns().saturating_sub(cpu_start);
+        let cpu = thread_cpu_ns().saturating_sub(cpu_start);
         let usage = crate::platform::clock::thread_usage().since(usage_start);
         let faults = usage.page_faults;
         if faults > 0 {

@@ -5,6 +5,7 @@
 //! slow stretch waits for it here, in fixed slots (no allocation), and is settled in a
 //! later cycle.
 
+use crate::platform::clock::RealNs;
 use crate::platform::stall_witness::{Verdict, WitnessProbe};
 use crate::platform::steal::StealProbe;
 use crate::rt::control_loop::counters::{LoopCounters, OverrunCause, OverrunLog, OverrunRecord};
@@ -22,9 +23,9 @@ struct PendingSlow {
     count: u64,
     /// The (last) slow cycle's number.
     cycle: u64,
-    /// The slow window (monotonic ns).
-    from_ns: u64,
-    to_ns: u64,
+    /// The slow window (real monotonic time).
+    from_ns: RealNs,
+    to_ns: RealNs,
     /// How much of the window a VM stall must cover for the rest to have fitted (in
     /// the period for a miss, in the budget for an overrun), ns.
     excess_ns: u64,
@@ -66,9 +67,9 @@ pub(super) struct LateCycle {
     pub(super) cpu: usize,
     /// That CPU's steal ticks at wake-up, when steal is checked.
     pub(super) steal_at_wake: Option<u64>,
-    /// Its wake-up and end, real monotonic ns.
-    pub(super) woke_real: u64,
-    pub(super) ended_real: u64,
+    /// Its wake-up and end, real monotonic time.
+    pub(super) woke_real: RealNs,
+    pub(super) ended_real: RealNs,
 }
 
 /// The host's evidence the loop checks its slow cycles against, and the slow cycles
@@ -176,7 +177,7 @@ impl SlowDiagnosis {
         c: &mut LoopCounters,
         mut record: OverrunRecord,
         cpu: usize,
-        (from_ns, to_ns): (u64, u64),
+        (from_ns, to_ns): (RealNs, RealNs),
         budget_ns: u64,
     ) {
         c.cycle_overruns += 1;
@@ -212,9 +213,9 @@ impl SlowDiagnosis {
     }
 
     /// Settles the pending miss and overrun whose evidence is in (see [`Self::judge`]).
-    pub(super) fn resolve(&mut self, c: &mut LoopCounters, now_real_ns: u64) {
+    pub(super) fn resolve(&mut self, c: &mut LoopCounters, now_real: RealNs) {
         if let Some(p) = self.pending_miss
-            && let Some(cause) = self.judge(&p, now_real_ns)
+            && let Some(cause) = self.judge(&p, now_real)
         {
             match cause {
                 SlowCause::Steal => c.steal_misses += p.count,
@@ -225,7 +226,7 @@ impl SlowDiagnosis {
         }
         for k in 0..PENDING_OVERRUNS {
             if let Some(p) = self.pending_overruns[k]
-                && let Some(cause) = self.judge(&p, now_real_ns)
+                && let Some(cause) = self.judge(&p, now_real)
             {
                 if cause == SlowCause::VmStall && !p.host_stall {
                     c.vm_stall_overruns += p.count;
@@ -254,7 +255,7 @@ impl SlowDiagnosis {
     /// excess; else the loop's own, once a steal sample taken
     /// [`STEAL_SETTLE_NS`] after it and every witness's wake-up after it are in (or a
     /// second later, whatever arrived).
-    fn judge(&self, p: &PendingSlow, now_real_ns: u64) -> Option<SlowCause> {
+    fn judge(&self, p: &PendingSlow, now_real: RealNs) -> Option<SlowCause> {
         let steal = p.ticks.and_then(|t| self.steal.as_ref().map(|s| (t, s)));
         if steal.is_some_and(|(t, s)| s.ticks(p.cpu).is_some_and(|now| now > t)) {
             return Some(SlowCause::Steal);
@@ -268,7 +269,7 @@ impl SlowDiagnosis {
         }
         let steal_in = steal.is_none_or(|(_, s)| s.sampled_ns() >= p.to_ns + STEAL_SETTLE_NS);
         let witness_in = witness != Verdict::Unsettled;
-        (steal_in && witness_in || now_real_ns >= p.to_ns + 1_000_000_000).then_some(SlowCause::Own)
+        (steal_in && witness_in || now_real >= p.to_ns + 1_000_000_000).then_some(SlowCause::Own)
     }
 
     /// Queues an overrun for the host's evidence. Each waits for its own; with every

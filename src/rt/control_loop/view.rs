@@ -8,6 +8,7 @@ use crate::algo::policy::EvidenceNeed;
 use crate::algo::rig::Rig;
 use crate::algo::skeleton::{JOINTS, MAX_PEOPLE, Pose};
 use crate::msg::{Detection, FEATURE_DIM, FusedEstimate, MAX_VIEWS, Observation};
+use crate::platform::clock::RealNs;
 use nalgebra::Vector3;
 
 /// One tracked person: appearance model and views of the current active-view.
@@ -52,8 +53,8 @@ pub(super) enum Phase {
     },
     /// A view was taken and the policy is deciding (the camera holds).
     Deciding {
-        /// When the request was handed over, ns of the monotonic clock.
-        requested_ns: u64,
+        /// When the request was handed over (real time).
+        requested_ns: RealNs,
     },
     /// Flying to (or settled at) the next view's target.
     Moving {

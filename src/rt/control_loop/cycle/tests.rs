@@ -52,7 +52,7 @@ impl VehicleIo for AtRest {
             self.slow_polls -= 1;
             if slow.busy {
                 let t0 = crate::platform::clock::thread_cpu_ns();
-                while crate::platform::clock::thread_cpu_ns() - t0 < slow.real_ns {
+                while crate::platform::clock::thread_cpu_ns().saturating_sub(t0) < slow.real_ns {
                     std::hint::spin_loop();
                 }
             } else {
@@ -432,7 +432,7 @@ fn run_witnessed_times(slow: Slow, times: u32, vm_stopped: bool) -> LoopCounters
     let probe = crate::platform::stall_witness::WitnessProbe::manual(&cpus);
     for &cpu in &cpus {
         let end = if vm_stopped { u64::MAX / 2 } else { 1 };
-        probe.record(cpu, 0, end, u64::MAX);
+        probe.record(cpu, RealNs::new(0), RealNs::new(end), RealNs::new(u64::MAX));
     }
     lp.check_witness(probe);
     lp.run(&*clock, |c| c.cycles >= 3);
