@@ -29,7 +29,7 @@ use active_pose::io::mavlink::{
 use active_pose::msg::FEATURE_DIM;
 use active_pose::msg::{FEATURE_C, FEATURE_H, FEATURE_W};
 use active_pose::msg::{FusedEstimate, Observation, StageTimings};
-use active_pose::platform::clock::{Clock, ManualClock};
+use active_pose::platform::clock::{Clock, LoopNs, ManualClock};
 use active_pose::rt::control_loop::{
     ControlLoop, LoopCounters, LoopIo, ObservationIo, OrbitSetpoint, OutputIo, Telemetry, VehicleIo,
 };
@@ -151,7 +151,7 @@ struct IdealVehicle {
 }
 
 impl VehicleIo for IdealVehicle {
-    fn poll(&mut self, _now_ns: u64) -> Telemetry {
+    fn poll(&mut self, _now: LoopNs) -> Telemetry {
         let (angles, rates) = *self.at.borrow();
         Telemetry {
             angles: Some(angles),
@@ -161,7 +161,7 @@ impl VehicleIo for IdealVehicle {
         }
     }
 
-    fn send(&mut self, _now_ns: u64, sp: &OrbitSetpoint) -> bool {
+    fn send(&mut self, _now: LoopNs, sp: &OrbitSetpoint) -> bool {
         *self.at.borrow_mut() = (sp.angles, sp.rates);
         self.sent.push(*sp);
         true
@@ -191,7 +191,7 @@ impl ScriptedCamera {
 
     /// Writes a valid frame captured now, with the next sequence number.
     fn good(&mut self) {
-        let now = self.clock.now_ns();
+        let now = self.clock.now().get();
         let seq = self.next_sequence;
         self.next_sequence += 1;
         let camera = self.rig.nearest_camera(self.at.borrow().0) as i32;
@@ -223,7 +223,7 @@ impl ScriptedCamera {
 
     fn emit(&mut self, kind: Kind) {
         self.good();
-        let now = self.clock.now_ns();
+        let now = self.clock.now().get();
         let rig_len = self.rig.len() as i32;
         // The script starts with good frames, so the hostile kinds have one to refer to.
         let (last_seq, last_capture) = match (kind, self.last_good) {
@@ -341,7 +341,7 @@ fn hostile_observations_are_counted_and_never_steer(vehicle: VehicleKind, cycles
     let limits: OrbitLimits = active_pose::app::flight::orbit_limits(&cfg, &rig);
     let start = rig.angles(0);
     let at = Rc::new(RefCell::new((start, [0.0; 2])));
-    let clock = Rc::new(ManualClock::new(1_000_000_000));
+    let clock = Rc::new(ManualClock::new(LoopNs::new(1_000_000_000)));
     let mut slot = Box::new_uninit();
     Observation::init_in_place(&mut slot);
     let camera = ScriptedCamera {
@@ -378,7 +378,7 @@ fn hostile_observations_are_counted_and_never_steer(vehicle: VehicleKind, cycles
     let period = (1e9 / cfg.control.rate_hz) as u64;
     // The script needs a good frame first (the camera's first frame is one).
     for _ in 0..cycles {
-        lp.cycle(&*clock, clock.now_ns());
+        lp.cycle(&*clock, clock.now());
         clock.advance(period);
     }
     let c: LoopCounters = *lp.counters();

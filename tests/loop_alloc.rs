@@ -14,7 +14,7 @@ use active_pose::algo::rig::{Rig, ViewAngles};
 use active_pose::io::loop_io::{IceoryxObservations, OutputThread};
 use active_pose::io::transport::{Transport, topic};
 use active_pose::msg::{FusedEstimate, Observation};
-use active_pose::platform::clock::{Clock, ManualClock};
+use active_pose::platform::clock::{Clock, LoopNs, ManualClock};
 use active_pose::rt::control_loop::{
     ControlLoop, LoopConfig, LoopIo, OrbitSetpoint, Telemetry, VehicleIo,
 };
@@ -69,7 +69,7 @@ struct SharedPose {
 struct Vehicle(Arc<SharedPose>, ViewAngles, [f64; 2]);
 
 impl VehicleIo for Vehicle {
-    fn poll(&mut self, _now: u64) -> Telemetry {
+    fn poll(&mut self, _now: LoopNs) -> Telemetry {
         Telemetry {
             angles: Some(self.1),
             rates: self.2,
@@ -77,7 +77,7 @@ impl VehicleIo for Vehicle {
             following: true,
         }
     }
-    fn send(&mut self, _now: u64, sp: &OrbitSetpoint) -> bool {
+    fn send(&mut self, _now: LoopNs, sp: &OrbitSetpoint) -> bool {
         self.1 = sp.angles;
         self.2 = sp.rates;
         self.0
@@ -98,13 +98,13 @@ struct Lockstep {
 }
 
 impl Clock for Lockstep {
-    fn now_ns(&self) -> u64 {
-        self.clock.now_ns()
+    fn now(&self) -> LoopNs {
+        self.clock.now()
     }
-    fn sleep_until(&self, deadline_ns: u64) {
-        self.clock.sleep_until(deadline_ns);
+    fn sleep_until(&self, deadline: LoopNs) {
+        self.clock.sleep_until(deadline);
         let t0 = Instant::now();
-        while self.published_until.load(Ordering::SeqCst) < deadline_ns {
+        while self.published_until.load(Ordering::SeqCst) < deadline.get() {
             assert!(
                 t0.elapsed() < Duration::from_secs(30),
                 "camera thread stalled"
@@ -186,7 +186,7 @@ fn count_allocations(policy: impl Policy + 'static, tag: &str) {
     let prefix = format!("ap-alloc-{tag}-{}", std::process::id());
     let rig = Rig::panoptic_hd();
     let start = rig.angles(0);
-    let clock = Arc::new(ManualClock::new(1_000_000_000));
+    let clock = Arc::new(ManualClock::new(LoopNs::new(1_000_000_000)));
     let published_until = Arc::new(AtomicU64::new(0));
     let pose = Arc::new(SharedPose::default());
     pose.azimuth
@@ -220,7 +220,7 @@ fn count_allocations(policy: impl Policy + 'static, tag: &str) {
             ready.store(true, Ordering::SeqCst);
             let mut next_frame = 0u64;
             while !done.load(Ordering::SeqCst) {
-                let now = clock.now_ns();
+                let now = clock.now().get();
                 while let Ok(Some(_)) = fused.receive() {
                     vc.advance();
                 }

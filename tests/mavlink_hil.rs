@@ -191,7 +191,7 @@ impl Client {
     }
 
     fn now(&self) -> u64 {
-        self.clock.now_ns()
+        self.clock.now().get()
     }
 
     /// Reads telemetry and sends our heartbeat at 1 Hz (it also makes the sim learn us).

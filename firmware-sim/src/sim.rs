@@ -18,7 +18,7 @@ use crate::config::SimConfig;
 use crate::firmware::Firmware;
 use crate::io::transport::UdpTransport;
 use crate::vehicle::pose::CameraSink;
-use active_pose::platform::clock::{Clock, ScaledClock};
+use active_pose::platform::clock::{Clock, LoopNs, ScaledClock};
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -46,14 +46,14 @@ pub struct LoopStats {
 /// is read (and stamped in the record) as it arrives, as an autopilot's MAVLink task
 /// does, rather than at the next physics step.
 fn sleep_or_read(clock: &ScaledClock, transport: &UdpTransport, deadline_ns: u64) {
-    let now = clock.now_ns();
+    let now = clock.now().get();
     if now >= deadline_ns {
         return;
     }
     let real_ns = ((deadline_ns - now) as f64 / clock.scale()).max(1000.0) as u64;
     if !transport.wait_readable(Duration::from_nanos(real_ns)) {
         // Timed out (or could not wait on the socket): sleep out the rest.
-        clock.sleep_until(deadline_ns);
+        clock.sleep_until(LoopNs::new(deadline_ns));
     }
 }
 
@@ -66,7 +66,7 @@ pub fn run<C: CameraSink>(
     camera: &mut C,
     stop: &AtomicBool,
 ) -> (Firmware, LoopStats) {
-    let boot_ns = clock.now_ns();
+    let boot_ns = clock.now().get();
     let mut firmware = Firmware::new(cfg, boot_ns);
     let step_ns = ((cfg.vehicle.physics_step_s * 1e9).round() as u64).max(1);
     let dt = step_ns as f64 * 1e-9;
@@ -74,12 +74,12 @@ pub fn run<C: CameraSink>(
     let mut stats = LoopStats::default();
     while !stop.load(Ordering::Relaxed) {
         stats.wakeups += 1;
-        let now = clock.now_ns();
+        let now = clock.now().get();
         let mut budget = MAX_DATAGRAMS_PER_WAKE;
         while let Some((header, msg)) = transport.next_message(&mut budget) {
             firmware.handle(now, &header, &msg, transport);
         }
-        let now = clock.now_ns();
+        let now = clock.now().get();
         let mut steps = 0;
         while next_step_ns <= now && steps < MAX_STEPS_PER_WAKE {
             firmware.step(dt, next_step_ns, transport);
@@ -97,6 +97,6 @@ pub fn run<C: CameraSink>(
         firmware.telemetry(now, transport);
         sleep_or_read(clock, transport, next_step_ns);
     }
-    stats.sim_time_s = clock.now_ns().saturating_sub(boot_ns) as f64 * 1e-9;
+    stats.sim_time_s = clock.now().get().saturating_sub(boot_ns) as f64 * 1e-9;
     (firmware, stats)
 }

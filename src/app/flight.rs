@@ -10,7 +10,7 @@ use crate::io::loop_io::{IceoryxObservations, OutputThread};
 use crate::io::mavlink::{LinkConfig, MavlinkLink};
 use crate::io::transport::Transport;
 use crate::io::vehicle_io::{MavlinkDrone, MavlinkGimbal};
-use crate::platform::clock::Clock;
+use crate::platform::clock::{Clock, LoopNs};
 use crate::rt::control_loop::{
     ControlLoop, LoopCounters, LoopIo, OrbitSetpoint, Telemetry, VehicleIo,
 };
@@ -37,10 +37,10 @@ impl FlightVehicle {
 }
 
 impl VehicleIo for FlightVehicle {
-    fn poll(&mut self, now_ns: u64) -> Telemetry {
+    fn poll(&mut self, now: LoopNs) -> Telemetry {
         match self {
-            FlightVehicle::Gimbal(g) => g.poll(now_ns),
-            FlightVehicle::Drone(d) => d.poll(now_ns),
+            FlightVehicle::Gimbal(g) => g.poll(now),
+            FlightVehicle::Drone(d) => d.poll(now),
         }
     }
 
@@ -51,10 +51,10 @@ impl VehicleIo for FlightVehicle {
         }
     }
 
-    fn send(&mut self, now_ns: u64, sp: &OrbitSetpoint) -> bool {
+    fn send(&mut self, now: LoopNs, sp: &OrbitSetpoint) -> bool {
         match self {
-            FlightVehicle::Gimbal(g) => g.send(now_ns, sp),
-            FlightVehicle::Drone(d) => d.send(now_ns, sp),
+            FlightVehicle::Gimbal(g) => g.send(now, sp),
+            FlightVehicle::Drone(d) => d.send(now, sp),
         }
     }
 }
@@ -332,7 +332,7 @@ pub fn wait_for(
                 c.accepted
             );
         }
-        gimbal.service(clock.now_ns());
+        gimbal.service(clock.now().get());
         std::thread::sleep(Duration::from_millis(5));
     }
     Ok(())
@@ -396,19 +396,19 @@ fn enter_offboard(
     start: ViewAngles,
     timeout: Duration,
 ) -> anyhow::Result<()> {
-    let t0 = clock.now_ns();
+    let t0 = clock.now();
     let t_real = Instant::now();
     let mut asked = false;
     loop {
-        let now = clock.now_ns();
-        drone.mavlink().service(now);
-        drone.send_orbit(now, start, [0.0; 2]);
+        let now = clock.now();
+        drone.mavlink().service(now.get());
+        drone.send_orbit(now.get(), start, [0.0; 2]);
         // Only a heartbeat sent after the stream began tells the mode now.
         let offboard = drone
             .mavlink()
             .state()
             .autopilot_heartbeat
-            .is_some_and(|h| h.received_ns >= t0 && h.is_px4_offboard());
+            .is_some_and(|h| h.received_ns >= t0.get() && h.is_px4_offboard());
         if offboard {
             return Ok(());
         }

@@ -1,6 +1,8 @@
 //! The vehicle sides of the control loop over MAVLink: the gimbal (orbital rig) and the
 //! drone flying the orbit in offboard mode, with the drone's offboard watch.
 
+use crate::platform::clock::LoopNs;
+
 /// The gimbal (orbital rig) over MAVLink gimbal protocol v2: telemetry from
 /// GIMBAL_DEVICE_ATTITUDE_STATUS, setpoints as GIMBAL_MANAGER_SET_PITCHYAW angles,
 /// our HEARTBEAT at 1 Hz. Azimuth is the yaw axis, elevation the pitch axis.
@@ -101,7 +103,8 @@ impl crate::rt::control_loop::VehicleIo for MavlinkGimbal {
         self.link.last_sequence()
     }
 
-    fn poll(&mut self, now_ns: u64) -> crate::rt::control_loop::Telemetry {
+    fn poll(&mut self, now: LoopNs) -> crate::rt::control_loop::Telemetry {
+        let now_ns = now.get();
         self.service(now_ns);
         let att = self.state.gimbal_attitude;
         crate::rt::control_loop::Telemetry {
@@ -112,7 +115,7 @@ impl crate::rt::control_loop::VehicleIo for MavlinkGimbal {
         }
     }
 
-    fn send(&mut self, _now_ns: u64, sp: &crate::rt::control_loop::OrbitSetpoint) -> bool {
+    fn send(&mut self, _now: LoopNs, sp: &crate::rt::control_loop::OrbitSetpoint) -> bool {
         let (yaw, pitch) = crate::algo::motion::gimbal_angles(sp.angles);
         let within = self.state.gimbal_manager.is_some_and(|g| {
             (g.pitch_min_rad..=g.pitch_max_rad).contains(&pitch)
@@ -309,7 +312,8 @@ impl MavlinkDrone {
 }
 
 impl crate::rt::control_loop::VehicleIo for MavlinkDrone {
-    fn poll(&mut self, now_ns: u64) -> crate::rt::control_loop::Telemetry {
+    fn poll(&mut self, now: LoopNs) -> crate::rt::control_loop::Telemetry {
+        let now_ns = now.get();
         self.gimbal.service(now_ns);
         let fresh = self
             .gimbal
@@ -350,8 +354,8 @@ impl crate::rt::control_loop::VehicleIo for MavlinkDrone {
         }
     }
 
-    fn send(&mut self, now_ns: u64, sp: &crate::rt::control_loop::OrbitSetpoint) -> bool {
-        self.send_orbit(now_ns, sp.angles, sp.rates)
+    fn send(&mut self, now: LoopNs, sp: &crate::rt::control_loop::OrbitSetpoint) -> bool {
+        self.send_orbit(now.get(), sp.angles, sp.rates)
     }
 
     fn sent_sequence(&self) -> Option<u8> {

@@ -5,6 +5,11 @@
 //! A [`ScaledClock`] reads `CLOCK_MONOTONIC` (system-wide) and multiplies it by the
 //! scale, so two processes started with the same scale agree on the time without
 //! sharing an epoch.
+//!
+//! Two kinds of time meet in the loop and are kept apart by type: [`LoopNs`], a time
+//! on a [`Clock`] (scaled), and [`RealNs`], a real `CLOCK_MONOTONIC` or thread CPU
+//! reading. Their differences are plain `u64` ns of the same kind; a time leaves the
+//! process (messages, MAVLink, reports) as a plain `u64` through `get`.
 
 use std::ops::{Add, AddAssign};
 use std::time::Duration;
@@ -79,14 +84,14 @@ impl Add<u64> for RealNs {
     }
 }
 
-/// A source of monotonic time in nanoseconds.
+/// A source of monotonic loop time.
 pub trait Clock: Send + Sync {
-    /// Current time, ns. Never decreases.
-    fn now_ns(&self) -> u64;
+    /// Current time. Never decreases.
+    fn now(&self) -> LoopNs;
 
-    /// Blocks the calling thread until `deadline_ns` (this clock's time) has passed.
+    /// Blocks the calling thread until `deadline` (this clock's time) has passed.
     /// Called only between cycles, never inside one.
-    fn sleep_until(&self, deadline_ns: u64);
+    fn sleep_until(&self, deadline: LoopNs);
 
     /// This clock's seconds per real second (`--time-scale`; 1 unless scaled).
     fn time_scale(&self) -> f64 {
@@ -202,22 +207,23 @@ impl Clock for ScaledClock {
         self.scale
     }
 
-    fn now_ns(&self) -> u64 {
+    fn now(&self) -> LoopNs {
+        // The one place a real time becomes a loop time.
         let real = monotonic_ns().get();
         if self.scale == 1.0 {
-            real
+            LoopNs(real)
         } else {
-            (real as f64 * self.scale) as u64
+            LoopNs((real as f64 * self.scale) as u64)
         }
     }
 
-    fn sleep_until(&self, deadline_ns: u64) {
+    fn sleep_until(&self, deadline: LoopNs) {
         loop {
-            let now = self.now_ns();
-            if now >= deadline_ns {
+            let now = self.now();
+            if now >= deadline {
                 return;
             }
-            let real = ((deadline_ns - now) as f64 / self.scale) as u64;
+            let real = (deadline.saturating_sub(now) as f64 / self.scale) as u64;
             std::thread::sleep(Duration::from_nanos(real.max(1)));
         }
     }
@@ -231,10 +237,10 @@ pub struct ManualClock {
 }
 
 impl ManualClock {
-    /// A clock at `start_ns`.
-    pub fn new(start_ns: u64) -> Self {
+    /// A clock at `start`.
+    pub fn new(start: LoopNs) -> Self {
         Self {
-            now: std::sync::atomic::AtomicU64::new(start_ns),
+            now: std::sync::atomic::AtomicU64::new(start.0),
         }
     }
 
@@ -245,13 +251,13 @@ impl ManualClock {
 }
 
 impl Clock for ManualClock {
-    fn now_ns(&self) -> u64 {
-        self.now.load(std::sync::atomic::Ordering::SeqCst)
+    fn now(&self) -> LoopNs {
+        LoopNs(self.now.load(std::sync::atomic::Ordering::SeqCst))
     }
 
-    fn sleep_until(&self, deadline_ns: u64) {
+    fn sleep_until(&self, deadline: LoopNs) {
         self.now
-            .fetch_max(deadline_ns, std::sync::atomic::Ordering::SeqCst);
+            .fetch_max(deadline.0, std::sync::atomic::Ordering::SeqCst);
     }
 }
 
@@ -336,7 +342,7 @@ mod tests {
             // Bracketed by the real reads before and after, however long the thread
             // is preempted between them (1 us of slack for the float product).
             let r0 = monotonic_ns().get() as f64 * 50.0;
-            let s = c.now_ns() as f64;
+            let s = c.now().get() as f64;
             let r1 = monotonic_ns().get() as f64 * 50.0;
             assert!(s >= r0 - 1e3 && s <= r1 + 1e3, "{r0} <= {s} <= {r1}");
         }
@@ -345,23 +351,23 @@ mod tests {
     #[test]
     fn scaled_sleep_returns_at_or_after_its_deadline_and_not_before_the_real_time() {
         let c = ScaledClock::new(50.0).unwrap();
-        let (r0, s0) = (monotonic_ns(), c.now_ns());
+        let (r0, s0) = (monotonic_ns(), c.now());
         c.sleep_until(s0 + 100_000_000); // 0.1 s of scaled time = 2 ms real
         let slept = monotonic_ns().saturating_sub(r0);
-        assert!(c.now_ns() >= s0 + 100_000_000);
+        assert!(c.now() >= s0 + 100_000_000);
         // Only "at least": a loaded machine may oversleep by any amount.
         assert!(slept >= 1_999_000, "slept {slept} ns");
     }
 
     #[test]
     fn manual_clock_jumps_to_deadlines_and_never_goes_back() {
-        let c = ManualClock::new(5);
-        c.sleep_until(100);
-        assert_eq!(c.now_ns(), 100);
-        c.sleep_until(50);
-        assert_eq!(c.now_ns(), 100);
+        let c = ManualClock::new(LoopNs::new(5));
+        c.sleep_until(LoopNs::new(100));
+        assert_eq!(c.now(), LoopNs::new(100));
+        c.sleep_until(LoopNs::new(50));
+        assert_eq!(c.now(), LoopNs::new(100));
         c.advance(7);
-        assert_eq!(c.now_ns(), 107);
+        assert_eq!(c.now().get(), 107);
     }
 
     #[test]

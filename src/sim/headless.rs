@@ -7,7 +7,7 @@
 use crate::algo::policy::Policy;
 use crate::algo::rig::{Rig, ViewAngles};
 use crate::msg::{FusedEstimate, GroundTruth, Observation, StageTimings};
-use crate::platform::clock::{Clock, ManualClock};
+use crate::platform::clock::{Clock, LoopNs, ManualClock};
 use crate::rt::control_loop::{
     ControlLoop, LoopConfig, LoopCounters, LoopIo, ObservationIo, OrbitSetpoint, OutputIo,
     Telemetry, Trajectory, VehicleIo,
@@ -17,8 +17,8 @@ use std::cell::RefCell;
 use std::mem::MaybeUninit;
 use std::rc::Rc;
 
-/// Clock time at which a headless run starts, ns.
-const START_NS: u64 = 1_000_000_000;
+/// Clock time at which a headless run starts.
+const START: LoopNs = LoopNs::new(1_000_000_000);
 
 /// Cycles allowed per requested active-view before the run gives up.
 const CYCLES_PER_ACTIVE_VIEW: u64 = 200_000;
@@ -32,7 +32,7 @@ struct Axis {
 struct IdealVehicle(Rc<RefCell<Axis>>);
 
 impl VehicleIo for IdealVehicle {
-    fn poll(&mut self, _now: u64) -> Telemetry {
+    fn poll(&mut self, _now: LoopNs) -> Telemetry {
         let a = self.0.borrow();
         Telemetry {
             angles: Some(a.angles),
@@ -42,7 +42,7 @@ impl VehicleIo for IdealVehicle {
         }
     }
 
-    fn send(&mut self, _now: u64, sp: &OrbitSetpoint) -> bool {
+    fn send(&mut self, _now: LoopNs, sp: &OrbitSetpoint) -> bool {
         let mut a = self.0.borrow_mut();
         a.angles = sp.angles;
         a.rates = sp.rates;
@@ -63,7 +63,7 @@ struct InProcessCamera {
 
 impl ObservationIo for InProcessCamera {
     fn receive(&mut self) -> bool {
-        let now = self.clock.now_ns();
+        let now = self.clock.now().get();
         if now < self.next_frame_ns {
             return false;
         }
@@ -93,7 +93,7 @@ impl OutputIo for Recorder {
     fn fused(&mut self, e: &FusedEstimate) {
         let mut gt = GroundTruth::empty();
         let mut camera = self.camera.borrow_mut();
-        camera.ground_truth(self.clock.now_ns(), &mut gt);
+        camera.ground_truth(self.clock.now().get(), &mut gt);
         self.estimates.push((*e, gt));
         camera.advance();
     }
@@ -126,7 +126,7 @@ pub fn run<P: Policy, T: Trajectory>(
     active_views: u64,
 ) -> HeadlessRun {
     let camera = Rc::new(RefCell::new(camera));
-    let clock = Rc::new(ManualClock::new(START_NS));
+    let clock = Rc::new(ManualClock::new(START));
     let axis = Rc::new(RefCell::new(Axis {
         angles: start,
         rates: [0.0; 2],

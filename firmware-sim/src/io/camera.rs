@@ -98,7 +98,7 @@ impl CameraPublisher {
             Ok(mut sample) => {
                 let obs = Observation::init_in_place(sample.payload_mut());
                 self.camera.render(pose, now_ns, obs);
-                obs.publish_ns = self.clock.now_ns().max(obs.capture_ns);
+                obs.publish_ns = self.clock.now().get().max(obs.capture_ns);
                 // SAFETY: init_in_place initialised the whole payload.
                 let sample = unsafe { sample.assume_init() };
                 if sample.send().is_ok() {

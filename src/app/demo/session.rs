@@ -387,8 +387,8 @@ fn stop_condition<'a>(
     let mut t0 = None;
     move |c: &LoopCounters| {
         use crate::platform::clock::Clock;
-        let now = clock.now_ns();
-        let elapsed = now - *t0.get_or_insert(now);
+        let now = clock.now();
+        let elapsed = now.saturating_sub(*t0.get_or_insert(now));
         let done = stop.load(Ordering::Acquire)
             || match stop_at {
                 StopAt::ActiveViews(n) => c.active_views >= n,

@@ -8,7 +8,7 @@ use crate::algo::policy::{
 use crate::algo::rig::{Rig, ViewAngles};
 use crate::algo::skeleton::{JOINTS, MAX_PEOPLE, Pose};
 use crate::msg::{FusedEstimate, MAX_VIEWS, STAGES, StageTimings};
-use crate::platform::clock::{Clock, RealNs, ThreadUsage, monotonic_ns, thread_cpu_ns};
+use crate::platform::clock::{Clock, LoopNs, RealNs, ThreadUsage, monotonic_ns, thread_cpu_ns};
 use crate::rt::control_loop::config::LoopConfig;
 use crate::rt::control_loop::counters::{LoopCounters, OverrunCause, OverrunRecord};
 use crate::rt::control_loop::io::{
@@ -46,7 +46,7 @@ pub struct ControlLoop<V, O, S, P, T> {
     view_map: Box<[f32]>,
     /// What the pending decision's view changed, put back if its map is not finite.
     view_undo: Box<Option<ViewUndo>>,
-    last_observation_ns: Option<u64>,
+    last_observation_ns: Option<LoopNs>,
     order: ObservationOrder,
     superseded: u64,
     hold_next: bool,
@@ -63,9 +63,9 @@ pub struct ControlLoop<V, O, S, P, T> {
 #[derive(Clone, Copy, Debug, Default)]
 struct Seen {
     take_view: bool,
-    capture_ns: u64,
-    publish_ns: u64,
-    receive_ns: u64,
+    capture_ns: LoopNs,
+    publish_ns: LoopNs,
+    receive_ns: LoopNs,
 }
 
 /// Saturates `ns` to the `u32` of the messages.
@@ -191,25 +191,25 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
     /// last, a wait of at most a second for the host's evidence on a slow cycle).
     pub fn run(&mut self, clock: &dyn Clock, mut stop: impl FnMut(&LoopCounters) -> bool) {
         let period = (1e9 / self.cfg.rate_hz) as u64;
-        let mut deadline = clock.now_ns();
+        let mut deadline = clock.now();
         while !stop(&self.counters) {
             clock.sleep_until(deadline);
-            let woke = clock.now_ns();
+            let woke = clock.now();
             let woke_real = monotonic_ns();
             self.diagnosis.resolve(&mut self.counters, woke_real);
             let cpu = crate::platform::steal::current_cpu();
             let steal_at_wake = self.diagnosis.steal_ticks(cpu);
             self.cycle(clock, deadline);
             deadline += period;
-            let now = clock.now_ns();
+            let now = clock.now();
             if now > deadline {
                 // Never catch up: skip to the next deadline in the future.
-                let missed = (now - deadline) / period + 1;
+                let missed = now.saturating_sub(deadline) / period + 1;
                 self.counters.missed_deadlines += missed;
                 let late = LateCycle {
                     missed,
                     period,
-                    wall: now - woke,
+                    wall: now.saturating_sub(woke),
                     cpu_ns: self.last_cycle_cpu_ns,
                     cpu,
                     steal_at_wake,
@@ -228,12 +228,12 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         }
     }
 
-    /// One cycle at `deadline_ns` (public for tests that drive time themselves).
+    /// One cycle at `deadline` (public for tests that drive time themselves).
     /// Decisions use `clock`'s time; stage durations are measured on the real
     /// monotonic clock (work time, whatever the time scale).
-    pub fn cycle(&mut self, clock: &dyn Clock, deadline_ns: u64) {
+    pub fn cycle(&mut self, clock: &dyn Clock, deadline: LoopNs) {
         let work = monotonic_ns;
-        let start = clock.now_ns();
+        let start = clock.now();
         let dt = 1.0 / self.cfg.rate_hz;
         let mut marks = [RealNs::default(); STAGES + 1];
         let cpu_start = thread_cpu_ns();
@@ -245,7 +245,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         marks[1] = work();
         // 2. Newest observation; 3. decision when a view is due.
         let holding = std::mem::take(&mut self.hold_next);
-        let now = clock.now_ns();
+        let now = clock.now();
         let settled = self.update_settled(&tel, now);
         let seen = self.observe(now, settled);
         marks[2] = work();
@@ -259,14 +259,14 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         self.send_setpoint(clock, &tel, &sp);
         marks[5] = work();
         // 6. Timings.
-        let end = self.publish_timings(deadline_ns, start, &seen, &marks);
+        let end = self.publish_timings(deadline, start, &seen, &marks);
         self.account(cpu_start, &usage_start, cpu_id, marks[0], end);
     }
 
     /// Stage 2: takes in the newest observation, drops it if invalid or out of order,
     /// and says whether a view is due on it.
     #[inline]
-    fn observe(&mut self, now: u64, settled: Option<u64>) -> Seen {
+    fn observe(&mut self, now: LoopNs, settled: Option<LoopNs>) -> Seen {
         let mut out = Seen::default();
         let rig_len = self.rig.len();
         let fresh = self.observations.receive();
@@ -276,14 +276,13 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         self.superseded = superseded;
         let horizon_ns = (self.cfg.observation_timeout_s * 1e9) as u64;
         let seen = self.observations.current().filter(|_| fresh).map(|obs| {
+            // The stamps arrive as the message's plain ns of the shared (loop) clock.
+            let (cap, published) = (LoopNs::new(obs.capture_ns), LoopNs::new(obs.publish_ns));
             let verdict = match obs.validate(rig_len) {
-                Ok(()) => Some(
-                    self.order
-                        .check(obs.sequence, obs.capture_ns, now, horizon_ns),
-                ),
+                Ok(()) => Some(self.order.check(obs.sequence, cap, now, horizon_ns)),
                 Err(_) => None,
             };
-            (verdict, obs.capture_ns, obs.publish_ns, obs.frame)
+            (verdict, cap, published, obs.frame)
         });
         if let Some((verdict, cap, published, frame)) = seen {
             self.counters.observations += 1;
@@ -330,7 +329,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
     /// of a new active-view at the settled camera, or one captured after the camera
     /// settled at the next view's target.
     #[inline]
-    fn view_due(&mut self, frame: u64, cap: u64, settled: Option<u64>) -> bool {
+    fn view_due(&mut self, frame: u64, cap: LoopNs, settled: Option<LoopNs>) -> bool {
         match self.view.phase {
             Phase::AwaitFirst { after_frame } => {
                 settled.is_some() && after_frame.is_none_or(|f| frame > f)
@@ -349,7 +348,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
     /// Stage 3: holds on stale observations, takes a due view (unless holding), and
     /// takes the pending decision once it is made.
     #[inline]
-    fn decide(&mut self, tel: &Telemetry, now: u64, holding: bool, take_view: bool) {
+    fn decide(&mut self, tel: &Telemetry, now: LoopNs, holding: bool, take_view: bool) {
         self.timings.decision_compute_ns = 0;
         self.timings.decision_wait_ns = 0;
         let stale = self
@@ -406,9 +405,9 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
     /// Stage 5: sends the setpoint (never while the vehicle is lost).
     #[inline]
     fn send_setpoint(&mut self, clock: &dyn Clock, tel: &Telemetry, sp: &OrbitSetpoint) {
-        let sent = tel.alive && self.vehicle.send(clock.now_ns(), sp);
+        let sent = tel.alive && self.vehicle.send(clock.now(), sp);
         if sent {
-            self.timings.setpoint_sent_ns = clock.now_ns();
+            self.timings.setpoint_sent_ns = clock.now().get();
             self.timings.setpoint_sequence = self.vehicle.sent_sequence().map_or(-1, i32::from);
         } else {
             self.counters.setpoints_withheld += 1;
@@ -422,18 +421,18 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
     #[inline]
     fn publish_timings(
         &mut self,
-        deadline_ns: u64,
-        start: u64,
+        deadline: LoopNs,
+        start: LoopNs,
         seen: &Seen,
         marks: &[RealNs; STAGES + 1],
     ) -> RealNs {
         self.counters.cycles += 1;
         self.timings.cycle = self.counters.cycles - 1;
-        self.timings.deadline_ns = deadline_ns;
-        self.timings.start_ns = start;
-        self.timings.observation_capture_ns = seen.capture_ns;
-        self.timings.observation_publish_ns = seen.publish_ns;
-        self.timings.observation_receive_ns = seen.receive_ns;
+        self.timings.deadline_ns = deadline.get();
+        self.timings.start_ns = start.get();
+        self.timings.observation_capture_ns = seen.capture_ns.get();
+        self.timings.observation_publish_ns = seen.publish_ns.get();
+        self.timings.observation_receive_ns = seen.receive_ns.get();
         let mut overruns = 0u32;
         for s in 0..STAGES - 1 {
             let d = marks[s + 1].saturating_sub(marks[s]);
@@ -502,7 +501,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
 
     /// Updates the settled state from telemetry; returns when the camera settled.
     #[inline]
-    fn update_settled(&mut self, tel: &Telemetry, now: u64) -> Option<u64> {
+    fn update_settled(&mut self, tel: &Telemetry, now: LoopNs) -> Option<LoopNs> {
         let at_target = tel.angles.is_some_and(|a| {
             let d_az = (a.azimuth - self.target.azimuth + std::f64::consts::PI)
                 .rem_euclid(std::f64::consts::TAU)
@@ -530,7 +529,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
 
     /// Fuses the newest observation into the active-view and asks the policy (or ends
     /// the active-view at its most views).
-    fn take_view(&mut self, now: u64) {
+    fn take_view(&mut self, now: LoopNs) {
         let Some(obs) = self.observations.current() else {
             return;
         };
@@ -614,7 +613,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
     }
 
     /// Acts on the policy's decision: fly to the next view or end the active-view.
-    fn apply(&mut self, decision: Decision, now: u64) {
+    fn apply(&mut self, decision: Decision, now: LoopNs) {
         match decision {
             Decision::Next(a) => {
                 self.target = if self.cfg.snap_to_cameras {
@@ -629,7 +628,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
     }
 
     /// Closes the active-view: fuses every track and publishes the estimate.
-    fn finish(&mut self, now: u64) {
+    fn finish(&mut self, now: LoopNs) {
         let active_view = self.counters.active_views;
         self.view
             .close(&self.rig, active_view, now, &mut self.fused);

@@ -4,6 +4,7 @@
 
 use crate::algo::rig::ViewAngles;
 use crate::msg::{FusedEstimate, Observation, StageTimings};
+use crate::platform::clock::LoopNs;
 
 /// What the vehicle reports, as the loop needs it.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -33,11 +34,11 @@ pub struct OrbitSetpoint {
 
 /// The vehicle side: MAVLink in the product, an in-process model in tests.
 pub trait VehicleIo {
-    /// Reads telemetry without blocking.
-    fn poll(&mut self, now_ns: u64) -> Telemetry;
+    /// Reads telemetry without blocking, at `now` of the loop's clock.
+    fn poll(&mut self, now: LoopNs) -> Telemetry;
     /// Sends a setpoint without blocking; the implementation enforces limits and the
     /// geofence and returns false (sending nothing) for a setpoint it must refuse.
-    fn send(&mut self, now_ns: u64, sp: &OrbitSetpoint) -> bool;
+    fn send(&mut self, now: LoopNs, sp: &OrbitSetpoint) -> bool;
     /// The MAVLink sequence number of the last frame sent (to match a setpoint with its
     /// receipt at the vehicle), if the transport numbers frames.
     fn sent_sequence(&self) -> Option<u8> {

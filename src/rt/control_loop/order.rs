@@ -1,6 +1,8 @@
 //! The order of accepted observations: duplicates, frames from the past or the future,
 //! and the frames lost between two accepted ones.
 
+use crate::platform::clock::LoopNs;
+
 /// What [`ObservationOrder::check`] makes of a valid observation's sequence number and
 /// capture time.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -27,7 +29,7 @@ pub enum OrderVerdict {
 /// allocation; the loop keeps one.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct ObservationOrder {
-    last: Option<(u64, u64)>,
+    last: Option<(u64, LoopNs)>,
     seen_since: u64,
 }
 
@@ -38,18 +40,18 @@ impl ObservationOrder {
         self.seen_since = self.seen_since.saturating_add(n);
     }
 
-    /// Checks a valid observation with `sequence` captured at `capture_ns` against the
-    /// last accepted one, at `now_ns` of the loop's clock; a capture later than
-    /// `now_ns + horizon_ns` is from the future. Accepting makes it the last one; a
-    /// drop counts as seen.
+    /// Checks a valid observation with `sequence` captured at `capture` against the
+    /// last accepted one, at `now` of the loop's clock; a capture later than
+    /// `now + horizon_ns` is from the future. Accepting makes it the last one; a drop
+    /// counts as seen.
     pub fn check(
         &mut self,
         sequence: u64,
-        capture_ns: u64,
-        now_ns: u64,
+        capture: LoopNs,
+        now: LoopNs,
         horizon_ns: u64,
     ) -> OrderVerdict {
-        let verdict = if capture_ns > now_ns.saturating_add(horizon_ns) {
+        let verdict = if capture.saturating_sub(now) > horizon_ns {
             OrderVerdict::Future
         } else {
             match self.last {
@@ -57,7 +59,7 @@ impl ObservationOrder {
                     lost: 0,
                     restart: false,
                 },
-                Some((_, last_capture)) if capture_ns < last_capture => OrderVerdict::Backwards,
+                Some((_, last_capture)) if capture < last_capture => OrderVerdict::Backwards,
                 Some((last_sequence, _)) if sequence == last_sequence => OrderVerdict::Duplicate,
                 Some((last_sequence, _)) if sequence < last_sequence => OrderVerdict::Accept {
                     lost: 0,
@@ -70,7 +72,7 @@ impl ObservationOrder {
             }
         };
         if matches!(verdict, OrderVerdict::Accept { .. }) {
-            self.last = Some((sequence, capture_ns));
+            self.last = Some((sequence, capture));
             self.seen_since = 0;
         } else {
             self.seen_dropped(1);
@@ -90,38 +92,46 @@ mod tests {
             lost,
             restart: false,
         };
+        let t = LoopNs::new;
         let mut o = ObservationOrder::default();
         let h = 1_000;
         assert_eq!(
-            o.check(10, 100, 100, h),
+            o.check(10, t(100), t(100), h),
             ok(0),
             "the first one sets the order"
         );
-        assert_eq!(o.check(10, 200, 200, h), Duplicate);
-        assert_eq!(o.check(11, 99, 200, h), Backwards);
-        assert_eq!(o.check(12, 1_201, 200, h), Future);
+        assert_eq!(o.check(10, t(200), t(200), h), Duplicate);
+        assert_eq!(o.check(11, t(99), t(200), h), Backwards);
+        assert_eq!(o.check(12, t(1_201), t(200), h), Future);
         // 11 was seen (backwards), so nothing was lost.
-        assert_eq!(o.check(12, 1_200, 200, h), ok(0), "at the horizon: in time");
+        assert_eq!(
+            o.check(12, t(1_200), t(200), h),
+            ok(0),
+            "at the horizon: in time"
+        );
         // 13..=15 numbered; 14 seen and dropped (invalid), 13 and 15 never seen.
         o.seen_dropped(1);
-        assert_eq!(o.check(16, 1_300, 1_300, h), ok(2));
+        assert_eq!(o.check(16, t(1_300), t(1_300), h), ok(2));
         assert_eq!(
-            o.check(17, 1_300, 1_300, h),
+            o.check(17, t(1_300), t(1_300), h),
             ok(0),
             "same capture time: in order"
         );
         // Two superseded in the transport: not lost.
         o.seen_dropped(2);
-        assert_eq!(o.check(20, 1_400, 1_400, h), ok(0));
+        assert_eq!(o.check(20, t(1_400), t(1_400), h), ok(0));
         assert_eq!(
-            o.check(3, 1_500, 1_500, h),
+            o.check(3, t(1_500), t(1_500), h),
             Accept {
                 lost: 0,
                 restart: true
             },
             "numbered from scratch, time moving on: a restarted publisher"
         );
-        assert_eq!(o.check(4, 1_500, 1_500, h), ok(0));
-        assert_eq!(o.check(u64::MAX, u64::MAX, 0, u64::MAX), ok(u64::MAX - 5));
+        assert_eq!(o.check(4, t(1_500), t(1_500), h), ok(0));
+        assert_eq!(
+            o.check(u64::MAX, t(u64::MAX), t(0), u64::MAX),
+            ok(u64::MAX - 5)
+        );
     }
 }

@@ -8,7 +8,7 @@ use crate::algo::policy::EvidenceNeed;
 use crate::algo::rig::Rig;
 use crate::algo::skeleton::{JOINTS, MAX_PEOPLE, Pose};
 use crate::msg::{Detection, FEATURE_DIM, FusedEstimate, MAX_VIEWS, Observation};
-use crate::platform::clock::RealNs;
+use crate::platform::clock::{LoopNs, RealNs};
 use nalgebra::Vector3;
 
 /// One tracked person: appearance model and views of the current active-view.
@@ -59,7 +59,7 @@ pub(super) enum Phase {
     /// Flying to (or settled at) the next view's target.
     Moving {
         /// Time the camera settled at the target, if it has.
-        settled_ns: Option<u64>,
+        settled_ns: Option<LoopNs>,
     },
 }
 
@@ -73,7 +73,7 @@ pub(super) struct ActiveView {
     /// The scene frame of the active-view's first view.
     pub(super) frame: u64,
     /// When its first view was taken, ns of the loop's clock.
-    pub(super) start_ns: u64,
+    pub(super) start_ns: LoopNs,
     /// Time spent flying between its views, ns.
     pub(super) travel_ns: u64,
 }
@@ -116,7 +116,7 @@ impl ActiveView {
             tracks: [Track::empty(); MAX_PEOPLE],
             visited: heapless::Vec::new(),
             frame: 0,
-            start_ns: 0,
+            start_ns: LoopNs::default(),
             travel_ns: 0,
         }
     }
@@ -153,7 +153,7 @@ impl ActiveView {
         obs: &Observation,
         m: &Matching,
         cam: usize,
-        now: u64,
+        now: LoopNs,
     ) -> (Option<usize>, bool) {
         let starts = matches!(self.phase, Phase::AwaitFirst { .. }).then_some(cam);
         if starts.is_some() {
@@ -210,11 +210,17 @@ impl ActiveView {
     /// Fuses every track and writes the finished active-view, number `active_view`, into
     /// `f` (done at `now`).
     #[inline]
-    pub(super) fn close(&mut self, rig: &Rig, active_view: u64, now: u64, f: &mut FusedEstimate) {
+    pub(super) fn close(
+        &mut self,
+        rig: &Rig,
+        active_view: u64,
+        now: LoopNs,
+        f: &mut FusedEstimate,
+    ) {
         f.active_view = active_view;
         f.frame = self.frame;
-        f.start_ns = self.start_ns;
-        f.done_ns = now;
+        f.start_ns = self.start_ns.get();
+        f.done_ns = now.get();
         f.travel_ns = self.travel_ns;
         f.views = self.visited.len() as u32;
         for (k, &cam) in self.visited.iter().enumerate() {

@@ -47,7 +47,7 @@ struct AtRest {
 }
 
 impl VehicleIo for AtRest {
-    fn poll(&mut self, _now: u64) -> Telemetry {
+    fn poll(&mut self, _now: LoopNs) -> Telemetry {
         if let (Some(slow), 1..) = (self.slow, self.slow_polls) {
             self.slow_polls -= 1;
             if slow.busy {
@@ -70,7 +70,7 @@ impl VehicleIo for AtRest {
             following: self.following,
         }
     }
-    fn send(&mut self, _now: u64, sp: &OrbitSetpoint) -> bool {
+    fn send(&mut self, _now: LoopNs, sp: &OrbitSetpoint) -> bool {
         self.sent.push(*sp);
         true
     }
@@ -97,7 +97,7 @@ impl ObservationIo for Frames {
         let obs = unsafe { self.slot.assume_init_mut() };
         obs.sequence = k;
         obs.frame = k;
-        obs.capture_ns = self.clock.now_ns();
+        obs.capture_ns = self.clock.now().get();
         obs.publish_ns = obs.capture_ns;
         obs.camera_index = 0;
         self.has = true;
@@ -164,7 +164,7 @@ fn at_rest_io(
 fn test_loop(fresh: fn(u64) -> bool, slow: Option<Slow>) -> (TestLoop, std::rc::Rc<ManualClock>) {
     let rig = Rig::panoptic_hd();
     let at = rig.angles(0);
-    let clock = std::rc::Rc::new(ManualClock::new(1_000_000_000));
+    let clock = std::rc::Rc::new(ManualClock::new(LoopNs::new(1_000_000_000)));
     let mut slot = Box::new_uninit();
     Observation::init_in_place(&mut slot);
     let io = at_rest_io(at, &clock, slot, slow, fresh, true);
@@ -174,7 +174,7 @@ fn test_loop(fresh: fn(u64) -> bool, slow: Option<Slow>) -> (TestLoop, std::rc::
 }
 
 fn step(lp: &mut TestLoop, clock: &ManualClock) {
-    lp.cycle(clock, clock.now_ns());
+    lp.cycle(clock, clock.now());
     clock.advance(PERIOD_NS);
 }
 
@@ -182,7 +182,7 @@ fn step(lp: &mut TestLoop, clock: &ManualClock) {
 fn a_vehicle_that_stops_following_restarts_the_trajectory_from_where_it_is() {
     let rig = Rig::panoptic_hd();
     let start = rig.angles(0);
-    let clock = std::rc::Rc::new(ManualClock::new(1_000_000_000));
+    let clock = std::rc::Rc::new(ManualClock::new(LoopNs::new(1_000_000_000)));
     let mut slot = Box::new_uninit();
     Observation::init_in_place(&mut slot);
     let axis = crate::algo::motion::AxisLimits {
@@ -210,7 +210,7 @@ fn a_vehicle_that_stops_following_restarts_the_trajectory_from_where_it_is() {
         if k == 20 {
             lp.vehicle_mut().at = away;
         }
-        lp.cycle(&*clock, clock.now_ns());
+        lp.cycle(&*clock, clock.now());
         clock.advance(PERIOD_NS);
     }
     assert_eq!(
@@ -236,7 +236,7 @@ fn a_vehicle_that_stops_following_restarts_the_trajectory_from_where_it_is() {
     for _ in 0..400 {
         let sp = lp.vehicle_mut().sent.last().unwrap().angles;
         lp.vehicle_mut().at = sp;
-        lp.cycle(&*clock, clock.now_ns());
+        lp.cycle(&*clock, clock.now());
         clock.advance(PERIOD_NS);
     }
     let sent = &lp.vehicle_mut().sent[n0 - 1..];
@@ -271,7 +271,7 @@ fn a_view_whose_feature_map_is_not_finite_is_not_taken_and_is_counted() {
     for need in [EvidenceNeed::MultiTarget, EvidenceNeed::SingleTarget] {
         let rig = Rig::panoptic_hd();
         let at = rig.angles(0);
-        let clock = std::rc::Rc::new(ManualClock::new(1_000_000_000));
+        let clock = std::rc::Rc::new(ManualClock::new(LoopNs::new(1_000_000_000)));
         let mut slot = Box::new_uninit();
         let obs = Observation::init_in_place(&mut slot);
         obs.people = 1;
@@ -295,7 +295,7 @@ fn a_view_whose_feature_map_is_not_finite_is_not_taken_and_is_counted() {
             let obs = unsafe { lp.observations.slot.assume_init_mut() };
             obs.image_map[777] = v;
             obs.crop_maps[0][crate::msg::MAP_LEN - 1] = v;
-            lp.cycle(&*clock, clock.now_ns());
+            lp.cycle(&*clock, clock.now());
             clock.advance(PERIOD_NS);
         }
         let c = *lp.counters();
