@@ -5,17 +5,93 @@
 //! A [`ScaledClock`] reads `CLOCK_MONOTONIC` (system-wide) and multiplies it by the
 //! scale, so two processes started with the same scale agree on the time without
 //! sharing an epoch.
+//!
+//! Two kinds of time meet in the loop and are kept apart by type: [`LoopNs`], a time
+//! on a [`Clock`] (scaled), and [`RealNs`], a real `CLOCK_MONOTONIC` or thread CPU
+//! reading. Their differences are plain `u64` ns of the same kind; a time leaves the
+//! process (messages, MAVLink, reports) as a plain `u64` through `get`.
 
+use std::ops::{Add, AddAssign};
 use std::time::Duration;
 
-/// A source of monotonic time in nanoseconds.
-pub trait Clock: Send + Sync {
-    /// Current time, ns. Never decreases.
-    fn now_ns(&self) -> u64;
+/// A time on the loop's clock ([`Clock`]), ns: scaled by `--time-scale`. Deadlines and
+/// the capture, receive and send stamps of messages are loop times.
+#[repr(transparent)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct LoopNs(u64);
 
-    /// Blocks the calling thread until `deadline_ns` (this clock's time) has passed.
+impl LoopNs {
+    /// The loop time `ns` (e.g. a message's stamp).
+    pub const fn new(ns: u64) -> Self {
+        Self(ns)
+    }
+
+    /// The time as plain ns, for a message, a link or a report.
+    pub const fn get(self) -> u64 {
+        self.0
+    }
+
+    /// Loop-clock ns from `earlier` to `self` (0 if `earlier` is later).
+    pub const fn saturating_sub(self, earlier: Self) -> u64 {
+        self.0.saturating_sub(earlier.0)
+    }
+}
+
+/// `ns` of the loop's clock later.
+impl Add<u64> for LoopNs {
+    type Output = Self;
+    fn add(self, ns: u64) -> Self {
+        Self(self.0 + ns)
+    }
+}
+
+/// Moves the time `ns` of the loop's clock on.
+impl AddAssign<u64> for LoopNs {
+    fn add_assign(&mut self, ns: u64) {
+        self.0 += ns;
+    }
+}
+
+/// A real time, ns: `CLOCK_MONOTONIC` ([`monotonic_ns`]) or a thread's CPU time
+/// ([`thread_cpu_ns`]), whatever the time scale. Work durations, the host's evidence
+/// on slow cycles and the decision's wait are real times.
+#[repr(transparent)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct RealNs(u64);
+
+impl RealNs {
+    /// The real time `ns` (e.g. read back from an atomic).
+    pub const fn new(ns: u64) -> Self {
+        Self(ns)
+    }
+
+    /// The time as plain ns (e.g. to store in an atomic).
+    pub const fn get(self) -> u64 {
+        self.0
+    }
+
+    /// Real ns from `earlier` to `self` (0 if `earlier` is later).
+    pub const fn saturating_sub(self, earlier: Self) -> u64 {
+        self.0.saturating_sub(earlier.0)
+    }
+}
+
+/// `ns` of real time later.
+impl Add<u64> for RealNs {
+    type Output = Self;
+    fn add(self, ns: u64) -> Self {
+        Self(self.0 + ns)
+    }
+}
+
+/// A source of monotonic loop time.
+pub trait Clock: Send + Sync {
+    /// Current time. Never decreases.
+    fn now(&self) -> LoopNs;
+
+    /// Blocks the calling thread until `deadline` (this clock's time) has passed.
     /// Called only between cycles, never inside one.
-    fn sleep_until(&self, deadline_ns: u64);
+    fn sleep_until(&self, deadline: LoopNs);
 
     /// This clock's seconds per real second (`--time-scale`; 1 unless scaled).
     fn time_scale(&self) -> f64 {
@@ -23,9 +99,9 @@ pub trait Clock: Send + Sync {
     }
 }
 
-/// Raw `CLOCK_MONOTONIC` in nanoseconds.
-pub fn monotonic_ns() -> u64 {
-    clock_ns(libc::CLOCK_MONOTONIC)
+/// Real `CLOCK_MONOTONIC`, unscaled.
+pub fn monotonic_ns() -> RealNs {
+    RealNs(clock_ns(libc::CLOCK_MONOTONIC))
 }
 
 /// `clock_gettime(clock)` in nanoseconds, for clocks that always exist on Linux.
@@ -40,11 +116,11 @@ fn clock_ns(clock: libc::clockid_t) -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
-/// CPU time the calling thread has run, ns (`CLOCK_THREAD_CPUTIME_ID`). Time the
-/// thread was preempted, blocked or had its virtual CPU stolen by the hypervisor does
-/// not count, so it tells a cycle's own work from the host's stalls.
-pub fn thread_cpu_ns() -> u64 {
-    clock_ns(libc::CLOCK_THREAD_CPUTIME_ID)
+/// CPU time the calling thread has run (`CLOCK_THREAD_CPUTIME_ID`). Time the thread
+/// was preempted, blocked or had its virtual CPU stolen by the hypervisor does not
+/// count, so it tells a cycle's own work from the host's stalls.
+pub fn thread_cpu_ns() -> RealNs {
+    RealNs(clock_ns(libc::CLOCK_THREAD_CPUTIME_ID))
 }
 
 /// Page faults the calling thread has taken so far (minor plus major, from
@@ -131,21 +207,23 @@ impl Clock for ScaledClock {
         self.scale
     }
 
-    fn now_ns(&self) -> u64 {
+    fn now(&self) -> LoopNs {
+        // The one place a real time becomes a loop time.
+        let real = monotonic_ns().get();
         if self.scale == 1.0 {
-            monotonic_ns()
+            LoopNs(real)
         } else {
-            (monotonic_ns() as f64 * self.scale) as u64
+            LoopNs((real as f64 * self.scale) as u64)
         }
     }
 
-    fn sleep_until(&self, deadline_ns: u64) {
+    fn sleep_until(&self, deadline: LoopNs) {
         loop {
-            let now = self.now_ns();
-            if now >= deadline_ns {
+            let now = self.now();
+            if now >= deadline {
                 return;
             }
-            let real = ((deadline_ns - now) as f64 / self.scale) as u64;
+            let real = (deadline.saturating_sub(now) as f64 / self.scale) as u64;
             std::thread::sleep(Duration::from_nanos(real.max(1)));
         }
     }
@@ -159,10 +237,10 @@ pub struct ManualClock {
 }
 
 impl ManualClock {
-    /// A clock at `start_ns`.
-    pub fn new(start_ns: u64) -> Self {
+    /// A clock at `start`.
+    pub fn new(start: LoopNs) -> Self {
         Self {
-            now: std::sync::atomic::AtomicU64::new(start_ns),
+            now: std::sync::atomic::AtomicU64::new(start.0),
         }
     }
 
@@ -173,13 +251,13 @@ impl ManualClock {
 }
 
 impl Clock for ManualClock {
-    fn now_ns(&self) -> u64 {
-        self.now.load(std::sync::atomic::Ordering::SeqCst)
+    fn now(&self) -> LoopNs {
+        LoopNs(self.now.load(std::sync::atomic::Ordering::SeqCst))
     }
 
-    fn sleep_until(&self, deadline_ns: u64) {
+    fn sleep_until(&self, deadline: LoopNs) {
         self.now
-            .fetch_max(deadline_ns, std::sync::atomic::Ordering::SeqCst);
+            .fetch_max(deadline.0, std::sync::atomic::Ordering::SeqCst);
     }
 }
 
@@ -263,9 +341,9 @@ mod tests {
         for _ in 0..1000 {
             // Bracketed by the real reads before and after, however long the thread
             // is preempted between them (1 us of slack for the float product).
-            let r0 = monotonic_ns() as f64 * 50.0;
-            let s = c.now_ns() as f64;
-            let r1 = monotonic_ns() as f64 * 50.0;
+            let r0 = monotonic_ns().get() as f64 * 50.0;
+            let s = c.now().get() as f64;
+            let r1 = monotonic_ns().get() as f64 * 50.0;
             assert!(s >= r0 - 1e3 && s <= r1 + 1e3, "{r0} <= {s} <= {r1}");
         }
     }
@@ -273,23 +351,55 @@ mod tests {
     #[test]
     fn scaled_sleep_returns_at_or_after_its_deadline_and_not_before_the_real_time() {
         let c = ScaledClock::new(50.0).unwrap();
-        let (r0, s0) = (monotonic_ns(), c.now_ns());
+        let (r0, s0) = (monotonic_ns(), c.now());
         c.sleep_until(s0 + 100_000_000); // 0.1 s of scaled time = 2 ms real
-        let r1 = monotonic_ns();
-        assert!(c.now_ns() >= s0 + 100_000_000);
+        let slept = monotonic_ns().saturating_sub(r0);
+        assert!(c.now() >= s0 + 100_000_000);
         // Only "at least": a loaded machine may oversleep by any amount.
-        assert!(r1 - r0 >= 1_999_000, "slept {} ns", r1 - r0);
+        assert!(slept >= 1_999_000, "slept {slept} ns");
     }
 
     #[test]
     fn manual_clock_jumps_to_deadlines_and_never_goes_back() {
-        let c = ManualClock::new(5);
-        c.sleep_until(100);
-        assert_eq!(c.now_ns(), 100);
-        c.sleep_until(50);
-        assert_eq!(c.now_ns(), 100);
+        let c = ManualClock::new(LoopNs::new(5));
+        c.sleep_until(LoopNs::new(100));
+        assert_eq!(c.now(), LoopNs::new(100));
+        c.sleep_until(LoopNs::new(50));
+        assert_eq!(c.now(), LoopNs::new(100));
         c.advance(7);
-        assert_eq!(c.now_ns(), 107);
+        assert_eq!(c.now().get(), 107);
+    }
+
+    #[test]
+    fn loop_times_add_ns_and_subtract_to_saturated_ns() {
+        let t = LoopNs::new(1_000);
+        assert_eq!((t + 500).get(), 1_500);
+        assert_eq!((t + 500).saturating_sub(t), 500);
+        assert_eq!(t.saturating_sub(t + 500), 0, "earlier minus later: 0");
+        let mut d = t;
+        d += 250;
+        assert_eq!(d, LoopNs::new(1_250));
+        assert!(t < d && d < t + 251);
+        assert_eq!(LoopNs::default().get(), 0);
+    }
+
+    #[test]
+    fn real_times_add_ns_and_subtract_to_saturated_ns() {
+        let t = RealNs::new(7);
+        assert_eq!((t + 3).get(), 10);
+        assert_eq!((t + 3).saturating_sub(t), 3);
+        assert_eq!(t.saturating_sub(t + 3), 0, "earlier minus later: 0");
+        assert!(t < t + 1);
+        let (a, b) = (monotonic_ns(), monotonic_ns());
+        assert!(b >= a, "CLOCK_MONOTONIC never goes back");
+        let cpu = thread_cpu_ns();
+        assert!(thread_cpu_ns() >= cpu);
+    }
+
+    #[test]
+    fn the_time_types_are_plain_u64s_in_memory() {
+        assert_eq!(std::mem::size_of::<LoopNs>(), std::mem::size_of::<u64>());
+        assert_eq!(std::mem::align_of::<RealNs>(), std::mem::align_of::<u64>());
     }
 
     #[test]

@@ -8,6 +8,7 @@ use crate::algo::rig::Rig;
 use crate::algo::skeleton::{JOINTS, MAX_PEOPLE, Pose, ROOT};
 use crate::algo::tracking::{Sighting, Tracker, ViewMatch, ViewTime};
 use crate::msg::{Detection, FusedEstimate, MAX_VIEWS, Observation};
+use crate::platform::clock::{LoopNs, RealNs};
 use nalgebra::Vector3;
 
 /// One tracked person's views of the current active-view and last fused estimate
@@ -44,13 +45,13 @@ pub(super) enum Phase {
     },
     /// A view was taken and the policy is deciding (the camera holds).
     Deciding {
-        /// When the request was handed over, ns of the monotonic clock.
-        requested_ns: u64,
+        /// When the request was handed over (real time).
+        requested_ns: RealNs,
     },
     /// Flying to (or settled at) the next view's target.
     Moving {
         /// Time the camera settled at the target, if it has.
-        settled_ns: Option<u64>,
+        settled_ns: Option<LoopNs>,
     },
 }
 
@@ -67,7 +68,7 @@ pub(super) struct ActiveView {
     /// The scene frame of the active-view's first view.
     pub(super) frame: u64,
     /// When its first view was taken, ns of the loop's clock.
-    pub(super) start_ns: u64,
+    pub(super) start_ns: LoopNs,
     /// Time spent flying between its views, ns.
     pub(super) travel_ns: u64,
 }
@@ -112,7 +113,7 @@ impl ActiveView {
             tracks: [Track::empty(); MAX_PEOPLE],
             visited: heapless::Vec::new(),
             frame: 0,
-            start_ns: 0,
+            start_ns: LoopNs::default(),
             travel_ns: 0,
         }
     }
@@ -120,10 +121,10 @@ impl ActiveView {
     /// Matches `obs`'s detections, seen at `now`, to the tracked people (pure: the
     /// tracks change only once the view is taken, [`Self::add_view`]).
     #[inline]
-    pub(super) fn match_detections(&self, obs: &Observation, now: u64) -> Matching {
+    pub(super) fn match_detections(&self, obs: &Observation, now: LoopNs) -> Matching {
         let at = ViewTime {
             frame: obs.frame,
-            ns: now,
+            ns: now.get(),
         };
         let mut s = [EMPTY_SIGHTING; MAX_PEOPLE];
         let sightings = sightings(obs, &mut s);
@@ -145,7 +146,7 @@ impl ActiveView {
         obs: &Observation,
         m: &Matching,
         cam: usize,
-        now: u64,
+        now: LoopNs,
     ) -> (Option<usize>, bool) {
         let starts = matches!(self.phase, Phase::AwaitFirst { .. }).then_some(cam);
         if starts.is_some() {
@@ -200,11 +201,17 @@ impl ActiveView {
     /// Fuses every track and writes the finished active-view, number `active_view`, into
     /// `f` (done at `now`).
     #[inline]
-    pub(super) fn close(&mut self, rig: &Rig, active_view: u64, now: u64, f: &mut FusedEstimate) {
+    pub(super) fn close(
+        &mut self,
+        rig: &Rig,
+        active_view: u64,
+        now: LoopNs,
+        f: &mut FusedEstimate,
+    ) {
         f.active_view = active_view;
         f.frame = self.frame;
-        f.start_ns = self.start_ns;
-        f.done_ns = now;
+        f.start_ns = self.start_ns.get();
+        f.done_ns = now.get();
         f.travel_ns = self.travel_ns;
         f.views = self.visited.len() as u32;
         for (k, &cam) in self.visited.iter().enumerate() {
