@@ -137,6 +137,15 @@ fn print_table(s: &WorldStats, args: &StatsArgs) {
         "worst/best view ratio     median {:.2}  p90 {:.2}",
         s.best_worst_ratio.median, s.best_worst_ratio.p90
     );
+    let c = &s.calibration;
+    println!(
+        "calibration               Spearman(error, mean joint confidence) {:.2}  R^2 of error on confidences {:.2}  visibility accuracy {:.3}  box IoU {:.2}  (n = {})",
+        c.spearman_confidence_error,
+        c.r2_confidence_error,
+        c.visibility_accuracy,
+        c.box_iou,
+        c.views
+    );
     let m = &s.matching;
     println!(
         "matching ({} views/freeze)  accuracy {:.3}  false merges {}  false splits {}  dropped {}  (of {} detections)",

@@ -480,6 +480,15 @@ impl Estimator {
     }
 }
 
+/// The truth of what `camera`'s image shows of `bodies[target]` (ray tests against
+/// the true bodies): joints covered by others and outside the image (bit masks), and
+/// the extent of its joints in the image, px (empty if none is in it). For measuring
+/// the estimator only: nothing a camera gives.
+pub fn image_truth(camera: &Camera, bodies: &[Body], target: usize) -> (u16, u16, [f64; 4]) {
+    let seen = ImageEvidence::of(camera, bodies, target);
+    (seen.occluded, seen.truncated, seen.bbox)
+}
+
 /// Where one camera sees one person from, and the quality loss that implies.
 struct Viewpoint {
     /// Camera centre, mm.

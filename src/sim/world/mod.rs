@@ -6,6 +6,7 @@
 //! paper's splits and from three disjoint seed streams (train / val / test).
 
 pub mod body;
+pub mod calibration;
 pub mod estimator;
 pub mod features;
 pub mod scene;

@@ -7,7 +7,8 @@
 //! past a point more (worse) views make the fused estimate worse ("less is more").
 
 use super::body::Body;
-use super::estimator::Estimator;
+use super::calibration::{Calibration, ViewSample};
+use super::estimator::{Estimator, image_truth};
 use super::scene::{Scene, SceneKind, Split};
 use crate::algo::fusion::fuse;
 use crate::algo::rig::Rig;
@@ -113,6 +114,9 @@ pub struct WorldStats {
     pub sorted_best_k: usize,
     /// How the loop's tracker matched the detections of random views.
     pub matching: MatchingStats,
+    /// How much the estimator's confidences tell about its error, and how true its
+    /// visibility flags and boxes are, over the detected single views.
+    pub calibration: Calibration,
 }
 
 /// How the tracker of the control loop ([`Tracker`]) matched detections to people over
@@ -208,6 +212,7 @@ pub fn world_stats(
     let mut rng = ChaCha8Rng::seed_from_u64(scene.seed ^ 0x5747_4154);
     let mut bodies: Vec<Body> = Vec::new();
     let mut singles = Vec::new();
+    let mut samples = Vec::new();
     let mut ratios = Vec::new();
     let mut random_sum = vec![0.0; n_cam];
     let mut sorted_sum = vec![0.0; n_cam];
@@ -235,6 +240,18 @@ pub fn world_stats(
                     detected += 1;
                     let v = err(&e.pose);
                     singles.push(v);
+                    let (true_occluded, true_truncated, true_bbox) =
+                        image_truth(cam, &bodies, target);
+                    samples.push(ViewSample {
+                        error_mm: v,
+                        joint_confidence: e.joint_confidence,
+                        occluded: e.occluded,
+                        truncated: e.truncated,
+                        true_occluded,
+                        true_truncated,
+                        bbox: e.bbox,
+                        true_bbox,
+                    });
                     views.push((v, e.pose));
                 } else {
                     views.push((f64::INFINITY, Pose::missing()));
@@ -312,6 +329,7 @@ pub fn world_stats(
         curve,
         sorted_best_k,
         matching,
+        calibration: Calibration::of(&samples),
     }
 }
 
