@@ -417,7 +417,9 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         args.iterations
     );
     print!("{}", format_table(&report.isolated));
-    std::fs::create_dir_all(&args.out)?;
+    if let Some(path) = &args.json {
+        crate::app::outputs::write_json(path, &report)?;
+    }
     let svg = args.out.join("latency.svg");
     // HdrHistogram's percentile plot: x = nines (1 = p90, 2 = p99, 3 = p99.9).
     let series = report
@@ -429,17 +431,14 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
             Series::line(r.stage.clone(), xs.iter().copied().zip(pts).collect())
         })
         .collect();
-    LineChart {
+    let chart = LineChart {
         title: format!("loop work by percentile ({} cycles)", report.cycles),
         x_label: "nines: 0.3 = p50, 1 = p90, 2 = p99, 3 = p99.9, 4 = max".into(),
         y_label: "work (us)".into(),
         series,
-    }
-    .write_svg(&svg)?;
-    println!("wrote {}", svg.display());
-    if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("writing {}", path.display()))?;
+    };
+    if crate::app::outputs::write_plot(&chart, &svg) {
+        println!("wrote {}", svg.display());
     }
     Ok(())
 }

@@ -4,13 +4,14 @@
 use crate::algo::agent::network::Precision;
 use crate::algo::agent::{Mode, PoseDrlAgent};
 use crate::algo::rig::{Rig, ViewAngles};
+use crate::app::outputs::{write_json, write_plot};
 use crate::io::plot::{LineChart, Series};
 use crate::sim::world::Split;
 use crate::train::env::EnvSettings;
 use crate::train::eval::{EvalConfig, EvalReport, evaluate};
-use anyhow::{Context, bail};
+use anyhow::bail;
 use indicatif::ProgressBar;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Arguments of `eval`.
 #[derive(Debug, clap::Args)]
@@ -130,26 +131,16 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         agent.config().same_camera
     );
     print!("{}", report.table());
-    if !report.curve.is_empty() {
-        write_curve(&report, &args.svg)?;
-        println!("curve: {}", args.svg.display());
-    }
     if let Some(path) = &args.json {
         write_json(path, &report)?;
+    }
+    if !report.curve.is_empty() && write_plot(&curve_chart(&report), &args.svg) {
+        println!("curve: {}", args.svg.display());
     }
     Ok(())
 }
 
-/// Writes `value` as pretty JSON to `path`, creating its folder.
-fn write_json(path: &Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)?;
-    }
-    std::fs::write(path, serde_json::to_string_pretty(value)?)
-        .with_context(|| format!("writing {}", path.display()))
-}
-
-fn write_curve(r: &EvalReport, path: &Path) -> anyhow::Result<()> {
+fn curve_chart(r: &EvalReport) -> LineChart {
     let pts = |f: &dyn Fn(&crate::train::eval::CurvePoint) -> f64| {
         r.curve
             .iter()
@@ -158,7 +149,7 @@ fn write_curve(r: &EvalReport, path: &Path) -> anyhow::Result<()> {
     };
     let m = r.mode.letter();
     let auto = r.rows[0].all();
-    let chart = LineChart {
+    LineChart {
         title: format!("Pose-DRL-{m}: error against views (all scenes)"),
         x_label: "views per active-view".into(),
         y_label: "mean error (mm/joint)".into(),
@@ -172,9 +163,7 @@ fn write_curve(r: &EvalReport, path: &Path) -> anyhow::Result<()> {
                 vec![(auto.views, auto.error_mm)],
             ),
         ],
-    };
-    chart.write_svg(path)?;
-    Ok(())
+    }
 }
 
 /// One scored active-view of an `eval --scene` run.

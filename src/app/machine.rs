@@ -546,8 +546,7 @@ pub fn run(args: &MachineArgs) -> anyhow::Result<()> {
         transport,
     };
     if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("writing {}", path.display()))?;
+        crate::app::outputs::write_json(path, &report)?;
     }
     Ok(())
 }

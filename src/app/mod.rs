@@ -7,6 +7,7 @@ pub mod demo;
 pub mod eval;
 pub mod flight;
 pub mod machine;
+pub mod outputs;
 pub mod panoptic;
 pub mod policy_file;
 pub mod policy_step;

@@ -245,8 +245,7 @@ pub fn run(args: &PolicyStepArgs) -> anyhow::Result<()> {
         );
     }
     if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("writing {}", path.display()))?;
+        crate::app::outputs::write_json(path, &report)?;
     }
     Ok(())
 }

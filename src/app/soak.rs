@@ -750,48 +750,52 @@ fn write_outputs(r: &SoakReport, out: &Path) -> anyhow::Result<()> {
     if r.samples.is_empty() {
         return Ok(());
     }
-    LineChart {
-        title: format!(
-            "resident memory (VmRSS), {} mode, time scale {}",
-            format!("{:?}", r.mode).to_lowercase(),
-            r.time_scale
-        ),
-        x_label: "loop clock (min)".into(),
-        y_label: "MiB".into(),
-        series: vec![
-            Series::line("controller", series(|s| s.controller, None, 1024.0)),
-            Series::line("firmware-sim", series(|s| s.simulator, None, 1024.0)),
-        ],
-    }
-    .write_svg(&out.join("rss.svg"))?;
-    LineChart {
-        title: format!(
-            "VmRSS change since warm-up ({:.0} min), limit {} KiB",
-            r.warmup_s / 60.0,
-            r.max_growth_kib
-        ),
-        x_label: "loop clock (min)".into(),
-        y_label: "KiB".into(),
-        series: vec![
-            Series::line(
-                "controller",
-                series(
-                    |s| s.controller,
-                    r.controller_rss.map(|g| g.after_warmup_kib),
-                    1.0,
-                ),
+    crate::app::outputs::write_plot(
+        &LineChart {
+            title: format!(
+                "resident memory (VmRSS), {} mode, time scale {}",
+                format!("{:?}", r.mode).to_lowercase(),
+                r.time_scale
             ),
-            Series::line(
-                "firmware-sim",
-                series(
-                    |s| s.simulator,
-                    r.simulator_rss.map(|g| g.after_warmup_kib),
-                    1.0,
-                ),
+            x_label: "loop clock (min)".into(),
+            y_label: "MiB".into(),
+            series: vec![
+                Series::line("controller", series(|s| s.controller, None, 1024.0)),
+                Series::line("firmware-sim", series(|s| s.simulator, None, 1024.0)),
+            ],
+        },
+        &out.join("rss.svg"),
+    );
+    crate::app::outputs::write_plot(
+        &LineChart {
+            title: format!(
+                "VmRSS change since warm-up ({:.0} min), limit {} KiB",
+                r.warmup_s / 60.0,
+                r.max_growth_kib
             ),
-        ],
-    }
-    .write_svg(&out.join("rss-growth.svg"))?;
+            x_label: "loop clock (min)".into(),
+            y_label: "KiB".into(),
+            series: vec![
+                Series::line(
+                    "controller",
+                    series(
+                        |s| s.controller,
+                        r.controller_rss.map(|g| g.after_warmup_kib),
+                        1.0,
+                    ),
+                ),
+                Series::line(
+                    "firmware-sim",
+                    series(
+                        |s| s.simulator,
+                        r.simulator_rss.map(|g| g.after_warmup_kib),
+                        1.0,
+                    ),
+                ),
+            ],
+        },
+        &out.join("rss-growth.svg"),
+    );
     Ok(())
 }
 

@@ -2,6 +2,7 @@
 
 use crate::algo::rig::Rig;
 use crate::app::config::WorldConfig;
+use crate::app::outputs::write_plot;
 use crate::io::panoptic;
 use crate::io::plot::{LineChart, Series};
 use crate::sim::world::stats::{StatsConfig, WorldStats, world_stats};
@@ -81,20 +82,19 @@ fn stats(args: &StatsArgs) -> anyhow::Result<()> {
         "computing world stats"
     );
     let s = world_stats(&scene, &rig, &estimator, &sampling);
-    write_plot(&s, args)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&s)?);
     } else {
-        print_table(&s, args);
+        print_table(&s);
+    }
+    if write_plot(&curve_chart(&s), &args.svg) && !args.json {
+        println!("plot: {}", args.svg.display());
     }
     Ok(())
 }
 
-fn write_plot(s: &WorldStats, args: &StatsArgs) -> anyhow::Result<()> {
-    if let Some(dir) = args.svg.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    let chart = LineChart {
+fn curve_chart(s: &WorldStats) -> LineChart {
+    LineChart {
         title: format!(
             "{} scene {} ({:?}): fused error vs views",
             s.scene.name(),
@@ -113,12 +113,10 @@ fn write_plot(s: &WorldStats, args: &StatsArgs) -> anyhow::Result<()> {
                 s.curve.iter().map(|p| (p.k as f64, p.sorted_mm)).collect(),
             ),
         ],
-    };
-    chart.write_svg(&args.svg)?;
-    Ok(())
+    }
 }
 
-fn print_table(s: &WorldStats, args: &StatsArgs) {
+fn print_table(s: &WorldStats) {
     println!(
         "scene {} #{} ({:?} split): {} people, {} cameras, {} time-freezes",
         s.scene.name(),
@@ -169,5 +167,4 @@ fn print_table(s: &WorldStats, args: &StatsArgs) {
             p.k, p.random_mm, p.sorted_mm
         );
     }
-    println!("plot: {}", args.svg.display());
 }

@@ -325,40 +325,46 @@ pub(super) fn write_outputs(report: &DemoReport, rig: &Rig, out: &Path) -> anyho
                 .collect(),
         ));
     }
-    LineChart {
-        title: "visited viewpoints on the dome (first 5 active-views)".into(),
-        x_label: "azimuth (deg)".into(),
-        y_label: "elevation (deg)".into(),
-        series,
-    }
-    .write_svg(&out.join("path.svg"))?;
-    LineChart {
-        title: format!("fused error per active-view ({})", report.policy),
-        x_label: "active-view".into(),
-        y_label: "root-aligned MPJPE (mm)".into(),
-        series: vec![Series::line(
-            "error",
-            report
-                .active_views
-                .iter()
-                .filter_map(|r| r.score.as_ref().map(|s| (r.index as f64, s.error_mm)))
-                .collect(),
-        )],
-    }
-    .write_svg(&out.join("error.svg"))?;
+    crate::app::outputs::write_plot(
+        &LineChart {
+            title: "visited viewpoints on the dome (first 5 active-views)".into(),
+            x_label: "azimuth (deg)".into(),
+            y_label: "elevation (deg)".into(),
+            series,
+        },
+        &out.join("path.svg"),
+    );
+    crate::app::outputs::write_plot(
+        &LineChart {
+            title: format!("fused error per active-view ({})", report.policy),
+            x_label: "active-view".into(),
+            y_label: "root-aligned MPJPE (mm)".into(),
+            series: vec![Series::line(
+                "error",
+                report
+                    .active_views
+                    .iter()
+                    .filter_map(|r| r.score.as_ref().map(|s| (r.index as f64, s.error_mm)))
+                    .collect(),
+            )],
+        },
+        &out.join("error.svg"),
+    );
     let qs = [50.0, 90.0, 99.0, 99.9, 100.0];
-    LineChart {
-        title: "controller cycle work time".into(),
-        x_label: "percentile".into(),
-        y_label: "us".into(),
-        series: vec![Series::line(
-            "cycle work",
-            qs.iter()
-                .zip(report.cycle_us.iter())
-                .map(|(&q, &v)| (q, v))
-                .collect(),
-        )],
-    }
-    .write_svg(&out.join("latency.svg"))?;
+    crate::app::outputs::write_plot(
+        &LineChart {
+            title: "controller cycle work time".into(),
+            x_label: "percentile".into(),
+            y_label: "us".into(),
+            series: vec![Series::line(
+                "cycle work",
+                qs.iter()
+                    .zip(report.cycle_us.iter())
+                    .map(|(&q, &v)| (q, v))
+                    .collect(),
+            )],
+        },
+        &out.join("latency.svg"),
+    );
     Ok(())
 }
