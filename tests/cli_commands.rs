@@ -1,0 +1,265 @@
+//! End-to-end tests of the `active-pose` binary's commands: `--help` works for every
+//! subcommand; `rig`, `world stats`, `panoptic bodies`, `train` and `eval` print what
+//! they promise on good input.
+//!
+//! Each test runs the real binary in its own scratch directory (the helpers are in
+//! `tests/common/cli.rs`). The bad input files are in `tests/cli_input_errors.rs`.
+
+#[path = "common/cli.rs"]
+mod cli;
+
+use cli::{
+    Scratch, active_pose, assert_mentions, bodies_fixture_dir, calibration_fixture, eval_failure,
+    run, shown, success, tiny_policy,
+};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+
+// ---------------------------------------------------------------------------------
+// Help.
+// ---------------------------------------------------------------------------------
+
+#[test]
+fn help_works_for_the_top_level_and_every_subcommand() {
+    for (args, usage) in [
+        (&[][..], "Usage: active-pose <COMMAND>"),
+        (&["rig"][..], "Usage: active-pose rig [OPTIONS] [PATH]"),
+        (&["panoptic"][..], "Usage: active-pose panoptic <COMMAND>"),
+        (
+            &["panoptic", "bodies"][..],
+            "Usage: active-pose panoptic bodies [OPTIONS] <PATH>",
+        ),
+        (&["world"][..], "Usage: active-pose world <COMMAND>"),
+        (
+            &["world", "stats"][..],
+            "Usage: active-pose world stats [OPTIONS]",
+        ),
+        (&["soak"][..], "Usage: active-pose soak [OPTIONS]"),
+    ] {
+        let out = run(active_pose().args(args).arg("--help"));
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{args:?} --help: {}", out.status);
+        assert!(stdout.contains(usage), "{args:?} --help:\n{stdout}");
+        assert!(stdout.contains("--help"), "{args:?} --help:\n{stdout}");
+    }
+}
+
+#[test]
+fn world_stats_help_lists_the_scenes() {
+    let stdout = success(active_pose().args(["world", "stats", "--help"]));
+    assert_mentions(
+        &stdout,
+        &["pose", "ultimatum", "mafia", "--calibration", "--config"],
+    );
+}
+
+// ---------------------------------------------------------------------------------
+// `rig`, `world stats` and `panoptic bodies`.
+// ---------------------------------------------------------------------------------
+
+#[test]
+fn rig_table_on_the_real_calibration_lists_31_hd_cameras() {
+    let stdout = success(active_pose().arg("rig").arg(calibration_fixture()));
+    let first = stdout.lines().next().unwrap_or_default();
+    assert!(
+        first.starts_with("rig: 31 \"hd\" cameras from ")
+            && first.contains("calibration_160906_band1.json"),
+        "{stdout}"
+    );
+    let rows = stdout
+        .lines()
+        .filter(|l| l.starts_with("00_") && l.contains(" 0/"))
+        .count();
+    assert_eq!(rows, 31, "{stdout}");
+}
+
+#[test]
+fn rig_json_on_the_real_calibration_has_31_distinct_hd_cameras() {
+    let stdout = success(
+        active_pose()
+            .args(["rig", "--json"])
+            .arg(calibration_fixture()),
+    );
+    let v: Value = serde_json::from_str(&stdout).expect("rig --json is not JSON");
+    let cameras = v["cameras"].as_array().expect("no `cameras` list");
+    assert_eq!(cameras.len(), 31);
+    assert_eq!(v["camera_count"], 31);
+    let mut names: Vec<&str> = cameras
+        .iter()
+        .map(|c| c["name"].as_str().unwrap())
+        .collect();
+    names.sort_unstable();
+    names.dedup();
+    let expected: Vec<String> = (0..31).map(|n| format!("00_{n:02}")).collect();
+    assert_eq!(names, expected);
+}
+
+/// `world stats --scene pose --seed 0 --instants 2 --draws 3 --json --svg <svg>`.
+fn pose_stats_json(svg: &Path, extra: &[&std::ffi::OsStr]) -> String {
+    success(
+        active_pose()
+            .args(["world", "stats", "--scene", "pose", "--seed", "0"])
+            .args(["--instants", "2", "--draws", "3", "--json", "--svg"])
+            .arg(svg)
+            .args(extra),
+    )
+}
+
+#[test]
+fn world_stats_json_has_a_31_point_curve_and_writes_the_svg() {
+    let scratch = Scratch::new("stats_json");
+    let svg = scratch.path("plots/p.svg");
+    let stdout = pose_stats_json(&svg, &[]);
+    let v: Value = serde_json::from_str(&stdout).expect("world stats --json is not JSON");
+    let curve = v["curve"].as_array().expect("no `curve` list");
+    assert_eq!(curve.len(), 31);
+    let ks: Vec<u64> = curve.iter().map(|p| p["k"].as_u64().unwrap()).collect();
+    assert_eq!(ks, (1..=31).collect::<Vec<_>>());
+    for p in curve {
+        for key in ["random_mm", "sorted_mm"] {
+            let mm = p[key].as_f64().unwrap_or(f64::NAN);
+            assert!(mm.is_finite() && mm > 0.0, "{key} of {p}");
+        }
+    }
+    assert_eq!(v["cameras"], 31);
+    let plot = std::fs::read_to_string(&svg).expect("the SVG was not written");
+    assert!(plot.starts_with("<svg"), "{}", &plot[..plot.len().min(200)]);
+}
+
+#[test]
+fn world_stats_json_is_deterministic() {
+    let scratch = Scratch::new("stats_deterministic");
+    let first = pose_stats_json(&scratch.path("a.svg"), &[]);
+    let second = pose_stats_json(&scratch.path("b.svg"), &[]);
+    assert_eq!(first, second);
+    assert_eq!(
+        std::fs::read(scratch.path("a.svg")).unwrap(),
+        std::fs::read(scratch.path("b.svg")).unwrap()
+    );
+}
+
+#[test]
+fn shipped_world_config_gives_the_same_stats_as_the_defaults() {
+    let scratch = Scratch::new("stats_shipped_config");
+    let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/world.toml");
+    let defaults = pose_stats_json(&scratch.path("a.svg"), &[]);
+    let shipped = pose_stats_json(
+        &scratch.path("b.svg"),
+        &["--config".as_ref(), config.as_os_str()],
+    );
+    assert_eq!(defaults, shipped);
+}
+
+#[test]
+fn world_stats_on_the_real_calibration_runs_the_ultimatum_scene() {
+    let scratch = Scratch::new("stats_calibration");
+    let svg = scratch.path("u.svg");
+    let stdout = success(
+        active_pose()
+            .args(["world", "stats", "--scene", "ultimatum"])
+            .args(["--instants", "1", "--draws", "2"])
+            .arg("--calibration")
+            .arg(calibration_fixture())
+            .arg("--svg")
+            .arg(&svg),
+    );
+    let first = stdout.lines().next().unwrap_or_default();
+    assert!(
+        first.starts_with("scene ultimatum #0") && first.contains("31 cameras"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains(&format!("plot: {}", shown(&svg))),
+        "{stdout}"
+    );
+    let plot = std::fs::read_to_string(&svg).expect("the SVG was not written");
+    assert!(plot.starts_with("<svg"));
+}
+
+#[test]
+fn panoptic_bodies_text_summary_of_the_real_sequence() {
+    let stdout = success(
+        active_pose()
+            .args(["panoptic", "bodies"])
+            .arg(bodies_fixture_dir()),
+    );
+    assert_mentions(
+        &stdout,
+        &[
+            "frames: 20 (frame 168 to 187), 0 without people",
+            "people: 3",
+        ],
+    );
+}
+
+// ---------------------------------------------------------------------------------
+// Training and evaluation.
+// ---------------------------------------------------------------------------------
+
+#[test]
+fn train_writes_a_policy_that_eval_scores_against_every_baseline() {
+    let s = Scratch::new("train-eval");
+    let policy = tiny_policy(&s, "s");
+    let json = s.path("eval.json");
+    let text = success(
+        active_pose()
+            .args([
+                "eval",
+                "--mode",
+                "s",
+                "--seeds",
+                "1",
+                "--scenes",
+                "1",
+                "--sequences",
+                "1",
+            ])
+            .args(["--no-curve", "--policy"])
+            .arg(&policy)
+            .arg("--json")
+            .arg(&json),
+    );
+    for row in [
+        "Pose-DRL-S auto",
+        "Pose-DRL-S fixed",
+        "Rand-S",
+        "Max-Azim-S",
+        "Oracle-S",
+        "All-cameras-S",
+    ] {
+        assert!(text.contains(row), "no {row} row in:\n{text}");
+    }
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["rows"].as_array().unwrap().len(), 6);
+    // The wrong mode is refused by name.
+    let err = eval_failure("m", &policy);
+    assert_mentions(
+        &err,
+        &[&shown(&policy), "S-mode policy", "--mode asks for M"],
+    );
+}
+
+#[test]
+fn the_shipped_policies_load_and_run() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
+    for mode in ["s", "m"] {
+        let policy = root.join(format!("pose-drl-{mode}.safetensors"));
+        let text = success(
+            active_pose()
+                .args([
+                    "eval",
+                    "--mode",
+                    mode,
+                    "--seeds",
+                    "1",
+                    "--scenes",
+                    "1",
+                    "--sequences",
+                    "1",
+                ])
+                .args(["--no-curve", "--policy"])
+                .arg(&policy),
+        );
+        assert!(text.contains("Oracle"), "{text}");
+    }
+}
