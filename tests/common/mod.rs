@@ -140,3 +140,12 @@ pub fn print_deadlines(report: &serde_json::Value) -> (u64, u64) {
     let own_overruns = n("cycle_overruns") - n("host_stall_overruns") - n("vm_stall_overruns");
     (own_misses, own_overruns)
 }
+
+/// A scratch directory of this process's test `name` (`ap-hostile-<pid>-<name>` in the
+/// temporary directory), created if missing.
+#[allow(dead_code)] // used by some of the test binaries that include this module
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("ap-hostile-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
