@@ -38,7 +38,7 @@ import time
 
 import iceoryx2 as iox2
 
-# src/skeleton.rs, src/world/estimator.rs, src/world/features.rs
+# src/msg/mod.rs
 JOINTS = 15
 MAX_PEOPLE = 8
 FEATURE_DIM = 50
@@ -118,7 +118,7 @@ class StageTimings(ctypes.Structure):
 
 
 # A standing person at the rig centre (Panoptic world frame: mm, y down, floor y = 0),
-# COCO-19 order of src/skeleton.rs's 15 joints: neck, nose, body centre, shoulders,
+# COCO-19 order of src/algo/skeleton.rs's 15 joints: neck, nose, body centre, shoulders,
 # elbows, wrists, hips, knees, ankles.
 STANDING_MM = [
     (0, -1500, 0), (0, -1650, 60), (0, -1000, 0),
