@@ -105,6 +105,7 @@ fn step(c: &mut Criterion) {
                 let evidence = ViewEvidence {
                     features: &features,
                     people_detected: 4,
+                    people: &[],
                     first_of_sequence: false,
                     pose: (mode == Mode::Single).then_some(PoseEvidence {
                         current: &pose,

@@ -179,3 +179,34 @@ fn a_camera_revisited_in_a_time_freeze_costs_a_view_and_adds_no_estimate() {
         assert_eq!(s.views_fused, [detected as u32], "from {cameras:?}");
     }
 }
+
+#[test]
+fn the_front_baseline_flies_k_distinct_cameras_from_the_views_pose_estimates() {
+    let rig = Rig::panoptic_hd();
+    let cfg = CameraConfig::default();
+    let scene = Scene::generate(SceneKind::Ultimatum, Split::Test, 2, &rig);
+    let est = Estimator::new(&scene, EstimatorParams::default());
+    let camera = VirtualCamera::new(rig.clone(), scene, est, &cfg);
+    let start = rig.angles(0);
+    let run = headless::run(
+        &rig,
+        camera,
+        cfg.fps,
+        LoopConfig::default(),
+        active_pose::algo::front::FrontPolicy::new(4, 1),
+        planner(&rig, start),
+        start,
+        0,
+        4,
+    );
+    assert_eq!(run.counters.active_views, 4, "{:?}", run.counters);
+    for (e, gt) in &run.estimates {
+        let mut cameras = e.view_cameras[..e.views as usize].to_vec();
+        assert_eq!(cameras.len(), 4);
+        cameras.sort_unstable();
+        cameras.dedup();
+        assert_eq!(cameras.len(), 4, "distinct cameras");
+        let s = score(e, gt).expect("people in the scene");
+        assert!(s.error_mm < 300.0, "{s:?}");
+    }
+}

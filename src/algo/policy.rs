@@ -44,6 +44,9 @@ pub struct ViewEvidence<'a> {
     pub features: &'a [f32],
     /// People detected in the view.
     pub people_detected: usize,
+    /// The view's pose estimates of the people it detected (world frame, at most
+    /// [`MAX_PEOPLE`](crate::algo::skeleton::MAX_PEOPLE)).
+    pub people: &'a [Pose],
     /// Whether this active-view is the first of its active-sequence.
     pub first_of_sequence: bool,
     /// Single-target pose inputs (None in multi-target mode).
@@ -59,6 +62,17 @@ pub struct PoseEvidence<'a> {
     pub partial: &'a Pose,
     /// The fused estimates of the previous active-views, newest first.
     pub history: &'a [Pose; POSE_HISTORY],
+}
+
+impl PoseEvidence<'_> {
+    /// The best estimate of the target so far: its fused estimate, else this view's.
+    pub fn target(&self) -> &Pose {
+        if self.partial.present() > 0 {
+            self.partial
+        } else {
+            self.current
+        }
+    }
 }
 
 /// Previous fused estimates in the single-target state.
@@ -89,6 +103,8 @@ pub enum EvidenceNeed {
     SingleTarget,
     /// The whole-image feature map (multi-target Pose-DRL).
     MultiTarget,
+    /// The view's pose estimates only (the front baseline).
+    Poses,
 }
 
 /// A viewpoint policy.
@@ -141,7 +157,7 @@ impl RandomPolicy {
 }
 
 /// A random camera not in `visited` (any camera if all were visited).
-pub(crate) fn random_unvisited(rng: &mut ChaCha8Rng, rig: &Rig, visited: &[usize]) -> usize {
+pub fn random_unvisited(rng: &mut ChaCha8Rng, rig: &Rig, visited: &[usize]) -> usize {
     let free = (0..rig.len()).filter(|c| !visited.contains(c)).count();
     if free == 0 {
         return rng.random_range(0..rig.len().max(1));

@@ -302,6 +302,7 @@ fn time_decisions(
         let evidence = ViewEvidence {
             features,
             people_detected: people,
+            people: &[],
             first_of_sequence: false,
             pose: None,
         };

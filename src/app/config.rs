@@ -152,6 +152,9 @@ pub enum PolicyKind {
     Random,
     /// k views equally spaced in azimuth.
     MaxAzim,
+    /// k views, each the unvisited camera that best faces the estimated people's torso
+    /// fronts past nobody else.
+    Front,
     /// The learned Pose-DRL agent (`[policy] weights`).
     #[default]
     PoseDrl,

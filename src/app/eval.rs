@@ -104,7 +104,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
             .max(1),
     };
-    let steps = 7 + if args.no_curve {
+    let steps = 8 + if args.no_curve {
         0
     } else {
         agent.config().max_views

@@ -281,6 +281,10 @@ pub fn build_policy(
     let policy: Box<dyn Policy> = match (cfg.policy.kind, &cfg.policy.weights) {
         (PolicyKind::Random, _) => Box::new(RandomPolicy::new(cfg.policy.views, cfg.policy.seed)),
         (PolicyKind::MaxAzim, _) => Box::new(MaxAzimPolicy::new(cfg.policy.views, cfg.policy.seed)),
+        (PolicyKind::Front, _) => Box::new(crate::algo::front::FrontPolicy::new(
+            cfg.policy.views,
+            cfg.policy.seed,
+        )),
         (PolicyKind::PoseDrl, Some(path)) => {
             let mut agent = crate::app::policy_file::load_agent(path, rig, cfg.policy.precision)?;
             agent.reseed(cfg.policy.seed);

@@ -21,7 +21,7 @@ use crate::algo::policy::{
 };
 use crate::algo::rig::Rig;
 use crate::algo::skeleton::Pose;
-use crate::msg::MAX_VIEWS;
+use crate::msg::{MAX_PEOPLE, MAX_VIEWS};
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
 
 /// A decision the policy made, with its compute time.
@@ -189,6 +189,7 @@ struct Request {
     has_evidence: bool,
     features: MapRef,
     people_detected: usize,
+    people: heapless::Vec<Pose, MAX_PEOPLE>,
     first_of_sequence: bool,
     pose: Option<OwnedPoses>,
     done: Option<DecisionDone>,
@@ -210,6 +211,7 @@ impl Request {
             has_evidence: false,
             features: MapRef::EMPTY,
             people_detected: 0,
+            people: heapless::Vec::new(),
             first_of_sequence: false,
             pose: None,
             done: None,
@@ -234,6 +236,10 @@ impl Request {
             return;
         };
         self.people_detected = ev.people_detected;
+        self.people.clear();
+        for p in ev.people.iter().take(MAX_PEOPLE) {
+            let _ = self.people.push(*p);
+        }
         self.first_of_sequence = ev.first_of_sequence;
         self.pose = ev.pose.map(|p| OwnedPoses {
             current: *p.current,
@@ -252,6 +258,7 @@ impl Request {
         let evidence = ViewEvidence {
             features: self.features.get(),
             people_detected: self.people_detected,
+            people: &self.people,
             first_of_sequence: self.first_of_sequence,
             pose,
         };
@@ -506,6 +513,7 @@ mod tests {
             let evidence = ViewEvidence {
                 features: &map,
                 people_detected: 1,
+                people: &[],
                 first_of_sequence: false,
                 pose: None,
             };

@@ -400,9 +400,12 @@ pub fn play(
                 partial: &fused[seq.target],
                 history: &history,
             });
+            let people_poses: Vec<Pose> =
+                view.iter().filter(|e| e.detected).map(|e| e.pose).collect();
             let evidence = ViewEvidence {
                 features: &player.features,
                 people_detected: usize::from(freeze.detections[cam]),
+                people: &people_poses,
                 first_of_sequence: f == 0,
                 pose,
             };

@@ -11,6 +11,7 @@ use super::env::{
 };
 use crate::algo::agent::config::Mode;
 use crate::algo::agent::pose_drl::{Acting, PoseDrlAgent};
+use crate::algo::front::FrontPolicy;
 use crate::algo::policy::{AllCamerasPolicy, MaxAzimPolicy, OraclePolicy, Policy, RandomPolicy};
 use crate::algo::rig::Rig;
 use crate::sim::world::scene::mix64;
@@ -289,12 +290,16 @@ pub fn evaluate(
             Box::new(MaxAzimPolicy::new(k, mix64(seed_of(i) ^ 2)))
         }
     };
+    let front = |k: usize| {
+        move |i: usize| -> Box<dyn Policy> { Box::new(FrontPolicy::new(k, mix64(seed_of(i) ^ 3))) }
+    };
     let oracle = |k: usize| move |_: usize| -> Box<dyn Policy> { Box::new(OraclePolicy::new(k)) };
     let rows = vec![
         auto,
         fixed,
         run(&format!("Rand-{m}"), &random(k), progress),
         run(&format!("Max-Azim-{m}"), &max_azim(k), progress),
+        run(&format!("Front-{m}"), &front(k), progress),
         run(&format!("Oracle-{m}"), &oracle(k), progress),
         {
             let all_ps = PlaySettings {
@@ -363,8 +368,9 @@ mod tests {
         };
         let mut seen = Vec::new();
         let r = evaluate(&agent, &rig, &cfg, false, &mut |s| seen.push(s.to_string()));
-        assert_eq!(r.rows.len(), 6);
+        assert_eq!(r.rows.len(), 7);
         assert!(seen.iter().any(|s| s == "Rand-S"));
+        assert!(seen.iter().any(|s| s == "Front-S"));
         for row in &r.rows {
             assert_eq!(row.cells[4].active_views, 9, "{}", row.model);
             assert_eq!(row.cells[3].active_views, 6);

@@ -296,6 +296,7 @@ mod tests {
             let evidence = crate::algo::policy::ViewEvidence {
                 features,
                 people_detected: 1,
+                people: &[],
                 first_of_sequence: true,
                 pose: None,
             };

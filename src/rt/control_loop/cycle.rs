@@ -17,7 +17,7 @@ use crate::rt::control_loop::io::{
 use crate::rt::control_loop::order::{ObservationOrder, OrderVerdict};
 use crate::rt::control_loop::overrun::{LateCycle, SlowDiagnosis};
 use crate::rt::control_loop::trajectory::Trajectory;
-use crate::rt::control_loop::view::{ActiveView, Phase, ViewUndo, evidence_map};
+use crate::rt::control_loop::view::{ActiveView, Phase, ViewUndo, detection_poses, evidence_map};
 use crate::rt::decisions::{Decisions, LentView};
 use nalgebra::Vector3;
 
@@ -564,9 +564,11 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             self.view_map.copy_from_slice(features);
             features = &self.view_map;
         }
+        let mut poses = [Pose::missing(); MAX_PEOPLE];
         let evidence = ViewEvidence {
             features,
             people_detected: matching.detections(),
+            people: detection_poses(obs, &mut poses),
             first_of_sequence: self.counters.active_views == 0,
             pose: single.then_some(PoseEvidence {
                 current: &current,

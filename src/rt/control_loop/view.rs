@@ -253,6 +253,19 @@ pub(super) fn evidence_map<'a>(
     }
 }
 
+/// The pose estimates of `obs`'s detections, in `out`.
+#[inline]
+pub(super) fn detection_poses<'a>(
+    obs: &Observation,
+    out: &'a mut [Pose; MAX_PEOPLE],
+) -> &'a [Pose] {
+    let rows = (obs.people as usize).min(MAX_PEOPLE);
+    for (p, d) in out.iter_mut().zip(&obs.detections[..rows]) {
+        *p = pose_of_detection(d);
+    }
+    &out[..rows]
+}
+
 /// A detection's pose estimate.
 fn pose_of_detection(d: &Detection) -> Pose {
     let mut p = Pose::missing();

@@ -1,0 +1,224 @@
+//! The rule a practitioner writes first: look at people from the front, past nobody.
+//!
+//! [`FrontPolicy`] takes k views per active-view. Each next view is the unvisited rig
+//! camera that best faces the estimated torso fronts of the people it looks at (the
+//! single-target agent's target, else everyone the current view detected) and whose ray
+//! to each of them passes no other estimated person. It reads only the view's pose
+//! estimates, as a camera and an estimator give them.
+
+use crate::algo::policy::{Decision, EvidenceNeed, Policy, ViewState, random_unvisited};
+use crate::algo::rig::Rig;
+use crate::algo::skeleton::{Pose, ROOT};
+use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// Joints of the torso: neck, left shoulder, right shoulder.
+const NECK: usize = 0;
+const L_SHOULDER: usize = 3;
+const R_SHOULDER: usize = 9;
+
+/// A ray passing closer than this to another person's root or neck is blocked, mm.
+const BODY_RADIUS_MM: f32 = 300.0;
+
+/// The front baseline with `views` views per active-view.
+#[derive(Clone, Debug)]
+pub struct FrontPolicy {
+    views: usize,
+    /// Breaks ties and picks a camera when no pose is known.
+    rng: ChaCha8Rng,
+}
+
+impl FrontPolicy {
+    /// Takes `views` views per active-view (at least 1), seeded.
+    pub fn new(views: usize, seed: u64) -> Self {
+        Self {
+            views: views.max(1),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
+    }
+}
+
+/// The horizontal-ish unit direction a pose's torso faces: (left shoulder - right
+/// shoulder) x (neck - root) points forward. None if those joints are missing.
+pub fn torso_front(p: &Pose) -> Option<Vector3<f32>> {
+    if ![NECK, L_SHOULDER, R_SHOULDER, ROOT]
+        .iter()
+        .all(|&j| p.has(j))
+    {
+        return None;
+    }
+    let left = p.joints[L_SHOULDER] - p.joints[R_SHOULDER];
+    let up = p.joints[NECK] - p.joints[ROOT];
+    left.cross(&up).try_normalize(1e-6)
+}
+
+/// Distance from point `q` to the segment `a`-`b`.
+fn segment_distance(q: &Vector3<f32>, a: &Vector3<f32>, b: &Vector3<f32>) -> f32 {
+    let ab = b - a;
+    let t = ((q - a).dot(&ab) / ab.norm_squared().max(1e-9)).clamp(0.0, 1.0);
+    (a + ab * t - q).norm()
+}
+
+/// Whether the ray from `camera` to `target` passes another of `people`.
+fn blocked(camera: &Vector3<f32>, target: &Pose, people: &[Pose]) -> bool {
+    let to = target.joints[ROOT];
+    people.iter().any(|o| {
+        let near_target = o.has(ROOT) && (o.joints[ROOT] - to).norm() < 1.0;
+        !near_target
+            && [ROOT, NECK]
+                .iter()
+                .any(|&j| o.has(j) && segment_distance(&o.joints[j], camera, &to) < BODY_RADIUS_MM)
+    })
+}
+
+/// How well `camera` sees `targets`: per target with a known front, the cosine between
+/// its front and the direction to the camera, or -1 if someone stands in the way.
+fn score(camera: &Vector3<f32>, targets: &[Pose], people: &[Pose]) -> f32 {
+    targets
+        .iter()
+        .filter_map(|t| Some((t, torso_front(t)?)))
+        .map(|(t, front)| {
+            if blocked(camera, t, people) {
+                -1.0
+            } else {
+                (camera - t.joints[ROOT])
+                    .try_normalize(1e-6)
+                    .map_or(-1.0, |d| d.dot(&front))
+            }
+        })
+        .sum()
+}
+
+/// The unvisited camera of `rig` that best sees `targets`; None if no target has a
+/// known front or every camera was visited.
+pub fn best_front_camera(
+    rig: &Rig,
+    visited: &[usize],
+    targets: &[Pose],
+    people: &[Pose],
+) -> Option<usize> {
+    if !targets.iter().any(|t| torso_front(t).is_some()) {
+        return None;
+    }
+    (0..rig.len())
+        .filter(|c| !visited.contains(c))
+        .map(|c| {
+            let centre = rig.cameras()[c].centre_mm.cast::<f32>();
+            (c, score(&centre, targets, people))
+        })
+        .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)))
+        .map(|(c, _)| c)
+}
+
+impl Policy for FrontPolicy {
+    fn name(&self) -> &'static str {
+        "front"
+    }
+
+    fn needs(&self) -> EvidenceNeed {
+        EvidenceNeed::Poses
+    }
+
+    fn decide(&mut self, s: &ViewState) -> Decision {
+        if s.visited.len() >= self.views {
+            return Decision::Stop;
+        }
+        let chosen = s.evidence.and_then(|e| match &e.pose {
+            Some(p) => {
+                best_front_camera(s.rig, s.visited, std::slice::from_ref(p.target()), e.people)
+            }
+            None => best_front_camera(s.rig, s.visited, e.people, e.people),
+        });
+        let c = chosen.unwrap_or_else(|| random_unvisited(&mut self.rng, s.rig, s.visited));
+        Decision::Next(s.rig.angles(c))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algo::skeleton::JOINTS;
+
+    /// A standing person at `root` facing `facing` (unit, horizontal) with world up
+    /// -y (Panoptic).
+    fn person(root: Vector3<f32>, facing: Vector3<f32>) -> Pose {
+        let up = Vector3::new(0.0, -1.0, 0.0);
+        let left = up.cross(&facing);
+        let mut p = Pose::missing();
+        for j in 0..JOINTS {
+            p.joints[j] = root;
+        }
+        p.joints[NECK] = root + up * 500.0;
+        p.joints[L_SHOULDER] = root + up * 480.0 + left * 180.0;
+        p.joints[R_SHOULDER] = root + up * 480.0 - left * 180.0;
+        p
+    }
+
+    #[test]
+    fn the_torso_front_is_where_the_person_faces() {
+        let f = Vector3::new(0.6, 0.0, 0.8);
+        let front = torso_front(&person(Vector3::zeros(), f)).unwrap();
+        assert!((front - f).norm() < 1e-5, "{front:?}");
+        assert!(torso_front(&Pose::missing()).is_none());
+    }
+
+    #[test]
+    fn it_flies_to_the_camera_in_front_of_the_person() {
+        let rig = Rig::panoptic_hd();
+        let root = rig.sphere().centre_mm.cast::<f32>();
+        let c7 = rig.cameras()[7].centre_mm.cast::<f32>();
+        let mut facing = c7 - root;
+        facing.y = 0.0;
+        let p = person(root, facing.normalize());
+        let got = best_front_camera(&rig, &[0], &[p], &[p]).unwrap();
+        let a = rig.angles(got).azimuth;
+        let b = rig.angles(7).azimuth;
+        let diff =
+            (a - b + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        assert!(
+            diff.abs() < 0.5,
+            "camera {got} ({a:.2} rad) for camera 7 ({b:.2} rad)"
+        );
+    }
+
+    #[test]
+    fn a_camera_whose_ray_passes_someone_else_is_avoided() {
+        let rig = Rig::panoptic_hd();
+        let root = rig.sphere().centre_mm.cast::<f32>();
+        let c7 = rig.cameras()[7].centre_mm.cast::<f32>();
+        let mut facing = c7 - root;
+        facing.y = 0.0;
+        let p = person(root, facing.normalize());
+        let free = best_front_camera(&rig, &[], &[p], &[p]).unwrap();
+        // Someone halfway to that camera, on its ray.
+        let c = rig.cameras()[free].centre_mm.cast::<f32>();
+        let blocker = person(root + (c - root) * 0.5, facing.normalize());
+        let got = best_front_camera(&rig, &[], &[p], &[p, blocker]).unwrap();
+        assert_ne!(got, free, "camera {free} is blocked");
+    }
+
+    #[test]
+    fn without_poses_it_takes_distinct_cameras_and_stops_at_k() {
+        let rig = Rig::panoptic_hd();
+        let mut p = FrontPolicy::new(3, 1);
+        let mut visited = vec![4];
+        loop {
+            let s = ViewState {
+                rig: &rig,
+                current: *visited.last().unwrap(),
+                visited: &visited,
+                evidence: None,
+                oracle: None,
+            };
+            match p.decide(&s) {
+                Decision::Next(a) => visited.push(rig.nearest_camera(a)),
+                Decision::Stop => break,
+            }
+        }
+        let mut distinct = visited.clone();
+        distinct.sort_unstable();
+        distinct.dedup();
+        assert_eq!((visited.len(), distinct.len()), (3, 3));
+    }
+}
