@@ -224,13 +224,14 @@ fn train_writes_a_policy_that_eval_scores_against_every_baseline() {
         "Pose-DRL-S fixed",
         "Rand-S",
         "Max-Azim-S",
+        "Front-S",
         "Oracle-S",
         "All-cameras-S",
     ] {
         assert!(text.contains(row), "no {row} row in:\n{text}");
     }
     let report: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    assert_eq!(report["rows"].as_array().unwrap().len(), 6);
+    assert_eq!(report["rows"].as_array().unwrap().len(), 7);
     // The wrong mode is refused by name.
     let err = eval_failure("m", &policy);
     assert_mentions(

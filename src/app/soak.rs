@@ -733,9 +733,7 @@ fn print_summary(r: &SoakReport) {
 
 /// Writes `report.json` and the memory plots into `out`.
 fn write_outputs(r: &SoakReport, out: &Path) -> anyhow::Result<()> {
-    let path = out.join("report.json");
-    std::fs::write(&path, serde_json::to_string_pretty(r)?)
-        .with_context(|| format!("writing {}", path.display()))?;
+    crate::app::outputs::write_json(&out.join("report.json"), r)?;
     let series = |f: fn(&RssSample) -> Option<Rss>, base: Option<u64>, div: f64| {
         r.samples
             .iter()
@@ -750,6 +748,7 @@ fn write_outputs(r: &SoakReport, out: &Path) -> anyhow::Result<()> {
     if r.samples.is_empty() {
         return Ok(());
     }
+    let growth = |g: Option<Growth>| g.map(|g| g.after_warmup_kib);
     crate::app::outputs::write_plot(
         &LineChart {
             title: format!(
@@ -778,19 +777,11 @@ fn write_outputs(r: &SoakReport, out: &Path) -> anyhow::Result<()> {
             series: vec![
                 Series::line(
                     "controller",
-                    series(
-                        |s| s.controller,
-                        r.controller_rss.map(|g| g.after_warmup_kib),
-                        1.0,
-                    ),
+                    series(|s| s.controller, growth(r.controller_rss), 1.0),
                 ),
                 Series::line(
                     "firmware-sim",
-                    series(
-                        |s| s.simulator,
-                        r.simulator_rss.map(|g| g.after_warmup_kib),
-                        1.0,
-                    ),
+                    series(|s| s.simulator, growth(r.simulator_rss), 1.0),
                 ),
             ],
         },
