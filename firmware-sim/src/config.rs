@@ -70,8 +70,13 @@ pub struct MavlinkConfig {
     pub system_id: u8,
     /// The autopilot's component id, 1-255. Default 1.
     pub autopilot_component: u8,
-    /// The gimbal manager's and device's component id, 1-255. Default 154.
+    /// The gimbal device's component id, 1-255 (also the manager's when
+    /// `gimbal_manager = "device"`). Default 154.
     pub gimbal_component: u8,
+    /// Where the gimbal manager runs: `"device"` (default, a MAVLink gimbal that is its
+    /// own manager at `gimbal_component`) or `"autopilot"` (the manager answers as
+    /// `autopilot_component`, as on PX4 and ArduPilot 4.3+).
+    pub gimbal_manager: GimbalManagerAt,
     /// Most peers (ground stations, companions) answered at once, 1-64. Default 8;
     /// when full, the peer heard from least recently is replaced.
     pub max_peers: usize,
@@ -94,10 +99,32 @@ impl Default for MavlinkConfig {
             system_id: 1,
             autopilot_component: 1,
             gimbal_component: 154,
+            gimbal_manager: GimbalManagerAt::Device,
             max_peers: 8,
             signing: active_pose::io::mavlink::signing::SigningMode::Off,
             signing_key: None,
             signing_link_id: 0,
+        }
+    }
+}
+
+/// Which component runs the gimbal manager (`[mavlink] gimbal_manager`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GimbalManagerAt {
+    /// The gimbal device is its own manager.
+    #[default]
+    Device,
+    /// The autopilot runs the manager; the device only moves and reports attitude.
+    Autopilot,
+}
+
+impl MavlinkConfig {
+    /// The gimbal manager's component id.
+    pub fn manager_component(&self) -> u8 {
+        match self.gimbal_manager {
+            GimbalManagerAt::Device => self.gimbal_component,
+            GimbalManagerAt::Autopilot => self.autopilot_component,
         }
     }
 }
@@ -683,6 +710,18 @@ mod tests {
         Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../config")
             .join(name)
+    }
+
+    #[test]
+    fn gimbal_manager_defaults_to_the_device_and_parses_autopilot() {
+        let m = MavlinkConfig::default();
+        assert_eq!(
+            (m.gimbal_manager, m.manager_component()),
+            (GimbalManagerAt::Device, 154)
+        );
+        let m: MavlinkConfig = toml::from_str("gimbal_manager = \"autopilot\"\n").unwrap();
+        assert_eq!(m.manager_component(), 1);
+        assert!(toml::from_str::<MavlinkConfig>("gimbal_manager = \"camera\"\n").is_err());
     }
 
     #[test]

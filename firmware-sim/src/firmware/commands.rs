@@ -48,15 +48,27 @@ impl From<&COMMAND_INT_DATA> for Command {
 }
 
 impl Firmware {
+    /// Whether a command is for the gimbal manager: configure, pitch-yaw, or a request
+    /// for GIMBAL_MANAGER_INFORMATION (280) or GIMBAL_MANAGER_STATUS (281).
+    fn is_manager_command(c: &Command) -> bool {
+        match c.command {
+            MavCmd::MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE
+            | MavCmd::MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW => true,
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => matches!(Self::requested_id(c), Some(280 | 281)),
+            _ => false,
+        }
+    }
+
     /// The component a broadcast (target 0) command goes to.
     fn default_component(&self, c: &Command) -> u8 {
         let (_, ap, gc) = self.ids();
         let gimbal_message = matches!(c.params[0] as u32, 280..=288);
-        match c.command {
-            MavCmd::MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE
-            | MavCmd::MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW => gc,
-            MavCmd::MAV_CMD_REQUEST_MESSAGE if gimbal_message => gc,
-            _ => ap,
+        if Self::is_manager_command(c) {
+            self.cfg.mavlink.manager_component()
+        } else if c.command == MavCmd::MAV_CMD_REQUEST_MESSAGE && gimbal_message {
+            gc
+        } else {
+            ap
         }
     }
 
@@ -84,8 +96,18 @@ impl Firmware {
                 return;
             }
         };
-        let (result, reply) = if component == gc {
-            self.gimbal_command(now_ns, header, sender, &c)
+        let manager = self.cfg.mavlink.manager_component();
+        let for_manager = Self::is_manager_command(&c);
+        let (result, reply) = if (component == manager && for_manager) || component == gc {
+            if component == gc && gc != manager && for_manager {
+                // A gimbal device whose manager runs on the autopilot.
+                match c.command {
+                    MavCmd::MAV_CMD_REQUEST_MESSAGE => (MavResult::MAV_RESULT_DENIED, None),
+                    _ => (MavResult::MAV_RESULT_UNSUPPORTED, None),
+                }
+            } else {
+                self.gimbal_command(now_ns, header, sender, &c)
+            }
         } else {
             self.autopilot_command(now_ns, &c)
         };
@@ -264,6 +286,55 @@ mod tests {
             ack_of(&out).1,
             MavResult::MAV_RESULT_DENIED,
             "the rig has no local position"
+        );
+    }
+
+    #[test]
+    fn an_autopilot_manager_answers_as_the_autopilot_and_the_device_denies() {
+        let mut fw = firmware("sim-gimbal.toml");
+        fw.cfg.mavlink.gimbal_manager = crate::config::GimbalManagerAt::Autopilot;
+        let mut out = Sent::default();
+        fw.handle(S, &from(1, 191), &request(1, 280), &mut out);
+        assert_eq!(ack_of(&out).1, MavResult::MAV_RESULT_ACCEPTED);
+        let MavMessage::GIMBAL_MANAGER_INFORMATION(info) = &out.0[1].1 else {
+            panic!("{:?}", out.0[1])
+        };
+        assert_eq!((out.0[1].0, info.gimbal_device_id), (1, 154));
+        let mut out = Sent::default();
+        fw.handle(S, &from(1, 191), &request(154, 280), &mut out);
+        assert_eq!(ack_of(&out), (154, MavResult::MAV_RESULT_DENIED, 1, 191));
+        let mut out = Sent::default();
+        fw.handle(S, &from(1, 191), &request(154, 283), &mut out);
+        assert_eq!(
+            ack_of(&out).1,
+            MavResult::MAV_RESULT_ACCEPTED,
+            "device info"
+        );
+        let configure = |component| {
+            command(
+                component,
+                MavCmd::MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
+                [-2.0, -2.0, -1.0, -1.0, 0.0, 0.0, 0.0],
+            )
+        };
+        let mut out = Sent::default();
+        fw.handle(S, &from(1, 191), &configure(154), &mut out);
+        assert_eq!(ack_of(&out).1, MavResult::MAV_RESULT_UNSUPPORTED);
+        let mut out = Sent::default();
+        fw.handle(S, &from(1, 191), &configure(1), &mut out);
+        assert_eq!(ack_of(&out), (1, MavResult::MAV_RESULT_ACCEPTED, 1, 191));
+        assert!(matches!(
+            out.0[1],
+            (1, MavMessage::GIMBAL_MANAGER_STATUS(_))
+        ));
+        let mut out = Sent::default();
+        fw.telemetry(2 * S, &mut out);
+        assert!(out.0.iter().any(|(c, m)| *c == 1
+            && matches!(m, MavMessage::GIMBAL_MANAGER_STATUS(s) if s.primary_control_compid == 191)));
+        assert!(
+            out.0
+                .iter()
+                .all(|(c, m)| !matches!(m, MavMessage::GIMBAL_MANAGER_STATUS(_)) || *c == 1)
         );
     }
 

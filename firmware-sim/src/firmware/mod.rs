@@ -19,6 +19,9 @@
 //!   recorded as ignored; the command gets MAV_RESULT_NOT_IN_CONTROL). A malformed
 //!   attitude (quaternion not unit, a roll the gimbal has no axis for) is recorded as
 //!   ignored and counted.
+//! - `[mavlink] gimbal_manager = "autopilot"` moves the gimbal manager to the autopilot's
+//!   component (PX4, ArduPilot 4.3+): GIMBAL_MANAGER_INFORMATION and _STATUS, configure
+//!   and the setpoints are then the autopilot's, and the gimbal denies them.
 //! - Unknown commands get MAV_RESULT_UNSUPPORTED, malformed parameters
 //!   MAV_RESULT_DENIED, requests for messages a component does not produce DENIED.
 //!   Commands for other systems or for components that do not exist get no answer,

@@ -31,7 +31,8 @@ impl Firmware {
             flags: s.flags.bits(),
             gimbal_device_id: s.gimbal_device_id,
         };
-        let addressed = self.addressed(s.target_system, s.target_component, gc)
+        let manager = self.cfg.mavlink.manager_component();
+        let addressed = self.addressed(s.target_system, s.target_component, manager)
             && (s.gimbal_device_id == 0 || s.gimbal_device_id == gc);
         let setpoint = Setpoint::GimbalPitchYaw(values);
         self.gimbal_setpoint(now_ns, header, sender, setpoint, addressed, None);
@@ -47,7 +48,8 @@ impl Firmware {
         s: &GIMBAL_MANAGER_SET_ATTITUDE_DATA,
     ) {
         let gc = self.cfg.mavlink.gimbal_component;
-        let addressed = self.addressed(s.target_system, s.target_component, gc)
+        let manager = self.cfg.mavlink.manager_component();
+        let addressed = self.addressed(s.target_system, s.target_component, manager)
             && (s.gimbal_device_id == 0 || s.gimbal_device_id == gc);
         let heading = self.drone.as_ref().map_or(0.0, |d| d.yaw().angle());
         let (values, malformed) = attitude_values(s, heading, self.gimbal.yaw().angle());

@@ -67,7 +67,8 @@ impl Firmware {
             out.send(gc, &gimbal_heartbeat());
         }
         if self.streams.gimbal_status.due(now_ns) {
-            out.send(gc, &self.gimbal_manager_status(now_ns));
+            let manager = self.cfg.mavlink.manager_component();
+            out.send(manager, &self.gimbal_manager_status(now_ns));
         }
         if self.streams.gimbal_attitude.due(now_ns) {
             out.send(gc, &self.gimbal_attitude_status(&pose));
