@@ -15,7 +15,7 @@
 //! polling, with a wall-clock watchdog that fails the test with what it was waiting
 //! for. Child processes are killed when a test fails (the `Sim` guard's `Drop`).
 
-use active_pose::io::mavlink::{LinkConfig, MavlinkLink, VehicleState, px4};
+use active_pose::io::mavlink::{LinkConfig, MavlinkLink, VehicleState, choose_gimbal_manager, px4};
 use active_pose::platform::clock::{Clock, ScaledClock};
 use mavlink::dialects::common::{MavCmd, MavProtocolCapability, MavResult, MavState, MavType};
 use nalgebra::Vector3;
@@ -49,12 +49,25 @@ struct Sim {
 impl Sim {
     /// Starts `config/<config>` on a free loopback port.
     fn start(config: &str, name: &str) -> Sim {
+        Self::start_with_manager(config, name, "device")
+    }
+
+    /// Starts `config/<config>` with `[mavlink] gimbal_manager = arrangement`.
+    fn start_with_manager(config: &str, name: &str, arrangement: &str) -> Sim {
         let dir =
             std::env::temp_dir().join(format!("active-pose-hil-{}-{name}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("temp dir");
-        let config = Path::new(env!("CARGO_MANIFEST_DIR"))
+        let shipped = Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("config")
             .join(config);
+        let text = std::fs::read_to_string(&shipped)
+            .expect("shipped sim config")
+            .replace(
+                "gimbal_manager = \"device\"",
+                &format!("gimbal_manager = \"{arrangement}\""),
+            );
+        let config = dir.join(config);
+        std::fs::write(&config, text).expect("writing the sim config");
         // The port is free when probed; if another process takes it before the sim
         // binds it, the sim exits at once and we try another.
         for _ in 0..5 {
@@ -168,6 +181,8 @@ struct Client {
     state: VehicleState,
     clock: ScaledClock,
     next_heartbeat_ns: u64,
+    /// The gimbal manager's component, as discovered.
+    manager: u8,
 }
 
 impl Client {
@@ -185,9 +200,32 @@ impl Client {
             state,
             clock: ScaledClock::new(TIME_SCALE).expect("scale"),
             next_heartbeat_ns: 0,
+            manager: 0,
         };
         client.pump();
+        client.manager = client.discover_gimbal_manager();
         client
+    }
+
+    /// Discovers the gimbal manager as `connect` does (asks components 1 and 154,
+    /// half a simulated second for a second answer, then the choice) and uses it.
+    fn discover_gimbal_manager(&mut self) -> u8 {
+        self.run_until(
+            "GIMBAL_MANAGER_INFORMATION from component 1 or 154",
+            SIM_S,
+            |l, _| {
+                for c in [1, 154] {
+                    l.request_message(c, GIMBAL_MANAGER_INFORMATION).unwrap();
+                }
+            },
+            |s, _| !s.gimbal_managers.is_empty(),
+        );
+        let until = self.now() + SIM_S / 2;
+        self.wait_for("other gimbal managers", |_, now| now >= until);
+        let m = choose_gimbal_manager(&self.state.gimbal_managers, 154, 1).expect("a manager");
+        self.link.use_gimbal_manager(m.component);
+        self.state.use_gimbal_manager(m.component);
+        m.component
     }
 
     fn now(&self) -> u64 {
@@ -336,8 +374,26 @@ fn gimbal_sim_is_discovered_like_an_autopilot_with_a_gimbal_manager() {
 
 #[test]
 fn gimbal_control_is_taken_streamed_to_convergence_and_released() {
-    let sim = Sim::start("sim-gimbal.toml", "control");
+    take_stream_and_release("device", 154);
+}
+
+/// PX4 and ArduPilot: the manager answers as the autopilot, the device stays at 154.
+#[test]
+fn a_gimbal_manager_on_the_autopilot_is_discovered_and_flown() {
+    take_stream_and_release("autopilot", 1);
+}
+
+/// Discovers the manager of firmware-sim's `arrangement` (expected at `manager`), takes
+/// control, points the gimbal twice and releases it.
+fn take_stream_and_release(arrangement: &str, manager: u8) {
+    let sim = Sim::start_with_manager(
+        "sim-gimbal.toml",
+        &format!("control-{arrangement}"),
+        arrangement,
+    );
     let mut c = Client::connect(&sim, 1, 191);
+    assert_eq!(c.manager, manager);
+    assert_eq!(c.state.gimbal_manager.unwrap().gimbal_device_id, 154);
     c.wait_for("the gimbal manager's status", |s, _| {
         s.gimbal_manager_status.is_some()
     });

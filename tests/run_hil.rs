@@ -8,19 +8,42 @@ use std::process::{Command, Stdio};
 
 #[test]
 fn run_flies_the_configured_vehicle_from_its_config_file() {
-    let dir = std::env::temp_dir().join(format!("ap-run-hil-{}", std::process::id()));
+    fly_the_shipped_gimbal_config("device", 154);
+}
+
+/// PX4 and ArduPilot run the gimbal manager on the autopilot: the shipped config finds
+/// it there by itself.
+#[test]
+fn run_discovers_a_gimbal_manager_on_the_autopilot() {
+    fly_the_shipped_gimbal_config("autopilot", 1);
+}
+
+/// `run` with the shipped config/gimbal.toml (no `gimbal_component`) against
+/// firmware-sim with `[mavlink] gimbal_manager = arrangement`: two active-views, and
+/// the log names the manager's component.
+fn fly_the_shipped_gimbal_config(arrangement: &str, manager: u8) {
+    let name = format!("ap-run-hil-{}-{arrangement}", std::process::id());
+    let dir = std::env::temp_dir().join(&name);
     std::fs::create_dir_all(&dir).unwrap();
     let port = std::net::UdpSocket::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
         .unwrap()
         .port();
-    let prefix = format!("ap-run-hil-{}", std::process::id());
+    let prefix = name;
     let root = env!("CARGO_MANIFEST_DIR");
+    let sim_text = std::fs::read_to_string(format!("{root}/config/sim-gimbal.toml"))
+        .unwrap()
+        .replace(
+            "gimbal_manager = \"device\"",
+            &format!("gimbal_manager = \"{arrangement}\""),
+        );
+    let sim_cfg = dir.join("sim-gimbal.toml");
+    std::fs::write(&sim_cfg, sim_text).unwrap();
     let sim = Command::new(common::sim_binary())
+        .arg("--config")
+        .arg(&sim_cfg)
         .args([
-            "--config",
-            &format!("{root}/config/sim-gimbal.toml"),
             "--time-scale",
             "3",
             "--endpoint",
@@ -60,16 +83,19 @@ fn run_flies_the_configured_vehicle_from_its_config_file() {
             "--config",
         ])
         .arg(&cfg)
+        .env("RUST_LOG", "active_pose=info")
+        .env("NO_COLOR", "1")
         .output()
         .unwrap();
     // SAFETY: kill(2) on our own child's pid.
     unsafe { libc::kill(sim.id() as libc::pid_t, libc::SIGTERM) };
     let sim_out = sim.wait_with_output().unwrap();
     let sim_log = String::from_utf8_lossy(&sim_out.stderr);
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "run failed: {log}");
     assert!(
-        out.status.success(),
-        "run failed: {}",
-        String::from_utf8_lossy(&out.stderr)
+        log.contains("gimbal manager found") && log.contains(&format!("component={manager} ")),
+        "{log}"
     );
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let c = &summary["counters"];
@@ -326,6 +352,7 @@ fn run_brings_the_drone_back_to_offboard_after_a_stall_put_it_in_hold() {
         .args(["run", "--json", "--config"])
         .arg(&cfg)
         .env("RUST_LOG", "active_pose=info")
+        .env("NO_COLOR", "1")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()

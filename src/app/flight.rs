@@ -7,7 +7,7 @@ use crate::algo::policy::{MaxAzimPolicy, Policy, RandomPolicy};
 use crate::algo::rig::{Rig, ViewAngles};
 use crate::app::config::{ControllerConfig, PolicyKind, VehicleKind};
 use crate::io::loop_io::{IceoryxObservations, OutputThread};
-use crate::io::mavlink::{LinkConfig, MavlinkLink};
+use crate::io::mavlink::{LinkConfig, MavlinkLink, choose_gimbal_manager};
 use crate::io::transport::Transport;
 use crate::io::vehicle_io::{MavlinkDrone, MavlinkGimbal};
 use crate::platform::clock::{Clock, LoopNs};
@@ -83,17 +83,7 @@ pub fn connect(
         "the vehicle's heartbeat",
         |g| g.state().autopilot_heartbeat.is_some(),
     )?;
-    // 280 = GIMBAL_MANAGER_INFORMATION.
-    let _ = gimbal
-        .link_mut()
-        .request_message(link_cfg.gimbal_component, 280);
-    wait_for(
-        &mut gimbal,
-        clock,
-        startup,
-        "GIMBAL_MANAGER_INFORMATION",
-        |g| g.state().gimbal_manager.is_some(),
-    )?;
+    discover_gimbal_manager(&mut gimbal, link_cfg, clock, startup)?;
     let _ = gimbal.link_mut().take_gimbal_control();
     wait_for(&mut gimbal, clock, startup, "gimbal control", |g| {
         g.state().in_gimbal_control()
@@ -301,6 +291,85 @@ pub fn first_camera(policy_seed: u64, scene_seed: u32, rig: &Rig) -> usize {
         as usize
 }
 
+/// How long discovery waits, after the first GIMBAL_MANAGER_INFORMATION, for other
+/// managers to answer before choosing.
+const DISCOVERY_SETTLE: Duration = Duration::from_millis(500);
+
+/// The components asked for GIMBAL_MANAGER_INFORMATION: the configured
+/// `gimbal_component` alone, or else the autopilot, component 154 and the gimbal device.
+pub fn gimbal_manager_candidates(link_cfg: &LinkConfig) -> Vec<u8> {
+    if let Some(c) = link_cfg.gimbal_component {
+        return vec![c];
+    }
+    let mut asked = vec![link_cfg.target_component];
+    for c in [GIMBAL_COMPONENT, link_cfg.gimbal_device_component] {
+        if !asked.contains(&c) {
+            asked.push(c);
+        }
+    }
+    asked
+}
+
+/// MAV_COMP_ID_GIMBAL, where a MAVLink gimbal (and its manager) usually is.
+const GIMBAL_COMPONENT: u8 = 154;
+
+/// Finds the gimbal manager and commands it from then on: asks the candidates
+/// ([`gimbal_manager_candidates`]) for GIMBAL_MANAGER_INFORMATION every second,
+/// accepts it from any component of the vehicle, and [`DISCOVERY_SETTLE`] after the
+/// first answer picks one with [`choose_gimbal_manager`] (a configured
+/// `gimbal_component` is used as soon as it answers).
+pub fn discover_gimbal_manager(
+    gimbal: &mut MavlinkGimbal,
+    link_cfg: &LinkConfig,
+    clock: &dyn Clock,
+    timeout: Duration,
+) -> anyhow::Result<()> {
+    const GIMBAL_MANAGER_INFORMATION: u32 = 280;
+    let asked = gimbal_manager_candidates(link_cfg);
+    let mut next_ask = Instant::now();
+    let mut first_heard = None;
+    let mut chosen = None;
+    let names: Vec<String> = asked.iter().map(u8::to_string).collect();
+    let what = format!(
+        "GIMBAL_MANAGER_INFORMATION (asked of component {})",
+        names.join(" and ")
+    );
+    wait_for(gimbal, clock, timeout, &what, |g| {
+        if Instant::now() >= next_ask {
+            for &c in &asked {
+                let _ = g.link_mut().request_message(c, GIMBAL_MANAGER_INFORMATION);
+            }
+            next_ask = Instant::now() + Duration::from_secs(1);
+        }
+        let heard = &g.state().gimbal_managers;
+        if let Some(c) = link_cfg.gimbal_component {
+            chosen = heard.get(c).map(Ok);
+        } else if !heard.is_empty()
+            && first_heard.get_or_insert_with(Instant::now).elapsed() >= DISCOVERY_SETTLE
+        {
+            chosen = Some(choose_gimbal_manager(
+                heard,
+                link_cfg.gimbal_device_component,
+                link_cfg.target_component,
+            ));
+        }
+        chosen.is_some()
+    })?;
+    let manager = match chosen {
+        Some(Ok(m)) => m,
+        Some(Err(e)) => bail!("choosing the gimbal manager: {e}"),
+        None => bail!("no gimbal manager was chosen"),
+    };
+    tracing::info!(
+        component = manager.component,
+        gimbal_device_id = manager.gimbal_device_id,
+        configured = link_cfg.gimbal_component.is_some(),
+        "gimbal manager found"
+    );
+    gimbal.use_gimbal_manager(manager.component);
+    Ok(())
+}
+
 /// Services the link until `done` holds or `timeout` (real time) passes. The timeout's
 /// error says how many frames the signature checks rejected, if any (a wrong key).
 pub fn wait_for(
@@ -308,7 +377,7 @@ pub fn wait_for(
     clock: &dyn Clock,
     timeout: Duration,
     what: &str,
-    mut done: impl FnMut(&MavlinkGimbal) -> bool,
+    mut done: impl FnMut(&mut MavlinkGimbal) -> bool,
 ) -> anyhow::Result<()> {
     let t0 = Instant::now();
     while !done(gimbal) {

@@ -53,6 +53,12 @@ impl MavlinkGimbal {
         &self.state
     }
 
+    /// Commands the gimbal manager at `component` and takes its status and limits.
+    pub fn use_gimbal_manager(&mut self, component: u8) {
+        self.link.use_gimbal_manager(component);
+        self.state.use_gimbal_manager(component);
+    }
+
     /// The link (for start-up and shutdown commands outside the loop).
     pub fn link_mut(&mut self) -> &mut crate::io::mavlink::MavlinkLink {
         &mut self.link

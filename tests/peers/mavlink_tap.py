@@ -101,6 +101,7 @@ def main():
     ids_seen = {}
     heartbeats, setpoints = [], []
     manager_info = None
+    manager_component = None
     first_setpoint = None
     start = time.monotonic()
     while True:
@@ -147,6 +148,7 @@ def main():
                 for m in veh_parser.parse(data):
                     if m.get_msgId() == MSG.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION:
                         manager_info = m
+                        manager_component = m.get_srcComponent()
 
     window = args.seconds
     report = {
@@ -201,7 +203,8 @@ def main():
             assert m.flags == GIMBAL_FLAGS, f"flags {m.flags}, expected {GIMBAL_FLAGS}: {m}"
             assert (m.target_system, m.target_component) == (
                 link["target_system"],
-                link["gimbal_component"],
+                # The configured manager, or else the one that answered (discovery).
+                link.get("gimbal_component", manager_component),
             ), m
             assert m.gimbal_device_id == 0, m
             assert math.isnan(m.pitch_rate) and math.isnan(m.yaw_rate), f"rates not NaN: {m}"

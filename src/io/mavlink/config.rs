@@ -32,9 +32,11 @@ pub struct LinkConfig {
     /// The autopilot's component id, 1-255. Default 1 (`MAV_COMP_ID_AUTOPILOT1`).
     pub target_component: u8,
     /// The gimbal manager's component id, 1-255: where gimbal commands and setpoints
-    /// go. Default 154 (`MAV_COMP_ID_GIMBAL`, firmware-sim's combined manager and
-    /// device); PX4 implements the manager in the autopilot, so use 1 there.
-    pub gimbal_component: u8,
+    /// go. Default unset: the manager is discovered (asked of the autopilot and of
+    /// component 154; see [`choose_gimbal_manager`](super::choose_gimbal_manager)).
+    /// When set, only that component is asked and used.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gimbal_component: Option<u8>,
     /// The gimbal device's component id, 1-255: the sender of
     /// GIMBAL_DEVICE_ATTITUDE_STATUS. Default 154 (`MAV_COMP_ID_GIMBAL`).
     pub gimbal_device_component: u8,
@@ -68,7 +70,7 @@ impl Default for LinkConfig {
             component_id: MavComponent::MAV_COMP_ID_ONBOARD_COMPUTER as u8,
             target_system: 1,
             target_component: MavComponent::MAV_COMP_ID_AUTOPILOT1 as u8,
-            gimbal_component: MavComponent::MAV_COMP_ID_GIMBAL as u8,
+            gimbal_component: None,
             gimbal_device_component: MavComponent::MAV_COMP_ID_GIMBAL as u8,
             heartbeat_timeout_s: 3.0,
             max_messages_per_poll: 64,
@@ -116,7 +118,7 @@ impl LinkConfig {
             ("component_id", self.component_id),
             ("target_system", self.target_system),
             ("target_component", self.target_component),
-            ("gimbal_component", self.gimbal_component),
+            ("gimbal_component", self.gimbal_component.unwrap_or(1)),
             ("gimbal_device_component", self.gimbal_device_component),
         ];
         for (key, id) in ids {
@@ -131,7 +133,7 @@ impl LinkConfig {
         if self.system_id == self.target_system
             && [
                 self.target_component,
-                self.gimbal_component,
+                self.gimbal_component.unwrap_or(self.target_component),
                 self.gimbal_device_component,
             ]
             .contains(&self.component_id)
@@ -187,7 +189,7 @@ impl LinkConfig {
             own_component: self.component_id,
             vehicle_system: self.target_system,
             autopilot_component: self.target_component,
-            gimbal_manager_component: self.gimbal_component,
+            gimbal_manager_component: self.gimbal_component.unwrap_or(0),
             gimbal_device_component: self.gimbal_device_component,
         }
     }
@@ -204,7 +206,7 @@ pub struct LinkIds {
     pub vehicle_system: u8,
     /// The autopilot's component id.
     pub autopilot_component: u8,
-    /// The gimbal manager's component id.
+    /// The gimbal manager's component id; 0 until discovered.
     pub gimbal_manager_component: u8,
     /// The gimbal device's component id.
     pub gimbal_device_component: u8,
@@ -213,7 +215,7 @@ pub struct LinkIds {
 impl LinkIds {
     pub(super) fn is_vehicle_component(&self, component: u8) -> bool {
         component == self.autopilot_component
-            || component == self.gimbal_manager_component
+            || (component == self.gimbal_manager_component && component != 0)
             || component == self.gimbal_device_component
     }
 }
@@ -229,8 +231,9 @@ mod tests {
         assert_eq!((c.system_id, c.component_id), (1, 191));
         assert_eq!(
             (c.target_system, c.target_component, c.gimbal_component),
-            (1, 1, 154)
+            (1, 1, None)
         );
+        assert_eq!(c.ids().gimbal_manager_component, 0, "discovered");
         assert_eq!(c.heartbeat_timeout_ns(), 3_000_000_000);
         c.validate().unwrap();
     }
@@ -247,7 +250,7 @@ mod tests {
             ),
             (|c| c.endpoint = "serial:/dev/ttyACM0:0".into(), "endpoint"),
             (|c| c.system_id = 0, "system_id"),
-            (|c| c.gimbal_component = 0, "gimbal_component"),
+            (|c| c.gimbal_component = Some(0), "gimbal_component"),
             (|c| c.component_id = 154, "component_id"),
             (|c| c.heartbeat_timeout_s = f64::NAN, "heartbeat_timeout_s"),
         ];
@@ -267,8 +270,10 @@ mod tests {
     fn config_parses_from_toml_and_refuses_unknown_keys() {
         let c: LinkConfig = toml::from_str("endpoint = \"serial:/dev/ttyACM0:921600\"\n").unwrap();
         assert_eq!(c.endpoint, "serial:/dev/ttyACM0:921600");
-        assert_eq!(c.gimbal_device_component, 154);
+        assert_eq!((c.gimbal_device_component, c.gimbal_component), (154, None));
         c.validate().unwrap();
+        let c: LinkConfig = toml::from_str("gimbal_component = 1\n").unwrap();
+        assert_eq!(c.ids().gimbal_manager_component, 1);
         assert!(toml::from_str::<LinkConfig>("sysid = 3\n").is_err());
     }
 

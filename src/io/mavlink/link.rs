@@ -188,6 +188,13 @@ impl MavlinkLink {
         self.ids
     }
 
+    /// Sends gimbal commands and setpoints to the manager at `component` from now on.
+    /// Its acknowledgements are received when it is the autopilot, the gimbal device or
+    /// the configured `gimbal_component`.
+    pub fn use_gimbal_manager(&mut self, component: u8) {
+        self.ids.gimbal_manager_component = component;
+    }
+
     /// Applies the queued messages to `state`, oldest first, at most
     /// `max_messages_per_poll` of them, without blocking or allocating; messages still
     /// queued at the budget are left for the next poll and counted as

@@ -23,6 +23,7 @@
 mod builders;
 mod config;
 mod counters;
+mod discovery;
 mod error;
 mod framing;
 mod gimbal_angles;
@@ -38,6 +39,9 @@ mod vehicle_state;
 pub use builders::POSITION_VELOCITY_YAW_TYPE_MASK;
 pub use config::{LinkConfig, LinkConfigError, LinkIds};
 pub use counters::LinkCounters;
+pub use discovery::{
+    GimbalManagers, MAX_GIMBAL_MANAGERS, ManagerChoiceError, choose_gimbal_manager,
+};
 pub use error::{LinkError, SendError};
 pub use framing::{DatagramFrames, FrameReject, Framed, MAX_FRAME_LEN, StreamFrames};
 pub use gimbal_angles::{

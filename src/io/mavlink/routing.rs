@@ -22,13 +22,19 @@ pub enum DropReason {
 }
 
 /// Decides whether a received message is for the control loop: it must come from the
-/// configured vehicle system and one of its configured components, and a COMMAND_ACK
+/// configured vehicle system and one of its configured components (gimbal manager
+/// messages from any of its components), and a COMMAND_ACK
 /// must be addressed to us (or broadcast, 0). Pure; used by the receive thread.
 pub fn classify(ids: &LinkIds, header: &MavHeader, msg: &MavMessage) -> Result<(), DropReason> {
     if header.system_id != u32::from(ids.vehicle_system) {
         return Err(DropReason::ForeignSystem);
     }
-    if !ids.is_vehicle_component(header.component_id) {
+    // Any component of the vehicle may be a gimbal manager (discovery).
+    let manager_message = matches!(
+        msg,
+        MavMessage::GIMBAL_MANAGER_INFORMATION(_) | MavMessage::GIMBAL_MANAGER_STATUS(_)
+    );
+    if !manager_message && !ids.is_vehicle_component(header.component_id) {
         return Err(DropReason::ForeignComponent);
     }
     if let MavMessage::COMMAND_ACK(_) = msg {
@@ -129,6 +135,9 @@ mod tests {
             classify(&ids, &from(100), &hb),
             Err(DropReason::ForeignComponent)
         );
+        // Any component of the vehicle may be a gimbal manager.
+        let info = M::GIMBAL_MANAGER_INFORMATION(Default::default());
+        assert_eq!(classify(&ids, &from(100), &info), Ok(()));
         let foreign = MavHeader {
             system_id: 2,
             ..from(1)

@@ -10,8 +10,12 @@ use super::signing::{Signer, SigningKey, SigningMode, SigningSettings};
 use mavlink::dialects::common::MavMessage;
 use mavlink::{MAVLinkV2MessageRaw, MavHeader};
 
+/// The default config's ids with the gimbal manager at 154 chosen.
 pub(super) fn ids() -> LinkIds {
-    LinkConfig::default().ids()
+    LinkIds {
+        gimbal_manager_component: 154,
+        ..LinkConfig::default().ids()
+    }
 }
 
 pub(super) fn from(component: u8) -> MavHeader {

@@ -7,6 +7,7 @@
 //! ignored.
 
 use super::config::LinkIds;
+use super::discovery::GimbalManagers;
 use super::gimbal_angles::{pitch_yaw_from_quaternion, rates_from_angular_velocity};
 use super::px4;
 use mavlink::MavHeader;
@@ -65,6 +66,8 @@ pub struct AutopilotVersion {
 pub struct GimbalManagerInfo {
     /// When it was applied (ns).
     pub received_ns: u64,
+    /// The manager's component id (the sender).
+    pub component: u8,
     /// Capability flags.
     pub cap_flags: GimbalManagerCapFlags,
     /// Lowest pitch, rad (positive up).
@@ -185,8 +188,11 @@ pub struct VehicleState {
     pub gimbal_heartbeat: Option<Heartbeat>,
     /// Last AUTOPILOT_VERSION.
     pub autopilot_version: Option<AutopilotVersion>,
-    /// Last GIMBAL_MANAGER_INFORMATION (the gimbal's limits).
+    /// Last GIMBAL_MANAGER_INFORMATION of the gimbal manager in use (the gimbal's
+    /// limits); None until one is chosen ([`Self::use_gimbal_manager`]).
     pub gimbal_manager: Option<GimbalManagerInfo>,
+    /// Every gimbal manager heard from (discovery).
+    pub gimbal_managers: GimbalManagers,
     /// Last GIMBAL_MANAGER_STATUS.
     pub gimbal_manager_status: Option<GimbalManagerStatus>,
     /// Last GIMBAL_DEVICE_ATTITUDE_STATUS.
@@ -208,12 +214,20 @@ impl VehicleState {
             gimbal_heartbeat: None,
             autopilot_version: None,
             gimbal_manager: None,
+            gimbal_managers: GimbalManagers::default(),
             gimbal_manager_status: None,
             gimbal_attitude: None,
             local_position: None,
             attitude: None,
             last_ack: None,
         }
+    }
+
+    /// Commands and takes status and limits from the gimbal manager at `component`
+    /// from now on (its information, if already heard, becomes the limits).
+    pub fn use_gimbal_manager(&mut self, component: u8) {
+        self.ids.gimbal_manager_component = component;
+        self.gimbal_manager = self.gimbal_managers.get(component);
     }
 
     /// Whether the autopilot's last HEARTBEAT is at most `timeout_ns` old at `now_ns`
@@ -246,8 +260,8 @@ impl VehicleState {
             MavMessage::AUTOPILOT_VERSION(v) if from == ids.autopilot_component => {
                 self.apply_autopilot_version(v, now_ns)
             }
-            MavMessage::GIMBAL_MANAGER_INFORMATION(g) if from == ids.gimbal_manager_component => {
-                self.apply_gimbal_manager_information(g, now_ns)
+            MavMessage::GIMBAL_MANAGER_INFORMATION(g) => {
+                self.apply_gimbal_manager_information(from, g, now_ns)
             }
             MavMessage::GIMBAL_MANAGER_STATUS(s) if from == ids.gimbal_manager_component => {
                 self.apply_gimbal_manager_status(s, now_ns)
@@ -296,10 +310,11 @@ impl VehicleState {
         Applied::Updated
     }
 
-    /// GIMBAL_MANAGER_INFORMATION of the manager: limits not finite or with min > max
-    /// are invalid.
+    /// GIMBAL_MANAGER_INFORMATION of any manager (remembered for discovery; the limits
+    /// of the one in use): limits not finite or with min > max are invalid.
     fn apply_gimbal_manager_information(
         &mut self,
+        from: u8,
         g: &GIMBAL_MANAGER_INFORMATION_DATA,
         now_ns: u64,
     ) -> Applied {
@@ -310,15 +325,20 @@ impl VehicleState {
         if g.pitch_min > g.pitch_max || g.yaw_min > g.yaw_max {
             return Applied::Invalid("GIMBAL_MANAGER_INFORMATION min above max");
         }
-        self.gimbal_manager = Some(GimbalManagerInfo {
+        let info = GimbalManagerInfo {
             received_ns: now_ns,
+            component: from,
             cap_flags: g.cap_flags,
             pitch_min_rad: f64::from(g.pitch_min),
             pitch_max_rad: f64::from(g.pitch_max),
             yaw_min_rad: f64::from(g.yaw_min),
             yaw_max_rad: f64::from(g.yaw_max),
             gimbal_device_id: g.gimbal_device_id,
-        });
+        };
+        self.gimbal_managers.record(info);
+        if from == self.ids.gimbal_manager_component {
+            self.gimbal_manager = Some(info);
+        }
         Applied::Updated
     }
 
@@ -436,6 +456,7 @@ fn yaw_frame(flags: GimbalDeviceFlags) -> YawFrame {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::io::mavlink::LinkConfig;
     use crate::io::mavlink::builders::heartbeat_message;
     use crate::io::mavlink::test_support::{from, ids};
     use crate::io::mavlink::{angular_velocity_from_rates, quaternion_from_pitch_yaw};
@@ -528,8 +549,20 @@ mod tests {
             9,
             "bad messages keep the old limits"
         );
-        // The manager's information from a component that is not the manager is ignored.
-        assert_eq!(s.apply(&from(1), &info(-1.0, 0.2), 12), Applied::Unhandled);
+        // Another manager's information is remembered, not taken as the limits.
+        assert_eq!(s.apply(&from(1), &info(-1.0, 0.2), 12), Applied::Updated);
+        assert_eq!(s.gimbal_manager.unwrap().received_ns, 9);
+        assert_eq!(s.gimbal_managers.len(), 2);
+        assert_eq!(
+            s.gimbal_managers.get(1).unwrap().pitch_max_rad,
+            0.2f32 as f64
+        );
+        // Until one is chosen, none gives the limits.
+        let mut d = VehicleState::new(LinkConfig::default().ids());
+        d.apply(&from(1), &info(-1.0, 0.2), 1);
+        assert!(d.gimbal_manager.is_none() && d.gimbal_managers.get(1).is_some());
+        d.use_gimbal_manager(1);
+        assert_eq!(d.gimbal_manager.unwrap().component, 1);
     }
 
     #[test]
@@ -552,6 +585,12 @@ mod tests {
         s.apply(&from(154), &status(255, 190), 2);
         assert!(!s.in_gimbal_control());
         assert_eq!(s.gimbal_manager_status.unwrap().primary, (255, 190));
+        // Only the chosen manager's status counts.
+        assert_eq!(s.apply(&from(1), &status(1, 191), 3), Applied::Unhandled);
+        assert!(!s.in_gimbal_control());
+        s.use_gimbal_manager(1);
+        s.apply(&from(1), &status(1, 191), 4);
+        assert!(s.in_gimbal_control());
     }
 
     #[test]
