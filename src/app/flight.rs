@@ -494,3 +494,18 @@ fn enter_offboard(
         clock.sleep_until(now + 50_000_000);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn discovery_asks_the_autopilot_and_154_unless_a_manager_is_configured() {
+        let mut c = LinkConfig::default();
+        assert_eq!(gimbal_manager_candidates(&c), vec![1, 154]);
+        c.gimbal_device_component = 155;
+        assert_eq!(gimbal_manager_candidates(&c), vec![1, 154, 155]);
+        c.gimbal_component = Some(7);
+        assert_eq!(gimbal_manager_candidates(&c), vec![7]);
+    }
+}

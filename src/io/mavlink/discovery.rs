@@ -1,6 +1,6 @@
-//! Gimbal manager discovery, as MAVSDK does it: GIMBAL_MANAGER_INFORMATION is asked of
-//! the autopilot and of the gimbal component and accepted from any component of the
-//! vehicle; [`choose_gimbal_manager`] picks the manager of the configured gimbal device.
+//! Gimbal manager discovery: GIMBAL_MANAGER_INFORMATION is asked of the autopilot and
+//! of the gimbal component and accepted from any component of the vehicle (as MAVSDK
+//! takes it); [`choose_gimbal_manager`] picks the manager of the configured device.
 
 use super::vehicle_state::GimbalManagerInfo;
 
