@@ -264,3 +264,105 @@ fn the_shipped_policies_load_and_run() {
         assert!(text.contains("Oracle"), "{text}");
     }
 }
+
+#[test]
+fn commands_that_write_files_work_from_an_empty_directory() {
+    let s = Scratch::new("empty-cwd");
+    let policy = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/pose-drl-s.safetensors");
+    let in_empty = |args: &[&str]| {
+        let mut cmd = active_pose();
+        cmd.current_dir(s.path("")).args(args);
+        success(&mut cmd)
+    };
+    // Default output folders (out/...) and nested ones that do not exist yet.
+    let tiny = ["--seeds", "1", "--scenes", "1", "--sequences", "1"];
+    let mut eval = vec!["eval", "--mode", "s", "--json", "res/a/e.json", "--policy"];
+    eval.push(policy.to_str().unwrap());
+    eval.extend(tiny);
+    in_empty(&eval);
+    in_empty(&[
+        "world",
+        "stats",
+        "--scene",
+        "pose",
+        "--instants",
+        "1",
+        "--draws",
+        "2",
+    ]);
+    in_empty(&[
+        "store", "export", "--scene", "pose", "--frames", "1", "--out", "st/x",
+    ]);
+    let mut scene = vec![
+        "eval",
+        "--mode",
+        "s",
+        "--scene",
+        "pose",
+        "--active-views",
+        "1",
+    ];
+    scene.extend([
+        "--json",
+        "res/b/scene.json",
+        "--policy",
+        policy.to_str().unwrap(),
+    ]);
+    in_empty(&scene);
+    in_empty(&[
+        "train",
+        "--mode",
+        "s",
+        "--episodes",
+        "4",
+        "--val-every",
+        "1",
+        "--val-sequences",
+        "1",
+        "--out",
+        "w/t/p.safetensors",
+    ]);
+    for f in [
+        "res/a/e.json",
+        "out/eval/views.svg",
+        "out/world/stats.svg",
+        "st/x/active_pose_store/store.toml",
+        "res/b/scene.json",
+        "w/t/p.safetensors",
+    ] {
+        assert!(s.path(f).is_file(), "{f} not written");
+    }
+}
+
+#[test]
+fn a_plot_that_cannot_be_drawn_does_not_lose_the_results() {
+    let s = Scratch::new("blocked-plot");
+    // A file where the plot's folder would go.
+    s.write("blocked", "");
+    let policy = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/pose-drl-s.safetensors");
+    let mut cmd = active_pose();
+    cmd.current_dir(s.path(""))
+        .args([
+            "eval",
+            "--mode",
+            "s",
+            "--seeds",
+            "1",
+            "--scenes",
+            "1",
+            "--sequences",
+            "1",
+        ])
+        .args(["--svg", "blocked/views.svg", "--json", "e.json", "--policy"])
+        .arg(&policy);
+    let out = run(&mut cmd);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("blocked/views.svg"),
+        "the warning names the plot: {err}"
+    );
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(s.path("e.json")).unwrap()).unwrap();
+    assert_eq!(report["rows"].as_array().unwrap().len(), 7);
+}
