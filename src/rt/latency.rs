@@ -35,9 +35,13 @@ pub struct BudgetRow {
     pub over_budget: u64,
 }
 
-/// Per-stage and whole-cycle histograms.
+/// Per-stage and whole-cycle histograms, in real time (stage and decision times are
+/// measured on the real clock; a cycle's lateness, on the loop's clock, is divided by
+/// the time scale).
 #[derive(Clone, Debug)]
 pub struct StageHistograms {
+    /// Loop-clock seconds per real second (`--time-scale`).
+    time_scale: f64,
     stages: Vec<Histogram<u64>>,
     cycle: Histogram<u64>,
     wakeup: Histogram<u64>,
@@ -64,16 +68,15 @@ fn histogram() -> Histogram<u64> {
     h
 }
 
-impl Default for StageHistograms {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
 impl StageHistograms {
-    /// Empty histograms.
-    pub fn new() -> Self {
+    /// Empty histograms of a loop whose clock runs `time_scale` times real time.
+    pub fn new(time_scale: f64) -> Self {
         Self {
+            time_scale: if time_scale.is_finite() && time_scale > 0.0 {
+                time_scale
+            } else {
+                1.0
+            },
             stages: (0..STAGES).map(|_| histogram()).collect(),
             cycle: histogram(),
             wakeup: histogram(),
@@ -120,9 +123,9 @@ impl StageHistograms {
         if total > u64::from(cfg.cycle_budget_us) * 1000 {
             self.over[STAGES] += 1;
         }
-        let late = t.start_ns.saturating_sub(t.deadline_ns);
+        let late = (t.start_ns.saturating_sub(t.deadline_ns) as f64 / self.time_scale) as u64;
         self.wakeup.saturating_record(late.clamp(1, MAX_NS));
-        if late > u64::from(wakeup_budget_us(cfg)) * 1000 {
+        if late > u64::from(wakeup_budget_us(cfg, self.time_scale)) * 1000 {
             self.over[STAGES + 1] += 1;
         }
         for (k, (h, ns, budget_us)) in [
@@ -134,7 +137,7 @@ impl StageHistograms {
             (
                 &mut self.decision_wait,
                 t.decision_wait_ns,
-                decision_wait_budget_us(cfg),
+                decision_wait_budget_us(cfg, self.time_scale),
             ),
         ]
         .into_iter()
@@ -194,7 +197,7 @@ impl StageHistograms {
         rows.push(row(
             "wakeup",
             &self.wakeup,
-            wakeup_budget_us(cfg),
+            wakeup_budget_us(cfg, self.time_scale),
             self.over[STAGES + 1],
         ));
         rows.push(row(
@@ -206,7 +209,7 @@ impl StageHistograms {
         rows.push(row(
             "decision wait",
             &self.decision_wait,
-            decision_wait_budget_us(cfg),
+            decision_wait_budget_us(cfg, self.time_scale),
             self.over[STAGES + 3],
         ));
         rows
@@ -214,15 +217,20 @@ impl StageHistograms {
 }
 
 /// A decision made on the worker is taken by the first cycle after it is done: the
-/// wait's budget is the policy's plus one period.
-fn decision_wait_budget_us(cfg: &LoopConfig) -> u32 {
+/// wait's budget is the policy's plus one period (real time).
+fn decision_wait_budget_us(cfg: &LoopConfig, time_scale: f64) -> u32 {
     cfg.policy_budget_us
-        .saturating_add((1e6 / cfg.rate_hz) as u32)
+        .saturating_add(real_period_us(cfg, time_scale))
 }
 
-/// The period's slack beyond the cycle budget, us.
-fn wakeup_budget_us(cfg: &LoopConfig) -> u32 {
-    ((1e6 / cfg.rate_hz) as u32).saturating_sub(cfg.cycle_budget_us)
+/// The period's slack beyond the cycle budget, us of real time.
+fn wakeup_budget_us(cfg: &LoopConfig, time_scale: f64) -> u32 {
+    real_period_us(cfg, time_scale).saturating_sub(cfg.cycle_budget_us)
+}
+
+/// The loop's period in real time, us: `rate_hz` is per second of the loop's clock.
+fn real_period_us(cfg: &LoopConfig, time_scale: f64) -> u32 {
+    (1e6 / (cfg.rate_hz * time_scale)) as u32
 }
 
 /// The stamps of one cycle that took an observation in, as a recorder keeps them from
@@ -411,9 +419,30 @@ mod tests {
     }
 
     #[test]
+    fn a_scaled_loops_lateness_is_judged_in_real_time() {
+        let cfg = LoopConfig::default();
+        let (period, budget) = ((1e6 / cfg.rate_hz) as u32, cfg.cycle_budget_us);
+        for scale in [1.0, 4.0] {
+            let mut h = StageHistograms::new(scale);
+            // Started 4 ms of the loop's clock after its deadline.
+            let mut c = timings([5, 5, 5, 5, 5, 5]);
+            c.deadline_ns = 1_000_000_000;
+            c.start_ns = c.deadline_ns + 4_000_000;
+            h.record(&c, &cfg);
+            let w = &h.table(&cfg)[STAGES + 1];
+            assert_eq!(w.stage, "wakeup");
+            let real_us = 4000.0 / scale;
+            assert!((w.max_us - real_us).abs() < 0.01 * real_us, "{w:?}");
+            let slack = (f64::from(period) / scale) as u32 - budget;
+            assert_eq!(w.budget_us, slack, "the real period's slack at scale {scale}");
+            assert_eq!(w.over_budget, u64::from(real_us > f64::from(slack)));
+        }
+    }
+
+    #[test]
     fn percentiles_and_overruns_follow_the_recorded_cycles() {
         let cfg = LoopConfig::default();
-        let mut h = StageHistograms::new();
+        let mut h = StageHistograms::new(1.0);
         for i in 0..1000u32 {
             // Decision 10..=1009 us: the last 9 exceed the 1000 us budget.
             let mut c = timings([5, 5, 10 + i, 5, 5, 5]);

@@ -187,7 +187,7 @@ fn print_record(rec: &ActiveViewRecord) {
 /// totals count them all.
 pub(super) fn evaluator(
     prefix: String,
-    budgets: crate::rt::control_loop::LoopConfig,
+    (budgets, time_scale): (crate::rt::control_loop::LoopConfig, f64),
     stop: Arc<AtomicBool>,
     print: bool,
     keep: (usize, usize),
@@ -195,7 +195,7 @@ pub(super) fn evaluator(
 ) -> Collected {
     let mut out = Collected {
         records: Vec::new(),
-        stages: crate::rt::latency::StageHistograms::new(),
+        stages: crate::rt::latency::StageHistograms::new(time_scale),
         end_to_end: Vec::new(),
         totals: EvaluatorTotals::default(),
     };

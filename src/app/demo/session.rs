@@ -190,7 +190,7 @@ pub fn fly_session_with(args: &DemoArgs, opts: &SessionOptions) -> anyhow::Resul
     let (vehicle, start) = connect(&cfg, &link_cfg, &rig, &clock)?;
 
     // Evaluator (ground truth + fused estimates) and the loop's I/O.
-    let eval = EvaluatorThread::start(&prefix, &cfg, opts)?;
+    let eval = EvaluatorThread::start(&prefix, &cfg, opts, args.time_scale)?;
     // Pose-DRL: the very first view of a sequence is random (seeded).
     let first = crate::app::flight::first_camera(cfg.policy.seed, args.world.seed, &rig);
     let wall = Instant::now();
@@ -352,12 +352,17 @@ struct EvaluatorThread {
 
 impl EvaluatorThread {
     /// Starts the evaluator on `prefix` and waits until it has subscribed.
-    fn start(prefix: &str, cfg: &ControllerConfig, opts: &SessionOptions) -> anyhow::Result<Self> {
+    fn start(
+        prefix: &str,
+        cfg: &ControllerConfig,
+        opts: &SessionOptions,
+        time_scale: f64,
+    ) -> anyhow::Result<Self> {
         let stop = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let handle = {
             let (prefix, stop) = (prefix.to_string(), stop.clone());
-            let budgets = cfg.control.clone();
+            let budgets = (cfg.control.clone(), time_scale);
             let keep = (opts.keep_records, opts.keep_end_to_end);
             let print = opts.print;
             std::thread::spawn(move || evaluator(prefix, budgets, stop, print, keep, ready_tx))
