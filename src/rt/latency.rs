@@ -434,7 +434,10 @@ mod tests {
             let real_us = 4000.0 / scale;
             assert!((w.max_us - real_us).abs() < 0.01 * real_us, "{w:?}");
             let slack = (f64::from(period) / scale) as u32 - budget;
-            assert_eq!(w.budget_us, slack, "the real period's slack at scale {scale}");
+            assert_eq!(
+                w.budget_us, slack,
+                "the real period's slack at scale {scale}"
+            );
             assert_eq!(w.over_budget, u64::from(real_us > f64::from(slack)));
         }
     }
