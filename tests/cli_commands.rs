@@ -9,8 +9,8 @@
 mod cli;
 
 use cli::{
-    Scratch, active_pose, assert_mentions, bodies_fixture_dir, calibration_fixture, eval_failure,
-    run, shown, success, tiny_policy,
+    Scratch, TINY_EVAL_S, active_pose, assert_mentions, bodies_fixture_dir, calibration_fixture,
+    eval_failure, run, shown, success, tiny_policy,
 };
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -203,17 +203,7 @@ fn train_writes_a_policy_that_eval_scores_against_every_baseline() {
     let json = s.path("eval.json");
     let text = success(
         active_pose()
-            .args([
-                "eval",
-                "--mode",
-                "s",
-                "--seeds",
-                "1",
-                "--scenes",
-                "1",
-                "--sequences",
-                "1",
-            ])
+            .args(TINY_EVAL_S)
             .args(["--no-curve", "--policy"])
             .arg(&policy)
             .arg("--json")
@@ -275,10 +265,13 @@ fn commands_that_write_files_work_from_an_empty_directory() {
         success(&mut cmd)
     };
     // Default output folders (out/...) and nested ones that do not exist yet.
-    let tiny = ["--seeds", "1", "--scenes", "1", "--sequences", "1"];
-    let mut eval = vec!["eval", "--mode", "s", "--json", "res/a/e.json", "--policy"];
-    eval.push(policy.to_str().unwrap());
-    eval.extend(tiny);
+    let mut eval = TINY_EVAL_S.to_vec();
+    eval.extend([
+        "--json",
+        "res/a/e.json",
+        "--policy",
+        policy.to_str().unwrap(),
+    ]);
     in_empty(&eval);
     in_empty(&[
         "world",
@@ -342,17 +335,7 @@ fn a_plot_that_cannot_be_drawn_does_not_lose_the_results() {
     let policy = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/pose-drl-s.safetensors");
     let mut cmd = active_pose();
     cmd.current_dir(s.path(""))
-        .args([
-            "eval",
-            "--mode",
-            "s",
-            "--seeds",
-            "1",
-            "--scenes",
-            "1",
-            "--sequences",
-            "1",
-        ])
+        .args(TINY_EVAL_S)
         .args(["--svg", "blocked/views.svg", "--json", "e.json", "--policy"])
         .arg(&policy);
     let out = run(&mut cmd);

@@ -65,53 +65,89 @@ fn loop_takes_only_settled_views_and_fuses_every_active_view() {
     assert!(mean < 200.0, "mean fused error {mean:.1} mm");
 }
 
-#[test]
-fn in_single_person_scenes_every_view_that_detects_the_person_is_fused() {
+/// A headless flight of `policy` over scene `index` of `kind` (test split), from rig
+/// camera `first`, for `active_views` active-views; and what it flew over.
+struct Flight {
+    rig: Rig,
+    scene: Scene,
+    est: Estimator,
+    run: headless::HeadlessRun,
+}
+
+fn fly(
+    kind: SceneKind,
+    index: u32,
+    policy: impl Policy,
+    first: usize,
+    active_views: u64,
+) -> Flight {
     let rig = Rig::panoptic_hd();
     let cfg = CameraConfig::default();
+    let scene = Scene::generate(kind, Split::Test, index, &rig);
+    let est = Estimator::new(&scene, EstimatorParams::default());
+    let camera = VirtualCamera::new(rig.clone(), scene.clone(), est.clone(), &cfg);
+    let start = rig.angles(first);
+    let run = headless::run(
+        &rig,
+        camera,
+        cfg.fps,
+        LoopConfig::default(),
+        policy,
+        planner(&rig, start),
+        start,
+        first,
+        active_views,
+    );
+    assert_eq!(
+        run.counters.active_views, active_views,
+        "{:?}",
+        run.counters
+    );
+    Flight {
+        rig,
+        scene,
+        est,
+        run,
+    }
+}
+
+impl Flight {
+    /// Of `cameras`, the distinct ones whose image at `t` detects person 0.
+    fn detecting(&self, cameras: &[i32], t: f64) -> u32 {
+        let mut distinct = cameras.to_vec();
+        distinct.sort_unstable();
+        distinct.dedup();
+        let mut bodies = Vec::new();
+        self.scene.bodies_at(t, &mut bodies);
+        let sees = |c: &i32| {
+            let cam = &self.rig.cameras()[*c as usize];
+            self.est
+                .estimate(cam, &bodies, 0, t, &self.scene.ground)
+                .detected
+        };
+        distinct.iter().filter(|c| sees(c)).count() as u32
+    }
+}
+
+#[test]
+fn in_single_person_scenes_every_view_that_detects_the_person_is_fused() {
     for index in 0..3 {
-        let scene = Scene::generate(SceneKind::Pose, Split::Test, index, &rig);
-        let est = Estimator::new(&scene, EstimatorParams::default());
-        let camera = VirtualCamera::new(rig.clone(), scene.clone(), est.clone(), &cfg);
-        let start = rig.angles(5);
-        let run = headless::run(
-            &rig,
-            camera,
-            cfg.fps,
-            LoopConfig::default(),
+        let f = fly(
+            SceneKind::Pose,
+            index,
             RandomPolicy::new(6, u64::from(index)),
-            planner(&rig, start),
-            start,
             5,
             6,
         );
-        assert_eq!(run.counters.active_views, 6, "{:?}", run.counters);
-        let mut bodies = Vec::new();
-        for (e, gt) in &run.estimates {
-            scene.bodies_at(gt.scene_time_s, &mut bodies);
-            let mut cameras = e.view_cameras[..e.views as usize].to_vec();
-            cameras.sort_unstable();
-            cameras.dedup();
-            let detected = cameras
-                .iter()
-                .filter(|&&c| {
-                    est.estimate(
-                        &rig.cameras()[c as usize],
-                        &bodies,
-                        0,
-                        gt.scene_time_s,
-                        &scene.ground,
-                    )
-                    .detected
-                })
-                .count();
+        for (e, gt) in &f.run.estimates {
+            let cameras = &e.view_cameras[..e.views as usize];
+            let detected = f.detecting(cameras, gt.scene_time_s);
             let s = score(e, gt).expect("the person is in the scene");
             assert_eq!(
                 s.views_fused,
-                [detected as u32],
-                "scene {index} active-view {}: cameras {:?}, one person tracked as {}",
+                [detected],
+                "scene {index} active-view {}: cameras {cameras:?}, one person tracked as {}",
                 e.active_view,
-                &e.view_cameras[..e.views as usize],
                 e.people
             );
             assert!(detected >= 4, "most of the 6 views see the only person");
@@ -137,70 +173,22 @@ impl Policy for Revisits {
 
 #[test]
 fn a_camera_revisited_in_a_time_freeze_costs_a_view_and_adds_no_estimate() {
-    let rig = Rig::panoptic_hd();
-    let cfg = CameraConfig::default();
-    let scene = Scene::generate(SceneKind::Pose, Split::Test, 0, &rig);
-    let est = Estimator::new(&scene, EstimatorParams::default());
-    let camera = VirtualCamera::new(rig.clone(), scene.clone(), est.clone(), &cfg);
-    let start = rig.angles(2);
-    let run = headless::run(
-        &rig,
-        camera,
-        cfg.fps,
-        LoopConfig::default(),
-        Revisits,
-        planner(&rig, start),
-        start,
-        2,
-        3,
-    );
-    assert_eq!(run.estimates.len(), 3);
-    let mut bodies = Vec::new();
-    for (e, gt) in &run.estimates {
+    let f = fly(SceneKind::Pose, 0, Revisits, 2, 3);
+    for (e, gt) in &f.run.estimates {
         let cameras = &e.view_cameras[..e.views as usize];
         assert_eq!(e.views, 4, "{cameras:?}");
         assert_eq!(&cameras[1..], [9, cameras[0], 9]);
-        scene.bodies_at(gt.scene_time_s, &mut bodies);
-        // Later active-views start where the last one ended, at camera 9.
-        let distinct: &[i32] = if cameras[0] == 9 {
-            &[9]
-        } else {
-            &[cameras[0], 9]
-        };
-        let detected = distinct
-            .iter()
-            .filter(|&&c| {
-                let cam = &rig.cameras()[c as usize];
-                est.estimate(cam, &bodies, 0, gt.scene_time_s, &scene.ground)
-                    .detected
-            })
-            .count();
         let s = score(e, gt).expect("the person is in the scene");
-        assert_eq!(s.views_fused, [detected as u32], "from {cameras:?}");
+        let detected = f.detecting(cameras, gt.scene_time_s);
+        assert_eq!(s.views_fused, [detected], "from {cameras:?}");
     }
 }
 
 #[test]
 fn the_front_baseline_flies_k_distinct_cameras_from_the_views_pose_estimates() {
-    let rig = Rig::panoptic_hd();
-    let cfg = CameraConfig::default();
-    let scene = Scene::generate(SceneKind::Ultimatum, Split::Test, 2, &rig);
-    let est = Estimator::new(&scene, EstimatorParams::default());
-    let camera = VirtualCamera::new(rig.clone(), scene, est, &cfg);
-    let start = rig.angles(0);
-    let run = headless::run(
-        &rig,
-        camera,
-        cfg.fps,
-        LoopConfig::default(),
-        active_pose::algo::front::FrontPolicy::new(4, 1),
-        planner(&rig, start),
-        start,
-        0,
-        4,
-    );
-    assert_eq!(run.counters.active_views, 4, "{:?}", run.counters);
-    for (e, gt) in &run.estimates {
+    let front = active_pose::algo::front::FrontPolicy::new(4, 1);
+    let f = fly(SceneKind::Ultimatum, 2, front, 0, 4);
+    for (e, gt) in &f.run.estimates {
         let mut cameras = e.view_cameras[..e.views as usize].to_vec();
         assert_eq!(cameras.len(), 4);
         cameras.sort_unstable();

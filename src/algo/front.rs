@@ -155,6 +155,16 @@ mod tests {
         p
     }
 
+    /// A person at the rig's centre facing camera 7's azimuth: them, their root, and
+    /// where they face.
+    fn facing_camera_7(rig: &Rig) -> (Pose, Vector3<f32>, Vector3<f32>) {
+        let root = rig.sphere().centre_mm.cast::<f32>();
+        let mut facing = rig.cameras()[7].centre_mm.cast::<f32>() - root;
+        facing.y = 0.0;
+        let facing = facing.normalize();
+        (person(root, facing), root, facing)
+    }
+
     #[test]
     fn the_torso_front_is_where_the_person_faces() {
         let f = Vector3::new(0.6, 0.0, 0.8);
@@ -166,11 +176,7 @@ mod tests {
     #[test]
     fn it_flies_to_the_camera_in_front_of_the_person() {
         let rig = Rig::panoptic_hd();
-        let root = rig.sphere().centre_mm.cast::<f32>();
-        let c7 = rig.cameras()[7].centre_mm.cast::<f32>();
-        let mut facing = c7 - root;
-        facing.y = 0.0;
-        let p = person(root, facing.normalize());
+        let (p, _, _) = facing_camera_7(&rig);
         let got = best_front_camera(&rig, &[0], &[p], &[p]).unwrap();
         let a = rig.angles(got).azimuth;
         let b = rig.angles(7).azimuth;
@@ -185,15 +191,11 @@ mod tests {
     #[test]
     fn a_camera_whose_ray_passes_someone_else_is_avoided() {
         let rig = Rig::panoptic_hd();
-        let root = rig.sphere().centre_mm.cast::<f32>();
-        let c7 = rig.cameras()[7].centre_mm.cast::<f32>();
-        let mut facing = c7 - root;
-        facing.y = 0.0;
-        let p = person(root, facing.normalize());
+        let (p, root, facing) = facing_camera_7(&rig);
         let free = best_front_camera(&rig, &[], &[p], &[p]).unwrap();
         // Someone halfway to that camera, on its ray.
         let c = rig.cameras()[free].centre_mm.cast::<f32>();
-        let blocker = person(root + (c - root) * 0.5, facing.normalize());
+        let blocker = person(root + (c - root) * 0.5, facing);
         let got = best_front_camera(&rig, &[], &[p], &[p, blocker]).unwrap();
         assert_ne!(got, free, "camera {free} is blocked");
     }

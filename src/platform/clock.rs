@@ -14,73 +14,61 @@
 use std::ops::{Add, AddAssign};
 use std::time::Duration;
 
-/// A time on the loop's clock ([`Clock`]), ns: scaled by `--time-scale`. Deadlines and
-/// the capture, receive and send stamps of messages are loop times.
-#[repr(transparent)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub struct LoopNs(u64);
+/// A newtype of ns with its constructor, its plain value and the arithmetic both kinds
+/// of time share (`$what` names the kind in the docs).
+macro_rules! ns_type {
+    ($(#[$doc:meta])* $name:ident, $what:literal) => {
+        $(#[$doc])*
+        #[repr(transparent)]
+        #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+        pub struct $name(u64);
 
-impl LoopNs {
-    /// The loop time `ns` (e.g. a message's stamp).
-    pub const fn new(ns: u64) -> Self {
-        Self(ns)
-    }
+        impl $name {
+            #[doc = concat!("The ", $what, " `ns` (e.g. a message's stamp, an atomic's value).")]
+            pub const fn new(ns: u64) -> Self {
+                Self(ns)
+            }
 
-    /// The time as plain ns, for a message, a link or a report.
-    pub const fn get(self) -> u64 {
-        self.0
-    }
+            /// The time as plain ns, for a message, a link, an atomic or a report.
+            pub const fn get(self) -> u64 {
+                self.0
+            }
 
-    /// Loop-clock ns from `earlier` to `self` (0 if `earlier` is later).
-    pub const fn saturating_sub(self, earlier: Self) -> u64 {
-        self.0.saturating_sub(earlier.0)
-    }
+            #[doc = concat!("Ns of ", $what, " from `earlier` to `self` (0 if `earlier` is later).")]
+            pub const fn saturating_sub(self, earlier: Self) -> u64 {
+                self.0.saturating_sub(earlier.0)
+            }
+        }
+
+        #[doc = concat!("`ns` of ", $what, " later.")]
+        impl Add<u64> for $name {
+            type Output = Self;
+            fn add(self, ns: u64) -> Self {
+                Self(self.0 + ns)
+            }
+        }
+    };
 }
 
-/// `ns` of the loop's clock later.
-impl Add<u64> for LoopNs {
-    type Output = Self;
-    fn add(self, ns: u64) -> Self {
-        Self(self.0 + ns)
-    }
-}
+ns_type!(
+    /// A time on the loop's clock ([`Clock`]), ns: scaled by `--time-scale`. Deadlines
+    /// and the capture, receive and send stamps of messages are loop times.
+    LoopNs,
+    "loop time"
+);
+
+ns_type!(
+    /// A real time, ns: `CLOCK_MONOTONIC` ([`monotonic_ns`]) or a thread's CPU time
+    /// ([`thread_cpu_ns`]), whatever the time scale. Work durations, the host's
+    /// evidence on slow cycles and the decision's wait are real times.
+    RealNs,
+    "real time"
+);
 
 /// Moves the time `ns` of the loop's clock on.
 impl AddAssign<u64> for LoopNs {
     fn add_assign(&mut self, ns: u64) {
         self.0 += ns;
-    }
-}
-
-/// A real time, ns: `CLOCK_MONOTONIC` ([`monotonic_ns`]) or a thread's CPU time
-/// ([`thread_cpu_ns`]), whatever the time scale. Work durations, the host's evidence
-/// on slow cycles and the decision's wait are real times.
-#[repr(transparent)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub struct RealNs(u64);
-
-impl RealNs {
-    /// The real time `ns` (e.g. read back from an atomic).
-    pub const fn new(ns: u64) -> Self {
-        Self(ns)
-    }
-
-    /// The time as plain ns (e.g. to store in an atomic).
-    pub const fn get(self) -> u64 {
-        self.0
-    }
-
-    /// Real ns from `earlier` to `self` (0 if `earlier` is later).
-    pub const fn saturating_sub(self, earlier: Self) -> u64 {
-        self.0.saturating_sub(earlier.0)
-    }
-}
-
-/// `ns` of real time later.
-impl Add<u64> for RealNs {
-    type Output = Self;
-    fn add(self, ns: u64) -> Self {
-        Self(self.0 + ns)
     }
 }
 

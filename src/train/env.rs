@@ -270,6 +270,8 @@ pub struct PlaySettings {
 #[derive(Clone, Debug)]
 pub struct Player {
     features: Vec<f32>,
+    /// The view's pose estimates of the people it detected.
+    people: Vec<Pose>,
 }
 
 impl Player {
@@ -277,6 +279,7 @@ impl Player {
     pub fn new(settings: &EnvSettings) -> Self {
         Self {
             features: vec![0.0; settings.feature_len()],
+            people: Vec::with_capacity(MAX_PEOPLE),
         }
     }
 }
@@ -400,12 +403,14 @@ pub fn play(
                 partial: &fused[seq.target],
                 history: &history,
             });
-            let people_poses: Vec<Pose> =
-                view.iter().filter(|e| e.detected).map(|e| e.pose).collect();
+            player.people.clear();
+            player
+                .people
+                .extend(view.iter().filter(|e| e.detected).map(|e| e.pose));
             let evidence = ViewEvidence {
                 features: &player.features,
                 people_detected: usize::from(freeze.detections[cam]),
-                people: &people_poses,
+                people: &player.people,
                 first_of_sequence: f == 0,
                 pose,
             };

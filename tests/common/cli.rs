@@ -126,6 +126,20 @@ pub fn eval_failure(mode: &str, policy: &Path) -> String {
     )
 }
 
+/// `eval` of an S-mode policy on the smallest table: 1 seed, 1 scene, 1 sequence.
+#[allow(dead_code)] // used by some of the test binaries that include this module
+pub const TINY_EVAL_S: [&str; 9] = [
+    "eval",
+    "--mode",
+    "s",
+    "--seeds",
+    "1",
+    "--scenes",
+    "1",
+    "--sequences",
+    "1",
+];
+
 /// A tiny training run (2 updates) that writes a real policy file.
 pub fn tiny_policy(s: &Scratch, mode: &str) -> PathBuf {
     let out = s.path(&format!("tiny-{mode}.safetensors"));
