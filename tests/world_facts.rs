@@ -21,6 +21,7 @@ fn stats(kind: SceneKind, split: Split, seed: u32) -> WorldStats {
 
 fn check_kind(kind: SceneKind) {
     let mut accuracy = 0.0;
+    let (mut spearman, mut r2) = (0.0, 0.0);
     for (split, seed) in
         (0..SEEDS).map(|s| ([Split::Train, Split::Val, Split::Test][s as usize % 3], s))
     {
@@ -64,8 +65,28 @@ fn check_kind(kind: SceneKind) {
             assert_eq!(m.false_merges, 0, "{tag}: {m:?}");
         }
         accuracy += m.accuracy();
+        // The detector's outputs are only partly calibrated (docs/world.md#honest-features):
+        // each scene inside a band around the target range, their mean inside it.
+        let c = &s.calibration;
+        assert!(
+            (-0.55..=-0.05).contains(&c.spearman_confidence_error) && c.r2_confidence_error <= 0.4,
+            "{tag}: confidences read out the error: {c:?}"
+        );
+        assert!(
+            (0.8..=0.95).contains(&c.visibility_accuracy) && (0.5..=0.8).contains(&c.box_iou),
+            "{tag}: visibility or boxes unlike a detector's: {c:?}"
+        );
+        spearman += c.spearman_confidence_error;
+        r2 += c.r2_confidence_error;
     }
-    let mean = accuracy / f64::from(SEEDS);
+    let n = f64::from(SEEDS);
+    let (spearman, r2) = (spearman / n, r2 / n);
+    assert!(
+        (-0.45..=-0.15).contains(&spearman) && r2 <= 0.3,
+        "{}: mean Spearman {spearman:.3}, R^2 {r2:.3}",
+        kind.name()
+    );
+    let mean = accuracy / n;
     assert!(
         mean >= 0.98,
         "{}: mean matching accuracy {mean:.3}",

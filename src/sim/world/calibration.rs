@@ -6,6 +6,7 @@
 //! If a world's confidences read out the error, a policy that stops on them wins on a
 //! leak, not on looking; these figures measure that.
 
+use super::detector::iou;
 use crate::algo::skeleton::JOINTS;
 use nalgebra::{DMatrix, DVector};
 
@@ -86,7 +87,7 @@ impl Calibration {
             visibility_accuracy: f64::from(agree) / (views.len() * JOINTS) as f64,
             box_iou: views
                 .iter()
-                .map(|v| iou(&v.bbox, &v.true_bbox))
+                .map(|v| iou(&v.bbox.map(f64::from), &v.true_bbox))
                 .sum::<f64>()
                 / views.len() as f64,
         }
@@ -169,16 +170,6 @@ pub fn r_squared(rows: &[[f64; REGRESSORS]], y: &[f64]) -> f64 {
 }
 
 /// Intersection over union of two boxes (x0, y0, x1, y1).
-fn iou(a: &[f32; 4], b: &[f64; 4]) -> f64 {
-    let a = a.map(f64::from);
-    let w = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
-    let h = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
-    let inter = w * h;
-    let area = |r: &[f64; 4]| (r[2] - r[0]).max(0.0) * (r[3] - r[1]).max(0.0);
-    let union = area(&a) + area(b) - inter;
-    if union <= 0.0 { 0.0 } else { inter / union }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -211,13 +202,6 @@ mod tests {
             .collect();
         let noise: Vec<f64> = (0..400).map(|i| ((i * 7919) % 101) as f64).collect();
         assert!(r_squared(&many, &noise) < 0.1);
-    }
-
-    #[test]
-    fn iou_of_equal_disjoint_and_half_overlapping_boxes() {
-        assert!((iou(&[0.0, 0.0, 2.0, 2.0], &[0.0, 0.0, 2.0, 2.0]) - 1.0).abs() < 1e-12);
-        assert_eq!(iou(&[0.0, 0.0, 1.0, 1.0], &[2.0, 2.0, 3.0, 3.0]), 0.0);
-        assert!((iou(&[0.0, 0.0, 2.0, 1.0], &[1.0, 0.0, 3.0, 1.0]) - 1.0 / 3.0).abs() < 1e-12);
     }
 
     #[test]

@@ -16,9 +16,9 @@
 //! Ground truth never leaves through a [`ViewEstimate`] field: every field is what the
 //! camera's image would support.
 
-use super::body::{
-    Body, BoneLengths, Ground, HEAD_CAPSULE, TORSO_CAPSULE, neutral_pose, segment_distance_sq,
-};
+use super::body::{Body, BoneLengths, Ground, neutral_pose};
+use super::detector::{Conditions, DetectorParams, Difficulty, Silhouette, detect};
+use super::image::ImageEvidence;
 use super::scene::{Scene, mix64};
 use crate::algo::rig::Camera;
 use crate::algo::skeleton::{JOINTS, MIRROR, Pose, ROOT};
@@ -81,6 +81,8 @@ pub struct EstimatorParams {
     pub feature_view_change: f64,
     /// How strongly an occluder's appearance leaks into the feature, per occluded fraction.
     pub feature_contamination: f64,
+    /// The 2D detector, keypoint head and segmenter.
+    pub detector: DetectorParams,
 }
 
 impl Default for EstimatorParams {
@@ -96,17 +98,18 @@ impl Default for EstimatorParams {
             steep_quality: 0.6,
             steep_elevation_rad: 0.61,
             reference_distance_mm: 2750.0,
-            occlusion_pull: 0.8,
-            self_occlusion_pull: 0.4,
-            truncation_pull: 0.85,
+            occlusion_pull: 0.35,
+            self_occlusion_pull: 0.3,
+            truncation_pull: 0.3,
             quality_pull: 0.35,
-            hidden_noise_gain: 1.8,
+            hidden_noise_gain: 1.3,
             swap_probability: 0.45,
             miss_base: 0.02,
             miss_occluded: 0.9,
             feature_noise: 0.05,
             feature_view_change: 0.35,
             feature_contamination: 0.9,
+            detector: DetectorParams::default(),
         }
     }
 }
@@ -185,7 +188,11 @@ impl EstimatorParams {
                 "0..=5",
             ),
         ];
-        for (field, value, lo, hi, expected) in checks {
+        let detector = self
+            .detector
+            .ranges()
+            .map(|(f, v, hi, e)| (f, v, 0.0, hi, e));
+        for (field, value, lo, hi, expected) in checks.into_iter().chain(detector) {
             if !(lo..=hi).contains(&value) {
                 return Err(ParamError {
                     field,
@@ -205,15 +212,16 @@ pub struct ViewEstimate {
     pub detected: bool,
     /// Estimated 3D pose in the world frame (mm); all-NaN when not detected.
     pub pose: Pose,
-    /// The 2D detector's per-joint confidence in 0..1 (low for hidden joints).
+    /// The keypoint head's per-joint confidence in 0..1 (low for joints it cannot see).
     pub joint_confidence: [f32; JOINTS],
-    /// Bit j set: joint j is hidden behind another person in this image (what a person
-    /// segmentation of the image shows).
+    /// Bit j set: the detector predicts joint j hidden behind another person.
     pub occluded: u16,
-    /// Bit j set: joint j falls outside the image.
+    /// Bit j set: the detector predicts joint j outside the image.
     pub truncated: u16,
-    /// Bounding box in pixels (x0, y0, x1, y1), clipped to the image.
+    /// The detector's bounding box in pixels (x0, y0, x1, y1), clipped to the image.
     pub bbox: [f32; 4],
+    /// The segmenter's outline of the person.
+    pub silhouette: Silhouette,
     /// Detector confidence in 0..1.
     pub confidence: f32,
     /// Unit-norm appearance feature for re-identification.
@@ -230,6 +238,7 @@ impl ViewEstimate {
             occluded: 0,
             truncated: 0,
             bbox: [0.0; 4],
+            silhouette: Silhouette::EMPTY,
             confidence: 0.0,
             feature: [0.0; FEATURE_DIM],
         }
@@ -287,6 +296,8 @@ struct PersonModel {
     /// Mean (neutral standing) pose relative to the root in the person frame
     /// (forward, left, up), mm.
     mean_pose: [Vector3<f64>; JOINTS],
+    /// How hard the person is for the detector and estimator (logit units).
+    difficulty: f64,
 }
 
 fn unit_vector(rng: &mut ChaCha8Rng) -> [f32; FEATURE_DIM] {
@@ -328,14 +339,18 @@ impl PersonModel {
         let bias = std::array::from_fn(|_| std::array::from_fn(|_| random_amplitudes(&mut rng)));
         let swap = random_amplitudes(&mut rng);
         let root = random_amplitudes(&mut rng);
+        let identity = identity(shared, &unit_vector(&mut rng));
+        let back_change = unit_vector(&mut rng);
+        let difficulty = params.detector.person_difficulty * rng.sample::<f64, _>(StandardNormal);
         Self {
             basis,
             bias,
             swap,
             root,
-            identity: identity(shared, &unit_vector(&mut rng)),
-            back_change: unit_vector(&mut rng),
+            identity,
+            back_change,
             mean_pose: neutral_pose(bones),
+            difficulty,
         }
     }
 }
@@ -395,7 +410,7 @@ impl Estimator {
         let p = &self.params;
         let body = &bodies[target];
         let model = &self.people[target];
-        let view = Viewpoint::of(p, camera, body, ground);
+        let mut view = Viewpoint::of(p, camera, body, ground);
         let mut rng = self.noise_rng(&view.c, target, t);
         let seen = ImageEvidence::of(camera, bodies, target);
 
@@ -408,28 +423,42 @@ impl Estimator {
         if !visible_box || n_trunc > 0.6 || u_miss < miss {
             return ViewEstimate::missed();
         }
+        let difficulty = Difficulty {
+            person: model.difficulty,
+            view: p.detector.view_difficulty * rng.sample::<f64, _>(StandardNormal),
+        };
+        view.scale *= difficulty.error_factor(&p.detector);
 
         // Smooth fields at this viewpoint and time.
         let mut basis = [0.0; FIELD_TERMS];
         model.basis.eval(&view.v, t, &mut basis);
         let pose = estimated_pose(p, model, body, &view, &seen, &basis, &mut rng);
 
-        // 2D evidence and the detection record.
-        let joint_confidence = joint_confidences(&view, &seen, &mut rng);
-        let bbox = padded_box(camera, &bbox);
-        let confidence = (0.97 - 0.6 * n_occ - 0.5 * n_trunc
-            + 0.03 * rng.sample::<f64, _>(StandardNormal))
-        .clamp(0.05, 1.0) as f32;
+        // What the 2D networks report.
+        let conditions = Conditions {
+            back: (1.0 - view.cos_facing) / 2.0,
+            difficulty,
+        };
+        let det = detect(
+            &p.detector,
+            camera,
+            bodies,
+            target,
+            &seen,
+            conditions,
+            &mut rng,
+        );
         let feature = self.appearance(model, &view, &seen, &mut rng);
 
         ViewEstimate {
             detected: true,
             pose,
-            joint_confidence,
-            occluded: seen.occluded,
-            truncated: seen.truncated,
-            bbox,
-            confidence,
+            joint_confidence: det.joint_confidence,
+            occluded: det.occluded,
+            truncated: det.truncated,
+            bbox: det.bbox,
+            silhouette: det.silhouette,
+            confidence: det.confidence,
             feature,
         }
     }
@@ -541,109 +570,6 @@ impl Viewpoint {
     }
 }
 
-/// What the image shows of the target: its box, and which joints are truncated,
-/// occluded by other people or hidden behind the own torso or head.
-struct ImageEvidence {
-    /// Bit j: joint j is outside the image.
-    truncated: u16,
-    /// Bit j: joint j is covered by another person.
-    occluded: u16,
-    /// Bit j: limb joint j is behind the own torso or head.
-    self_occluded: u16,
-    /// Per other person, the target's joints it covers.
-    occluder_hits: [u8; crate::algo::skeleton::MAX_PEOPLE],
-    /// Box of the joints in the image, px (x0, y0, x1, y1; empty if none is).
-    bbox: [f64; 4],
-    /// Fraction of the joints occluded.
-    n_occ: f64,
-    /// Fraction of the joints truncated.
-    n_trunc: f64,
-}
-
-impl ImageEvidence {
-    /// Projects every joint of `bodies[target]` into `camera` and casts its ray.
-    fn of(camera: &Camera, bodies: &[Body], target: usize) -> Self {
-        let body = &bodies[target];
-        let c = camera.centre_mm;
-        let mut truncated = 0u16;
-        let mut occluded = 0u16;
-        let mut self_occluded = 0u16;
-        let mut occluder_hits = [0u8; crate::algo::skeleton::MAX_PEOPLE];
-        let mut bbox = [
-            f64::INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::NEG_INFINITY,
-        ];
-        for j in 0..JOINTS {
-            let x = body.pose.joints[j].cast::<f64>();
-            match camera.project(&x) {
-                Some(q) if camera.in_image(&q) => {
-                    bbox[0] = bbox[0].min(q.x);
-                    bbox[1] = bbox[1].min(q.y);
-                    bbox[2] = bbox[2].max(q.x);
-                    bbox[3] = bbox[3].max(q.y);
-                }
-                _ => truncated |= 1 << j,
-            }
-            if let Some(o) = first_occluder(&c, &x, bodies, target, occluder_hits.len()) {
-                occluded |= 1 << j;
-                occluder_hits[o] += 1;
-            }
-            // Limbs hidden behind the own torso or head.
-            if !matches!(j, 0..=2) && behind_own_trunk(&c, &x, body) {
-                self_occluded |= 1 << j;
-            }
-        }
-        Self {
-            truncated,
-            occluded,
-            self_occluded,
-            occluder_hits,
-            bbox,
-            n_occ: occluded.count_ones() as f64 / JOINTS as f64,
-            n_trunc: truncated.count_ones() as f64 / JOINTS as f64,
-        }
-    }
-}
-
-/// The first of the other people (in scene order, below `max` of them) whose capsules
-/// cross the ray from the camera centre `c` to joint `x`.
-fn first_occluder(
-    c: &Vector3<f64>,
-    x: &Vector3<f64>,
-    bodies: &[Body],
-    target: usize,
-    max: usize,
-) -> Option<usize> {
-    for (o, other) in bodies.iter().enumerate() {
-        if o == target || o >= max {
-            continue;
-        }
-        let (d2, _) = segment_distance_sq(c, x, &other.bound_centre, &other.bound_centre);
-        if d2 > other.bound_radius * other.bound_radius {
-            continue;
-        }
-        if other
-            .capsules
-            .iter()
-            .any(|cap| segment_distance_sq(c, x, &cap.a, &cap.b).0 < cap.radius * cap.radius)
-        {
-            return Some(o);
-        }
-    }
-    None
-}
-
-/// Whether the ray from `c` to joint `x` (not inside them) crosses the own torso or head.
-fn behind_own_trunk(c: &Vector3<f64>, x: &Vector3<f64>, body: &Body) -> bool {
-    [TORSO_CAPSULE, HEAD_CAPSULE].iter().any(|&ci| {
-        let cap = &body.capsules[ci];
-        let inside = segment_distance_sq(x, x, &cap.a, &cap.b).0 < (cap.radius * 1.15).powi(2);
-        !inside && segment_distance_sq(c, x, &cap.a, &cap.b).0 < cap.radius * cap.radius
-    })
-}
-
 /// The estimated pose in the world frame: root-relative joints pulled toward the mean
 /// pose where uncertain plus bias and noise (three draws per joint but the root), then
 /// placed with a depth error (one draw). Left and right swap in a confused view.
@@ -711,47 +637,6 @@ fn estimated_pose(
         *j += placed.cast::<f32>();
     }
     pose
-}
-
-/// The 2D detector's confidence in each joint (one draw per joint).
-fn joint_confidences(
-    view: &Viewpoint,
-    seen: &ImageEvidence,
-    rng: &mut ChaCha8Rng,
-) -> [f32; JOINTS] {
-    let mut joint_confidence = [0f32; JOINTS];
-    for (j, jc) in joint_confidence.iter_mut().enumerate() {
-        let bit = 1u16 << j;
-        let mut conf = 0.92 - 0.08 * (view.quality - 1.0);
-        if seen.occluded & bit != 0 {
-            conf -= 0.55;
-        }
-        if seen.self_occluded & bit != 0 {
-            conf -= 0.3;
-        }
-        if seen.truncated & bit != 0 {
-            conf = 0.02;
-        }
-        if j == 1 {
-            // The face is visible only from the front half.
-            conf -= 0.5 * (1.0 - view.cos_facing) / 2.0;
-        }
-        conf += 0.05 * rng.sample::<f64, _>(StandardNormal);
-        *jc = conf.clamp(0.0, 1.0) as f32;
-    }
-    joint_confidence
-}
-
-/// The joints' box grown by a margin of 8% of its longer side, clipped to the image.
-fn padded_box(camera: &Camera, bbox: &[f64; 4]) -> [f32; 4] {
-    let margin = 0.08 * (bbox[2] - bbox[0]).max(bbox[3] - bbox[1]);
-    let (w_img, h_img) = (f64::from(camera.width), f64::from(camera.height));
-    [
-        (bbox[0] - margin).clamp(0.0, w_img) as f32,
-        (bbox[1] - margin).clamp(0.0, h_img) as f32,
-        (bbox[2] + margin).clamp(0.0, w_img) as f32,
-        (bbox[3] + margin).clamp(0.0, h_img) as f32,
-    ]
 }
 
 #[cfg(test)]
@@ -824,9 +709,10 @@ mod tests {
                     }
                     let truth = &bodies[target].pose;
                     let shift = truth.joints[ROOT] - e.pose.joints[ROOT];
+                    let (occluded, _, _) = image_truth(cam, &bodies, target);
                     for j in 0..JOINTS {
                         let d = (e.pose.joints[j] + shift - truth.joints[j]).norm() as f64;
-                        if e.occluded & (1 << j) != 0 {
+                        if occluded & (1 << j) != 0 {
                             hid += d;
                             nh += 1;
                         } else {
@@ -843,7 +729,7 @@ mod tests {
         );
         let (hid, vis) = (hid / nh as f64, vis / nv as f64);
         assert!(
-            hid > 1.5 * vis,
+            hid > 1.2 * vis,
             "occluded {hid:.0} mm vs visible {vis:.0} mm"
         );
     }

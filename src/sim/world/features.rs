@@ -3,10 +3,11 @@
 //!
 //! It carries only what the image shows: the 2D joint evidence of the detector (heat
 //! maps at the estimate's projected joints, weighted by the per-joint confidence, so a
-//! left/right confusion shows as swapped maps), where the person is covered by someone
-//! else, the person's extent, the part of the crop outside the image, and where other
-//! people are. The remaining channels are fixed sparse mixtures of those, standing in
-//! for a backbone's redundant channels. No ground truth and no error enters it.
+//! left/right confusion shows as swapped maps), the pixels a person segmenter gives to
+//! other people, the person's extent, the part of the crop outside the image, and where
+//! other people's joints are. The remaining channels are fixed sparse mixtures of those,
+//! standing in for a backbone's redundant channels. No ground truth and no error enters
+//! it: every input is a field of the detections.
 
 use super::estimator::ViewEstimate;
 use crate::algo::rig::Camera;
@@ -15,7 +16,9 @@ use crate::algo::skeleton::JOINTS;
 pub use crate::msg::{FEATURE_C, FEATURE_H, FEATURE_W};
 /// Channels with a fixed meaning (joint maps, occlusion, extent, truncation, others).
 pub const BASE_CHANNELS: usize = JOINTS + 4;
-/// Channel of the occlusion-by-others evidence.
+/// Channel of the segmenter's other people: in a person's crop, the cells whose nearest
+/// segmented person is someone else; in the whole image, the cells where two or more
+/// people's outlines overlap.
 pub const OCCLUSION_CHANNEL: usize = JOINTS;
 /// Channel of the person's extent (detection box, weighted by confidence).
 pub const EXTENT_CHANNEL: usize = JOINTS + 1;
@@ -154,14 +157,6 @@ pub fn render(
                     v,
                     e.joint_confidence[j],
                 );
-                if e.occluded & (1 << j) != 0 {
-                    splat(
-                        &mut base[OCCLUSION_CHANNEL * plane..(OCCLUSION_CHANNEL + 1) * plane],
-                        u,
-                        v,
-                        1.0,
-                    );
-                }
             } else {
                 splat(
                     &mut base[OTHERS_CHANNEL * plane..(OTHERS_CHANNEL + 1) * plane],
@@ -185,6 +180,12 @@ pub fn render(
             }
         }
     }
+    segmentation(
+        &frame,
+        estimates,
+        target,
+        &mut base[OCCLUSION_CHANNEL * plane..(OCCLUSION_CHANNEL + 1) * plane],
+    );
     let (iw, ih) = (f64::from(camera.width), f64::from(camera.height));
     let outside = &mut base[OUTSIDE_CHANNEL * plane..(OUTSIDE_CHANNEL + 1) * plane];
     for r in 0..FEATURE_H {
@@ -204,6 +205,38 @@ pub fn render(
         }
     }
     Ok(())
+}
+
+/// Draws the occlusion channel from the detections' outlines (see [`OCCLUSION_CHANNEL`]).
+fn segmentation(
+    frame: &CropFrame,
+    estimates: &[ViewEstimate],
+    target: Option<usize>,
+    ch: &mut [f32],
+) {
+    for r in 0..FEATURE_H {
+        for c in 0..FEATURE_W {
+            let x = (frame.x0 + (c as f64 + 0.5) * frame.cell) as f32;
+            let y = (frame.y0 + (r as f64 + 0.5) * frame.cell) as f32;
+            let mut nearest = (f32::INFINITY, usize::MAX);
+            let mut covering = 0;
+            for (k, e) in estimates.iter().enumerate().filter(|(_, e)| e.detected) {
+                if e.silhouette.covers(x, y) {
+                    covering += 1;
+                    if e.silhouette.depth_mm < nearest.0 {
+                        nearest = (e.silhouette.depth_mm, k);
+                    }
+                }
+            }
+            let other = match target {
+                Some(t) => covering > 0 && nearest.1 != t,
+                None => covering >= 2,
+            };
+            if other {
+                ch[r * FEATURE_W + c] = 1.0;
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -265,19 +298,44 @@ mod tests {
     }
 
     #[test]
-    fn occlusion_channel_lights_up_only_for_occluded_people() {
+    fn occlusion_channel_marks_cells_where_someone_else_is_nearest() {
         let (rig, v, cam) = views(SceneKind::Mafia);
         let cam = &rig.cameras()[cam];
         let plane = FEATURE_H * FEATURE_W;
         let mut map = vec![0f32; FEATURE_C * plane];
-        for (i, e) in v.iter().enumerate().filter(|(_, e)| e.detected) {
+        let mut lit = 0;
+        for (i, _) in v.iter().enumerate().filter(|(_, e)| e.detected) {
             render(cam, &v, Crop::Person(i), &mut map).unwrap();
-            let occ: f32 = map[OCCLUSION_CHANNEL * plane..(OCCLUSION_CHANNEL + 1) * plane]
-                .iter()
-                .sum();
-            assert_eq!(occ > 0.0, e.occluded != 0, "person {i}");
+            let frame = CropFrame::new(cam, Crop::Person(i), &v).unwrap();
+            let ch = &map[OCCLUSION_CHANNEL * plane..(OCCLUSION_CHANNEL + 1) * plane];
+            for r in 0..FEATURE_H {
+                for c in 0..FEATURE_W {
+                    let x = (frame.x0 + (c as f64 + 0.5) * frame.cell) as f32;
+                    let y = (frame.y0 + (r as f64 + 0.5) * frame.cell) as f32;
+                    let nearer_other = v.iter().enumerate().any(|(k, e)| {
+                        k != i
+                            && e.detected
+                            && e.silhouette.covers(x, y)
+                            && (!v[i].silhouette.covers(x, y)
+                                || e.silhouette.depth_mm < v[i].silhouette.depth_mm)
+                    });
+                    assert_eq!(ch[r * FEATURE_W + c] == 1.0, nearer_other, "person {i}");
+                    lit += usize::from(nearer_other);
+                }
+            }
             assert!(map.iter().all(|x| x.is_finite() && *x >= 0.0));
         }
+        assert!(lit > 0, "no other person in any crop of a mafia scene");
+    }
+
+    #[test]
+    fn a_person_alone_has_an_empty_occlusion_channel() {
+        let (rig, v, cam) = views(SceneKind::Pose);
+        let plane = FEATURE_H * FEATURE_W;
+        let mut map = vec![0f32; FEATURE_C * plane];
+        render(&rig.cameras()[cam], &v, Crop::Person(0), &mut map).unwrap();
+        let ch = &map[OCCLUSION_CHANNEL * plane..(OCCLUSION_CHANNEL + 1) * plane];
+        assert!(ch.iter().all(|&x| x == 0.0));
     }
 
     #[test]

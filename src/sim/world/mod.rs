@@ -7,8 +7,10 @@
 
 pub mod body;
 pub mod calibration;
+pub mod detector;
 pub mod estimator;
 pub mod features;
+pub mod image;
 pub mod scene;
 pub mod stats;
 
