@@ -1,6 +1,6 @@
 //! End-to-end tests of the `active-pose` binary's commands: `--help` works for every
-//! subcommand; `rig`, `world stats`, `panoptic bodies`, `train` and `eval` print what
-//! they promise on good input.
+//! subcommand; `rig`, `world stats`, `world probe`, `panoptic bodies`, `train` and
+//! `eval` print what they promise on good input.
 //!
 //! Each test runs the real binary in its own scratch directory (the helpers are in
 //! `tests/common/cli.rs`). The bad input files are in `tests/cli_input_errors.rs`.
@@ -33,6 +33,10 @@ fn help_works_for_the_top_level_and_every_subcommand() {
         (
             &["world", "stats"][..],
             "Usage: active-pose world stats [OPTIONS]",
+        ),
+        (
+            &["world", "probe"][..],
+            "Usage: active-pose world probe [OPTIONS] --mode <MODE>",
         ),
         (&["soak"][..], "Usage: active-pose soak [OPTIONS]"),
     ] {
@@ -172,6 +176,54 @@ fn world_stats_on_the_real_calibration_runs_the_ultimatum_scene() {
         stdout.contains(&format!("plot: {}", shown(&svg))),
         "{stdout}"
     );
+    let plot = std::fs::read_to_string(&svg).expect("the SVG was not written");
+    assert!(plot.starts_with("<svg"));
+}
+
+#[test]
+fn world_probe_writes_its_figures_as_json_and_the_plot() {
+    let scratch = Scratch::new("world_probe");
+    let json = scratch.path("res/probe.json");
+    let svg = scratch.path("plots/probe.svg");
+    let stdout = success(
+        active_pose()
+            .args(["world", "probe", "--mode", "s", "--scenes", "1"])
+            .args([
+                "--train-scenes",
+                "1",
+                "--active-views",
+                "2",
+                "--epochs",
+                "1",
+            ])
+            .args(["--threads", "2", "--json"])
+            .arg(&json)
+            .arg("--svg")
+            .arg(&svg),
+    );
+    assert_mentions(
+        &stdout,
+        &["R^2", "Random", "Max-Azim", "Oracle", "probe/random"],
+    );
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap())
+        .expect("world probe --json is not JSON");
+    assert_eq!(v["mode"], "s");
+    assert_eq!(v["input_len"], 362 + 456 + 7);
+    assert_eq!(v["test"]["sequences"], 3);
+    assert!(v["test_r2"].is_number() && v["train_r2"].is_number(), "{v}");
+    let points = v["selectors"].as_array().expect("no `selectors` list");
+    let ks: Vec<u64> = points.iter().map(|p| p["k"].as_u64().unwrap()).collect();
+    assert_eq!(ks, [2, 3, 4, 5, 6]);
+    for p in points {
+        for selector in ["probe", "random", "max_azim", "oracle"] {
+            let cells = p[selector]["cells"].as_array().expect("no cells");
+            assert_eq!(cells.len(), 5, "{selector} at {p}");
+            for c in cells {
+                let mm = c["error_mm"].as_f64().unwrap_or(f64::NAN);
+                assert!(mm.is_finite() && mm > 0.0, "{selector}: {c}");
+            }
+        }
+    }
     let plot = std::fs::read_to_string(&svg).expect("the SVG was not written");
     assert!(plot.starts_with("<svg"));
 }

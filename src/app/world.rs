@@ -1,13 +1,18 @@
-//! `active-pose world ...`: the synthetic Panoptic world's statistics.
+//! `active-pose world ...`: the synthetic Panoptic world's statistics and the
+//! learnability probe.
 
+use crate::algo::agent::config::Mode;
 use crate::algo::rig::Rig;
 use crate::app::config::WorldConfig;
-use crate::app::outputs::write_plot;
+use crate::app::outputs::{write_json, write_plot};
 use crate::io::panoptic;
 use crate::io::plot::{LineChart, Series};
 use crate::sim::world::stats::{StatsConfig, WorldStats, world_stats};
 use crate::sim::world::{Estimator, Scene};
+use crate::train::env::EnvSettings;
+use crate::train::probe::{ProbeConfig, ProbeReport, probe};
 use anyhow::Context;
+use indicatif::ProgressBar;
 use std::path::PathBuf;
 
 /// The `world` subcommands.
@@ -16,6 +21,12 @@ pub enum WorldCommand {
     /// Single-view error distribution, best/worst view ratio and fused error versus the
     /// number of views (random and oracle-sorted) for one scene, plus an SVG plot.
     Stats(StatsArgs),
+    /// How much of each camera's marginal gain the policy's own inputs predict: an MLP
+    /// fitted on train-split time-freezes, its R^2 on the test split and a greedy
+    /// selector on its predictions against Random, Max-Azim and Oracle for k = 2..6.
+    /// The default sizes take about 2 minutes (S) or 1 minute (M) on two cores in a
+    /// release build.
+    Probe(ProbeArgs),
 }
 
 /// Arguments of `world stats`.
@@ -48,10 +59,125 @@ pub struct StatsArgs {
     pub json: bool,
 }
 
+/// Arguments of `world probe`.
+#[derive(Debug, clap::Args)]
+pub struct ProbeArgs {
+    /// Single-target (s) or multi-target (m): the state, the feature map and the error.
+    #[arg(long, value_enum)]
+    pub mode: Mode,
+    /// Test-split scenes per kind to report on (one active-sequence each).
+    #[arg(long, default_value_t = 15, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub scenes: u32,
+    /// Train-split scenes per kind to fit on (one active-sequence each).
+    #[arg(long, default_value_t = 40, value_parser = clap::value_parser!(u32).range(1..=10000))]
+    pub train_scenes: u32,
+    /// Active-views (time-freezes) per active-sequence.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=100))]
+    pub active_views: u64,
+    /// Passes of the MLP over the training set.
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    pub epochs: u64,
+    /// Seeds the camera growth of the data sets, the MLP and the Random and Max-Azim
+    /// baselines (the sequences are those of `eval`'s seed 0).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Threads (default: every core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// World config (TOML) with the estimator parameters (default: built-in defaults,
+    /// the same as config/world.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Also write the full figures as JSON to this file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Where to write the SVG of error against k for the four selectors.
+    #[arg(long, default_value = "out/world/probe.svg")]
+    pub svg: PathBuf,
+}
+
 /// Runs a `world` subcommand.
 pub fn run(cmd: &WorldCommand) -> anyhow::Result<()> {
     match cmd {
         WorldCommand::Stats(args) => stats(args),
+        WorldCommand::Probe(args) => run_probe(args),
+    }
+}
+
+fn run_probe(args: &ProbeArgs) -> anyhow::Result<()> {
+    let rig = Rig::panoptic_hd();
+    let world = match &args.config {
+        Some(path) => WorldConfig::load(path)?,
+        None => WorldConfig::default(),
+    };
+    let mut cfg = ProbeConfig::new(args.mode);
+    cfg.train_scenes = args.train_scenes;
+    cfg.test_scenes = args.scenes;
+    cfg.env = EnvSettings {
+        active_views: args.active_views as usize,
+        estimator: world.estimator,
+        ..EnvSettings::default()
+    };
+    cfg.model.epochs = args.epochs as usize;
+    cfg.seed = args.seed;
+    cfg.threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    tracing::info!(
+        mode = args.mode.letter(),
+        train_scenes = cfg.train_scenes,
+        test_scenes = cfg.test_scenes,
+        threads = cfg.threads,
+        "running the learnability probe"
+    );
+    let bar = ProgressBar::new(cfg.stages() as u64);
+    let started = std::time::Instant::now();
+    let report = probe(&cfg, &rig, &mut |stage| {
+        bar.set_message(stage.to_string());
+        bar.inc(1);
+    })
+    .context("fitting the probe")?;
+    bar.finish_and_clear();
+    println!(
+        "learnability probe, mode {}: fitted on {} train-split sequences, reported on {} test-split sequences ({:.0} s)",
+        args.mode.letter(),
+        report.train.sequences,
+        report.test.sequences,
+        started.elapsed().as_secs_f64()
+    );
+    print!("{}", report.table());
+    if let Some(path) = &args.json {
+        write_json(path, &report)?;
+    }
+    if write_plot(&probe_chart(&report), &args.svg) {
+        println!("plot: {}", args.svg.display());
+    }
+    Ok(())
+}
+
+fn probe_chart(r: &ProbeReport) -> LineChart {
+    let line = |name: &str, row: &dyn Fn(&crate::train::probe::SelectorPoint) -> f64| {
+        Series::line(
+            name,
+            r.selectors.iter().map(|p| (p.k as f64, row(p))).collect(),
+        )
+    };
+    LineChart {
+        title: format!(
+            "Learnability probe ({}): error against views, test split",
+            r.mode.letter()
+        ),
+        x_label: "views per active-view (k)".into(),
+        y_label: "mean error (mm/joint)".into(),
+        series: vec![
+            line("Probe (greedy on predicted gain)", &|p| {
+                p.probe.all().error_mm
+            }),
+            line("Random", &|p| p.random.all().error_mm),
+            line("Max-Azim", &|p| p.max_azim.all().error_mm),
+            line("Oracle", &|p| p.oracle.all().error_mm),
+        ],
     }
 }
 

@@ -155,7 +155,7 @@ pub fn sequences(cfg: &EvalConfig, rig: &Rig) -> Vec<(u64, ActiveSequence)> {
 }
 
 /// `f` over `items` on `threads` threads, results in order.
-fn parallel_map<I: Sync, T: Send>(
+pub fn parallel_map<I: Sync, T: Send>(
     items: &[I],
     threads: usize,
     f: impl Fn(&I) -> T + Sync,
@@ -173,8 +173,9 @@ fn parallel_map<I: Sync, T: Send>(
     })
 }
 
-/// Plays every sequence with a fresh policy from `make(sequence index)`.
-fn play_every(
+/// Plays every sequence with a fresh policy from `make(sequence index)`, on
+/// `cfg.threads` threads.
+pub fn play_every(
     seqs: &[(u64, ActiveSequence)],
     rig: &Rig,
     cfg: &EvalConfig,
@@ -189,8 +190,9 @@ fn play_every(
     })
 }
 
-/// Aggregates played records into a row.
-fn row(
+/// Aggregates played records into a row (`seeds`: how many evaluation seeds `seqs`
+/// were made with).
+pub fn row(
     model: String,
     seqs: &[(u64, ActiveSequence)],
     played: &[Vec<ActiveViewRecord>],

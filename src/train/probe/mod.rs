@@ -1,0 +1,658 @@
+//! The learnability probe: how much of each camera's marginal gain can be read from the
+//! policy's own inputs (docs/world.md, "The learnability probe").
+//!
+//! A small MLP is fitted on train-split time-freezes of the three scene kinds, from the
+//! input the policy sees at a step plus a candidate camera's encoding ([`inputs`]) to
+//! the candidate's true gain: the fused error before minus after adding its view
+//! ([`data`]). On the test split it reports the R^2 of the predicted gain and, for
+//! k = 2..`max_k`, the mean fused error of a greedy selector that adds the candidate
+//! with the best predicted gain until k views, beside Random, Max-Azim and the Oracle
+//! (greedy on the true gain), all played by the evaluation's environment on the same
+//! sequences and first cameras. A selector near Random means the inputs say little
+//! about which view helps; near the Oracle, that a policy could learn the choice.
+
+pub mod data;
+pub mod inputs;
+pub mod model;
+
+use crate::algo::agent::config::{Mode, MultiReward};
+use crate::algo::policy::{
+    Decision, EvidenceNeed, MaxAzimPolicy, OraclePolicy, Policy, RandomPolicy, ViewState,
+};
+use crate::algo::rig::Rig;
+use crate::sim::world::scene::mix64;
+use crate::sim::world::{SceneKind, Split};
+use crate::train::env::{ActiveSequence, EnvSettings, PlaySettings};
+use crate::train::eval::{COLUMNS, EvalConfig, Row, play_every, row, sequences};
+use data::{Dataset, collect};
+use inputs::{CANDIDATE_LEN, InputEncoder};
+use model::{FitLog, GainModel, ModelConfig, r_squared};
+use std::sync::Arc;
+
+/// Every this many train-split sequences, one is held out for validation.
+pub const VALIDATION_EVERY: usize = 5;
+
+/// What the probe fits on and reports on.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct ProbeConfig {
+    /// Single- or multi-target: the state layout, the feature map and the error scored.
+    pub mode: Mode,
+    /// Train-split scenes per kind for fitting (one active-sequence each); every
+    /// [`VALIDATION_EVERY`]-th sequence is held out to pick the epoch.
+    pub train_scenes: u32,
+    /// Test-split scenes per kind for reporting (one active-sequence each).
+    pub test_scenes: u32,
+    /// The environment (active-views per sequence, the estimator).
+    pub env: EnvSettings,
+    /// Steps per active-view in the data sets: visited counts 1..=this.
+    pub max_visited: usize,
+    /// The largest k of the selector comparison (from k = 2).
+    pub max_k: usize,
+    /// The regressor.
+    pub model: ModelConfig,
+    /// Seeds the camera growth, the model and the Random and Max-Azim baselines.
+    pub seed: u64,
+    /// Threads.
+    pub threads: usize,
+}
+
+impl ProbeConfig {
+    /// The default sizes (a few minutes on two cores) for `mode`.
+    pub fn new(mode: Mode) -> Self {
+        Self {
+            mode,
+            train_scenes: 40,
+            test_scenes: 15,
+            env: EnvSettings::default(),
+            max_visited: 5,
+            max_k: 6,
+            model: ModelConfig::default(),
+            seed: 0,
+            threads: 1,
+        }
+    }
+
+    /// The k values of the selector comparison.
+    pub fn ks(&self) -> std::ops::RangeInclusive<usize> {
+        2..=self.max_k.max(2)
+    }
+
+    /// How many times [`probe`] calls its progress callback.
+    pub fn stages(&self) -> usize {
+        2 + self.model.epochs + self.ks().count()
+    }
+
+    fn eval_config(&self, split: Split, scenes: u32) -> EvalConfig {
+        EvalConfig {
+            split,
+            seeds: 1,
+            scenes,
+            sequences: 1,
+            env: self.env.clone(),
+            threads: self.threads.max(1),
+        }
+    }
+}
+
+/// Predicts the gains of a step's candidates.
+pub trait GainPredictor: Send + Sync {
+    /// Writes the predicted gain (mm/joint) of each of `candidates` into `out`.
+    /// `inputs` holds their probe inputs, one after the other. A learned predictor reads
+    /// only `inputs`; `state` is there for reference predictors built on the oracle.
+    fn gains(
+        &self,
+        state: &ViewState,
+        candidates: &[usize],
+        inputs: &mut [f32],
+        out: &mut Vec<f64>,
+    );
+}
+
+impl GainPredictor for GainModel {
+    fn gains(&self, _: &ViewState, candidates: &[usize], inputs: &mut [f32], out: &mut Vec<f64>) {
+        out.clear();
+        match self.predict_rows(inputs, candidates.len()) {
+            Ok(g) => out.extend(g),
+            Err(e) => {
+                tracing::warn!("probe prediction failed: {e}");
+                out.resize(candidates.len(), 0.0);
+            }
+        }
+    }
+}
+
+/// The greedy selector: from the first camera, adds the unvisited camera with the best
+/// predicted gain (the lowest index on ties) until `views` views.
+pub struct GreedyPolicy {
+    views: usize,
+    mode: Mode,
+    encoder: InputEncoder,
+    predictor: Arc<dyn GainPredictor>,
+    inputs: Vec<f32>,
+    candidates: Vec<usize>,
+    gains: Vec<f64>,
+}
+
+impl GreedyPolicy {
+    /// Takes `views` views per active-view (at least 1) in `mode`, for feature maps of
+    /// `channels` channels.
+    pub fn new(
+        views: usize,
+        mode: Mode,
+        rig: &Rig,
+        channels: usize,
+        predictor: Arc<dyn GainPredictor>,
+    ) -> Self {
+        Self {
+            views: views.max(1),
+            mode,
+            encoder: InputEncoder::new(mode, rig, channels),
+            predictor,
+            inputs: Vec::new(),
+            candidates: Vec::new(),
+            gains: Vec::new(),
+        }
+    }
+}
+
+impl Policy for GreedyPolicy {
+    fn name(&self) -> &'static str {
+        "probe-greedy"
+    }
+
+    fn needs(&self) -> EvidenceNeed {
+        match self.mode {
+            Mode::Single => EvidenceNeed::SingleTarget,
+            Mode::Multi => EvidenceNeed::MultiTarget,
+        }
+    }
+
+    fn decide(&mut self, s: &ViewState) -> Decision {
+        let (step_len, d) = (self.encoder.step_len(), self.encoder.input_len());
+        let mut step = std::mem::take(&mut self.inputs);
+        step.resize(step_len, 0.0);
+        self.encoder.encode_step(s, &mut step);
+        if s.visited.len() >= self.views {
+            self.inputs = step;
+            return Decision::Stop;
+        }
+        self.candidates.clear();
+        self.candidates
+            .extend((0..s.rig.len()).filter(|c| !s.visited.contains(c)));
+        let mut inputs = vec![0.0f32; self.candidates.len() * d];
+        for (row, &c) in inputs.chunks_exact_mut(d).zip(&self.candidates) {
+            let (head, tail) = row.split_at_mut(step_len);
+            head.copy_from_slice(&step);
+            let mut enc = [0.0; CANDIDATE_LEN];
+            self.encoder.encode_candidate(s.rig, s.current, c, &mut enc);
+            tail.copy_from_slice(&enc);
+        }
+        self.inputs = step;
+        self.predictor
+            .gains(s, &self.candidates, &mut inputs, &mut self.gains);
+        let mut best: Option<(usize, f64)> = None;
+        for (&c, &g) in self.candidates.iter().zip(&self.gains) {
+            if best.is_none_or(|(_, b)| g > b) {
+                best = Some((c, g));
+            }
+        }
+        match best {
+            Some((c, _)) => Decision::Next(s.rig.angles(c)),
+            None => Decision::Stop,
+        }
+    }
+}
+
+/// A data set's size and gains.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct DataSummary {
+    /// Active-sequences played.
+    pub sequences: usize,
+    /// Steps (decisions).
+    pub steps: usize,
+    /// Candidates (inputs).
+    pub candidates: usize,
+    /// Mean true gain, mm/joint.
+    pub gain_mean_mm: f64,
+    /// Standard deviation of the true gain, mm/joint.
+    pub gain_sd_mm: f64,
+}
+
+impl DataSummary {
+    fn of(sequences: usize, d: &Dataset) -> Self {
+        let g = d.gains();
+        let n = g.len().max(1) as f64;
+        let mean = g.iter().sum::<f64>() / n;
+        let var = g.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+        Self {
+            sequences,
+            steps: d.steps.len(),
+            candidates: d.len(),
+            gain_mean_mm: mean,
+            gain_sd_mm: var.sqrt(),
+        }
+    }
+}
+
+/// The R^2 of a subset of the test candidates.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct GroupR2 {
+    /// What the subset is ("mafia", "visited 3", ...).
+    pub group: String,
+    /// Candidates in it.
+    pub candidates: usize,
+    /// R^2 of the predicted gain within it.
+    pub r2: f64,
+}
+
+/// The four selectors at one k; each row's cells are in [`COLUMNS`] order.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct SelectorPoint {
+    /// Views per active-view.
+    pub k: usize,
+    /// Greedy on the predicted gain.
+    pub probe: Row,
+    /// Random.
+    pub random: Row,
+    /// Max-Azim.
+    pub max_azim: Row,
+    /// Greedy on the true gain.
+    pub oracle: Row,
+}
+
+/// The probe's result.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct ProbeReport {
+    /// Single- or multi-target.
+    pub mode: Mode,
+    /// Length of one input: state vector + pooled map + candidate.
+    pub input_len: usize,
+    /// Of which the state vector.
+    pub vector_len: usize,
+    /// The training set (train split, without the validation sequences).
+    pub train: DataSummary,
+    /// The validation set (held-out train-split sequences).
+    pub validation: DataSummary,
+    /// The reporting set (test split).
+    pub test: DataSummary,
+    /// The fit: losses per epoch, the epoch kept.
+    pub fit: FitLog,
+    /// R^2 of the predicted gain on the training set.
+    pub train_r2: f64,
+    /// R^2 of the predicted gain on the test set.
+    pub test_r2: f64,
+    /// Test R^2 of the gains relative to their step's mean (predicted and true each
+    /// centred per step): how well it tells a step's cameras apart.
+    pub test_r2_within_step: f64,
+    /// Test steps whose predicted best camera is the truly best one, fraction.
+    pub test_top1: f64,
+    /// Mean over test steps of the best true gain minus the true gain of the predicted
+    /// best camera, mm/joint.
+    pub test_regret_mm: f64,
+    /// Test R^2 per scene kind, then per visited count.
+    pub test_r2_groups: Vec<GroupR2>,
+    /// The selectors at k = 2..max_k on the test sequences.
+    pub selectors: Vec<SelectorPoint>,
+    /// What was run.
+    pub config: ProbeConfig,
+}
+
+impl ProbeReport {
+    /// The table as text: R^2, then error per k and selector (mafia, ultimatum, pose,
+    /// all), with the probe over Random and over Max-Azim.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "R^2 of the predicted gain: test {:.3} ({} candidates), train {:.3} ({}); epoch {} of {} kept\n",
+            self.test_r2,
+            self.test.candidates,
+            self.train_r2,
+            self.train.candidates,
+            self.fit.kept_epoch,
+            self.fit.train_loss.len()
+        );
+        s += &format!(
+            "  within a step {:.3}; predicted best camera is the best {:.1}% of steps, regret {:.1} mm\n",
+            self.test_r2_within_step,
+            100.0 * self.test_top1,
+            self.test_regret_mm
+        );
+        for g in &self.test_r2_groups {
+            s += &format!("  {:<10} {:>7.3}  (n = {})\n", g.group, g.r2, g.candidates);
+        }
+        s += &format!(
+            "\nmean fused error (mm/joint), test split, {} sequences of {} active-views\n",
+            self.test.sequences, self.config.env.active_views
+        );
+        s += &format!(
+            "{:>2}  {:<9} {:>8} {:>10} {:>8} {:>8}\n",
+            "k", "selector", COLUMNS[0], COLUMNS[1], COLUMNS[2], COLUMNS[4]
+        );
+        for p in &self.selectors {
+            for (name, r) in [
+                ("Probe", &p.probe),
+                ("Random", &p.random),
+                ("Max-Azim", &p.max_azim),
+                ("Oracle", &p.oracle),
+            ] {
+                let c = |i: usize| r.cells[i].error_mm;
+                s += &format!(
+                    "{:>2}  {:<9} {:>8.1} {:>10.1} {:>8.1} {:>8.1}\n",
+                    p.k,
+                    name,
+                    c(0),
+                    c(1),
+                    c(2),
+                    c(4)
+                );
+            }
+            let all = |r: &Row| r.all().error_mm;
+            s += &format!(
+                "    probe/random {:.3}  probe/max-azim {:.3}\n",
+                all(&p.probe) / all(&p.random),
+                all(&p.probe) / all(&p.max_azim)
+            );
+        }
+        s
+    }
+}
+
+/// How well `predicted` ranks each step's candidates of `d`: the R^2 of the gains
+/// centred per step, the fraction of steps whose predicted best is the best, and the
+/// mean regret (best true gain minus the true gain of the predicted best), mm.
+fn ranking(d: &Dataset, predicted: &[f64]) -> (f64, f64, f64) {
+    let truth = d.gains();
+    let (mut t, mut p) = (Vec::with_capacity(d.len()), Vec::with_capacity(d.len()));
+    let (mut hits, mut regret, mut steps) = (0usize, 0.0, 0usize);
+    let mut start = 0;
+    while start < d.len() {
+        let step = d.candidates[start].step;
+        let end = start
+            + d.candidates[start..]
+                .iter()
+                .take_while(|c| c.step == step)
+                .count();
+        let n = (end - start) as f64;
+        let mt = truth[start..end].iter().sum::<f64>() / n;
+        let mp = predicted[start..end].iter().sum::<f64>() / n;
+        t.extend(truth[start..end].iter().map(|v| v - mt));
+        p.extend(predicted[start..end].iter().map(|v| v - mp));
+        let argmax = |v: &[f64]| (0..v.len()).fold(0, |b, i| if v[i] > v[b] { i } else { b });
+        let best = argmax(&truth[start..end]);
+        let chosen = argmax(&predicted[start..end]);
+        hits += usize::from(best == chosen);
+        regret += truth[start + best] - truth[start + chosen];
+        steps += 1;
+        start = end;
+    }
+    let steps_f = steps.max(1) as f64;
+    (r_squared(&t, &p), hits as f64 / steps_f, regret / steps_f)
+}
+
+/// Test R^2 per scene kind and per visited count.
+fn groups(d: &Dataset, predicted: &[f64], max_visited: usize) -> Vec<GroupR2> {
+    let truth = d.gains();
+    let of = |group: String, keep: &dyn Fn(usize) -> bool| {
+        let (t, p): (Vec<f64>, Vec<f64>) = (0..d.len())
+            .filter(|&i| keep(i))
+            .map(|i| (truth[i], predicted[i]))
+            .unzip();
+        GroupR2 {
+            group,
+            candidates: t.len(),
+            r2: r_squared(&t, &p),
+        }
+    };
+    let step = |i: usize| &d.steps[d.candidates[i].step];
+    let mut out: Vec<GroupR2> = SceneKind::ALL
+        .iter()
+        .map(|&k| of(k.name().to_string(), &|i| step(i).kind == k))
+        .collect();
+    for v in 1..=max_visited {
+        out.push(of(format!("visited {v}"), &|i| step(i).visited == v));
+    }
+    out
+}
+
+/// Runs the probe. `progress` is told the name of each stage as it ends (see
+/// [`ProbeConfig::stages`]).
+pub fn probe(
+    cfg: &ProbeConfig,
+    rig: &Rig,
+    progress: &mut dyn FnMut(&str),
+) -> candle_core::Result<ProbeReport> {
+    let data_of = |seqs: &[(u64, ActiveSequence)]| {
+        collect(
+            seqs,
+            rig,
+            &cfg.env,
+            cfg.mode,
+            cfg.max_visited,
+            cfg.seed,
+            cfg.threads,
+        )
+    };
+    let (validation_seqs, train_seqs): (Vec<_>, Vec<_>) =
+        sequences(&cfg.eval_config(Split::Train, cfg.train_scenes), rig)
+            .into_iter()
+            .enumerate()
+            .partition(|(i, _)| i % VALIDATION_EVERY == VALIDATION_EVERY - 1);
+    let strip = |v: Vec<(usize, (u64, ActiveSequence))>| -> Vec<(u64, ActiveSequence)> {
+        v.into_iter().map(|(_, s)| s).collect()
+    };
+    let (train_seqs, validation_seqs) = (strip(train_seqs), strip(validation_seqs));
+    let train = data_of(&train_seqs);
+    let validation = data_of(&validation_seqs);
+    tracing::info!(
+        sequences = train_seqs.len(),
+        candidates = train.len(),
+        validation_sequences = validation_seqs.len(),
+        "probe training set"
+    );
+    progress("train data");
+    let test_cfg = cfg.eval_config(Split::Test, cfg.test_scenes);
+    let test_seqs = sequences(&test_cfg, rig);
+    let test = data_of(&test_seqs);
+    progress("test data");
+    let (model, fit) = GainModel::fit(
+        &train,
+        Some(&validation),
+        &cfg.model,
+        mix64(cfg.seed ^ 0x9E0E),
+        &mut |e| progress(&format!("epoch {}", e + 1)),
+    )?;
+    tracing::info!(
+        train_loss = ?fit.train_loss,
+        validation_loss = ?fit.validation_loss,
+        kept_epoch = fit.kept_epoch,
+        "probe model"
+    );
+    let train_r2 = r_squared(&train.gains(), &model.predict(&train)?);
+    let predicted = model.predict(&test)?;
+    let test_r2 = r_squared(&test.gains(), &predicted);
+    let (test_r2_within_step, test_top1, test_regret_mm) = ranking(&test, &predicted);
+    tracing::info!(train_r2, test_r2, test_r2_within_step, "probe fitted");
+    let model: Arc<dyn GainPredictor> = Arc::new(model);
+    let selectors = cfg
+        .ks()
+        .map(|k| {
+            let point = compare(cfg, rig, &test_cfg, &test_seqs, k, model.clone());
+            progress(&format!("k = {k}"));
+            point
+        })
+        .collect();
+    let encoder = InputEncoder::new(cfg.mode, rig, cfg.env.channels);
+    Ok(ProbeReport {
+        mode: cfg.mode,
+        input_len: encoder.input_len(),
+        vector_len: encoder.vector_len(),
+        train: DataSummary::of(train_seqs.len(), &train),
+        validation: DataSummary::of(validation_seqs.len(), &validation),
+        test: DataSummary::of(test_seqs.len(), &test),
+        fit,
+        train_r2,
+        test_r2,
+        test_r2_within_step,
+        test_top1,
+        test_regret_mm,
+        test_r2_groups: groups(&test, &predicted, cfg.max_visited),
+        selectors,
+        config: cfg.clone(),
+    })
+}
+
+/// The four selectors at `k` on `seqs`, each played by the evaluation's environment.
+fn compare(
+    cfg: &ProbeConfig,
+    rig: &Rig,
+    eval_cfg: &EvalConfig,
+    seqs: &[(u64, ActiveSequence)],
+    k: usize,
+    predictor: Arc<dyn GainPredictor>,
+) -> SelectorPoint {
+    let ps = PlaySettings {
+        mode: cfg.mode,
+        max_views: k,
+        multi_reward: MultiReward::Mean,
+    };
+    let seed_of = |i: usize| seqs[i].1.spec().seed ^ cfg.seed.rotate_left(32);
+    let run = |name: &str, make: &(dyn Fn(usize) -> Box<dyn Policy> + Sync)| {
+        row(
+            name.to_string(),
+            seqs,
+            &play_every(seqs, rig, eval_cfg, &ps, make),
+            1,
+        )
+    };
+    let channels = cfg.env.channels;
+    SelectorPoint {
+        k,
+        probe: run("Probe", &|_| -> Box<dyn Policy> {
+            Box::new(GreedyPolicy::new(
+                k,
+                cfg.mode,
+                rig,
+                channels,
+                predictor.clone(),
+            ))
+        }),
+        random: run("Random", &|i| -> Box<dyn Policy> {
+            Box::new(RandomPolicy::new(k, mix64(seed_of(i) ^ 1)))
+        }),
+        max_azim: run("Max-Azim", &|i| -> Box<dyn Policy> {
+            Box::new(MaxAzimPolicy::new(k, mix64(seed_of(i) ^ 2)))
+        }),
+        oracle: run("Oracle", &|_| -> Box<dyn Policy> {
+            Box::new(OraclePolicy::new(k))
+        }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The true gains, from the oracle: a perfect predictor.
+    struct ExactGain;
+
+    impl GainPredictor for ExactGain {
+        fn gains(&self, s: &ViewState, candidates: &[usize], _: &mut [f32], out: &mut Vec<f64>) {
+            let oracle = s.oracle.expect("the environment gives the oracle");
+            let before = oracle.error_with(s.current);
+            out.clear();
+            out.extend(candidates.iter().map(|&c| before - oracle.error_with(c)));
+        }
+    }
+
+    fn tiny(mode: Mode) -> ProbeConfig {
+        ProbeConfig {
+            train_scenes: 2,
+            test_scenes: 1,
+            env: EnvSettings {
+                active_views: 2,
+                ..EnvSettings::default()
+            },
+            max_visited: 3,
+            max_k: 3,
+            model: ModelConfig {
+                epochs: 2,
+                hidden: [32, 16],
+                ..ModelConfig::default()
+            },
+            threads: 2,
+            ..ProbeConfig::new(mode)
+        }
+    }
+
+    #[test]
+    fn ranking_scores_each_step_apart() {
+        use data::{Candidate, Step};
+        let step = Step {
+            kind: SceneKind::Pose,
+            visited: 1,
+            error_mm: 100.0,
+        };
+        let cand = |step, camera, gain_mm| Candidate {
+            step,
+            camera,
+            encoding: [0.0; CANDIDATE_LEN],
+            gain_mm,
+        };
+        let d = Dataset {
+            step_len: 0,
+            step_inputs: Vec::new(),
+            steps: vec![step; 2],
+            candidates: vec![
+                cand(0, 0, 1.0),
+                cand(0, 1, 3.0),
+                cand(1, 0, 10.0),
+                cand(1, 1, 20.0),
+            ],
+        };
+        // Right order in each step, offsets per step ignored: within-step R^2 is 1 for
+        // a prediction that only shifts each step.
+        let (r2, top1, regret) = ranking(&d, &[-5.0, -3.0, 0.0, 10.0]);
+        assert!((r2 - 1.0).abs() < 1e-12 && top1 == 1.0 && regret == 0.0);
+        // The second step picked wrongly: half the steps, 10 mm of regret over 2 steps.
+        let (_, top1, regret) = ranking(&d, &[1.0, 3.0, 20.0, 10.0]);
+        assert_eq!((top1, regret), (0.5, 5.0));
+    }
+
+    #[test]
+    fn greedy_on_exact_gains_is_the_oracle() {
+        let rig = Rig::panoptic_hd();
+        for mode in [Mode::Single, Mode::Multi] {
+            let mut cfg = tiny(mode);
+            cfg.env.active_views = 3;
+            cfg.test_scenes = 2;
+            let eval_cfg = cfg.eval_config(Split::Test, 2);
+            let seqs = sequences(&eval_cfg, &rig);
+            let p = compare(&cfg, &rig, &eval_cfg, &seqs, 4, Arc::new(ExactGain));
+            assert_eq!(p.probe.cells, p.oracle.cells, "{mode:?}");
+            assert!(p.oracle.all().error_mm < p.random.all().error_mm);
+        }
+    }
+
+    #[test]
+    fn a_tiny_probe_reports_every_k_and_is_deterministic_for_a_seed() {
+        let rig = Rig::panoptic_hd();
+        let cfg = tiny(Mode::Single);
+        let mut stages = Vec::new();
+        let a = probe(&cfg, &rig, &mut |s| stages.push(s.to_string())).unwrap();
+        assert_eq!(stages.len(), cfg.stages());
+        assert_eq!(a.input_len, 362 + 456 + 7);
+        assert_eq!(a.selectors.iter().map(|p| p.k).collect::<Vec<_>>(), [2, 3]);
+        for p in &a.selectors {
+            for r in [&p.probe, &p.random, &p.max_azim, &p.oracle] {
+                assert_eq!(r.all().active_views, 3 * 2, "{}", r.model);
+                assert_eq!(r.all().views, p.k as f64, "{}", r.model);
+            }
+        }
+        assert!(a.test_r2.is_finite() && a.train_r2.is_finite());
+        assert_eq!(a.test_r2_groups.len(), 3 + 3);
+        let b = probe(&cfg, &rig, &mut |_| {}).unwrap();
+        assert_eq!(a, b);
+        let c = probe(&ProbeConfig { seed: 1, ..cfg }, &rig, &mut |_| {}).unwrap();
+        assert_ne!(a.test_r2, c.test_r2);
+        assert!(a.table().contains("Max-Azim"));
+    }
+}
