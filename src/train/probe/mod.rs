@@ -122,12 +122,16 @@ impl GainPredictor for GainModel {
 }
 
 /// The greedy selector: from the first camera, adds the unvisited camera with the best
-/// predicted gain (the lowest index on ties) until `views` views.
+/// predicted gain (the lowest index on ties) until `views` views. Offline only: the
+/// learned predictor's forward pass (candle) allocates.
 pub struct GreedyPolicy {
     views: usize,
     mode: Mode,
     encoder: InputEncoder,
     predictor: Arc<dyn GainPredictor>,
+    /// The step part of the current decision.
+    step: Vec<f32>,
+    /// The candidates' inputs, one after the other.
     inputs: Vec<f32>,
     candidates: Vec<usize>,
     gains: Vec<f64>,
@@ -143,14 +147,16 @@ impl GreedyPolicy {
         channels: usize,
         predictor: Arc<dyn GainPredictor>,
     ) -> Self {
+        let encoder = InputEncoder::new(mode, rig, channels);
         Self {
             views: views.max(1),
             mode,
-            encoder: InputEncoder::new(mode, rig, channels),
+            step: vec![0.0; encoder.step_len()],
+            inputs: Vec::with_capacity(rig.len() * encoder.input_len()),
+            candidates: Vec::with_capacity(rig.len()),
+            gains: Vec::with_capacity(rig.len()),
+            encoder,
             predictor,
-            inputs: Vec::new(),
-            candidates: Vec::new(),
-            gains: Vec::new(),
         }
     }
 }
@@ -168,28 +174,22 @@ impl Policy for GreedyPolicy {
     }
 
     fn decide(&mut self, s: &ViewState) -> Decision {
-        let (step_len, d) = (self.encoder.step_len(), self.encoder.input_len());
-        let mut step = std::mem::take(&mut self.inputs);
-        step.resize(step_len, 0.0);
-        self.encoder.encode_step(s, &mut step);
+        self.encoder.encode_step(s, &mut self.step);
         if s.visited.len() >= self.views {
-            self.inputs = step;
             return Decision::Stop;
         }
         self.candidates.clear();
         self.candidates
             .extend((0..s.rig.len()).filter(|c| !s.visited.contains(c)));
-        let mut inputs = vec![0.0f32; self.candidates.len() * d];
-        for (row, &c) in inputs.chunks_exact_mut(d).zip(&self.candidates) {
-            let (head, tail) = row.split_at_mut(step_len);
-            head.copy_from_slice(&step);
+        self.inputs.clear();
+        for &c in &self.candidates {
             let mut enc = [0.0; CANDIDATE_LEN];
             self.encoder.encode_candidate(s.rig, s.current, c, &mut enc);
-            tail.copy_from_slice(&enc);
+            self.inputs.extend_from_slice(&self.step);
+            self.inputs.extend_from_slice(&enc);
         }
-        self.inputs = step;
         self.predictor
-            .gains(s, &self.candidates, &mut inputs, &mut self.gains);
+            .gains(s, &self.candidates, &mut self.inputs, &mut self.gains);
         let mut best: Option<(usize, f64)> = None;
         for (&c, &g) in self.candidates.iter().zip(&self.gains) {
             if best.is_none_or(|(_, b)| g > b) {
