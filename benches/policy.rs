@@ -112,6 +112,7 @@ fn step(c: &mut Criterion) {
                         partial: &pose,
                         history: &history,
                     }),
+                    confidence: None,
                 };
                 black_box(agent.decide(&ViewState {
                     rig: &rig,

@@ -35,6 +35,11 @@ fn help_works_for_the_top_level_and_every_subcommand() {
             "Usage: active-pose world stats [OPTIONS]",
         ),
         (&["soak"][..], "Usage: active-pose soak [OPTIONS]"),
+        (&["tune"][..], "Usage: active-pose tune <COMMAND>"),
+        (
+            &["tune", "front"][..],
+            "Usage: active-pose tune front [OPTIONS]",
+        ),
     ] {
         let out = run(active_pose().args(args).arg("--help"));
         let stdout = String::from_utf8_lossy(&out.stdout);
@@ -215,13 +220,14 @@ fn train_writes_a_policy_that_eval_scores_against_every_baseline() {
         "Rand-S",
         "Max-Azim-S",
         "Front-S",
+        "Front-S auto",
         "Oracle-S",
         "All-cameras-S",
     ] {
         assert!(text.contains(row), "no {row} row in:\n{text}");
     }
     let report: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    assert_eq!(report["rows"].as_array().unwrap().len(), 7);
+    assert_eq!(report["rows"].as_array().unwrap().len(), 8);
     // The wrong mode is refused by name.
     let err = eval_failure("m", &policy);
     assert_mentions(
@@ -347,5 +353,114 @@ fn a_plot_that_cannot_be_drawn_does_not_lose_the_results() {
     );
     let report: Value =
         serde_json::from_str(&std::fs::read_to_string(s.path("e.json")).unwrap()).unwrap();
-    assert_eq!(report["rows"].as_array().unwrap().len(), 7);
+    assert_eq!(report["rows"].as_array().unwrap().len(), 8);
+}
+
+#[test]
+fn tune_front_writes_thresholds_that_eval_uses_for_the_front_auto_row() {
+    let s = Scratch::new("tune-front");
+    let out = s.path("thresholds/front-auto.toml");
+    let json = s.path("tune.json");
+    let tiny = ["--seeds", "1", "--scenes", "1", "--sequences", "1"];
+    let text = success(
+        active_pose()
+            .args([
+                "tune", "front", "--mode", "s", "--budget", "2", "--step", "0.5",
+            ])
+            .args(tiny)
+            .arg("--out")
+            .arg(&out)
+            .arg("--json")
+            .arg(&json),
+    );
+    assert_mentions(
+        &text,
+        &["budget: 2.00 views", "<- chosen", "chosen: threshold"],
+    );
+    let reports: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let points = reports[0]["points"].as_array().unwrap();
+    assert_eq!(points.len(), 3, "thresholds 0, 0.5, 1");
+    let chosen = reports[0]["chosen"]["threshold"].as_f64().unwrap();
+    let written = std::fs::read_to_string(&out).unwrap();
+    assert_mentions(
+        &written,
+        &[
+            "[s]",
+            "[m]",
+            &format!("threshold = {chosen:?}"),
+            "command = \"active-pose tune front --mode s --budget 2",
+            "split = \"val\"",
+        ],
+    );
+    // eval's Front auto row stops at the file's threshold.
+    let policy = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/pose-drl-s.safetensors");
+    let eval = success(
+        active_pose()
+            .args(TINY_EVAL_S)
+            .args(["--no-curve", "--front-thresholds"])
+            .arg(&out)
+            .arg("--policy")
+            .arg(&policy),
+    );
+    assert_mentions(
+        &eval,
+        &[
+            "Front-S auto",
+            &format!("Front auto stops at mean view confidence >= {chosen:.3}"),
+        ],
+    );
+    // Never on the test split; a broken thresholds file is named.
+    let err = cli::failure(active_pose().args(["tune", "front", "--mode", "s", "--split", "test"]));
+    assert_mentions(&err, &["--split test", "never on the test split"]);
+    let bad = s.write("bad.toml", &written.replacen("[m]", "[m]\nbogus = 1", 1));
+    let err = cli::failure(
+        active_pose()
+            .args(TINY_EVAL_S)
+            .args(["--no-curve", "--front-thresholds"])
+            .arg(&bad)
+            .arg("--policy")
+            .arg(&policy),
+    );
+    assert_mentions(&err, &[&shown(&bad), "bogus"]);
+}
+
+#[test]
+fn eval_on_a_calibration_file_runs_on_its_rig() {
+    let policy = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/pose-drl-s.safetensors");
+    let eval = |extra: &[&std::ffi::OsStr]| {
+        success(
+            active_pose()
+                .args(TINY_EVAL_S)
+                .args(["--no-curve", "--threads", "2", "--policy"])
+                .arg(&policy)
+                .args(extra),
+        )
+    };
+    let fixture = calibration_fixture();
+    let own = eval(&[
+        "--calibration".as_ref(),
+        fixture.as_os_str(),
+        "--type".as_ref(),
+        "hd".as_ref(),
+    ]);
+    assert_mentions(&own, &["rig: 31 \"hd\" cameras from", &shown(&fixture)]);
+    // The fixture is the sequence the built-in rig comes from: the same table.
+    let table = |text: &str| {
+        text.lines()
+            .skip_while(|l| !l.starts_with("model"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    assert_eq!(table(&own), table(&eval(&[])));
+    // A camera type the file does not have is named with the types it has.
+    let err = cli::failure(
+        active_pose()
+            .args(TINY_EVAL_S)
+            .arg("--policy")
+            .arg(&policy)
+            .arg("--calibration")
+            .arg(&fixture)
+            .args(["--type", "thermal"]),
+    );
+    assert_mentions(&err, &[&shown(&fixture), "\"thermal\"", "hd (31)"]);
 }

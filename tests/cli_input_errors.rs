@@ -25,10 +25,11 @@ fn read_fixture(path: &Path) -> String {
     std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-/// Both commands that read a calibration file, run on `calibration`: `rig FILE` and
-/// `world stats --calibration FILE --svg ...`. Both must fail cleanly; the stats run
-/// must not write its plot. Returns both stderr texts.
-fn calibration_failures(scratch: &Scratch, calibration: &Path) -> [String; 2] {
+/// Every command that reads a calibration file, run on `calibration`: `rig FILE`,
+/// `world stats --calibration FILE --svg ...`, `eval --calibration FILE` and `demo
+/// --calibration FILE`. All must fail cleanly, before writing anything. Returns their
+/// stderr texts.
+fn calibration_failures(scratch: &Scratch, calibration: &Path) -> [String; 4] {
     let rig = failure(active_pose().arg("rig").arg(calibration));
     let svg = scratch.path("s.svg");
     let stats = failure(
@@ -40,7 +41,32 @@ fn calibration_failures(scratch: &Scratch, calibration: &Path) -> [String; 2] {
             .arg(&svg),
     );
     assert!(!svg.exists(), "a plot was written from a bad calibration");
-    [rig, stats]
+    let policy = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/pose-drl-s.safetensors");
+    let json = scratch.path("e.json");
+    let eval = failure(
+        active_pose()
+            .args(["eval", "--mode", "s", "--seeds", "1", "--scenes", "1"])
+            .args(["--sequences", "1", "--no-curve", "--policy"])
+            .arg(&policy)
+            .arg("--calibration")
+            .arg(calibration)
+            .arg("--json")
+            .arg(&json),
+    );
+    assert!(
+        !json.exists(),
+        "an eval report was written from a bad calibration"
+    );
+    let out = scratch.path("demo");
+    let demo = failure(
+        active_pose()
+            .args(["demo", "--active-views", "1", "--calibration"])
+            .arg(calibration)
+            .arg("--out")
+            .arg(&out),
+    );
+    assert!(!out.exists(), "the demo started on a bad calibration");
+    [rig, stats, eval, demo]
 }
 
 /// `world stats --config FILE` with small sampling; must fail cleanly without writing

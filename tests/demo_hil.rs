@@ -243,3 +243,33 @@ fn bench_reports_every_stage_against_its_budget() {
     );
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn demo_on_a_calibration_file_flies_front_auto_over_its_rig() {
+    let out = out_dir("calibration");
+    let calibration = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/panoptic/160906_band1/calibration_160906_band1.json");
+    let report = run_demo(
+        &out,
+        &[
+            "--scene",
+            "pose",
+            "--active-views",
+            "2",
+            "--policy",
+            "front-auto",
+            "--calibration",
+            calibration.to_str().unwrap(),
+            "--type",
+            "hd",
+        ],
+    );
+    let c = &report["counters"];
+    assert_eq!(c["active_views"], 2, "{c}");
+    assert_eq!(c["invalid_observations"], 0);
+    assert_eq!(report["policy"], "front-auto");
+    for a in report["active_views"].as_array().unwrap() {
+        let views = a["cameras"].as_array().unwrap().len();
+        assert!((1..=10).contains(&views), "{a}");
+    }
+}

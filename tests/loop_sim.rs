@@ -198,3 +198,19 @@ fn the_front_baseline_flies_k_distinct_cameras_from_the_views_pose_estimates() {
         assert!(s.error_mm < 300.0, "{s:?}");
     }
 }
+
+#[test]
+fn front_auto_in_the_loop_stops_on_the_views_detector_confidence() {
+    use active_pose::algo::front::FrontPolicy;
+    // Threshold 0: the first view that detects anyone is enough (the pose scene's only
+    // person is seen from most cameras).
+    let f = fly(SceneKind::Pose, 1, FrontPolicy::auto(10, 0.0, 1), 0, 4);
+    let views: Vec<u32> = f.run.estimates.iter().map(|(e, _)| e.views).collect();
+    assert!(views.iter().all(|&v| v >= 1), "{views:?}");
+    assert!(views.iter().filter(|&&v| v == 1).count() >= 3, "{views:?}");
+    // Above 1 it is never confident enough: the loop's most views (10 by default).
+    let f = fly(SceneKind::Pose, 1, FrontPolicy::auto(16, 1.01, 1), 0, 2);
+    for (e, _) in &f.run.estimates {
+        assert_eq!(e.views, LoopConfig::default().max_views as u32);
+    }
+}

@@ -89,6 +89,15 @@ struct Cli {
     /// World config (TOML) with the simulated estimator's parameters.
     #[arg(long, value_name = "FILE")]
     world_config: Option<PathBuf>,
+
+    /// Panoptic calibration JSON whose cameras shoot the synthetic world (default: the
+    /// built-in 31 HD cameras); the controller must fly the same rig.
+    #[arg(long, value_name = "FILE", conflicts_with = "store")]
+    calibration: Option<PathBuf>,
+
+    /// Camera type of --calibration (the JSON `type`: hd, vga, ...).
+    #[arg(long = "type", value_name = "TYPE", default_value = "hd")]
+    camera_type: String,
 }
 
 /// The summary written into the record.
@@ -260,7 +269,8 @@ fn start_camera(
             Err(e) => return Err(fail(2, &e)),
         },
         None => {
-            let rig = active_pose::algo::rig::Rig::panoptic_hd();
+            let rig = active_pose::app::rig::load_rig(cli.calibration.as_deref(), &cli.camera_type)
+                .map_err(|e| fail(2, &format!("{e:#}")))?;
             let scene =
                 active_pose::sim::world::Scene::generate(cli.scene, cli.split, cli.seed, &rig);
             let estimator = active_pose::sim::world::Estimator::new(&scene, world.estimator);

@@ -1,10 +1,18 @@
 //! The rule a practitioner writes first: look at people from the front, past nobody.
 //!
-//! [`FrontPolicy`] takes k views per active-view. Each next view is the unvisited rig
-//! camera that best faces the estimated torso fronts of the people it looks at (the
+//! [`FrontPolicy`] picks each next view of an active-view as the unvisited rig camera
+//! that best faces the estimated torso fronts of the people it looks at (the
 //! single-target agent's target, else everyone the current view detected) and whose ray
 //! to each of them passes no other estimated person. It reads only the view's pose
-//! estimates, as a camera and an estimator give them.
+//! estimates and detector confidences, as a camera and an estimator give them.
+//!
+//! It stops after k views ([`FrontPolicy::new`], `front`) or, in its auto variant
+//! ([`FrontPolicy::auto`], `front-auto`), once the views taken are confident enough:
+//! when the mean of [`ViewEvidence::confidence`] over the active-view's views that
+//! detected the people it looks at reaches a threshold (tuned on the val split by
+//! `active-pose tune front`), and at the most views in any case.
+//!
+//! [`ViewEvidence::confidence`]: crate::algo::policy::ViewEvidence::confidence
 
 use crate::algo::policy::{Decision, EvidenceNeed, Policy, ViewState, random_unvisited};
 use crate::algo::rig::Rig;
@@ -21,10 +29,29 @@ const R_SHOULDER: usize = 9;
 /// A ray passing closer than this to another person's root or neck is blocked, mm.
 const BODY_RADIUS_MM: f32 = 300.0;
 
-/// The front baseline with `views` views per active-view.
+/// When the front baseline ends an active-view.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FrontStop {
+    /// After exactly this many views.
+    Fixed,
+    /// When the mean confidence of the views so far reaches `threshold` (0..1), or at
+    /// the most views.
+    Confident {
+        /// The stop threshold on the mean view confidence.
+        threshold: f32,
+    },
+}
+
+/// The front baseline: `views` views per active-view (the most views, in auto mode).
 #[derive(Clone, Debug)]
 pub struct FrontPolicy {
     views: usize,
+    stop: FrontStop,
+    /// Sum and count of the view confidences of the active-view so far.
+    confidence_sum: f32,
+    confident_views: usize,
+    /// Views of the active-view whose confidence was counted.
+    counted: usize,
     /// Breaks ties and picks a camera when no pose is known.
     rng: ChaCha8Rng,
 }
@@ -34,7 +61,62 @@ impl FrontPolicy {
     pub fn new(views: usize, seed: u64) -> Self {
         Self {
             views: views.max(1),
+            stop: FrontStop::Fixed,
+            confidence_sum: 0.0,
+            confident_views: 0,
+            counted: 0,
             rng: ChaCha8Rng::seed_from_u64(seed),
+        }
+    }
+
+    /// The auto variant: stops once the mean confidence of the views taken reaches
+    /// `threshold`, after at most `max_views` views (at least 1), seeded.
+    pub fn auto(max_views: usize, threshold: f32, seed: u64) -> Self {
+        Self {
+            stop: FrontStop::Confident { threshold },
+            ..Self::new(max_views, seed)
+        }
+    }
+
+    /// How it stops.
+    pub fn stop(&self) -> FrontStop {
+        self.stop
+    }
+
+    /// The mean confidence of the active-view's views so far that had one.
+    pub fn mean_confidence(&self) -> Option<f32> {
+        (self.confident_views > 0).then(|| self.confidence_sum / self.confident_views as f32)
+    }
+
+    /// Counts the current view's confidence once (a revisit shows the same image and
+    /// is not counted again).
+    fn count_view(&mut self, s: &ViewState) {
+        let n = s.visited.len();
+        if n <= self.counted {
+            return;
+        }
+        self.counted = n;
+        let revisit = s.visited[..n - 1].contains(&s.current);
+        if let Some(c) = s.evidence.and_then(|e| e.confidence)
+            && !revisit
+            && c.is_finite()
+        {
+            self.confidence_sum += c;
+            self.confident_views += 1;
+        }
+    }
+
+    /// Whether the active-view is done after the views in `s`.
+    fn done(&mut self, s: &ViewState) -> bool {
+        if s.visited.len() >= self.views {
+            return true;
+        }
+        match self.stop {
+            FrontStop::Fixed => false,
+            FrontStop::Confident { threshold } => {
+                self.count_view(s);
+                self.mean_confidence().is_some_and(|m| m >= threshold)
+            }
         }
     }
 }
@@ -113,15 +195,24 @@ pub fn best_front_camera(
 
 impl Policy for FrontPolicy {
     fn name(&self) -> &'static str {
-        "front"
+        match self.stop {
+            FrontStop::Fixed => "front",
+            FrontStop::Confident { .. } => "front-auto",
+        }
     }
 
     fn needs(&self) -> EvidenceNeed {
         EvidenceNeed::Poses
     }
 
+    fn start_active_view(&mut self, _rig: &Rig, _first: usize) {
+        self.confidence_sum = 0.0;
+        self.confident_views = 0;
+        self.counted = 0;
+    }
+
     fn decide(&mut self, s: &ViewState) -> Decision {
-        if s.visited.len() >= self.views {
+        if self.done(s) {
             return Decision::Stop;
         }
         let chosen = s.evidence.and_then(|e| match &e.pose {
@@ -138,6 +229,7 @@ impl Policy for FrontPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::algo::policy::ViewEvidence;
     use crate::algo::skeleton::JOINTS;
 
     /// A standing person at `root` facing `facing` (unit, horizontal) with world up
@@ -198,6 +290,78 @@ mod tests {
         let blocker = person(root + (c - root) * 0.5, facing);
         let got = best_front_camera(&rig, &[], &[p], &[p, blocker]).unwrap();
         assert_ne!(got, free, "camera {free} is blocked");
+    }
+
+    /// Plays one active-view from camera 4 whose n-th view (from 0) has confidence
+    /// `confidence(n)`; returns the views taken.
+    fn views_taken(p: &mut FrontPolicy, confidence: &dyn Fn(usize) -> Option<f32>) -> usize {
+        let rig = Rig::panoptic_hd();
+        let mut visited = vec![4];
+        p.start_active_view(&rig, 4);
+        loop {
+            let evidence = ViewEvidence {
+                features: &[],
+                people_detected: 1,
+                people: &[],
+                first_of_sequence: false,
+                pose: None,
+                confidence: confidence(visited.len() - 1),
+            };
+            let s = ViewState {
+                rig: &rig,
+                current: *visited.last().unwrap(),
+                visited: &visited,
+                evidence: Some(&evidence),
+                oracle: None,
+            };
+            match p.decide(&s) {
+                Decision::Next(a) => visited.push(rig.nearest_camera(a)),
+                Decision::Stop => return visited.len(),
+            }
+        }
+    }
+
+    #[test]
+    fn auto_stops_once_the_mean_view_confidence_reaches_the_threshold() {
+        // Values exact in binary, so the means are too.
+        let mut p = FrontPolicy::auto(8, 0.625, 1);
+        assert_eq!(p.name(), "front-auto");
+        // 0.25 < 0.625, then (0.25 + 0.875) / 2 = 0.5625 < 0.625, then 0.6667.
+        let c = [0.25, 0.875, 0.875, 0.875];
+        assert_eq!(views_taken(&mut p, &|n| Some(c[n])), 3);
+        assert_eq!(p.mean_confidence(), Some(2.0 / 3.0));
+        // A confident first view ends it at once.
+        assert_eq!(views_taken(&mut p, &|_| Some(0.625)), 1);
+        // 0.5, 0.5, then 0.875: (0.5 + 0.5 + 0.875) / 3 = 0.625.
+        let c = [0.5, 0.5, 0.875, 0.0];
+        assert_eq!(views_taken(&mut p, &|n| Some(c[n])), 3);
+    }
+
+    #[test]
+    fn auto_never_stops_before_a_view_and_counts_only_views_with_a_detection() {
+        // Threshold 0: the first view with a detection is enough, and it is a view.
+        let mut p = FrontPolicy::auto(8, 0.0, 1);
+        assert_eq!(views_taken(&mut p, &|_| Some(0.0)), 1);
+        // Views that detected nobody do not count: the third is the first that does.
+        assert_eq!(views_taken(&mut p, &|n| (n >= 2).then_some(0.1)), 3);
+        assert_eq!(p.mean_confidence(), Some(0.1));
+    }
+
+    #[test]
+    fn auto_respects_the_most_views() {
+        for cap in [1, 3, 8] {
+            let mut p = FrontPolicy::auto(cap, 0.95, 2);
+            assert_eq!(views_taken(&mut p, &|_| Some(0.5)), cap);
+            assert_eq!(views_taken(&mut p, &|_| None), cap);
+        }
+        // Above 1, the threshold is never reached: the cap, every active-view.
+        let mut p = FrontPolicy::auto(5, 1.01, 2);
+        for _ in 0..3 {
+            assert_eq!(views_taken(&mut p, &|_| Some(1.0)), 5);
+        }
+        // The fixed variant ignores confidence.
+        let mut p = FrontPolicy::new(3, 2);
+        assert_eq!(views_taken(&mut p, &|_| Some(1.0)), 3);
     }
 
     #[test]

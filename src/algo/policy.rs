@@ -51,6 +51,25 @@ pub struct ViewEvidence<'a> {
     pub first_of_sequence: bool,
     /// Single-target pose inputs (None in multi-target mode).
     pub pose: Option<PoseEvidence<'a>>,
+    /// How sure the 2D detector is of what the view shows, 0..1: the mean joint
+    /// confidence of the view's detection of the target when [`Self::pose`] is given,
+    /// else the mean over the view's detections of their mean joint confidence. None if
+    /// the view detected nobody (or not the target). An output of the estimator, as the
+    /// observation carries it: never the ground truth or the estimator's error.
+    pub confidence: Option<f32>,
+}
+
+/// The mean of a detection's per-joint confidences, 0..1.
+pub fn mean_joint_confidence(joint_confidence: &[f32]) -> f32 {
+    joint_confidence.iter().sum::<f32>() / joint_confidence.len().max(1) as f32
+}
+
+/// The mean over detections of their mean joint confidence; None without a detection.
+pub fn mean_confidence<'a>(detections: impl Iterator<Item = &'a [f32]>) -> Option<f32> {
+    let (sum, n) = detections.fold((0.0f32, 0usize), |(s, n), j| {
+        (s + mean_joint_confidence(j), n + 1)
+    });
+    (n > 0).then(|| sum / n as f32)
 }
 
 /// The target's poses that the single-target state may include (docs/method.md).

@@ -305,6 +305,7 @@ fn time_decisions(
             people: &[],
             first_of_sequence: false,
             pose: None,
+            confidence: None,
         };
         black_box(agent.decide(&ViewState {
             rig,
@@ -351,6 +352,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         active_views: 1,
         config: args.config.clone(),
         store: None,
+        rig: crate::app::rig::RigSourceArgs::default(),
         out: args.out.clone(),
         json: false,
     };

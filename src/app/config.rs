@@ -155,6 +155,9 @@ pub enum PolicyKind {
     /// k views, each the unvisited camera that best faces the estimated people's torso
     /// fronts past nobody else.
     Front,
+    /// Views as `front` takes them, until the mean detector confidence of the views
+    /// reaches `stop_confidence`, at most `[loop] max_views`.
+    FrontAuto,
     /// The learned Pose-DRL agent (`[policy] weights`).
     #[default]
     PoseDrl,
@@ -242,6 +245,11 @@ pub struct PolicyConfig {
     /// How the Pose-DRL network stores its dense weights: "f32" (exact, the default)
     /// or "f16" (rounded at load time; see [`crate::algo::agent::network::Precision`]).
     pub precision: crate::algo::agent::network::Precision,
+    /// For `front-auto`: stop when the mean detector confidence (mean joint confidence,
+    /// 0..1) of the active-view's views reaches this. Default: the threshold tuned on
+    /// the val split for multi-target mode (models/front-auto.toml), as the loop's
+    /// front baseline looks at everyone it detects.
+    pub stop_confidence: Option<f64>,
 }
 
 impl Default for PolicyConfig {
@@ -252,6 +260,7 @@ impl Default for PolicyConfig {
             seed: 0,
             weights: Some("models/pose-drl-m.safetensors".into()),
             precision: crate::algo::agent::network::Precision::F32,
+            stop_confidence: None,
         }
     }
 }
@@ -371,6 +380,13 @@ impl ControllerConfig {
             return Err(format!(
                 "[policy] views = {}: expected 1..=16",
                 self.policy.views
+            ));
+        }
+        if let Some(c) = self.policy.stop_confidence
+            && !(c.is_finite() && (0.0..=2.0).contains(&c))
+        {
+            return Err(format!(
+                "[policy] stop_confidence = {c}: expected 0..=2 (above 1: never confident enough)"
             ));
         }
         if self.policy.kind == PolicyKind::PoseDrl && self.policy.weights.is_none() {
@@ -589,6 +605,10 @@ mod controller_tests {
                 &["reenter_offboard = true", "allow_offboard = true"],
             ),
             ("[policy]\nviews = 0".into(), &["views", "= 0"]),
+            (
+                "[policy]\nstop_confidence = -0.5".into(),
+                &["stop_confidence", "-0.5", "0..=2"],
+            ),
             (
                 "[policy]\nprecision = \"f8\"".into(),
                 &["precision", "f8", "f16"],

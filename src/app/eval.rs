@@ -73,11 +73,21 @@ pub struct EvalArgs {
     /// store.toml), as `demo --store` does.
     #[arg(long, conflicts_with = "scene")]
     pub store: Option<PathBuf>,
+    /// The camera rig (default: the built-in 31 HD cameras).
+    #[command(flatten)]
+    pub rig: crate::app::rig::RigSourceArgs,
+    /// The Front auto rows' stop thresholds (a file `tune front --out` wrote; default:
+    /// the shipped models/front-auto.toml, built in).
+    #[arg(long)]
+    pub front_thresholds: Option<PathBuf>,
 }
 
 /// Runs `eval`.
 pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
-    let rig = Rig::panoptic_hd();
+    if args.store.is_some() && args.rig.calibration.is_some() {
+        bail!("--calibration and --store: a replay store brings its own calibration");
+    }
+    let rig = args.rig.rig()?;
     let mut agent = crate::app::policy_file::load_agent(&args.policy, &rig, args.precision)?;
     if let Some(same_camera) = args.same_camera {
         agent.set_same_camera(same_camera);
@@ -91,8 +101,13 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         );
     }
     if args.scene.is_some() || args.store.is_some() {
-        return run_scene(args, agent);
+        return run_scene(args, agent, &rig);
     }
+    let thresholds = match &args.front_thresholds {
+        Some(path) => crate::app::tune::FrontAutoFile::load(path)?,
+        None => crate::app::tune::FrontAutoFile::shipped()?,
+    };
+    let front_auto = thresholds.entry(args.mode).threshold as f32;
     let cfg = EvalConfig {
         split: args.split,
         seeds: args.seeds,
@@ -104,17 +119,24 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
             .max(1),
     };
-    let steps = 8 + if args.no_curve {
+    let steps = 9 + if args.no_curve {
         0
     } else {
         agent.config().max_views
     };
     let bar = ProgressBar::new(steps as u64);
     let started = std::time::Instant::now();
-    let report = evaluate(&agent, &rig, &cfg, !args.no_curve, &mut |what| {
-        bar.set_message(what.to_string());
-        bar.inc(1);
-    });
+    let report = evaluate(
+        &agent,
+        &rig,
+        &cfg,
+        !args.no_curve,
+        front_auto,
+        &mut |what| {
+            bar.set_message(what.to_string());
+            bar.inc(1);
+        },
+    );
     bar.finish_and_clear();
     println!(
         "{} on the synthetic {} split: {} seeds x 3 kinds x {} scenes x {} sequences of 10 active-views ({:.0} s)",
@@ -126,10 +148,19 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         started.elapsed().as_secs_f64()
     );
     println!(
-        "mean error, mm/joint; fixed rows at k = {}; revisits: {:?}",
+        "mean error, mm/joint; fixed rows at k = {}; revisits: {:?}; Front auto stops at mean view confidence >= {:.3} (tuned on val)",
         report.k,
-        agent.config().same_camera
+        agent.config().same_camera,
+        report.front_auto_threshold
     );
+    if let Some(path) = &args.rig.calibration {
+        println!(
+            "rig: {} \"{}\" cameras from {}",
+            rig.len(),
+            args.rig.camera_type,
+            path.display()
+        );
+    }
     print!("{}", report.table());
     if let Some(path) = &args.json {
         write_json(path, &report)?;
@@ -149,6 +180,9 @@ fn curve_chart(r: &EvalReport) -> LineChart {
     };
     let m = r.mode.letter();
     let auto = r.rows[0].all();
+    let front_auto = r.row(&format!("Front-{m} auto")).map_or(Vec::new(), |row| {
+        vec![(row.all().views, row.all().error_mm)]
+    });
     LineChart {
         title: format!("Pose-DRL-{m}: error against views (all scenes)"),
         x_label: "views per active-view".into(),
@@ -162,6 +196,7 @@ fn curve_chart(r: &EvalReport) -> LineChart {
                 format!("Pose-DRL-{m} auto"),
                 vec![(auto.views, auto.error_mm)],
             ),
+            Series::markers(format!("Front-{m} auto"), front_auto),
         ],
     }
 }
@@ -223,10 +258,9 @@ pub struct SceneReport {
 }
 
 /// `eval --scene` / `--store`: the demo's active-sequence, offline.
-fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent) -> anyhow::Result<()> {
+fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Result<()> {
     use crate::sim::virtual_camera::{CameraConfig, VirtualCamera};
     use crate::sim::world::{Estimator, EstimatorParams, Scene};
-    let rig = &Rig::panoptic_hd();
     let kind = args.scene.unwrap_or(crate::sim::world::SceneKind::Mafia);
     agent.reseed(args.policy_seed);
     let mut cfg = crate::app::config::ControllerConfig::default();

@@ -275,6 +275,17 @@ pub fn build_policy(
             cfg.policy.views,
             cfg.policy.seed,
         )),
+        (PolicyKind::FrontAuto, _) => {
+            let threshold = match cfg.policy.stop_confidence {
+                Some(c) => c,
+                None => crate::app::tune::FrontAutoFile::shipped()?.m.threshold,
+            };
+            Box::new(crate::algo::front::FrontPolicy::auto(
+                loop_cfg.max_views,
+                threshold as f32,
+                cfg.policy.seed,
+            ))
+        }
         (PolicyKind::PoseDrl, Some(path)) => {
             let mut agent = crate::app::policy_file::load_agent(path, rig, cfg.policy.precision)?;
             agent.reseed(cfg.policy.seed);

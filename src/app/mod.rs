@@ -16,6 +16,7 @@ pub mod run;
 pub mod soak;
 pub mod store;
 pub mod train;
+pub mod tune;
 pub mod value_enums;
 pub mod world;
 
@@ -51,6 +52,9 @@ pub enum Command {
     Train(train::TrainArgs),
     /// The paper's Table 1 on the synthetic world for a trained policy and the baselines.
     Eval(eval::EvalArgs),
+    /// Tune a baseline on the val split (the front baseline's auto stop threshold).
+    #[command(subcommand)]
+    Tune(tune::TuneCommand),
     /// The latency budget: the loop against firmware-sim for N cycles and the isolated
     /// stages, as a budget table and an SVG.
     Bench(bench::BenchArgs),
@@ -98,5 +102,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::PolicyStep(args) => policy_step::run(&args),
         Command::Machine(args) => machine::run(&args),
         Command::Eval(args) => eval::run(&args),
+        Command::Tune(cmd) => tune::run(&cmd),
     }
 }

@@ -21,6 +21,54 @@ pub struct RigArgs {
     pub json: bool,
 }
 
+/// The camera rig a command runs on (`--calibration FILE --type TYPE` of `eval` and
+/// `demo`, and of firmware-sim).
+#[derive(Clone, Debug, clap::Args)]
+pub struct RigSourceArgs {
+    /// Panoptic calibration JSON (`calibration_<seq>.json`) to take the rig from, so
+    /// the synthetic world is shot by your rig's cameras (default: the built-in 31 HD
+    /// cameras of 160906_band1).
+    #[arg(long, value_name = "FILE")]
+    pub calibration: Option<PathBuf>,
+    /// Camera type of `--calibration` to build the rig from (the JSON `type`: hd, vga,
+    /// kinect-color, ...).
+    #[arg(long = "type", value_name = "TYPE", default_value = "hd")]
+    pub camera_type: String,
+}
+
+impl Default for RigSourceArgs {
+    fn default() -> Self {
+        Self {
+            calibration: None,
+            camera_type: "hd".into(),
+        }
+    }
+}
+
+impl RigSourceArgs {
+    /// The rig: from the calibration file, or the built-in one.
+    pub fn rig(&self) -> anyhow::Result<Rig> {
+        load_rig(self.calibration.as_deref(), &self.camera_type)
+    }
+}
+
+/// The rig of the cameras of type `kind` in the calibration file `path`, or the
+/// built-in HD rig without one (which has only `hd` cameras). Errors name the file,
+/// and the field or camera at fault.
+pub fn load_rig(path: Option<&std::path::Path>, kind: &str) -> anyhow::Result<Rig> {
+    match path {
+        Some(path) => {
+            let cams = load_calibration(path)?;
+            Rig::from_calibration(&cams, kind)
+                .with_context(|| format!("cannot build a rig from {}", path.display()))
+        }
+        None if kind == "hd" => Ok(Rig::panoptic_hd()),
+        None => bail!(
+            "the built-in rig has only \"hd\" cameras (asked for \"{kind}\"): give a calibration file"
+        ),
+    }
+}
+
 /// Runs `active-pose rig`: prints the rig summary to stdout.
 pub fn run(args: &RigArgs) -> anyhow::Result<()> {
     let (rig, source) = match &args.path {

@@ -515,6 +515,7 @@ fn fly_sampled(
         active_views: 1,
         config: args.config.clone(),
         store: None,
+        rig: crate::app::rig::RigSourceArgs::default(),
         out: args.out.clone(),
         json: false,
     };

@@ -192,6 +192,7 @@ struct Request {
     people: heapless::Vec<Pose, MAX_PEOPLE>,
     first_of_sequence: bool,
     pose: Option<OwnedPoses>,
+    confidence: Option<f32>,
     done: Option<DecisionDone>,
 }
 
@@ -214,6 +215,7 @@ impl Request {
             people: heapless::Vec::new(),
             first_of_sequence: false,
             pose: None,
+            confidence: None,
             done: None,
         })
     }
@@ -241,6 +243,7 @@ impl Request {
             let _ = self.people.push(*p);
         }
         self.first_of_sequence = ev.first_of_sequence;
+        self.confidence = ev.confidence;
         self.pose = ev.pose.map(|p| OwnedPoses {
             current: *p.current,
             partial: *p.partial,
@@ -261,6 +264,7 @@ impl Request {
             people: &self.people,
             first_of_sequence: self.first_of_sequence,
             pose,
+            confidence: self.confidence,
         };
         let state = ViewState {
             rig,
@@ -516,6 +520,7 @@ mod tests {
                 people: &[],
                 first_of_sequence: false,
                 pose: None,
+                confidence: None,
             };
             let state = ViewState {
                 rig: &rig,

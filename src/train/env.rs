@@ -14,7 +14,8 @@ use crate::algo::agent::config::{Mode, MultiReward};
 use crate::algo::fusion::fuse;
 use crate::algo::matching::{COST_THRESHOLD, assign, cost};
 use crate::algo::policy::{
-    Decision, Oracle, POSE_HISTORY, Policy, PoseEvidence, ViewEvidence, ViewState,
+    Decision, Oracle, POSE_HISTORY, Policy, PoseEvidence, ViewEvidence, ViewState, mean_confidence,
+    mean_joint_confidence,
 };
 use crate::algo::rig::Rig;
 use crate::algo::skeleton::{MAX_PEOPLE, Pose};
@@ -407,12 +408,22 @@ pub fn play(
             player
                 .people
                 .extend(view.iter().filter(|e| e.detected).map(|e| e.pose));
+            let confidence = match settings.mode {
+                Mode::Single => freeze.matched[cam * n + seq.target]
+                    .map(|d| mean_joint_confidence(&view[d as usize].joint_confidence)),
+                Mode::Multi => mean_confidence(
+                    view.iter()
+                        .filter(|e| e.detected)
+                        .map(|e| &e.joint_confidence[..]),
+                ),
+            };
             let evidence = ViewEvidence {
                 features: &player.features,
                 people_detected: usize::from(freeze.detections[cam]),
                 people: &player.people,
                 first_of_sequence: f == 0,
                 pose,
+                confidence,
             };
             let oracle = GroundTruthOracle {
                 seq,

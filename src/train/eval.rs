@@ -2,8 +2,9 @@
 //! curve (the paper's Fig. 4 left).
 //!
 //! Rows: Pose-DRL auto (greedy, its own stop), Pose-DRL fixed at k = the auto mode's
-//! average views rounded up, and the baselines Random, Max-Azim, Oracle at that k
-//! (plus all cameras). Columns: mafia, ultimatum, pose, maf+ult, all. Every row plays
+//! average views rounded up, the baselines Random, Max-Azim, Front, Oracle at that k,
+//! Front auto (its own stop at a confidence threshold tuned on val, see
+//! [`super::tune`]), plus all cameras. Columns: mafia, ultimatum, pose, maf+ult, all. Every row plays
 //! the same active-sequences (10 active-views each) with the same first views.
 
 use super::env::{
@@ -90,6 +91,8 @@ pub struct EvalReport {
     pub mode: Mode,
     /// The k of the fixed rows.
     pub k: usize,
+    /// The stop threshold of the Front auto row (mean view confidence, 0..1).
+    pub front_auto_threshold: f32,
     /// The rows.
     pub rows: Vec<Row>,
     /// Error against views, all scenes.
@@ -174,7 +177,7 @@ fn parallel_map<I: Sync, T: Send>(
 }
 
 /// Plays every sequence with a fresh policy from `make(sequence index)`.
-fn play_every(
+pub(super) fn play_every(
     seqs: &[(u64, ActiveSequence)],
     rig: &Rig,
     cfg: &EvalConfig,
@@ -190,7 +193,7 @@ fn play_every(
 }
 
 /// Aggregates played records into a row.
-fn row(
+pub(super) fn row(
     model: String,
     seqs: &[(u64, ActiveSequence)],
     played: &[Vec<ActiveViewRecord>],
@@ -233,13 +236,21 @@ fn row(
     }
 }
 
-/// Runs the evaluation of `agent` (its configuration gives the mode and most views).
-/// `progress` is told the name of each row or curve point as it starts.
+/// The seed of the front baseline's tie-breaks in sequence `seed`'s play (shared by
+/// the table and the tuning, so both play the same policy).
+pub(super) fn front_seed(sequence_seed: u64) -> u64 {
+    mix64(sequence_seed ^ 3)
+}
+
+/// Runs the evaluation of `agent` (its configuration gives the mode and most views);
+/// the Front auto row stops at `front_auto_threshold`. `progress` is told the name of
+/// each row or curve point as it starts.
 pub fn evaluate(
     agent: &PoseDrlAgent,
     rig: &Rig,
     cfg: &EvalConfig,
     curve: bool,
+    front_auto_threshold: f32,
     progress: &mut dyn FnMut(&str),
 ) -> EvalReport {
     let acfg = agent.config().clone();
@@ -291,7 +302,14 @@ pub fn evaluate(
         }
     };
     let front = |k: usize| {
-        move |i: usize| -> Box<dyn Policy> { Box::new(FrontPolicy::new(k, mix64(seed_of(i) ^ 3))) }
+        move |i: usize| -> Box<dyn Policy> { Box::new(FrontPolicy::new(k, front_seed(seed_of(i)))) }
+    };
+    let front_auto = |i: usize| -> Box<dyn Policy> {
+        Box::new(FrontPolicy::auto(
+            acfg.max_views,
+            front_auto_threshold,
+            front_seed(seed_of(i)),
+        ))
     };
     let oracle = |k: usize| move |_: usize| -> Box<dyn Policy> { Box::new(OraclePolicy::new(k)) };
     let rows = vec![
@@ -300,6 +318,7 @@ pub fn evaluate(
         run(&format!("Rand-{m}"), &random(k), progress),
         run(&format!("Max-Azim-{m}"), &max_azim(k), progress),
         run(&format!("Front-{m}"), &front(k), progress),
+        run(&format!("Front-{m} auto"), &front_auto, progress),
         run(&format!("Oracle-{m}"), &oracle(k), progress),
         {
             let all_ps = PlaySettings {
@@ -337,6 +356,7 @@ pub fn evaluate(
     EvalReport {
         mode: acfg.mode,
         k,
+        front_auto_threshold,
         rows,
         curve: points,
         config: cfg.clone(),
@@ -367,10 +387,14 @@ mod tests {
             threads: 2,
         };
         let mut seen = Vec::new();
-        let r = evaluate(&agent, &rig, &cfg, false, &mut |s| seen.push(s.to_string()));
-        assert_eq!(r.rows.len(), 7);
+        let r = evaluate(&agent, &rig, &cfg, false, 0.5, &mut |s| {
+            seen.push(s.to_string())
+        });
+        assert_eq!(r.rows.len(), 8);
         assert!(seen.iter().any(|s| s == "Rand-S"));
         assert!(seen.iter().any(|s| s == "Front-S"));
+        let auto = r.row("Front-S auto").unwrap().all();
+        assert!((1.0..=8.0).contains(&auto.views), "{auto:?}");
         for row in &r.rows {
             assert_eq!(row.cells[4].active_views, 9, "{}", row.model);
             assert_eq!(row.cells[3].active_views, 6);

@@ -6,3 +6,4 @@ pub mod eval;
 pub mod net;
 pub mod reinforce;
 pub mod rewards;
+pub mod tune;

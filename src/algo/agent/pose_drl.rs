@@ -299,6 +299,7 @@ mod tests {
                 people: &[],
                 first_of_sequence: true,
                 pose: None,
+                confidence: None,
             };
             f(&ViewState {
                 rig: &rig,

@@ -12,7 +12,6 @@ pub use session::{
     Session, SessionOptions, SessionProgress, StopAt, fly_session, fly_session_with,
 };
 
-use crate::algo::rig::Rig;
 use crate::app::config::{PolicyKind, VehicleKind};
 use crate::sim::virtual_camera::ClockMode;
 use anyhow::bail;
@@ -55,6 +54,10 @@ pub struct DemoArgs {
     /// the physical camera nearest to the vehicle's camera.
     #[arg(long)]
     pub store: Option<PathBuf>,
+    /// The camera rig, for the controller and firmware-sim (default: the built-in 31 HD
+    /// cameras).
+    #[command(flatten)]
+    pub rig: crate::app::rig::RigSourceArgs,
     /// Output folder for report.json and the plots.
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
@@ -72,7 +75,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     )?;
     let report = &session.report;
     let counters = report.counters;
-    let rig = Rig::panoptic_hd();
+    let rig = args.rig.rig()?;
     write_outputs(report, &rig, &args.out)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(report)?);

@@ -3,7 +3,6 @@
 
 use super::DemoArgs;
 use super::report::{Collected, DemoReport, evaluator, vehicle_reads};
-use crate::algo::rig::Rig;
 use crate::app::config::{ControllerConfig, VehicleKind};
 use crate::app::flight::{Flight, connect, fly};
 use crate::io::mavlink::LinkConfig;
@@ -169,6 +168,11 @@ pub fn fly_session(args: &DemoArgs, stop_at: StopAt, print: bool) -> anyhow::Res
 pub fn fly_session_with(args: &DemoArgs, opts: &SessionOptions) -> anyhow::Result<Session> {
     let cfg = demo_config(args)?;
     check_store(args)?;
+    if args.store.is_some() && args.rig.calibration.is_some() {
+        anyhow::bail!("--calibration and --store: a replay store brings its own calibration");
+    }
+    // The rig, checked before anything starts.
+    let rig = args.rig.rig()?;
     let clock = ScaledClock::new(args.time_scale)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
@@ -186,7 +190,6 @@ pub fn fly_session_with(args: &DemoArgs, opts: &SessionOptions) -> anyhow::Resul
         endpoint: format!("udpout:127.0.0.1:{port}"),
         ..cfg.mavlink.clone()
     };
-    let rig = Rig::panoptic_hd();
     let (vehicle, start) = connect(&cfg, &link_cfg, &rig, &clock)?;
 
     // Evaluator (ground truth + fused estimates) and the loop's I/O.
@@ -340,7 +343,15 @@ fn simulator_command(
             args.store
                 .iter()
                 .flat_map(|d| [std::ffi::OsStr::new("--store"), d.as_os_str()]),
-        );
+        )
+        .args(args.rig.calibration.iter().flat_map(|c| {
+            [
+                std::ffi::OsStr::new("--calibration"),
+                c.as_os_str(),
+                std::ffi::OsStr::new("--type"),
+                std::ffi::OsStr::new(&args.rig.camera_type),
+            ]
+        }));
     Ok(cmd)
 }
 

@@ -17,7 +17,9 @@ use crate::rt::control_loop::io::{
 use crate::rt::control_loop::order::{ObservationOrder, OrderVerdict};
 use crate::rt::control_loop::overrun::{LateCycle, SlowDiagnosis};
 use crate::rt::control_loop::trajectory::Trajectory;
-use crate::rt::control_loop::view::{ActiveView, Phase, ViewUndo, detection_poses, evidence_map};
+use crate::rt::control_loop::view::{
+    ActiveView, Phase, ViewUndo, detection_poses, evidence_map, view_confidence,
+};
 use crate::rt::decisions::{Decisions, LentView};
 use nalgebra::Vector3;
 
@@ -575,6 +577,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                 partial: &partial,
                 history: &self.history,
             }),
+            confidence: view_confidence(single, matching.target(), obs),
         };
         if full || self.view.visited.len() >= self.cfg.max_views {
             self.finish(now);

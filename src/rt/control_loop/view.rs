@@ -3,7 +3,7 @@
 //! those people and added to them. Pure state and arithmetic: no I/O, no allocation.
 
 use crate::algo::fusion::fuse;
-use crate::algo::policy::EvidenceNeed;
+use crate::algo::policy::{EvidenceNeed, mean_confidence, mean_joint_confidence};
 use crate::algo::rig::Rig;
 use crate::algo::skeleton::{JOINTS, MAX_PEOPLE, Pose, ROOT};
 use crate::algo::tracking::{Sighting, Tracker, ViewMatch, ViewTime};
@@ -250,6 +250,31 @@ pub(super) fn evidence_map<'a>(
         (EvidenceNeed::MultiTarget, _) => &obs.image_map,
         (EvidenceNeed::SingleTarget, Some(r)) => &obs.crop_maps[r],
         _ => zero_map,
+    }
+}
+
+/// The view's confidence a policy reads ([`ViewEvidence::confidence`]): the target's
+/// detection (row `target`) for the single-target agent (`single`), else every
+/// detection of `obs`.
+///
+/// [`ViewEvidence::confidence`]: crate::algo::policy::ViewEvidence::confidence
+#[inline]
+pub(super) fn view_confidence(
+    single: bool,
+    target: Option<usize>,
+    obs: &Observation,
+) -> Option<f32> {
+    let rows = (obs.people as usize).min(MAX_PEOPLE);
+    if single {
+        target
+            .filter(|&r| r < rows)
+            .map(|r| mean_joint_confidence(&obs.detections[r].joint_confidence))
+    } else {
+        mean_confidence(
+            obs.detections[..rows]
+                .iter()
+                .map(|d| &d.joint_confidence[..]),
+        )
     }
 }
 
