@@ -8,3 +8,4 @@ pub mod net;
 pub mod probe;
 pub mod reinforce;
 pub mod rewards;
+pub mod tune;
