@@ -24,8 +24,7 @@ pub enum WorldCommand {
     /// How much of each camera's marginal gain the policy's own inputs predict: an MLP
     /// fitted on train-split time-freezes, its R^2 on the test split and a greedy
     /// selector on its predictions against Random, Max-Azim and Oracle for k = 2..6.
-    /// The default sizes take about 2 minutes (S) or 1 minute (M) on two cores in a
-    /// release build.
+    /// The default sizes take under 2 minutes per mode on two cores in a release build.
     Probe(ProbeArgs),
 }
 
