@@ -213,7 +213,7 @@ fn world_probe_writes_its_figures_as_json_and_the_plot() {
     let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap())
         .expect("world probe --json is not JSON");
     assert_eq!(v["mode"], "s");
-    assert_eq!(v["input_len"], 362 + 456 + 7);
+    assert_eq!(v["input_len"], 362 + 456 + 13);
     assert_eq!(v["test"]["sequences"], 3);
     assert!(v["test_r2"].is_number() && v["train_r2"].is_number(), "{v}");
     let points = v["selectors"].as_array().expect("no `selectors` list");

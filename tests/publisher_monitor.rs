@@ -78,21 +78,29 @@ fn a_killed_camera_process_is_cleaned_up_and_reported() {
 }
 
 /// The shared-memory object of the dynamic config of service `name` (from its static
-/// config under /tmp/iceoryx2/services).
+/// config under /tmp/iceoryx2/services). The file is read line by line, not as TOML:
+/// its ids are u64 values that a TOML parser refuses above i64::MAX.
 fn dynamic_config_of(name: &str) -> std::path::PathBuf {
     for entry in std::fs::read_dir("/tmp/iceoryx2/services")
         .unwrap()
         .flatten()
     {
         let text = std::fs::read_to_string(entry.path()).unwrap_or_default();
-        let Ok(table) = text.parse::<toml::Table>() else {
-            continue;
+        let value = |key: &str| {
+            text.lines().find_map(|l| {
+                let (k, v) = l.split_once('=')?;
+                (k.trim() == key).then(|| v.trim().trim_matches('"').to_string())
+            })
         };
-        if table.get("service_name").and_then(|v| v.as_str()) != Some(name) {
+        if value("service_name").as_deref() != Some(name) {
             continue;
         }
-        let id = &table["unique_service_id"];
-        let part = |k: &str| id[k].as_integer().unwrap() as u64 as u128;
+        let part = |k: &str| -> u128 {
+            value(k)
+                .and_then(|v| v.parse::<u64>().ok())
+                .unwrap_or_else(|| panic!("no `{k}` in {}", entry.path().display()))
+                .into()
+        };
         let suffix = format!(
             "_{}.dynamic",
             (part("unique_value") << 64) | part("payload_value")

@@ -154,6 +154,39 @@ fn blocked(camera: &Vector3<f32>, target: &Pose, people: &[Pose]) -> bool {
     })
 }
 
+/// Values of [`view_geometry`].
+pub const GEOMETRY_LEN: usize = 4;
+
+/// How a camera at `camera` would see `targets` among `people`, as the policy's own
+/// estimates show it: the mean cosine between a target's torso front and the direction
+/// to the camera (over targets with a known front), the fraction of targets with
+/// someone in the way, the fraction with a known front, and the mean distance to the
+/// targets in units of 3 m. All 0 without targets.
+pub fn view_geometry(
+    camera: &Vector3<f32>,
+    targets: &[Pose],
+    people: &[Pose],
+) -> [f32; GEOMETRY_LEN] {
+    let (mut facing, mut fronts, mut blocked_n, mut distance, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for t in targets.iter().filter(|t| t.has(ROOT)) {
+        n += 1.0;
+        let to_camera = camera - t.joints[ROOT];
+        distance += to_camera.norm() / 3000.0;
+        if blocked(camera, t, people) {
+            blocked_n += 1.0;
+        }
+        if let (Some(front), Some(d)) = (torso_front(t), to_camera.try_normalize(1e-6)) {
+            facing += d.dot(&front);
+            fronts += 1.0;
+        }
+    }
+    if n == 0.0 {
+        return [0.0; GEOMETRY_LEN];
+    }
+    let mean_facing = if fronts > 0.0 { facing / fronts } else { 0.0 };
+    [mean_facing, blocked_n / n, fronts / n, distance / n]
+}
+
 /// How well `camera` sees `targets`: per target with a known front, the cosine between
 /// its front and the direction to the camera, or -1 if someone stands in the way.
 fn score(camera: &Vector3<f32>, targets: &[Pose], people: &[Pose]) -> f32 {
@@ -290,6 +323,26 @@ mod tests {
         let blocker = person(root + (c - root) * 0.5, facing);
         let got = best_front_camera(&rig, &[], &[p], &[p, blocker]).unwrap();
         assert_ne!(got, free, "camera {free} is blocked");
+    }
+
+    #[test]
+    fn view_geometry_reads_facing_blockers_and_distance_from_the_estimates() {
+        let facing = Vector3::new(1.0, 0.0, 0.0);
+        let target = person(Vector3::zeros(), facing);
+        let front = Vector3::new(3000.0, 0.0, 0.0);
+        let back = Vector3::new(-3000.0, 0.0, 0.0);
+        let [f, blocked, known, distance] = view_geometry(&front, &[target], &[target]);
+        assert!(
+            (f - 1.0).abs() < 1e-5 && blocked == 0.0 && known == 1.0,
+            "{f} {blocked}"
+        );
+        assert!((distance - 1.0).abs() < 1e-5, "{distance}");
+        let [f, ..] = view_geometry(&back, &[target], &[target]);
+        assert!((f + 1.0).abs() < 1e-5, "{f}");
+        let blocker = person(Vector3::new(1500.0, 0.0, 0.0), facing);
+        let [_, blocked, ..] = view_geometry(&front, &[target], &[target, blocker]);
+        assert_eq!(blocked, 1.0);
+        assert_eq!(view_geometry(&front, &[], &[]), [0.0; GEOMETRY_LEN]);
     }
 
     /// Plays one active-view from camera 4 whose n-th view (from 0) has confidence

@@ -87,6 +87,11 @@ pub struct ProbeArgs {
     /// the same as config/world.toml).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Give each candidate also how it would see the targets among the people the
+    /// policy estimated (facing, someone in the way, distance): what a state with
+    /// everyone's estimated poses could learn from.
+    #[arg(long)]
+    pub geometry: bool,
     /// Also write the full figures as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -119,6 +124,7 @@ fn run_probe(args: &ProbeArgs) -> anyhow::Result<()> {
     };
     cfg.model.epochs = args.epochs as usize;
     cfg.seed = args.seed;
+    cfg.geometry = args.geometry;
     cfg.threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))

@@ -89,7 +89,7 @@ impl Default for EstimatorParams {
     fn default() -> Self {
         Self {
             noise_mm: 22.0,
-            bias_mm: 40.0,
+            bias_mm: 25.0,
             bias_angle_rad: 0.6,
             bias_time_s: 3.0,
             depth_ratio: 2.2,
@@ -102,7 +102,7 @@ impl Default for EstimatorParams {
             self_occlusion_pull: 0.3,
             truncation_pull: 0.3,
             quality_pull: 0.35,
-            hidden_noise_gain: 1.3,
+            hidden_noise_gain: 1.1,
             swap_probability: 0.45,
             miss_base: 0.02,
             miss_occluded: 0.9,

@@ -171,18 +171,19 @@ pub fn collect(
     seqs: &[(u64, ActiveSequence)],
     rig: &Rig,
     env: &EnvSettings,
-    mode: Mode,
+    encoder: &InputEncoder,
     max_visited: usize,
     seed: u64,
     threads: usize,
 ) -> Dataset {
+    let mode = encoder.config().mode;
     let settings = PlaySettings {
         mode,
         max_views: rig.len(),
         multi_reward: MultiReward::Mean,
     };
     let parts = parallel_map(seqs, threads, |(_, seq)| {
-        let encoder = InputEncoder::new(mode, rig, env.channels);
+        let encoder = encoder.clone();
         let step_len = encoder.step_len();
         let mut c = Collector {
             encoder,
@@ -236,8 +237,9 @@ mod tests {
         let rig = Rig::panoptic_hd();
         let seqs = sequences(&rig, 2);
         for (mode, vector) in [(Mode::Single, 362), (Mode::Multi, 92)] {
-            let d = collect(&seqs, &rig, &EnvSettings::default(), mode, 5, 3, 2);
-            assert_eq!(d.input_len(), vector + 456 + 7, "{mode:?}");
+            let enc = InputEncoder::new(mode, &rig, EnvSettings::default().channels, false);
+            let d = collect(&seqs, &rig, &EnvSettings::default(), &enc, 5, 3, 2);
+            assert_eq!(d.input_len(), vector + 456 + CANDIDATE_LEN, "{mode:?}");
             // 3 sequences x 2 active-views x visited counts 1..5.
             assert_eq!(d.steps.len(), 3 * 2 * 5);
             let visited: Vec<usize> = d.steps.iter().map(|s| s.visited).collect();
@@ -261,14 +263,47 @@ mod tests {
     }
 
     #[test]
+    fn geometry_inputs_are_zero_when_off_and_vary_between_candidates_when_on() {
+        let rig = Rig::panoptic_hd();
+        let seqs = sequences(&rig, 1);
+        let env = EnvSettings::default();
+        let geometry = |d: &Dataset| -> Vec<[f32; 6]> {
+            d.candidates
+                .iter()
+                .map(|c| std::array::from_fn(|i| c.encoding[CANDIDATE_LEN - 6 + i]))
+                .collect()
+        };
+        for mode in [Mode::Single, Mode::Multi] {
+            let off = InputEncoder::new(mode, &rig, env.channels, false);
+            let on = InputEncoder::new(mode, &rig, env.channels, true);
+            let d_off = collect(&seqs, &rig, &env, &off, 3, 3, 1);
+            let d_on = collect(&seqs, &rig, &env, &on, 3, 3, 1);
+            assert!(geometry(&d_off).iter().flatten().all(|&v| v == 0.0));
+            let g = geometry(&d_on);
+            assert!(g.iter().flatten().all(|v| v.is_finite()));
+            // Facing, the nearest visited camera's angle: both differ between cameras.
+            for value in [0, 4] {
+                let first = g[0][value];
+                assert!(
+                    g.iter().any(|c| (c[value] - first).abs() > 0.1),
+                    "{mode:?} {value}"
+                );
+            }
+            // The rest of the input is the same with or without the geometry.
+            assert_eq!(d_off.step_inputs, d_on.step_inputs);
+        }
+    }
+
+    #[test]
     fn the_data_set_does_not_depend_on_the_thread_count() {
         let rig = Rig::panoptic_hd();
         let seqs = sequences(&rig, 1);
         let env = EnvSettings::default();
-        let a = collect(&seqs, &rig, &env, Mode::Multi, 3, 5, 1);
-        let b = collect(&seqs, &rig, &env, Mode::Multi, 3, 5, 3);
+        let enc = InputEncoder::new(Mode::Multi, &rig, env.channels, true);
+        let a = collect(&seqs, &rig, &env, &enc, 3, 5, 1);
+        let b = collect(&seqs, &rig, &env, &enc, 3, 5, 3);
         assert_eq!(a, b);
-        let c = collect(&seqs, &rig, &env, Mode::Multi, 3, 6, 1);
+        let c = collect(&seqs, &rig, &env, &enc, 3, 6, 1);
         assert_ne!(a.candidates, c.candidates);
     }
 }

@@ -10,15 +10,21 @@
 //!    average-pooled to a [`POOL_H`] x [`POOL_W`] grid: 456 values, channel-major;
 //! 3. the candidate: sine and cosine of its ego-centric azimuth offset from the current
 //!    camera and of its elevation offset from the agent's elevation origin (the current
-//!    camera's elevation in the paper's setting), then the unit direction from the
-//!    rig's sphere centre to the candidate camera, world axes: [`CANDIDATE_LEN`] values.
+//!    camera's elevation in the paper's setting), the unit direction from the rig's
+//!    sphere centre to the candidate camera, world axes, and, with the geometry inputs
+//!    on, how the candidate would see the targets among the people of the current view
+//!    ([`view_geometry`] of the policy's own pose estimates) and its angular
+//!    separation from the visited cameras (nearest and mean, in units of pi; both 0
+//!    when off): [`CANDIDATE_LEN`] values.
 //!
 //! Parts 1 and 2 are shared by the step's candidates ([`InputEncoder::step_len`]).
 
 use crate::algo::agent::config::{AgentConfig, ElevationMode, Mode};
 use crate::algo::agent::state::{StateEncoder, StepFacts};
+use crate::algo::front::{GEOMETRY_LEN, view_geometry};
 use crate::algo::policy::ViewState;
 use crate::algo::rig::Rig;
+use crate::algo::skeleton::Pose;
 use crate::sim::world::features::{BASE_CHANNELS, FEATURE_H, FEATURE_W};
 use std::f64::consts::{PI, TAU};
 
@@ -28,8 +34,12 @@ pub const POOL_H: usize = 4;
 pub const POOL_W: usize = 6;
 /// Values of the pooled base channels.
 pub const POOLED_LEN: usize = BASE_CHANNELS * POOL_H * POOL_W;
+/// Values of a candidate's direction encoding.
+const DIRECTION_LEN: usize = 7;
+/// Values of a candidate's separation from the visited cameras.
+const SEPARATION_LEN: usize = 2;
 /// Values of a candidate's encoding.
-pub const CANDIDATE_LEN: usize = 7;
+pub const CANDIDATE_LEN: usize = DIRECTION_LEN + GEOMETRY_LEN + SEPARATION_LEN;
 
 /// Writes the probe's inputs; keeps the per-sequence facts the state needs (the running
 /// mean of people detected), as the agent does.
@@ -40,12 +50,21 @@ pub struct InputEncoder {
     channels: usize,
     detections_sum: f32,
     detections_views: f32,
+    /// Whether candidates carry their geometry.
+    geometry: bool,
+    /// The current step's targets (S: the target's best estimate; M: everyone
+    /// detected) and people detected, for the geometry.
+    targets: Vec<Pose>,
+    people: Vec<Pose>,
+    /// The current step's visited cameras.
+    visited: Vec<usize>,
 }
 
 impl InputEncoder {
     /// The encoder of the paper's agent configuration for `mode`, for feature maps of
-    /// `channels` channels (at least [`BASE_CHANNELS`]).
-    pub fn new(mode: Mode, rig: &Rig, channels: usize) -> Self {
+    /// `channels` channels (at least [`BASE_CHANNELS`]), with or without the
+    /// candidates' geometry.
+    pub fn new(mode: Mode, rig: &Rig, channels: usize, geometry: bool) -> Self {
         let cfg = AgentConfig::paper(mode);
         Self {
             state: StateEncoder::new(cfg.clone(), rig),
@@ -53,7 +72,16 @@ impl InputEncoder {
             channels,
             detections_sum: 0.0,
             detections_views: 0.0,
+            geometry,
+            targets: Vec::with_capacity(crate::algo::skeleton::MAX_PEOPLE),
+            people: Vec::with_capacity(crate::algo::skeleton::MAX_PEOPLE),
+            visited: Vec::with_capacity(rig.len()),
         }
+    }
+
+    /// Whether candidates carry their geometry.
+    pub fn geometry(&self) -> bool {
+        self.geometry
     }
 
     /// The agent configuration whose state it encodes.
@@ -103,6 +131,17 @@ impl InputEncoder {
             mean_detections: self.detections_sum / self.detections_views,
             pose,
         };
+        self.targets.clear();
+        self.people.clear();
+        self.visited.clear();
+        self.visited.extend_from_slice(s.visited);
+        if let Some(e) = s.evidence {
+            self.people.extend_from_slice(e.people);
+            match e.pose {
+                Some(p) => self.targets.push(*p.target()),
+                None => self.targets.extend_from_slice(e.people),
+            }
+        }
         let (vector, pooled) = out.split_at_mut(self.state.len());
         self.state.encode(s.rig, &facts, vector);
         match features {
@@ -132,7 +171,26 @@ impl InputEncoder {
             .unwrap_or_default();
         let (sa, ca) = azimuth.sin_cos();
         let (se, ce) = elevation.sin_cos();
-        *out = [sa, ca, se, ce, d.x, d.y, d.z].map(|v| v as f32);
+        let (direction, rest) = out.split_at_mut(DIRECTION_LEN);
+        direction.copy_from_slice(&[sa, ca, se, ce, d.x, d.y, d.z].map(|v| v as f32));
+        rest.fill(0.0);
+        if self.geometry {
+            let (geometry, separation) = rest.split_at_mut(GEOMETRY_LEN);
+            let camera = rig.cameras()[candidate].centre_mm.cast::<f32>();
+            geometry.copy_from_slice(&view_geometry(&camera, &self.targets, &self.people));
+            // Angles at the rig centre to the visited cameras, in units of pi.
+            let centre = rig.sphere().centre_mm;
+            let angle = |c: usize| {
+                let v = (rig.cameras()[c].centre_mm - centre)
+                    .try_normalize(1e-9)
+                    .unwrap_or_default();
+                (v.dot(&d).clamp(-1.0, 1.0).acos() / PI) as f32
+            };
+            let n = self.visited.len().max(1) as f32;
+            let nearest = self.visited.iter().map(|&c| angle(c)).fold(1.0, f32::min);
+            let mean = self.visited.iter().map(|&c| angle(c)).sum::<f32>() / n;
+            separation.copy_from_slice(&[nearest, mean]);
+        }
     }
 }
 
@@ -193,7 +251,7 @@ mod tests {
     #[test]
     fn a_candidate_straight_behind_has_an_azimuth_offset_of_pi() {
         let rig = Rig::panoptic_hd();
-        let enc = InputEncoder::new(Mode::Single, &rig, 128);
+        let enc = InputEncoder::new(Mode::Single, &rig, 128, false);
         assert_eq!(enc.input_len(), 362 + POOLED_LEN + CANDIDATE_LEN);
         let mut out = [0.0; CANDIDATE_LEN];
         enc.encode_candidate(&rig, 4, 4, &mut out);

@@ -51,6 +51,9 @@ pub struct ProbeConfig {
     pub max_visited: usize,
     /// The largest k of the selector comparison (from k = 2).
     pub max_k: usize,
+    /// Whether each candidate's input also carries how it would see the targets among
+    /// the people the policy estimated ([`crate::algo::front::view_geometry`]).
+    pub geometry: bool,
     /// The regressor.
     pub model: ModelConfig,
     /// Seeds the camera growth, the model and the Random and Max-Azim baselines.
@@ -60,6 +63,11 @@ pub struct ProbeConfig {
 }
 
 impl ProbeConfig {
+    /// The encoder of the probe's inputs.
+    pub fn encoder(&self, rig: &Rig) -> InputEncoder {
+        InputEncoder::new(self.mode, rig, self.env.channels, self.geometry)
+    }
+
     /// The default sizes (a few minutes on two cores) for `mode`.
     pub fn new(mode: Mode) -> Self {
         Self {
@@ -69,6 +77,7 @@ impl ProbeConfig {
             env: EnvSettings::default(),
             max_visited: 5,
             max_k: 6,
+            geometry: false,
             model: ModelConfig::default(),
             seed: 0,
             threads: 1,
@@ -141,19 +150,16 @@ pub struct GreedyPolicy {
 }
 
 impl GreedyPolicy {
-    /// Takes `views` views per active-view (at least 1) in `mode`, for feature maps of
-    /// `channels` channels.
+    /// Takes `views` views per active-view (at least 1) with the inputs of `encoder`.
     pub fn new(
         views: usize,
-        mode: Mode,
         rig: &Rig,
-        channels: usize,
+        encoder: InputEncoder,
         predictor: Arc<dyn GainPredictor>,
     ) -> Self {
-        let encoder = InputEncoder::new(mode, rig, channels);
         Self {
             views: views.max(1),
-            mode,
+            mode: encoder.config().mode,
             step: vec![0.0; encoder.step_len()],
             inputs: Vec::with_capacity(rig.len() * encoder.input_len()),
             candidates: Vec::with_capacity(rig.len()),
@@ -213,12 +219,13 @@ pub fn probe(
     rig: &Rig,
     progress: &mut dyn FnMut(&str),
 ) -> candle_core::Result<ProbeReport> {
+    let encoder = cfg.encoder(rig);
     let data_of = |seqs: &[(u64, ActiveSequence)]| {
         collect(
             seqs,
             rig,
             &cfg.env,
-            cfg.mode,
+            &encoder,
             cfg.max_visited,
             cfg.seed,
             cfg.threads,
@@ -273,7 +280,6 @@ pub fn probe(
             point
         })
         .collect();
-    let encoder = InputEncoder::new(cfg.mode, rig, cfg.env.channels);
     Ok(ProbeReport {
         mode: cfg.mode,
         input_len: encoder.input_len(),
@@ -316,15 +322,13 @@ fn compare(
             1,
         )
     };
-    let channels = cfg.env.channels;
     SelectorPoint {
         k,
         probe: run("Probe", &|_| -> Box<dyn Policy> {
             Box::new(GreedyPolicy::new(
                 k,
-                cfg.mode,
                 rig,
-                channels,
+                cfg.encoder(rig),
                 predictor.clone(),
             ))
         }),
@@ -398,7 +402,7 @@ mod tests {
         let mut stages = Vec::new();
         let a = probe(&cfg, &rig, &mut |s| stages.push(s.to_string())).unwrap();
         assert_eq!(stages.len(), cfg.stages());
-        assert_eq!(a.input_len, 362 + 456 + 7);
+        assert_eq!(a.input_len, 362 + 456 + 13);
         assert_eq!(a.selectors.iter().map(|p| p.k).collect::<Vec<_>>(), [2, 3]);
         for p in &a.selectors {
             for r in [&p.probe, &p.random, &p.max_azim, &p.oracle] {
