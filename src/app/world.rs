@@ -68,7 +68,7 @@ pub struct ProbeArgs {
     #[arg(long, default_value_t = 15, value_parser = clap::value_parser!(u32).range(1..=1000))]
     pub scenes: u32,
     /// Train-split scenes per kind to fit on (one active-sequence each).
-    #[arg(long, default_value_t = 40, value_parser = clap::value_parser!(u32).range(1..=10000))]
+    #[arg(long, default_value_t = 120, value_parser = clap::value_parser!(u32).range(1..=10000))]
     pub train_scenes: u32,
     /// Active-views (time-freezes) per active-sequence.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=100))]

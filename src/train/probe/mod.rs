@@ -72,7 +72,7 @@ impl ProbeConfig {
     pub fn new(mode: Mode) -> Self {
         Self {
             mode,
-            train_scenes: 40,
+            train_scenes: 120,
             test_scenes: 15,
             env: EnvSettings::default(),
             max_visited: 5,
