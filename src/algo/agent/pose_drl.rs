@@ -11,7 +11,7 @@
 
 use super::config::{AgentConfig, ElevationMode, Mode, SameCamera};
 use super::network::{NetShape, PolicyNet};
-use super::state::{StateEncoder, StepFacts};
+use super::state::{DetectionMean, StateEncoder, StepFacts};
 use super::von_mises;
 use crate::algo::policy::{Decision, EvidenceNeed, Policy, ViewState};
 use crate::algo::rig::{Rig, ViewAngles};
@@ -65,8 +65,7 @@ pub struct PoseDrlAgent {
     zeros: Vec<f32>,
     rng: ChaCha8Rng,
     acting: Acting,
-    detections_sum: f32,
-    detections_views: f32,
+    detections: DetectionMean,
     recording: Option<Vec<StepSample>>,
 }
 
@@ -115,8 +114,7 @@ impl PoseDrlAgent {
             encoder,
             rng: ChaCha8Rng::seed_from_u64(seed),
             acting,
-            detections_sum: 0.0,
-            detections_views: 0.0,
+            detections: DetectionMean::default(),
             recording: None,
         })
     }
@@ -185,17 +183,14 @@ impl Policy for PoseDrlAgent {
             }
             _ => (&self.zeros[..], 0, false, None),
         };
-        if s.visited.len() == 1 && first_of_sequence {
-            self.detections_sum = 0.0;
-            self.detections_views = 0.0;
-        }
-        self.detections_sum += people as f32;
-        self.detections_views += 1.0;
+        let mean_detections = self
+            .detections
+            .update(s.visited.len(), first_of_sequence, people);
         let facts = StepFacts {
             visited: s.visited,
             people_detected: people,
             first_of_sequence,
-            mean_detections: self.detections_sum / self.detections_views,
+            mean_detections,
             pose,
         };
         self.encoder.encode(rig, &facts, &mut self.vector);

@@ -47,6 +47,27 @@ pub struct StepFacts<'a> {
     pub pose: Option<PoseEvidence<'a>>,
 }
 
+/// The running mean of people detected per view over an active-sequence (the state's
+/// `mean_detections`), as the agent keeps it.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct DetectionMean {
+    sum: f32,
+    views: f32,
+}
+
+impl DetectionMean {
+    /// Counts a view with `people` detected (starting over at the first view of a
+    /// sequence) and returns the mean so far.
+    pub fn update(&mut self, visited: usize, first_of_sequence: bool, people: usize) -> f32 {
+        if visited == 1 && first_of_sequence {
+            *self = Self::default();
+        }
+        self.sum += people as f32;
+        self.views += 1.0;
+        self.sum / self.views
+    }
+}
+
 /// Builds state vectors for one rig and agent configuration.
 #[derive(Clone, Debug)]
 pub struct StateEncoder {

@@ -20,7 +20,7 @@
 //! Parts 1 and 2 are shared by the step's candidates ([`InputEncoder::step_len`]).
 
 use crate::algo::agent::config::{AgentConfig, ElevationMode, Mode};
-use crate::algo::agent::state::{StateEncoder, StepFacts};
+use crate::algo::agent::state::{DetectionMean, StateEncoder, StepFacts};
 use crate::algo::front::{GEOMETRY_LEN, view_geometry};
 use crate::algo::policy::ViewState;
 use crate::algo::rig::Rig;
@@ -48,8 +48,7 @@ pub struct InputEncoder {
     cfg: AgentConfig,
     state: StateEncoder,
     channels: usize,
-    detections_sum: f32,
-    detections_views: f32,
+    detections: DetectionMean,
     /// Whether candidates carry their geometry.
     geometry: bool,
     /// The current step's targets (S: the target's best estimate; M: everyone
@@ -70,8 +69,7 @@ impl InputEncoder {
             state: StateEncoder::new(cfg.clone(), rig),
             cfg,
             channels,
-            detections_sum: 0.0,
-            detections_views: 0.0,
+            detections: DetectionMean::default(),
             geometry,
             targets: Vec::with_capacity(crate::algo::skeleton::MAX_PEOPLE),
             people: Vec::with_capacity(crate::algo::skeleton::MAX_PEOPLE),
@@ -118,17 +116,14 @@ impl InputEncoder {
             ),
             _ => (None, 0, false, None),
         };
-        if s.visited.len() == 1 && first_of_sequence {
-            self.detections_sum = 0.0;
-            self.detections_views = 0.0;
-        }
-        self.detections_sum += people as f32;
-        self.detections_views += 1.0;
+        let mean_detections = self
+            .detections
+            .update(s.visited.len(), first_of_sequence, people);
         let facts = StepFacts {
             visited: s.visited,
             people_detected: people,
             first_of_sequence,
-            mean_detections: self.detections_sum / self.detections_views,
+            mean_detections,
             pose,
         };
         self.targets.clear();
