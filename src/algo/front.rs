@@ -142,8 +142,9 @@ fn segment_distance(q: &Vector3<f32>, a: &Vector3<f32>, b: &Vector3<f32>) -> f32
     (a + ab * t - q).norm()
 }
 
-/// Whether the ray from `camera` to `target` passes another of `people`.
-fn blocked(camera: &Vector3<f32>, target: &Pose, people: &[Pose]) -> bool {
+/// Whether the ray from `camera` to `target`'s root passes another of `people` (one
+/// whose root is within 1 mm of the target's is the target itself).
+pub fn blocked(camera: &Vector3<f32>, target: &Pose, people: &[Pose]) -> bool {
     let to = target.joints[ROOT];
     people.iter().any(|o| {
         let near_target = o.has(ROOT) && (o.joints[ROOT] - to).norm() < 1.0;

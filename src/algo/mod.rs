@@ -2,6 +2,7 @@
 //! data come in as arguments.
 
 pub mod agent;
+pub mod coverage;
 pub mod front;
 pub mod fusion;
 pub mod matching;

@@ -88,8 +88,10 @@ pub struct ProbeArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Give each candidate also how it would see the targets among the people the
-    /// policy estimated (facing, someone in the way, distance): what a state with
-    /// everyone's estimated poses could learn from.
+    /// policy estimated (facing, someone in the way, distance), its angle to the
+    /// visited cameras, and what it would add to the views of the people estimated so
+    /// far in the active-view: what a state with everyone's estimated poses could learn
+    /// from.
     #[arg(long)]
     pub geometry: bool,
     /// Also write the full figures as JSON to this file.

@@ -267,10 +267,11 @@ mod tests {
         let rig = Rig::panoptic_hd();
         let seqs = sequences(&rig, 1);
         let env = EnvSettings::default();
-        let geometry = |d: &Dataset| -> Vec<[f32; 6]> {
+        // Geometry (4), separation (2) and coverage (4), after the direction.
+        let geometry = |d: &Dataset| -> Vec<[f32; 10]> {
             d.candidates
                 .iter()
-                .map(|c| std::array::from_fn(|i| c.encoding[CANDIDATE_LEN - 6 + i]))
+                .map(|c| std::array::from_fn(|i| c.encoding[CANDIDATE_LEN - 10 + i]))
                 .collect()
         };
         for mode in [Mode::Single, Mode::Multi] {
@@ -281,8 +282,9 @@ mod tests {
             assert!(geometry(&d_off).iter().flatten().all(|&v| v == 0.0));
             let g = geometry(&d_on);
             assert!(g.iter().flatten().all(|v| v.is_finite()));
-            // Facing, the nearest visited camera's angle: both differ between cameras.
-            for value in [0, 4] {
+            // Facing, the nearest visited camera's angle, the share of new views and
+            // the novelty of the direction: each differs between cameras.
+            for value in [0, 4, 6, 7] {
                 let first = g[0][value];
                 assert!(
                     g.iter().any(|c| (c[value] - first).abs() > 0.1),

@@ -13,20 +13,27 @@
 //!    camera's elevation in the paper's setting), the unit direction from the rig's
 //!    sphere centre to the candidate camera, world axes, and, with the geometry inputs
 //!    on, how the candidate would see the targets among the people of the current view
-//!    ([`view_geometry`] of the policy's own pose estimates) and its angular
-//!    separation from the visited cameras (nearest and mean, in units of pi; both 0
-//!    when off): [`CANDIDATE_LEN`] values.
+//!    ([`view_geometry`] of the policy's own pose estimates), its angular separation
+//!    from the visited cameras (nearest and mean, in units of pi) and what it would add
+//!    to the views of the people estimated so far in the active-view
+//!    ([`Coverage::candidate`]; all 0 when off): [`CANDIDATE_LEN`] values.
 //!
 //! Parts 1 and 2 are shared by the step's candidates ([`InputEncoder::step_len`]).
 
 use crate::algo::agent::config::{AgentConfig, ElevationMode, Mode};
 use crate::algo::agent::state::{DetectionMean, StateEncoder, StepFacts};
+use crate::algo::coverage::{COVERAGE_LEN, Coverage};
 use crate::algo::front::{GEOMETRY_LEN, view_geometry};
 use crate::algo::policy::ViewState;
 use crate::algo::rig::Rig;
 use crate::algo::skeleton::Pose;
 use crate::sim::world::features::{BASE_CHANNELS, FEATURE_H, FEATURE_W};
 use std::f64::consts::{PI, TAU};
+
+/// The target of a single-target step whose target no view estimated yet.
+const MISSING: Pose = Pose {
+    joints: [nalgebra::Vector3::new(f32::NAN, f32::NAN, f32::NAN); crate::algo::skeleton::JOINTS],
+};
 
 /// Rows of the pooled feature grid.
 pub const POOL_H: usize = 4;
@@ -39,7 +46,7 @@ const DIRECTION_LEN: usize = 7;
 /// Values of a candidate's separation from the visited cameras.
 const SEPARATION_LEN: usize = 2;
 /// Values of a candidate's encoding.
-pub const CANDIDATE_LEN: usize = DIRECTION_LEN + GEOMETRY_LEN + SEPARATION_LEN;
+pub const CANDIDATE_LEN: usize = DIRECTION_LEN + GEOMETRY_LEN + SEPARATION_LEN + COVERAGE_LEN;
 
 /// Writes the probe's inputs; keeps the per-sequence facts the state needs (the running
 /// mean of people detected), as the agent does.
@@ -57,6 +64,8 @@ pub struct InputEncoder {
     people: Vec<Pose>,
     /// The current step's visited cameras.
     visited: Vec<usize>,
+    /// The people the active-view's views estimated so far, and who saw them.
+    coverage: Coverage,
 }
 
 impl InputEncoder {
@@ -74,6 +83,7 @@ impl InputEncoder {
             targets: Vec::with_capacity(crate::algo::skeleton::MAX_PEOPLE),
             people: Vec::with_capacity(crate::algo::skeleton::MAX_PEOPLE),
             visited: Vec::with_capacity(rig.len()),
+            coverage: Coverage::new(rig.len()),
         }
     }
 
@@ -130,7 +140,11 @@ impl InputEncoder {
         self.people.clear();
         self.visited.clear();
         self.visited.extend_from_slice(s.visited);
+        if s.visited.len() <= 1 {
+            self.coverage.reset();
+        }
         if let Some(e) = s.evidence {
+            self.coverage.observe(s.current, e.people);
             self.people.extend_from_slice(e.people);
             match e.pose {
                 Some(p) => self.targets.push(*p.target()),
@@ -170,7 +184,8 @@ impl InputEncoder {
         direction.copy_from_slice(&[sa, ca, se, ce, d.x, d.y, d.z].map(|v| v as f32));
         rest.fill(0.0);
         if self.geometry {
-            let (geometry, separation) = rest.split_at_mut(GEOMETRY_LEN);
+            let (geometry, rest) = rest.split_at_mut(GEOMETRY_LEN);
+            let (separation, coverage) = rest.split_at_mut(SEPARATION_LEN);
             let camera = rig.cameras()[candidate].centre_mm.cast::<f32>();
             geometry.copy_from_slice(&view_geometry(&camera, &self.targets, &self.people));
             // Angles at the rig centre to the visited cameras, in units of pi.
@@ -185,6 +200,11 @@ impl InputEncoder {
             let nearest = self.visited.iter().map(|&c| angle(c)).fold(1.0, f32::min);
             let mean = self.visited.iter().map(|&c| angle(c)).sum::<f32>() / n;
             separation.copy_from_slice(&[nearest, mean]);
+            let only = match self.cfg.mode {
+                Mode::Single => Some(self.targets.first().unwrap_or(&MISSING)),
+                Mode::Multi => None,
+            };
+            coverage.copy_from_slice(&self.coverage.candidate(rig, candidate, only));
         }
     }
 }
