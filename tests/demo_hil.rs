@@ -164,6 +164,45 @@ fn drone_demo_flies_the_shipped_policy_in_offboard_within_the_geofence() {
     std::fs::remove_dir_all(&out).unwrap();
 }
 
+/// In real time the people move while the camera flies: every active-view of the
+/// default policy is still scored, against the truth at its last view, for both
+/// vehicles.
+#[test]
+fn real_time_demo_scores_every_active_view_of_the_default_policy_on_both_vehicles() {
+    for mode in ["gimbal", "drone"] {
+        let out = out_dir(&format!("real-time-{mode}"));
+        let report = run_demo(
+            &out,
+            &[
+                "--mode",
+                mode,
+                "--clock",
+                "real-time",
+                "--scene",
+                "mafia",
+                "--active-views",
+                "2",
+            ],
+        );
+        assert_eq!(report["policy"], "pose-drl", "{mode}");
+        assert_eq!(report["counters"]["active_views"], 2, "{mode}");
+        let views = report["active_views"].as_array().unwrap();
+        assert_eq!(views.len(), 2, "{mode}");
+        let mut last = 0;
+        for v in views {
+            let e = v["score"]["error_mm"]
+                .as_f64()
+                .unwrap_or_else(|| panic!("{mode}: every active-view is scored: {v}"));
+            assert!(e > 0.0 && e < 400.0, "{mode}: {e} mm");
+            // Scored at its last view: later than the previous active-view's.
+            let frame = v["frame"].as_u64().unwrap();
+            assert!(frame > last, "{mode}: frame {frame} after {last}");
+            last = frame;
+        }
+        std::fs::remove_dir_all(&out).unwrap();
+    }
+}
+
 /// `bench`: the loop against firmware-sim for a number of cycles, then the isolated
 /// stages; the report has a row per stage with ordered percentiles.
 #[test]

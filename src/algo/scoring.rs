@@ -117,6 +117,7 @@ mod tests {
         let mut f = FusedEstimate {
             active_view: 0,
             frame: 3,
+            last_frame: 3,
             start_ns: 0,
             done_ns: 0,
             travel_ns: 0,

@@ -112,8 +112,13 @@ pub struct Observation {
 pub struct FusedEstimate {
     /// Active-view counter of the controller, from 0.
     pub active_view: u64,
-    /// Scene frame the views were taken of (from the observations).
+    /// Scene frame of the active-view's first view (from the observations).
     pub frame: u64,
+    /// Scene frame of its last view: the instant the estimate stands for, within a
+    /// decision of when it was published (the same as `frame` in a time-freeze). The
+    /// people move during an active-view in real time; it is scored against their
+    /// truth at this frame.
+    pub last_frame: u64,
     /// When the active-view started (first view taken), ns.
     pub start_ns: u64,
     /// When the fused estimate was ready, ns.

@@ -145,11 +145,13 @@ impl VirtualCamera {
         &self.rig
     }
 
-    /// Moves a time-freeze replay to its next instant (no effect in real-time mode).
-    pub fn advance(&mut self) {
+    /// Moves a time-freeze replay to its next instant; returns whether it did (never in
+    /// real-time mode).
+    pub fn advance(&mut self) -> bool {
         if self.mode == ClockMode::TimeFreeze {
             self.freeze += 1;
         }
+        self.mode == ClockMode::TimeFreeze
     }
 
     /// Scene frame number and scene time (s) at clock time `now_ns`.

@@ -23,7 +23,7 @@ pub struct CameraCounters {
     pub frames: u64,
     /// Frames that could not be published (no free sample).
     pub dropped: u64,
-    /// Time-freezes advanced to.
+    /// Time-freezes advanced to (none in real time).
     pub advances: u64,
 }
 
@@ -83,8 +83,9 @@ impl CameraPublisher {
     /// due.
     pub fn tick(&mut self, now_ns: u64, pose: &CameraPose) {
         while let Ok(Some(_)) = self.fused.receive() {
-            self.camera.advance();
-            self.counters.advances += 1;
+            if self.camera.advance() {
+                self.counters.advances += 1;
+            }
         }
         let due = *self.next_frame_ns.get_or_insert(now_ns);
         if now_ns < due {

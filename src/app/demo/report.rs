@@ -22,7 +22,7 @@ use std::time::Duration;
 pub struct ActiveViewRecord {
     /// Active-view index.
     pub index: u64,
-    /// Scene frame (time-freeze) it was taken of.
+    /// Scene frame it is scored at: its last view's (in a time-freeze, every view's).
     pub frame: u64,
     /// Scene time, s.
     pub scene_time_s: f64,
@@ -152,7 +152,7 @@ impl EvaluatorTotals {
 fn record_of(f: &FusedEstimate, gt: &GroundTruth, cycle_p99_us: f64) -> ActiveViewRecord {
     ActiveViewRecord {
         index: f.active_view,
-        frame: f.frame,
+        frame: f.last_frame,
         scene_time_s: gt.scene_time_s,
         views: f.views,
         cameras: f.view_cameras[..f.views as usize].to_vec(),
@@ -243,7 +243,7 @@ pub(super) fn evaluator(
             // Newest first, over the slots written so far.
             let newest = (0..truths_received.min(TRUTHS))
                 .map(|k| &truths[(truths_received - 1 - k) % TRUTHS])
-                .find(|g| g.frame == f.frame);
+                .find(|g| g.frame == f.last_frame);
             let Some(gt) = newest else {
                 if stopping {
                     out.totals.without_truth += 1;

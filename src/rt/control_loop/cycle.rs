@@ -122,6 +122,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             fused: FusedEstimate {
                 active_view: 0,
                 frame: 0,
+                last_frame: 0,
                 start_ns: 0,
                 done_ns: 0,
                 travel_ns: 0,

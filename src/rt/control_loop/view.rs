@@ -67,6 +67,8 @@ pub(super) struct ActiveView {
     pub(super) visited: heapless::Vec<usize, MAX_VIEWS>,
     /// The scene frame of the active-view's first view.
     pub(super) frame: u64,
+    /// The scene frame of its latest view.
+    last_frame: u64,
     /// When its first view was taken, ns of the loop's clock.
     pub(super) start_ns: LoopNs,
     /// Time spent flying between its views, ns.
@@ -113,6 +115,7 @@ impl ActiveView {
             tracks: [Track::empty(); MAX_PEOPLE],
             visited: heapless::Vec::new(),
             frame: 0,
+            last_frame: 0,
             start_ns: LoopNs::default(),
             travel_ns: 0,
         }
@@ -158,6 +161,7 @@ impl ActiveView {
             self.start_ns = now;
             self.travel_ns = 0;
         }
+        self.last_frame = obs.frame;
         // A camera revisited in the same scene frame (a time-freeze) shows the same
         // image: it costs a view but adds no estimate (docs/method.md#fusion).
         let same_image = self.visited.contains(&cam) && obs.frame == self.frame;
@@ -210,6 +214,7 @@ impl ActiveView {
     ) {
         f.active_view = active_view;
         f.frame = self.frame;
+        f.last_frame = self.last_frame;
         f.start_ns = self.start_ns.get();
         f.done_ns = now.get();
         f.travel_ns = self.travel_ns;
