@@ -146,7 +146,10 @@ fn ten_thousand_cycles_with_baseline_steps_allocate_nothing() {
 /// A Pose-DRL agent with seeded random (Xavier) weights, its dense weights stored at
 /// `precision`: the same code path as a trained one.
 fn pose_drl(mode: Mode, rig: &Rig, precision: Precision) -> PoseDrlAgent {
-    let cfg = AgentConfig::paper(mode);
+    pose_drl_of(AgentConfig::paper(mode), rig, precision)
+}
+
+fn pose_drl_of(cfg: AgentConfig, rig: &Rig, precision: Precision) -> PoseDrlAgent {
     let mut net = PolicyNet::xavier(PoseDrlAgent::net_shape(&cfg, 128), 5);
     net.set_precision(precision).unwrap();
     PoseDrlAgent::new(cfg, net, rig, Acting::Greedy, 1).unwrap()
@@ -174,6 +177,18 @@ fn ten_thousand_cycles_with_multi_target_pose_drl_steps_allocate_nothing() {
         pose_drl(Mode::Multi, &Rig::panoptic_hd(), Precision::F32),
         "drl-m",
     );
+}
+
+#[test]
+fn ten_thousand_cycles_with_view_canvas_pose_drl_steps_allocate_nothing() {
+    for mode in [Mode::Single, Mode::Multi] {
+        let mut cfg = AgentConfig::paper(mode);
+        cfg.view_canvases = true;
+        count_allocations(
+            pose_drl_of(cfg, &Rig::panoptic_hd(), Precision::F32),
+            &format!("drl-canvases-{}", mode.letter()),
+        );
+    }
 }
 
 /// Runs 2,000 warm-up cycles, then counts the loop thread's allocations and frees over

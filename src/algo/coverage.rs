@@ -32,8 +32,10 @@ struct Known {
 /// The people estimated in the current active-view and the cameras that saw them.
 #[derive(Clone, Debug)]
 pub struct Coverage {
-    known: Vec<Known>,
-    /// The known people's latest poses, in `known` order (for the ray tests).
+    /// [`MAX_PEOPLE`] slots, sized once; the first `count` hold the people known.
+    slots: Vec<Known>,
+    count: usize,
+    /// The known people's latest poses, in slot order (for the ray tests).
     poses: Vec<Pose>,
     /// Per known person: whether the current view matched them (scratch).
     matched: Vec<bool>,
@@ -43,35 +45,39 @@ impl Coverage {
     /// An empty memory for a rig of `cameras` cameras (sized once, so that observing
     /// allocates nothing).
     pub fn new(cameras: usize) -> Self {
-        let known = (0..MAX_PEOPLE)
+        let slots = (0..MAX_PEOPLE)
             .map(|_| Known {
                 pose: Pose::missing(),
                 seen_from: Vec::with_capacity(cameras),
             })
-            .collect::<Vec<_>>();
-        let mut c = Self {
-            known,
+            .collect();
+        Self {
+            slots,
+            count: 0,
             poses: Vec::with_capacity(MAX_PEOPLE),
             matched: Vec::with_capacity(MAX_PEOPLE),
-        };
-        c.known.clear();
-        c
+        }
     }
 
     /// Forgets everyone: a new active-view starts.
     pub fn reset(&mut self) {
-        self.known.clear();
+        self.count = 0;
         self.poses.clear();
     }
 
     /// People known so far.
     pub fn len(&self) -> usize {
-        self.known.len()
+        self.count
     }
 
     /// Whether nobody is known.
     pub fn is_empty(&self) -> bool {
-        self.known.is_empty()
+        self.count == 0
+    }
+
+    /// The people known so far.
+    fn known(&self) -> &[Known] {
+        &self.slots[..self.count]
     }
 
     /// Records the estimates `people` of the view from `camera`: each is the nearest
@@ -80,11 +86,11 @@ impl Coverage {
     /// ignored.
     pub fn observe(&mut self, camera: usize, people: &[Pose]) {
         self.matched.clear();
-        self.matched.resize(self.known.len(), false);
+        self.matched.resize(self.count, false);
         for p in people.iter().filter(|p| p.has(ROOT)) {
             let root = p.joints[ROOT];
             let nearest = self
-                .known
+                .known()
                 .iter()
                 .enumerate()
                 .filter(|(i, _)| !self.matched[*i])
@@ -93,17 +99,15 @@ impl Coverage {
                 .min_by(|a, b| a.1.total_cmp(&b.1));
             let i = match nearest {
                 Some((i, _)) => i,
-                None if self.known.len() < MAX_PEOPLE => {
-                    self.known.push(Known {
-                        pose: *p,
-                        seen_from: Vec::new(),
-                    });
+                None if self.count < MAX_PEOPLE => {
+                    self.slots[self.count].seen_from.clear();
+                    self.count += 1;
                     self.matched.push(false);
-                    self.known.len() - 1
+                    self.count - 1
                 }
                 None => continue,
             };
-            let k = &mut self.known[i];
+            let k = &mut self.slots[i];
             k.pose = *p;
             if !k.seen_from.contains(&camera) {
                 k.seen_from.push(camera);
@@ -111,7 +115,8 @@ impl Coverage {
             self.matched[i] = true;
         }
         self.poses.clear();
-        self.poses.extend(self.known.iter().map(|k| k.pose));
+        self.poses
+            .extend(self.slots[..self.count].iter().map(|k| k.pose));
     }
 
     /// How the rig camera `camera` would add to the known people's views: the means
@@ -130,7 +135,7 @@ impl Coverage {
         let cam = &rig.cameras()[camera];
         let centre = cam.centre_mm.cast::<f32>();
         let chosen = only.filter(|t| t.has(ROOT)).and_then(|t| {
-            self.known
+            self.known()
                 .iter()
                 .enumerate()
                 .map(|(i, k)| (i, (k.pose.joints[ROOT] - t.joints[ROOT]).norm()))
@@ -142,7 +147,7 @@ impl Coverage {
         }
         let mut sum = [0.0f32; COVERAGE_LEN];
         let mut n = 0.0f32;
-        for (i, k) in self.known.iter().enumerate() {
+        for (i, k) in self.known().iter().enumerate() {
             if chosen.is_some_and(|c| c != i) {
                 continue;
             }

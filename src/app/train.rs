@@ -60,6 +60,11 @@ pub struct TrainArgs {
     /// the weights. Training keeps every sampled revisit and its penalty.
     #[arg(long, value_enum, default_value_t = SameCamera::Keep)]
     pub same_camera: SameCamera,
+    /// Give the state the view canvases: how each rig camera would see the people
+    /// estimated so far (facing, someone in the way, what it adds to their views).
+    /// Stored in the weights.
+    #[arg(long)]
+    pub view_canvases: bool,
     /// Threads playing episodes (default: every core).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -89,6 +94,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     cfg.agent.step_penalty = args.step_penalty;
     cfg.agent.pose_frame = args.pose_frame;
     cfg.agent.same_camera = args.same_camera;
+    cfg.agent.view_canvases = args.view_canvases;
     cfg.agent.reward = match args.reward {
         RewardArg::Paper => RewardKind::Paper,
         RewardArg::Code => RewardKind::Code,

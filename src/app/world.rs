@@ -94,6 +94,11 @@ pub struct ProbeArgs {
     /// from.
     #[arg(long)]
     pub geometry: bool,
+    /// Use the state of an agent with the view canvases (how each rig camera would see
+    /// the people estimated so far, drawn on the ego-centric canvas) instead of the
+    /// paper's state.
+    #[arg(long)]
+    pub view_canvases: bool,
     /// Also write the full figures as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -127,6 +132,7 @@ fn run_probe(args: &ProbeArgs) -> anyhow::Result<()> {
     cfg.model.epochs = args.epochs as usize;
     cfg.seed = args.seed;
     cfg.geometry = args.geometry;
+    cfg.view_canvases = args.view_canvases;
     cfg.threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))

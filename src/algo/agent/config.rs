@@ -155,6 +155,11 @@ pub struct AgentConfig {
     /// Greedy handling of a revisit (absent in older weights: keep).
     #[serde(default)]
     pub same_camera: SameCamera,
+    /// Whether the state carries the view canvases: how each rig camera would see the
+    /// people estimated so far ([`super::view_canvases`]). Not in the paper's state;
+    /// absent in older weights: off.
+    #[serde(default)]
+    pub view_canvases: bool,
 }
 
 impl AgentConfig {
@@ -177,6 +182,7 @@ impl AgentConfig {
             multi_reward: MultiReward::Mean,
             return_norm: ReturnNorm::Batch,
             same_camera: SameCamera::Keep,
+            view_canvases: false,
         }
     }
 

@@ -7,6 +7,7 @@ pub mod config;
 pub mod network;
 pub mod pose_drl;
 pub mod state;
+pub mod view_canvases;
 pub mod von_mises;
 
 pub use config::{AgentConfig, Mode};

@@ -12,6 +12,7 @@
 use super::config::{AgentConfig, ElevationMode, Mode, SameCamera};
 use super::network::{NetShape, PolicyNet};
 use super::state::{DetectionMean, StateEncoder, StepFacts};
+use super::view_canvases::PeopleMemory;
 use super::von_mises;
 use crate::algo::policy::{Decision, EvidenceNeed, Policy, ViewState};
 use crate::algo::rig::{Rig, ViewAngles};
@@ -66,6 +67,8 @@ pub struct PoseDrlAgent {
     rng: ChaCha8Rng,
     acting: Acting,
     detections: DetectionMean,
+    /// The people estimated in the active-view (read with the view canvases on).
+    people: PeopleMemory,
     recording: Option<Vec<StepSample>>,
 }
 
@@ -115,6 +118,7 @@ impl PoseDrlAgent {
             rng: ChaCha8Rng::seed_from_u64(seed),
             acting,
             detections: DetectionMean::default(),
+            people: PeopleMemory::new(rig.len()),
             recording: None,
         })
     }
@@ -192,6 +196,10 @@ impl Policy for PoseDrlAgent {
             first_of_sequence,
             mean_detections,
             pose,
+            seen: self.cfg.view_canvases.then(|| {
+                self.people.update(s);
+                self.people.seen(self.cfg.mode == Mode::Single)
+            }),
         };
         self.encoder.encode(rig, &facts, &mut self.vector);
         let Ok(out) = self.net.forward(features, &self.vector) else {

@@ -5,9 +5,12 @@
 //! Layout, in order: angle canvas (5 x 9, elevation rows, azimuth columns), rig canvas
 //! (5 x 9), aux (2 paper / 4 code), pose features (single-target only: current estimate,
 //! partial fusion, [`POSE_HISTORY`] previous fused estimates; 15 x 3 each, relative to the
-//! pose's own root, in metres, 0 where missing). Allocation-free.
+//! pose's own root, in metres, 0 where missing), and with the option on, the view
+//! canvases ([`super::view_canvases`], 6 x 5 x 9, shifted like the others).
+//! Allocation-free.
 
 use super::config::{AgentConfig, AuxInputs, PoseFrame};
+use super::view_canvases::{self, SeenPeople, VIEW_CANVASES_LEN};
 use crate::algo::policy::{POSE_HISTORY, PoseEvidence};
 use crate::algo::rig::{CANVAS_AZIMUTH_BINS, CANVAS_ELEVATION_BINS, Rig};
 use crate::algo::skeleton::{JOINTS, MAX_PEOPLE, Pose, ROOT};
@@ -30,6 +33,11 @@ pub fn vector_len(cfg: &AgentConfig) -> usize {
         } else {
             0
         }
+        + if cfg.view_canvases {
+            VIEW_CANVASES_LEN
+        } else {
+            0
+        }
 }
 
 /// The per-step facts the vector is built from.
@@ -45,6 +53,8 @@ pub struct StepFacts<'a> {
     pub mean_detections: f32,
     /// Single-target pose inputs.
     pub pose: Option<PoseEvidence<'a>>,
+    /// The people the view canvases are drawn from (read only with them on).
+    pub seen: Option<SeenPeople<'a>>,
 }
 
 /// The running mean of people detected per view over an active-sequence (the state's
@@ -73,6 +83,8 @@ impl DetectionMean {
 pub struct StateEncoder {
     cfg: AgentConfig,
     rig_canvas: [[f32; CANVAS_AZIMUTH_BINS]; CANVAS_ELEVATION_BINS],
+    /// Rig cameras per canvas bin.
+    counts: [[u32; CANVAS_AZIMUTH_BINS]; CANVAS_ELEVATION_BINS],
 }
 
 impl StateEncoder {
@@ -81,6 +93,7 @@ impl StateEncoder {
         Self {
             cfg,
             rig_canvas: rig.rig_canvas(),
+            counts: rig.canvas_counts(),
         }
     }
 
@@ -132,6 +145,17 @@ impl StateEncoder {
                 aux[3] = f.mean_detections / MAX_PEOPLE as f32;
             }
         }
+        let pose_len = if self.cfg.uses_pose_features() {
+            POSE_FEATURES_LEN
+        } else {
+            0
+        };
+        let (rest, views) = rest.split_at_mut(pose_len);
+        if self.cfg.view_canvases
+            && let Some(seen) = &f.seen
+        {
+            view_canvases::write(rig, seen, &self.counts, shift, views);
+        }
         if self.cfg.uses_pose_features()
             && let Some(p) = f.pose
         {
@@ -177,6 +201,7 @@ mod tests {
             first_of_sequence: true,
             mean_detections: 2.0,
             pose: None,
+            seen: None,
         }
     }
 

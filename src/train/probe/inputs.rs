@@ -22,7 +22,8 @@
 
 use crate::algo::agent::config::{AgentConfig, ElevationMode, Mode};
 use crate::algo::agent::state::{DetectionMean, StateEncoder, StepFacts};
-use crate::algo::coverage::{COVERAGE_LEN, Coverage};
+use crate::algo::agent::view_canvases::PeopleMemory;
+use crate::algo::coverage::COVERAGE_LEN;
 use crate::algo::front::{GEOMETRY_LEN, view_geometry};
 use crate::algo::policy::ViewState;
 use crate::algo::rig::Rig;
@@ -58,14 +59,10 @@ pub struct InputEncoder {
     detections: DetectionMean,
     /// Whether candidates carry their geometry.
     geometry: bool,
-    /// The current step's targets (S: the target's best estimate; M: everyone
-    /// detected) and people detected, for the geometry.
-    targets: Vec<Pose>,
-    people: Vec<Pose>,
+    /// The people estimated in the active-view so far, and the current step's.
+    people: PeopleMemory,
     /// The current step's visited cameras.
     visited: Vec<usize>,
-    /// The people the active-view's views estimated so far, and who saw them.
-    coverage: Coverage,
 }
 
 impl InputEncoder {
@@ -73,17 +70,19 @@ impl InputEncoder {
     /// `channels` channels (at least [`BASE_CHANNELS`]), with or without the
     /// candidates' geometry.
     pub fn new(mode: Mode, rig: &Rig, channels: usize, geometry: bool) -> Self {
-        let cfg = AgentConfig::paper(mode);
+        Self::of_state(AgentConfig::paper(mode), rig, channels, geometry)
+    }
+
+    /// The encoder of the agent configuration `cfg`'s state.
+    pub fn of_state(cfg: AgentConfig, rig: &Rig, channels: usize, geometry: bool) -> Self {
         Self {
             state: StateEncoder::new(cfg.clone(), rig),
             cfg,
             channels,
             detections: DetectionMean::default(),
             geometry,
-            targets: Vec::with_capacity(crate::algo::skeleton::MAX_PEOPLE),
-            people: Vec::with_capacity(crate::algo::skeleton::MAX_PEOPLE),
+            people: PeopleMemory::new(rig.len()),
             visited: Vec::with_capacity(rig.len()),
-            coverage: Coverage::new(rig.len()),
         }
     }
 
@@ -129,28 +128,17 @@ impl InputEncoder {
         let mean_detections = self
             .detections
             .update(s.visited.len(), first_of_sequence, people);
+        self.visited.clear();
+        self.visited.extend_from_slice(s.visited);
+        self.people.update(s);
         let facts = StepFacts {
             visited: s.visited,
             people_detected: people,
             first_of_sequence,
             mean_detections,
             pose,
+            seen: Some(self.people.seen(self.cfg.mode == Mode::Single)),
         };
-        self.targets.clear();
-        self.people.clear();
-        self.visited.clear();
-        self.visited.extend_from_slice(s.visited);
-        if s.visited.len() <= 1 {
-            self.coverage.reset();
-        }
-        if let Some(e) = s.evidence {
-            self.coverage.observe(s.current, e.people);
-            self.people.extend_from_slice(e.people);
-            match e.pose {
-                Some(p) => self.targets.push(*p.target()),
-                None => self.targets.extend_from_slice(e.people),
-            }
-        }
         let (vector, pooled) = out.split_at_mut(self.state.len());
         self.state.encode(s.rig, &facts, vector);
         match features {
@@ -187,7 +175,8 @@ impl InputEncoder {
             let (geometry, rest) = rest.split_at_mut(GEOMETRY_LEN);
             let (separation, coverage) = rest.split_at_mut(SEPARATION_LEN);
             let camera = rig.cameras()[candidate].centre_mm.cast::<f32>();
-            geometry.copy_from_slice(&view_geometry(&camera, &self.targets, &self.people));
+            let seen = self.people.seen(self.cfg.mode == Mode::Single);
+            geometry.copy_from_slice(&view_geometry(&camera, seen.targets, seen.people));
             // Angles at the rig centre to the visited cameras, in units of pi.
             let centre = rig.sphere().centre_mm;
             let angle = |c: usize| {
@@ -201,10 +190,10 @@ impl InputEncoder {
             let mean = self.visited.iter().map(|&c| angle(c)).sum::<f32>() / n;
             separation.copy_from_slice(&[nearest, mean]);
             let only = match self.cfg.mode {
-                Mode::Single => Some(self.targets.first().unwrap_or(&MISSING)),
+                Mode::Single => Some(seen.targets.first().unwrap_or(&MISSING)),
                 Mode::Multi => None,
             };
-            coverage.copy_from_slice(&self.coverage.candidate(rig, candidate, only));
+            coverage.copy_from_slice(&seen.coverage.candidate(rig, candidate, only));
         }
     }
 }

@@ -54,6 +54,9 @@ pub struct ProbeConfig {
     /// Whether each candidate's input also carries how it would see the targets among
     /// the people the policy estimated ([`crate::algo::front::view_geometry`]).
     pub geometry: bool,
+    /// Whether the state part is that of an agent with the view canvases
+    /// ([`crate::algo::agent::view_canvases`]) instead of the paper's state.
+    pub view_canvases: bool,
     /// The regressor.
     pub model: ModelConfig,
     /// Seeds the camera growth, the model and the Random and Max-Azim baselines.
@@ -65,7 +68,9 @@ pub struct ProbeConfig {
 impl ProbeConfig {
     /// The encoder of the probe's inputs.
     pub fn encoder(&self, rig: &Rig) -> InputEncoder {
-        InputEncoder::new(self.mode, rig, self.env.channels, self.geometry)
+        let mut state = crate::algo::agent::AgentConfig::paper(self.mode);
+        state.view_canvases = self.view_canvases;
+        InputEncoder::of_state(state, rig, self.env.channels, self.geometry)
     }
 
     /// The default sizes (a few minutes on two cores) for `mode`.
@@ -78,6 +83,7 @@ impl ProbeConfig {
             max_visited: 5,
             max_k: 6,
             geometry: false,
+            view_canvases: false,
             model: ModelConfig::default(),
             seed: 0,
             threads: 1,
@@ -284,6 +290,8 @@ pub fn probe(
         mode: cfg.mode,
         input_len: encoder.input_len(),
         vector_len: encoder.vector_len(),
+        geometry: cfg.geometry,
+        view_canvases: cfg.view_canvases,
         train: DataSummary::of(train_seqs.len(), &train),
         validation: DataSummary::of(validation_seqs.len(), &validation),
         test: DataSummary::of(test_seqs.len(), &test),

@@ -76,6 +76,10 @@ pub struct ProbeReport {
     pub input_len: usize,
     /// Of which the state vector.
     pub vector_len: usize,
+    /// Whether the candidates carried their geometry.
+    pub geometry: bool,
+    /// Whether the state had the view canvases.
+    pub view_canvases: bool,
     /// The training set (train split, without the validation sequences).
     pub train: DataSummary,
     /// The validation set (held-out train-split sequences).
