@@ -102,6 +102,17 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             counters.invalid_observations,
             session.wall_s
         );
+        let t = &report.evaluated;
+        let received = t.active_views + t.without_truth;
+        if t.scored < received {
+            println!(
+                "not scored: {} of {} active-views ({} whose ground truth never reached the evaluator, {} that estimated nobody in the scene)",
+                received - t.scored,
+                received,
+                t.without_truth,
+                t.active_views - t.scored
+            );
+        }
         print!(
             "loop work against the [loop] budgets:\n{}",
             crate::rt::latency::format_table(&report.budget_table)

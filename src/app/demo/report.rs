@@ -69,12 +69,13 @@ pub struct DemoReport {
     pub offboard: Option<crate::io::vehicle_io::OffboardCounters>,
     /// Loop counters at the end.
     pub counters: LoopCounters,
-    /// Mean fused error over scored active-views, mm.
+    /// Mean fused error over scored active-views, mm (null when none was scored:
+    /// `evaluated` says why).
     pub mean_error_mm: f64,
     /// Mean views taken per active-view.
     pub mean_views: f64,
     /// Mean views fused per scored person and active-view (views in which the person
-    /// was detected and matched).
+    /// was detected and matched; null when none was scored).
     pub mean_views_fused: f64,
     /// Mean travel time per active-view, s (scaled clock).
     pub mean_travel_s: f64,

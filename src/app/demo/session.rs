@@ -479,9 +479,9 @@ fn build_report(
         mavlink: flight.link,
         offboard: flight.offboard,
         counters: flight.counters,
-        mean_error_mm: totals.error_sum_mm / totals.scored.max(1) as f64,
+        mean_error_mm: scored_mean(totals.error_sum_mm, totals.scored),
         mean_views: totals.views_sum as f64 / n,
-        mean_views_fused: totals.views_fused_sum / totals.scored.max(1) as f64,
+        mean_views_fused: scored_mean(totals.views_fused_sum, totals.scored),
         mean_travel_s: totals.travel_sum_s / n,
         evaluated: totals,
         cycle_us: [0.5, 0.9, 0.99, 0.999, 1.0].map(|q| collected.stages.cycle_quantile_us(q)),
@@ -495,4 +495,13 @@ fn build_report(
         active_views: collected.records,
     };
     (report, collected.stages)
+}
+
+/// A mean over the scored active-views; NaN (null in the JSON) without one.
+fn scored_mean(sum: f64, scored: u64) -> f64 {
+    if scored == 0 {
+        f64::NAN
+    } else {
+        sum / scored as f64
+    }
 }
