@@ -4,7 +4,8 @@
 //! 10,000 cycles after warm-up under a counting global allocator that counts every
 //! allocation, reallocation and free made by the loop's thread and by the decision
 //! worker's (from its first decision in the window on, hand-over included). The virtual
-//! camera publishing the frames runs on another thread.
+//! camera publishing the frames runs on another thread. One run also loses the vehicle
+//! twice in the window and sends the failsafe STATUSTEXTs on a real MAVLink link.
 
 use active_pose::algo::agent::network::{PolicyNet, Precision};
 use active_pose::algo::agent::{Acting, AgentConfig, Mode, PoseDrlAgent};
@@ -12,11 +13,12 @@ use active_pose::algo::motion::{AxisLimits, OrbitLimits, OrbitPlanner};
 use active_pose::algo::policy::{Decision, EvidenceNeed, Policy, RandomPolicy, ViewState};
 use active_pose::algo::rig::{Rig, ViewAngles};
 use active_pose::io::loop_io::{IceoryxObservations, OutputThread};
+use active_pose::io::mavlink::{LinkConfig, MavlinkLink, failsafe_text};
 use active_pose::io::transport::{Transport, topic};
 use active_pose::msg::{FusedEstimate, Observation};
 use active_pose::platform::clock::{Clock, LoopNs, ManualClock};
 use active_pose::rt::control_loop::{
-    ControlLoop, LoopConfig, LoopIo, OrbitSetpoint, Telemetry, VehicleIo,
+    ControlLoop, FailsafeNotice, LoopConfig, LoopIo, OrbitSetpoint, Telemetry, VehicleIo,
 };
 use active_pose::rt::decisions::DecisionWorker;
 use active_pose::sim::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
@@ -66,15 +68,38 @@ struct SharedPose {
     elevation: AtomicU64,
 }
 
-struct Vehicle(Arc<SharedPose>, ViewAngles, [f64; 2]);
+/// The vehicle at the setpoint; with a MAVLink link, it is lost for two stretches of
+/// polls (`LOST`) and each failsafe notice goes out on the link as a STATUSTEXT.
+struct Vehicle(
+    Arc<SharedPose>,
+    ViewAngles,
+    [f64; 2],
+    Option<(MavlinkLink, u64)>,
+);
+
+/// The polls in which a vehicle with a link is lost (inside the counted window).
+const LOST: [std::ops::Range<u64>; 2] = [5_000..5_200, 9_000..9_050];
 
 impl VehicleIo for Vehicle {
     fn poll(&mut self, _now: LoopNs) -> Telemetry {
+        let alive = match &mut self.3 {
+            Some((_, polls)) => {
+                *polls += 1;
+                !LOST.iter().any(|r| r.contains(polls))
+            }
+            None => true,
+        };
         Telemetry {
             angles: Some(self.1),
             rates: self.2,
-            alive: true,
+            alive,
             following: true,
+        }
+    }
+    fn failsafe(&mut self, _now: LoopNs, notice: FailsafeNotice) {
+        if let Some((link, _)) = &mut self.3 {
+            let (severity, text) = failsafe_text(notice);
+            link.send_status_text(severity, text).unwrap();
         }
     }
     fn send(&mut self, _now: LoopNs, sp: &OrbitSetpoint) -> bool {
@@ -140,7 +165,31 @@ impl<P: Policy> Policy for CountedOnWorker<P> {
 
 #[test]
 fn ten_thousand_cycles_with_baseline_steps_allocate_nothing() {
-    count_allocations(RandomPolicy::new(4, 9), "random");
+    count_allocations(RandomPolicy::new(4, 9), "random", None);
+}
+
+#[test]
+fn failsafe_status_texts_sent_on_a_mavlink_link_in_the_cycle_allocate_nothing() {
+    let gcs = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    gcs.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let config = LinkConfig {
+        endpoint: format!("udpout:{}", gcs.local_addr().unwrap()),
+        ..LinkConfig::default()
+    };
+    let link = MavlinkLink::open(&config).unwrap();
+    count_allocations(RandomPolicy::new(4, 9), "texts", Some(link));
+    // Lost and back, twice: four STATUSTEXTs reached the ground station.
+    let mut buf = [0u8; 300];
+    for k in 0..4 {
+        let (n, _) = gcs.recv_from(&mut buf).unwrap();
+        let (_, msg) = mavlink::MavlinkReader::new(&buf[..n])
+            .read_message::<mavlink::dialects::common::MavMessage>(mavlink::MavlinkVersion::V2)
+            .unwrap();
+        assert!(
+            matches!(msg, mavlink::dialects::common::MavMessage::STATUSTEXT(_)),
+            "frame {k}: {msg:?}"
+        );
+    }
 }
 
 /// A Pose-DRL agent with seeded random (Xavier) weights, its dense weights stored at
@@ -157,6 +206,7 @@ fn ten_thousand_cycles_with_single_target_pose_drl_steps_allocate_nothing() {
     count_allocations(
         pose_drl(Mode::Single, &Rig::panoptic_hd(), Precision::F32),
         "drl-s",
+        None,
     );
 }
 
@@ -165,6 +215,7 @@ fn ten_thousand_cycles_with_f16_single_target_pose_drl_steps_allocate_nothing() 
     count_allocations(
         pose_drl(Mode::Single, &Rig::panoptic_hd(), Precision::F16),
         "drl-s-f16",
+        None,
     );
 }
 
@@ -173,12 +224,14 @@ fn ten_thousand_cycles_with_multi_target_pose_drl_steps_allocate_nothing() {
     count_allocations(
         pose_drl(Mode::Multi, &Rig::panoptic_hd(), Precision::F32),
         "drl-m",
+        None,
     );
 }
 
 /// Runs 2,000 warm-up cycles, then counts the loop thread's allocations and frees over
-/// 10,000 cycles with real iceoryx2 observations from a virtual camera thread.
-fn count_allocations(policy: impl Policy + 'static, tag: &str) {
+/// 10,000 cycles with real iceoryx2 observations from a virtual camera thread (and the
+/// vehicle lost and back twice, reported on `link`, if given).
+fn count_allocations(policy: impl Policy + 'static, tag: &str, link: Option<MavlinkLink>) {
     // One at a time: the event counter is global, and a finished test's worker thread
     // frees its policy as it exits.
     static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -248,7 +301,7 @@ fn count_allocations(policy: impl Policy + 'static, tag: &str) {
     let transport = Transport::new(&prefix, "controller").unwrap();
     let (output_thread, queued) = OutputThread::start(&prefix).unwrap();
     let io = LoopIo {
-        vehicle: Vehicle(pose.clone(), start, [0.0; 2]),
+        vehicle: Vehicle(pose.clone(), start, [0.0; 2], link.map(|l| (l, 0))),
         observations: IceoryxObservations::new(&transport).unwrap(),
         outputs: queued,
     };

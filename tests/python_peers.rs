@@ -1,5 +1,5 @@
 //! Real peers from PyPI against the controller and firmware-sim, on loopback: pymavlink
-//! as a ground station on the controller's stream, MAVSDK and MAVProxy discovering
+//! as a ground station on the controller's stream and its status texts, MAVSDK and MAVProxy discovering
 //! firmware-sim, the Ruckig reference against our motion stage, and a Python perception
 //! publisher feeding the controller over iceoryx2.
 //!
@@ -405,6 +405,67 @@ fn pymavlink_ground_station_decodes_the_drone_stream() {
     // SET_POSITION_TARGET_LOCAL_NED (84) streamed at the loop's rate.
     assert!(r["ids_seen"]["84"].as_u64().unwrap_or(0) >= 60, "{r}");
     assert!(r["setpoint_hz"].as_f64().unwrap() >= 10.0, "{r}");
+}
+
+/// pymavlink as a ground station between the controller and firmware-sim
+/// (`tests/peers/statustext_gcs.py`): it reads the controller's start text, cuts the
+/// vehicle off until the controller reports it lost, relays again until it reports it
+/// back, and reads the stop text after SIGINT, each at its MAV_SEVERITY.
+#[test]
+fn pymavlink_ground_station_reads_the_controllers_status_texts() {
+    let dir = Scratch::new("statustext");
+    let prefix = format!("ap-peers-text-{}", std::process::id());
+    let (sim, sim_port) = start_sim(
+        "sim-gimbal.toml",
+        &["--prefix", &prefix, "--scene", "pose", "--seed", "4"],
+        &dir,
+    );
+    let gcs_port = free_udp_port();
+    let cfg = controller_config(
+        "gimbal.toml",
+        &format!("udpout:127.0.0.1:{gcs_port}"),
+        &prefix,
+        &[],
+        &dir,
+    );
+    let (name, mut cmd) = peer("pymavlink-gcs", "tests/peers/statustext_gcs.py", &dir);
+    cmd.args(["--listen", &format!("127.0.0.1:{gcs_port}")])
+        .args(["--vehicle", &format!("127.0.0.1:{sim_port}")])
+        .arg("--config")
+        .arg(&cfg);
+    let mut gcs = Proc::spawn(&name, &mut cmd, &dir);
+    gcs.wait_stderr("gcs: listening on");
+    let mut controller = start_controller(&cfg, &dir);
+    gcs.wait_stderr("gcs: vehicle back");
+    let status = controller.interrupt();
+    controller.assert_success(status);
+    let status = gcs.wait(WATCHDOG);
+    gcs.assert_success(status);
+    let r = gcs.report();
+    let texts: Vec<&str> = r["texts"]
+        .as_array()
+        .expect("texts")
+        .iter()
+        .filter_map(|t| t["text"].as_str())
+        .collect();
+    assert!(
+        texts.contains(&"active-pose: vehicle lost, setpoints stopped"),
+        "{r}"
+    );
+    assert!(
+        texts
+            .iter()
+            .any(|t| t.starts_with("active-pose: started, ")),
+        "{r}"
+    );
+    assert!(
+        texts
+            .iter()
+            .any(|t| t.starts_with("active-pose: stopped after ")),
+        "{r}"
+    );
+    assert!(r["vehicle_frames_dropped"].as_u64().unwrap_or(0) > 0, "{r}");
+    stop_sim(sim, &dir);
 }
 
 #[test]

@@ -12,10 +12,11 @@ use crate::io::transport::Transport;
 use crate::io::vehicle_io::{MavlinkDrone, MavlinkGimbal};
 use crate::platform::clock::{Clock, LoopNs};
 use crate::rt::control_loop::{
-    ControlLoop, LoopCounters, LoopIo, OrbitSetpoint, Telemetry, VehicleIo,
+    ControlLoop, FailsafeNotice, LoopCounters, LoopIo, OrbitSetpoint, Telemetry, VehicleIo,
 };
 use crate::rt::decisions::DecisionWorker;
 use anyhow::bail;
+use mavlink::dialects::common::MavSeverity;
 use std::time::{Duration, Instant};
 
 /// The vehicle flown: the orbital rig or the drone, behind one interface.
@@ -55,6 +56,13 @@ impl VehicleIo for FlightVehicle {
         match self {
             FlightVehicle::Gimbal(g) => g.send(now, sp),
             FlightVehicle::Drone(d) => d.send(now, sp),
+        }
+    }
+
+    fn failsafe(&mut self, now: LoopNs, notice: FailsafeNotice) {
+        match self {
+            FlightVehicle::Gimbal(g) => g.failsafe(now, notice),
+            FlightVehicle::Drone(d) => d.failsafe(now, notice),
         }
     }
 }
@@ -202,9 +210,23 @@ pub fn fly(
         memory_locked,
         "control loop running"
     );
+    let started = format!(
+        "active-pose: started, {policy_name}, {} Hz",
+        cfg.control.rate_hz
+    );
+    lp.vehicle_mut()
+        .mavlink()
+        .status_text(MavSeverity::MAV_SEVERITY_INFO, &started);
     lp.run(clock, stop);
     drop((steal, witness));
     let counters = *lp.counters();
+    let stopped = format!(
+        "active-pose: stopped after {} active-views",
+        counters.active_views
+    );
+    lp.vehicle_mut()
+        .mavlink()
+        .status_text(MavSeverity::MAV_SEVERITY_INFO, &stopped);
 
     // Shutdown: release the gimbal and drain the outputs.
     let control_retakes = lp.vehicle_mut().mavlink().control_retakes();

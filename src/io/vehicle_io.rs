@@ -1,5 +1,6 @@
 //! The vehicle sides of the control loop over MAVLink: the gimbal (orbital rig) and the
-//! drone flying the orbit in offboard mode, with the drone's offboard watch.
+//! drone flying the orbit in offboard mode, with the drone's offboard watch; both tell
+//! a ground station of the loop's failsafes (STATUSTEXT).
 
 use crate::platform::clock::LoopNs;
 
@@ -74,6 +75,13 @@ impl MavlinkGimbal {
         self.send_errors
     }
 
+    /// Tells a ground station `text` at `severity` (STATUSTEXT; outside the loop too).
+    pub fn status_text(&mut self, severity: mavlink::dialects::common::MavSeverity, text: &str) {
+        if self.link.send_status_text(severity, text).is_err() {
+            self.send_errors += 1;
+        }
+    }
+
     /// Whether the vehicle's heartbeat is fresh and it reports us in gimbal control.
     fn alive(&self, now_ns: u64) -> bool {
         self.state.vehicle_alive(now_ns, self.heartbeat_timeout_ns)
@@ -139,6 +147,11 @@ impl crate::rt::control_loop::VehicleIo for MavlinkGimbal {
             return false;
         }
         true
+    }
+
+    fn failsafe(&mut self, _now: LoopNs, notice: crate::rt::control_loop::FailsafeNotice) {
+        let (severity, text) = crate::io::mavlink::failsafe_text(notice);
+        self.status_text(severity, text);
     }
 }
 
@@ -366,5 +379,9 @@ impl crate::rt::control_loop::VehicleIo for MavlinkDrone {
 
     fn sent_sequence(&self) -> Option<u8> {
         self.gimbal.link.last_sequence()
+    }
+
+    fn failsafe(&mut self, now: LoopNs, notice: crate::rt::control_loop::FailsafeNotice) {
+        self.gimbal.failsafe(now, notice);
     }
 }

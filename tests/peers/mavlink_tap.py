@@ -44,9 +44,10 @@ GIMBAL_FLAGS = (
 )
 TYPE_MASK = 2496
 # What a companion controller may send (commands: gimbal configure, request message,
-# set mode / arm only if its config allows).
+# set mode / arm only if its config allows; status texts for a ground station).
 ALLOWED_IDS = {
     MSG.MAVLINK_MSG_ID_HEARTBEAT,
+    MSG.MAVLINK_MSG_ID_STATUSTEXT,
     MSG.MAVLINK_MSG_ID_COMMAND_LONG,
     MSG.MAVLINK_MSG_ID_GIMBAL_MANAGER_SET_PITCHYAW,
     MSG.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,

@@ -46,9 +46,10 @@ use super::queues::{QueueAllocation, RX_QUEUE_SLOTS, TX_QUEUE_SLOTS};
 use super::receive::{receive_datagram, receive_item};
 use super::routing::RxEvent;
 use super::signing::{Signer, SigningSettings, Verifier};
+use super::status_text::{fits_one_status_text, status_text_messages};
 use super::transport::Transport;
 use super::vehicle_state::VehicleState;
-use mavlink::dialects::common::{MavCmd, MavMessage, MavModeFlag};
+use mavlink::dialects::common::{MavCmd, MavMessage, MavModeFlag, MavSeverity};
 use mavlink::{MAVLinkV2MessageRaw, MavHeader};
 use nalgebra::Vector3;
 use std::io::{self, Read, Write};
@@ -98,6 +99,8 @@ pub struct MavlinkLink {
     /// so a setpoint can be matched at the far end.
     next_sequence: u8,
     last_sequence: Option<u8>,
+    /// The `id` of the last chunked STATUSTEXT (0 before the first).
+    last_text_id: u16,
     // Drop order matters: the queue ends before the allocations they point into.
     consumer: heapless::spsc::Consumer<'static, Received>,
     producer: heapless::spsc::Producer<'static, MAVLinkV2MessageRaw>,
@@ -171,6 +174,7 @@ impl MavlinkLink {
             signer,
             next_sequence: 0,
             last_sequence: None,
+            last_text_id: 0,
             consumer,
             producer: tx_producer,
             _rx_queue: rx_queue,
@@ -244,6 +248,23 @@ impl MavlinkLink {
     /// Send it at 1 Hz.
     pub fn send_heartbeat(&mut self) -> Result<(), SendError> {
         self.send(&heartbeat_message())
+    }
+
+    /// Tells a ground station `text` at `severity` (STATUSTEXT, broadcast): one message
+    /// if it fits the 50-byte field, or else its chunks under a fresh non-zero `id`
+    /// ([`status_text_messages`]). Never blocks or allocates; stops at the first chunk
+    /// the send queue does not take.
+    pub fn send_status_text(&mut self, severity: MavSeverity, text: &str) -> Result<(), SendError> {
+        let id = if fits_one_status_text(text) {
+            0
+        } else {
+            self.last_text_id = self.last_text_id.checked_add(1).unwrap_or(1);
+            self.last_text_id
+        };
+        for msg in status_text_messages(severity, text, id) {
+            self.send(&msg)?;
+        }
+        Ok(())
     }
 
     /// Asks `component` of the vehicle for one `message_id` (MAV_CMD_REQUEST_MESSAGE).

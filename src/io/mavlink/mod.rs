@@ -5,7 +5,8 @@
 //! [`MavlinkLink`] (module `link`) owns the connection and its receive and send
 //! threads; the control loop polls it into a [`VehicleState`] (`vehicle_state`).
 //! Received bytes are framed (`framing`), checked for signatures ([`signing`]), routed
-//! (`routing`, `receive`) and counted (`counters`); what is sent is built in `builders`.
+//! (`routing`, `receive`) and counted (`counters`); what is sent is built in `builders`,
+//! and what a ground station is told (STATUSTEXT) in `status_text`.
 //!
 //! ```no_run
 //! use active_pose::io::mavlink::{LinkConfig, MavlinkLink, VehicleState};
@@ -33,6 +34,7 @@ mod queues;
 mod receive;
 mod routing;
 pub mod signing;
+mod status_text;
 mod transport;
 mod vehicle_state;
 
@@ -52,6 +54,9 @@ pub use link::{MavlinkLink, TX_POLL};
 pub use queues::{RX_QUEUE_CAPACITY, TX_QUEUE_CAPACITY};
 pub use receive::{receive_bytes, receive_bytes_signed};
 pub use routing::{DropReason, RxEvent, classify, route, route_raw};
+pub use status_text::{
+    MAX_STATUS_TEXT, STATUS_TEXT_LEN, failsafe_text, fits_one_status_text, status_text_messages,
+};
 pub use vehicle_state::{
     Applied, Attitude, AutopilotVersion, CommandAck, GimbalAttitude, GimbalManagerInfo,
     GimbalManagerStatus, Heartbeat, LocalPosition, VehicleState, YawFrame,

@@ -11,6 +11,7 @@ use crate::msg::{FusedEstimate, MAX_VIEWS, STAGES, StageTimings};
 use crate::platform::clock::{Clock, LoopNs, RealNs, ThreadUsage, monotonic_ns, thread_cpu_ns};
 use crate::rt::control_loop::config::LoopConfig;
 use crate::rt::control_loop::counters::{LoopCounters, OverrunCause, OverrunRecord};
+use crate::rt::control_loop::failsafe::{FailsafeInput, FailsafeWatch};
 use crate::rt::control_loop::io::{
     LoopIo, ObservationIo, OrbitSetpoint, OutputIo, Telemetry, VehicleIo,
 };
@@ -52,6 +53,8 @@ pub struct ControlLoop<V, O, S, P, T> {
     order: ObservationOrder,
     superseded: u64,
     hold_next: bool,
+    /// The failsafes entered, reported to the vehicle side on each change.
+    failsafes: FailsafeWatch,
     /// The last cycle's thread CPU time (real ns).
     last_cycle_cpu_ns: u64,
     /// The host's evidence on slow cycles, and the slow cycles waiting for it.
@@ -94,6 +97,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         trajectory.reset(start);
         let target = rig.angles(first_camera.min(rig.len().saturating_sub(1)));
         Self {
+            failsafes: FailsafeWatch::new((cfg.observation_timeout_s * 1e9) as u64),
             cfg,
             rig,
             vehicle: io.vehicle,
@@ -252,14 +256,22 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         let settled = self.update_settled(&tel, now);
         let seen = self.observe(now, settled);
         marks[2] = work();
-        self.decide(&tel, now, holding, seen.take_view);
+        let stale = self.decide(&tel, now, holding, seen.take_view);
         marks[3] = work();
         // 4. Trajectory (hold = keep the current target; a vehicle that does not
         // follow sets where the trajectory starts).
         let sp = self.advance(&tel, dt);
         marks[4] = work();
-        // 5. Setpoint out (never while the vehicle is lost).
+        // 5. Setpoint out (never while the vehicle is lost); failsafe changes reported.
         self.send_setpoint(clock, &tel, &sp);
+        let input = FailsafeInput {
+            stale,
+            alive: tel.alive,
+            held: holding,
+        };
+        for notice in self.failsafes.update(now, input) {
+            self.vehicle.failsafe(now, notice);
+        }
         marks[5] = work();
         // 6. Timings.
         let end = self.publish_timings(deadline, start, &seen, &marks);
@@ -349,9 +361,10 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
     }
 
     /// Stage 3: holds on stale observations, takes a due view (unless holding), and
-    /// takes the pending decision once it is made.
+    /// takes the pending decision once it is made. Returns whether observations are
+    /// stale.
     #[inline]
-    fn decide(&mut self, tel: &Telemetry, now: LoopNs, holding: bool, take_view: bool) {
+    fn decide(&mut self, tel: &Telemetry, now: LoopNs, holding: bool, take_view: bool) -> bool {
         self.timings.decision_compute_ns = 0;
         self.timings.decision_wait_ns = 0;
         let stale = self
@@ -378,6 +391,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                 None => self.counters.decision_wait_cycles += 1,
             }
         }
+        stale
     }
 
     /// Stage 4: advances the trajectory toward the target (restarting it where the

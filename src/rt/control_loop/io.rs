@@ -5,6 +5,7 @@
 use crate::algo::rig::ViewAngles;
 use crate::msg::{FusedEstimate, Observation, StageTimings};
 use crate::platform::clock::LoopNs;
+use crate::rt::control_loop::failsafe::FailsafeNotice;
 
 /// What the vehicle reports, as the loop needs it.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -44,6 +45,10 @@ pub trait VehicleIo {
     fn sent_sequence(&self) -> Option<u8> {
         None
     }
+    /// Reports a failsafe entered or left (MAVLink: a STATUSTEXT a ground station
+    /// shows); called once per change, within the cycle, so it must neither block nor
+    /// allocate. Default: nothing.
+    fn failsafe(&mut self, _now: LoopNs, _notice: FailsafeNotice) {}
 }
 
 /// The observation side: iceoryx2 in the product.

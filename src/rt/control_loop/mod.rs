@@ -19,6 +19,7 @@
 //! | `counters` | [`LoopCounters`] and the [`OverrunLog`] |
 //! | `order` | the [`ObservationOrder`] of accepted observations |
 //! | `view` | the active-view in progress: tracks, visited cameras, what a view changes |
+//! | `failsafe` | the [`FailsafeWatch`] that reports failsafes entered and left |
 //! | `overrun` | what a missed deadline or an overrun is put down to |
 //! | `cycle` | [`ControlLoop`]: its run on deadlines and one cycle's stages |
 //!
@@ -27,6 +28,7 @@
 mod config;
 mod counters;
 mod cycle;
+mod failsafe;
 mod io;
 mod order;
 mod overrun;
@@ -36,6 +38,9 @@ mod view;
 pub use config::{LoopConfig, LoopConfigError};
 pub use counters::{LoopCounters, OVERRUN_LOG, OverrunCause, OverrunLog, OverrunRecord};
 pub use cycle::ControlLoop;
+pub use failsafe::{
+    Failsafe, FailsafeInput, FailsafeNotice, FailsafeWatch, MAX_NOTICES, OVERRUN_NOTICE_INTERVAL_NS,
+};
 pub use io::{LoopIo, ObservationIo, OrbitSetpoint, OutputIo, Telemetry, VehicleIo};
 pub use order::{ObservationOrder, OrderVerdict};
 pub use trajectory::Trajectory;

@@ -6,7 +6,7 @@ use crate::io::mavlink::builders::heartbeat_message;
 use crate::io::mavlink::framing::{Framed, IFLAG_SIGNED};
 use crate::io::mavlink::signing::{SignatureRejects, SigningMode};
 use crate::io::mavlink::test_support::{frame, framed, signing, stream_counts, vehicle_frame};
-use mavlink::dialects::common::{MavMessage as M, MavType};
+use mavlink::dialects::common::{MavMessage as M, MavSeverity, MavType};
 use mavlink::{MAVLinkMessageRaw, MavlinkVersion, Message};
 
 /// Polls `link` until `done` holds for its counters (or fails after 5 s).
@@ -134,6 +134,45 @@ fn frames_queued_for_the_send_thread_are_written_in_order_before_the_link_closes
             .unwrap();
         assert_eq!(u32::from(h.sequence), k, "frame {k} out of order");
     }
+}
+
+#[test]
+fn status_texts_arrive_whole_or_as_numbered_chunks_with_fresh_ids() {
+    let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    vehicle
+        .set_read_timeout(Some(Duration::from_secs(5)))
+        .unwrap();
+    let port = vehicle.local_addr().unwrap().port();
+    let config = LinkConfig {
+        endpoint: format!("udpout:127.0.0.1:{port}"),
+        ..LinkConfig::default()
+    };
+    let mut link = MavlinkLink::open(&config).unwrap();
+    let long = "active-pose: ".to_string() + &"x".repeat(80);
+    let warning = MavSeverity::MAV_SEVERITY_WARNING;
+    link.send_status_text(warning, "short").unwrap();
+    link.send_status_text(warning, &long).unwrap();
+    link.send_status_text(warning, &long).unwrap();
+    let mut buf = [0u8; 300];
+    let mut got = Vec::new();
+    for _ in 0..5 {
+        let (n, _) = vehicle.recv_from(&mut buf).unwrap();
+        let (h, msg) = mavlink::MavlinkReader::new(&buf[..n])
+            .read_message::<MavMessage>(mavlink::MavlinkVersion::V2)
+            .unwrap();
+        assert_eq!(h.component_id, config.component_id);
+        let M::STATUSTEXT(t) = msg else {
+            panic!("{msg:?}")
+        };
+        assert_eq!(t.severity, warning);
+        let len = t.text.iter().position(|b| *b == 0).unwrap_or(50);
+        got.push((t.id, t.chunk_seq, t.text[..len].to_vec()));
+    }
+    assert_eq!(got[0], (0, 0, b"short".to_vec()));
+    assert_eq!((got[1].0, got[1].1, got[2].1), (1, 0, 1));
+    assert_eq!((got[3].0, got[4].0), (2, 2), "a fresh id per long text");
+    let whole: Vec<u8> = [&got[1].2[..], &got[2].2[..]].concat();
+    assert_eq!(whole, long.as_bytes());
 }
 
 #[test]

@@ -44,6 +44,11 @@ struct AtRest {
     slow_polls: u32,
     /// Stolen (ten ticks on every CPU) during the slow poll, if given.
     steal: Option<crate::platform::steal::StealProbe>,
+    /// Polls so far, and those in which the vehicle is lost (not alive).
+    polls: u64,
+    lost: std::ops::Range<u64>,
+    /// The failsafe notices reported, with the poll count when they came.
+    notices: Vec<(u64, crate::rt::control_loop::FailsafeNotice)>,
 }
 
 impl VehicleIo for AtRest {
@@ -63,16 +68,21 @@ impl VehicleIo for AtRest {
                 p.steal_everywhere(10);
             }
         }
+        let alive = !self.lost.contains(&self.polls);
+        self.polls += 1;
         Telemetry {
             angles: Some(self.at),
             rates: [0.0; 2],
-            alive: true,
+            alive,
             following: self.following,
         }
     }
     fn send(&mut self, _now: LoopNs, sp: &OrbitSetpoint) -> bool {
         self.sent.push(*sp);
         true
+    }
+    fn failsafe(&mut self, _now: LoopNs, notice: crate::rt::control_loop::FailsafeNotice) {
+        self.notices.push((self.polls, notice));
     }
 }
 
@@ -149,6 +159,9 @@ fn at_rest_io(
             following,
             slow_polls: 1,
             steal: None,
+            polls: 0,
+            lost: 0..0,
+            notices: Vec::new(),
         },
         observations: Frames {
             slot,
@@ -574,4 +587,51 @@ fn stale_observations_hold_the_target_and_are_counted_until_frames_return() {
         "setpoints streamed while holding"
     );
     assert!(sent.iter().all(|s| s.angles.azimuth.is_finite()));
+}
+
+#[test]
+fn each_failsafe_is_reported_to_the_vehicle_once_when_entered_and_once_when_cleared() {
+    use crate::rt::control_loop::{Failsafe, FailsafeNotice};
+    // Frames in cycles 0..5 and from 300 on; the vehicle lost in cycles 150..160.
+    let (mut lp, clock) = test_loop(|k| !(5..300).contains(&k), None);
+    lp.vehicle.lost = 150..160;
+    for _ in 0..320u64 {
+        step(&mut lp, &clock);
+    }
+    let notices = &lp.vehicle().notices;
+    let at = |n: FailsafeNotice| {
+        let polls: Vec<u64> = notices
+            .iter()
+            .filter(|(_, m)| *m == n)
+            .map(|(k, _)| *k)
+            .collect();
+        polls
+    };
+    // Stale 1 s after the last frame (cycle 4), fresh again at cycle 300.
+    let stale = at(FailsafeNotice::Entered(Failsafe::NoObservations));
+    assert!(
+        matches!(stale.as_slice(), [k] if (104..=106).contains(k)),
+        "{notices:?}"
+    );
+    assert_eq!(at(FailsafeNotice::Cleared(Failsafe::NoObservations)), [301]);
+    assert_eq!(at(FailsafeNotice::Entered(Failsafe::VehicleLost)), [151]);
+    assert_eq!(at(FailsafeNotice::Cleared(Failsafe::VehicleLost)), [161]);
+    let lasting = notices
+        .iter()
+        .filter(|(_, n)| *n != FailsafeNotice::Overrun)
+        .count();
+    assert_eq!(lasting, 4, "{notices:?}");
+}
+
+#[test]
+fn an_overrun_is_reported_to_the_vehicle() {
+    let (mut lp, clock) = test_loop(|_| true, Some(Slow::busy(3_000_000)));
+    for _ in 0..3 {
+        step(&mut lp, &clock);
+    }
+    assert_eq!(lp.counters().cycle_overruns, 1, "{:?}", lp.counters());
+    assert_eq!(
+        lp.vehicle().notices,
+        [(2, crate::rt::control_loop::FailsafeNotice::Overrun)]
+    );
 }
