@@ -529,3 +529,93 @@ fn eval_refuses_missing_garbage_and_nan_weight_files_by_name() {
     let err = failure(&mut step("f16"));
     assert_mentions(&err, &[&shown(&big), data[12].0, "70000", "f16"]);
 }
+
+/// Every command that takes `--skeletons DIR`, run on `dir`: `world stats`, `eval`,
+/// `store export` and `demo`. All must fail cleanly before writing anything. Returns
+/// their stderr texts.
+fn skeletons_failures(scratch: &Scratch, dir: &Path) -> [String; 4] {
+    let svg = scratch.path("s.svg");
+    let stats = failure(
+        active_pose()
+            .args([
+                "world",
+                "stats",
+                "--instants",
+                "1",
+                "--draws",
+                "1",
+                "--skeletons",
+            ])
+            .arg(dir)
+            .arg("--svg")
+            .arg(&svg),
+    );
+    let policy = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/pose-drl-m.safetensors");
+    let json = scratch.path("e.json");
+    let eval = failure(
+        active_pose()
+            .args(["eval", "--mode", "m", "--active-views", "1", "--policy"])
+            .arg(&policy)
+            .arg("--skeletons")
+            .arg(dir)
+            .arg("--json")
+            .arg(&json),
+    );
+    let store = scratch.path("store");
+    let export = failure(
+        active_pose()
+            .args(["store", "export", "--frames", "1", "--skeletons"])
+            .arg(dir)
+            .arg("--out")
+            .arg(&store),
+    );
+    let out = scratch.path("demo");
+    let demo = failure(
+        active_pose()
+            .args(["demo", "--active-views", "1", "--skeletons"])
+            .arg(dir)
+            .arg("--out")
+            .arg(&out),
+    );
+    for written in [&svg, &json, &store, &out] {
+        assert!(
+            !written.exists(),
+            "{} written from bad skeletons",
+            written.display()
+        );
+    }
+    [stats, eval, export, demo]
+}
+
+#[test]
+fn skeletons_with_a_bad_frame_name_that_frame_file_and_field_in_every_command() {
+    let scratch = Scratch::new("skeletons_univtime");
+    let text = read_fixture(&bodies_fixture_dir().join(FIRST_FRAME));
+    let (bad, _) = replace_once(&text, "\"univTime\" :47896.621", "\"univTime\" :\"soon\"");
+    let dir = sequence_with_first_frame(&scratch, "seq", &bad);
+    for err in skeletons_failures(&scratch, &dir) {
+        assert_mentions(
+            &err,
+            &[&shown(&dir.join(FIRST_FRAME)), "`univTime`", "\"soon\""],
+        );
+    }
+}
+
+#[test]
+fn skeletons_whose_time_runs_backwards_name_the_frames_and_times_in_every_command() {
+    let scratch = Scratch::new("skeletons_backwards");
+    let text = read_fixture(&bodies_fixture_dir().join(FIRST_FRAME));
+    // Frame 168 after frame 169's 47929.977 ms.
+    let (late, _) = replace_once(&text, "\"univTime\" :47896.621", "\"univTime\" :48000");
+    let dir = sequence_with_first_frame(&scratch, "seq", &late);
+    for err in skeletons_failures(&scratch, &dir) {
+        assert_mentions(
+            &err,
+            &[
+                &shown(&dir),
+                "`univTime`",
+                "frame 169 has 47929.977 ms, not after frame 168's 48000 ms",
+            ],
+        );
+    }
+}

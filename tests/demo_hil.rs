@@ -273,3 +273,40 @@ fn demo_on_a_calibration_file_flies_front_auto_over_its_rig() {
         assert!((1..=10).contains(&views), "{a}");
     }
 }
+
+/// The people follow the vendored real Panoptic skeletons (20 frames of 160906_band1,
+/// three people, joints missing in most frames): firmware-sim plays them, the
+/// controller flies, and every active-view is scored against the recorded people.
+#[test]
+fn demo_with_real_skeletons_flies_and_scores_the_recorded_people() {
+    let out = out_dir("skeletons");
+    let dir = "tests/fixtures/panoptic/160906_band1/hdPose3d_stage1_coco19";
+    let report = run_demo(
+        &out,
+        &[
+            "--skeletons",
+            dir,
+            "--active-views",
+            "3",
+            "--policy",
+            "max-azim",
+        ],
+    );
+    let s = &report["skeletons"];
+    assert_eq!(s["frames"], 20, "{s}");
+    assert_eq!(s["people"].as_array().map(Vec::len), Some(3), "{s}");
+    assert!(s["filled_joints"].as_u64().unwrap() > 0, "{s}");
+    let c = &report["counters"];
+    assert_eq!(c["active_views"], 3, "{c}");
+    assert_eq!(c["invalid_observations"], 0);
+    assert_eq!(report["setpoints_refused"], 0);
+    for v in report["active_views"].as_array().unwrap() {
+        let score = &v["score"];
+        assert_eq!(score["people"], 3, "everyone recorded is scored: {v}");
+        let e = score["error_mm"].as_f64().expect("scored");
+        assert!(e > 0.0 && e < 300.0, "{v}");
+    }
+    let sim = report["simulator"].as_str().unwrap();
+    assert!(sim.contains(" 0 violations"), "{sim}");
+    std::fs::remove_dir_all(&out).unwrap();
+}

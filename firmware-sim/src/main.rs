@@ -98,6 +98,11 @@ struct Cli {
     /// Camera type of --calibration (the JSON `type`: hd, vga, ...).
     #[arg(long = "type", value_name = "TYPE", default_value = "hd")]
     camera_type: String,
+
+    /// A Panoptic `hdPose3d_stage1_coco19` directory: the synthetic world's people
+    /// follow these recorded skeletons (forward, then backward, in a loop).
+    #[arg(long, value_name = "DIR", conflicts_with = "store")]
+    skeletons: Option<PathBuf>,
 }
 
 /// The summary written into the record.
@@ -247,7 +252,8 @@ fn announce(cli: &Cli, cfg: &config::SimConfig, transport: &io::transport::UdpTr
 }
 
 /// The virtual camera publishing under `prefix`: the replay store of `--store`, or the
-/// synthetic scene of `--scene`, `--split` and `--seed`.
+/// synthetic scene of `--scene`, `--split` and `--seed` (its people following
+/// `--skeletons`, if given).
 fn start_camera(
     cli: &Cli,
     prefix: &str,
@@ -271,8 +277,13 @@ fn start_camera(
         None => {
             let rig = active_pose::app::rig::load_rig(cli.calibration.as_deref(), &cli.camera_type)
                 .map_err(|e| fail(2, &format!("{e:#}")))?;
-            let scene =
+            let mut scene =
                 active_pose::sim::world::Scene::generate(cli.scene, cli.split, cli.seed, &rig);
+            if let Some(dir) = &cli.skeletons {
+                let rec = active_pose::sim::world::Recording::load(dir)
+                    .map_err(|e| fail(2, &format!("--skeletons {}: {e}", dir.display())))?;
+                scene = scene.with_recording(std::sync::Arc::new(rec));
+            }
             let estimator = active_pose::sim::world::Estimator::new(&scene, world.estimator);
             active_pose::sim::virtual_camera::VirtualCamera::new(rig, scene, estimator, &camera_cfg)
         }

@@ -353,6 +353,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         config: args.config.clone(),
         store: None,
         rig: crate::app::rig::RigSourceArgs::default(),
+        skeletons: Default::default(),
         out: args.out.clone(),
         json: false,
     };

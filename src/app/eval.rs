@@ -76,6 +76,10 @@ pub struct EvalArgs {
     /// The camera rig (default: the built-in 31 HD cameras).
     #[command(flatten)]
     pub rig: crate::app::rig::RigSourceArgs,
+    /// Recorded people instead of synthetic ones: runs the one-scene loop of `--scene`
+    /// (the Table 1 analog runs on the synthetic scenes).
+    #[command(flatten)]
+    pub skeletons: crate::app::skeletons::SkeletonArgs,
     /// The Front auto rows' stop thresholds (a file `tune front --out` wrote; default:
     /// the shipped models/front-auto.toml, built in).
     #[arg(long)]
@@ -86,6 +90,9 @@ pub struct EvalArgs {
 pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     if args.store.is_some() && args.rig.calibration.is_some() {
         bail!("--calibration and --store: a replay store brings its own calibration");
+    }
+    if args.store.is_some() && args.skeletons.skeletons.is_some() {
+        bail!("--skeletons and --store: a replay store brings its own people");
     }
     let rig = args.rig.rig()?;
     let mut agent = crate::app::policy_file::load_agent(&args.policy, &rig, args.precision)?;
@@ -100,7 +107,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             args.mode.letter()
         );
     }
-    if args.scene.is_some() || args.store.is_some() {
+    if args.scene.is_some() || args.store.is_some() || args.skeletons.skeletons.is_some() {
         return run_scene(args, agent, &rig);
     }
     let thresholds = match &args.front_thresholds {
@@ -226,6 +233,8 @@ pub enum ReplayedWorld {
         scene_seed: u32,
         /// Seed stream.
         split: Split,
+        /// The skeleton recording the people follow (`--skeletons`), if any.
+        skeletons: Option<crate::sim::world::RecordingSummary>,
     },
     /// A replay store.
     Store {
@@ -266,10 +275,12 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
     let mut cfg = crate::app::config::ControllerConfig::default();
     cfg.control.max_views = cfg.control.max_views.min(agent.config().max_views);
     let cam_cfg = CameraConfig::default();
+    let recording = args.skeletons.recording()?;
     let mut world = ReplayedWorld::Synthetic {
         scene: kind,
         scene_seed: args.scene_seed,
         split: args.split,
+        skeletons: recording.as_ref().map(|r| r.summary()),
     };
     let camera = match &args.store {
         Some(dir) => {
@@ -290,7 +301,10 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
             VirtualCamera::replay(store, &cam_cfg)
         }
         None => {
-            let scene = Scene::generate(kind, args.split, args.scene_seed, rig);
+            let mut scene = Scene::generate(kind, args.split, args.scene_seed, rig);
+            if let Some(rec) = recording {
+                scene = scene.with_recording(rec);
+            }
             let estimator = Estimator::new(&scene, EstimatorParams::default());
             VirtualCamera::new(rig.clone(), scene, estimator, &cam_cfg)
         }

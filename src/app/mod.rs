@@ -13,6 +13,7 @@ pub mod policy_file;
 pub mod policy_step;
 pub mod rig;
 pub mod run;
+pub mod skeletons;
 pub mod soak;
 pub mod store;
 pub mod train;

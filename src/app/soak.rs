@@ -516,6 +516,7 @@ fn fly_sampled(
         config: args.config.clone(),
         store: None,
         rig: crate::app::rig::RigSourceArgs::default(),
+        skeletons: Default::default(),
         out: args.out.clone(),
         json: false,
     };

@@ -24,6 +24,9 @@ pub struct ExportArgs {
     /// The synthetic scene.
     #[command(flatten)]
     pub world: crate::app::SceneArgs,
+    /// Recorded people instead of synthetic ones.
+    #[command(flatten)]
+    pub skeletons: crate::app::skeletons::SkeletonArgs,
     /// Time-freezes to write (one per active-view; each is 31 cameras x about 2.4 MB).
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=10000))]
     pub frames: u32,
@@ -107,6 +110,7 @@ pub fn run(cmd: &StoreCommand) -> anyhow::Result<()> {
                 frames: a.frames as usize,
                 camera: CameraConfig::default(),
                 estimator: EstimatorParams::default(),
+                recording: a.skeletons.recording()?,
                 command: std::env::args().collect::<Vec<_>>().join(" "),
             };
             let dir = export_synthetic(&spec, &a.out)

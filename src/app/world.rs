@@ -34,6 +34,9 @@ pub struct StatsArgs {
     /// The synthetic scene.
     #[command(flatten)]
     pub world: crate::app::SceneArgs,
+    /// Recorded people instead of synthetic ones.
+    #[command(flatten)]
+    pub skeletons: crate::app::skeletons::SkeletonArgs,
     /// Panoptic calibration file to take the rig from (default: the built-in 31 HD cameras).
     #[arg(long)]
     pub calibration: Option<PathBuf>,
@@ -199,7 +202,12 @@ fn stats(args: &StatsArgs) -> anyhow::Result<()> {
         Some(path) => WorldConfig::load(path)?,
         None => WorldConfig::default(),
     };
-    let scene = Scene::generate(args.world.scene, args.world.split, args.world.seed, &rig);
+    let scene = args.skeletons.apply(Scene::generate(
+        args.world.scene,
+        args.world.split,
+        args.world.seed,
+        &rig,
+    ))?;
     let estimator = Estimator::new(&scene, cfg.estimator);
     let sampling = StatsConfig {
         instants: args.instants as usize,
@@ -257,6 +265,20 @@ fn print_table(s: &WorldStats) {
         s.cameras,
         s.config.instants
     );
+    if let Some(r) = &s.recording {
+        println!(
+            "people follow {}: ids {:?}, frames {}..{} ({} frames, {:.2} s, played forward and backward: repeats every {:.2} s); {} joints interpolated, {} from a neutral pose",
+            r.dir,
+            r.people,
+            r.frame_range.0,
+            r.frame_range.1,
+            r.frames,
+            r.duration_s,
+            r.loop_period_s,
+            r.filled_joints,
+            r.neutral_joints
+        );
+    }
     println!("detection rate            {:.3}", s.detection_rate);
     println!(
         "single-view error (mm)    median {:.1}  p90 {:.1}  mean {:.1}  (n = {})",

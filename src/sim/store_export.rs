@@ -25,6 +25,8 @@ pub struct ExportSpec {
     pub camera: crate::sim::virtual_camera::CameraConfig,
     /// The estimator of the synthetic world.
     pub estimator: crate::sim::world::EstimatorParams,
+    /// The skeleton recording the people follow (`--skeletons`), if any.
+    pub recording: Option<std::sync::Arc<crate::sim::world::Recording>>,
     /// The command line, recorded in the manifest's `source`.
     pub command: String,
 }
@@ -70,7 +72,10 @@ pub fn export_synthetic(spec: &ExportSpec, out: &Path) -> Result<PathBuf, StoreE
     use crate::sim::virtual_camera::{CameraPose, ClockMode, VirtualCamera};
     use crate::sim::world::{Estimator, Scene};
     let rig = Rig::panoptic_hd();
-    let scene = Scene::generate(spec.kind, spec.split, spec.index, &rig);
+    let mut scene = Scene::generate(spec.kind, spec.split, spec.index, &rig);
+    if let Some(rec) = &spec.recording {
+        scene = scene.with_recording(rec.clone());
+    }
     let people = scene.people.len().min(MAX_PEOPLE);
     let estimator = Estimator::new(&scene, spec.estimator.clone());
     let mut cam_cfg = spec.camera.clone();
@@ -173,10 +178,14 @@ pub fn export_synthetic(spec: &ExportSpec, out: &Path) -> Result<PathBuf, StoreE
         version: VERSION,
         source: format!("active-pose synthetic world: {}", spec.command),
         scene: Some(format!(
-            "{} {} {}",
+            "{} {} {}{}",
             spec.kind.name(),
             format!("{:?}", spec.split).to_lowercase(),
-            spec.index
+            spec.index,
+            spec.recording.as_ref().map_or(String::new(), |r| format!(
+                ", people following {}",
+                r.dir.display()
+            ))
         )),
         calibration: PathBuf::from("../calibration_synthetic.json"),
         skeletons: Some(PathBuf::from("../hdPose3d_stage1_coco19")),
@@ -237,6 +246,7 @@ mod tests {
             frames,
             camera: crate::sim::virtual_camera::CameraConfig::default(),
             estimator: crate::sim::world::EstimatorParams::default(),
+            recording: None,
             command: "test".into(),
         }
     }

@@ -58,6 +58,9 @@ pub struct DemoArgs {
     /// cameras).
     #[command(flatten)]
     pub rig: crate::app::rig::RigSourceArgs,
+    /// Recorded people instead of synthetic ones (passed to firmware-sim).
+    #[command(flatten)]
+    pub skeletons: crate::app::skeletons::SkeletonArgs,
     /// Output folder for report.json and the plots.
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,

@@ -51,6 +51,8 @@ pub struct DemoReport {
     pub seed: u32,
     /// Seed stream.
     pub split: Split,
+    /// The skeleton recording the people follow (`--skeletons`), if any.
+    pub skeletons: Option<crate::sim::world::RecordingSummary>,
     /// Clock mode.
     pub clock: ClockMode,
     /// Time scale.

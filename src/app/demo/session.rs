@@ -171,6 +171,11 @@ pub fn fly_session_with(args: &DemoArgs, opts: &SessionOptions) -> anyhow::Resul
     if args.store.is_some() && args.rig.calibration.is_some() {
         anyhow::bail!("--calibration and --store: a replay store brings its own calibration");
     }
+    if args.store.is_some() && args.skeletons.skeletons.is_some() {
+        anyhow::bail!("--skeletons and --store: a replay store brings its own people");
+    }
+    // The recording, checked before anything starts (firmware-sim reads it too).
+    let skeletons = args.skeletons.recording()?.map(|r| r.summary());
     // The rig, checked before anything starts.
     let rig = args.rig.rig()?;
     let clock = ScaledClock::new(args.time_scale)?;
@@ -206,7 +211,9 @@ pub fn fly_session_with(args: &DemoArgs, opts: &SessionOptions) -> anyhow::Resul
     let simulator = simulator_summary(&sim_log, status);
 
     let publish_errors = flight.publish_errors;
-    let (report, stages) = build_report(args, &cfg, prefix, flight, collected, &record, simulator);
+    let (mut report, stages) =
+        build_report(args, &cfg, prefix, flight, collected, &record, simulator);
+    report.skeletons = skeletons;
     if publish_errors > 0 {
         tracing::warn!(publish_errors, "some outputs could not be published");
     }
@@ -344,6 +351,12 @@ fn simulator_command(
                 .iter()
                 .flat_map(|d| [std::ffi::OsStr::new("--store"), d.as_os_str()]),
         )
+        .args(
+            args.skeletons
+                .skeletons
+                .iter()
+                .flat_map(|d| [std::ffi::OsStr::new("--skeletons"), d.as_os_str()]),
+        )
         .args(args.rig.calibration.iter().flat_map(|c| {
             [
                 std::ffi::OsStr::new("--calibration"),
@@ -470,6 +483,7 @@ fn build_report(
         scene: args.world.scene,
         seed: args.world.seed,
         split: args.world.split,
+        skeletons: None,
         clock: args.clock,
         time_scale: args.time_scale,
         policy: flight.policy,

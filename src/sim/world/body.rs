@@ -305,6 +305,8 @@ pub const HEAD_CAPSULE: usize = 3;
 /// One person's body at one instant: joints, facing direction and volumes.
 #[derive(Clone, Copy, Debug)]
 pub struct Body {
+    /// Which person of the scene it is ([`Scene::people`](super::Scene::people)).
+    pub person: usize,
     /// The true 15-joint pose (mm, world frame).
     pub pose: Pose,
     /// Unit horizontal vector the pelvis faces.
@@ -362,13 +364,36 @@ impl Ground {
     }
 }
 
-/// How a person moves over a scene (deterministic in time).
+/// People whose motion was recorded (implemented by a skeleton recording, which builds
+/// its bodies with [`body_from_joints`]).
+pub trait RecordedMotion: std::fmt::Debug + Send + Sync {
+    /// The bone lengths of person `p`.
+    fn bones(&self, p: usize) -> BoneLengths;
+    /// Person `p`'s body at scene time `t` s, or None while they are not in the scene.
+    fn body_at(&self, p: usize, t: f64, ground: &Ground) -> Option<Body>;
+}
+
+/// A person of a scene: bone lengths and how they move (deterministic in time).
 #[derive(Clone, Debug)]
 pub struct Person {
     /// Bone lengths (mm).
     pub bones: BoneLengths,
-    /// Activity over the whole scene.
-    pub activity: Activity,
+    motion: Motion,
+}
+
+/// How a person moves.
+#[derive(Clone, Debug)]
+enum Motion {
+    /// Key poses of an activity (the synthetic world).
+    Keyed(Keyed),
+    /// Person `.1` of recorded motion (a skeleton recording).
+    Recorded(std::sync::Arc<dyn RecordedMotion>, usize),
+}
+
+/// A synthetic person's motion: key poses of an activity at a spot or on an arc.
+#[derive(Clone, Debug)]
+struct Keyed {
+    activity: Activity,
     seed: u64,
     /// Planar position (east, north) in mm of the standing spot or walking circle centre.
     home: [f64; 2],
@@ -397,24 +422,43 @@ impl Person {
             Activity::Walking => rng.random_range(3.0..5.0),
             _ => rng.random_range(2.5..5.0),
         };
-        Self {
-            bones,
+        let motion = Motion::Keyed(Keyed {
             activity,
             seed,
             home,
             heading,
             walk,
             key_period,
+        });
+        Self { bones, motion }
+    }
+
+    /// Person `index` of `recording`, following the recorded skeletons.
+    pub fn recorded(recording: std::sync::Arc<dyn RecordedMotion>, index: usize) -> Self {
+        Self {
+            bones: recording.bones(index),
+            motion: Motion::Recorded(recording, index),
         }
     }
 
+    /// The body at scene time `t` seconds (t >= 0) on the given ground, or None while
+    /// the person is not in the scene (a recorded person who left).
+    pub fn body_at(&self, t: f64, ground: &Ground) -> Option<Body> {
+        match &self.motion {
+            Motion::Keyed(k) => Some(k.body_at(&self.bones, t, ground)),
+            Motion::Recorded(r, i) => r.body_at(*i, t, ground),
+        }
+    }
+}
+
+impl Keyed {
     fn key(&self, i: u64) -> Angles {
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ i.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         key_pose(self.activity, &mut rng)
     }
 
-    /// The body at scene time `t` seconds (t >= 0) on the given ground.
-    pub fn body_at(&self, t: f64, ground: &Ground) -> Body {
+    /// The body of a person with `bones` at scene time `t` s (t >= 0).
+    fn body_at(&self, bones: &BoneLengths, t: f64, ground: &Ground) -> Body {
         let t = t.max(0.0);
         let phase = t / self.key_period;
         let i = phase.floor() as u64;
@@ -453,7 +497,7 @@ impl Person {
             None => (self.home, self.heading),
         };
         a.clamp_to_limits();
-        build_body(&self.bones, &a, pos, heading, ground)
+        build_body(bones, &a, pos, heading, ground)
     }
 }
 
@@ -480,19 +524,44 @@ fn build_body(
         leg_joints(bones, &a.legs[side], &f, side, &mut j);
     }
     let jw = on_the_floor(bones, &j, f.up, ground.at(pos[0], pos[1]));
+    body_of(bones, &jw, f.fwd, f.trunk, head_dir)
+}
+
+/// The body of a person with `bones` whose world joints `jw` are all known (mm),
+/// facing the horizontal unit vector `facing`: the trunk axis runs from the
+/// BodyCenter to the neck, the head from the neck to the nose. For recorded skeletons.
+pub fn body_from_joints(
+    bones: &BoneLengths,
+    jw: &[Vector3<f64>; JOINTS],
+    facing: Vector3<f64>,
+) -> Body {
+    let trunk = (jw[0] - jw[2]).try_normalize(1e-9).unwrap_or(facing);
+    let head_dir = (jw[1] - jw[0]).try_normalize(1e-9).unwrap_or(trunk);
+    body_of(bones, jw, facing, trunk, head_dir)
+}
+
+/// The body with world joints `jw`, its facing, trunk axis and head direction.
+fn body_of(
+    bones: &BoneLengths,
+    jw: &[Vector3<f64>; JOINTS],
+    facing: Vector3<f64>,
+    trunk: Vector3<f64>,
+    head_dir: Vector3<f64>,
+) -> Body {
     let mut pose = Pose::missing();
     for (p, q) in pose.joints.iter_mut().zip(jw.iter()) {
         *p = q.cast::<f32>();
     }
-    let capsules = body_capsules(bones, &jw, f.trunk, head_dir);
+    let capsules = body_capsules(bones, jw, trunk, head_dir);
     let centre = capsules.iter().map(|c| c.a + c.b).sum::<Vector3<f64>>() / (2.0 * CAPSULES as f64);
     let bound_radius = capsules
         .iter()
         .map(|c| ((c.a - centre).norm()).max((c.b - centre).norm()) + c.radius)
         .fold(0.0, f64::max);
     Body {
+        person: 0,
         pose,
-        facing: f.fwd,
+        facing,
         capsules,
         bound_centre: centre,
         bound_radius,
@@ -680,58 +749,6 @@ pub fn neutral_pose(bones: &BoneLengths) -> [Vector3<f64>; JOINTS] {
     std::array::from_fn(|j| body.pose.joints[j].cast::<f64>() - root)
 }
 
-/// Squared distance between segments p1-q1 and p2-q2 (Ericson, Real-Time Collision
-/// Detection, 5.1.9), and the parameter along the first segment of the closest point.
-pub fn segment_distance_sq(
-    p1: &Vector3<f64>,
-    q1: &Vector3<f64>,
-    p2: &Vector3<f64>,
-    q2: &Vector3<f64>,
-) -> (f64, f64) {
-    let d1 = q1 - p1;
-    let d2 = q2 - p2;
-    let r = p1 - p2;
-    let a = d1.dot(&d1);
-    let e = d2.dot(&d2);
-    let f = d2.dot(&r);
-    const EPS: f64 = 1e-12;
-    let (s, t);
-    if a <= EPS && e <= EPS {
-        return (r.dot(&r), 0.0);
-    }
-    if a <= EPS {
-        s = 0.0;
-        t = (f / e).clamp(0.0, 1.0);
-    } else {
-        let c = d1.dot(&r);
-        if e <= EPS {
-            t = 0.0;
-            s = (-c / a).clamp(0.0, 1.0);
-        } else {
-            let b = d1.dot(&d2);
-            let denom = a * e - b * b;
-            let mut s0 = if denom > EPS {
-                ((b * f - c * e) / denom).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            let mut t0 = (b * s0 + f) / e;
-            if t0 < 0.0 {
-                t0 = 0.0;
-                s0 = (-c / a).clamp(0.0, 1.0);
-            } else if t0 > 1.0 {
-                t0 = 1.0;
-                s0 = ((b - c) / a).clamp(0.0, 1.0);
-            }
-            s = s0;
-            t = t0;
-        }
-    }
-    let c1 = p1 + d1 * s;
-    let c2 = p2 + d2 * t;
-    ((c1 - c2).norm_squared(), s)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -775,7 +792,7 @@ mod tests {
             for seed in 0..5 {
                 let p = person(act, seed);
                 for k in 0..60 {
-                    let body = p.body_at(k as f64 * 0.37, &g);
+                    let body = p.body_at(k as f64 * 0.37, &g).unwrap();
                     let b = body.pose.bone_lengths();
                     let want = [
                         470.0, 200.0, 160.0, 290.0, 250.0, 110.0, 420.0, 410.0, 160.0, 290.0,
@@ -799,7 +816,7 @@ mod tests {
         for act in all_activities() {
             let p = person(act, 3);
             for k in 0..100 {
-                let body = p.body_at(k as f64 * 0.1, &g);
+                let body = p.body_at(k as f64 * 0.1, &g).unwrap();
                 let h = |j: usize| body.pose.joints[j].cast::<f64>().dot(&g.up);
                 let low = h(8).min(h(14));
                 assert!((low - 0.18 * 410.0).abs() < 1e-2, "{act:?}: {low}");
@@ -815,9 +832,9 @@ mod tests {
         let g = ground();
         for act in all_activities() {
             let p = person(act, 11);
-            let mut prev = p.body_at(0.0, &g).pose;
+            let mut prev = p.body_at(0.0, &g).unwrap().pose;
             for k in 1..900 {
-                let cur = p.body_at(k as f64 / 30.0, &g).pose;
+                let cur = p.body_at(k as f64 / 30.0, &g).unwrap().pose;
                 for j in 0..JOINTS {
                     let step = (cur.joints[j] - prev.joints[j]).norm();
                     // 150 mm per frame = 4.5 m/s: faster than any limb here moves.
@@ -829,24 +846,5 @@ mod tests {
                 prev = cur;
             }
         }
-    }
-
-    #[test]
-    fn segment_distance_matches_known_cases() {
-        let o = Vector3::zeros();
-        let (d, _) = segment_distance_sq(
-            &o,
-            &Vector3::new(10.0, 0.0, 0.0),
-            &Vector3::new(5.0, 3.0, -1.0),
-            &Vector3::new(5.0, 3.0, 1.0),
-        );
-        assert!((d - 9.0).abs() < 1e-9);
-        let (d, s) = segment_distance_sq(
-            &o,
-            &Vector3::new(10.0, 0.0, 0.0),
-            &Vector3::new(12.0, 0.0, 0.0),
-            &Vector3::new(20.0, 0.0, 0.0),
-        );
-        assert!((d - 4.0).abs() < 1e-9 && (s - 1.0).abs() < 1e-9);
     }
 }

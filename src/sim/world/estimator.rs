@@ -397,8 +397,9 @@ impl Estimator {
         &self.params
     }
 
-    /// Estimates person `target` of `bodies` (all people at scene time `t`, in scene
-    /// order) as seen by `camera`. Deterministic in (scene, camera centre, target, t).
+    /// Estimates `bodies[target]` (everyone in the scene at scene time `t`, from
+    /// [`Scene::bodies_at`]) as seen by `camera`. Deterministic in (scene, camera
+    /// centre, person, t).
     pub fn estimate(
         &self,
         camera: &Camera,
@@ -409,9 +410,12 @@ impl Estimator {
     ) -> ViewEstimate {
         let p = &self.params;
         let body = &bodies[target];
-        let model = &self.people[target];
+        // The person's own model and noise, wherever they are in `bodies`.
+        let Some(model) = self.people.get(body.person) else {
+            return ViewEstimate::missed();
+        };
         let mut view = Viewpoint::of(p, camera, body, ground);
-        let mut rng = self.noise_rng(&view.c, target, t);
+        let mut rng = self.noise_rng(&view.c, body.person, t);
         let seen = ImageEvidence::of(camera, bodies, target);
 
         // Detection.
@@ -448,7 +452,7 @@ impl Estimator {
             conditions,
             &mut rng,
         );
-        let feature = self.appearance(model, &view, &seen, &mut rng);
+        let feature = self.appearance(model, &view, &seen, bodies, &mut rng);
 
         ViewEstimate {
             detected: true,
@@ -483,6 +487,7 @@ impl Estimator {
         model: &PersonModel,
         view: &Viewpoint,
         seen: &ImageEvidence,
+        bodies: &[Body],
         rng: &mut ChaCha8Rng,
     ) -> [f32; FEATURE_DIM] {
         let p = &self.params;
@@ -493,14 +498,14 @@ impl Estimator {
             .enumerate()
             .max_by_key(|(_, h)| **h)
             .filter(|(_, h)| **h > 0)
-            .map(|(o, _)| o);
+            .and_then(|(o, _)| self.people.get(bodies.get(o)?.person));
         let leak = (p.feature_contamination * seen.n_occ) as f32;
         let noise = p.feature_noise as f32;
         let drift = p.feature_view_change as f32 * back;
         let mut feature = [0f32; FEATURE_DIM];
         for (k, f) in feature.iter_mut().enumerate() {
             let own = model.identity[k] + drift * model.back_change[k];
-            let other = occluder.map_or(0.0, |o| self.people[o].identity[k] * leak);
+            let other = occluder.map_or(0.0, |o| o.identity[k] * leak);
             *f = own + other + noise * rng.sample::<f32, _>(StandardNormal);
         }
         let n = feature.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-6);

@@ -5,9 +5,10 @@
 //! These are ray tests against the true bodies. They drive the simulated estimator's
 //! errors (a real estimator errs on what the image really shows) and are the input of
 //! the detector model ([`super::detector`]), which turns them into noisy predictions.
-//! None of it reaches an observation directly.
+//! None of it reaches an observation directly. The distance between segments they are
+//! built on is here too ([`segment_distance_sq`]).
 
-use super::body::{Body, HEAD_CAPSULE, TORSO_CAPSULE, segment_distance_sq};
+use super::body::{Body, HEAD_CAPSULE, TORSO_CAPSULE};
 use crate::algo::rig::Camera;
 use crate::algo::skeleton::{JOINTS, MAX_PEOPLE};
 use nalgebra::{Vector2, Vector3};
@@ -136,4 +137,80 @@ fn behind_own_trunk(c: &Vector3<f64>, x: &Vector3<f64>, body: &Body) -> bool {
         let inside = segment_distance_sq(x, x, &cap.a, &cap.b).0 < (cap.radius * 1.15).powi(2);
         !inside && segment_distance_sq(c, x, &cap.a, &cap.b).0 < cap.radius * cap.radius
     })
+}
+
+/// Squared distance between segments p1-q1 and p2-q2 (Ericson, Real-Time Collision
+/// Detection, 5.1.9), and the parameter along the first segment of the closest point.
+pub fn segment_distance_sq(
+    p1: &Vector3<f64>,
+    q1: &Vector3<f64>,
+    p2: &Vector3<f64>,
+    q2: &Vector3<f64>,
+) -> (f64, f64) {
+    let d1 = q1 - p1;
+    let d2 = q2 - p2;
+    let r = p1 - p2;
+    let a = d1.dot(&d1);
+    let e = d2.dot(&d2);
+    let f = d2.dot(&r);
+    const EPS: f64 = 1e-12;
+    let (s, t);
+    if a <= EPS && e <= EPS {
+        return (r.dot(&r), 0.0);
+    }
+    if a <= EPS {
+        s = 0.0;
+        t = (f / e).clamp(0.0, 1.0);
+    } else {
+        let c = d1.dot(&r);
+        if e <= EPS {
+            t = 0.0;
+            s = (-c / a).clamp(0.0, 1.0);
+        } else {
+            let b = d1.dot(&d2);
+            let denom = a * e - b * b;
+            let mut s0 = if denom > EPS {
+                ((b * f - c * e) / denom).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let mut t0 = (b * s0 + f) / e;
+            if t0 < 0.0 {
+                t0 = 0.0;
+                s0 = (-c / a).clamp(0.0, 1.0);
+            } else if t0 > 1.0 {
+                t0 = 1.0;
+                s0 = ((b - c) / a).clamp(0.0, 1.0);
+            }
+            s = s0;
+            t = t0;
+        }
+    }
+    let c1 = p1 + d1 * s;
+    let c2 = p2 + d2 * t;
+    ((c1 - c2).norm_squared(), s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn segment_distance_matches_known_cases() {
+        let o = Vector3::zeros();
+        let (d, _) = segment_distance_sq(
+            &o,
+            &Vector3::new(10.0, 0.0, 0.0),
+            &Vector3::new(5.0, 3.0, -1.0),
+            &Vector3::new(5.0, 3.0, 1.0),
+        );
+        assert!((d - 9.0).abs() < 1e-9);
+        let (d, s) = segment_distance_sq(
+            &o,
+            &Vector3::new(10.0, 0.0, 0.0),
+            &Vector3::new(12.0, 0.0, 0.0),
+            &Vector3::new(20.0, 0.0, 0.0),
+        );
+        assert!((d - 4.0).abs() < 1e-9 && (s - 1.0).abs() < 1e-9);
+    }
 }

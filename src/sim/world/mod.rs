@@ -3,7 +3,8 @@
 //! the camera sees (see docs/world.md).
 //!
 //! Everything is deterministic from a seed. Scenes come in three kinds mirroring the
-//! paper's splits and from three disjoint seed streams (train / val / test).
+//! paper's splits and from three disjoint seed streams (train / val / test). A scene's
+//! people can instead follow recorded Panoptic skeletons (`recording`).
 
 pub mod body;
 pub mod calibration;
@@ -11,8 +12,10 @@ pub mod detector;
 pub mod estimator;
 pub mod features;
 pub mod image;
+pub mod recording;
 pub mod scene;
 pub mod stats;
 
 pub use estimator::{Estimator, EstimatorParams, ViewEstimate};
+pub use recording::{Recording, RecordingError, RecordingSummary};
 pub use scene::{Scene, SceneKind, Split};

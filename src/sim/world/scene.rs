@@ -1,6 +1,7 @@
 //! Scenes of the synthetic world: who is where, doing what, deterministic from a seed.
 
 use super::body::{Activity, Body, BoneLengths, Ground, Person};
+use super::recording::Recording;
 use crate::algo::rig::Rig;
 use crate::algo::skeleton::{MAX_PEOPLE, Pose};
 use crate::io::panoptic;
@@ -9,7 +10,7 @@ use rand::prelude::*;
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
 use std::path::Path;
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 /// The kinds of scene, mirroring the Panoptic splits used by Pose-DRL.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -109,8 +110,10 @@ pub struct Scene {
     pub seed: u64,
     /// Up direction and floor.
     pub ground: Ground,
-    /// The people (at most [`MAX_PEOPLE`]).
+    /// The people (at most [`MAX_PEOPLE`] in the scene at any instant).
     pub people: Vec<Person>,
+    /// The skeleton recording the people follow, if any ([`Scene::with_recording`]).
+    pub recording: Option<Arc<Recording>>,
 }
 
 impl Scene {
@@ -229,13 +232,31 @@ impl Scene {
             seed,
             ground,
             people,
+            recording: None,
         }
     }
 
-    /// Every person's body at scene time `t` (seconds), written into `out` (cleared first).
+    /// This scene with its people replaced by the people of `recording`, who follow
+    /// the recorded skeletons; the seed (the estimator's noise) stays.
+    pub fn with_recording(mut self, recording: Arc<Recording>) -> Self {
+        self.people = (0..recording.len())
+            .map(|i| Person::recorded(recording.clone(), i))
+            .collect();
+        self.recording = Some(recording);
+        self
+    }
+
+    /// The body of everyone in the scene at scene time `t` (seconds), in the order of
+    /// [`Scene::people`], written into `out` (cleared first). A recorded person who is
+    /// not in the scene at `t` has no body.
     pub fn bodies_at(&self, t: f64, out: &mut Vec<Body>) {
         out.clear();
-        out.extend(self.people.iter().map(|p| p.body_at(t, &self.ground)));
+        out.extend(
+            self.people
+                .iter()
+                .enumerate()
+                .filter_map(|(i, p)| p.body_at(t, &self.ground).map(|b| Body { person: i, ..b })),
+        );
     }
 }
 

@@ -98,6 +98,8 @@ pub struct WorldStats {
     pub index: u32,
     /// People in the scene.
     pub people: usize,
+    /// The skeleton recording the people follow (`--skeletons`), if any.
+    pub recording: Option<super::RecordingSummary>,
     /// Cameras in the rig.
     pub cameras: usize,
     /// Sampling used.
@@ -321,6 +323,7 @@ pub fn world_stats(
         split: scene.split,
         index: scene.index,
         people: scene.people.len(),
+        recording: scene.recording.as_ref().map(|r| r.summary()),
         cameras: n_cam,
         config: cfg.clone(),
         detection_rate: detected as f64 / total.max(1) as f64,
