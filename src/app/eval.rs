@@ -373,6 +373,12 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
         report.mean_views,
         report.mean_views_fused
     );
+    if let ReplayedWorld::Synthetic {
+        skeletons: Some(r), ..
+    } = &report.world
+    {
+        println!("{}", crate::app::skeletons::describe(r));
+    }
     if report.counters.active_views < args.active_views {
         bail!(
             "the loop finished {} of {} active-views: {:?}",

@@ -1,7 +1,7 @@
 //! `--skeletons DIR` of `world stats`, `eval`, `store export` and `demo`: the world's
 //! people follow recorded Panoptic skeletons instead of the synthetic motion.
 
-use crate::sim::world::{Recording, Scene};
+use crate::sim::world::{Recording, RecordingSummary, Scene};
 use anyhow::Context;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -45,4 +45,20 @@ impl SkeletonArgs {
             None => scene,
         })
     }
+}
+
+/// One line saying what the people follow, for the commands' printed output.
+pub fn describe(r: &RecordingSummary) -> String {
+    format!(
+        "people follow {}: ids {:?}, frames {}..{} ({} frames, {:.2} s, played forward and backward: repeats every {:.2} s); {} joints interpolated, {} from a neutral pose",
+        r.dir,
+        r.people,
+        r.frame_range.0,
+        r.frame_range.1,
+        r.frames,
+        r.duration_s,
+        r.loop_period_s,
+        r.filled_joints,
+        r.neutral_joints
+    )
 }

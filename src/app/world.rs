@@ -266,18 +266,7 @@ fn print_table(s: &WorldStats) {
         s.config.instants
     );
     if let Some(r) = &s.recording {
-        println!(
-            "people follow {}: ids {:?}, frames {}..{} ({} frames, {:.2} s, played forward and backward: repeats every {:.2} s); {} joints interpolated, {} from a neutral pose",
-            r.dir,
-            r.people,
-            r.frame_range.0,
-            r.frame_range.1,
-            r.frames,
-            r.duration_s,
-            r.loop_period_s,
-            r.filled_joints,
-            r.neutral_joints
-        );
+        println!("{}", crate::app::skeletons::describe(r));
     }
     println!("detection rate            {:.3}", s.detection_rate);
     println!(

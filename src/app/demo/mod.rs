@@ -116,6 +116,9 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             crate::rt::latency::format_table(&report.end_to_end_table)
         );
         println!("simulator: {}", report.simulator);
+        if let Some(r) = &report.skeletons {
+            println!("{}", crate::app::skeletons::describe(r));
+        }
         println!(
             "wrote {}/{{report.json, path.svg, error.svg, latency.svg}}",
             args.out.display()
