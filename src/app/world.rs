@@ -34,6 +34,9 @@ pub struct StatsArgs {
     /// The synthetic scene.
     #[command(flatten)]
     pub world: crate::app::SceneArgs,
+    /// Recorded people instead of synthetic ones.
+    #[command(flatten)]
+    pub skeletons: crate::app::skeletons::SkeletonArgs,
     /// Panoptic calibration file to take the rig from (default: the built-in 31 HD cameras).
     #[arg(long)]
     pub calibration: Option<PathBuf>,
@@ -207,7 +210,12 @@ fn stats(args: &StatsArgs) -> anyhow::Result<()> {
         Some(path) => WorldConfig::load(path)?,
         None => WorldConfig::default(),
     };
-    let scene = Scene::generate(args.world.scene, args.world.split, args.world.seed, &rig);
+    let scene = args.skeletons.apply(Scene::generate(
+        args.world.scene,
+        args.world.split,
+        args.world.seed,
+        &rig,
+    ))?;
     let estimator = Estimator::new(&scene, cfg.estimator);
     let sampling = StatsConfig {
         instants: args.instants as usize,
@@ -265,6 +273,9 @@ fn print_table(s: &WorldStats) {
         s.cameras,
         s.config.instants
     );
+    if let Some(r) = &s.recording {
+        println!("{}", crate::app::skeletons::describe(r));
+    }
     println!("detection rate            {:.3}", s.detection_rate);
     println!(
         "single-view error (mm)    median {:.1}  p90 {:.1}  mean {:.1}  (n = {})",

@@ -58,6 +58,9 @@ pub struct DemoArgs {
     /// cameras).
     #[command(flatten)]
     pub rig: crate::app::rig::RigSourceArgs,
+    /// Recorded people instead of synthetic ones (passed to firmware-sim).
+    #[command(flatten)]
+    pub skeletons: crate::app::skeletons::SkeletonArgs,
     /// Output folder for report.json and the plots.
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
@@ -124,6 +127,9 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             crate::rt::latency::format_table(&report.end_to_end_table)
         );
         println!("simulator: {}", report.simulator);
+        if let Some(r) = &report.skeletons {
+            println!("{}", crate::app::skeletons::describe(r));
+        }
         println!(
             "wrote {}/{{report.json, path.svg, error.svg, latency.svg}}",
             args.out.display()
