@@ -239,6 +239,7 @@ fn ten_thousand_cycles_with_view_canvas_pose_drl_steps_allocate_nothing() {
         count_allocations(
             pose_drl_of(cfg, &Rig::panoptic_hd(), Precision::F32),
             &format!("drl-canvases-{}", mode.letter()),
+            None,
         );
     }
 }
