@@ -204,7 +204,7 @@ fn fma_run_avx512(iters: usize, seed: f32) -> f32 {
 
 /// FMA peaks of the instruction sets this CPU has: 9 timed runs each (after one
 /// untimed), each `FMA_ITERS x CHAINS` vector FMAs.
-fn fma_peaks() -> Vec<FmaPeak> {
+pub(crate) fn fma_peaks() -> Vec<FmaPeak> {
     let mut out = Vec::new();
     #[cfg(target_arch = "x86_64")]
     {

@@ -4,8 +4,10 @@
 use crate::algo::agent::config::{
     ElevationMode, Mode, PoseFrame, ReturnNorm, RewardKind, SameCamera,
 };
+use crate::algo::agent::network::Kernel;
 use crate::algo::rig::Rig;
 use crate::train::reinforce::{TrainConfig, Trainer};
+use crate::train::throughput::{Throughput, flops_per_decision};
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::collections::HashMap;
@@ -20,8 +22,8 @@ pub struct TrainArgs {
     pub mode: Mode,
     /// Where the best (by val error) weights go (safetensors). A resumable checkpoint
     /// is written beside it as NAME.ckpt.safetensors.
-    #[arg(long)]
-    pub out: PathBuf,
+    #[arg(long, required_unless_present = "bench")]
+    pub out: Option<PathBuf>,
     /// Active-sequences to train on (5 per update).
     #[arg(long, default_value_t = 2000)]
     pub episodes: usize,
@@ -66,6 +68,10 @@ pub struct TrainArgs {
     /// Print one JSON line per validation instead of a progress bar.
     #[arg(long)]
     pub json: bool,
+    /// Measure throughput instead: run the `--episodes` updates without validation or
+    /// files and report decisions/s, episodes/s and GFLOP/s against the FMA peak.
+    #[arg(long, conflicts_with_all = ["out", "resume"])]
+    pub bench: bool,
 }
 
 /// The continue-reward choice.
@@ -102,7 +108,13 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     if let Some(t) = args.threads {
         cfg.threads = t.max(1);
     }
-    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+    if args.bench {
+        return bench(cfg, args.json);
+    }
+    let Some(out) = args.out.as_ref() else {
+        anyhow::bail!("--out is required unless --bench");
+    };
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let started = Instant::now();
@@ -128,7 +140,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         .progress_chars("=> "),
     );
     bar.set_position(trainer.update() as u64);
-    let ckpt = Trainer::checkpoint_path(&args.out);
+    let ckpt = Trainer::checkpoint_path(out);
     let (mut reward, mut error, mut views) = (f64::NAN, f64::NAN, f64::NAN);
     let mut last_val = (f64::NAN, f64::NAN, f64::NAN);
     while trainer.update() < updates {
@@ -151,7 +163,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
                 "training_time_s".to_string(),
                 format!("{:.0}", started.elapsed().as_secs_f64()),
             );
-            let (e, v, score, _) = trainer.validate_and_keep(&args.out, &meta)?;
+            let (e, v, score, _) = trainer.validate_and_keep(out, &meta)?;
             trainer.save_checkpoint(&ckpt)?;
             last_val = (e, v, score);
             if args.json {
@@ -184,7 +196,75 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         "trained {updates} updates in {:.0} s; best val score {:.3} (error over the better baseline's) -> {}",
         started.elapsed().as_secs_f64(),
         trainer.best_val(),
-        args.out.display()
+        out.display()
     );
+    Ok(())
+}
+
+/// Runs `train --bench`: the updates of `cfg` from its seed, timed, then this machine's
+/// FMA peak (measured after the updates, so that it does not compete with them).
+fn bench(cfg: TrainConfig, json: bool) -> anyhow::Result<()> {
+    let mut trainer = Trainer::new(cfg.clone(), Rig::panoptic_hd(), None)?;
+    let mut sum = Throughput::default();
+    let wall = Instant::now();
+    while trainer.update() < cfg.updates() {
+        sum.add(&trainer.step()?, cfg.env.active_views);
+    }
+    let wall_s = wall.elapsed().as_secs_f64();
+    let shape = trainer.shape();
+    let gflop_s = sum.gflop_s(&shape);
+    let peaks = super::machine::fma_peaks();
+    let threads = cfg.threads as f64;
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "mode": format!("{:?}", cfg.agent.mode),
+                "seed": cfg.seed,
+                "threads": cfg.threads,
+                "kernel": Kernel::best().name(),
+                "totals": sum,
+                "wall_s": wall_s,
+                "decisions_per_s": sum.decisions_per_s(),
+                "episodes_per_s": sum.sequences_per_s(),
+                "mflop_per_decision": flops_per_decision(&shape) as f64 * 1e-6,
+                "gflop_s": gflop_s,
+                "fma_peak_per_core": peaks,
+            })
+        );
+        return Ok(());
+    }
+    println!(
+        "train bench: mode {:?}, {} updates of {} active-sequences x {} active-views, seed {}, {} threads, rollout kernel {}",
+        cfg.agent.mode,
+        sum.updates,
+        cfg.batch_sequences,
+        cfg.env.active_views,
+        cfg.seed,
+        cfg.threads,
+        Kernel::best().name()
+    );
+    println!(
+        "{} decisions in {:.2} s: {:.0} steps/s, {:.1} episodes/s, {:.2} views per active-view; rollouts {:.0} %, gradients {:.0} % of the time",
+        sum.decisions,
+        sum.seconds(),
+        sum.decisions_per_s(),
+        sum.sequences_per_s(),
+        sum.decisions as f64 / sum.active_views.max(1) as f64,
+        100.0 * sum.rollout_s / sum.seconds().max(1e-9),
+        100.0 * sum.gradient_s / sum.seconds().max(1e-9),
+    );
+    for p in &peaks {
+        println!(
+            "{:.1} GFLOP/s ({:.1} MFLOP per step) = {:.1} % of the {} FMA peak of {} cores ({:.0} GFLOP/s: {:.1} per core, best of 9)",
+            gflop_s,
+            flops_per_decision(&shape) as f64 * 1e-6,
+            100.0 * gflop_s / (p.best_gflop_s * threads),
+            p.isa,
+            cfg.threads,
+            p.best_gflop_s * threads,
+            p.best_gflop_s,
+        );
+    }
     Ok(())
 }

@@ -8,4 +8,5 @@ pub mod net;
 pub mod probe;
 pub mod reinforce;
 pub mod rewards;
+pub mod throughput;
 pub mod tune;

@@ -118,6 +118,15 @@ pub struct Progress {
     pub val_views: f64,
     /// The best validation score so far (error over the better baseline's).
     pub best_val_score: f64,
+    /// Policy decisions of the batch (each one forward in the rollout, then one
+    /// forward and backward in the update).
+    pub decisions: usize,
+    /// Active-sequences of the batch.
+    pub sequences: usize,
+    /// Wall time of the rollouts (sequence generation and play), s.
+    pub rollout_s: f64,
+    /// Wall time of the gradient and the Adam step, s.
+    pub gradient_s: f64,
 }
 
 /// The trainer's state.
@@ -251,6 +260,11 @@ impl Trainer {
         &self.cfg
     }
 
+    /// The network's input shape.
+    pub fn shape(&self) -> NetShape {
+        self.shape
+    }
+
     fn policy(&self) -> Result<PolicyNet> {
         Ok(self.net.to_policy()?)
     }
@@ -299,6 +313,7 @@ impl Trainer {
             .collect();
         let ps = self.play_settings();
         let agent_cfg = self.cfg.agent.clone();
+        let started = std::time::Instant::now();
         let played = play_all(
             &specs,
             self.cfg.threads,
@@ -312,6 +327,8 @@ impl Trainer {
                 (rec, a.take_samples())
             },
         );
+        let rollout_s = started.elapsed().as_secs_f64();
+        let started = std::time::Instant::now();
         // Returns, aligned with the recorded decisions.
         let mut scored = Vec::new();
         let (mut reward, mut error, mut views, mut n_av) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
@@ -351,6 +368,10 @@ impl Trainer {
         self.apply_gradient(&batch)?;
         self.update += 1;
         Ok(Progress {
+            decisions: batch.len(),
+            sequences: b,
+            rollout_s,
+            gradient_s: started.elapsed().as_secs_f64(),
             update: self.update,
             reward: reward / n_av.max(1.0),
             error_mm: error / n_av.max(1.0),
