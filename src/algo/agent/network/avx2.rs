@@ -70,7 +70,7 @@ unsafe fn conv1_pixels<const P: usize>(
 /// `out[x * 8 + f]`. `input` is `c x h x w`, `wt` is `[c][3][3][8]`: blocks of 12
 /// pixels, then of 4, then single pixels.
 #[target_feature(enable = "avx2,fma")]
-fn conv1_row(
+pub(super) fn conv1_row(
     input: &[f32],
     (c_in, h, w): (usize, usize, usize),
     oy: usize,

@@ -75,7 +75,7 @@ unsafe fn conv1_pixels<const G: usize>(
 /// `out[f * (w - 2) + x]`. `input` is `c x h x w`, `wt` is `[c][3][3][8]`: blocks
 /// of 32 pixels, the last one masked.
 #[target_feature(enable = "avx512f")]
-fn conv1_row(
+pub(super) fn conv1_row(
     input: &[f32],
     (c_in, h, w): (usize, usize, usize),
     oy: usize,

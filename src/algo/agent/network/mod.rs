@@ -11,13 +11,15 @@
 //! The modules: the fixed `architecture` and the input `shape`; the weights' `precision`,
 //! `init`ial values, `validation`, errors (`weights_error`) and safetensors I/O
 //! (`weights`); the `policy_net` itself and its `forward` pass on one of the kernels
-//! (`kernel`): `portable`, `avx2` and `avx512` (x86-64), sharing the tanh of `math`.
+//! (`kernel`): `portable`, `avx2` and `avx512` (x86-64), sharing the tanh of `math`;
+//! `conv1` alone, unfused, for the training twin.
 
 mod architecture;
 #[cfg(target_arch = "x86_64")]
 mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
+mod conv1;
 mod forward;
 mod init;
 mod kernel;
@@ -31,6 +33,7 @@ mod weights;
 mod weights_error;
 
 pub use architecture::TENSOR_NAMES;
+pub(crate) use conv1::Conv1;
 pub use forward::{InputError, NetOutput};
 pub use kernel::Kernel;
 pub use policy_net::PolicyNet;

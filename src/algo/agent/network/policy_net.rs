@@ -139,7 +139,7 @@ impl PolicyNet {
 }
 
 /// `weight` `[filters, channels, 3, 3]` rearranged as `[channels][3][3][filters]`.
-fn filters_last(weight: &[f32], filters: usize, channels: usize) -> Vec<f32> {
+pub(super) fn filters_last(weight: &[f32], filters: usize, channels: usize) -> Vec<f32> {
     let mut out = vec![0.0; weight.len()];
     for f in 0..filters {
         for c in 0..channels {

@@ -18,7 +18,9 @@ const _: () = assert!(
 ///
 /// Register-blocked for auto-vectorisation: 4 filters x 8 output columns of one row
 /// are accumulated in locals over all input channels and taps; each tap loads one
-/// contiguous input row segment, shared by the 4 filters.
+/// contiguous input row segment, shared by the 4 filters. Always inlined, so that a
+/// caller compiled for a wider instruction set vectorises it to that width.
+#[inline(always)]
 pub(crate) fn conv3x3_acc(input: &[f32], h: usize, w: usize, weight: &[f32], out: &mut [f32]) {
     const XB: usize = COLUMN_BLOCK;
     let (oh, ow) = (h - 2, w - 2);
