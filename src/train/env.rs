@@ -17,15 +17,17 @@ use crate::algo::policy::{
     Decision, Oracle, POSE_HISTORY, Policy, PoseEvidence, ViewEvidence, ViewState, mean_confidence,
     mean_joint_confidence,
 };
+use crate::algo::rig::Camera;
 use crate::algo::rig::Rig;
 use crate::algo::skeleton::{MAX_PEOPLE, Pose};
 use crate::msg::FEATURE_DIM;
-use crate::sim::world::body::Body;
+use crate::sim::world::body::{Body, Ground};
 use crate::sim::world::features::{Crop, FEATURE_H, FEATURE_W, render};
 use crate::sim::world::scene::mix64;
 use crate::sim::world::{Estimator, EstimatorParams, Scene, SceneKind, Split, ViewEstimate};
 use rand::prelude::*;
 use rand_chacha::ChaCha8Rng;
+use std::sync::OnceLock;
 
 /// Instance features per appearance model (docs/method.md: L = 10).
 pub const MODEL_SAMPLES: usize = 10;
@@ -74,17 +76,29 @@ pub struct SequenceSpec {
     pub seed: u64,
 }
 
-/// One time-freeze: every camera's estimates of every person, and their matching.
+/// One camera's view of a time-freeze: its estimates of every person and their
+/// matching.
+#[derive(Clone, Debug)]
+struct CameraView {
+    /// Per person.
+    estimates: Vec<ViewEstimate>,
+    /// Per person: the person index of the detection assigned to that person by
+    /// appearance (it may be someone else: a mismatch).
+    matched: Vec<Option<u8>>,
+    /// Detections.
+    detections: u8,
+}
+
+/// One time-freeze: the truth, and each camera's view, computed when first asked for
+/// (an active-view looks at a few of the rig's cameras). The estimator is deterministic
+/// in (scene, camera, person, time), so a view is the same whenever it is computed.
 #[derive(Clone, Debug)]
 struct Freeze {
+    t: f64,
+    bodies: Vec<Body>,
     truth: Vec<Pose>,
-    /// `[camera * people + person]`.
-    estimates: Vec<ViewEstimate>,
-    /// Per `[camera * people + person]`: the person index of the detection assigned to
-    /// that person by appearance (it may be someone else: a mismatch).
-    matched: Vec<Option<u8>>,
-    /// Detections per camera.
-    detections: Vec<u8>,
+    /// Per camera.
+    views: Vec<OnceLock<CameraView>>,
 }
 
 /// A prepared active-sequence.
@@ -95,6 +109,11 @@ pub struct ActiveSequence {
     target: usize,
     first_camera: usize,
     start_s: f64,
+    cameras: Vec<Camera>,
+    estimator: Estimator,
+    ground: Ground,
+    /// The people's appearance models.
+    models: Vec<[f32; FEATURE_DIM]>,
     freezes: Vec<Freeze>,
 }
 
@@ -152,40 +171,15 @@ impl ActiveSequence {
             }
             *model = median_feature(&samples);
         }
-        let n_cam = rig.len();
         let freezes = (0..settings.active_views)
             .map(|i| {
                 let t = start_s + settings.spacing_s * i as f64;
                 scene.bodies_at(t, &mut bodies);
-                let truth = bodies.iter().take(people).map(|b| b.pose).collect();
-                let mut estimates = Vec::with_capacity(n_cam * people);
-                let mut matched = vec![None; n_cam * people];
-                let mut detections = vec![0u8; n_cam];
-                for (c, cam) in rig.cameras().iter().enumerate() {
-                    let row0 = estimates.len();
-                    for p in 0..people {
-                        estimates.push(estimator.estimate(cam, &bodies, p, t, &scene.ground));
-                    }
-                    let view = &estimates[row0..];
-                    let dets: heapless::Vec<usize, MAX_PEOPLE> =
-                        (0..people).filter(|&p| view[p].detected).collect();
-                    detections[c] = dets.len() as u8;
-                    let mut cm = [[f32::INFINITY; MAX_PEOPLE]; MAX_PEOPLE];
-                    for (r, &d) in dets.iter().enumerate() {
-                        for (p, m) in models.iter().enumerate() {
-                            cm[r][p] = cost(&view[d].feature, m);
-                        }
-                    }
-                    let a = assign(&cm, dets.len(), people, COST_THRESHOLD);
-                    for p in 0..people {
-                        matched[c * people + p] = a[p].map(|r| dets[r] as u8);
-                    }
-                }
                 Freeze {
-                    truth,
-                    estimates,
-                    matched,
-                    detections,
+                    t,
+                    truth: bodies.iter().take(people).map(|b| b.pose).collect(),
+                    bodies: bodies.clone(),
+                    views: (0..rig.len()).map(|_| OnceLock::new()).collect(),
                 }
             })
             .collect();
@@ -195,8 +189,41 @@ impl ActiveSequence {
             target,
             first_camera,
             start_s,
+            cameras: rig.cameras().to_vec(),
+            estimator,
+            ground: scene.ground,
+            models,
             freezes,
         }
+    }
+
+    /// Camera `c`'s view of freeze `f`, computed on first use.
+    fn view(&self, f: usize, c: usize) -> &CameraView {
+        self.freezes[f].views[c].get_or_init(|| {
+            let fr = &self.freezes[f];
+            let people = self.people;
+            let cam = &self.cameras[c];
+            let estimates: Vec<ViewEstimate> = (0..people)
+                .map(|p| {
+                    self.estimator
+                        .estimate(cam, &fr.bodies, p, fr.t, &self.ground)
+                })
+                .collect();
+            let dets: heapless::Vec<usize, MAX_PEOPLE> =
+                (0..people).filter(|&p| estimates[p].detected).collect();
+            let mut cm = [[f32::INFINITY; MAX_PEOPLE]; MAX_PEOPLE];
+            for (r, &d) in dets.iter().enumerate() {
+                for (p, m) in self.models.iter().enumerate() {
+                    cm[r][p] = cost(&estimates[d].feature, m);
+                }
+            }
+            let a = assign(&cm, dets.len(), people, COST_THRESHOLD);
+            CameraView {
+                matched: (0..people).map(|p| a[p].map(|r| dets[r] as u8)).collect(),
+                detections: dets.len() as u8,
+                estimates,
+            }
+        })
     }
 
     /// What it was made from.
@@ -221,9 +248,9 @@ impl ActiveSequence {
 
     /// The matched estimate of `person` in `camera` at freeze `f` (all-missing if none).
     fn matched_pose(&self, f: usize, camera: usize, person: usize) -> Pose {
-        let fr = &self.freezes[f];
-        match fr.matched[camera * self.people + person] {
-            Some(d) => fr.estimates[camera * self.people + d as usize].pose,
+        let v = self.view(f, camera);
+        match v.matched[person] {
+            Some(d) => v.estimates[d as usize].pose,
             None => Pose::missing(),
         }
     }
@@ -353,7 +380,6 @@ pub fn play(
     let mut camera = seq.first_camera;
     let mut out = Vec::with_capacity(seq.freezes.len());
     for f in 0..seq.freezes.len() {
-        let freeze = &seq.freezes[f];
         policy.start_active_view(rig, camera);
         let mut visited = vec![camera];
         let mut revisits = Vec::new();
@@ -385,12 +411,11 @@ pub fn play(
                 break true;
             }
             // The state of this view.
-            let view = &freeze.estimates[cam * n..(cam + 1) * n];
+            let cv = seq.view(f, cam);
+            let view = &cv.estimates[..];
             let crop = match settings.mode {
                 Mode::Multi => Some(Crop::WholeImage),
-                Mode::Single => {
-                    freeze.matched[cam * n + seq.target].map(|d| Crop::Person(d as usize))
-                }
+                Mode::Single => cv.matched[seq.target].map(|d| Crop::Person(d as usize)),
             };
             let features = &mut player.features;
             let drawn =
@@ -409,7 +434,7 @@ pub fn play(
                 .people
                 .extend(view.iter().filter(|e| e.detected).map(|e| e.pose));
             let confidence = match settings.mode {
-                Mode::Single => freeze.matched[cam * n + seq.target]
+                Mode::Single => cv.matched[seq.target]
                     .map(|d| mean_joint_confidence(&view[d as usize].joint_confidence)),
                 Mode::Multi => mean_confidence(
                     view.iter()
@@ -419,7 +444,7 @@ pub fn play(
             };
             let evidence = ViewEvidence {
                 features: &player.features,
-                people_detected: usize::from(freeze.detections[cam]),
+                people_detected: usize::from(cv.detections),
                 people: &player.people,
                 first_of_sequence: f == 0,
                 pose,
@@ -582,7 +607,7 @@ mod tests {
                 cams.dedup();
                 let detected = cams
                     .iter()
-                    .filter(|&&c| seq.freezes[f].estimates[c].detected)
+                    .filter(|&&c| seq.view(f, c).estimates[0].detected)
                     .count();
                 assert_eq!(
                     r.views_fused, detected as f64,
