@@ -41,7 +41,7 @@ macro_rules! avx2_build {
 }
 
 avx2_build!(conv_fwd, conv_fwd_avx2, conv3x3_acc, (input: &[f32], h: usize, w: usize, weight: &[f32], out: &mut [f32]));
-avx2_build!(kernel_grad, kernel_grad_avx2, kernel_grad_acc, (input: &[f32], h: usize, w: usize, grad: &[f32], gk_t: &mut [f32], xt: &mut Vec<f32>));
+avx2_build!(kernel_grad, kernel_grad_avx2, kernel_grad_acc, (input: &[f32], h: usize, w: usize, grad: &[f32], gk_t: &mut [f32], scratch: &mut GradScratch));
 avx2_build!(input_grad, input_grad_avx2, input_grad_acc, (grad: &[f32], oh: usize, ow: usize, kernel: &[f32], gin: &mut [f32]));
 
 /// Samples per block of work of the convolution ops (fixed, so that the summation
@@ -182,11 +182,11 @@ impl CustomOp2 for KernelGrad {
         }
         let (sample_in, sample_g) = (c * h * w, f * oh * ow);
         let partials = par_blocks(n, |samples| {
-            let (mut gk_t, mut xt) = (vec![0.0f32; f * 9 * c], Vec::new());
+            let (mut gk_t, mut scratch) = (vec![0.0f32; f * 9 * c], GradScratch::default());
             for i in samples {
                 let xi = &x[i * sample_in..(i + 1) * sample_in];
                 let gi = &g[i * sample_g..(i + 1) * sample_g];
-                kernel_grad(xi, h, w, gi, &mut gk_t, &mut xt);
+                kernel_grad(xi, h, w, gi, &mut gk_t, &mut scratch);
             }
             gk_t
         });
@@ -249,12 +249,13 @@ impl CustomOp2 for InputGrad {
 /// Adds the kernel gradient of one sample to `gk_t`, stored tap-major as
 /// `[F, 3, 3, C]`: `gk_t[f, ky, kx, c] += sum over (oy, ox) of grad[f, oy, ox] *
 /// input[c, oy + ky, ox + kx]`, with `input` `C x h x w` and `grad`
-/// `F x (h - 2) x (w - 2)`. `xt` is scratch space.
+/// `F x (h - 2) x (w - 2)`. `scratch` is reused space.
 ///
-/// The input is first made channel-last, so that every (filter, tap, output position)
-/// adds one contiguous run of channels scaled by one gradient value: the vectorised
-/// axpy of the forward kernel, with 32 channels of accumulators held in registers.
-/// Zero gradient values (most of them: ReLU and max-pooling) are skipped.
+/// The input is first made channel-last (in blocks of pixels, so that both sides
+/// stream through the cache), so that every (filter, tap, output position) adds one
+/// contiguous run of channels scaled by one gradient value: the vectorised axpy of the
+/// forward kernel, with 32 channels of accumulators held in registers. Zero gradient
+/// values (most of them: ReLU and max-pooling) are listed out once per filter.
 #[inline(always)]
 fn kernel_grad_acc(
     input: &[f32],
@@ -262,33 +263,44 @@ fn kernel_grad_acc(
     w: usize,
     grad: &[f32],
     gk_t: &mut [f32],
-    xt: &mut Vec<f32>,
+    scratch: &mut GradScratch,
 ) {
     const CB: usize = 32;
+    const PIXELS: usize = 16;
     let (oh, ow) = (h - 2, w - 2);
-    let c_in = input.len() / (h * w);
+    let plane = h * w;
+    let c_in = input.len() / plane;
+    let GradScratch { xt, nonzero } = scratch;
     xt.resize(input.len(), 0.0);
-    for (c, chan) in input.chunks_exact(h * w).enumerate() {
-        for (p, v) in chan.iter().enumerate() {
-            xt[p * c_in + c] = *v;
+    for p0 in (0..plane).step_by(PIXELS) {
+        let n = PIXELS.min(plane - p0);
+        for (c, chan) in input.chunks_exact(plane).enumerate() {
+            for (i, v) in chan[p0..p0 + n].iter().enumerate() {
+                xt[(p0 + i) * c_in + c] = *v;
+            }
         }
     }
     for (f, gf) in grad.chunks_exact(oh * ow).enumerate() {
+        // (input pixel of the output position, gradient value), in scan order.
+        nonzero.clear();
+        for (oy, grow) in gf.chunks_exact(ow).enumerate() {
+            for (ox, &g) in grow.iter().enumerate() {
+                if g != 0.0 {
+                    nonzero.push((oy * w + ox, g));
+                }
+            }
+        }
         for t in 0..9 {
-            let (ky, kx) = (t / 3, t % 3);
+            let shift = (t / 3) * w + t % 3;
             let dst = &mut gk_t[(f * 9 + t) * c_in..(f * 9 + t + 1) * c_in];
             let mut c0 = 0;
             while c0 + CB <= c_in {
                 let mut acc = [0.0f32; CB];
-                for (oy, grow) in gf.chunks_exact(ow).enumerate() {
-                    for (ox, &g) in grow.iter().enumerate() {
-                        if g != 0.0 {
-                            let base = ((oy + ky) * w + ox + kx) * c_in + c0;
-                            let x = &xt[base..base + CB];
-                            for i in 0..CB {
-                                acc[i] += g * x[i];
-                            }
-                        }
+                for &(pixel, g) in nonzero.iter() {
+                    let base = (pixel + shift) * c_in + c0;
+                    let x = &xt[base..base + CB];
+                    for i in 0..CB {
+                        acc[i] += g * x[i];
                     }
                 }
                 for (d, a) in dst[c0..c0 + CB].iter_mut().zip(acc) {
@@ -298,19 +310,24 @@ fn kernel_grad_acc(
             }
             if c0 < c_in {
                 let rest = &mut dst[c0..];
-                for (oy, grow) in gf.chunks_exact(ow).enumerate() {
-                    for (ox, &g) in grow.iter().enumerate() {
-                        if g != 0.0 {
-                            let base = ((oy + ky) * w + ox + kx) * c_in + c0;
-                            for (d, x) in rest.iter_mut().zip(&xt[base..base + c_in - c0]) {
-                                *d += g * x;
-                            }
-                        }
+                for &(pixel, g) in nonzero.iter() {
+                    let base = (pixel + shift) * c_in + c0;
+                    for (d, x) in rest.iter_mut().zip(&xt[base..base + c_in - c0]) {
+                        *d += g * x;
                     }
                 }
             }
         }
     }
+}
+
+/// Reused space of [`kernel_grad_acc`].
+#[derive(Default)]
+struct GradScratch {
+    /// The input, channel-last.
+    xt: Vec<f32>,
+    /// A filter's non-zero gradient values with their input pixel.
+    nonzero: Vec<(usize, f32)>,
 }
 
 /// Adds the input gradient of one sample to `gin` (`C x (oh + 2) x (ow + 2)`):
