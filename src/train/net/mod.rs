@@ -9,17 +9,18 @@
 //! (default: the physical cores, as for candle itself) in fixed blocks of samples, so
 //! results do not depend on the thread count. CPU only.
 //!
-//! Ceil-mode max-pooling is zero-padding of the odd bottom row / right column (exact
-//! because its input is a ReLU output, >= 0), a reshape and two `max` reductions.
-//! candle's `max_pool2d` is not used: its backward pass scales the gradient of a
-//! window's unique maximum by 1/4.
+//! conv1's bias, ReLU and ceil-mode max-pooling are one custom op (`BiasReluPool`) with
+//! the gradient candle's own operations would give. candle's `max_pool2d` is not used:
+//! its backward pass scales the gradient of a window's unique maximum by 1/4.
 
 mod conv;
+mod pool;
 
 use crate::algo::agent::network::{NetShape, PolicyNet, TENSOR_NAMES};
 use candle_core::{Device, Error, Result, Tensor, Var, bail};
 use candle_nn::{Linear, Module, VarMap};
 use conv::Conv3x3;
+use pool::BiasReluPool;
 
 /// The trainable policy network; its variables live in the [`VarMap`] given to
 /// [`TrainNet::new`] under the names of [`TENSOR_NAMES`].
@@ -99,8 +100,10 @@ impl TrainNet {
                 s.vector
             );
         }
-        let x = self.conv1.forward(features)?.relu()?;
-        let x = max_pool2_ceil(&x)?;
+        let x = features
+            .contiguous()?
+            .apply_op2(&self.conv1.weight, self.conv1.op)?
+            .apply_op2(&self.conv1.bias, BiasReluPool)?;
         let x = self.conv2.forward(&x)?.relu()?.flatten_from(1)?;
         let x = if s.vector == 0 {
             x
@@ -164,15 +167,6 @@ impl ConvLayer {
             .apply_op2(&self.weight, self.op)?
             .broadcast_add(&self.bias.reshape((1, (), 1, 1))?)
     }
-}
-
-/// Max-pool 2x2 stride 2 in ceil mode of a non-negative `[N, C, H, W]` tensor.
-fn max_pool2_ceil(x: &Tensor) -> Result<Tensor> {
-    let (n, c, h, w) = x.dims4()?;
-    let x = x.pad_with_zeros(2, 0, h % 2)?.pad_with_zeros(3, 0, w % 2)?;
-    x.reshape((n, c, h.div_ceil(2), 2, w.div_ceil(2), 2))?
-        .max(5)?
-        .max(3)
 }
 
 #[cfg(test)]
@@ -350,18 +344,5 @@ mod tests {
             assert!(g.iter().any(|&x| x != 0.0), "{name}: zero gradient");
         }
         assert!(train.forward(&vt, &vt).is_err());
-    }
-
-    #[test]
-    fn ceil_pool_values_and_gradient() {
-        // 3 x 3 input: the bottom-right half window holds the global maximum.
-        let dev = Device::Cpu;
-        let x = [1.0f32, 0.0, 2.0, 5.0, 3.0, 0.0, 0.5, 4.0, 9.0];
-        let v = Var::from_slice(&x, (1, 1, 3, 3), &dev).unwrap();
-        let y = max_pool2_ceil(v.as_tensor()).unwrap();
-        assert_eq!(values(&y), [5.0, 2.0, 4.0, 9.0]);
-        let grads = y.sum_all().unwrap().backward().unwrap();
-        let g = values(grads.get(&v).unwrap());
-        assert_eq!(g, [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0]);
     }
 }
