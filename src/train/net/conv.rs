@@ -5,44 +5,34 @@
 use crate::algo::agent::network::{Conv1, conv3x3_acc};
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, bail};
 
-/// Whether this CPU runs the AVX2 builds of the kernels.
-fn has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
-/// Defines `$name`, which runs the always-inlined kernel `$kernel` compiled for AVX2
-/// where the CPU has it, else for the build target. Both do the same operations in the
-/// same order (Rust never fuses a multiply and an add on its own), so the results are
-/// the same bit for bit; AVX2 only makes the vectors twice as wide.
-macro_rules! avx2_build {
-    ($name:ident, $avx2:ident, $kernel:path, ($($arg:ident: $ty:ty),*)) => {
+/// Defines `$name`, which runs the always-inlined kernel `$kernel` compiled for the
+/// instruction set `$isa` where the CPU has it, else for the build target. Both do the
+/// same operations in the same order (Rust never fuses a multiply and an add on its
+/// own), so the results are the same bit for bit; `$isa` only widens the vectors.
+macro_rules! wide_build {
+    ($name:ident, $wide:ident, $isa:tt, $kernel:path, ($($arg:ident: $ty:ty),*)) => {
         #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2")]
-        fn $avx2($($arg: $ty),*) {
+        #[target_feature(enable = $isa)]
+        fn $wide($($arg: $ty),*) {
             $kernel($($arg),*)
         }
 
         fn $name($($arg: $ty),*) {
             #[cfg(target_arch = "x86_64")]
-            if has_avx2() {
-                // SAFETY: the CPU has AVX2 (checked just above).
-                return unsafe { $avx2($($arg),*) };
+            if std::arch::is_x86_feature_detected!($isa) {
+                // SAFETY: the CPU has the instruction set (checked just above).
+                return unsafe { $wide($($arg),*) };
             }
             $kernel($($arg),*)
         }
     };
 }
 
-avx2_build!(conv_fwd, conv_fwd_avx2, conv3x3_acc, (input: &[f32], h: usize, w: usize, weight: &[f32], out: &mut [f32]));
-avx2_build!(kernel_grad, kernel_grad_avx2, kernel_grad_acc, (input: &[f32], h: usize, w: usize, grad: &[f32], gk_t: &mut [f32], scratch: &mut GradScratch));
-avx2_build!(input_grad, input_grad_avx2, input_grad_acc, (grad: &[f32], oh: usize, ow: usize, kernel: &[f32], gin: &mut [f32]));
+// The forward kernel works on 8 output columns at a time, AVX2's width; the kernel
+// gradient on runs of 32 channels, two AVX-512 registers.
+wide_build!(conv_fwd, conv_fwd_avx2, "avx2", conv3x3_acc, (input: &[f32], h: usize, w: usize, weight: &[f32], out: &mut [f32]));
+wide_build!(kernel_grad, kernel_grad_avx512, "avx512f", kernel_grad_acc, (input: &[f32], h: usize, w: usize, grad: &[f32], gk_t: &mut [f32], scratch: &mut GradScratch));
+wide_build!(input_grad, input_grad_avx2, "avx2", input_grad_acc, (grad: &[f32], oh: usize, ow: usize, kernel: &[f32], gin: &mut [f32]));
 
 /// Samples per block of work of the convolution ops (fixed, so that the summation
 /// order of the kernel gradient does not depend on the thread count).
@@ -272,6 +262,9 @@ fn kernel_grad_acc(
     let c_in = input.len() / plane;
     let GradScratch { xt, nonzero } = scratch;
     xt.resize(input.len(), 0.0);
+    // A plain slice: stores through it cannot change its length, so the bounds are
+    // loaded once rather than on every store.
+    let xt: &mut [f32] = xt;
     for p0 in (0..plane).step_by(PIXELS) {
         let n = PIXELS.min(plane - p0);
         for (c, chan) in input.chunks_exact(plane).enumerate() {
