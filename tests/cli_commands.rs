@@ -10,7 +10,7 @@ mod cli;
 
 use cli::{
     Scratch, TINY_EVAL_S, active_pose, assert_mentions, bodies_fixture_dir, calibration_fixture,
-    eval_failure, run, shown, success, tiny_policy,
+    eval_failure, failure, run, shown, success, tiny_policy,
 };
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -286,6 +286,33 @@ fn train_writes_a_policy_that_eval_scores_against_every_baseline() {
         &err,
         &[&shown(&policy), "S-mode policy", "--mode asks for M"],
     );
+}
+
+#[test]
+fn train_bench_reports_throughput_against_the_fma_peak() {
+    let text = success(active_pose().args([
+        "train",
+        "--mode",
+        "m",
+        "--episodes",
+        "5",
+        "--bench",
+        "--json",
+    ]));
+    let v: Value = serde_json::from_str(text.trim()).unwrap();
+    for key in [
+        "decisions_per_s",
+        "episodes_per_s",
+        "gflop_s",
+        "mflop_per_decision",
+    ] {
+        assert!(v[key].as_f64().is_some_and(|x| x > 0.0), "{key} in {v}");
+    }
+    assert_eq!(v["totals"]["updates"], 1, "{v}");
+    assert_eq!(v["totals"]["sequences"], 5, "{v}");
+    // A bench writes nothing, so it takes no --out.
+    let err = failure(active_pose().args(["train", "--mode", "m", "--bench", "--out", "x"]));
+    assert!(err.contains("--out"), "{err}");
 }
 
 #[test]

@@ -679,6 +679,23 @@ mod tests {
     }
 
     #[test]
+    fn the_weights_do_not_depend_on_the_thread_count() {
+        let run = |threads| {
+            let mut c = tiny(Mode::Single);
+            c.threads = threads;
+            let mut t = Trainer::new(c, Rig::panoptic_hd(), None).unwrap();
+            t.step().unwrap();
+            t.policy()
+                .unwrap()
+                .tensors()
+                .iter()
+                .flat_map(|t| t.2.to_vec())
+                .collect::<Vec<f32>>()
+        };
+        assert_eq!(run(1), run(2));
+    }
+
+    #[test]
     fn a_checkpoint_resumes_where_it_left_off() {
         let dir = std::env::temp_dir().join(format!("ap-train-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
