@@ -206,10 +206,16 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
 fn bench(cfg: TrainConfig, json: bool) -> anyhow::Result<()> {
     let mut trainer = Trainer::new(cfg.clone(), Rig::panoptic_hd(), None)?;
     let mut sum = Throughput::default();
+    // Steps/s of each update, for the median and the worst.
+    let mut rates = Vec::with_capacity(cfg.updates());
     let wall = Instant::now();
     while trainer.update() < cfg.updates() {
-        sum.add(&trainer.step()?, cfg.env.active_views);
+        let p = trainer.step()?;
+        rates.push(p.decisions as f64 / (p.rollout_s + p.gradient_s).max(1e-9));
+        sum.add(&p, cfg.env.active_views);
     }
+    rates.sort_by(f64::total_cmp);
+    let (median, worst) = (rates[rates.len() / 2], rates[0]);
     let wall_s = wall.elapsed().as_secs_f64();
     let shape = trainer.shape();
     let gflop_s = sum.gflop_s(&shape);
@@ -229,6 +235,8 @@ fn bench(cfg: TrainConfig, json: bool) -> anyhow::Result<()> {
                 "episodes_per_s": sum.sequences_per_s(),
                 "mflop_per_decision": flops_per_decision(&shape) as f64 * 1e-6,
                 "gflop_s": gflop_s,
+                "update_decisions_per_s_median": median,
+                "update_decisions_per_s_worst": worst,
                 "fma_peak_per_core": peaks,
             })
         );
@@ -254,6 +262,7 @@ fn bench(cfg: TrainConfig, json: bool) -> anyhow::Result<()> {
         100.0 * sum.rollout_s / sum.seconds().max(1e-9),
         100.0 * sum.gradient_s / sum.seconds().max(1e-9),
     );
+    println!("per update: median {median:.0} steps/s, worst {worst:.0} steps/s");
     for p in &peaks {
         println!(
             "{:.1} GFLOP/s ({:.1} MFLOP per step) = {:.1} % of the {} FMA peak of {} cores ({:.0} GFLOP/s: {:.1} per core, best of 9)",
