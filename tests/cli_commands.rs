@@ -315,6 +315,49 @@ fn train_bench_reports_throughput_against_the_fma_peak() {
     assert!(err.contains("--out"), "{err}");
 }
 
+/// Training and store export run on a user's rig: the real file's 480 VGA cameras for
+/// training, its HD cameras for the store, whose calibration is that file.
+#[test]
+fn train_and_store_export_take_a_calibration_file() {
+    let text = success(
+        active_pose()
+            .args([
+                "train",
+                "--mode",
+                "s",
+                "--episodes",
+                "2",
+                "--bench",
+                "--json",
+            ])
+            .arg("--calibration")
+            .arg(calibration_fixture())
+            .args(["--type", "vga"]),
+    );
+    let v: Value = serde_json::from_str(text.trim()).unwrap();
+    assert_eq!(v["totals"]["sequences"], 2, "{v}");
+    let err = failure(
+        active_pose()
+            .args(["train", "--mode", "s", "--episodes", "2", "--bench"])
+            .args(["--calibration", "no/such/calibration.json"]),
+    );
+    assert!(err.contains("no/such/calibration.json"), "{err}");
+    let scratch = Scratch::new("store_calibration");
+    let out = scratch.path("seq");
+    success(
+        active_pose()
+            .args(["store", "export", "--scene", "pose", "--frames", "1"])
+            .arg("--calibration")
+            .arg(calibration_fixture())
+            .arg("--out")
+            .arg(&out),
+    );
+    assert_eq!(
+        std::fs::read(out.join("calibration_synthetic.json")).unwrap(),
+        std::fs::read(calibration_fixture()).unwrap()
+    );
+}
+
 #[test]
 fn the_shipped_policies_load_and_run() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");

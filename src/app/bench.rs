@@ -17,6 +17,9 @@ use std::path::PathBuf;
 /// Arguments of `bench`.
 #[derive(Debug, clap::Args)]
 pub struct BenchArgs {
+    /// The camera rig (default: the built-in 31 HD cameras of 160906_band1).
+    #[command(flatten)]
+    pub rig: crate::app::rig::RigSourceArgs,
     /// Loop cycles to fly against firmware-sim (100 Hz: 100,000 cycles are 17 min).
     #[arg(long, default_value_t = 6000, value_parser = clap::value_parser!(u64).range(100..))]
     pub cycles: u64,
@@ -158,19 +161,18 @@ fn time(n: u64, mut f: impl FnMut()) -> Histogram<u64> {
 
 /// The isolated stages: what one cycle's stages do, on realistic inputs.
 fn isolated(args: &BenchArgs) -> anyhow::Result<Vec<BudgetRow>> {
-    use crate::algo::rig::Rig;
     use crate::msg::Observation;
     use crate::rt::control_loop::LoopConfig;
     use crate::sim::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
     use crate::sim::world::{Estimator, EstimatorParams, Scene, SceneKind, Split};
     let budgets = LoopConfig::default();
-    let rig = Rig::panoptic_hd();
+    let rig = args.rig.rig()?;
     let scene = Scene::generate(SceneKind::Mafia, Split::Test, 0, &rig);
     let est = Estimator::new(&scene, EstimatorParams::default());
     let mut camera = VirtualCamera::new(rig.clone(), scene, est, &CameraConfig::default());
     let mut slot = Box::new_uninit();
     let obs = Observation::init_in_place(&mut slot);
-    camera.render(&CameraPose::Orbit(rig.angles(16)), 0, obs);
+    camera.render(&CameraPose::Orbit(rig.angles(rig.len() / 2)), 0, obs);
     let n = args.iterations;
     let mut rows = Vec::new();
 
@@ -352,7 +354,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         active_views: 1,
         config: args.config.clone(),
         store: None,
-        rig: crate::app::rig::RigSourceArgs::default(),
+        rig: args.rig.clone(),
         skeletons: Default::default(),
         out: args.out.clone(),
         json: false,

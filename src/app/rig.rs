@@ -21,8 +21,8 @@ pub struct RigArgs {
     pub json: bool,
 }
 
-/// The camera rig a command runs on (`--calibration FILE --type TYPE` of `eval` and
-/// `demo`, and of firmware-sim).
+/// The camera rig a command runs on (`--calibration FILE --type TYPE` of every command
+/// that uses a rig, and of firmware-sim).
 #[derive(Clone, Debug, clap::Args)]
 pub struct RigSourceArgs {
     /// Panoptic calibration JSON (`calibration_<seq>.json`) to take the rig from, so

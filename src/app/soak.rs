@@ -24,6 +24,9 @@ use std::time::{Duration, Instant};
 /// Arguments of `active-pose soak`.
 #[derive(Debug, clap::Args)]
 pub struct SoakArgs {
+    /// The camera rig (default: the built-in 31 HD cameras of 160906_band1).
+    #[command(flatten)]
+    pub rig: crate::app::rig::RigSourceArgs,
     /// Vehicle carrying the camera.
     #[arg(long, value_enum, default_value_t = VehicleKind::Gimbal)]
     pub mode: VehicleKind,
@@ -515,7 +518,7 @@ fn fly_sampled(
         active_views: 1,
         config: args.config.clone(),
         store: None,
-        rig: crate::app::rig::RigSourceArgs::default(),
+        rig: args.rig.clone(),
         skeletons: Default::default(),
         out: args.out.clone(),
         json: false,

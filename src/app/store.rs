@@ -27,6 +27,10 @@ pub struct ExportArgs {
     /// Recorded people instead of synthetic ones.
     #[command(flatten)]
     pub skeletons: crate::app::skeletons::SkeletonArgs,
+    /// The camera rig (default: the built-in 31 HD cameras of 160906_band1); its
+    /// calibration file is copied beside the store.
+    #[command(flatten)]
+    pub rig: crate::app::rig::RigSourceArgs,
     /// Time-freezes to write (one per active-view; each is 31 cameras x about 2.4 MB).
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=10000))]
     pub frames: u32,
@@ -112,6 +116,8 @@ pub fn run(cmd: &StoreCommand) -> anyhow::Result<()> {
                 estimator: EstimatorParams::default(),
                 recording: a.skeletons.recording()?,
                 command: std::env::args().collect::<Vec<_>>().join(" "),
+                rig: a.rig.rig()?,
+                calibration: a.rig.calibration.clone(),
             };
             let dir = export_synthetic(&spec, &a.out)
                 .with_context(|| format!("exporting a store to {}", a.out.display()))?;

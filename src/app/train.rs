@@ -17,6 +17,10 @@ use std::time::Instant;
 /// Arguments of `train`.
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
+    /// The camera rig to train on (default: the built-in 31 HD cameras of
+    /// 160906_band1).
+    #[command(flatten)]
+    pub rig: crate::app::rig::RigSourceArgs,
     /// Single-target (s) or multi-target (m).
     #[arg(long, value_enum)]
     pub mode: Mode,
@@ -115,7 +119,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         cfg.threads = t.max(1);
     }
     if args.bench {
-        return bench(cfg, args.json);
+        return bench(cfg, args.rig.rig()?, args.json);
     }
     let Some(out) = args.out.as_ref() else {
         anyhow::bail!("--out is required unless --bench");
@@ -124,7 +128,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let started = Instant::now();
-    let mut trainer = Trainer::new(cfg.clone(), Rig::panoptic_hd(), args.resume.as_deref())?;
+    let mut trainer = Trainer::new(cfg.clone(), args.rig.rig()?, args.resume.as_deref())?;
     let updates = cfg.updates();
     let command: Vec<String> = std::env::args().collect();
     let mut meta = HashMap::from([
@@ -209,8 +213,8 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
 
 /// Runs `train --bench`: the updates of `cfg` from its seed, timed, then this machine's
 /// FMA peak (measured after the updates, so that it does not compete with them).
-fn bench(cfg: TrainConfig, json: bool) -> anyhow::Result<()> {
-    let mut trainer = Trainer::new(cfg.clone(), Rig::panoptic_hd(), None)?;
+fn bench(cfg: TrainConfig, rig: Rig, json: bool) -> anyhow::Result<()> {
+    let mut trainer = Trainer::new(cfg.clone(), rig, None)?;
     let mut sum = Throughput::default();
     // Steps/s of each update, for the median and the worst.
     let mut rates = Vec::with_capacity(cfg.updates());

@@ -29,6 +29,11 @@ pub struct ExportSpec {
     pub recording: Option<std::sync::Arc<crate::sim::world::Recording>>,
     /// The command line, recorded in the manifest's `source`.
     pub command: String,
+    /// The rig whose cameras shoot the scene.
+    pub rig: Rig,
+    /// The calibration file it was read from, copied beside the store (None: the
+    /// built-in rig's file).
+    pub calibration: Option<PathBuf>,
 }
 
 /// Panoptic HD frame rate, frames per second.
@@ -71,7 +76,7 @@ fn zeroed_map(dir: &Path, name: &str, shape: &[usize]) -> Result<memmap2::MmapMu
 pub fn export_synthetic(spec: &ExportSpec, out: &Path) -> Result<PathBuf, StoreError> {
     use crate::sim::virtual_camera::{CameraPose, ClockMode, VirtualCamera};
     use crate::sim::world::{Estimator, Scene};
-    let rig = Rig::panoptic_hd();
+    let rig = spec.rig.clone();
     let mut scene = Scene::generate(spec.kind, spec.split, spec.index, &rig);
     if let Some(rec) = &spec.recording {
         scene = scene.with_recording(rec.clone());
@@ -87,7 +92,11 @@ pub fn export_synthetic(spec: &ExportSpec, out: &Path) -> Result<PathBuf, StoreE
         std::fs::create_dir_all(d).map_err(io_err(d))?;
     }
     let calib = out.join("calibration_synthetic.json");
-    std::fs::write(&calib, crate::io::panoptic::PANOPTIC_HD_RIG_JSON).map_err(io_err(&calib))?;
+    match &spec.calibration {
+        Some(source) => std::fs::copy(source, &calib).map(|_| ()),
+        None => std::fs::write(&calib, crate::io::panoptic::PANOPTIC_HD_RIG_JSON),
+    }
+    .map_err(io_err(&calib))?;
 
     let (f_n, c_n, p) = (spec.frames, rig.len(), people.max(1));
     let mut frames = ndarray::Array1::<i64>::zeros(f_n);
@@ -248,6 +257,8 @@ mod tests {
             estimator: crate::sim::world::EstimatorParams::default(),
             recording: None,
             command: "test".into(),
+            rig: Rig::panoptic_hd(),
+            calibration: None,
         }
     }
 
