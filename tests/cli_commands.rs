@@ -213,7 +213,11 @@ fn world_probe_writes_its_figures_as_json_and_the_plot() {
     let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap())
         .expect("world probe --json is not JSON");
     assert_eq!(v["mode"], "s");
-    assert_eq!(v["input_len"], 362 + 456 + 13);
+    assert_eq!(v["input_len"], 362 + 456 + 17);
+    assert_eq!(
+        (v["geometry"].as_bool(), v["view_canvases"].as_bool()),
+        (Some(false), Some(false))
+    );
     assert_eq!(v["test"]["sequences"], 3);
     assert!(v["test_r2"].is_number() && v["train_r2"].is_number(), "{v}");
     let points = v["selectors"].as_array().expect("no `selectors` list");
@@ -315,10 +319,11 @@ fn train_bench_reports_throughput_against_the_fma_peak() {
     assert!(err.contains("--out"), "{err}");
 }
 
-/// Training and store export run on a user's rig: the real file's 480 VGA cameras for
-/// training, its HD cameras for the store, whose calibration is that file.
+/// Training, the offline twin and store export run on a user's rig: the real file's
+/// 480 VGA cameras for training and `eval`, its HD cameras for the store, whose
+/// calibration is that file.
 #[test]
-fn train_and_store_export_take_a_calibration_file() {
+fn train_eval_and_store_export_take_a_calibration_file() {
     let text = success(
         active_pose()
             .args([
@@ -335,7 +340,26 @@ fn train_and_store_export_take_a_calibration_file() {
             .args(["--type", "vga"]),
     );
     let v: Value = serde_json::from_str(text.trim()).unwrap();
-    assert_eq!(v["totals"]["sequences"], 2, "{v}");
+    assert_eq!(v["totals"]["updates"], 1, "{v}");
+    assert!(
+        v["decisions_per_s"].as_f64().is_some_and(|x| x > 0.0),
+        "{v}"
+    );
+    // The offline twin flies the same rig: views of cameras past the 31 HD ones.
+    let text = success(
+        active_pose()
+            .args([
+                "eval",
+                "--policy",
+                "models/pose-drl-m.safetensors",
+                "--mode",
+                "m",
+            ])
+            .args(["--scene", "pose", "--active-views", "1", "--calibration"])
+            .arg(calibration_fixture())
+            .args(["--type", "vga"]),
+    );
+    assert!(text.contains("summary: 1 active-views"), "{text}");
     let err = failure(
         active_pose()
             .args(["train", "--mode", "s", "--episodes", "2", "--bench"])

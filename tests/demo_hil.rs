@@ -285,31 +285,45 @@ fn bench_reports_every_stage_against_its_budget() {
 
 #[test]
 fn demo_on_a_calibration_file_flies_front_auto_over_its_rig() {
-    let out = out_dir("calibration");
     let calibration = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("tests/fixtures/panoptic/160906_band1/calibration_160906_band1.json");
-    let report = run_demo(
-        &out,
-        &[
-            "--scene",
-            "pose",
-            "--active-views",
-            "2",
-            "--policy",
-            "front-auto",
-            "--calibration",
-            calibration.to_str().unwrap(),
-            "--type",
-            "hd",
-        ],
-    );
-    let c = &report["counters"];
-    assert_eq!(c["active_views"], 2, "{c}");
-    assert_eq!(c["invalid_observations"], 0);
-    assert_eq!(report["policy"], "front-auto");
-    for a in report["active_views"].as_array().unwrap() {
-        let views = a["cameras"].as_array().unwrap().len();
-        assert!((1..=10).contains(&views), "{a}");
+    // The HD cameras (the built-in rig's), and a second real rig: the 480 VGA ones.
+    for (camera_type, cameras) in [("hd", 31), ("vga", 480)] {
+        let out = out_dir(&format!("calibration-{camera_type}"));
+        let report = run_demo(
+            &out,
+            &[
+                "--scene",
+                "pose",
+                "--active-views",
+                "2",
+                "--policy",
+                "front-auto",
+                "--calibration",
+                calibration.to_str().unwrap(),
+                "--type",
+                camera_type,
+            ],
+        );
+        let c = &report["counters"];
+        assert_eq!(c["active_views"], 2, "{camera_type}: {c}");
+        assert_eq!(c["invalid_observations"], 0);
+        assert_eq!(report["policy"], "front-auto");
+        let mut highest = 0;
+        for a in report["active_views"].as_array().unwrap() {
+            let flown = a["cameras"].as_array().unwrap();
+            assert!((1..=10).contains(&flown.len()), "{a}");
+            assert!(a["score"]["error_mm"].as_f64().is_some(), "scored: {a}");
+            highest = highest.max(flown.iter().filter_map(|c| c.as_u64()).max().unwrap_or(0));
+        }
+        assert!(highest < cameras, "{camera_type}: camera {highest}");
+        if camera_type == "vga" {
+            assert!(
+                highest >= 31,
+                "a VGA rig has more than 31 cameras: {highest}"
+            );
+        }
+        std::fs::remove_dir_all(&out).unwrap();
     }
 }
 

@@ -8,21 +8,41 @@ use std::process::{Command, Stdio};
 
 #[test]
 fn run_flies_the_configured_vehicle_from_its_config_file() {
-    fly_the_shipped_gimbal_config("device", 154);
+    fly_the_shipped_gimbal_config("device", 154, None);
+}
+
+/// A second real rig: the 480 VGA cameras of the vendored Panoptic calibration, given
+/// to firmware-sim and the controller alike.
+#[test]
+fn run_flies_a_second_real_rig_from_its_calibration_file() {
+    fly_the_shipped_gimbal_config("device", 154, Some("vga"));
 }
 
 /// PX4 and ArduPilot run the gimbal manager on the autopilot: the shipped config finds
 /// it there by itself.
 #[test]
 fn run_discovers_a_gimbal_manager_on_the_autopilot() {
-    fly_the_shipped_gimbal_config("autopilot", 1);
+    fly_the_shipped_gimbal_config("autopilot", 1, None);
 }
 
 /// `run` with the shipped config/gimbal.toml (no `gimbal_component`) against
 /// firmware-sim with `[mavlink] gimbal_manager = arrangement`: two active-views, and
-/// the log names the manager's component.
-fn fly_the_shipped_gimbal_config(arrangement: &str, manager: u8) {
-    let name = format!("ap-run-hil-{}-{arrangement}", std::process::id());
+/// the log names the manager's component. With `camera_type`, both fly that type's
+/// cameras of the vendored real calibration instead of the built-in rig.
+fn fly_the_shipped_gimbal_config(arrangement: &str, manager: u8, camera_type: Option<&str>) {
+    let name = format!(
+        "ap-run-hil-{}-{arrangement}-{}",
+        std::process::id(),
+        camera_type.unwrap_or("builtin")
+    );
+    let calibration = format!(
+        "{}/tests/fixtures/panoptic/160906_band1/calibration_160906_band1.json",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let rig_args: Vec<&str> = match camera_type {
+        Some(t) => vec!["--calibration", &calibration, "--type", t],
+        None => Vec::new(),
+    };
     let dir = std::env::temp_dir().join(&name);
     std::fs::create_dir_all(&dir).unwrap();
     let port = std::net::UdpSocket::bind("127.0.0.1:0")
@@ -55,6 +75,7 @@ fn fly_the_shipped_gimbal_config(arrangement: &str, manager: u8) {
             "--seed",
             "4",
         ])
+        .args(&rig_args)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -83,6 +104,7 @@ fn fly_the_shipped_gimbal_config(arrangement: &str, manager: u8) {
             "--config",
         ])
         .arg(&cfg)
+        .args(&rig_args)
         .env("RUST_LOG", "active_pose=info")
         .env("NO_COLOR", "1")
         .output()
