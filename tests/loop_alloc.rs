@@ -161,6 +161,10 @@ impl<P: Policy> Policy for CountedOnWorker<P> {
         COUNTING.with(|c| c.set(self.window.load(Ordering::SeqCst)));
         self.inner.decide(state)
     }
+    fn keep_warm(&mut self) {
+        COUNTING.with(|c| c.set(self.window.load(Ordering::SeqCst)));
+        self.inner.keep_warm();
+    }
 }
 
 #[test]
@@ -339,7 +343,14 @@ fn count_allocations(policy: impl Policy + 'static, tag: &str, link: Option<Mavl
         inner: policy,
         window: window.clone(),
     };
-    let decisions = DecisionWorker::spawn(Box::new(counted), rig.clone(), 0).unwrap();
+    // Kept warm as in the product: the touches between decisions are counted too.
+    let decisions = DecisionWorker::spawn(
+        Box::new(counted),
+        rig.clone(),
+        0,
+        Some(Duration::from_millis(2)),
+    )
+    .unwrap();
     let mut lp = ControlLoop::new(LoopConfig::default(), rig, io, decisions, planner, start, 0);
     let lockstep = Lockstep {
         clock,

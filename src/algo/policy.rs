@@ -138,6 +138,10 @@ pub trait Policy: Send {
     fn start_active_view(&mut self, _rig: &Rig, _first: usize) {}
     /// The next viewpoint, or stop. Allocation-free.
     fn decide(&mut self, state: &ViewState) -> Decision;
+    /// Touches what the next decision reads (weights, buffers), so that a decision
+    /// after a long pause runs from cache: called between decisions by the thread that
+    /// runs them. Allocation-free; nothing for the baselines.
+    fn keep_warm(&mut self) {}
 }
 
 impl Policy for Box<dyn Policy> {
@@ -155,6 +159,10 @@ impl Policy for Box<dyn Policy> {
 
     fn decide(&mut self, state: &ViewState) -> Decision {
         self.as_mut().decide(state)
+    }
+
+    fn keep_warm(&mut self) {
+        self.as_mut().keep_warm();
     }
 }
 

@@ -166,6 +166,7 @@ pub fn fly(
         policy,
         rig.clone(),
         loop_cfg.realtime_priority.saturating_sub(1),
+        cfg.policy.warm_interval(),
     )?;
     let mut vehicle = vehicle;
     if let FlightVehicle::Drone(drone) = &mut vehicle {

@@ -15,6 +15,10 @@
 //! policy ([`DecisionDone::decision`] is `None`). Scanning and copying the map took the
 //! cycle 100-500 us per view, and up to 2.5 ms in a 100,000-cycle bench (shared memory
 //! written by the camera's core, read cold); the worker's forward pass reads it anyway.
+//!
+//! Between decisions the worker keeps the policy warm: every `warm_interval` without a
+//! request it calls [`Policy::keep_warm`] (the network touches its weights), so the
+//! next decision does not start from cold caches.
 
 use crate::algo::policy::{
     Decision, EvidenceNeed, POSE_HISTORY, Policy, PoseEvidence, ViewEvidence, ViewState,
@@ -22,7 +26,8 @@ use crate::algo::policy::{
 use crate::algo::rig::Rig;
 use crate::algo::skeleton::Pose;
 use crate::msg::{MAX_PEOPLE, MAX_VIEWS};
-use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, sync_channel};
+use std::time::Duration;
 
 /// A decision the policy made, with its compute time.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -302,11 +307,13 @@ impl DecisionWorker {
     /// Starts the worker thread with `policy` and its own copy of `rig`. With
     /// `realtime_priority` > 0 the thread runs under SCHED_FIFO at that priority (give
     /// it one below the loop's, so the loop preempts it on a shared core); a refusal
-    /// is logged and it runs on the normal scheduler.
+    /// is logged and it runs on the normal scheduler. While no request comes it calls
+    /// [`Policy::keep_warm`] every `warm_interval` (never with `None`).
     pub fn spawn(
         policy: Box<dyn Policy>,
         rig: Rig,
         realtime_priority: u8,
+        warm_interval: Option<Duration>,
     ) -> std::io::Result<Self> {
         let name = policy.name();
         let needs = policy.needs();
@@ -318,7 +325,19 @@ impl DecisionWorker {
                 let mut policy = policy;
                 crate::platform::clock::set_realtime_priority(realtime_priority);
                 crate::platform::clock::flush_denormals_to_zero();
-                while let Ok(mut req) = requests.recv() {
+                loop {
+                    let next = match warm_interval {
+                        Some(interval) => requests.recv_timeout(interval),
+                        None => requests.recv().map_err(|_| RecvTimeoutError::Disconnected),
+                    };
+                    let mut req = match next {
+                        Ok(req) => req,
+                        Err(RecvTimeoutError::Timeout) => {
+                            policy.keep_warm();
+                            continue;
+                        }
+                        Err(RecvTimeoutError::Disconnected) => break,
+                    };
                     req.decide(policy.as_mut(), &rig);
                     if replies.send(req).is_err() {
                         break;
@@ -416,7 +435,7 @@ mod tests {
         let rig = Rig::panoptic_hd();
         let mut inline = InlineDecisions::new(RandomPolicy::new(4, 7));
         let mut worker =
-            DecisionWorker::spawn(Box::new(RandomPolicy::new(4, 7)), rig.clone(), 0).unwrap();
+            DecisionWorker::spawn(Box::new(RandomPolicy::new(4, 7)), rig.clone(), 0, None).unwrap();
         assert_eq!(worker.name(), inline.name());
         let mut visited: Vec<usize> = vec![3];
         for k in 0..12 {
@@ -456,7 +475,7 @@ mod tests {
             }
         }
         let rig = Rig::panoptic_hd();
-        let mut worker = DecisionWorker::spawn(Box::new(Panics), rig.clone(), 0).unwrap();
+        let mut worker = DecisionWorker::spawn(Box::new(Panics), rig.clone(), 0, None).unwrap();
         let state = ViewState {
             rig: &rig,
             current: 0,
@@ -475,6 +494,45 @@ mod tests {
             !ask(&mut worker, None, &state),
             "no request without a worker"
         );
+    }
+
+    #[test]
+    fn an_idle_worker_keeps_its_policy_warm_and_still_decides() {
+        struct Warmed(std::sync::mpsc::Sender<()>);
+        impl Policy for Warmed {
+            fn name(&self) -> &'static str {
+                "warmed"
+            }
+            fn decide(&mut self, _: &ViewState) -> Decision {
+                Decision::Stop
+            }
+            fn keep_warm(&mut self) {
+                let _ = self.0.send(());
+            }
+        }
+        let rig = Rig::panoptic_hd();
+        let (tx, warmed) = std::sync::mpsc::channel();
+        let mut worker = DecisionWorker::spawn(
+            Box::new(Warmed(tx)),
+            rig.clone(),
+            0,
+            Some(Duration::from_millis(1)),
+        )
+        .unwrap();
+        for _ in 0..3 {
+            warmed
+                .recv_timeout(Duration::from_secs(10))
+                .expect("no touch while idle");
+        }
+        let state = ViewState {
+            rig: &rig,
+            current: 0,
+            visited: &[0],
+            evidence: None,
+            oracle: None,
+        };
+        assert!(ask(&mut worker, Some(0), &state));
+        assert_eq!(wait(&mut worker).decision, Some(Decision::Stop));
     }
 
     /// Requests a decision on a state without evidence (no map to keep alive).
@@ -506,7 +564,7 @@ mod tests {
     #[test]
     fn the_worker_reads_the_map_in_place_and_refuses_one_that_is_not_finite() {
         let rig = Rig::panoptic_hd();
-        let mut worker = DecisionWorker::spawn(Box::new(CountsMap), rig.clone(), 0).unwrap();
+        let mut worker = DecisionWorker::spawn(Box::new(CountsMap), rig.clone(), 0, None).unwrap();
         let mut map = crate::msg::resident_map();
         map[..5].fill(1.0);
         for (k, bad) in [0.0, f32::NAN, 2.0, f32::INFINITY, f32::NEG_INFINITY]

@@ -179,6 +179,10 @@ impl Policy for PoseDrlAgent {
         }
     }
 
+    fn keep_warm(&mut self) {
+        std::hint::black_box(self.net.touch());
+    }
+
     fn decide(&mut self, s: &ViewState) -> Decision {
         let rig = s.rig;
         let (features, people, first_of_sequence, pose) = match s.evidence {
