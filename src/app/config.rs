@@ -273,7 +273,7 @@ impl Default for PolicyConfig {
             weights: Some("models/pose-drl-m.safetensors".into()),
             precision: crate::algo::agent::network::Precision::F32,
             stop_confidence: None,
-            warm_interval_ms: 5.0,
+            warm_interval_ms: 0.0,
         }
     }
 }
