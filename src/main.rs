@@ -3,7 +3,23 @@
 use clap::Parser;
 use std::process::ExitCode;
 
+/// mimalloc rather than glibc's allocator: training allocates and frees hundreds of MB
+/// of tensors per update (candle allocates every op's output), which glibc hands back
+/// to the kernel and then page-faults in again (a fifth of a training run's time). The
+/// control loop does not allocate after start-up, so its timing does not depend on the
+/// allocator.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// mimalloc's `mi_option_purge_delay` (`mimalloc.h`: after `eager_commit_delay`, 14, and
+/// before `use_numa_nodes`, 16, which `libmimalloc-sys` names).
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
 fn main() -> ExitCode {
+    // Freed memory stays with the process (-1: never purged), so that the next update's
+    // tensors reuse it without page faults; the peak is what training needs anyway.
+    // SAFETY: sets a process-wide allocator option; any value is valid for it.
+    unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()

@@ -392,7 +392,10 @@ impl Trainer {
         if batch.is_empty() {
             return Ok(());
         }
-        const CHUNK: usize = 48;
+        // Decisions per forward and backward pass: a whole update (5 sequences give
+        // about 220) in one, since candle's backward allocates and sums a gradient of
+        // every weight (6.9 MB) per pass.
+        const CHUNK: usize = 512;
         let n_total = batch.len() as f64;
         let kappa = self.rig.kappa();
         let mut grads: Vec<Option<Tensor>> = vec![None; self.vars.len()];
