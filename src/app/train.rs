@@ -71,7 +71,7 @@ pub struct TrainArgs {
     /// Stored in the weights.
     #[arg(long)]
     pub view_canvases: bool,
-    /// Threads playing episodes (default: every core).
+    /// Threads of the rollouts and the gradient (default: every core).
     #[arg(long)]
     pub threads: Option<usize>,
     /// Print one JSON line per validation instead of a progress bar.

@@ -29,6 +29,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarMap;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// Training settings.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -57,7 +58,7 @@ pub struct TrainConfig {
     pub val_scenes: u32,
     /// Seed of everything.
     pub seed: u64,
-    /// Threads playing episodes.
+    /// Threads playing episodes and computing the gradient.
     pub threads: usize,
 }
 
@@ -143,6 +144,9 @@ pub struct Trainer {
     best_val: f64,
     val_specs: Vec<SequenceSpec>,
     val_baseline: Vec<f64>,
+    /// The threads rollouts and gradients run on (`threads` of them), kept across
+    /// updates.
+    pool: Arc<rayon::ThreadPool>,
 }
 
 /// A played decision with its normalised returns.
@@ -167,39 +171,28 @@ fn spec_for(seed: u64, split: Split, scenes: u32, i: u64) -> SequenceSpec {
     }
 }
 
-/// Plays `specs` on `threads` threads with copies of `agent`; results in spec order.
+/// Plays `specs` on the current rayon pool (the trainer's) with copies of `agent`;
+/// results in spec order. Each sequence's play depends only on its spec, so which
+/// thread plays it does not matter.
 pub fn play_all<T: Send>(
     specs: &[SequenceSpec],
-    threads: usize,
     agent: &PoseDrlAgent,
     rig: &Rig,
     env: &EnvSettings,
     work: impl Fn(&mut PoseDrlAgent, &ActiveSequence, &mut Player, usize) -> T + Sync,
 ) -> Vec<T> {
-    let threads = threads.clamp(1, specs.len().max(1));
-    let mut slots: Vec<Option<T>> = (0..specs.len()).map(|_| None).collect();
-    std::thread::scope(|scope| {
-        let chunks: Vec<_> = slots
-            .chunks_mut(specs.len().div_ceil(threads).max(1))
-            .enumerate()
-            .map(|(c, chunk)| {
-                let mut a = agent.clone();
-                let work = &work;
-                let base = c * specs.len().div_ceil(threads).max(1);
-                scope.spawn(move || {
-                    let mut player = Player::new(env);
-                    for (j, slot) in chunk.iter_mut().enumerate() {
-                        let seq = ActiveSequence::new(specs[base + j], rig, env);
-                        *slot = Some(work(&mut a, &seq, &mut player, base + j));
-                    }
-                })
-            })
-            .collect();
-        for h in chunks {
-            let _ = h.join();
-        }
-    });
-    slots.into_iter().flatten().collect()
+    use rayon::prelude::*;
+    specs
+        .par_iter()
+        .enumerate()
+        .map_init(
+            || (agent.clone(), Player::new(env)),
+            |(a, player), (i, spec)| {
+                let seq = ActiveSequence::new(*spec, rig, env);
+                work(a, &seq, player, i)
+            },
+        )
+        .collect()
 }
 
 impl Trainer {
@@ -230,7 +223,13 @@ impl Trainer {
         let val_specs = (0..cfg.val_sequences as u64)
             .map(|i| spec_for(cfg.seed, Split::Val, cfg.val_scenes, i))
             .collect();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(cfg.threads.max(1))
+            .thread_name(|i| format!("train-{i}"))
+            .build()
+            .context("starting the training threads")?;
         let mut t = Self {
+            pool: Arc::new(pool),
             cfg,
             rig,
             shape,
@@ -289,6 +288,11 @@ impl Trainer {
 
     /// One REINFORCE update; returns the batch's figures.
     pub fn step(&mut self) -> Result<Progress> {
+        let pool = Arc::clone(&self.pool);
+        pool.install(|| self.step_in_pool())
+    }
+
+    fn step_in_pool(&mut self) -> Result<Progress> {
         let updates = self.cfg.updates();
         let frac = self.update as f64 / (updates.max(2) - 1) as f64;
         let [ma, me] = lerp(
@@ -316,7 +320,6 @@ impl Trainer {
         let started = std::time::Instant::now();
         let played = play_all(
             &specs,
-            self.cfg.threads,
             &agent,
             &self.rig,
             &self.cfg.env,
@@ -470,11 +473,14 @@ impl Trainer {
 
     /// Scores the greedy agent on the fixed val sequences: (mean error mm, mean views).
     pub fn validate(&self) -> Result<(f64, f64)> {
+        self.pool.install(|| self.validate_in_pool())
+    }
+
+    fn validate_in_pool(&self) -> Result<(f64, f64)> {
         let agent = self.agent(Acting::Greedy)?;
         let ps = self.play_settings();
         let per_seq = play_all(
             &self.val_specs,
-            self.cfg.threads,
             &agent,
             &self.rig,
             &self.cfg.env,

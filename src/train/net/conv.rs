@@ -47,33 +47,14 @@ fn data4<'a>(s: &'a CpuStorage, l: &Layout) -> Result<(&'a [f32], [usize; 4])> {
     Ok((&s.as_slice::<f32>()?[start..end], [n, c, h, w]))
 }
 
-/// Runs `job` for every block of `n` samples (block `b` holds samples `8b .. 8b + 8`),
-/// spreading contiguous runs of blocks over scoped threads; results in block order.
+/// Runs `job` for every block of `n` samples (block `b` holds samples `8b .. 8b + 8`)
+/// on the current rayon pool (the trainer's); results in block order.
 fn par_blocks<T: Send>(n: usize, job: impl Fn(std::ops::Range<usize>) -> T + Sync) -> Vec<T> {
-    let n_blocks = n.div_ceil(SAMPLES_PER_BLOCK);
-    let threads = candle_core::utils::get_num_threads().clamp(1, n_blocks.max(1));
-    let per = n_blocks.div_ceil(threads).max(1);
-    let block = |b: usize| job(b * SAMPLES_PER_BLOCK..((b + 1) * SAMPLES_PER_BLOCK).min(n));
-    if threads == 1 {
-        return (0..n_blocks).map(block).collect();
-    }
-    std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..n_blocks)
-            .step_by(per)
-            .map(|b0| {
-                let block = &block;
-                scope.spawn(move || {
-                    (b0..(b0 + per).min(n_blocks))
-                        .map(block)
-                        .collect::<Vec<T>>()
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
-            .collect()
-    })
+    use rayon::prelude::*;
+    (0..n.div_ceil(SAMPLES_PER_BLOCK))
+        .into_par_iter()
+        .map(|b| job(b * SAMPLES_PER_BLOCK..((b + 1) * SAMPLES_PER_BLOCK).min(n)))
+        .collect()
 }
 
 /// 3x3 convolution (stride 1, no padding, no bias) of `[N, C, H, W]` by an

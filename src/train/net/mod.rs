@@ -5,9 +5,9 @@
 //! of [`PolicyNet`]: with candle 0.11's CPU `conv2d` (and the `conv_transpose2d` of its
 //! backward pass) a forward + backward of 256 S-shaped states took about 6 s on two
 //! cores, against about 0.6 s with these ops. The feature map gets no gradient (it is
-//! data, never trained). The ops split the batch over `RAYON_NUM_THREADS` threads
-//! (default: the physical cores, as for candle itself) in fixed blocks of samples, so
-//! results do not depend on the thread count. CPU only.
+//! data, never trained). The ops split the batch over the current rayon pool (the
+//! trainer's, of `--threads` threads) in fixed blocks of samples, so results do not
+//! depend on the thread count. CPU only.
 //!
 //! conv1's bias, ReLU and ceil-mode max-pooling are one custom op (`BiasReluPool`) with
 //! the gradient candle's own operations would give. candle's `max_pool2d` is not used:
