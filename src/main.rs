@@ -16,6 +16,15 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
 
 fn main() -> ExitCode {
+    // candle's element-wise ops run on a pool of its own whose idle threads spin, beside
+    // the trainer's rayon pool that already spreads the work over the cores (conv
+    // blocks, gemm, rollouts); with both, training ran at two thirds of the speed on two
+    // cores. `CANDLE_NUM_THREADS` set by the user is kept.
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // SAFETY: the first statement of `main`: no other thread exists yet to read
+        // the environment.
+        unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
+    }
     // Freed memory stays with the process (-1: never purged), so that the next update's
     // tensors reuse it without page faults; the peak is what training needs anyway.
     // SAFETY: sets a process-wide allocator option; any value is valid for it.
