@@ -237,7 +237,6 @@ fn kernel_grad_acc(
     scratch: &mut GradScratch,
 ) {
     const CB: usize = 32;
-    const PIXELS: usize = 16;
     let (oh, ow) = (h - 2, w - 2);
     let plane = h * w;
     let c_in = input.len() / plane;
@@ -246,11 +245,18 @@ fn kernel_grad_acc(
     // A plain slice: stores through it cannot change its length, so the bounds are
     // loaded once rather than on every store.
     let xt: &mut [f32] = xt;
-    for p0 in (0..plane).step_by(PIXELS) {
-        let n = PIXELS.min(plane - p0);
-        for (c, chan) in input.chunks_exact(plane).enumerate() {
-            for (i, v) in chan[p0..p0 + n].iter().enumerate() {
-                xt[(p0 + i) * c_in + c] = *v;
+    // Transposed in 16 x 16 tiles (a cache line of 16 pixels or of 16 channels per
+    // row), so that reads and writes both stay within a few lines.
+    const TILE: usize = 16;
+    for c0 in (0..c_in).step_by(TILE) {
+        let c1 = (c0 + TILE).min(c_in);
+        for p0 in (0..plane).step_by(TILE) {
+            let p1 = (p0 + TILE).min(plane);
+            for c in c0..c1 {
+                let src = &input[c * plane + p0..c * plane + p1];
+                for (i, v) in src.iter().enumerate() {
+                    xt[(p0 + i) * c_in + c] = *v;
+                }
             }
         }
     }
