@@ -169,6 +169,10 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         );
     }
     print!("{}", report.table());
+    if !report.curve.is_empty() {
+        println!("fixed k, all scenes (mm), and the agent's ratios:");
+        print!("{}", report.curve_table());
+    }
     if let Some(path) = &args.json {
         write_json(path, &report)?;
     }
@@ -198,6 +202,7 @@ fn curve_chart(r: &EvalReport) -> LineChart {
             Series::line(format!("Pose-DRL-{m} fixed k"), pts(&|p| p.agent_mm)),
             Series::line("Random", pts(&|p| p.random_mm)),
             Series::line("Max-Azim", pts(&|p| p.max_azim_mm)),
+            Series::line(format!("Front-{m}"), pts(&|p| p.front_mm)),
             Series::line("Oracle", pts(&|p| p.oracle_mm)),
             Series::markers(
                 format!("Pose-DRL-{m} auto"),

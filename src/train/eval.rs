@@ -80,6 +80,8 @@ pub struct CurvePoint {
     pub random_mm: f64,
     /// Max-Azim, mm.
     pub max_azim_mm: f64,
+    /// Front at fixed k, mm.
+    pub front_mm: f64,
     /// Oracle, mm.
     pub oracle_mm: f64,
 }
@@ -123,6 +125,43 @@ impl EvalReport {
                 s += &format!(" {:>10.1}", c.error_mm);
             }
             s += "\n";
+        }
+        s
+    }
+
+    /// The curve as text: per k, the agent at fixed k and every baseline at the same k
+    /// (mm, all scenes), and the agent's ratios to Random, Max-Azim and Front. Empty
+    /// without a curve.
+    pub fn curve_table(&self) -> String {
+        if self.curve.is_empty() {
+            return String::new();
+        }
+        let m = self.mode.letter();
+        let mut s = format!(
+            "{:>3} {:>12} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}\n",
+            "k",
+            format!("Pose-DRL-{m}"),
+            "Random",
+            "Max-Azim",
+            "Front",
+            "Oracle",
+            "/Random",
+            "/MaxAzim",
+            "/Front"
+        );
+        for p in &self.curve {
+            s += &format!(
+                "{:>3} {:>12.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.3} {:>8.3} {:>8.3}\n",
+                p.k,
+                p.agent_mm,
+                p.random_mm,
+                p.max_azim_mm,
+                p.front_mm,
+                p.oracle_mm,
+                p.agent_mm / p.random_mm,
+                p.agent_mm / p.max_azim_mm,
+                p.agent_mm / p.front_mm
+            );
         }
         s
     }
@@ -351,6 +390,7 @@ pub fn evaluate(
                 agent_mm: e(&agent_with(Acting::Fixed { views: k })),
                 random_mm: e(&random(k)),
                 max_azim_mm: e(&max_azim(k)),
+                front_mm: e(&front(k)),
                 oracle_mm: e(&oracle(k)),
             });
         }
@@ -370,6 +410,50 @@ mod tests {
     use super::*;
     use crate::algo::agent::config::AgentConfig;
     use crate::algo::agent::network::PolicyNet;
+
+    #[test]
+    fn the_fixed_k_table_compares_the_agent_with_every_baseline_at_each_k() {
+        let rig = Rig::panoptic_hd();
+        let acfg = AgentConfig {
+            max_views: 4,
+            ..AgentConfig::paper(Mode::Single)
+        };
+        let net = PolicyNet::xavier(PoseDrlAgent::net_shape(&acfg, 128), 3);
+        let agent = PoseDrlAgent::new(acfg, net, &rig, Acting::Greedy, 0).unwrap();
+        let cfg = EvalConfig {
+            split: Split::Val,
+            seeds: 1,
+            scenes: 1,
+            sequences: 1,
+            env: EnvSettings {
+                active_views: 2,
+                ..EnvSettings::default()
+            },
+            threads: 2,
+        };
+        let r = evaluate(&agent, &rig, &cfg, true, 0.5, &mut |_| {});
+        assert_eq!(
+            r.curve.iter().map(|p| p.k).collect::<Vec<_>>(),
+            [1, 2, 3, 4]
+        );
+        // One view is the shared first view: every policy errs the same.
+        let p1 = r.curve[0];
+        for e in [p1.random_mm, p1.max_azim_mm, p1.front_mm, p1.oracle_mm] {
+            assert_eq!(e, p1.agent_mm, "{p1:?}");
+        }
+        // From two views on, the oracle picks the best camera for the target.
+        let p2 = r.curve[1];
+        assert!(
+            p2.front_mm.is_finite() && p2.oracle_mm <= p2.front_mm,
+            "{p2:?}"
+        );
+        let table = r.curve_table();
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(lines.len(), 5, "{table}");
+        assert!(lines[0].contains("Front") && lines[0].contains("/Front"));
+        let k1: Vec<&str> = lines[1].split_whitespace().collect();
+        assert_eq!(k1[6..], ["1.000", "1.000", "1.000"], "{table}");
+    }
 
     #[test]
     fn a_small_evaluation_has_every_row_and_the_oracle_is_lowest() {
