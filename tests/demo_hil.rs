@@ -82,7 +82,7 @@ fn gimbal_demo_takes_control_flies_within_limits_and_scores_every_active_view() 
     );
     let p50 = |k: usize| e2e[k]["p50_us"].as_f64().unwrap();
     assert!(
-        p50(6) >= p50(0) && p50(1) >= p50(2) && p50(1) >= p50(3),
+        p50(8) >= p50(0) && p50(1) >= p50(2) && p50(1) >= p50(3) && p50(4) >= p50(6),
         "{e2e:?}"
     );
     let views = report["active_views"].as_array().unwrap();

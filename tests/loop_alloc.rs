@@ -349,6 +349,7 @@ fn count_allocations(policy: impl Policy + 'static, tag: &str, link: Option<Mavl
         rig.clone(),
         0,
         Some(Duration::from_millis(2)),
+        None,
     )
     .unwrap();
     let mut lp = ControlLoop::new(LoopConfig::default(), rig, io, decisions, planner, start, 0);

@@ -161,12 +161,16 @@ pub fn fly(
     let (policy, loop_cfg) = build_policy(cfg, rig)?;
     let policy_name = policy.name().to_string();
     let observations = IceoryxObservations::new(&transport)?;
+    // The loop wakes on a new frame and on a decision ready, as well as on its period.
+    let decided = std::sync::Arc::new(crate::platform::doorbell::Doorbell::new()?);
+    let mut wake = crate::io::loop_wake::EventWake::new(&transport, decided.clone())?;
     // The policy decides on its own thread, one priority below the loop's.
     let decisions = DecisionWorker::spawn(
         policy,
         rig.clone(),
         loop_cfg.realtime_priority.saturating_sub(1),
         cfg.policy.warm_interval(),
+        Some(decided),
     )?;
     let mut vehicle = vehicle;
     if let FlightVehicle::Drone(drone) = &mut vehicle {
@@ -218,8 +222,11 @@ pub fn fly(
     lp.vehicle_mut()
         .mavlink()
         .status_text(MavSeverity::MAV_SEVERITY_INFO, &started);
-    lp.run(clock, stop);
+    lp.run_woken(clock, &mut wake, stop);
     drop((steal, witness));
+    if wake.errors() > 0 {
+        tracing::warn!("{} waits on the observation event failed", wake.errors());
+    }
     let counters = *lp.counters();
     let stopped = format!(
         "active-pose: stopped after {} active-views",

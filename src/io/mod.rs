@@ -1,7 +1,8 @@
-//! Adapters to the outside: MAVLink, the iceoryx2 transport and the loop's I/O over
-//! both, Panoptic files, the replay-store loader and SVG plots.
+//! Adapters to the outside: MAVLink, the iceoryx2 transport and the loop's I/O and
+//! wake over both, Panoptic files, the replay-store loader and SVG plots.
 
 pub mod loop_io;
+pub mod loop_wake;
 pub mod mavlink;
 pub mod panoptic;
 pub mod plot;

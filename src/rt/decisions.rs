@@ -16,6 +16,9 @@
 //! cycle 100-500 us per view, and up to 2.5 ms in a 100,000-cycle bench (shared memory
 //! written by the camera's core, read cold); the worker's forward pass reads it anyway.
 //!
+//! The worker rings the loop's doorbell ([`Doorbell`]) when a decision is ready, so the
+//! loop's next wake takes it at once, not a period later.
+//!
 //! Between decisions the worker keeps the policy warm: every `warm_interval` without a
 //! request it calls [`Policy::keep_warm`] (the network touches its weights), so the
 //! next decision does not start from cold caches.
@@ -26,6 +29,8 @@ use crate::algo::policy::{
 use crate::algo::rig::Rig;
 use crate::algo::skeleton::Pose;
 use crate::msg::{MAX_PEOPLE, MAX_VIEWS};
+use crate::platform::doorbell::Doorbell;
+use std::sync::Arc;
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, sync_channel};
 use std::time::Duration;
 
@@ -308,12 +313,14 @@ impl DecisionWorker {
     /// `realtime_priority` > 0 the thread runs under SCHED_FIFO at that priority (give
     /// it one below the loop's, so the loop preempts it on a shared core); a refusal
     /// is logged and it runs on the normal scheduler. While no request comes it calls
-    /// [`Policy::keep_warm`] every `warm_interval` (never with `None`).
+    /// [`Policy::keep_warm`] every `warm_interval` (never with `None`). It rings
+    /// `ready` (if given) after each decision, once the decision can be polled.
     pub fn spawn(
         policy: Box<dyn Policy>,
         rig: Rig,
         realtime_priority: u8,
         warm_interval: Option<Duration>,
+        ready: Option<Arc<Doorbell>>,
     ) -> std::io::Result<Self> {
         let name = policy.name();
         let needs = policy.needs();
@@ -341,6 +348,9 @@ impl DecisionWorker {
                     req.decide(policy.as_mut(), &rig);
                     if replies.send(req).is_err() {
                         break;
+                    }
+                    if let Some(bell) = &ready {
+                        bell.ring();
                     }
                 }
             })?;
@@ -434,8 +444,14 @@ mod tests {
     fn the_worker_decides_as_the_policy_does_inline() {
         let rig = Rig::panoptic_hd();
         let mut inline = InlineDecisions::new(RandomPolicy::new(4, 7));
-        let mut worker =
-            DecisionWorker::spawn(Box::new(RandomPolicy::new(4, 7)), rig.clone(), 0, None).unwrap();
+        let mut worker = DecisionWorker::spawn(
+            Box::new(RandomPolicy::new(4, 7)),
+            rig.clone(),
+            0,
+            None,
+            None,
+        )
+        .unwrap();
         assert_eq!(worker.name(), inline.name());
         let mut visited: Vec<usize> = vec![3];
         for k in 0..12 {
@@ -475,7 +491,8 @@ mod tests {
             }
         }
         let rig = Rig::panoptic_hd();
-        let mut worker = DecisionWorker::spawn(Box::new(Panics), rig.clone(), 0, None).unwrap();
+        let mut worker =
+            DecisionWorker::spawn(Box::new(Panics), rig.clone(), 0, None, None).unwrap();
         let state = ViewState {
             rig: &rig,
             current: 0,
@@ -517,6 +534,7 @@ mod tests {
             rig.clone(),
             0,
             Some(Duration::from_millis(1)),
+            None,
         )
         .unwrap();
         for _ in 0..3 {
@@ -533,6 +551,42 @@ mod tests {
         };
         assert!(ask(&mut worker, Some(0), &state));
         assert_eq!(wait(&mut worker).decision, Some(Decision::Stop));
+    }
+
+    #[test]
+    fn a_decision_rings_the_doorbell_once_it_can_be_taken() {
+        let rig = Rig::panoptic_hd();
+        let bell = Arc::new(Doorbell::new().unwrap());
+        let mut worker = DecisionWorker::spawn(
+            Box::new(RandomPolicy::new(4, 7)),
+            rig.clone(),
+            0,
+            None,
+            Some(bell.clone()),
+        )
+        .unwrap();
+        let state = ViewState {
+            rig: &rig,
+            current: 3,
+            visited: &[3],
+            evidence: None,
+            oracle: None,
+        };
+        for k in 0..5 {
+            assert!(!bell.take(), "request {k}: no ring before the request");
+            assert!(ask(&mut worker, Some(3), &state));
+            // A watchdog, not a timing: the ring ends the wait as soon as it comes.
+            let fds = [bell.fd()];
+            assert!(crate::platform::doorbell::wait_readable(
+                &fds,
+                Duration::from_secs(30)
+            ));
+            assert!(bell.take());
+            assert!(
+                worker.poll().is_some(),
+                "request {k}: rung before the decision could be taken"
+            );
+        }
     }
 
     /// Requests a decision on a state without evidence (no map to keep alive).
@@ -564,7 +618,8 @@ mod tests {
     #[test]
     fn the_worker_reads_the_map_in_place_and_refuses_one_that_is_not_finite() {
         let rig = Rig::panoptic_hd();
-        let mut worker = DecisionWorker::spawn(Box::new(CountsMap), rig.clone(), 0, None).unwrap();
+        let mut worker =
+            DecisionWorker::spawn(Box::new(CountsMap), rig.clone(), 0, None, None).unwrap();
         let mut map = crate::msg::resident_map();
         map[..5].fill(1.0);
         for (k, bad) in [0.0, f32::NAN, 2.0, f32::INFINITY, f32::NEG_INFINITY]

@@ -241,9 +241,9 @@ pub struct EndToEndSample {
     pub capture_ns: u64,
     /// Observation published.
     pub publish_ns: u64,
-    /// Observation taken in by the loop.
+    /// Observation taken in by the loop (by a wake before the cycle, or the cycle).
     pub receive_ns: u64,
-    /// The cycle's setpoint sent (0 if none).
+    /// The cycle's setpoint sent (0 if none): the first after the observation.
     pub sent_ns: u64,
     /// Its MAVLink sequence number (-1: none).
     pub sequence: i32,
@@ -305,9 +305,10 @@ pub fn match_vehicle_reads(
 }
 
 /// The end-to-end table: frame capture to the setpoint read by the vehicle, stage by
-/// stage, over the cycles that took an observation in. Clock stamps are divided by
-/// `time_scale` (real time); `reads` are the vehicle's reads ([`match_vehicle_reads`]).
-/// A budget of 0 means the row has none in the config.
+/// stage, over the cycles that took an observation in (themselves or by a wake before
+/// them). Clock stamps are divided by `time_scale` (real time); `reads` are the
+/// vehicle's reads ([`match_vehicle_reads`]). A budget of 0 means the row has none in
+/// the config.
 pub fn end_to_end_table(
     samples: &[EndToEndSample],
     reads: &[Option<u64>],
@@ -316,17 +317,19 @@ pub fn end_to_end_table(
 ) -> Vec<BudgetRow> {
     let real = |ns: u64| ((ns as f64 / time_scale) as u64).clamp(1, MAX_NS);
     let period_us = (1e6 / cfg.rate_hz) as u32;
-    let rows: [(&str, u32); 7] = [
+    let rows: [(&str, u32); 9] = [
         ("capture -> publish", 0),
         ("publish -> received", period_us),
         ("  waiting for the cycle", period_us),
         ("  take (receive, validate)", cfg.stage_budget_us[1]),
-        ("received -> setpoint sent", cfg.cycle_budget_us),
+        ("received -> setpoint sent", period_us + cfg.cycle_budget_us),
+        ("  waiting for the period", period_us),
+        ("  controller work", cfg.cycle_budget_us),
         ("setpoint sent -> vehicle read", 0),
         ("capture -> vehicle read", cfg.end_to_end_budget_us),
     ];
     let mut h: Vec<Histogram<u64>> = rows.iter().map(|_| histogram()).collect();
-    let mut over = [0u64; 7];
+    let mut over = [0u64; 9];
     let mut put = |k: usize, ns: u64, h: &mut Vec<Histogram<u64>>| {
         h[k].saturating_record(ns);
         if rows[k].1 > 0 && ns > u64::from(rows[k].1) * 1000 {
@@ -339,10 +342,16 @@ pub fn end_to_end_table(
         put(1, transit, &mut h);
         put(2, transit.saturating_sub(s.take_ns).max(1), &mut h);
         put(3, s.take_ns.max(1), &mut h);
-        put(4, s.work_ns.max(1), &mut h);
+        if s.sent_ns > 0 {
+            // Never below the work: a cycle's own take and setpoint are its stages.
+            let to_sent = real(s.sent_ns.saturating_sub(s.receive_ns)).max(s.work_ns.max(1));
+            put(4, to_sent, &mut h);
+            put(5, to_sent.saturating_sub(s.work_ns).max(1), &mut h);
+        }
+        put(6, s.work_ns.max(1), &mut h);
         if let Some(r) = read {
-            put(5, real(r.saturating_sub(s.sent_ns)), &mut h);
-            put(6, real(r.saturating_sub(s.capture_ns)), &mut h);
+            put(7, real(r.saturating_sub(s.sent_ns)), &mut h);
+            put(8, real(r.saturating_sub(s.capture_ns)), &mut h);
         }
     }
     rows.iter()
@@ -528,7 +537,10 @@ mod tests {
         assert!((row("capture -> publish").max_us - 1000.0).abs() < 1.0);
         assert!((row("publish -> received").max_us - 1450.0).abs() < 2.0);
         assert!((row("  waiting for the cycle").max_us - 1440.0).abs() < 2.0);
+        // Received 100 us of the clock (50 us real) before the send: all of it work.
         assert!((row("received -> setpoint sent").p50_us - 50.0).abs() < 0.1);
+        assert!(row("  waiting for the period").p50_us < 0.01);
+        assert!((row("  controller work").p50_us - 50.0).abs() < 0.1);
         let sent_read = row("setpoint sent -> vehicle read");
         assert_eq!(sent_read.count, 3);
         assert!((sent_read.max_us - 200.0).abs() < 0.5, "{sent_read:?}");

@@ -1,6 +1,8 @@
 //! The simulator's camera: publishes an [`Observation`] per frame (at the configured
 //! frame rate of the scaled clock) for the vehicle's current camera pose, and the
-//! scene's [`GroundTruth`] for the evaluator, over iceoryx2. In time-freeze mode it
+//! scene's [`GroundTruth`] for the evaluator, over iceoryx2, and notifies the event
+//! service beside the observations after each frame, so the controller takes it in at
+//! once rather than at its next cycle. In time-freeze mode it
 //! listens to the controller's fused estimates and moves the scene to its next instant
 //! after each finished active-view.
 
@@ -12,6 +14,7 @@ use active_pose::io::transport::{Transport, TransportError, topic};
 use active_pose::msg::{FusedEstimate, GroundTruth, Observation};
 use active_pose::platform::clock::{Clock, ScaledClock};
 use active_pose::sim::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
@@ -23,6 +26,8 @@ pub struct CameraCounters {
     pub frames: u64,
     /// Frames that could not be published (no free sample).
     pub dropped: u64,
+    /// Frames whose notification failed (the controller then reads them at its cycle).
+    pub notify_errors: u64,
     /// Time-freezes advanced to (none in real time).
     pub advances: u64,
 }
@@ -31,6 +36,7 @@ pub struct CameraCounters {
 pub struct CameraPublisher {
     camera: VirtualCamera,
     observations: Publisher<ipc::Service, Observation, ()>,
+    frame_sent: Notifier<ipc::Service>,
     truth: Publisher<ipc::Service, GroundTruth, ()>,
     fused: Subscriber<ipc::Service, FusedEstimate, ()>,
     period_ns: u64,
@@ -52,6 +58,7 @@ impl CameraPublisher {
     ) -> Result<Self, TransportError> {
         let transport = Transport::new(prefix, "firmware-sim")?;
         let observations = transport.publisher::<Observation>(topic::OBSERVATION)?;
+        let frame_sent = transport.notifier(topic::OBSERVATION)?;
         let truth = transport.publisher::<GroundTruth>(topic::GROUND_TRUTH)?;
         let fused = transport.subscriber::<FusedEstimate>(topic::FUSED_ESTIMATE)?;
         let c = camera.rig().sphere().centre_mm;
@@ -62,6 +69,7 @@ impl CameraPublisher {
         Ok(Self {
             camera,
             observations,
+            frame_sent,
             truth,
             fused,
             period_ns: (1e9 / cfg.fps) as u64,
@@ -104,6 +112,9 @@ impl CameraPublisher {
                 let sample = unsafe { sample.assume_init() };
                 if sample.send().is_ok() {
                     self.counters.frames += 1;
+                    if self.frame_sent.notify().is_err() {
+                        self.counters.notify_errors += 1;
+                    }
                 } else {
                     self.counters.dropped += 1;
                 }

@@ -4,6 +4,9 @@
 //! All services use the same settings, so either side may create them: newest-wins
 //! buffers (safe overflow) of [`SUBSCRIBER_BUFFER`] samples and a history of 1 so a late
 //! subscriber gets the last sample at once. Reading never blocks: subscribers poll.
+//! Beside a topic, an event service of the same name (iceoryx2's defaults) lets a
+//! publisher notify after each sample ([`Transport::notifier`]), so that a waiting
+//! reader wakes at once ([`Transport::listener`]).
 //!
 //! Signal handling is left to the application (iceoryx2's own handler is disabled), so
 //! Ctrl-C goes through one path that drops the node and removes its shared memory.
@@ -15,6 +18,8 @@
 
 mod abandoned;
 
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -62,10 +67,10 @@ pub enum TransportError {
         /// iceoryx2's error.
         message: String,
     },
-    /// A port (publisher/subscriber) could not be created.
+    /// A port (publisher, subscriber, notifier, listener) could not be created.
     #[error("creating a {port} on `{service}`: {message}")]
     Port {
-        /// "publisher" or "subscriber".
+        /// "publisher", "subscriber", "notifier" or "listener".
         port: &'static str,
         /// Full service name.
         service: String,
@@ -192,6 +197,63 @@ impl Transport {
             .create()
             .map_err(|e| TransportError::Port {
                 port: "subscriber",
+                service: full,
+                message: format!("{e:?}"),
+            })
+    }
+
+    /// The event service `<prefix>/<topic>` beside the topic, with iceoryx2's default
+    /// settings (so a Python peer opens it with `event().open_or_create()`).
+    fn event_service(
+        &self,
+        topic: &str,
+    ) -> Result<
+        (
+            String,
+            iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+        ),
+        TransportError,
+    > {
+        let full = format!("{}/{topic}", self.prefix);
+        let name: ServiceName = full.as_str().try_into().map_err(|e| TransportError::Name {
+            name: full.clone(),
+            message: format!("{e:?}"),
+        })?;
+        let service = self
+            .node
+            .service_builder(&name)
+            .event()
+            .open_or_create()
+            .map_err(|e| TransportError::Service {
+                service: full.clone(),
+                message: format!("{e:?}"),
+            })?;
+        Ok((full, service))
+    }
+
+    /// A notifier on the event service beside `<prefix>/<topic>`: a publisher of the
+    /// topic notifies after each sample it sends.
+    pub fn notifier(&self, topic: &str) -> Result<Notifier<ipc::Service>, TransportError> {
+        let (full, service) = self.event_service(topic)?;
+        service
+            .notifier_builder()
+            .create()
+            .map_err(|e| TransportError::Port {
+                port: "notifier",
+                service: full,
+                message: format!("{e:?}"),
+            })
+    }
+
+    /// A listener on the event service beside `<prefix>/<topic>`, woken by its
+    /// notifiers.
+    pub fn listener(&self, topic: &str) -> Result<Listener<ipc::Service>, TransportError> {
+        let (full, service) = self.event_service(topic)?;
+        service
+            .listener_builder()
+            .create()
+            .map_err(|e| TransportError::Port {
+                port: "listener",
                 service: full,
                 message: format!("{e:?}"),
             })

@@ -184,6 +184,9 @@ pub struct LoopCounters {
     /// Decision requests the policy side refused (a stopped worker); each ended its
     /// active-view there.
     pub decisions_refused: u64,
+    /// Wakes between deadlines on an event (a new frame, a decision ready), each
+    /// served at once.
+    pub event_wakes: u64,
 }
 
 impl LoopCounters {

@@ -1,6 +1,7 @@
 //! The loop itself: [`ControlLoop`], which runs cycles on absolute deadlines
-//! ([`ControlLoop::run`]), and one cycle's stages in order (telemetry, observation,
-//! decision, trajectory, setpoint, publish) with their timing.
+//! ([`ControlLoop::run`]) and serves the events between them
+//! ([`ControlLoop::run_woken`]), and one cycle's stages in order (telemetry,
+//! observation, decision, trajectory, setpoint, publish) with their timing.
 
 use crate::algo::policy::{
     Decision, EvidenceNeed, POSE_HISTORY, PoseEvidence, ViewEvidence, ViewState,
@@ -21,6 +22,7 @@ use crate::rt::control_loop::trajectory::Trajectory;
 use crate::rt::control_loop::view::{
     ActiveView, Phase, ViewUndo, detection_poses, evidence_map, view_confidence,
 };
+use crate::rt::control_loop::wake::{Deadlines, LoopWake, Woken};
 use crate::rt::decisions::{Decisions, LentView};
 use nalgebra::Vector3;
 
@@ -61,7 +63,19 @@ pub struct ControlLoop<V, O, S, P, T> {
     diagnosis: SlowDiagnosis,
     fused: FusedEstimate,
     timings: StageTimings,
+    /// The last cycle's telemetry, which a wake between cycles decides on.
+    telemetry: Telemetry,
+    /// The observation a wake since the last cycle took in, reported with the next
+    /// cycle's timings.
+    served: Seen,
+    /// The observation and decision stages' work in the wakes since the last cycle,
+    /// real ns, added to the next cycle's.
+    served_ns: [u64; 2],
 }
+
+/// Wakes on events served per period at most; a publisher that notifies more often
+/// than that is served by the period's poll for the rest of it.
+pub const MAX_WAKES_PER_PERIOD: u32 = 8;
 
 /// What the observation stage saw: whether a view is due, and the accepted
 /// observation's times (0 without one).
@@ -151,6 +165,9 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                 decision_compute_ns: 0,
                 decision_wait_ns: 0,
             },
+            telemetry: Telemetry::default(),
+            served: Seen::default(),
+            served_ns: [0; 2],
         }
     }
 
@@ -197,11 +214,35 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
     /// Runs cycles on absolute deadlines until `stop` returns true (checked between
     /// cycles). The only blocking call is the sleep between cycles (and, after the
     /// last, a wait of at most a second for the host's evidence on a slow cycle).
-    pub fn run(&mut self, clock: &dyn Clock, mut stop: impl FnMut(&LoopCounters) -> bool) {
+    pub fn run(&mut self, clock: &dyn Clock, stop: impl FnMut(&LoopCounters) -> bool) {
+        self.run_woken(clock, &mut Deadlines, stop);
+    }
+
+    /// Runs cycles on absolute deadlines as [`Self::run`] does, waiting between them on
+    /// `wake`: a wake on an event before the deadline takes a new frame in (a view due
+    /// on it goes to the policy at once) and takes a decision that is ready, so neither
+    /// waits for the next cycle; the setpoints keep the period. At most
+    /// [`MAX_WAKES_PER_PERIOD`] wakes per period; `stop` is also checked between wakes.
+    pub fn run_woken(
+        &mut self,
+        clock: &dyn Clock,
+        wake: &mut dyn LoopWake,
+        mut stop: impl FnMut(&LoopCounters) -> bool,
+    ) {
         let period = (1e9 / self.cfg.rate_hz) as u64;
         let mut deadline = clock.now();
+        let mut wakes = 0;
         while !stop(&self.counters) {
-            clock.sleep_until(deadline);
+            if wakes < MAX_WAKES_PER_PERIOD {
+                if wake.wait(clock, deadline) == Woken::Event && clock.now() < deadline {
+                    wakes += 1;
+                    self.serve(clock);
+                    continue;
+                }
+            } else {
+                clock.sleep_until(deadline);
+            }
+            wakes = 0;
             let woke = clock.now();
             let woke_real = monotonic_ns();
             self.diagnosis.resolve(&mut self.counters, woke_real);
@@ -250,6 +291,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         marks[0] = work();
         // 1. Telemetry.
         let tel = self.vehicle.poll(start);
+        self.telemetry = tel;
         marks[1] = work();
         // 2. Newest observation; 3. decision when a view is due.
         let holding = std::mem::take(&mut self.hold_next);
@@ -257,7 +299,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         let settled = self.update_settled(&tel, now);
         let seen = self.observe(now, settled);
         marks[2] = work();
-        let stale = self.decide(&tel, now, holding, seen.take_view);
+        let stale = self.decide(&tel, now, holding, seen.take_view, true);
         marks[3] = work();
         // 4. Trajectory (hold = keep the current target; a vehicle that does not
         // follow sets where the trajectory starts).
@@ -277,6 +319,25 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         // 6. Timings.
         let end = self.publish_timings(deadline, start, &seen, &marks);
         self.account(cpu_start, &usage_start, cpu_id, marks[0], end);
+    }
+
+    /// A wake between cycles: the observation and decision stages on the last cycle's
+    /// telemetry, without a setpoint (those keep the period). What they took in and
+    /// their work are reported with the next cycle's timings.
+    fn serve(&mut self, clock: &dyn Clock) {
+        self.counters.event_wakes += 1;
+        let t0 = monotonic_ns();
+        let now = clock.now();
+        let tel = self.telemetry;
+        let settled = self.update_settled(&tel, now);
+        let seen = self.observe(now, settled);
+        let t1 = monotonic_ns();
+        self.decide(&tel, now, self.hold_next, seen.take_view, false);
+        if seen.receive_ns.get() > 0 {
+            self.served = seen;
+        }
+        self.served_ns[0] += t1.saturating_sub(t0);
+        self.served_ns[1] += monotonic_ns().saturating_sub(t1);
     }
 
     /// Stage 2: takes in the newest observation, drops it if invalid or out of order,
@@ -363,15 +424,20 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
 
     /// Stage 3: holds on stale observations, takes a due view (unless holding), and
     /// takes the pending decision once it is made. Returns whether observations are
-    /// stale.
+    /// stale. `cycle`: a cycle's stage, not a wake's (only cycles are counted).
     #[inline]
-    fn decide(&mut self, tel: &Telemetry, now: LoopNs, holding: bool, take_view: bool) -> bool {
-        self.timings.decision_compute_ns = 0;
-        self.timings.decision_wait_ns = 0;
+    fn decide(
+        &mut self,
+        tel: &Telemetry,
+        now: LoopNs,
+        holding: bool,
+        take_view: bool,
+        cycle: bool,
+    ) -> bool {
         let stale = self
             .last_observation_ns
             .is_none_or(|t| now.saturating_sub(t) as f64 > self.cfg.observation_timeout_s * 1e9);
-        if stale {
+        if stale && cycle {
             self.counters.stale_hold_cycles += 1;
         }
         if take_view && !holding && !stale && tel.following {
@@ -389,7 +455,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                         None => self.untake_view(),
                     }
                 }
-                None => self.counters.decision_wait_cycles += 1,
+                None => self.counters.decision_wait_cycles += u64::from(cycle),
             }
         }
         stale
@@ -434,8 +500,9 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         }
     }
 
-    /// Stage 6: fills in the cycle's timings from the stage `marks`, counts stage
-    /// overruns and publishes the timings; returns when publishing ended.
+    /// Stage 6: fills in the cycle's timings from the stage `marks` (and the work and
+    /// observation of the wakes since the last cycle), counts stage overruns and
+    /// publishes the timings; returns when publishing ended.
     #[inline]
     fn publish_timings(
         &mut self,
@@ -448,12 +515,24 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         self.timings.cycle = self.counters.cycles - 1;
         self.timings.deadline_ns = deadline.get();
         self.timings.start_ns = start.get();
+        let served = std::mem::take(&mut self.served);
+        let seen = if seen.receive_ns.get() > 0 {
+            seen
+        } else {
+            &served
+        };
         self.timings.observation_capture_ns = seen.capture_ns.get();
         self.timings.observation_publish_ns = seen.publish_ns.get();
         self.timings.observation_receive_ns = seen.receive_ns.get();
+        let [served_observation, served_decision] = std::mem::take(&mut self.served_ns);
         let mut overruns = 0u32;
         for s in 0..STAGES - 1 {
-            let d = marks[s + 1].saturating_sub(marks[s]);
+            let served = match s {
+                1 => served_observation,
+                2 => served_decision,
+                _ => 0,
+            };
+            let d = marks[s + 1].saturating_sub(marks[s]) + served;
             self.timings.stage_ns[s] = narrow(d);
             if d > u64::from(self.cfg.stage_budget_us[s]) * 1000 {
                 overruns |= 1 << s;
@@ -463,6 +542,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         let before_publish = monotonic_ns();
         self.timings.overruns = overruns;
         self.outputs.timings(&self.timings);
+        self.timings.decision_compute_ns = 0;
+        self.timings.decision_wait_ns = 0;
         let end = monotonic_ns();
         let publish = end.saturating_sub(before_publish);
         self.timings.stage_ns[STAGES - 1] = narrow(publish);
@@ -665,3 +746,5 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod wake_tests;

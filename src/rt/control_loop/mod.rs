@@ -4,12 +4,14 @@
 //! Each cycle, in order and with bounded work: read telemetry; take the newest
 //! observation; if a view is due (a frame captured after the camera settled at the
 //! target), match -> fuse -> hand the state to the policy ([`Decisions`]: in the cycle
-//! or on a worker thread, whose decision a later cycle takes; the camera holds at the
+//! or on a worker thread, whose decision a later wake takes; the camera holds at the
 //! settled viewpoint meanwhile); advance the jerk-limited trajectory and send
 //! the setpoint; record stage timings. Deadlines are absolute (`start + k * period`); a
 //! late cycle never tries to catch up: missed deadlines are skipped and counted, and the
-//! next cycle holds the current target instead of deciding. No allocation after
-//! [`ControlLoop::new`].
+//! next cycle holds the current target instead of deciding. Between deadlines the loop
+//! wakes on a new frame or a decision ready ([`LoopWake`]) and serves it at once (the
+//! observation and decision stages; the setpoint waits for its deadline). No
+//! allocation after [`ControlLoop::new`].
 //!
 //! | module | holds |
 //! |---|---|
@@ -21,7 +23,8 @@
 //! | `view` | the active-view in progress: tracks, visited cameras, what a view changes |
 //! | `failsafe` | the [`FailsafeWatch`] that reports failsafes entered and left |
 //! | `overrun` | what a missed deadline or an overrun is put down to |
-//! | `cycle` | [`ControlLoop`]: its run on deadlines and one cycle's stages |
+//! | `wake` | what the loop waits on between cycles ([`LoopWake`]) |
+//! | `cycle` | [`ControlLoop`]: its run on deadlines, its wakes and one cycle's stages |
 //!
 //! [`Decisions`]: crate::rt::decisions::Decisions
 
@@ -34,13 +37,15 @@ mod order;
 mod overrun;
 mod trajectory;
 mod view;
+mod wake;
 
 pub use config::{LoopConfig, LoopConfigError};
 pub use counters::{LoopCounters, OVERRUN_LOG, OverrunCause, OverrunLog, OverrunRecord};
-pub use cycle::ControlLoop;
+pub use cycle::{ControlLoop, MAX_WAKES_PER_PERIOD};
 pub use failsafe::{
     Failsafe, FailsafeInput, FailsafeNotice, FailsafeWatch, MAX_NOTICES, OVERRUN_NOTICE_INTERVAL_NS,
 };
 pub use io::{LoopIo, ObservationIo, OrbitSetpoint, OutputIo, Telemetry, VehicleIo};
 pub use order::{ObservationOrder, OrderVerdict};
 pub use trajectory::Trajectory;
+pub use wake::{Deadlines, LoopWake, Woken};
