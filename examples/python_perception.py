@@ -9,7 +9,9 @@ this script publishes there. The payload is `ctypes` mirrors of the `#[repr(C)]`
 of `src/messages.rs`, registered under the same iceoryx2 type names
 (`active_pose::Observation`), so iceoryx2 matches them by name, size and alignment; the
 service settings are those of `src/transport.rs`. Each sample is loaned from shared
-memory, zeroed and written in place (3.6 MB, no copy), then sent.
+memory, zeroed and written in place (3.6 MB, no copy), then sent, and the event service
+of the same name is notified, so the controller takes the frame in at once rather than
+at its next cycle (without the notification it still does, at its next cycle).
 
 A real perception stack would fill in its detections per camera frame; this example
 publishes one synthetic person standing at the rig centre, seen from the camera given by
@@ -206,6 +208,14 @@ def main():
         .create(iox2.ServiceType.Ipc)
     )
     publisher = service(node, args.prefix, "observation", Observation).publisher_builder().create()
+    # The event beside the observations (iceoryx2's default settings): wakes the loop.
+    frame_sent = (
+        node.service_builder(iox2.ServiceName.new(f"{args.prefix}/observation"))
+        .event()
+        .open_or_create()
+        .notifier_builder()
+        .create()
+    )
     timings = service(node, args.prefix, "stage_timings", StageTimings).subscriber_builder().create()
 
     def poll_timings():
@@ -256,6 +266,7 @@ def main():
         if not bad:
             pending.add(obs.capture_ns)
         sample.assume_init().send()
+        frame_sent.notify()
         next_t += period
         collect(next_t)
     # The last ones: give the controller a second to report them.

@@ -4,8 +4,11 @@
 //! 10,000 cycles after warm-up under a counting global allocator that counts every
 //! allocation, reallocation and free made by the loop's thread and by the decision
 //! worker's (from its first decision in the window on, hand-over included). The virtual
-//! camera publishing the frames runs on another thread. One run also loses the vehicle
-//! twice in the window and sends the failsafe STATUSTEXTs on a real MAVLink link.
+//! camera publishing the frames runs on another thread and notifies each frame, and the
+//! worker rings its doorbell: the loop waits on both as in the product, so frames and
+//! decisions are also served by wakes between the deadlines. One run also loses the
+//! vehicle twice in the window and sends the failsafe STATUSTEXTs on a real MAVLink
+//! link.
 
 use active_pose::algo::agent::network::{PolicyNet, Precision};
 use active_pose::algo::agent::{Acting, AgentConfig, Mode, PoseDrlAgent};
@@ -13,12 +16,15 @@ use active_pose::algo::motion::{AxisLimits, OrbitLimits, OrbitPlanner};
 use active_pose::algo::policy::{Decision, EvidenceNeed, Policy, RandomPolicy, ViewState};
 use active_pose::algo::rig::{Rig, ViewAngles};
 use active_pose::io::loop_io::{IceoryxObservations, OutputThread};
+use active_pose::io::loop_wake::EventWake;
 use active_pose::io::mavlink::{LinkConfig, MavlinkLink, failsafe_text};
 use active_pose::io::transport::{Transport, topic};
 use active_pose::msg::{FusedEstimate, Observation};
 use active_pose::platform::clock::{Clock, LoopNs, ManualClock};
+use active_pose::platform::doorbell::Doorbell;
 use active_pose::rt::control_loop::{
-    ControlLoop, FailsafeNotice, LoopConfig, LoopIo, OrbitSetpoint, Telemetry, VehicleIo,
+    ControlLoop, FailsafeNotice, LoopConfig, LoopIo, LoopWake, OrbitSetpoint, Telemetry, VehicleIo,
+    Woken,
 };
 use active_pose::rt::decisions::DecisionWorker;
 use active_pose::sim::virtual_camera::{CameraConfig, CameraPose, VirtualCamera};
@@ -136,6 +142,30 @@ impl Clock for Lockstep {
             );
             std::thread::yield_now();
         }
+    }
+}
+
+/// The product's wait ([`EventWake`]) in lockstep with the camera: each period, the
+/// clock first moves to just before the deadline (the camera publishes and notifies
+/// what is due by then), the events that came are served by wakes, then the clock
+/// jumps to the deadline.
+struct LockstepWake {
+    events: EventWake,
+    primed: bool,
+}
+
+impl LoopWake for LockstepWake {
+    fn wait(&mut self, clock: &dyn Clock, deadline: LoopNs) -> Woken {
+        if !std::mem::replace(&mut self.primed, true) {
+            clock.sleep_until(LoopNs::new(deadline.get().saturating_sub(1)));
+        }
+        // Due now: only the events that already came end it early.
+        if self.events.wait(clock, clock.now()) == Woken::Event {
+            return Woken::Event;
+        }
+        self.primed = false;
+        clock.sleep_until(deadline);
+        Woken::Deadline
     }
 }
 
@@ -284,6 +314,7 @@ fn count_allocations(policy: impl Policy + 'static, tag: &str, link: Option<Mavl
             let publisher = transport
                 .publisher::<Observation>(topic::OBSERVATION)
                 .unwrap();
+            let notifier = transport.notifier(topic::OBSERVATION).unwrap();
             let fused = transport
                 .subscriber::<FusedEstimate>(topic::FUSED_ESTIMATE)
                 .unwrap();
@@ -307,6 +338,7 @@ fn count_allocations(policy: impl Policy + 'static, tag: &str, link: Option<Mavl
                     vc.render(&CameraPose::Orbit(a), now, obs);
                     // SAFETY: init_in_place initialised every byte of the payload.
                     unsafe { sample.assume_init() }.send().unwrap();
+                    notifier.notify().unwrap();
                     next_frame = now + 33_333_333;
                 }
                 published_until.store(now, Ordering::SeqCst);
@@ -344,26 +376,31 @@ fn count_allocations(policy: impl Policy + 'static, tag: &str, link: Option<Mavl
         window: window.clone(),
     };
     // Kept warm as in the product: the touches between decisions are counted too.
+    let decided = Arc::new(Doorbell::new().unwrap());
     let decisions = DecisionWorker::spawn(
         Box::new(counted),
         rig.clone(),
         0,
         Some(Duration::from_millis(2)),
-        None,
+        Some(decided.clone()),
     )
     .unwrap();
+    let mut wake = LockstepWake {
+        events: EventWake::new(&transport, decided).unwrap(),
+        primed: false,
+    };
     let mut lp = ControlLoop::new(LoopConfig::default(), rig, io, decisions, planner, start, 0);
     let lockstep = Lockstep {
         clock,
         published_until,
     };
 
-    lp.run(&lockstep, |c| c.cycles >= 2_000);
+    lp.run_woken(&lockstep, &mut wake, |c| c.cycles >= 2_000);
     let before = *lp.counters();
     EVENTS.store(0, Ordering::SeqCst);
     window.store(true, Ordering::SeqCst);
     COUNTING.with(|c| c.set(true));
-    lp.run(&lockstep, |c| c.cycles >= 12_000);
+    lp.run_woken(&lockstep, &mut wake, |c| c.cycles >= 12_000);
     COUNTING.with(|c| c.set(false));
     window.store(false, Ordering::SeqCst);
     let events = EVENTS.load(Ordering::SeqCst);
@@ -377,6 +414,11 @@ fn count_allocations(policy: impl Policy + 'static, tag: &str, link: Option<Mavl
         "too few agent steps in the counted window: {after:?}"
     );
     assert!(after.active_views > before.active_views);
+    assert!(
+        after.event_wakes - before.event_wakes >= 100,
+        "too few wakes between the deadlines: {after:?}"
+    );
+    assert_eq!(wake.events.errors(), 0, "listener errors");
     assert_eq!(after.invalid_observations, 0);
     assert_eq!(
         events, 0,
