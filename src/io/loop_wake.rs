@@ -58,8 +58,10 @@ impl EventWake {
 
 impl LoopWake for EventWake {
     fn wait(&mut self, clock: &dyn Clock, deadline: LoopNs) -> Woken {
+        // Events may have come since the last wait; after a timeout, none did.
+        let mut readable = true;
         loop {
-            if self.take() {
+            if readable && self.take() {
                 return Woken::Event;
             }
             let now = clock.now();
@@ -67,7 +69,39 @@ impl LoopWake for EventWake {
                 return Woken::Deadline;
             }
             let real_ns = deadline.saturating_sub(now) as f64 / clock.time_scale();
-            wait_readable(&self.fds, Duration::from_nanos((real_ns as u64).max(1)));
+            readable = wait_readable(&self.fds, Duration::from_nanos((real_ns as u64).max(1)));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::platform::clock::{ScaledClock, thread_cpu_ns};
+
+    #[test]
+    fn a_wait_sleeps_to_its_deadline_and_a_notification_or_a_ring_ends_it_early() {
+        let prefix = format!("ap-wake-{}", std::process::id());
+        let transport = Transport::new(&prefix, "loop").unwrap();
+        let bell = Arc::new(Doorbell::new().unwrap());
+        let mut wake = EventWake::new(&transport, bell.clone()).unwrap();
+        let notifier = transport.notifier(topic::OBSERVATION).unwrap();
+        let clock = ScaledClock::real_time();
+        // No event: it sleeps (CPU time, not a wall-time bound: a loaded machine may
+        // oversleep, never spin) until the deadline.
+        let (t0, cpu0) = (clock.now(), thread_cpu_ns());
+        assert_eq!(wake.wait(&clock, t0 + 50 * 1_000_000), Woken::Deadline);
+        assert!(clock.now() >= t0 + 50 * 1_000_000);
+        let cpu = thread_cpu_ns().saturating_sub(cpu0);
+        assert!(cpu < 10_000_000, "{cpu} ns of CPU in a 50 ms wait");
+        // A notification, then a ring, each end a wait of an hour, once.
+        let hour = 3_600 * 1_000_000_000;
+        notifier.notify().unwrap();
+        assert_eq!(wake.wait(&clock, clock.now() + hour), Woken::Event);
+        bell.ring();
+        assert_eq!(wake.wait(&clock, clock.now() + hour), Woken::Event);
+        let t1 = clock.now();
+        assert_eq!(wake.wait(&clock, t1 + 1_000_000), Woken::Deadline);
+        assert_eq!(wake.errors(), 0);
     }
 }

@@ -546,4 +546,19 @@ mod tests {
         assert!((sent_read.max_us - 200.0).abs() < 0.5, "{sent_read:?}");
         assert!((row("capture -> vehicle read").max_us - 2700.0).abs() < 3.0);
     }
+
+    #[test]
+    fn a_frame_taken_in_by_a_wake_waits_for_the_period_not_for_the_cycle() {
+        // Published 3 ms before the send, taken in 50 us later by a wake; the cycle
+        // that sends is 50 us of work.
+        let mut s = sample(10_000_000, 7);
+        s.receive_ns = s.publish_ns + 50_000;
+        let t = end_to_end_table(&[s], &[Some(10_200_000)], 1.0, &LoopConfig::default());
+        let row = |name: &str| t.iter().find(|r| r.stage == name).unwrap().clone();
+        assert!((row("  waiting for the cycle").p50_us - 40.0).abs() < 0.1);
+        assert!((row("received -> setpoint sent").p50_us - 2950.0).abs() < 3.0);
+        assert!((row("  waiting for the period").p50_us - 2900.0).abs() < 3.0);
+        assert!((row("  controller work").p50_us - 50.0).abs() < 0.1);
+        assert!((row("capture -> vehicle read").p50_us - 5200.0).abs() < 6.0);
+    }
 }
