@@ -77,9 +77,10 @@ fn a_killed_camera_process_is_cleaned_up_and_reported() {
     monitor.stop();
 }
 
-/// The shared-memory object of the dynamic config of service `name` (from its static
-/// config under /tmp/iceoryx2/services). The file is read line by line, not as TOML:
-/// its ids are u64 values that a TOML parser refuses above i64::MAX.
+/// The shared-memory object of the dynamic config of the publish-subscribe service
+/// `name` (from its static config under /tmp/iceoryx2/services; the event service of
+/// the same name is passed over). The file is read line by line, not as TOML: its ids
+/// are u64 values that a TOML parser refuses above i64::MAX.
 fn dynamic_config_of(name: &str) -> std::path::PathBuf {
     for entry in std::fs::read_dir("/tmp/iceoryx2/services")
         .unwrap()
@@ -92,7 +93,10 @@ fn dynamic_config_of(name: &str) -> std::path::PathBuf {
                 (k.trim() == key).then(|| v.trim().trim_matches('"').to_string())
             })
         };
-        if value("service_name").as_deref() != Some(name) {
+        let publish_subscribe = text
+            .lines()
+            .any(|l| l.trim() == "[messaging_pattern.PublishSubscribe]");
+        if value("service_name").as_deref() != Some(name) || !publish_subscribe {
             continue;
         }
         let part = |k: &str| -> u128 {

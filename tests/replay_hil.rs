@@ -125,9 +125,12 @@ fn check(report: &serde_json::Value, record: &serde_json::Value, twin: &serde_js
     );
     eprintln!("cycle overruns by the loop's own work: {own_overruns}");
     assert_eq!(c["decisions_refused"], 0, "{c}");
+    // The camera notifies each frame and the decision worker rings when it has
+    // decided: the loop served them between its deadlines (a decision then needs no
+    // cycle's wait, so `decision_wait_cycles` may be 0).
     assert!(
-        c["decision_wait_cycles"].as_u64().unwrap() > 0,
-        "decided off the cycle: {c}"
+        c["event_wakes"].as_u64().unwrap() > 0,
+        "frames and decisions served between deadlines: {c}"
     );
     assert_eq!(c["invalid_observations"], 0, "{c}");
     assert_eq!(
