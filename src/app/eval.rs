@@ -1,11 +1,14 @@
 //! `active-pose eval`: the Table 1 analog of a trained policy on the synthetic world,
-//! with an SVG of error versus views (the paper's Fig. 4 left).
+//! with an SVG of error versus views (the paper's Fig. 4 left), its camera teleported
+//! or flown by a vehicle ([`crate::app::eval_vehicle`]); or one scene through the
+//! control loop offline, the demo's twin.
 
 use crate::algo::agent::network::Precision;
 use crate::algo::agent::{Mode, PoseDrlAgent};
 use crate::algo::rig::{Rig, ViewAngles};
 use crate::app::outputs::{write_json, write_plot};
 use crate::io::plot::{LineChart, Series};
+use crate::sim::virtual_camera::ClockMode;
 use crate::sim::world::Split;
 use crate::train::env::EnvSettings;
 use crate::train::eval::{EvalConfig, EvalReport, evaluate};
@@ -49,6 +52,9 @@ pub struct EvalArgs {
     /// Threads (default: every core).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// The vehicle and clock.
+    #[command(flatten)]
+    pub flight: crate::app::eval_vehicle::VehicleArgs,
     /// What the greedy agent does when its viewpoint maps to a camera it already
     /// visited: keep the revisit, or go to a random unvisited camera (the released
     /// code's eval-time `agent_eval_same_cam_strategy`). Default: the weights' setting.
@@ -120,17 +126,22 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         seeds: args.seeds,
         scenes: args.scenes,
         sequences: args.sequences,
-        env: EnvSettings::default(),
+        env: EnvSettings {
+            flight: args.flight.flight(&rig)?,
+            ..EnvSettings::default()
+        },
         threads: args
             .threads
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
             .max(1),
     };
-    let steps = 9 + if args.no_curve {
-        0
-    } else {
-        agent.config().max_views
-    };
+    let flying = cfg.env.flight.clone();
+    let steps =
+        9 + if args.no_curve {
+            0
+        } else {
+            agent.config().max_views
+        } + if flying.is_some() { 4 } else { 0 };
     let bar = ProgressBar::new(steps as u64);
     let started = std::time::Instant::now();
     let report = evaluate(
@@ -160,6 +171,15 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         agent.config().same_camera,
         report.front_auto_threshold
     );
+    match &flying {
+        Some(f) => println!(
+            "camera flown by the {} ({}), the loop's planner and settling: {:.2} s per move on average; travel is s per active-view",
+            f.vehicle,
+            clock_name(f.clock),
+            f.mean_move_s
+        ),
+        None => println!("camera teleported between views in frozen time"),
+    }
     if let Some(path) = &args.rig.calibration {
         println!(
             "rig: {} \"{}\" cameras from {}",
@@ -208,17 +228,29 @@ fn curve_chart(r: &EvalReport) -> LineChart {
     }
 }
 
+/// The name of a clock mode as `--clock` spells it.
+fn clock_name(c: ClockMode) -> &'static str {
+    match c {
+        ClockMode::TimeFreeze => "time-freeze",
+        ClockMode::RealTime => "real-time",
+    }
+}
+
 /// One scored active-view of an `eval --scene` run.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct SceneActiveView {
     /// Active-view index.
     pub index: u64,
-    /// Scene time of its time-freeze, s.
+    /// Scene frame it is scored at: its last view's.
+    pub frame: u64,
+    /// Scene time of that frame, s.
     pub scene_time_s: f64,
     /// Rig cameras visited, in order.
     pub cameras: Vec<i32>,
     /// Score against the ground truth.
     pub score: Option<crate::algo::scoring::ActiveViewScore>,
+    /// Time spent travelling between its views, s.
+    pub travel_s: f64,
 }
 
 /// What an `eval --scene` or `--store` run replayed.
@@ -254,12 +286,20 @@ pub struct SceneReport {
     pub policy: PathBuf,
     /// What was replayed.
     pub world: ReplayedWorld,
+    /// The vehicle flown (an ideal one: it follows every setpoint exactly).
+    pub vehicle: crate::app::config::VehicleKind,
+    /// Time-freeze or real time.
+    pub clock: ClockMode,
     /// Mean fused error over the scored active-views, mm.
     pub mean_error_mm: f64,
     /// Mean views taken per active-view.
     pub mean_views: f64,
     /// Mean views fused per scored person and active-view.
     pub mean_views_fused: f64,
+    /// Mean travel per active-view, s.
+    pub mean_travel_s: f64,
+    /// Active-views not scored: their last view's truth was no longer kept.
+    pub unscored: u64,
     /// The loop's counters.
     pub counters: crate::rt::control_loop::LoopCounters,
     /// Every active-view.
@@ -272,9 +312,16 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
     use crate::sim::world::{Estimator, EstimatorParams, Scene};
     let kind = args.scene.unwrap_or(crate::sim::world::SceneKind::Mafia);
     agent.reseed(args.policy_seed);
-    let mut cfg = crate::app::config::ControllerConfig::default();
+    let vehicle = args
+        .flight
+        .vehicle
+        .unwrap_or(crate::app::config::VehicleKind::Gimbal);
+    let mut cfg = args.flight.controller_config(vehicle, rig)?;
     cfg.control.max_views = cfg.control.max_views.min(agent.config().max_views);
-    let cam_cfg = CameraConfig::default();
+    let cam_cfg = CameraConfig {
+        mode: args.flight.clock,
+        ..CameraConfig::default()
+    };
     let recording = args.skeletons.recording()?;
     let mut world = ReplayedWorld::Synthetic {
         scene: kind,
@@ -332,9 +379,11 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
         .iter()
         .map(|(e, gt)| SceneActiveView {
             index: e.active_view,
+            frame: e.last_frame,
             scene_time_s: gt.scene_time_s,
             cameras: e.view_cameras[..e.views as usize].to_vec(),
             score: crate::algo::scoring::score(e, gt),
+            travel_s: e.travel_ns as f64 * 1e-9,
         })
         .collect();
     let scored: Vec<(f64, f64)> = active_views
@@ -342,36 +391,45 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
         .filter_map(|a| a.score.as_ref().map(|s| (s.error_mm, s.mean_views_fused())))
         .collect();
     let n_scored = scored.len().max(1) as f64;
+    let n_views = active_views.len().max(1) as f64;
     let report = SceneReport {
         policy: args.policy.clone(),
         world,
+        vehicle,
+        clock: args.flight.clock,
+        mean_travel_s: active_views.iter().map(|a| a.travel_s).sum::<f64>() / n_views,
+        unscored: run.unscored,
         mean_error_mm: scored.iter().map(|s| s.0).sum::<f64>() / n_scored,
         mean_views_fused: scored.iter().map(|s| s.1).sum::<f64>() / n_scored,
         mean_views: active_views
             .iter()
             .map(|a| a.cameras.len() as f64)
             .sum::<f64>()
-            / active_views.len().max(1) as f64,
+            / n_views,
         counters: run.counters,
         active_views,
     };
     for a in &report.active_views {
         println!(
-            "active-view {:3}  t = {:6.2} s  views {:2} {:?}  fused {:?}  error {:6.1} mm",
+            "active-view {:3}  t = {:6.2} s  views {:2} {:?}  fused {:?}  error {:6.1} mm  travel {:5.2} s",
             a.index,
             a.scene_time_s,
             a.cameras.len(),
             a.cameras,
             a.score.as_ref().map_or(&[][..], |s| &s.views_fused[..]),
-            a.score.as_ref().map_or(f64::NAN, |s| s.error_mm)
+            a.score.as_ref().map_or(f64::NAN, |s| s.error_mm),
+            a.travel_s
         );
     }
     println!(
-        "summary: {} active-views, mean error {:.1} mm, {:.1} views ({:.1} fused per person) (offline: ideal vehicle, manual clock)",
+        "summary: {} active-views, mean error {:.1} mm, {:.1} views ({:.1} fused per person), travel {:.2} s per active-view (offline: ideal {}, {}, manual clock)",
         report.active_views.len(),
         report.mean_error_mm,
         report.mean_views,
-        report.mean_views_fused
+        report.mean_views_fused,
+        report.mean_travel_s,
+        crate::app::eval_vehicle::name(vehicle),
+        clock_name(report.clock)
     );
     if let ReplayedWorld::Synthetic {
         skeletons: Some(r), ..

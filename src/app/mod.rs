@@ -5,6 +5,7 @@ pub mod bench;
 pub mod config;
 pub mod demo;
 pub mod eval;
+pub mod eval_vehicle;
 pub mod flight;
 pub mod machine;
 pub mod outputs;

@@ -14,8 +14,16 @@ use crate::rt::control_loop::{
 };
 use crate::sim::virtual_camera::{CameraPose, VirtualCamera};
 use std::cell::RefCell;
+use std::collections::VecDeque;
 use std::mem::MaybeUninit;
 use std::rc::Rc;
+
+/// Ground truths kept, one per scene frame, newest last (as the demo's evaluator keeps
+/// them).
+const TRUTHS: usize = 256;
+
+/// The ground truth of each scene frame the camera showed, newest last.
+type Truths = Rc<RefCell<VecDeque<GroundTruth>>>;
 
 /// Clock time at which a headless run starts.
 const START: LoopNs = LoopNs::new(1_000_000_000);
@@ -50,11 +58,13 @@ impl VehicleIo for IdealVehicle {
     }
 }
 
-/// Renders a frame at the camera's frame rate from the vehicle's pose.
+/// Renders a frame at the camera's frame rate from the vehicle's pose, and keeps the
+/// ground truth of each new scene frame.
 struct InProcessCamera {
     camera: Rc<RefCell<VirtualCamera>>,
     axis: Rc<RefCell<Axis>>,
     clock: Rc<ManualClock>,
+    truths: Truths,
     period_ns: u64,
     next_frame_ns: u64,
     slot: Box<MaybeUninit<Observation>>,
@@ -67,10 +77,23 @@ impl ObservationIo for InProcessCamera {
         if now < self.next_frame_ns {
             return false;
         }
-        self.next_frame_ns = now + self.period_ns;
+        // Frames on a fixed grid, as firmware-sim's camera: one due between two cycles
+        // is captured at the next.
+        let behind = (now - self.next_frame_ns) / self.period_ns;
+        self.next_frame_ns += (behind + 1) * self.period_ns;
         let pose = CameraPose::Orbit(self.axis.borrow().angles);
         let obs = Observation::init_in_place(&mut self.slot);
-        self.camera.borrow_mut().render(&pose, now, obs);
+        let mut camera = self.camera.borrow_mut();
+        camera.render(&pose, now, obs);
+        let mut truths = self.truths.borrow_mut();
+        if truths.back().is_none_or(|g| g.frame != obs.frame) {
+            let mut gt = GroundTruth::empty();
+            camera.ground_truth(now, &mut gt);
+            if truths.len() == TRUTHS {
+                truths.pop_front();
+            }
+            truths.push_back(gt);
+        }
         self.has = true;
         true
     }
@@ -81,21 +104,33 @@ impl ObservationIo for InProcessCamera {
     }
 }
 
-/// Keeps every fused estimate with the ground truth of its instant, and moves a
-/// time-freeze replay on after each active-view (as firmware-sim's camera does).
+/// Keeps every fused estimate with the ground truth of its last view's scene frame (as
+/// the demo scores it), and moves a time-freeze replay on after each active-view (as
+/// firmware-sim's camera does).
 struct Recorder {
     camera: Rc<RefCell<VirtualCamera>>,
-    clock: Rc<ManualClock>,
+    truths: Truths,
     estimates: Vec<(FusedEstimate, GroundTruth)>,
+    unscored: u64,
 }
 
 impl OutputIo for Recorder {
     fn fused(&mut self, e: &FusedEstimate) {
-        let mut gt = GroundTruth::empty();
-        let mut camera = self.camera.borrow_mut();
-        camera.ground_truth(self.clock.now().get(), &mut gt);
-        self.estimates.push((*e, gt));
-        camera.advance();
+        let gt = self
+            .truths
+            .borrow()
+            .iter()
+            .rev()
+            .find(|g| g.frame == e.last_frame)
+            .copied();
+        // Frames are shown before they are fused: the truth is there unless the view
+        // is older than the ring.
+        if let Some(gt) = gt {
+            self.estimates.push((*e, gt));
+        } else {
+            self.unscored += 1;
+        }
+        self.camera.borrow_mut().advance();
     }
 
     fn timings(&mut self, _t: &StageTimings) {}
@@ -106,8 +141,10 @@ impl OutputIo for Recorder {
 pub struct HeadlessRun {
     /// The loop's counters at the end.
     pub counters: LoopCounters,
-    /// Every finished active-view's estimate with the ground truth of its instant.
+    /// Every finished active-view's estimate with the ground truth of its last view.
     pub estimates: Vec<(FusedEstimate, GroundTruth)>,
+    /// Active-views whose last view's truth was no longer kept (not in `estimates`).
+    pub unscored: u64,
 }
 
 /// Runs the loop until `active_views` active-views are finished (or a generous cycle
@@ -131,12 +168,14 @@ pub fn run<P: Policy, T: Trajectory>(
         angles: start,
         rates: [0.0; 2],
     }));
+    let truths = Truths::default();
     let io = LoopIo {
         vehicle: IdealVehicle(axis.clone()),
         observations: InProcessCamera {
             camera: camera.clone(),
             axis,
             clock: clock.clone(),
+            truths: truths.clone(),
             period_ns: (1e9 / fps.clamp(1.0, 1000.0)) as u64,
             next_frame_ns: 0,
             slot: Box::new_uninit(),
@@ -144,8 +183,9 @@ pub fn run<P: Policy, T: Trajectory>(
         },
         outputs: Recorder {
             camera,
-            clock: clock.clone(),
+            truths,
             estimates: Vec::new(),
+            unscored: 0,
         },
     };
     // Decisions in the cycle: on the manual clock a worker's timing would change the run.
@@ -175,5 +215,6 @@ pub fn run<P: Policy, T: Trajectory>(
     HeadlessRun {
         counters,
         estimates,
+        unscored: lp.outputs().unscored,
     }
 }

@@ -9,7 +9,14 @@
 //! Hungarian, cost threshold 0.5); the fused estimate is the NaN-aware median of the
 //! active-view's matched estimates plus the previous fused pose. A revisited camera
 //! adds no estimate (it is the same image) but costs a view.
+//!
+//! With a [`Flight`] the camera travels between views by the control loop's travel
+//! times: in time-freeze the scene waits (the views are the same, the travel is
+//! counted); in real time each view is the frame captured once the camera settled,
+//! the next active-view starts at the frame after the last view, revisits are new
+//! images, and each active-view is scored against the truth at its last view.
 
+use super::flight::Flight;
 use crate::algo::agent::config::{Mode, MultiReward};
 use crate::algo::fusion::fuse;
 use crate::algo::matching::{COST_THRESHOLD, assign, cost};
@@ -43,6 +50,9 @@ pub struct EnvSettings {
     pub channels: usize,
     /// The simulated estimator.
     pub estimator: EstimatorParams,
+    /// How the camera moves between views; `None`: it teleports in frozen time (the
+    /// paper's setting, and training's).
+    pub flight: Option<Flight>,
 }
 
 impl Default for EnvSettings {
@@ -52,6 +62,7 @@ impl Default for EnvSettings {
             spacing_s: 0.5,
             channels: crate::msg::FEATURE_C,
             estimator: EstimatorParams::default(),
+            flight: None,
         }
     }
 }
@@ -89,9 +100,10 @@ struct CameraView {
     detections: u8,
 }
 
-/// One time-freeze: the truth, and each camera's view, computed when first asked for
-/// (an active-view looks at a few of the rig's cameras). The estimator is deterministic
-/// in (scene, camera, person, time), so a view is the same whenever it is computed.
+/// One scene instant (a time-freeze, or a real-time frame): the truth, and each
+/// camera's view, computed when first asked for (an active-view looks at a few of the
+/// rig's cameras). The estimator is deterministic in (scene, camera, person, time), so
+/// a view is the same whenever it is computed.
 #[derive(Clone, Debug)]
 struct Freeze {
     t: f64,
@@ -99,6 +111,44 @@ struct Freeze {
     truth: Vec<Pose>,
     /// Per camera.
     views: Vec<OnceLock<CameraView>>,
+}
+
+impl Freeze {
+    /// The scene at time `t` with its first `people`, for `cameras` cameras.
+    fn at(scene: &Scene, people: usize, cameras: usize, t: f64) -> Self {
+        let mut bodies = Vec::new();
+        scene.bodies_at(t, &mut bodies);
+        Self {
+            t,
+            truth: bodies.iter().take(people).map(|b| b.pose).collect(),
+            bodies,
+            views: (0..cameras).map(|_| OnceLock::new()).collect(),
+        }
+    }
+}
+
+/// The instant a view is taken at: a time-freeze, or a frame counted from the
+/// sequence's first view (real time).
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum At {
+    Freeze(usize),
+    Frame(u64),
+}
+
+/// A time-freeze of the sequence, or a real-time frame made for the view.
+enum Instant<'a> {
+    Freeze(&'a Freeze),
+    Frame(Box<Freeze>),
+}
+
+impl std::ops::Deref for Instant<'_> {
+    type Target = Freeze;
+    fn deref(&self) -> &Freeze {
+        match self {
+            Instant::Freeze(f) => f,
+            Instant::Frame(f) => f,
+        }
+    }
 }
 
 /// A prepared active-sequence.
@@ -115,6 +165,9 @@ pub struct ActiveSequence {
     /// The people's appearance models.
     models: Vec<[f32; FEATURE_DIM]>,
     freezes: Vec<Freeze>,
+    /// The scene, for real-time frames.
+    scene: Scene,
+    flight: Option<Flight>,
 }
 
 /// Per-dimension median of instance features.
@@ -174,13 +227,7 @@ impl ActiveSequence {
         let freezes = (0..settings.active_views)
             .map(|i| {
                 let t = start_s + settings.spacing_s * i as f64;
-                scene.bodies_at(t, &mut bodies);
-                Freeze {
-                    t,
-                    truth: bodies.iter().take(people).map(|b| b.pose).collect(),
-                    bodies: bodies.clone(),
-                    views: (0..rig.len()).map(|_| OnceLock::new()).collect(),
-                }
+                Freeze::at(&scene, people, rig.len(), t)
             })
             .collect();
         Self {
@@ -194,13 +241,37 @@ impl ActiveSequence {
             ground: scene.ground,
             models,
             freezes,
+            scene,
+            flight: settings.flight.clone(),
+        }
+    }
+
+    /// The scene instant `at`.
+    fn instant(&self, at: At) -> Instant<'_> {
+        match (at, &self.flight) {
+            (At::Freeze(f), _) => Instant::Freeze(&self.freezes[f]),
+            (At::Frame(k), Some(flight)) => {
+                let t = self.start_s + k as f64 / flight.fps;
+                Instant::Frame(Box::new(Freeze::at(
+                    &self.scene,
+                    self.people,
+                    self.cameras.len(),
+                    t,
+                )))
+            }
+            (At::Frame(_), None) => Instant::Freeze(&self.freezes[0]),
         }
     }
 
     /// Camera `c`'s view of freeze `f`, computed on first use.
+    #[cfg(test)]
     fn view(&self, f: usize, c: usize) -> &CameraView {
-        self.freezes[f].views[c].get_or_init(|| {
-            let fr = &self.freezes[f];
+        self.view_of(&self.freezes[f], c)
+    }
+
+    /// Camera `c`'s view of instant `fr`, computed on first use.
+    fn view_of<'a>(&self, fr: &'a Freeze, c: usize) -> &'a CameraView {
+        fr.views[c].get_or_init(|| {
             let people = self.people;
             let cam = &self.cameras[c];
             let estimates: Vec<ViewEstimate> = (0..people)
@@ -246,9 +317,10 @@ impl ActiveSequence {
         self.start_s
     }
 
-    /// The matched estimate of `person` in `camera` at freeze `f` (all-missing if none).
-    fn matched_pose(&self, f: usize, camera: usize, person: usize) -> Pose {
-        let v = self.view(f, camera);
+    /// The matched estimate of `person` in `camera` at instant `fr` (all-missing if
+    /// none).
+    fn matched_pose(&self, fr: &Freeze, camera: usize, person: usize) -> Pose {
+        let v = self.view_of(fr, camera);
         match v.matched[person] {
             Some(d) => v.estimates[d as usize].pose,
             None => Pose::missing(),
@@ -274,6 +346,9 @@ pub struct ActiveViewRecord {
     /// Mean over the scored people of the views fused into their estimate (distinct
     /// cameras in which a detection was matched to them).
     pub views_fused: f64,
+    /// Time the camera travelled between the active-view's views, s (0 without a
+    /// [`Flight`]).
+    pub travel_s: f64,
 }
 
 impl ActiveViewRecord {
@@ -320,18 +395,12 @@ fn scored(seq: &ActiveSequence, mode: Mode) -> std::ops::Range<usize> {
     }
 }
 
-/// Errors of fused poses against the truth of freeze `f`: (mean, worst) over `people`.
-fn errors(
-    seq: &ActiveSequence,
-    f: usize,
-    fused: &[Pose],
-    people: std::ops::Range<usize>,
-) -> (f64, f64) {
+/// Errors of fused poses against the truth of instant `fr`: (mean, worst) over
+/// `people`.
+fn errors(fr: &Freeze, fused: &[Pose], people: std::ops::Range<usize>) -> (f64, f64) {
     let (mut sum, mut worst, mut n) = (0.0, 0.0f64, 0);
     for p in people {
-        let e = fused[p]
-            .mpjpe_root_aligned(&seq.freezes[f].truth[p])
-            .unwrap_or(0.0);
+        let e = fused[p].mpjpe_root_aligned(&fr.truth[p]).unwrap_or(0.0);
         sum += e;
         worst = worst.max(e);
         n += 1;
@@ -339,10 +408,12 @@ fn errors(
     (sum / f64::from(n.max(1)), worst)
 }
 
-/// The Oracle's view of an active-view in progress.
+/// The Oracle's view of an active-view in progress: it sees each candidate camera at
+/// the instant its view would be taken (in real time, after the travel to it).
 struct GroundTruthOracle<'a> {
     seq: &'a ActiveSequence,
-    freeze: usize,
+    at: At,
+    current: usize,
     mode: Mode,
     previous: &'a [Option<Pose>],
     views: &'a [Vec<Pose>],
@@ -353,15 +424,35 @@ impl Oracle for GroundTruthOracle<'_> {
     fn error_with(&self, camera: usize) -> f64 {
         let people = scored(self.seq, self.mode);
         let mut fused = vec![Pose::missing(); self.seq.people];
-        let new = !self.visited.contains(&camera);
+        let (at, new) = next_view(self.seq, self.at, self.current, camera, self.visited);
+        let fr = self.seq.instant(at);
         for p in people.clone() {
             let mut v = self.views[p].clone();
             if new {
-                v.push(self.seq.matched_pose(self.freeze, camera, p));
+                v.push(self.seq.matched_pose(&fr, camera, p));
             }
             fused[p] = fuse(self.previous[p].as_ref(), &v);
         }
-        errors(self.seq, self.freeze, &fused, people).0
+        errors(&fr, &fused, people).0
+    }
+}
+
+/// The instant of the view at `next` after one at `at` from camera `current`, and
+/// whether it is a new image: in real time always (a later frame), in a time-freeze
+/// unless the camera was visited.
+fn next_view(
+    seq: &ActiveSequence,
+    at: At,
+    current: usize,
+    next: usize,
+    visited: &[usize],
+) -> (At, bool) {
+    match (at, &seq.flight) {
+        (At::Frame(k), Some(f)) => (
+            At::Frame(f.frame_after(k, f.travel.seconds(current, next))),
+            true,
+        ),
+        _ => (at, !visited.contains(&next)),
     }
 }
 
@@ -379,6 +470,9 @@ pub fn play(
     let mut history = [Pose::missing(); POSE_HISTORY];
     let mut camera = seq.first_camera;
     let mut out = Vec::with_capacity(seq.freezes.len());
+    let real_time = seq.flight.as_ref().is_some_and(Flight::real_time);
+    // Real time: the frame of the current view, counted from the sequence's first.
+    let mut frame = 0;
     for f in 0..seq.freezes.len() {
         policy.start_active_view(rig, camera);
         let mut visited = vec![camera];
@@ -387,6 +481,13 @@ pub fn play(
         let mut fused = vec![Pose::missing(); n];
         let mut reward_errors = Vec::new();
         let mut new_view = true;
+        let mut travel_s = 0.0;
+        let mut at = if real_time {
+            At::Frame(frame)
+        } else {
+            At::Freeze(f)
+        };
+        let mut fr = seq.instant(at);
         let forced_stop = loop {
             let cam = *visited.last().unwrap_or(&camera);
             if new_view {
@@ -396,13 +497,13 @@ pub fn play(
                     .take(people.end)
                     .skip(people.start)
                 {
-                    v.push(seq.matched_pose(f, cam, p));
+                    v.push(seq.matched_pose(&fr, cam, p));
                 }
             }
             for p in people.clone() {
                 fused[p] = fuse(previous[p].as_ref(), &views[p]);
             }
-            let (mean, worst) = errors(seq, f, &fused, people.clone());
+            let (mean, worst) = errors(&fr, &fused, people.clone());
             reward_errors.push(match (settings.mode, settings.multi_reward) {
                 (Mode::Multi, MultiReward::Worst) => worst,
                 _ => mean,
@@ -411,7 +512,7 @@ pub fn play(
                 break true;
             }
             // The state of this view.
-            let cv = seq.view(f, cam);
+            let cv = seq.view_of(&fr, cam);
             let view = &cv.estimates[..];
             let crop = match settings.mode {
                 Mode::Multi => Some(Crop::WholeImage),
@@ -423,7 +524,7 @@ pub fn play(
             if !drawn {
                 features.fill(0.0);
             }
-            let current = seq.matched_pose(f, cam, seq.target);
+            let current = seq.matched_pose(&fr, cam, seq.target);
             let pose = (settings.mode == Mode::Single).then_some(PoseEvidence {
                 current: &current,
                 partial: &fused[seq.target],
@@ -452,7 +553,8 @@ pub fn play(
             };
             let oracle = GroundTruthOracle {
                 seq,
-                freeze: f,
+                at,
+                current: cam,
                 mode: settings.mode,
                 previous: &previous,
                 views: &views,
@@ -469,13 +571,25 @@ pub fn play(
                 Decision::Stop => break false,
                 Decision::Next(a) => {
                     let next = rig.nearest_camera(a);
-                    new_view = !visited.contains(&next);
-                    revisits.push(!new_view);
+                    revisits.push(visited.contains(&next));
+                    let next_at;
+                    (next_at, new_view) = next_view(seq, at, cam, next, &visited);
+                    if let Some(flight) = &seq.flight {
+                        travel_s += flight.travel.seconds(cam, next);
+                    }
+                    if next_at != at {
+                        at = next_at;
+                        fr = seq.instant(at);
+                    }
                     visited.push(next);
                 }
             }
         };
-        let error_mm = errors(seq, f, &fused, people.clone()).0;
+        if let At::Frame(k) = at {
+            // The next active-view starts at the frame after this one's last view.
+            frame = k + 1;
+        }
+        let error_mm = errors(&fr, &fused, people.clone()).0;
         let fused_views: usize = people
             .clone()
             .map(|p| views[p].iter().filter(|v| v.present() > 0).count())
@@ -494,6 +608,7 @@ pub fn play(
             error_mm,
             forced_stop,
             views_fused,
+            travel_s,
         });
     }
     out

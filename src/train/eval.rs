@@ -6,6 +6,10 @@
 //! Front auto (its own stop at a confidence threshold tuned on val, see
 //! [`super::tune`]), plus all cameras. Columns: mafia, ultimatum, pose, maf+ult, all. Every row plays
 //! the same active-sequences (10 active-views each) with the same first views.
+//!
+//! With a [`Flight`](super::flight::Flight) the camera travels between views: each
+//! cell also has the travel per active-view, and the fixed-k baselines are compared
+//! with the agent at equal flight time ([`super::equal_time`]).
 
 use super::env::{
     ActiveSequence, ActiveViewRecord, EnvSettings, PlaySettings, Player, SequenceSpec, play,
@@ -47,6 +51,8 @@ pub struct Cell {
     pub views: f64,
     /// Mean views fused per scored person and active-view.
     pub views_fused: f64,
+    /// Mean travel between the views of an active-view, s (0 without a flight).
+    pub travel_s: f64,
     /// Active-views scored.
     pub active_views: usize,
 }
@@ -97,6 +103,9 @@ pub struct EvalReport {
     pub rows: Vec<Row>,
     /// Error against views, all scenes.
     pub curve: Vec<CurvePoint>,
+    /// The fixed-k baselines at the agent's (auto) flight time (empty without a
+    /// flight).
+    pub equal_time: Vec<super::equal_time::EqualTime>,
     /// What was played.
     pub config: EvalConfig,
 }
@@ -107,11 +116,21 @@ impl EvalReport {
         self.rows.iter().find(|r| r.model == model)
     }
 
-    /// The table as text.
+    /// The table as text (with a flight: a travel column, s per active-view, and the
+    /// baselines at equal flight time).
     pub fn table(&self) -> String {
+        let flying = self.config.env.flight.is_some();
         let mut s = format!(
-            "{:<22} {:>6} {:>6} {:>10} {:>10} {:>10} {:>10} {:>10}\n",
-            "model", "views", "fused", COLUMNS[0], COLUMNS[1], COLUMNS[2], COLUMNS[3], COLUMNS[4]
+            "{:<22} {:>6} {:>6}{} {:>10} {:>10} {:>10} {:>10} {:>10}\n",
+            "model",
+            "views",
+            "fused",
+            if flying { "  travel" } else { "" },
+            COLUMNS[0],
+            COLUMNS[1],
+            COLUMNS[2],
+            COLUMNS[3],
+            COLUMNS[4]
         );
         for r in &self.rows {
             let all = r.all();
@@ -119,11 +138,15 @@ impl EvalReport {
                 "{:<22} {:>6.2} {:>6.2}",
                 r.model, all.views, all.views_fused
             );
+            if flying {
+                s += &format!(" {:>7.2}", all.travel_s);
+            }
             for c in &r.cells {
                 s += &format!(" {:>10.1}", c.error_mm);
             }
             s += "\n";
         }
+        s += &super::equal_time::table(&self.equal_time);
         s
     }
 }
@@ -201,7 +224,7 @@ pub fn row(
     played: &[Vec<ActiveViewRecord>],
     seeds: u64,
 ) -> Row {
-    let mut sums = [(0.0, 0.0, 0.0, 0usize); 5];
+    let mut sums = [(0.0, 0.0, 0.0, 0.0, 0usize); 5];
     let mut per_seed = vec![(0.0, 0usize); seeds as usize];
     for ((seed, seq), recs) in seqs.iter().zip(played) {
         let k = seq.spec().kind;
@@ -215,7 +238,8 @@ pub fn row(
                 sums[c].0 += r.error_mm;
                 sums[c].1 += r.views() as f64;
                 sums[c].2 += r.views_fused;
-                sums[c].3 += 1;
+                sums[c].3 += r.travel_s;
+                sums[c].4 += 1;
             }
             if let Some(s) = per_seed.get_mut(*seed as usize) {
                 s.0 += r.error_mm;
@@ -227,10 +251,11 @@ pub fn row(
         model,
         cells: sums
             .iter()
-            .map(|&(e, v, fv, n)| Cell {
+            .map(|&(e, v, fv, t, n)| Cell {
                 error_mm: e / n.max(1) as f64,
                 views: v / n.max(1) as f64,
                 views_fused: fv / n.max(1) as f64,
+                travel_s: t / n.max(1) as f64,
                 active_views: n,
             })
             .collect(),
@@ -332,6 +357,37 @@ pub fn evaluate(
             row(format!("All-cameras-{m}"), &seqs, &played, cfg.seeds)
         },
     ];
+    let mut equal_time = Vec::new();
+    if cfg.env.flight.is_some() {
+        let travel_s = rows[0].all().travel_s;
+        let all_at = |make: &(dyn Fn(usize) -> Box<dyn Policy> + Sync)| {
+            row(
+                String::new(),
+                &seqs,
+                &play_every(&seqs, rig, cfg, &ps, make),
+                cfg.seeds,
+            )
+            .all()
+        };
+        for (i, name) in [(2, "Rand"), (3, "Max-Azim"), (4, "Front"), (6, "Oracle")] {
+            let model = format!("{name}-{m}");
+            progress(&format!("{model} at equal flight time"));
+            let mut play_at = |k: usize| match i {
+                2 => all_at(&random(k)),
+                3 => all_at(&max_azim(k)),
+                4 => all_at(&front(k)),
+                _ => all_at(&oracle(k)),
+            };
+            let known = (k, rows[i].all());
+            equal_time.push(super::equal_time::at_travel(
+                &model,
+                travel_s,
+                known,
+                acfg.max_views,
+                &mut play_at,
+            ));
+        }
+    }
     let mut points = Vec::new();
     if curve {
         for k in 1..=acfg.max_views {
@@ -361,6 +417,7 @@ pub fn evaluate(
         front_auto_threshold,
         rows,
         curve: points,
+        equal_time,
         config: cfg.clone(),
     }
 }

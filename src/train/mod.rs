@@ -3,7 +3,9 @@
 //! learnability probe.
 
 pub mod env;
+pub mod equal_time;
 pub mod eval;
+pub mod flight;
 pub mod net;
 pub mod probe;
 pub mod reinforce;

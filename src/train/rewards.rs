@@ -112,6 +112,7 @@ mod tests {
             error_mm: *errors.last().unwrap(),
             forced_stop: forced,
             views_fused: errors.len() as f64,
+            travel_s: 0.0,
         }
     }
 

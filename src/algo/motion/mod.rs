@@ -13,6 +13,8 @@
 //!   keeps the orbit radius, faces the subject and keeps it centred with the gimbal;
 //!   [`NedFrame`] relates NED to the Panoptic world frame (millimetres, y down).
 //! - [`Geofence`] and [`check_speed`] are the last checks before a setpoint is sent.
+//! - [`Settle`] is when the camera counts as settled at its target; [`TravelClock`] and
+//!   [`CameraTravel`] give the loop's travel time between viewpoints.
 //!
 //! Angles follow the rig convention: with d = point - centre in world axes (y down),
 //! azimuth = atan2(d.z, d.x) in (-pi, pi] and elevation = atan2(-d.y, hypot(d.x, d.z)),
@@ -46,8 +48,10 @@ pub mod motion_error;
 pub mod ned_frame;
 pub mod orbit_planner;
 pub mod planner_io;
+pub mod settle;
 #[cfg(test)]
 mod test_fixtures;
+pub mod travel;
 
 pub use angles::Angles;
 pub use drone_orbit::{DroneSetpoint, Orbit, OrbitError};
@@ -58,3 +62,5 @@ pub use motion_error::{MotionError, PlannerFailure};
 pub use ned_frame::NedFrame;
 pub use orbit_planner::{MAX_DT_S, OrbitPlanner};
 pub use planner_io::{MotionStatus, OrbitInput, OrbitOutput, StepStatus};
+pub use settle::Settle;
+pub use travel::{CameraTravel, TravelClock};

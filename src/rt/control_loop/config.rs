@@ -63,6 +63,14 @@ pub struct LoopConfigError {
 }
 
 impl LoopConfig {
+    /// The settle tolerance of `settle_angle_rad` and `settle_rate_rad_s`.
+    pub fn settle(&self) -> crate::algo::motion::Settle {
+        crate::algo::motion::Settle {
+            angle_rad: self.settle_angle_rad,
+            rate_rad_s: self.settle_rate_rad_s,
+        }
+    }
+
     /// Checks every value.
     pub fn validate(&self) -> Result<(), LoopConfigError> {
         let err = |field, value: f64, expected| {

@@ -520,17 +520,10 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
     /// Updates the settled state from telemetry; returns when the camera settled.
     #[inline]
     fn update_settled(&mut self, tel: &Telemetry, now: LoopNs) -> Option<LoopNs> {
-        let at_target = tel.angles.is_some_and(|a| {
-            let d_az = (a.azimuth - self.target.azimuth + std::f64::consts::PI)
-                .rem_euclid(std::f64::consts::TAU)
-                - std::f64::consts::PI;
-            d_az.abs() < self.cfg.settle_angle_rad
-                && (a.elevation - self.target.elevation).abs() < self.cfg.settle_angle_rad
-                && tel
-                    .rates
-                    .iter()
-                    .all(|r| r.abs() < self.cfg.settle_rate_rad_s)
-        });
+        let settle = self.cfg.settle();
+        let at_target = tel
+            .angles
+            .is_some_and(|a| settle.holds(a, tel.rates, self.target));
         match &mut self.view.phase {
             Phase::Moving { settled_ns } => {
                 if at_target {
