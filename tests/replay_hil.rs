@@ -236,3 +236,81 @@ fn a_store_with_a_bad_array_is_refused_naming_the_file() {
     assert!(err.contains("confidence.npy"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The offline twin's (`eval --scene --vehicle gimbal --clock ...`) run of Max-Azim
+/// (whose views do not depend on what it sees) on the demo's scene, seed and first
+/// camera; in real time it starts at the demo's first frame.
+fn twin_of(clock: &str, start_frame: u64) -> serde_json::Value {
+    let json = temp(&format!("twin-{clock}")).with_extension("json");
+    let mut c = bin();
+    c.args(["eval", "--policy", POLICY, "--mode", "m"])
+        .args(["--scene", "ultimatum", "--scene-seed", "1"])
+        .args(["--baseline", "max-azim", "--views", "4"])
+        .args(["--vehicle", "gimbal", "--clock", clock])
+        .args(["--start-frame", &start_frame.to_string()])
+        .args(["--active-views", ACTIVE_VIEWS, "--json"])
+        .arg(&json);
+    run_ok(c);
+    let v = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let _ = std::fs::remove_file(&json);
+    v
+}
+
+fn per_active_view(v: &serde_json::Value, key: &str) -> Vec<f64> {
+    v["active_views"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a[key].as_f64().expect(key))
+        .collect()
+}
+
+#[test]
+fn gimbal_demo_and_its_offline_twin_agree_on_travel_and_error_in_both_clocks() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for clock in ["time-freeze", "real-time"] {
+        let (report, _) = demo(
+            &format!("twin-{clock}"),
+            &[
+                "--mode".as_ref(),
+                "gimbal".as_ref(),
+                "--scene".as_ref(),
+                "ultimatum".as_ref(),
+                "--seed".as_ref(),
+                "1".as_ref(),
+                "--policy".as_ref(),
+                "max-azim".as_ref(),
+                "--clock".as_ref(),
+                clock.as_ref(),
+            ],
+        );
+        let start = report["active_views"][0]["first_frame"].as_u64().unwrap();
+        let twin = twin_of(clock, if clock == "real-time" { start } else { 0 });
+        let cams = |v: &serde_json::Value| v["active_views"].as_array().unwrap().len();
+        assert_eq!(cams(&report), cams(&twin), "{clock}");
+        let (demo_t, twin_t) = (
+            per_active_view(&report, "travel_s"),
+            per_active_view(&twin, "travel_s"),
+        );
+        let (demo_e, twin_e) = (errors(&report), errors(&twin));
+        eprintln!(
+            "{clock}: travel demo {demo_t:?} twin {twin_t:?}; error demo {demo_e:?} twin {twin_e:?}"
+        );
+        for k in 0..demo_t.len() {
+            // The demo's gimbal lags its setpoints (30 ms servo lag) and reports its
+            // attitude at 10 Hz, so it settles later than the twin's ideal vehicle.
+            assert!(
+                (demo_t[k] - twin_t[k]).abs() <= 0.02 * twin_t[k] + 0.15,
+                "{clock} active-view {k}: travel demo {} s, twin {} s",
+                demo_t[k],
+                twin_t[k]
+            );
+            assert!(
+                (demo_e[k] - twin_e[k]).abs() <= 0.02 * twin_e[k],
+                "{clock} active-view {k}: error demo {} mm, twin {} mm",
+                demo_e[k],
+                twin_e[k]
+            );
+        }
+    }
+}

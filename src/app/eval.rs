@@ -75,6 +75,17 @@ pub struct EvalArgs {
     /// The agent's seed in the `--scene` run (the demo's `[policy] seed`).
     #[arg(long, default_value_t = 0)]
     pub policy_seed: u64,
+    /// Fly this policy in the `--scene` / `--store` run instead of `--policy`'s agent,
+    /// as `demo --policy` does (the table plays every baseline).
+    #[arg(long, value_enum)]
+    pub baseline: Option<crate::app::config::PolicyKind>,
+    /// Views per active-view of a fixed-k `--baseline` (the demo's `--views`).
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=16))]
+    pub views: u32,
+    /// Real time: the scene frame the `--scene` run starts at (to replay a demo, the
+    /// `first_frame` of its first active-view).
+    #[arg(long, default_value_t = 0)]
+    pub start_frame: u64,
     /// Like `--scene`, but replaying this Panoptic replay store (the directory with
     /// store.toml), as `demo --store` does.
     #[arg(long, conflicts_with = "scene")]
@@ -115,6 +126,11 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     }
     if args.scene.is_some() || args.store.is_some() || args.skeletons.skeletons.is_some() {
         return run_scene(args, agent, &rig);
+    }
+    if args.baseline.is_some() || args.start_frame > 0 {
+        bail!(
+            "--baseline and --start-frame are for a --scene or --store run: the table plays every baseline"
+        );
     }
     let thresholds = match &args.front_thresholds {
         Some(path) => crate::app::tune::FrontAutoFile::load(path)?,
@@ -284,6 +300,8 @@ pub enum ReplayedWorld {
 pub struct SceneReport {
     /// The policy file.
     pub policy: PathBuf,
+    /// The policy flown: the file's agent, or `--baseline`.
+    pub policy_name: String,
     /// What was replayed.
     pub world: ReplayedWorld,
     /// The vehicle flown (an ideal one: it follows every setpoint exactly).
@@ -318,10 +336,11 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
         .unwrap_or(crate::app::config::VehicleKind::Gimbal);
     let mut cfg = args.flight.controller_config(vehicle, rig)?;
     cfg.control.max_views = cfg.control.max_views.min(agent.config().max_views);
-    let cam_cfg = CameraConfig {
+    let mut cam_cfg = CameraConfig {
         mode: args.flight.clock,
         ..CameraConfig::default()
     };
+    cam_cfg.start_s += args.start_frame as f64 / cam_cfg.fps;
     let recording = args.skeletons.recording()?;
     let mut world = ReplayedWorld::Synthetic {
         scene: kind,
@@ -363,12 +382,22 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
     let planner =
         crate::algo::motion::OrbitPlanner::new(crate::app::flight::orbit_limits(&cfg, rig), start)?;
     let first = crate::app::flight::first_camera(args.policy_seed, args.scene_seed, rig);
+    let policy: Box<dyn crate::algo::policy::Policy> = match args.baseline {
+        None | Some(crate::app::config::PolicyKind::PoseDrl) => Box::new(agent),
+        Some(kind) => {
+            cfg.policy.kind = kind;
+            cfg.policy.views = args.views as usize;
+            cfg.policy.seed = args.policy_seed;
+            crate::app::flight::build_policy(&cfg, rig)?.0
+        }
+    };
+    let policy_name = policy.name().to_string();
     let run = crate::sim::headless::run(
         rig,
         camera,
         cam_cfg.fps,
         cfg.control.clone(),
-        agent,
+        policy,
         planner,
         start,
         first,
@@ -394,6 +423,7 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
     let n_views = active_views.len().max(1) as f64;
     let report = SceneReport {
         policy: args.policy.clone(),
+        policy_name,
         world,
         vehicle,
         clock: args.flight.clock,

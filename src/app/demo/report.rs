@@ -22,6 +22,8 @@ use std::time::Duration;
 pub struct ActiveViewRecord {
     /// Active-view index.
     pub index: u64,
+    /// Scene frame of its first view.
+    pub first_frame: u64,
     /// Scene frame it is scored at: its last view's (in a time-freeze, every view's).
     pub frame: u64,
     /// Scene time, s.
@@ -155,6 +157,7 @@ impl EvaluatorTotals {
 fn record_of(f: &FusedEstimate, gt: &GroundTruth, cycle_p99_us: f64) -> ActiveViewRecord {
     ActiveViewRecord {
         index: f.active_view,
+        first_frame: f.frame,
         frame: f.last_frame,
         scene_time_s: gt.scene_time_s,
         views: f.views,
