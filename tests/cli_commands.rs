@@ -292,6 +292,99 @@ fn train_writes_a_policy_that_eval_scores_against_every_baseline() {
     );
 }
 
+/// `eval --vehicle ... --clock ...` on the shipped S policy, tiny: its report.
+fn flown_eval(s: &Scratch, tag: &str, flight: &[&str]) -> Value {
+    let policy = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/pose-drl-s.safetensors");
+    let json = s.path(&format!("{tag}.json"));
+    let text = success(
+        active_pose()
+            .args(TINY_EVAL_S)
+            .args(["--no-curve", "--policy"])
+            .arg(&policy)
+            .args(flight)
+            .arg("--json")
+            .arg(&json),
+    );
+    if !flight.is_empty() {
+        assert!(
+            text.contains("travel") && text.contains("flight time"),
+            "{text}"
+        );
+    }
+    serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
+}
+
+/// The `all` cell of a row.
+fn all_cell<'a>(report: &'a Value, model: &str) -> &'a Value {
+    let rows = report["rows"].as_array().unwrap();
+    let row = rows.iter().find(|r| r["model"] == model).unwrap();
+    &row["cells"][4]
+}
+
+#[test]
+fn eval_flies_the_camera_and_compares_the_baselines_at_the_agents_flight_time() {
+    let s = Scratch::new("eval-flight");
+    let teleport = flown_eval(&s, "teleport", &[]);
+    let frozen = flown_eval(&s, "frozen", &["--vehicle", "gimbal"]);
+    let drone = flown_eval(&s, "drone", &["--vehicle", "drone", "--clock", "real-time"]);
+    // In a time-freeze the flight changes nothing but the travel.
+    for model in ["Pose-DRL-S auto", "Rand-S", "Oracle-S"] {
+        let (t, f) = (all_cell(&teleport, model), all_cell(&frozen, model));
+        assert_eq!(t["error_mm"], f["error_mm"], "{model}");
+        assert_eq!(t["travel_s"], 0.0, "{model}");
+    }
+    let k = teleport["k"].as_u64().unwrap();
+    for r in [&frozen, &drone] {
+        let rand = all_cell(r, "Rand-S")["travel_s"].as_f64().unwrap();
+        assert!(k == 1 || rand > 0.2, "{rand} s at k = {k}");
+        let equal = r["equal_time"].as_array().unwrap();
+        assert_eq!(equal.len(), 4, "{r}");
+        let agent = all_cell(r, "Pose-DRL-S auto")["travel_s"].as_f64().unwrap();
+        for e in equal {
+            assert_eq!(e["travel_s"].as_f64().unwrap(), agent, "{e}");
+            let [lo, hi] = [&e["bracket"][0], &e["bracket"][1]];
+            let (t_lo, t_hi) = (lo[1].as_f64().unwrap(), hi[1].as_f64().unwrap());
+            assert!(
+                e["beyond_most_views"] == true || (t_lo <= agent && agent <= t_hi),
+                "{e}"
+            );
+        }
+    }
+    // The drone is slower than the gimbal (its angle rates are capped by its speed).
+    let per_view = |r: &Value| {
+        let c = all_cell(r, "Max-Azim-S");
+        c["travel_s"].as_f64().unwrap() / (c["views"].as_f64().unwrap() - 1.0).max(1.0)
+    };
+    assert!(per_view(&drone) > per_view(&frozen), "{drone}");
+    assert_eq!(drone["config"]["env"]["flight"]["clock"], "real-time");
+    // Inputs that cannot fly are refused by name.
+    let policy = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/pose-drl-s.safetensors");
+    let refused = |extra: &[&str]| {
+        failure(
+            active_pose()
+                .args(TINY_EVAL_S)
+                .arg("--policy")
+                .arg(&policy)
+                .args(extra),
+        )
+    };
+    let err = refused(&["--clock", "real-time"]);
+    assert_mentions(&err, &["--clock real-time", "--vehicle"]);
+    let gimbal_toml = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gimbal.toml");
+    let err = refused(&[
+        "--vehicle",
+        "drone",
+        "--config",
+        gimbal_toml.to_str().unwrap(),
+    ]);
+    assert_mentions(
+        &err,
+        &["[motion] vehicle = \"gimbal\"", "--vehicle is drone"],
+    );
+    let err = refused(&["--baseline", "max-azim"]);
+    assert_mentions(&err, &["--baseline", "--scene"]);
+}
+
 #[test]
 fn train_bench_reports_throughput_against_the_fma_peak() {
     let text = success(active_pose().args([

@@ -214,3 +214,61 @@ fn front_auto_in_the_loop_stops_on_the_views_detector_confidence() {
         assert_eq!(e.views, LoopConfig::default().max_views as u32);
     }
 }
+
+/// The offline table's travel between rig cameras ([`CameraTravel`]) is what the loop
+/// flies: for every move of a headless flight, within one cycle (a move starts where
+/// the camera settled, not exactly at rest), and in real time the scene moves on.
+#[test]
+fn the_tables_travel_times_are_the_loops() {
+    use active_pose::algo::motion::{CameraTravel, TravelClock};
+    use active_pose::sim::virtual_camera::ClockMode;
+    let rig = Rig::panoptic_hd();
+    let start = rig.angles(5);
+    let limits = *planner(&rig, start).limits();
+    let loop_cfg = LoopConfig::default();
+    let period = 1.0 / loop_cfg.rate_hz;
+    let mut clock = TravelClock::new(limits, period, loop_cfg.settle()).unwrap();
+    let table = CameraTravel::of_rig(&rig, &mut clock).unwrap();
+    for mode in [ClockMode::TimeFreeze, ClockMode::RealTime] {
+        let scene = Scene::generate(SceneKind::Mafia, Split::Test, 2, &rig);
+        let est = Estimator::new(&scene, EstimatorParams::default());
+        let cfg = CameraConfig {
+            mode,
+            ..CameraConfig::default()
+        };
+        let camera = VirtualCamera::new(rig.clone(), scene, est, &cfg);
+        let run = headless::run(
+            &rig,
+            camera,
+            cfg.fps,
+            loop_cfg.clone(),
+            RandomPolicy::new(5, 7),
+            planner(&rig, start),
+            start,
+            5,
+            4,
+        );
+        assert_eq!(run.estimates.len(), 4, "{:?}", run.counters);
+        let mut last_frame = 0;
+        for (e, gt) in &run.estimates {
+            let cams = &e.view_cameras[..e.views as usize];
+            let moves = cams.len() - 1;
+            let expected: f64 = cams
+                .windows(2)
+                .map(|w| table.seconds(w[0] as usize, w[1] as usize))
+                .sum();
+            let flown = e.travel_ns as f64 * 1e-9;
+            assert!(
+                (flown - expected).abs() <= moves as f64 * period + 1e-6,
+                "{mode:?} {cams:?}: loop {flown} s, table {expected} s"
+            );
+            assert_eq!(gt.frame, e.last_frame, "scored at its last view");
+            if mode == ClockMode::RealTime {
+                // At 30 fps the scene moved on by at least the travel.
+                assert!(e.last_frame as f64 >= e.frame as f64 + 30.0 * expected - 1.0);
+                assert!(e.frame > last_frame || last_frame == 0);
+            }
+            last_frame = e.last_frame;
+        }
+    }
+}

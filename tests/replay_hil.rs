@@ -239,7 +239,7 @@ fn a_store_with_a_bad_array_is_refused_naming_the_file() {
 
 /// The offline twin's (`eval --scene --vehicle gimbal --clock ...`) run of Max-Azim
 /// (whose views do not depend on what it sees) on the demo's scene, seed and first
-/// camera; in real time it starts at the demo's first frame.
+/// camera, its scene started `start_frame` frames later.
 fn twin_of(clock: &str, start_frame: u64) -> serde_json::Value {
     let json = temp(&format!("twin-{clock}")).with_extension("json");
     let mut c = bin();
@@ -284,8 +284,13 @@ fn gimbal_demo_and_its_offline_twin_agree_on_travel_and_error_in_both_clocks() {
                 clock.as_ref(),
             ],
         );
-        let start = report["active_views"][0]["first_frame"].as_u64().unwrap();
-        let twin = twin_of(clock, if clock == "real-time" { start } else { 0 });
+        // In real time the demo's scene started when firmware-sim did, before the
+        // start-up handshake: the twin starts its scene as much later.
+        let first = |v: &serde_json::Value| v["active_views"][0]["first_frame"].as_u64().unwrap();
+        let mut twin = twin_of(clock, 0);
+        if clock == "real-time" {
+            twin = twin_of(clock, first(&report).saturating_sub(first(&twin)));
+        }
         let cams = |v: &serde_json::Value| v["active_views"].as_array().unwrap().len();
         assert_eq!(cams(&report), cams(&twin), "{clock}");
         let (demo_t, twin_t) = (
@@ -299,8 +304,9 @@ fn gimbal_demo_and_its_offline_twin_agree_on_travel_and_error_in_both_clocks() {
         for k in 0..demo_t.len() {
             // The demo's gimbal lags its setpoints (30 ms servo lag) and reports its
             // attitude at 10 Hz, so it settles later than the twin's ideal vehicle.
+            let moves = report["active_views"][k]["views"].as_f64().unwrap() - 1.0;
             assert!(
-                (demo_t[k] - twin_t[k]).abs() <= 0.02 * twin_t[k] + 0.15,
+                demo_t[k] >= twin_t[k] - 1e-6 && demo_t[k] <= twin_t[k] + 0.5 * moves,
                 "{clock} active-view {k}: travel demo {} s, twin {} s",
                 demo_t[k],
                 twin_t[k]

@@ -82,8 +82,8 @@ pub struct EvalArgs {
     /// Views per active-view of a fixed-k `--baseline` (the demo's `--views`).
     #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=16))]
     pub views: u32,
-    /// Real time: the scene frame the `--scene` run starts at (to replay a demo, the
-    /// `first_frame` of its first active-view).
+    /// Real time: start the `--scene` run's scene this many frames later (to replay a
+    /// demo: its first active-view's `first_frame` less the run's own).
     #[arg(long, default_value_t = 0)]
     pub start_frame: u64,
     /// Like `--scene`, but replaying this Panoptic replay store (the directory with
@@ -257,6 +257,8 @@ fn clock_name(c: ClockMode) -> &'static str {
 pub struct SceneActiveView {
     /// Active-view index.
     pub index: u64,
+    /// Scene frame of its first view.
+    pub first_frame: u64,
     /// Scene frame it is scored at: its last view's.
     pub frame: u64,
     /// Scene time of that frame, s.
@@ -408,6 +410,7 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
         .iter()
         .map(|(e, gt)| SceneActiveView {
             index: e.active_view,
+            first_frame: e.frame,
             frame: e.last_frame,
             scene_time_s: gt.scene_time_s,
             cameras: e.view_cameras[..e.views as usize].to_vec(),
