@@ -268,6 +268,7 @@ fn per_active_view(v: &serde_json::Value, key: &str) -> Vec<f64> {
 #[test]
 fn gimbal_demo_and_its_offline_twin_agree_on_travel_and_error_in_both_clocks() {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut means = Vec::new();
     for clock in ["time-freeze", "real-time"] {
         let (report, _) = demo(
             &format!("twin-{clock}"),
@@ -298,25 +299,58 @@ fn gimbal_demo_and_its_offline_twin_agree_on_travel_and_error_in_both_clocks() {
             per_active_view(&twin, "travel_s"),
         );
         let (demo_e, twin_e) = (errors(&report), errors(&twin));
-        eprintln!(
-            "{clock}: travel demo {demo_t:?} twin {twin_t:?}; error demo {demo_e:?} twin {twin_e:?}"
+        let (demo_s, twin_s) = (
+            per_active_view(&report, "scene_time_s"),
+            per_active_view(&twin, "scene_time_s"),
         );
+        eprintln!(
+            "{clock}: travel demo {demo_t:?} twin {twin_t:?}; error demo {demo_e:?} twin {twin_e:?}; scene time demo {demo_s:?} twin {twin_s:?}"
+        );
+        let cameras = |v: &serde_json::Value| v["active_views"].clone();
+        let mut moves_so_far = 0.0;
         for k in 0..demo_t.len() {
+            assert_eq!(
+                cameras(&report)[k]["cameras"],
+                cameras(&twin)[k]["cameras"],
+                "{clock}: the same views"
+            );
             // The demo's gimbal lags its setpoints (30 ms servo lag) and reports its
-            // attitude at 10 Hz, so it settles later than the twin's ideal vehicle.
+            // attitude at 10 Hz, so it settles later than the twin's ideal vehicle:
+            // measured 0.11-0.13 s per move.
             let moves = report["active_views"][k]["views"].as_f64().unwrap() - 1.0;
+            moves_so_far += moves;
             assert!(
-                demo_t[k] >= twin_t[k] - 1e-6 && demo_t[k] <= twin_t[k] + 0.5 * moves,
+                demo_t[k] >= twin_t[k] - 1e-6 && demo_t[k] <= twin_t[k] + 0.15 * moves,
                 "{clock} active-view {k}: travel demo {} s, twin {} s",
                 demo_t[k],
                 twin_t[k]
             );
+            if clock == "time-freeze" {
+                assert!(
+                    (demo_e[k] - twin_e[k]).abs() <= 0.02 * twin_e[k],
+                    "{clock} active-view {k}: error demo {} mm, twin {} mm",
+                    demo_e[k],
+                    twin_e[k]
+                );
+                continue;
+            }
+            // Real time: the demo's views are that much later in the scene (and its
+            // worker's decisions take a few cycles): measured 0.15 s per move so far.
+            let late = demo_s[k] - twin_s[k];
             assert!(
-                (demo_e[k] - twin_e[k]).abs() <= 0.02 * twin_e[k],
-                "{clock} active-view {k}: error demo {} mm, twin {} mm",
-                demo_e[k],
-                twin_e[k]
+                late >= -0.05 && late <= 0.25 * moves_so_far,
+                "{clock} active-view {k}: last view {late} s later in the demo"
             );
         }
+        let mean = |e: &[f64]| e.iter().sum::<f64>() / e.len() as f64;
+        means.push((mean(&demo_e), mean(&twin_e)));
     }
+    // The scene moving on costs both of them accuracy. The people have moved on by
+    // those 0.15 s per move, and the instants of the demo's views depend on how its
+    // processes were scheduled: three real-time demo runs of this scene erred 111,
+    // 118 and 129 mm in the second active-view. Measured: the demo's mean 14-15% above
+    // the twin's, so the mean is bounded, not equal.
+    let [(demo_frozen, twin_frozen), (demo_rt, twin_rt)] = [means[0], means[1]];
+    assert!(demo_rt > demo_frozen && twin_rt > twin_frozen, "{means:?}");
+    assert!((demo_rt - twin_rt).abs() <= 0.25 * twin_rt, "{means:?}");
 }
