@@ -215,9 +215,11 @@ fn front_auto_in_the_loop_stops_on_the_views_detector_confidence() {
     }
 }
 
-/// The offline table's travel between rig cameras ([`CameraTravel`]) is what the loop
-/// flies: for every move of a headless flight, within one cycle (a move starts where
-/// the camera settled, not exactly at rest), and in real time the scene moves on.
+/// The offline table's travel between rig cameras ([`CameraTravel`], rest to rest) is
+/// what the loop flies, for every move of a headless flight, within three cycles per
+/// move: the loop's next move starts as soon as the camera is settled, still braking,
+/// which costs or saves a cycle or two (measured -0.03 to +0.02 s per move). In real
+/// time the scene moves on meanwhile.
 #[test]
 fn the_tables_travel_times_are_the_loops() {
     use active_pose::algo::motion::{CameraTravel, TravelClock};
@@ -259,13 +261,13 @@ fn the_tables_travel_times_are_the_loops() {
                 .sum();
             let flown = e.travel_ns as f64 * 1e-9;
             assert!(
-                (flown - expected).abs() <= moves as f64 * period + 1e-6,
+                (flown - expected).abs() <= 3.0 * moves as f64 * period + 1e-6,
                 "{mode:?} {cams:?}: loop {flown} s, table {expected} s"
             );
             assert_eq!(gt.frame, e.last_frame, "scored at its last view");
             if mode == ClockMode::RealTime {
-                // At 30 fps the scene moved on by at least the travel.
-                assert!(e.last_frame as f64 >= e.frame as f64 + 30.0 * expected - 1.0);
+                // At 30 fps the scene moved on by at least the loop's travel.
+                assert!(e.last_frame as f64 >= e.frame as f64 + 30.0 * flown - 1.0);
                 assert!(e.frame > last_frame || last_frame == 0);
             }
             last_frame = e.last_frame;
