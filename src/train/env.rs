@@ -259,6 +259,7 @@ impl ActiveSequence {
                     t,
                 )))
             }
+            // Frames are played only with a flight.
             (At::Frame(_), None) => Instant::Freeze(&self.freezes[0]),
         }
     }
