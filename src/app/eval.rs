@@ -337,7 +337,12 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
         .vehicle
         .unwrap_or(crate::app::config::VehicleKind::Gimbal);
     let mut cfg = args.flight.controller_config(vehicle, rig)?;
-    cfg.control.max_views = cfg.control.max_views.min(agent.config().max_views);
+    let flies_agent = args
+        .baseline
+        .is_none_or(|k| k == crate::app::config::PolicyKind::PoseDrl);
+    if flies_agent {
+        cfg.control.max_views = cfg.control.max_views.min(agent.config().max_views);
+    }
     let mut cam_cfg = CameraConfig {
         mode: args.flight.clock,
         ..CameraConfig::default()
@@ -385,13 +390,13 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
         crate::algo::motion::OrbitPlanner::new(crate::app::flight::orbit_limits(&cfg, rig), start)?;
     let first = crate::app::flight::first_camera(args.policy_seed, args.scene_seed, rig);
     let policy: Box<dyn crate::algo::policy::Policy> = match args.baseline {
-        None | Some(crate::app::config::PolicyKind::PoseDrl) => Box::new(agent),
-        Some(kind) => {
+        Some(kind) if !flies_agent => {
             cfg.policy.kind = kind;
             cfg.policy.views = args.views as usize;
             cfg.policy.seed = args.policy_seed;
             crate::app::flight::build_policy(&cfg, rig)?.0
         }
+        _ => Box::new(agent),
     };
     let policy_name = policy.name().to_string();
     let run = crate::sim::headless::run(
