@@ -347,10 +347,10 @@ fn gimbal_demo_and_its_offline_twin_agree_on_travel_and_error_in_both_clocks() {
     }
     // The scene moving on costs both of them accuracy. The people have moved on by
     // those 0.15 s per move, and the instants of the demo's views depend on how its
-    // processes were scheduled: three real-time demo runs of this scene erred 111,
-    // 118 and 129 mm in the second active-view. Measured: the demo's mean 14-15% above
-    // the twin's, so the mean is bounded, not equal.
+    // processes were scheduled: four real-time demo runs of this scene erred 109-129
+    // mm in the second active-view, and their means were 3-23% above the twin's. So
+    // the mean is bounded, not equal.
     let [(demo_frozen, twin_frozen), (demo_rt, twin_rt)] = [means[0], means[1]];
     assert!(demo_rt > demo_frozen && twin_rt > twin_frozen, "{means:?}");
-    assert!((demo_rt - twin_rt).abs() <= 0.25 * twin_rt, "{means:?}");
+    assert!((demo_rt - twin_rt).abs() <= 0.3 * twin_rt, "{means:?}");
 }
