@@ -239,3 +239,121 @@ fn a_store_with_a_bad_array_is_refused_naming_the_file() {
     assert!(err.contains("confidence.npy"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The offline twin's (`eval --scene --vehicle gimbal --clock ...`) run of Max-Azim
+/// (whose views do not depend on what it sees) on the demo's scene, seed and first
+/// camera, its scene started `start_frame` frames later.
+fn twin_of(clock: &str, start_frame: u64) -> serde_json::Value {
+    let json = temp(&format!("twin-{clock}")).with_extension("json");
+    let mut c = bin();
+    c.args(["eval", "--policy", POLICY, "--mode", "m"])
+        .args(["--scene", "ultimatum", "--scene-seed", "1"])
+        .args(["--baseline", "max-azim", "--views", "4"])
+        .args(["--vehicle", "gimbal", "--clock", clock])
+        .args(["--start-frame", &start_frame.to_string()])
+        .args(["--active-views", ACTIVE_VIEWS, "--json"])
+        .arg(&json);
+    run_ok(c);
+    let v = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let _ = std::fs::remove_file(&json);
+    v
+}
+
+fn per_active_view(v: &serde_json::Value, key: &str) -> Vec<f64> {
+    v["active_views"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a[key].as_f64().expect(key))
+        .collect()
+}
+
+#[test]
+fn gimbal_demo_and_its_offline_twin_agree_on_travel_and_error_in_both_clocks() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut means = Vec::new();
+    for clock in ["time-freeze", "real-time"] {
+        let (report, _) = demo(
+            &format!("twin-{clock}"),
+            &[
+                "--mode".as_ref(),
+                "gimbal".as_ref(),
+                "--scene".as_ref(),
+                "ultimatum".as_ref(),
+                "--seed".as_ref(),
+                "1".as_ref(),
+                "--policy".as_ref(),
+                "max-azim".as_ref(),
+                "--clock".as_ref(),
+                clock.as_ref(),
+            ],
+        );
+        // In real time the demo's scene started when firmware-sim did, before the
+        // start-up handshake: the twin starts its scene as much later.
+        let first = |v: &serde_json::Value| v["active_views"][0]["first_frame"].as_u64().unwrap();
+        let mut twin = twin_of(clock, 0);
+        if clock == "real-time" {
+            twin = twin_of(clock, first(&report).saturating_sub(first(&twin)));
+        }
+        let cams = |v: &serde_json::Value| v["active_views"].as_array().unwrap().len();
+        assert_eq!(cams(&report), cams(&twin), "{clock}");
+        let (demo_t, twin_t) = (
+            per_active_view(&report, "travel_s"),
+            per_active_view(&twin, "travel_s"),
+        );
+        let (demo_e, twin_e) = (errors(&report), errors(&twin));
+        let (demo_s, twin_s) = (
+            per_active_view(&report, "scene_time_s"),
+            per_active_view(&twin, "scene_time_s"),
+        );
+        eprintln!(
+            "{clock}: travel demo {demo_t:?} twin {twin_t:?}; error demo {demo_e:?} twin {twin_e:?}; scene time demo {demo_s:?} twin {twin_s:?}"
+        );
+        let cameras = |v: &serde_json::Value| v["active_views"].clone();
+        let mut moves_so_far = 0.0;
+        for k in 0..demo_t.len() {
+            assert_eq!(
+                cameras(&report)[k]["cameras"],
+                cameras(&twin)[k]["cameras"],
+                "{clock}: the same views"
+            );
+            // The demo's gimbal lags its setpoints (30 ms servo lag) and reports its
+            // attitude at 10 Hz, so it settles later than the twin's ideal vehicle:
+            // measured 0.11-0.13 s per move.
+            let moves = report["active_views"][k]["views"].as_f64().unwrap() - 1.0;
+            moves_so_far += moves;
+            assert!(
+                demo_t[k] >= twin_t[k] - 1e-6 && demo_t[k] <= twin_t[k] + 0.15 * moves,
+                "{clock} active-view {k}: travel demo {} s, twin {} s",
+                demo_t[k],
+                twin_t[k]
+            );
+            if clock == "time-freeze" {
+                assert!(
+                    (demo_e[k] - twin_e[k]).abs() <= 0.02 * twin_e[k],
+                    "{clock} active-view {k}: error demo {} mm, twin {} mm",
+                    demo_e[k],
+                    twin_e[k]
+                );
+                continue;
+            }
+            // Real time: the demo's views are that much later in the scene (and its
+            // worker's decisions take a few cycles): measured 0.15 s per move so far.
+            let late = demo_s[k] - twin_s[k];
+            assert!(
+                late >= -0.05 && late <= 0.25 * moves_so_far,
+                "{clock} active-view {k}: last view {late} s later in the demo"
+            );
+        }
+        let mean = |e: &[f64]| e.iter().sum::<f64>() / e.len() as f64;
+        means.push((mean(&demo_e), mean(&twin_e)));
+    }
+    // The scene moving on costs both of them accuracy. The people have moved on by
+    // those 0.15 s per move, and the instants of the demo's views depend on how its
+    // processes were scheduled: four real-time demo runs of this scene erred 109-129
+    // mm in the second active-view, and their means were 3-23% above the twin's. So
+    // the mean is bounded, not equal.
+    let [(demo_frozen, twin_frozen), (demo_rt, twin_rt)] = [means[0], means[1]];
+    assert!(demo_rt > demo_frozen && twin_rt > twin_frozen, "{means:?}");
+    assert!((demo_rt - twin_rt).abs() <= 0.3 * twin_rt, "{means:?}");
+}
