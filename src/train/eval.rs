@@ -396,18 +396,19 @@ pub fn evaluate(
             row(format!("All-cameras-{m}"), &seqs, &played, cfg.seeds)
         },
     ];
+    // The `all` cell of a policy played on every sequence.
+    let all_at = |make: &(dyn Fn(usize) -> Box<dyn Policy> + Sync)| {
+        row(
+            String::new(),
+            &seqs,
+            &play_every(&seqs, rig, cfg, &ps, make),
+            cfg.seeds,
+        )
+        .all()
+    };
     let mut equal_time = Vec::new();
     if cfg.env.flight.is_some() {
         let travel_s = rows[0].all().travel_s;
-        let all_at = |make: &(dyn Fn(usize) -> Box<dyn Policy> + Sync)| {
-            row(
-                String::new(),
-                &seqs,
-                &play_every(&seqs, rig, cfg, &ps, make),
-                cfg.seeds,
-            )
-            .all()
-        };
         for (i, name) in [(2, "Rand"), (3, "Max-Azim"), (4, "Front"), (6, "Oracle")] {
             let model = format!("{name}-{m}");
             progress(&format!("{model} at equal flight time"));
@@ -431,16 +432,7 @@ pub fn evaluate(
     if curve {
         for k in 1..=acfg.max_views {
             progress(&format!("curve k={k}"));
-            let e = |make: &(dyn Fn(usize) -> Box<dyn Policy> + Sync)| {
-                row(
-                    String::new(),
-                    &seqs,
-                    &play_every(&seqs, rig, cfg, &ps, make),
-                    cfg.seeds,
-                )
-                .all()
-                .error_mm
-            };
+            let e = |make: &(dyn Fn(usize) -> Box<dyn Policy> + Sync)| all_at(make).error_mm;
             points.push(CurvePoint {
                 k,
                 agent_mm: e(&agent_with(Acting::Fixed { views: k })),
