@@ -15,6 +15,23 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 /// before `use_numa_nodes`, 16, which `libmimalloc-sys` names).
 const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
 
+/// mimalloc's `mi_option_arena_eager_commit` (`mimalloc.h`: after `eager_commit`, 3).
+const MI_OPTION_ARENA_EAGER_COMMIT: libmimalloc_sys::mi_option_t = 4;
+
+/// Runs before `main` and before the Rust runtime's first allocation (an `.init_array`
+/// entry, as a C constructor), when mimalloc reserves its first arena: reserved address
+/// space is committed only when used, so that `mlockall` at the control loop's start
+/// locks what the process uses, not the whole 1 GiB arena (seconds of page faults
+/// that starve a drone of setpoints, and a controller resident at 1 GiB).
+extern "C" fn set_allocator_options() {
+    // SAFETY: sets a process-wide allocator option; any value is valid for it.
+    unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_ARENA_EAGER_COMMIT, 0) };
+}
+
+#[used]
+#[unsafe(link_section = ".init_array")]
+static SET_ALLOCATOR_OPTIONS: extern "C" fn() = set_allocator_options;
+
 fn main() -> ExitCode {
     // candle's element-wise ops run on a pool of its own whose idle threads spin, beside
     // the trainer's rayon pool that already spreads the work over the cores (conv

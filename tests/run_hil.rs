@@ -408,6 +408,18 @@ fn run_brings_the_drone_back_to_offboard_after_a_stall_put_it_in_hold() {
     let offboard = (px4::MAIN_MODE_OFFBOARD, 0);
     let hold = (px4::MAIN_MODE_AUTO, px4::SUB_MODE_AUTO_LOITER);
     watcher.wait_for_mode(offboard, "the drone in offboard under the loop");
+    // Memory locked at the loop's start is what the controller uses: the allocator's
+    // reserved address space is not committed (and so not made resident) by mlockall.
+    let status = std::fs::read_to_string(format!("/proc/{}/status", controller.id())).unwrap();
+    let resident_kib: u64 = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap();
+    assert!(
+        resident_kib < 256 * 1024,
+        "the controller holds {resident_kib} KiB resident"
+    );
     // SAFETY: kill(2) on our own child's pid.
     unsafe { libc::kill(controller.id() as libc::pid_t, libc::SIGSTOP) };
     watcher.wait_for_mode(hold, "the offboard-loss failsafe to hold the drone");

@@ -69,8 +69,8 @@ impl VehicleIo for FlightVehicle {
 
 /// Connects to the vehicle of `cfg.motion.vehicle` over `link_cfg` and runs the start-up
 /// handshake (outside the loop): heartbeat, GIMBAL_MANAGER_INFORMATION, gimbal control,
-/// attitude, and for a drone the offboard switch. Returns the vehicle and the angles the
-/// camera starts from.
+/// attitude, and for a drone its local position ([`fly`] switches it to offboard).
+/// Returns the vehicle and the angles the camera starts from.
 pub fn connect(
     cfg: &ControllerConfig,
     link_cfg: &LinkConfig,
@@ -141,7 +141,8 @@ pub struct Flight {
 }
 
 /// Runs the control loop on `vehicle` until `stop` says so (checked between cycles),
-/// then releases gimbal control and drains the outputs. Observations and outputs use
+/// then releases gimbal control and drains the outputs. A drone is switched to offboard
+/// right before the first cycle. Observations and outputs use
 /// the iceoryx2 services under `prefix`; the first view is at rig camera `first`.
 #[allow(clippy::too_many_arguments)] // the flight's whole context, each used once
 pub fn fly(
@@ -173,13 +174,6 @@ pub fn fly(
         Some(decided),
     )?;
     let mut vehicle = vehicle;
-    if let FlightVehicle::Drone(drone) = &mut vehicle {
-        // Loading the policy took time without a setpoint stream: a vehicle whose
-        // offboard-loss timeout is shorter (1 s of its clock, 0.1 s of real time at
-        // time scale 10) has left offboard by now. Stream the start point and switch
-        // back (if allowed) before the loop starts, as at start-up.
-        enter_offboard(drone, cfg, clock, start, Duration::from_secs(20))?;
-    }
     // The send thread writes the loop's setpoints: it runs at the loop's priority.
     vehicle
         .mavlink()
@@ -208,6 +202,12 @@ pub fn fly(
         .flatten();
     if let Some(w) = &witness {
         lp.check_witness(w.probe());
+    }
+    if let FlightVehicle::Drone(drone) = lp.vehicle_mut() {
+        // Offboard last, right before the first cycle streams: start-up work (loading
+        // the policy, locking memory) sends no setpoints, and a drone in offboard
+        // would take it for a stall (PX4's offboard-loss timeout is 1 s by default).
+        enter_offboard(drone, cfg, clock, start, Duration::from_secs(20))?;
     }
     tracing::info!(
         rate_hz = cfg.control.rate_hz,
@@ -472,10 +472,8 @@ pub fn drone_orbit(cfg: &ControllerConfig, rig: &Rig) -> anyhow::Result<Orbit> {
     Ok(orbit)
 }
 
-/// Drone start-up (outside the loop): wait for the local position, stream the orbit
-/// point nearest to the drone for 1.5 s (PX4 needs a setpoint stream > 2 Hz for 1 s
-/// before it accepts offboard), switch to offboard and wait until the heartbeat shows
-/// it. Returns the vehicle and the angles the drone starts from.
+/// Drone start-up (outside the loop): wait for the local position. Returns the vehicle
+/// and the angles the drone starts from; [`fly`] switches it to offboard.
 fn drone_startup(
     gimbal: MavlinkGimbal,
     orbit: Orbit,
@@ -495,7 +493,6 @@ fn drone_startup(
         .map(|l| l.position_ned_m)
         .unwrap_or_default();
     let (start, _) = drone.orbit().angles_of([p.x, p.y, p.z]);
-    enter_offboard(&mut drone, cfg, clock, start, timeout)?;
     Ok((FlightVehicle::Drone(drone), start))
 }
 
@@ -524,6 +521,9 @@ fn enter_offboard(
             .autopilot_heartbeat
             .is_some_and(|h| h.received_ns >= t0.get() && h.is_px4_offboard());
         if offboard {
+            // The loop's offboard watch starts from this heartbeat: a loss before the
+            // first cycle is a loss.
+            drone.entered_offboard();
             return Ok(());
         }
         if now.saturating_sub(t0) > 1_500_000_000 && !asked && cfg.motion.allow_offboard {

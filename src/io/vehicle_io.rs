@@ -229,6 +229,12 @@ impl MavlinkDrone {
         self.reenter_offboard = on;
     }
 
+    /// Tells the offboard watch that a heartbeat showed the drone in offboard (at
+    /// start-up, before the loop polls): a heartbeat out of it after this is a loss.
+    pub fn entered_offboard(&mut self) {
+        self.was_offboard = true;
+    }
+
     /// Offboard losses and re-entries seen so far.
     pub fn offboard_counters(&self) -> OffboardCounters {
         self.offboard
