@@ -21,6 +21,7 @@ fn forward(c: &mut Criterion) {
             height: 23,
             width: 34,
             vector,
+            candidate: 0,
         };
         let mut net = PolicyNet::xavier(shape, 1);
         // Deterministic inputs: features in [0, 1) with zeros, vector in [-1, 1).
@@ -143,6 +144,7 @@ fn shipped(c: &mut Criterion) {
             height: 23,
             width: 34,
             vector: 92,
+            candidate: 0,
         },
     )
     .expect("the shipped M policy loads")

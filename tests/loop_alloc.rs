@@ -10,6 +10,7 @@
 //! vehicle twice in the window and sends the failsafe STATUSTEXTs on a real MAVLink
 //! link.
 
+use active_pose::algo::agent::config::Viewpoint;
 use active_pose::algo::agent::network::{PolicyNet, Precision};
 use active_pose::algo::agent::{Acting, AgentConfig, Mode, PoseDrlAgent};
 use active_pose::algo::motion::{AxisLimits, OrbitLimits, OrbitPlanner};
@@ -273,6 +274,19 @@ fn ten_thousand_cycles_with_view_canvas_pose_drl_steps_allocate_nothing() {
         count_allocations(
             pose_drl_of(cfg, &Rig::panoptic_hd(), Precision::F32),
             &format!("drl-canvases-{}", mode.letter()),
+            None,
+        );
+    }
+}
+
+#[test]
+fn ten_thousand_cycles_with_candidate_scoring_pose_drl_steps_allocate_nothing() {
+    for mode in [Mode::Single, Mode::Multi] {
+        let mut cfg = AgentConfig::paper(mode);
+        cfg.viewpoint = Viewpoint::Candidates;
+        count_allocations(
+            pose_drl_of(cfg, &Rig::panoptic_hd(), Precision::F32),
+            &format!("drl-candidates-{}", mode.letter()),
             None,
         );
     }

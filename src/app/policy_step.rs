@@ -172,6 +172,14 @@ pub fn run(args: &PolicyStepArgs) -> anyhow::Result<()> {
         bail!("this CPU cannot run the {} kernel", k.name());
     }
     let s = net.shape();
+    if s.candidate > 0 {
+        bail!(
+            "{} scores candidate cameras (agent_config viewpoint = candidates): policy-step \
+             runs policies with the angle head only, whose inputs are the feature map and \
+             the vector",
+            args.weights.display()
+        );
+    }
     let features = rows_of(
         &read_f32(&args.features)?,
         &[s.channels, s.height, s.width],

@@ -2,7 +2,7 @@
 //! train split, validated on the val split, the best weights written to `--out`.
 
 use crate::algo::agent::config::{
-    ElevationMode, Mode, PoseFrame, ReturnNorm, RewardKind, SameCamera,
+    ElevationMode, Mode, PoseFrame, ReturnNorm, RewardKind, SameCamera, Viewpoint,
 };
 use crate::algo::agent::network::Kernel;
 use crate::algo::rig::Rig;
@@ -71,6 +71,14 @@ pub struct TrainArgs {
     /// Stored in the weights.
     #[arg(long)]
     pub view_canvases: bool,
+    /// What the viewpoint action chooses: two angles (the paper's) or one of the
+    /// unvisited rig cameras, scored from each camera's encoding. Stored in the weights.
+    #[arg(long, value_enum, default_value_t = Viewpoint::Angles)]
+    pub viewpoint: Viewpoint,
+    /// Keep only weights whose greedy agent takes at most this many views per
+    /// active-view on val (on average); by default the best val score at any views.
+    #[arg(long)]
+    pub keep_views_at_most: Option<f64>,
     /// Threads of the rollouts and the gradient (default: every core).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -105,6 +113,8 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     cfg.agent.pose_frame = args.pose_frame;
     cfg.agent.same_camera = args.same_camera;
     cfg.agent.view_canvases = args.view_canvases;
+    cfg.agent.viewpoint = args.viewpoint;
+    cfg.keep_views_at_most = args.keep_views_at_most;
     cfg.agent.reward = match args.reward {
         RewardArg::Paper => RewardKind::Paper,
         RewardArg::Code => RewardKind::Code,

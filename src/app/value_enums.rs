@@ -2,7 +2,7 @@
 //! here, so that clap stays in the application layer and the core types carry no CLI
 //! attributes. Each value is named as on the command line, with its help.
 
-use crate::algo::agent::config::{Mode, PoseFrame, SameCamera};
+use crate::algo::agent::config::{Mode, PoseFrame, SameCamera, Viewpoint};
 use crate::algo::agent::network::{Kernel, Precision};
 use crate::io::mavlink::signing::SigningMode;
 use crate::sim::virtual_camera::ClockMode;
@@ -39,6 +39,11 @@ value_enum!(PoseFrame {
 value_enum!(SameCamera {
     Keep => "keep": "Keep the revisit: it adds no estimate but costs a view",
     Random => "random": "Go to a random unvisited camera instead, as Max-Azim does",
+});
+
+value_enum!(Viewpoint {
+    Angles => "angles": "Two angles relative to the current camera (von Mises draws), flown to the nearest camera (the paper's)",
+    Candidates => "candidates": "A score per unvisited rig camera from the step and the camera's encoding (its direction, how it sees the people estimated so far, what it adds to their views); softmax draws",
 });
 
 value_enum!(Precision {

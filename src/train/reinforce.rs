@@ -60,6 +60,9 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Threads playing episodes and computing the gradient.
     pub threads: usize,
+    /// Keep only weights whose greedy val views are at most this (a budget of views
+    /// per active-view); none: any.
+    pub keep_views_at_most: Option<f64>,
 }
 
 impl TrainConfig {
@@ -79,6 +82,7 @@ impl TrainConfig {
             val_scenes: 10,
             seed: 0,
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            keep_views_at_most: None,
         }
     }
 
@@ -97,6 +101,14 @@ impl TrainConfig {
         }
         if self.train_scenes == 0 || self.val_scenes == 0 || self.val_sequences == 0 {
             bail!("train_scenes, val_scenes and val_sequences must be at least 1");
+        }
+        if let Some(v) = self.keep_views_at_most
+            && !(v >= 1.0 && v <= self.agent.max_views as f64)
+        {
+            bail!(
+                "keep views at most {v}: expected 1..={} (the most views)",
+                self.agent.max_views
+            );
         }
         Ok(())
     }
@@ -428,12 +440,44 @@ impl Trainer {
             let col = |i: usize| Tensor::from_slice(&cols[i], (n, 1), dev);
             let f = Tensor::from_vec(feats, (n, s.channels, s.height, s.width), dev)?;
             let v = Tensor::from_vec(vecs, (n, s.vector), dev)?;
-            let (view, p) = self.net.forward(&f, &v)?;
-            let mu_a = view.narrow(1, 0, 1)?.affine(std::f64::consts::PI, 0.0)?;
-            let mu_e = view.narrow(1, 1, 1)?.affine(kappa, 0.0)?;
-            let va = (col(0)? - mu_a)?.cos()?.mul(&col(2)?)?;
-            let ve = (col(1)? - mu_e)?.cos()?.mul(&col(3)?)?;
-            let view_term = (va + ve)?.mul(&col(4)?)?;
+            let (log_like_view, p) = if s.candidate > 0 {
+                // log softmax(scores)[chosen] over the cameras that could be chosen.
+                let m = self.rig.len();
+                let mut cands = Vec::with_capacity(n * m * s.candidate);
+                let mut mask = Vec::with_capacity(n * m);
+                let mut chosen = Vec::with_capacity(n * m);
+                for x in chunk {
+                    let sample = &x.sample;
+                    if sample.candidates.len() != m * s.candidate || sample.allowed.len() != m {
+                        bail!("internal: a decision recorded without its candidates");
+                    }
+                    cands.extend_from_slice(&sample.candidates);
+                    mask.extend(
+                        sample
+                            .allowed
+                            .iter()
+                            .map(|&a| if a { 0.0f32 } else { -1e9 }),
+                    );
+                    chosen.extend((0..m).map(|c| f32::from(u8::from(c == sample.chosen))));
+                }
+                let cands = Tensor::from_vec(cands, (n, m, s.candidate), dev)?;
+                let (scores, p) = self.net.forward_candidates(&f, &v, &cands)?;
+                let masked = scores.add(&Tensor::from_vec(mask, (n, m), dev)?)?;
+                let log_p = candle_nn::ops::log_softmax(&masked, 1)?;
+                let picked = log_p
+                    .mul(&Tensor::from_vec(chosen, (n, m), dev)?)?
+                    .sum_keepdim(1)?;
+                (picked, p)
+            } else {
+                // The von Mises log-likelihoods, up to constants.
+                let (view, p) = self.net.forward(&f, &v)?;
+                let mu_a = view.narrow(1, 0, 1)?.affine(std::f64::consts::PI, 0.0)?;
+                let mu_e = view.narrow(1, 1, 1)?.affine(kappa, 0.0)?;
+                let va = (col(0)? - mu_a)?.cos()?.mul(&col(2)?)?;
+                let ve = (col(1)? - mu_e)?.cos()?.mul(&col(3)?)?;
+                ((va + ve)?, p)
+            };
+            let view_term = log_like_view.mul(&col(4)?)?;
             let p = p.clamp(1e-6, 1.0 - 1e-6)?;
             let c = col(6)?;
             let log_like =
@@ -528,10 +572,11 @@ impl Trainer {
             .collect()
     }
 
-    /// Validates; writes `out` when the val score is the best so far. The score is the
-    /// greedy agent's val error over the better baseline's (Random or Max-Azim) at
-    /// k = its average views rounded up: the done-when criterion of the method,
-    /// measured on val. Returns (error, views, score, whether it was the best).
+    /// Validates; writes `out` when the val score is the best so far (among
+    /// validations within `keep_views_at_most`, if set). The score is the greedy
+    /// agent's val error over the better baseline's (Random or Max-Azim) at k = its
+    /// average views rounded up: the done-when criterion of the method, measured on
+    /// val. Returns (error, views, score, whether it was kept).
     pub fn validate_and_keep(
         &mut self,
         out: &Path,
@@ -543,7 +588,8 @@ impl Trainer {
         let (e, v) = self.validate()?;
         let k = ((v - 1e-9).ceil().max(1.0) as usize).min(self.val_baseline.len());
         let score = e / self.val_baseline[k - 1].max(1e-9);
-        let best = score < self.best_val;
+        let within = self.cfg.keep_views_at_most.is_none_or(|most| v <= most);
+        let best = within && score < self.best_val;
         if best {
             self.best_val = score;
             let mut m = meta.clone();
@@ -725,6 +771,47 @@ mod tests {
                 .collect()
         };
         assert_eq!(flat(&a), flat(&b));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_candidate_scoring_agent_trains_its_scores_deterministically() {
+        let run = || {
+            let mut c = tiny(Mode::Multi);
+            c.agent.viewpoint = crate::algo::agent::config::Viewpoint::Candidates;
+            let mut t = Trainer::new(c, Rig::panoptic_hd(), None).unwrap();
+            let before = t.policy().unwrap();
+            t.step().unwrap();
+            (before, t.policy().unwrap())
+        };
+        let (a0, a1) = run();
+        let (_, b1) = run();
+        assert_eq!(
+            a1.shape().candidate,
+            crate::algo::agent::candidates::CANDIDATE_LEN
+        );
+        assert_eq!(a1.tensors(), b1.tensors(), "same seed, different weights");
+        // The per-candidate layer (view.fc2) learns, not only the stop head.
+        assert_ne!(a0.tensors()[6], a1.tensors()[6]);
+    }
+
+    #[test]
+    fn a_views_budget_keeps_only_weights_within_it() {
+        let dir = std::env::temp_dir().join(format!("ap-train-budget-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut c = tiny(Mode::Single);
+        c.keep_views_at_most = Some(0.5);
+        assert!(Trainer::new(c.clone(), Rig::panoptic_hd(), None).is_err());
+        // An untrained greedy agent takes at least one view: a budget of 1 view keeps
+        // it only if it stops at once, 8 always.
+        for (most, kept) in [(8.0, true), (1.0, false)] {
+            c.keep_views_at_most = Some(most);
+            let mut t = Trainer::new(c.clone(), Rig::panoptic_hd(), None).unwrap();
+            let out = dir.join(format!("s-{most}.safetensors"));
+            let (_, views, _, best) = t.validate_and_keep(&out, &HashMap::new()).unwrap();
+            assert_eq!(best, kept && views <= most, "budget {most}, views {views}");
+            assert_eq!(out.exists(), best);
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

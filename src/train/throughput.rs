@@ -73,6 +73,7 @@ mod tests {
             height: 23,
             width: 34,
             vector: 362,
+            candidate: 0,
         };
         assert_eq!(
             flops_per_decision(&shape),

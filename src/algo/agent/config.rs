@@ -122,6 +122,21 @@ pub enum SameCamera {
     Random,
 }
 
+/// What the viewpoint action chooses.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Viewpoint {
+    /// Paper: two angles (von Mises draws around the network's outputs), relative to
+    /// the current camera, mapped to the nearest camera.
+    #[default]
+    Angles,
+    /// A score per unvisited rig camera from the step's context and the camera's own
+    /// encoding ([`super::candidates`]: its direction, how it would see the people
+    /// estimated so far and what it would add to their views); the camera is drawn
+    /// from the softmax of the scores (the best one when greedy). Never revisits.
+    Candidates,
+}
+
 /// The agent's settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -160,6 +175,9 @@ pub struct AgentConfig {
     /// absent in older weights: off.
     #[serde(default)]
     pub view_canvases: bool,
+    /// What the viewpoint action chooses (absent in older weights: angles).
+    #[serde(default)]
+    pub viewpoint: Viewpoint,
 }
 
 impl AgentConfig {
@@ -183,6 +201,7 @@ impl AgentConfig {
             return_norm: ReturnNorm::Batch,
             same_camera: SameCamera::Keep,
             view_canvases: false,
+            viewpoint: Viewpoint::Angles,
         }
     }
 

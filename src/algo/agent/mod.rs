@@ -3,6 +3,7 @@
 //! [`Policy`](crate::algo::policy::Policy) interface. Training and evaluation live in
 //! [`crate::train`].
 
+pub mod candidates;
 pub mod config;
 pub mod network;
 pub mod pose_drl;

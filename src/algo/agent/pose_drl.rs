@@ -9,7 +9,8 @@
 //! fitted sphere. Allocation-free after [`PoseDrlAgent::new`] (unless recording for
 //! training).
 
-use super::config::{AgentConfig, ElevationMode, Mode, SameCamera};
+use super::candidates::{CANDIDATE_LEN, CandidateContext, encode_candidate};
+use super::config::{AgentConfig, ElevationMode, Mode, SameCamera, Viewpoint};
 use super::network::{NetShape, PolicyNet};
 use super::state::{DetectionMean, StateEncoder, StepFacts};
 use super::view_canvases::PeopleMemory;
@@ -54,6 +55,13 @@ pub struct StepSample {
     pub elevation: f32,
     /// The precisions it was sampled with.
     pub precision: [f32; 2],
+    /// Candidate-scoring head: every rig camera's encoding, [`CANDIDATE_LEN`] floats
+    /// each, in camera order (empty for the angle head).
+    pub candidates: Vec<f32>,
+    /// Candidate-scoring head: per rig camera, whether it could be chosen (not visited).
+    pub allowed: Vec<bool>,
+    /// Candidate-scoring head: the camera chosen (when not stopping).
+    pub chosen: usize,
 }
 
 /// The learned agent.
@@ -67,8 +75,12 @@ pub struct PoseDrlAgent {
     rng: ChaCha8Rng,
     acting: Acting,
     detections: DetectionMean,
-    /// The people estimated in the active-view (read with the view canvases on).
+    /// The people estimated in the active-view (read with the view canvases or the
+    /// candidate-scoring head on).
     people: PeopleMemory,
+    /// Candidate-scoring head: every rig camera's encoding, and their scores.
+    candidates: Vec<f32>,
+    scores: Vec<f32>,
     recording: Option<Vec<StepSample>>,
 }
 
@@ -119,6 +131,11 @@ impl PoseDrlAgent {
             acting,
             detections: DetectionMean::default(),
             people: PeopleMemory::new(rig.len()),
+            candidates: match shape.candidate {
+                0 => Vec::new(),
+                k => vec![0.0; k * rig.len()],
+            },
+            scores: vec![0.0; if shape.candidate > 0 { rig.len() } else { 0 }],
             recording: None,
         })
     }
@@ -130,6 +147,10 @@ impl PoseDrlAgent {
             height: crate::msg::FEATURE_H,
             width: crate::msg::FEATURE_W,
             vector: super::state::vector_len(cfg),
+            candidate: match cfg.viewpoint {
+                Viewpoint::Angles => 0,
+                Viewpoint::Candidates => CANDIDATE_LEN,
+            },
         }
     }
 
@@ -164,6 +185,88 @@ impl PoseDrlAgent {
             .as_mut()
             .map(std::mem::take)
             .unwrap_or_default()
+    }
+}
+
+impl PoseDrlAgent {
+    /// A decision of the candidate-scoring head at `s` (state vector encoded, people
+    /// memory updated): score every rig camera, then stop, or fly to the best unvisited
+    /// one (greedy) or to one drawn from the softmax of the unvisited ones' scores.
+    fn decide_candidate(&mut self, s: &ViewState) -> Decision {
+        let rig = s.rig;
+        let features = match s.evidence {
+            Some(e) if e.features.len() == self.zeros.len() => e.features,
+            _ => &self.zeros[..],
+        };
+        let at = CandidateContext {
+            rig,
+            current: s.current,
+            visited: s.visited,
+            mode: self.cfg.mode,
+            elevation: self.cfg.elevation,
+        };
+        let seen = self.people.seen(self.cfg.mode == Mode::Single);
+        for (c, out) in self.candidates.chunks_exact_mut(CANDIDATE_LEN).enumerate() {
+            let out: &mut [f32; CANDIDATE_LEN] = out.try_into().expect("chunks of CANDIDATE_LEN");
+            encode_candidate(&at, Some(&seen), c, out);
+        }
+        let Ok(p_stop) =
+            self.net
+                .forward_candidates(features, &self.vector, &self.candidates, &mut self.scores)
+        else {
+            return Decision::Stop;
+        };
+        // Non-finite input gives non-finite output: end the active-view where the
+        // camera is, never fly on it.
+        if !(self.scores.iter().all(|v| v.is_finite()) && p_stop.is_finite()) {
+            return Decision::Stop;
+        }
+        let allowed = |c: &usize| !s.visited.contains(c);
+        let best = (0..rig.len())
+            .filter(allowed)
+            .max_by(|&a, &b| self.scores[a].total_cmp(&self.scores[b]));
+        let Some(best) = best else {
+            return Decision::Stop;
+        };
+        let p_stop = f64::from(p_stop);
+        let (stop, chosen) = match self.acting {
+            Acting::Greedy => (p_stop >= 0.5, best),
+            Acting::Fixed { views } => (s.visited.len() >= views, best),
+            Acting::Sample { .. } => {
+                let stop = self.rng.random_bool(p_stop.clamp(0.0, 1.0));
+                // Softmax over the unvisited cameras, shifted by the best score.
+                let top = self.scores[best];
+                let weight = |c: usize| f64::from(self.scores[c] - top).exp();
+                let total: f64 = (0..rig.len()).filter(allowed).map(weight).sum();
+                let mut draw = self.rng.random::<f64>() * total;
+                let mut chosen = best;
+                for c in (0..rig.len()).filter(allowed) {
+                    draw -= weight(c);
+                    chosen = c;
+                    if draw <= 0.0 {
+                        break;
+                    }
+                }
+                (stop, chosen)
+            }
+        };
+        if let Some(rec) = self.recording.as_mut() {
+            rec.push(StepSample {
+                features: features.to_vec(),
+                vector: self.vector.clone(),
+                stop,
+                azimuth: 0.0,
+                elevation: 0.0,
+                precision: [0.0; 2],
+                candidates: self.candidates.clone(),
+                allowed: (0..rig.len()).map(|c| allowed(&c)).collect(),
+                chosen,
+            });
+        }
+        if stop {
+            return Decision::Stop;
+        }
+        Decision::Next(rig.angles(chosen))
     }
 }
 
@@ -206,6 +309,12 @@ impl Policy for PoseDrlAgent {
             }),
         };
         self.encoder.encode(rig, &facts, &mut self.vector);
+        if self.cfg.viewpoint == Viewpoint::Candidates {
+            if !self.cfg.view_canvases {
+                self.people.update(s);
+            }
+            return self.decide_candidate(s);
+        }
         let Ok(out) = self.net.forward(features, &self.vector) else {
             return Decision::Stop;
         };
@@ -258,6 +367,9 @@ impl Policy for PoseDrlAgent {
                 azimuth: a as f32,
                 elevation: e as f32,
                 precision,
+                candidates: Vec::new(),
+                allowed: Vec::new(),
+                chosen: 0,
             });
         }
         if stop {
@@ -459,5 +571,63 @@ mod tests {
         };
         let rec = play(&seq, &rig, &mut a, &ps, &mut Player::new(&env));
         assert!(rec.iter().all(|r| r.views() == 3 && !r.forced_stop));
+    }
+
+    #[test]
+    fn a_candidate_agent_flies_to_unvisited_cameras_and_records_what_it_chose_from() {
+        let rig = Rig::panoptic_hd();
+        let mut cfg = AgentConfig::paper(Mode::Multi);
+        cfg.viewpoint = Viewpoint::Candidates;
+        let shape = PoseDrlAgent::net_shape(&cfg, 128);
+        assert_eq!(shape.candidate, CANDIDATE_LEN);
+        let env = EnvSettings {
+            active_views: 2,
+            ..EnvSettings::default()
+        };
+        let seq = ActiveSequence::new(
+            SequenceSpec {
+                kind: SceneKind::Mafia,
+                split: Split::Val,
+                scene: 0,
+                seed: 2,
+            },
+            &rig,
+            &env,
+        );
+        let ps = PlaySettings {
+            mode: Mode::Multi,
+            max_views: 10,
+            multi_reward: crate::algo::agent::config::MultiReward::Mean,
+        };
+        for acting in [
+            Acting::Fixed { views: 10 },
+            Acting::Sample {
+                azimuth_precision: 1.0,
+                elevation_precision: 10.0,
+            },
+        ] {
+            let net = PolicyNet::xavier(shape, 3);
+            let mut a = PoseDrlAgent::new(cfg.clone(), net, &rig, acting, 9).unwrap();
+            a.record(true);
+            let rec = play(&seq, &rig, &mut a, &ps, &mut Player::new(&env));
+            // Never a revisit, greedy or sampled.
+            assert!(rec.iter().all(|r| r.revisits.iter().all(|&x| !x)));
+            let samples = a.take_samples();
+            assert!(!samples.is_empty());
+            let decided = rec.iter().flat_map(|r| {
+                let n = r.views() - usize::from(r.forced_stop);
+                (0..n).map(move |i| (&r.cameras[..=i], r.cameras.get(i + 1)))
+            });
+            for (s, (visited, next)) in samples.iter().zip(decided) {
+                assert_eq!(s.candidates.len(), rig.len() * CANDIDATE_LEN);
+                for c in 0..rig.len() {
+                    assert_eq!(s.allowed[c], !visited.contains(&c), "camera {c}");
+                }
+                if !s.stop {
+                    assert!(s.allowed[s.chosen]);
+                    assert_eq!(next, Some(&s.chosen));
+                }
+            }
+        }
     }
 }

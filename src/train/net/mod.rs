@@ -30,7 +30,7 @@ pub struct TrainNet {
     vars: Vec<Var>,
     conv1: ConvLayer,
     conv2: ConvLayer,
-    /// Viewpoint head: FC1, FC2, FC3.
+    /// Viewpoint head: FC1, FC2, FC3 (angles; or context, per-candidate layer, score).
     view: [Linear; 3],
     /// Stop head: FC1, FC2, FC3.
     stop: [Linear; 3],
@@ -80,8 +80,60 @@ impl TrainNet {
 
     /// Batched forward pass: `features` is `[N, C, H, W]`, `vector` is `[N, V]` (f32, on
     /// the CPU). Returns the viewpoint tanh outputs `[N, 2]` and the stop probabilities
-    /// `[N, 1]`.
+    /// `[N, 1]`. For a network with the angle head.
     pub fn forward(&self, features: &Tensor, vector: &Tensor) -> Result<(Tensor, Tensor)> {
+        if self.shape.candidate > 0 {
+            bail!("this network scores candidate cameras: use forward_candidates");
+        }
+        let x = self.trunk(features, vector)?;
+        let [v1, v2, v3] = &self.view;
+        let view = v3
+            .forward(&v2.forward(&v1.forward(&x)?.tanh()?)?.tanh()?)?
+            .tanh()?;
+        Ok((view, self.stop_head(&x)?))
+    }
+
+    /// Batched forward pass of a network with the candidate-scoring head: `features`
+    /// and `vector` as for [`Self::forward`], `candidates` `[N, M, K]` (M candidates of
+    /// K floats per state). Returns the scores `[N, M]` and the stop probabilities
+    /// `[N, 1]`.
+    pub fn forward_candidates(
+        &self,
+        features: &Tensor,
+        vector: &Tensor,
+        candidates: &Tensor,
+    ) -> Result<(Tensor, Tensor)> {
+        let k = self.shape.candidate;
+        if k == 0 {
+            bail!("this network outputs angles: use forward");
+        }
+        let x = self.trunk(features, vector)?;
+        let (n, m, kc) = candidates.dims3()?;
+        if n != x.dim(0)? || kc != k {
+            bail!(
+                "candidates have shape {:?}, the network expects [{}, M, {k}]",
+                candidates.dims(),
+                x.dim(0)?
+            );
+        }
+        let [c1, c2, c3] = &self.view;
+        let context = c1.forward(&x)?.tanh()?;
+        let width = context.dim(1)?;
+        let context = context.unsqueeze(1)?.broadcast_as((n, m, width))?;
+        let joined = Tensor::cat(&[&context, candidates], 2)?.reshape((n * m, width + k))?;
+        let scores = c3.forward(&c2.forward(&joined)?.tanh()?)?.reshape((n, m))?;
+        Ok((scores, self.stop_head(&x)?))
+    }
+
+    /// The stop head on the FC input `x`: P(stop), `[N, 1]`.
+    fn stop_head(&self, x: &Tensor) -> Result<Tensor> {
+        let [s1, s2, s3] = &self.stop;
+        let logit = s3.forward(&s2.forward(&s1.forward(x)?.tanh()?)?.tanh()?)?;
+        candle_nn::ops::sigmoid(&logit)
+    }
+
+    /// The convolutions and the vector: the FC input `[N, conv_out + V]`.
+    fn trunk(&self, features: &Tensor, vector: &Tensor) -> Result<Tensor> {
         let s = self.shape;
         let (n, c, h, w) = features.dims4()?;
         if (c, h, w) != (s.channels, s.height, s.width) {
@@ -105,18 +157,11 @@ impl TrainNet {
             .apply_op2(&self.conv1.weight, self.conv1.op)?
             .apply_op2(&self.conv1.bias, BiasReluPool)?;
         let x = self.conv2.forward(&x)?.relu()?.flatten_from(1)?;
-        let x = if s.vector == 0 {
-            x
+        if s.vector == 0 {
+            Ok(x)
         } else {
-            Tensor::cat(&[&x, vector], 1)?
-        };
-        let [v1, v2, v3] = &self.view;
-        let view = v3
-            .forward(&v2.forward(&v1.forward(&x)?.tanh()?)?.tanh()?)?
-            .tanh()?;
-        let [s1, s2, s3] = &self.stop;
-        let logit = s3.forward(&s2.forward(&s1.forward(&x)?.tanh()?)?.tanh()?)?;
-        Ok((view, candle_nn::ops::sigmoid(&logit)?))
+            Tensor::cat(&[&x, vector], 1)
+        }
     }
 
     /// The current weights as an inference network. Fails (naming the tensor and the
@@ -180,6 +225,7 @@ mod tests {
         height: 23,
         width: 34,
         vector: 362,
+        candidate: 0,
     };
 
     /// All values of a tensor, flattened.
@@ -255,6 +301,7 @@ mod tests {
             height: 9,
             width: 10,
             vector: 5,
+            candidate: 0,
         };
         let varmap = VarMap::new();
         let train = TrainNet::new(&varmap, shape, 11, &Device::Cpu).unwrap();
@@ -275,12 +322,14 @@ mod tests {
                 height: 10,
                 width: 11,
                 vector: 7,
+                candidate: 0,
             },
             NetShape {
                 channels: 2,
                 height: 8,
                 width: 9,
                 vector: 0,
+                candidate: 0,
             },
         ];
         for (k, shape) in shapes.into_iter().enumerate() {
@@ -344,5 +393,51 @@ mod tests {
             assert!(g.iter().any(|&x| x != 0.0), "{name}: zero gradient");
         }
         assert!(train.forward(&vt, &vt).is_err());
+    }
+
+    #[test]
+    fn candle_candidate_head_matches_the_hand_written_one_and_trains_every_variable() {
+        let shape = NetShape {
+            candidate: 7,
+            ..S_SHAPE
+        };
+        let mut net = random_policy(shape, 6);
+        let train = TrainNet::new(&VarMap::new(), shape, 0, &Device::Cpu).unwrap();
+        train.load_from(&net).unwrap();
+        let (n, m) = (2, 5);
+        let (f, v) = batch(&shape, n, 12);
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let c: Vec<f32> = (0..n * m * 7)
+            .map(|_| rng.random_range(-1.0f32..1.0))
+            .collect();
+        let dev = Device::Cpu;
+        let ft = Tensor::from_slice(&f, (n, 128, 23, 34), &dev).unwrap();
+        let vt = Tensor::from_slice(&v, (n, 362), &dev).unwrap();
+        let ct = Tensor::from_slice(&c, (n, m, 7), &dev).unwrap();
+        let (scores, stop) = train.forward_candidates(&ft, &vt, &ct).unwrap();
+        let scores_v = scores.to_vec2::<f32>().unwrap();
+        let stop_v = stop.to_vec2::<f32>().unwrap();
+        for i in 0..n {
+            let mut out = vec![0.0f32; m];
+            let p = net
+                .forward_candidates(
+                    &f[i * shape.feature_len()..(i + 1) * shape.feature_len()],
+                    &v[i * 362..(i + 1) * 362],
+                    &c[i * m * 7..(i + 1) * m * 7],
+                    &mut out,
+                )
+                .unwrap();
+            for (a, b) in out.iter().zip(&scores_v[i]) {
+                assert!((a - b).abs() < 1e-5, "{out:?} vs {:?}", scores_v[i]);
+            }
+            assert!((p - stop_v[i][0]).abs() < 1e-5);
+        }
+        assert!(train.forward(&ft, &vt).is_err());
+        let loss = (scores.sum_all().unwrap() + stop.sum_all().unwrap()).unwrap();
+        let grads = loss.backward().unwrap();
+        for (name, var) in TENSOR_NAMES.iter().zip(&train.vars) {
+            let g = values(grads.get(var).expect("every variable has a gradient"));
+            assert!(g.iter().any(|&x| x != 0.0), "{name}: zero gradient");
+        }
     }
 }

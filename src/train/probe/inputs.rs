@@ -8,33 +8,20 @@
 //! 2. the feature map B of the current view (the target's crop in S, the whole image in
 //!    M) reduced to its [`BASE_CHANNELS`] (the others are fixed mixtures of these) and
 //!    average-pooled to a [`POOL_H`] x [`POOL_W`] grid: 456 values, channel-major;
-//! 3. the candidate: sine and cosine of its ego-centric azimuth offset from the current
-//!    camera and of its elevation offset from the agent's elevation origin (the current
-//!    camera's elevation in the paper's setting), the unit direction from the rig's
-//!    sphere centre to the candidate camera, world axes, and, with the geometry inputs
-//!    on, how the candidate would see the targets among the people of the current view
-//!    ([`view_geometry`] of the policy's own pose estimates), its angular separation
-//!    from the visited cameras (nearest and mean, in units of pi) and what it would add
-//!    to the views of the people estimated so far in the active-view
-//!    ([`Coverage::candidate`]; all 0 when off): [`CANDIDATE_LEN`] values.
+//! 3. the candidate's encoding ([`encode_candidate`]: its direction and, with the
+//!    geometry inputs on, how it would see the people estimated so far; all 0 past the
+//!    direction when off): [`CANDIDATE_LEN`] values.
 //!
 //! Parts 1 and 2 are shared by the step's candidates ([`InputEncoder::step_len`]).
 
-use crate::algo::agent::config::{AgentConfig, ElevationMode, Mode};
+pub use crate::algo::agent::candidates::CANDIDATE_LEN;
+use crate::algo::agent::candidates::{CandidateContext, encode_candidate};
+use crate::algo::agent::config::{AgentConfig, Mode};
 use crate::algo::agent::state::{DetectionMean, StateEncoder, StepFacts};
 use crate::algo::agent::view_canvases::PeopleMemory;
-use crate::algo::coverage::COVERAGE_LEN;
-use crate::algo::front::{GEOMETRY_LEN, view_geometry};
 use crate::algo::policy::ViewState;
 use crate::algo::rig::Rig;
-use crate::algo::skeleton::Pose;
 use crate::sim::world::features::{BASE_CHANNELS, FEATURE_H, FEATURE_W};
-use std::f64::consts::{PI, TAU};
-
-/// The target of a single-target step whose target no view estimated yet.
-const MISSING: Pose = Pose {
-    joints: [nalgebra::Vector3::new(f32::NAN, f32::NAN, f32::NAN); crate::algo::skeleton::JOINTS],
-};
 
 /// Rows of the pooled feature grid.
 pub const POOL_H: usize = 4;
@@ -42,12 +29,6 @@ pub const POOL_H: usize = 4;
 pub const POOL_W: usize = 6;
 /// Values of the pooled base channels.
 pub const POOLED_LEN: usize = BASE_CHANNELS * POOL_H * POOL_W;
-/// Values of a candidate's direction encoding.
-const DIRECTION_LEN: usize = 7;
-/// Values of a candidate's separation from the visited cameras.
-const SEPARATION_LEN: usize = 2;
-/// Values of a candidate's encoding.
-pub const CANDIDATE_LEN: usize = DIRECTION_LEN + GEOMETRY_LEN + SEPARATION_LEN + COVERAGE_LEN;
 
 /// Writes the probe's inputs; keeps the per-sequence facts the state needs (the running
 /// mean of people detected), as the agent does.
@@ -147,7 +128,8 @@ impl InputEncoder {
         }
     }
 
-    /// Writes the encoding of `candidate` seen from `current` into `out`.
+    /// Writes the encoding of `candidate` seen from `current` into `out`
+    /// ([`encode_candidate`]; parts past the direction 0 without the geometry inputs).
     pub fn encode_candidate(
         &self,
         rig: &Rig,
@@ -155,46 +137,15 @@ impl InputEncoder {
         candidate: usize,
         out: &mut [f32; CANDIDATE_LEN],
     ) {
-        let cur = rig.angles(current);
-        let cand = rig.angles(candidate);
-        let azimuth = (cand.azimuth - cur.azimuth + PI).rem_euclid(TAU) - PI;
-        let origin = match self.cfg.elevation {
-            ElevationMode::Relative => cur.elevation,
-            ElevationMode::Absolute => rig.mean_elevation(),
+        let at = CandidateContext {
+            rig,
+            current,
+            visited: &self.visited,
+            mode: self.cfg.mode,
+            elevation: self.cfg.elevation,
         };
-        let elevation = cand.elevation - origin;
-        let d = (rig.cameras()[candidate].centre_mm - rig.sphere().centre_mm)
-            .try_normalize(1e-9)
-            .unwrap_or_default();
-        let (sa, ca) = azimuth.sin_cos();
-        let (se, ce) = elevation.sin_cos();
-        let (direction, rest) = out.split_at_mut(DIRECTION_LEN);
-        direction.copy_from_slice(&[sa, ca, se, ce, d.x, d.y, d.z].map(|v| v as f32));
-        rest.fill(0.0);
-        if self.geometry {
-            let (geometry, rest) = rest.split_at_mut(GEOMETRY_LEN);
-            let (separation, coverage) = rest.split_at_mut(SEPARATION_LEN);
-            let camera = rig.cameras()[candidate].centre_mm.cast::<f32>();
-            let seen = self.people.seen(self.cfg.mode == Mode::Single);
-            geometry.copy_from_slice(&view_geometry(&camera, seen.targets, seen.people));
-            // Angles at the rig centre to the visited cameras, in units of pi.
-            let centre = rig.sphere().centre_mm;
-            let angle = |c: usize| {
-                let v = (rig.cameras()[c].centre_mm - centre)
-                    .try_normalize(1e-9)
-                    .unwrap_or_default();
-                (v.dot(&d).clamp(-1.0, 1.0).acos() / PI) as f32
-            };
-            let n = self.visited.len().max(1) as f32;
-            let nearest = self.visited.iter().map(|&c| angle(c)).fold(1.0, f32::min);
-            let mean = self.visited.iter().map(|&c| angle(c)).sum::<f32>() / n;
-            separation.copy_from_slice(&[nearest, mean]);
-            let only = match self.cfg.mode {
-                Mode::Single => Some(seen.targets.first().unwrap_or(&MISSING)),
-                Mode::Multi => None,
-            };
-            coverage.copy_from_slice(&seen.coverage.candidate(rig, candidate, only));
-        }
+        let seen = self.people.seen(self.cfg.mode == Mode::Single);
+        encode_candidate(&at, self.geometry.then_some(&seen), candidate, out);
     }
 }
 
@@ -253,23 +204,9 @@ mod tests {
     }
 
     #[test]
-    fn a_candidate_straight_behind_has_an_azimuth_offset_of_pi() {
+    fn an_input_is_the_step_part_and_a_candidate() {
         let rig = Rig::panoptic_hd();
         let enc = InputEncoder::new(Mode::Single, &rig, 128, false);
         assert_eq!(enc.input_len(), 362 + POOLED_LEN + CANDIDATE_LEN);
-        let mut out = [0.0; CANDIDATE_LEN];
-        enc.encode_candidate(&rig, 4, 4, &mut out);
-        assert!((out[0]).abs() < 1e-6 && (out[1] - 1.0).abs() < 1e-6);
-        assert!((out[2]).abs() < 1e-6 && (out[3] - 1.0).abs() < 1e-6);
-        let norm = (out[4] * out[4] + out[5] * out[5] + out[6] * out[6]).sqrt();
-        assert!((norm - 1.0).abs() < 1e-5);
-        // The camera farthest in azimuth from camera 4 has cos(offset) near -1.
-        let far = (0..rig.len())
-            .map(|c| {
-                enc.encode_candidate(&rig, 4, c, &mut out);
-                out[1]
-            })
-            .fold(f32::INFINITY, f32::min);
-        assert!(far < -0.9, "{far}");
     }
 }

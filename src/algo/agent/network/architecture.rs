@@ -7,6 +7,10 @@ pub(super) const CONV1_FILTERS: usize = 8;
 pub(super) const CONV2_FILTERS: usize = 4;
 /// Hidden widths of the viewpoint head.
 pub(super) const VIEW_HIDDEN: [usize; 2] = [1024, 512];
+/// Hidden widths of the candidate-scoring viewpoint head: the step's context (from the
+/// FC input, once per decision) and the per-candidate layer (the context and the
+/// candidate's encoding).
+pub(super) const CANDIDATE_HIDDEN: [usize; 2] = [256, 128];
 /// Hidden widths of the stop head.
 pub(super) const STOP_HIDDEN: [usize; 2] = [512, 512];
 /// Smallest feature map height or width (leaves a 1 x 1 conv2 output).

@@ -1,7 +1,9 @@
 //! The forward pass ([`PolicyNet::forward`]): the convolutional stack and the two heads
 //! on the kernel the network runs, allocation-free, and its output and input errors.
 
-use super::architecture::{CONV1_B, CONV1_W, CONV2_B, CONV2_W, DENSE, STOP_HIDDEN, VIEW_HIDDEN};
+use super::architecture::{
+    CANDIDATE_HIDDEN, CONV1_B, CONV1_W, CONV2_B, CONV2_W, DENSE, STOP_HIDDEN, VIEW_HIDDEN,
+};
 use super::math::tanh_in_place;
 use super::portable::{conv3x3_relu, dense, max_pool2_ceil};
 use super::{Kernel, PolicyNet, Precision};
@@ -37,6 +39,20 @@ pub enum InputError {
         /// The length given.
         found: usize,
     },
+    /// The candidates' encodings do not fill the scores given.
+    #[error("candidate encodings have {found} floats, the scores asked for need {expected}")]
+    Candidates {
+        /// Scores times `K`.
+        expected: usize,
+        /// The length given.
+        found: usize,
+    },
+    /// The forward pass asked for is not the one of the network's viewpoint head.
+    #[error("{}", if *candidates { "this network scores candidate cameras: use forward_candidates" } else { "this network outputs angles: use forward" })]
+    Head {
+        /// Whether the network scores candidates.
+        candidates: bool,
+    },
 }
 
 impl PolicyNet {
@@ -45,6 +61,9 @@ impl PolicyNet {
     /// non-finite outputs (they are not checked).
     pub fn forward(&mut self, features: &[f32], vector: &[f32]) -> Result<NetOutput, InputError> {
         self.check_inputs(features, vector)?;
+        if self.shape.candidate > 0 {
+            return Err(InputError::Head { candidates: true });
+        }
         self.convolutions(features);
         let conv_out = self.dims.conv_out_len();
         self.input[conv_out..].copy_from_slice(vector);
@@ -133,61 +152,130 @@ impl PolicyNet {
         }
     }
 
+    /// Runs a network with a candidate-scoring viewpoint head on one state:
+    /// `features` and `vector` as for [`PolicyNet::forward`], `candidates` the
+    /// encodings of the cameras to score, `K` floats each, one after the other
+    /// (`K = shape().candidate`). Writes one score per candidate into `scores` (the
+    /// logits of the viewpoint choice) and returns P(stop). Never allocates.
+    pub fn forward_candidates(
+        &mut self,
+        features: &[f32],
+        vector: &[f32],
+        candidates: &[f32],
+        scores: &mut [f32],
+    ) -> Result<f32, InputError> {
+        self.check_inputs(features, vector)?;
+        let k = self.shape.candidate;
+        if k == 0 {
+            return Err(InputError::Head { candidates: false });
+        }
+        if candidates.len() != scores.len() * k {
+            return Err(InputError::Candidates {
+                expected: scores.len() * k,
+                found: candidates.len(),
+            });
+        }
+        self.convolutions(features);
+        let conv_out = self.dims.conv_out_len();
+        self.input[conv_out..].copy_from_slice(vector);
+        let (kernel, precision) = (self.kernel, self.precision);
+        let (p, dense16) = (&self.params, &self.dense16);
+        let [c1, c2] = CANDIDATE_HIDDEN;
+        // The per-candidate layer's input: the step's context, then the candidate.
+        let input = &mut self.candidate_input;
+        fc(
+            kernel,
+            precision,
+            p,
+            dense16,
+            0,
+            &self.input,
+            &mut input[..c1],
+        );
+        tanh(kernel, &mut input[..c1]);
+        let h2 = &mut self.hidden2[..c2];
+        for (x, score) in candidates.chunks_exact(k).zip(scores.iter_mut()) {
+            input[c1..].copy_from_slice(x);
+            fc(kernel, precision, p, dense16, 1, input, h2);
+            tanh(kernel, h2);
+            let mut out = [0.0f32; 1];
+            fc(kernel, precision, p, dense16, 2, h2, &mut out);
+            *score = out[0];
+        }
+        Ok(self.stop_head())
+    }
+
     /// The viewpoint and stop heads on the FC input.
     fn heads(&mut self) -> NetOutput {
-        let p = &self.params;
-        let kernel = self.kernel;
-        let precision = self.precision;
-        let dense16 = &self.dense16;
-        // Dense layer `layer` of DENSE.
-        let fc = |layer: usize, x: &[f32], out: &mut [f32]| {
-            let (w, b) = DENSE[layer];
-            match (kernel, precision) {
-                #[cfg(target_arch = "x86_64")]
-                // SAFETY: `kernel` is Avx2Fma or Avx512 only where the CPU has AVX2, FMA
-                // and F16C (`set_kernel` and `Kernel::best` check); the weights are
-                // `[out.len(), x.len()]` (`build`, `set_precision`).
-                (Kernel::Avx2Fma | Kernel::Avx512, Precision::F32) => unsafe {
-                    avx2::dense(&p[w], &p[b], x, out)
-                },
-                #[cfg(target_arch = "x86_64")]
-                // SAFETY: as above.
-                (Kernel::Avx2Fma | Kernel::Avx512, Precision::F16) => unsafe {
-                    avx2::dense(&dense16[layer], &p[b], x, out)
-                },
-                (_, Precision::F32) => dense(&p[w], &p[b], x, out),
-                (_, Precision::F16) => dense(&dense16[layer], &p[b], x, out),
-            }
-        };
-
-        let tanh = |v: &mut [f32]| match kernel {
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: as for `fc`, the CPU has AVX2 and FMA.
-            Kernel::Avx2Fma | Kernel::Avx512 => unsafe { avx2::tanh_in_place(v) },
-            _ => tanh_in_place(v),
-        };
-
+        let (kernel, precision) = (self.kernel, self.precision);
+        let (p, dense16) = (&self.params, &self.dense16);
         let [v1, v2] = VIEW_HIDDEN;
         let (h1, h2) = (&mut self.hidden1[..v1], &mut self.hidden2[..v2]);
-        fc(0, &self.input, h1);
-        tanh(h1);
-        fc(1, h1, h2);
-        tanh(h2);
+        fc(kernel, precision, p, dense16, 0, &self.input, h1);
+        tanh(kernel, h1);
+        fc(kernel, precision, p, dense16, 1, h1, h2);
+        tanh(kernel, h2);
         let mut view = [0.0f32; 2];
-        fc(2, h2, &mut view);
-        tanh(&mut view);
+        fc(kernel, precision, p, dense16, 2, h2, &mut view);
+        tanh(kernel, &mut view);
+        NetOutput {
+            view,
+            p_stop: self.stop_head(),
+        }
+    }
 
+    /// The stop head on the FC input: P(stop).
+    fn stop_head(&mut self) -> f32 {
+        let (kernel, precision) = (self.kernel, self.precision);
+        let (p, dense16) = (&self.params, &self.dense16);
         let [s1, s2] = STOP_HIDDEN;
         let (h1, h2) = (&mut self.hidden1[..s1], &mut self.hidden2[..s2]);
-        fc(3, &self.input, h1);
-        tanh(h1);
-        fc(4, h1, h2);
-        tanh(h2);
+        fc(kernel, precision, p, dense16, 3, &self.input, h1);
+        tanh(kernel, h1);
+        fc(kernel, precision, p, dense16, 4, h1, h2);
+        tanh(kernel, h2);
         let mut logit = [0.0f32; 1];
-        fc(5, h2, &mut logit);
-        let p_stop = 1.0 / (1.0 + (-logit[0]).exp());
+        fc(kernel, precision, p, dense16, 5, h2, &mut logit);
+        1.0 / (1.0 + (-logit[0]).exp())
+    }
+}
 
-        NetOutput { view, p_stop }
+/// Dense layer `layer` of [`DENSE`] on `x` into `out`, on `kernel` at `precision`.
+fn fc(
+    kernel: Kernel,
+    precision: Precision,
+    p: &[Vec<f32>; 16],
+    dense16: &[Vec<half::f16>; 6],
+    layer: usize,
+    x: &[f32],
+    out: &mut [f32],
+) {
+    let (w, b) = DENSE[layer];
+    match (kernel, precision) {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `kernel` is Avx2Fma or Avx512 only where the CPU has AVX2, FMA and
+        // F16C (`set_kernel` and `Kernel::best` check); the weights are
+        // `[out.len(), x.len()]` (`build`, `set_precision`).
+        (Kernel::Avx2Fma | Kernel::Avx512, Precision::F32) => unsafe {
+            avx2::dense(&p[w], &p[b], x, out)
+        },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        (Kernel::Avx2Fma | Kernel::Avx512, Precision::F16) => unsafe {
+            avx2::dense(&dense16[layer], &p[b], x, out)
+        },
+        (_, Precision::F32) => dense(&p[w], &p[b], x, out),
+        (_, Precision::F16) => dense(&dense16[layer], &p[b], x, out),
+    }
+}
+
+/// tanh of every value of `v`, on `kernel`.
+fn tanh(kernel: Kernel, v: &mut [f32]) {
+    match kernel {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `kernel` is Avx2Fma or Avx512 only where the CPU has AVX2 and FMA.
+        Kernel::Avx2Fma | Kernel::Avx512 => unsafe { avx2::tanh_in_place(v) },
+        _ => tanh_in_place(v),
     }
 }
 
@@ -206,6 +294,7 @@ mod tests {
             height: 23,
             width: 34,
             vector: 3,
+            candidate: 0,
         };
         let mut net = PolicyNet::xavier(shape, 3);
         let (mut f, v) = inputs(&shape, 1);
@@ -233,6 +322,7 @@ mod tests {
         height: 23,
         width: 34,
         vector: 362,
+        candidate: 0,
     };
 
     #[test]
@@ -298,18 +388,21 @@ mod tests {
                 height: 23,
                 width: 34,
                 vector: 362,
+                candidate: 0,
             },
             NetShape {
                 channels: 5,
                 height: 8,
                 width: 19,
                 vector: 0,
+                candidate: 0,
             },
             NetShape {
                 channels: 2,
                 height: 12,
                 width: 7,
                 vector: 4,
+                candidate: 0,
             },
         ];
         for (k, shape) in shapes.into_iter().enumerate() {
@@ -357,5 +450,116 @@ mod tests {
         let out = net.forward(&f, &v).unwrap();
         assert!(out.view.iter().all(|x| x.abs() <= 1.0));
         assert!((0.0..=1.0).contains(&out.p_stop));
+    }
+
+    /// The candidate head by hand from the tensors: tanh(fc1 x), then per candidate
+    /// fc3 tanh(fc2 [context; candidate]).
+    fn candidate_scores_by_hand(net: &PolicyNet, candidates: &[f32]) -> Vec<f32> {
+        let k = net.shape().candidate;
+        let t = net.tensors();
+        let layer = |w: &[f32], b: &[f32], x: &[f32]| -> Vec<f32> {
+            b.iter()
+                .enumerate()
+                .map(|(o, bias)| {
+                    bias + w[o * x.len()..(o + 1) * x.len()]
+                        .iter()
+                        .zip(x)
+                        .map(|(a, b)| a * b)
+                        .sum::<f32>()
+                })
+                .collect()
+        };
+        let context: Vec<f32> = layer(t[4].2, t[5].2, &net.input)
+            .into_iter()
+            .map(f32::tanh)
+            .collect();
+        candidates
+            .chunks_exact(k)
+            .map(|x| {
+                let joined: Vec<f32> = context.iter().chain(x).copied().collect();
+                let h: Vec<f32> = layer(t[6].2, t[7].2, &joined)
+                    .into_iter()
+                    .map(f32::tanh)
+                    .collect();
+                layer(t[8].2, t[9].2, &h)[0]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_candidate_head_scores_each_candidate_on_every_kernel() {
+        let shape = NetShape {
+            candidate: 6,
+            ..SMALL
+        };
+        let mut net = PolicyNet::xavier(shape, 8);
+        let (f, v) = inputs(&shape, 3);
+        let candidates: Vec<f32> = (0..4 * 6)
+            .map(|i| ((i * 37 % 11) as f32 - 5.0) / 5.0)
+            .collect();
+        let mut scores = [0.0f32; 4];
+        assert!(net.set_kernel(Kernel::Portable));
+        let p_stop = net
+            .forward_candidates(&f, &v, &candidates, &mut scores)
+            .unwrap();
+        let expected = candidate_scores_by_hand(&net, &candidates);
+        for (a, b) in scores.iter().zip(&expected) {
+            assert!((a - b).abs() < 1e-5, "{scores:?} vs {expected:?}");
+        }
+        assert!((0.0..=1.0).contains(&p_stop));
+        // Different candidates score differently; the same one the same.
+        assert_ne!(scores[0], scores[1]);
+        let mut again = [0.0f32; 1];
+        net.forward_candidates(&f, &v, &candidates[6..12], &mut again)
+            .unwrap();
+        assert_eq!(again[0], scores[1]);
+        for kernel in [Kernel::Avx2Fma, Kernel::Avx512] {
+            if !net.set_kernel(kernel) {
+                eprintln!("skipped: the {kernel:?} kernel is not available on this CPU");
+                continue;
+            }
+            let mut other = [0.0f32; 4];
+            let q = net
+                .forward_candidates(&f, &v, &candidates, &mut other)
+                .unwrap();
+            for (a, b) in scores.iter().zip(&other) {
+                assert!((a - b).abs() < 1e-6, "{kernel:?}: {scores:?} vs {other:?}");
+            }
+            assert!((p_stop - q).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn each_head_refuses_the_other_heads_forward_pass() {
+        let (f, v) = inputs(&SMALL, 1);
+        let mut angles = PolicyNet::xavier(SMALL, 1);
+        let mut scores = [0.0f32; 2];
+        assert_eq!(
+            angles.forward_candidates(&f, &v, &[0.0; 4], &mut scores),
+            Err(InputError::Head { candidates: false })
+        );
+        let mut scoring = PolicyNet::xavier(
+            NetShape {
+                candidate: 2,
+                ..SMALL
+            },
+            1,
+        );
+        assert_eq!(
+            scoring.forward(&f, &v),
+            Err(InputError::Head { candidates: true })
+        );
+        assert_eq!(
+            scoring.forward_candidates(&f, &v, &[0.0; 3], &mut scores),
+            Err(InputError::Candidates {
+                expected: 4,
+                found: 3
+            })
+        );
+        assert!(
+            scoring
+                .forward_candidates(&f, &v, &[0.0; 4], &mut scores)
+                .is_ok()
+        );
     }
 }

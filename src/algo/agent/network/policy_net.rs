@@ -3,7 +3,8 @@
 //! and which kernel and precision it runs.
 
 use super::architecture::{
-    CONV1_FILTERS, CONV1_W, CONV2_FILTERS, CONV2_W, DENSE, STOP_HIDDEN, TENSOR_NAMES, VIEW_HIDDEN,
+    CANDIDATE_HIDDEN, CONV1_FILTERS, CONV1_W, CONV2_FILTERS, CONV2_W, DENSE, STOP_HIDDEN,
+    TENSOR_NAMES, VIEW_HIDDEN,
 };
 use super::init::xavier_params;
 use super::shape::Dims;
@@ -28,6 +29,9 @@ pub struct PolicyNet {
     pub(super) hidden1: Vec<f32>,
     /// Second hidden layer of the current head.
     pub(super) hidden2: Vec<f32>,
+    /// A candidate-scoring viewpoint head's per-candidate input: the step's context,
+    /// then the candidate's encoding (empty for the angle head).
+    pub(super) candidate_input: Vec<f32>,
     /// conv1's weights as `[c][ky][kx][filter]` (the AVX2 kernel's layout).
     pub(super) conv1_t: Vec<f32>,
     /// conv2's weights as `[filter][ky][kx][input channel]`.
@@ -61,6 +65,10 @@ impl PolicyNet {
             input: vec![0.0; shape.input_len()],
             hidden1: vec![0.0; VIEW_HIDDEN[0].max(STOP_HIDDEN[0])],
             hidden2: vec![0.0; VIEW_HIDDEN[1].max(STOP_HIDDEN[1])],
+            candidate_input: match shape.candidate {
+                0 => Vec::new(),
+                k => vec![0.0; CANDIDATE_HIDDEN[0] + k],
+            },
             conv1_t: filters_last(&params[CONV1_W], CONV1_FILTERS, shape.channels),
             conv2_t: channels_last(&params[CONV2_W], CONV2_FILTERS, CONV1_FILTERS),
             params,

@@ -4,8 +4,8 @@
 
 use super::Precision;
 use super::architecture::{
-    CONV1_FILTERS, CONV2_FILTERS, DENSE, STOP_FC1_W, STOP_FC2_W, STOP_FC3_W, STOP_HIDDEN,
-    VIEW_FC1_W, VIEW_FC2_W, VIEW_FC3_W, VIEW_HIDDEN,
+    CANDIDATE_HIDDEN, CONV1_FILTERS, CONV2_FILTERS, DENSE, STOP_FC1_W, STOP_FC2_W, STOP_FC3_W,
+    STOP_HIDDEN, VIEW_FC1_W, VIEW_FC2_W, VIEW_FC3_W, VIEW_HIDDEN,
 };
 use std::fmt;
 
@@ -21,6 +21,9 @@ pub struct NetShape {
     pub width: usize,
     /// Length of the vector input (V), may be 0.
     pub vector: usize,
+    /// Length of a candidate camera's encoding (K) for a viewpoint head that scores
+    /// candidate cameras; 0 for the paper's head, which outputs two angles.
+    pub candidate: usize,
 }
 
 impl NetShape {
@@ -78,7 +81,8 @@ impl NetShape {
     }
 
     /// Floating-point operations of the dense layers of both heads (a multiply-add
-    /// counts 2): twice their weight count.
+    /// counts 2): twice their weight count. A candidate-scoring head runs its second
+    /// and third layers once per candidate: they are counted once here.
     pub fn dense_flops(&self) -> u64 {
         let shapes = tensor_shapes(self);
         let macs: usize = [
@@ -97,7 +101,11 @@ impl fmt::Display for NetShape {
             f,
             "{} x {} x {} feature map + {} vector",
             self.channels, self.height, self.width, self.vector
-        )
+        )?;
+        if self.candidate > 0 {
+            write!(f, ", candidates of {}", self.candidate)?;
+        }
+        Ok(())
     }
 }
 
@@ -140,7 +148,12 @@ impl Dims {
 /// shape `s`.
 pub(super) fn tensor_shapes(s: &NetShape) -> [Vec<usize>; 16] {
     let (c, i) = (s.channels, s.input_len());
-    let [v1, v2] = VIEW_HIDDEN;
+    // The viewpoint head: two angles (the paper's), or one score per candidate from
+    // the step's context and the candidate's encoding.
+    let ([v1, v2], v2_in, out) = match s.candidate {
+        0 => (VIEW_HIDDEN, VIEW_HIDDEN[0], 2),
+        k => (CANDIDATE_HIDDEN, CANDIDATE_HIDDEN[0] + k, 1),
+    };
     let [s1, s2] = STOP_HIDDEN;
     [
         vec![CONV1_FILTERS, c, 3, 3],
@@ -149,10 +162,10 @@ pub(super) fn tensor_shapes(s: &NetShape) -> [Vec<usize>; 16] {
         vec![CONV2_FILTERS],
         vec![v1, i],
         vec![v1],
-        vec![v2, v1],
+        vec![v2, v2_in],
         vec![v2],
-        vec![2, v2],
-        vec![2],
+        vec![out, v2],
+        vec![out],
         vec![s1, i],
         vec![s1],
         vec![s2, s1],
@@ -174,6 +187,7 @@ mod tests {
             height: 23,
             width: 34,
             vector: 94,
+            candidate: 0,
         };
         assert_eq!(s.feature_len(), 128 * 23 * 34);
         assert_eq!(s.conv_out_len(), 504);

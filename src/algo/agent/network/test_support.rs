@@ -10,6 +10,7 @@ pub(super) const SMALL: NetShape = NetShape {
     height: 9,
     width: 10,
     vector: 5,
+    candidate: 0,
 };
 
 /// Owned (name, shape, data) of a network, for editing.

@@ -1,7 +1,10 @@
 //! The checks a network's shape and its tensors must pass before a
 //! [`PolicyNet`](super::PolicyNet) is built from them.
 
-use super::architecture::{CONV1_W, MIN_SIDE, STOP_FC1_W, TENSOR_NAMES, VIEW_FC1_W, VIEW_HIDDEN};
+use super::architecture::{
+    CANDIDATE_HIDDEN, CONV1_W, MIN_SIDE, STOP_FC1_W, TENSOR_NAMES, VIEW_FC1_W, VIEW_FC2_W,
+    VIEW_HIDDEN,
+};
 use super::shape::tensor_shapes;
 use super::{NetShape, WeightsError};
 
@@ -27,7 +30,10 @@ impl NetShape {
             .channels
             .checked_mul(self.height)
             .and_then(|n| n.checked_mul(self.width));
-        let inputs = self.conv_out_len().checked_add(self.vector);
+        let inputs = self
+            .conv_out_len()
+            .checked_add(self.vector)
+            .filter(|_| self.candidate.checked_add(VIEW_HIDDEN[0]).is_some());
         let fc1 = inputs.and_then(|i| i.checked_mul(VIEW_HIDDEN[0]));
         if features.is_none() || fc1.is_none() {
             return invalid("sizes overflow".into());
@@ -38,10 +44,11 @@ impl NetShape {
 
 /// The dimension of tensor `index` that follows from the [`NetShape`] (rather than from
 /// the architecture), with what it counts.
-fn state_dim(index: usize) -> Option<(usize, &'static str)> {
+fn state_dim(net: &NetShape, index: usize) -> Option<(usize, &'static str)> {
     match index {
         CONV1_W => Some((1, "input channels")),
         VIEW_FC1_W | STOP_FC1_W => Some((1, "inputs")),
+        VIEW_FC2_W if net.candidate > 0 => Some((1, "context and candidate inputs")),
         _ => None,
     }
 }
@@ -54,7 +61,7 @@ pub(super) fn check_shape(net: &NetShape, k: usize, found: &[usize]) -> Result<(
         return Ok(());
     }
     let tensor = TENSOR_NAMES[k].to_string();
-    if let Some((d, what)) = state_dim(k) {
+    if let Some((d, what)) = state_dim(net, k) {
         let others_match = found.len() == expected.len()
             && found
                 .iter()
@@ -64,6 +71,11 @@ pub(super) fn check_shape(net: &NetShape, k: usize, found: &[usize]) -> Result<(
         if others_match {
             let detail = if k == CONV1_W {
                 String::new()
+            } else if k == VIEW_FC2_W {
+                format!(
+                    " ({} context + {} candidate encoding)",
+                    CANDIDATE_HIDDEN[0], net.candidate
+                )
             } else {
                 format!(
                     " ({} from the {} x {} feature map + {} vector)",
