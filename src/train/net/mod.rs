@@ -119,9 +119,22 @@ impl TrainNet {
         let [c1, c2, c3] = &self.view;
         let context = c1.forward(&x)?.tanh()?;
         let width = context.dim(1)?;
-        let context = context.unsqueeze(1)?.broadcast_as((n, m, width))?;
-        let joined = Tensor::cat(&[&context, candidates], 2)?.reshape((n * m, width + k))?;
-        let scores = c3.forward(&c2.forward(&joined)?.tanh()?)?.reshape((n, m))?;
+        // view.fc2 on [context; candidate], as its context columns on the context (once
+        // per state, with the bias) plus its candidate columns on each candidate.
+        let w = c2.weight();
+        let on_context = context.matmul(&w.narrow(1, 0, width)?.t()?)?;
+        let on_context = match c2.bias() {
+            Some(b) => on_context.broadcast_add(b)?,
+            None => on_context,
+        };
+        let on_candidate = candidates
+            .reshape((n * m, k))?
+            .matmul(&w.narrow(1, width, k)?.t()?)?
+            .reshape((n, m, ()))?;
+        let hidden = on_candidate
+            .broadcast_add(&on_context.unsqueeze(1)?)?
+            .tanh()?;
+        let scores = c3.forward(&hidden.reshape((n * m, ()))?)?.reshape((n, m))?;
         Ok((scores, self.stop_head(&x)?))
     }
 

@@ -181,22 +181,17 @@ impl PolicyNet {
         let (kernel, precision) = (self.kernel, self.precision);
         let (p, dense16) = (&self.params, &self.dense16);
         let [c1, c2] = CANDIDATE_HIDDEN;
-        // The per-candidate layer's input: the step's context, then the candidate.
-        let input = &mut self.candidate_input;
-        fc(
-            kernel,
-            precision,
-            p,
-            dense16,
-            0,
-            &self.input,
-            &mut input[..c1],
-        );
-        tanh(kernel, &mut input[..c1]);
+        // view.fc2 on [context; candidate] is its context columns on the context (once,
+        // with the bias) plus its candidate columns on each candidate.
+        let context = &mut self.hidden1[..c1];
+        fc(kernel, precision, p, dense16, 0, &self.input, context);
+        tanh(kernel, context);
+        let [on_context, on_candidate] = &self.candidate_split;
+        let base = &mut self.candidate_base;
+        dense_f32(kernel, on_context, &p[DENSE[1].1], context, base);
         let h2 = &mut self.hidden2[..c2];
         for (x, score) in candidates.chunks_exact(k).zip(scores.iter_mut()) {
-            input[c1..].copy_from_slice(x);
-            fc(kernel, precision, p, dense16, 1, input, h2);
+            dense_f32(kernel, on_candidate, base, x, h2);
             tanh(kernel, h2);
             let mut out = [0.0f32; 1];
             fc(kernel, precision, p, dense16, 2, h2, &mut out);
@@ -266,6 +261,17 @@ fn fc(
         },
         (_, Precision::F32) => dense(&p[w], &p[b], x, out),
         (_, Precision::F16) => dense(&dense16[layer], &p[b], x, out),
+    }
+}
+
+/// `out = w x + b` with f32 weights `w` (`[out.len(), x.len()]`), on `kernel`.
+fn dense_f32(kernel: Kernel, w: &[f32], b: &[f32], x: &[f32], out: &mut [f32]) {
+    match kernel {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `kernel` is Avx2Fma or Avx512 only where the CPU has AVX2, FMA and
+        // F16C; the callers pass `w` of `out.len() * x.len()` values.
+        Kernel::Avx2Fma | Kernel::Avx512 => unsafe { avx2::dense(w, b, x, out) },
+        _ => dense(w, b, x, out),
     }
 }
 
@@ -561,5 +567,39 @@ mod tests {
                 .forward_candidates(&f, &v, &[0.0; 4], &mut scores)
                 .is_ok()
         );
+    }
+
+    #[test]
+    fn the_f16_candidate_head_is_the_f32_one_on_rounded_weights() {
+        let shape = NetShape {
+            candidate: 5,
+            ..SMALL
+        };
+        let exact = PolicyNet::xavier(shape, 30);
+        let mut rounded = owned(&exact);
+        for &(k, _) in &DENSE {
+            for v in rounded[k].2.iter_mut() {
+                *v = half::f16::from_f32(*v).to_f32();
+            }
+        }
+        let views: Vec<_> = rounded
+            .iter()
+            .map(|(n, s, d)| (*n, s.clone(), d.as_slice()))
+            .collect();
+        let mut reference = PolicyNet::from_tensors(&shape, &views).unwrap();
+        let mut half_net = exact.clone();
+        half_net.set_precision(Precision::F16).unwrap();
+        let (f, v) = inputs(&shape, 4);
+        let c: Vec<f32> = (0..3 * 5).map(|i| (i as f32 * 0.37).sin()).collect();
+        for kernel in [Kernel::Portable, Kernel::best()] {
+            assert!(half_net.set_kernel(kernel) && reference.set_kernel(kernel));
+            let (mut a, mut b) = ([0.0f32; 3], [0.0f32; 3]);
+            let pa = half_net.forward_candidates(&f, &v, &c, &mut a).unwrap();
+            let pb = reference.forward_candidates(&f, &v, &c, &mut b).unwrap();
+            for (x, y) in a.iter().zip(&b) {
+                assert!((x - y).abs() <= 1e-6, "{kernel:?}: {a:?} vs {b:?}");
+            }
+            assert!((pa - pb).abs() <= 1e-6);
+        }
     }
 }

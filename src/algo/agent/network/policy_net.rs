@@ -4,7 +4,7 @@
 
 use super::architecture::{
     CANDIDATE_HIDDEN, CONV1_FILTERS, CONV1_W, CONV2_FILTERS, CONV2_W, DENSE, STOP_HIDDEN,
-    TENSOR_NAMES, VIEW_HIDDEN,
+    TENSOR_NAMES, VIEW_FC2_W, VIEW_HIDDEN,
 };
 use super::init::xavier_params;
 use super::shape::Dims;
@@ -29,9 +29,14 @@ pub struct PolicyNet {
     pub(super) hidden1: Vec<f32>,
     /// Second hidden layer of the current head.
     pub(super) hidden2: Vec<f32>,
-    /// A candidate-scoring viewpoint head's per-candidate input: the step's context,
-    /// then the candidate's encoding (empty for the angle head).
-    pub(super) candidate_input: Vec<f32>,
+    /// A candidate-scoring viewpoint head's per-candidate layer (`view.fc2`) split by
+    /// its inputs, at the precision `forward_candidates` runs (f16-rounded values with
+    /// [`Precision::F16`]): the columns of the step's context `[128 x 256]` (applied
+    /// once per decision) and those of a candidate's encoding `[128 x K]` (once per
+    /// candidate). Empty for the angle head.
+    pub(super) candidate_split: [Vec<f32>; 2],
+    /// The context part of the per-candidate layer plus its bias (once per decision).
+    pub(super) candidate_base: Vec<f32>,
     /// conv1's weights as `[c][ky][kx][filter]` (the AVX2 kernel's layout).
     pub(super) conv1_t: Vec<f32>,
     /// conv2's weights as `[filter][ky][kx][input channel]`.
@@ -57,7 +62,7 @@ impl PolicyNet {
     /// Builds a network from checked parameters.
     pub(super) fn build(shape: NetShape, params: [Vec<f32>; 16]) -> PolicyNet {
         let dims = Dims::of(&shape);
-        PolicyNet {
+        let mut net = PolicyNet {
             shape,
             dims,
             conv1: vec![0.0; CONV1_FILTERS * dims.h1 * dims.w1],
@@ -65,17 +70,47 @@ impl PolicyNet {
             input: vec![0.0; shape.input_len()],
             hidden1: vec![0.0; VIEW_HIDDEN[0].max(STOP_HIDDEN[0])],
             hidden2: vec![0.0; VIEW_HIDDEN[1].max(STOP_HIDDEN[1])],
-            candidate_input: match shape.candidate {
-                0 => Vec::new(),
-                k => vec![0.0; CANDIDATE_HIDDEN[0] + k],
-            },
+            candidate_split: Default::default(),
+            candidate_base: vec![
+                0.0;
+                if shape.candidate > 0 {
+                    CANDIDATE_HIDDEN[1]
+                } else {
+                    0
+                }
+            ],
             conv1_t: filters_last(&params[CONV1_W], CONV1_FILTERS, shape.channels),
             conv2_t: channels_last(&params[CONV2_W], CONV2_FILTERS, CONV1_FILTERS),
             params,
             dense16: Default::default(),
             precision: Precision::F32,
             kernel: Kernel::best(),
+        };
+        net.split_candidate_layer();
+        net
+    }
+
+    /// Rebuilds [`Self::candidate_split`] from `view.fc2` at the current precision.
+    fn split_candidate_layer(&mut self) {
+        let k = self.shape.candidate;
+        if k == 0 {
+            return;
         }
+        let width = CANDIDATE_HIDDEN[0] + k;
+        let round = |v: f32| match self.precision {
+            Precision::F32 => v,
+            Precision::F16 => half::f16::from_f32(v).to_f32(),
+        };
+        let w = &self.params[VIEW_FC2_W];
+        let part = |cols: std::ops::Range<usize>| -> Vec<f32> {
+            w.chunks_exact(width)
+                .flat_map(|row| row[cols.clone()].iter().map(|&v| round(v)))
+                .collect()
+        };
+        self.candidate_split = [
+            part(0..CANDIDATE_HIDDEN[0]),
+            part(CANDIDATE_HIDDEN[0]..width),
+        ];
     }
 
     /// A freshly initialised network: Xavier/Glorot uniform weights and zero biases
@@ -133,6 +168,7 @@ impl PolicyNet {
             }
         }
         self.precision = precision;
+        self.split_candidate_layer();
         Ok(())
     }
 
@@ -159,6 +195,9 @@ impl PolicyNet {
             &self.input,
             &self.hidden1,
             &self.hidden2,
+            &self.candidate_split[0],
+            &self.candidate_split[1],
+            &self.candidate_base,
         ] {
             sum += lines(b);
         }
