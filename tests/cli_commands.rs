@@ -292,6 +292,45 @@ fn train_writes_a_policy_that_eval_scores_against_every_baseline() {
     );
 }
 
+/// The shipped candidate-scoring policies choose better views than Random and Max-Azim
+/// at every fixed k of 2..=5 (a small eval: 60 active-views per mode).
+#[test]
+fn the_shipped_candidate_policies_beat_random_and_max_azim_at_a_fixed_k() {
+    let s = Scratch::new("candidates");
+    for mode in ["s", "m"] {
+        let policy = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join(format!("models/pose-drl-{mode}-candidates.safetensors"));
+        let json = s.path(&format!("eval-{mode}.json"));
+        success(
+            active_pose()
+                .args(["eval", "--mode", mode, "--seeds", "1", "--scenes", "2"])
+                .args(["--sequences", "1", "--policy"])
+                .arg(&policy)
+                .arg("--json")
+                .arg(&json),
+        );
+        let report: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let curve = report["curve"].as_array().unwrap();
+        for p in curve
+            .iter()
+            .filter(|p| (2..=5).contains(&p["k"].as_u64().unwrap()))
+        {
+            let agent = p["agent_mm"].as_f64().unwrap();
+            let random = p["random_mm"].as_f64().unwrap();
+            let max_azim = p["max_azim_mm"].as_f64().unwrap();
+            assert!(agent < 0.9 * random, "{mode}: {p}");
+            assert!(agent < 0.97 * max_azim, "{mode}: {p}");
+        }
+        assert_eq!(
+            curve
+                .iter()
+                .filter(|p| (2..=5).contains(&p["k"].as_u64().unwrap()))
+                .count(),
+            4
+        );
+    }
+}
+
 /// `eval --vehicle ... --clock ...` on the shipped S policy, tiny: its report.
 fn flown_eval(s: &Scratch, tag: &str, flight: &[&str]) -> Value {
     let policy = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/pose-drl-s.safetensors");
