@@ -292,6 +292,40 @@ fn train_writes_a_policy_that_eval_scores_against_every_baseline() {
     );
 }
 
+/// A views budget no validation meets writes no weights and says so, naming the
+/// checkpoint that holds the last ones.
+#[test]
+fn train_within_a_views_budget_no_validation_meets_writes_nothing_and_says_so() {
+    let s = Scratch::new("budget");
+    let out = s.path("budget.safetensors");
+    // An untrained agent rarely stops after its first view: 1 view is out of reach.
+    let err = failure(
+        active_pose()
+            .args([
+                "train",
+                "--mode",
+                "s",
+                "--episodes",
+                "10",
+                "--val-every",
+                "1",
+            ])
+            .args(["--val-sequences", "1", "--keep-views-at-most", "1", "--out"])
+            .arg(&out),
+    );
+    assert_mentions(
+        &err,
+        &[
+            "at most 1 views",
+            "--keep-views-at-most",
+            "nothing was written",
+            "checkpoint",
+        ],
+    );
+    assert!(!out.exists());
+    assert!(s.path("budget.ckpt.safetensors").exists());
+}
+
 /// The shipped candidate-scoring policies choose better views than Random and Max-Azim
 /// at every fixed k of 2..=5 (a small eval: 60 active-views per mode).
 #[test]

@@ -212,6 +212,20 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         ));
     }
     bar.finish();
+    if !trainer.best_val().is_finite() {
+        let why = match cfg.keep_views_at_most {
+            Some(most) => format!(
+                "no validation's greedy agent took at most {most} views per active-view \
+                 (--keep-views-at-most)"
+            ),
+            None => "no validation gave a finite score".to_string(),
+        };
+        anyhow::bail!(
+            "{why}: nothing was written to {}; the last weights are in the checkpoint {}",
+            out.display(),
+            ckpt.display()
+        );
+    }
     eprintln!(
         "trained {updates} updates in {:.0} s; best val score {:.3} (error over the better baseline's) -> {}",
         started.elapsed().as_secs_f64(),
