@@ -326,6 +326,45 @@ fn train_within_a_views_budget_no_validation_meets_writes_nothing_and_says_so() 
     assert!(s.path("budget.ckpt.safetensors").exists());
 }
 
+/// `train-curves` draws a line per `train --json` log and names a broken line.
+#[test]
+fn train_curves_plot_each_log_and_name_a_broken_line() {
+    let s = Scratch::new("curves");
+    let line = |update: u32, error: f64, views: f64| {
+        format!("{{\"update\":{update},\"val_error_mm\":{error},\"val_views\":{views}}}\n")
+    };
+    let a = s.path("seed-a.jsonl");
+    let b = s.path("seed-b.jsonl");
+    std::fs::write(&a, line(25, 90.0, 8.0) + &line(50, 80.0, 4.0)).unwrap();
+    // Other lines (a summary on stderr, redirected) are skipped.
+    std::fs::write(&b, line(25, 95.0, 6.0) + "trained 25 updates\n").unwrap();
+    let (error, views) = (s.path("error.svg"), s.path("views.svg"));
+    success(
+        active_pose()
+            .arg("train-curves")
+            .args([&a, &b])
+            .arg("--error")
+            .arg(&error)
+            .arg("--views")
+            .arg(&views),
+    );
+    for svg in [&error, &views] {
+        let text = std::fs::read_to_string(svg).unwrap();
+        assert!(text.contains("seed-a") && text.contains("seed-b"), "{text}");
+    }
+    std::fs::write(&b, line(25, 95.0, 6.0) + "{\"update\":50}\n").unwrap();
+    let err = failure(
+        active_pose()
+            .arg("train-curves")
+            .args([&a, &b])
+            .arg("--error")
+            .arg(&error)
+            .arg("--views")
+            .arg(&views),
+    );
+    assert_mentions(&err, &[&format!("{}:2", shown(&b)), "val_error_mm"]);
+}
+
 /// The shipped candidate-scoring policies choose better views than Random and Max-Azim
 /// at every fixed k of 2..=5 (a small eval: 60 active-views per mode).
 #[test]

@@ -18,6 +18,7 @@ pub mod skeletons;
 pub mod soak;
 pub mod store;
 pub mod train;
+pub mod train_curves;
 pub mod tune;
 pub mod value_enums;
 pub mod world;
@@ -52,6 +53,8 @@ pub enum Command {
     World(world::WorldCommand),
     /// Train a Pose-DRL policy (REINFORCE) on the synthetic world's train split.
     Train(train::TrainArgs),
+    /// Plot `train --json` logs: val error and val views against episodes, a line per run.
+    TrainCurves(train_curves::TrainCurvesArgs),
     /// The paper's Table 1 on the synthetic world for a trained policy and the baselines.
     Eval(eval::EvalArgs),
     /// Tune a baseline on the val split (the front baseline's auto stop threshold).
@@ -98,6 +101,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Panoptic(cmd) => panoptic::run(&cmd),
         Command::World(cmd) => world::run(&cmd),
         Command::Train(args) => train::run(&args),
+        Command::TrainCurves(args) => train_curves::run(&args),
         Command::Store(cmd) => store::run(&cmd),
         Command::Bench(args) => bench::run(&args),
         Command::Soak(args) => soak::run(&args),
