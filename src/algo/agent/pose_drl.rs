@@ -399,6 +399,37 @@ mod tests {
         ActiveSequence, EnvSettings, PlaySettings, Player, SequenceSpec, play,
     };
 
+    /// Scene 0 of `kind` in `split`, `active_views` active-views from `seed`.
+    fn sequence(
+        active_views: usize,
+        kind: SceneKind,
+        split: Split,
+        seed: u64,
+        rig: &Rig,
+    ) -> (EnvSettings, ActiveSequence) {
+        let env = EnvSettings {
+            active_views,
+            ..EnvSettings::default()
+        };
+        let spec = SequenceSpec {
+            kind,
+            split,
+            scene: 0,
+            seed,
+        };
+        let seq = ActiveSequence::new(spec, rig, &env);
+        (env, seq)
+    }
+
+    /// Play settings of `mode`, at most `max_views` views, the paper's mean reward.
+    fn play_settings(mode: Mode, max_views: usize) -> PlaySettings {
+        PlaySettings {
+            mode,
+            max_views,
+            multi_reward: crate::algo::agent::config::MultiReward::Mean,
+        }
+    }
+
     fn agent(mode: Mode, acting: Acting) -> PoseDrlAgent {
         let rig = Rig::panoptic_hd();
         let cfg = AgentConfig::paper(mode);
@@ -459,10 +490,7 @@ mod tests {
     #[test]
     fn sampled_play_records_one_sample_per_decision_and_targets_stay_in_band() {
         let rig = Rig::panoptic_hd();
-        let env = EnvSettings {
-            active_views: 3,
-            ..EnvSettings::default()
-        };
+        let (env, seq) = sequence(3, SceneKind::Ultimatum, Split::Train, 3, &rig);
         let mut a = agent(
             Mode::Single,
             Acting::Sample {
@@ -471,21 +499,7 @@ mod tests {
             },
         );
         a.record(true);
-        let seq = ActiveSequence::new(
-            SequenceSpec {
-                kind: SceneKind::Ultimatum,
-                split: Split::Train,
-                scene: 0,
-                seed: 3,
-            },
-            &rig,
-            &env,
-        );
-        let ps = PlaySettings {
-            mode: Mode::Single,
-            max_views: 8,
-            multi_reward: crate::algo::agent::config::MultiReward::Mean,
-        };
+        let ps = play_settings(Mode::Single, 8);
         let rec = play(&seq, &rig, &mut a, &ps, &mut Player::new(&env));
         let samples = a.take_samples();
         let decisions: usize = rec
@@ -512,25 +526,8 @@ mod tests {
     #[test]
     fn greedy_revisits_go_to_an_unvisited_camera_with_the_random_strategy() {
         let rig = Rig::panoptic_hd();
-        let env = EnvSettings {
-            active_views: 3,
-            ..EnvSettings::default()
-        };
-        let seq = ActiveSequence::new(
-            SequenceSpec {
-                kind: SceneKind::Mafia,
-                split: Split::Val,
-                scene: 0,
-                seed: 4,
-            },
-            &rig,
-            &env,
-        );
-        let ps = PlaySettings {
-            mode: Mode::Multi,
-            max_views: 10,
-            multi_reward: crate::algo::agent::config::MultiReward::Mean,
-        };
+        let (env, seq) = sequence(3, SceneKind::Mafia, Split::Val, 4, &rig);
+        let ps = play_settings(Mode::Multi, 10);
         let revisits = |same_camera| {
             let mut a = agent(Mode::Multi, Acting::Fixed { views: 10 });
             a.cfg.same_camera = same_camera;
@@ -549,26 +546,9 @@ mod tests {
     #[test]
     fn fixed_acting_takes_exactly_k_views() {
         let rig = Rig::panoptic_hd();
-        let env = EnvSettings {
-            active_views: 2,
-            ..EnvSettings::default()
-        };
+        let (env, seq) = sequence(2, SceneKind::Mafia, Split::Val, 1, &rig);
         let mut a = agent(Mode::Multi, Acting::Fixed { views: 3 });
-        let seq = ActiveSequence::new(
-            SequenceSpec {
-                kind: SceneKind::Mafia,
-                split: Split::Val,
-                scene: 0,
-                seed: 1,
-            },
-            &rig,
-            &env,
-        );
-        let ps = PlaySettings {
-            mode: Mode::Multi,
-            max_views: 10,
-            multi_reward: crate::algo::agent::config::MultiReward::Mean,
-        };
+        let ps = play_settings(Mode::Multi, 10);
         let rec = play(&seq, &rig, &mut a, &ps, &mut Player::new(&env));
         assert!(rec.iter().all(|r| r.views() == 3 && !r.forced_stop));
     }
@@ -580,25 +560,8 @@ mod tests {
         cfg.viewpoint = Viewpoint::Candidates;
         let shape = PoseDrlAgent::net_shape(&cfg, 128);
         assert_eq!(shape.candidate, CANDIDATE_LEN);
-        let env = EnvSettings {
-            active_views: 2,
-            ..EnvSettings::default()
-        };
-        let seq = ActiveSequence::new(
-            SequenceSpec {
-                kind: SceneKind::Mafia,
-                split: Split::Val,
-                scene: 0,
-                seed: 2,
-            },
-            &rig,
-            &env,
-        );
-        let ps = PlaySettings {
-            mode: Mode::Multi,
-            max_views: 10,
-            multi_reward: crate::algo::agent::config::MultiReward::Mean,
-        };
+        let (env, seq) = sequence(2, SceneKind::Mafia, Split::Val, 2, &rig);
+        let ps = play_settings(Mode::Multi, 10);
         for acting in [
             Acting::Fixed { views: 10 },
             Acting::Sample {

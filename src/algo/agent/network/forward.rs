@@ -331,21 +331,26 @@ mod tests {
         candidate: 0,
     };
 
+    /// `net` with its dense weights rounded to f16 values, stored as f32.
+    fn f16_rounded(net: &PolicyNet) -> PolicyNet {
+        let mut rounded = owned(net);
+        for &(k, _) in &DENSE {
+            for v in rounded[k].2.iter_mut() {
+                *v = half::f16::from_f32(*v).to_f32();
+            }
+        }
+        let views: Vec<_> = rounded
+            .iter()
+            .map(|(n, s, d)| (*n, s.clone(), d.as_slice()))
+            .collect();
+        PolicyNet::from_tensors(&net.shape(), &views).unwrap()
+    }
+
     #[test]
     fn f16_forward_is_f32_forward_on_rounded_weights() {
         for shape in [SMALL, S_SHAPE] {
             let exact = PolicyNet::xavier(shape, 21);
-            let mut rounded = owned(&exact);
-            for &(k, _) in &DENSE {
-                for v in rounded[k].2.iter_mut() {
-                    *v = half::f16::from_f32(*v).to_f32();
-                }
-            }
-            let views: Vec<_> = rounded
-                .iter()
-                .map(|(n, s, d)| (*n, s.clone(), d.as_slice()))
-                .collect();
-            let mut reference = PolicyNet::from_tensors(&shape, &views).unwrap();
+            let mut reference = f16_rounded(&exact);
             let mut exact = exact;
             let mut half_net = exact.clone();
             half_net.set_precision(Precision::F16).unwrap();
@@ -576,17 +581,7 @@ mod tests {
             ..SMALL
         };
         let exact = PolicyNet::xavier(shape, 30);
-        let mut rounded = owned(&exact);
-        for &(k, _) in &DENSE {
-            for v in rounded[k].2.iter_mut() {
-                *v = half::f16::from_f32(*v).to_f32();
-            }
-        }
-        let views: Vec<_> = rounded
-            .iter()
-            .map(|(n, s, d)| (*n, s.clone(), d.as_slice()))
-            .collect();
-        let mut reference = PolicyNet::from_tensors(&shape, &views).unwrap();
+        let mut reference = f16_rounded(&exact);
         let mut half_net = exact.clone();
         half_net.set_precision(Precision::F16).unwrap();
         let (f, v) = inputs(&shape, 4);
