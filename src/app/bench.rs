@@ -281,20 +281,13 @@ fn time_decisions(
 ) -> anyhow::Result<[BudgetRow; 2]> {
     use crate::algo::policy::{Policy, ViewEvidence, ViewState};
     let n = args.iterations;
-    let precision = match &args.config {
-        Some(p) => {
-            crate::app::config::ControllerConfig::load(p)?
-                .policy
-                .precision
-        }
-        None => {
-            crate::app::config::ControllerConfig::default()
-                .policy
-                .precision
-        }
+    let cfg = match &args.config {
+        Some(p) => crate::app::config::ControllerConfig::load(p)?,
+        None => crate::app::config::ControllerConfig::default(),
     };
-    let mut agent = crate::app::policy_file::load_agent(&args.weights, rig, precision)
+    let mut agent = crate::app::policy_file::load_agent(&args.weights, rig, cfg.policy.precision)
         .with_context(|| format!("loading {}", args.weights.display()))?;
+    crate::app::policy_file::give_travel(&mut agent, &cfg, rig)?;
     let features: &[f32] = match agent.needs() {
         crate::algo::policy::EvidenceNeed::MultiTarget => &obs.image_map,
         _ => &obs.crop_maps[0],
@@ -358,6 +351,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         skeletons: Default::default(),
         out: args.out.clone(),
         json: false,
+        compare: false,
     };
     let isolated = isolated(args)?;
     eprintln!(

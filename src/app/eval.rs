@@ -3,9 +3,11 @@
 //! or flown by a vehicle ([`crate::app::eval_vehicle`]); or one scene through the
 //! control loop offline, the demo's twin.
 
+use crate::algo::agent::config::Viewpoint;
 use crate::algo::agent::network::Precision;
 use crate::algo::agent::{Mode, PoseDrlAgent};
 use crate::algo::rig::{Rig, ViewAngles};
+use crate::app::config::ControllerConfig;
 use crate::app::outputs::{write_json, write_plot};
 use crate::io::plot::{LineChart, Series};
 use crate::sim::virtual_camera::ClockMode;
@@ -43,6 +45,15 @@ pub struct EvalArgs {
     /// Where to write the SVG of error versus views.
     #[arg(long, default_value = "out/eval/views.svg")]
     pub svg: PathBuf,
+    /// With `--vehicle`: where to write the SVG of error against travel per
+    /// active-view (each fixed-k policy as a line over k, the auto rows as points, the
+    /// `--also-policy` agents as a line through theirs).
+    #[arg(long, default_value = "out/eval/trade-off.svg")]
+    pub trade_off_svg: PathBuf,
+    /// Also play these weights' greedy agents (same mode), a row each, named by the
+    /// file's stem: for example the agent trained at several travel penalties.
+    #[arg(long, value_name = "FILE")]
+    pub also_policy: Vec<PathBuf>,
     /// Also write the report as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -152,16 +163,48 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             .max(1),
     };
     let flying = cfg.env.flight.clone();
+    // A candidate-scoring agent plans with the flight's travel times, or the built-in
+    // gimbal's while the table teleports.
+    let plan_travel = |agent: &mut PoseDrlAgent| -> anyhow::Result<()> {
+        match &flying {
+            Some(f) if agent.config().viewpoint == Viewpoint::Candidates => {
+                agent.set_travel(f.travel.clone());
+                Ok(())
+            }
+            _ => crate::app::policy_file::give_travel(agent, &ControllerConfig::default(), &rig),
+        }
+    };
+    plan_travel(&mut agent)?;
+    let mut others = Vec::new();
+    for path in &args.also_policy {
+        let mut other = crate::app::policy_file::load_agent(path, &rig, args.precision)?;
+        if other.config().mode != args.mode {
+            bail!(
+                "--also-policy {} is a {}-mode policy, --mode asks for {}",
+                path.display(),
+                other.config().mode.letter(),
+                args.mode.letter()
+            );
+        }
+        plan_travel(&mut other)?;
+        let name = path.file_stem().map_or_else(
+            || path.display().to_string(),
+            |s| s.to_string_lossy().into_owned(),
+        );
+        others.push((name, other));
+    }
     let steps =
         9 + if args.no_curve {
             0
         } else {
             agent.config().max_views
-        } + if flying.is_some() { 4 } else { 0 };
+        } + if flying.is_some() { 4 } else { 0 }
+            + others.len();
     let bar = ProgressBar::new(steps as u64);
     let started = std::time::Instant::now();
     let report = evaluate(
         &agent,
+        &others,
         &rig,
         &cfg,
         !args.no_curve,
@@ -215,7 +258,59 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     if !report.curve.is_empty() && write_plot(&curve_chart(&report), &args.svg) {
         println!("curve: {}", args.svg.display());
     }
+    if flying.is_some() && write_plot(&trade_off_chart(&report), &args.trade_off_svg) {
+        println!("trade-off: {}", args.trade_off_svg.display());
+    }
     Ok(())
+}
+
+/// Error against travel per active-view (all scenes): each fixed-k policy of the
+/// curve as a line over k, the auto rows as points, and the agent's weights (the
+/// report's and the `--also-policy` ones) as a line in order of travel.
+fn trade_off_chart(r: &EvalReport) -> LineChart {
+    let m = r.mode.letter();
+    let over_k = |i: usize, f: &dyn Fn(&crate::train::eval::CurvePoint) -> f64| {
+        r.curve
+            .iter()
+            .map(|p| (p.travel_s[i], f(p)))
+            .collect::<Vec<_>>()
+    };
+    let point = |c: crate::train::eval::Cell| (c.travel_s, c.error_mm);
+    let agent = format!("Pose-DRL-{m} auto");
+    let mut weights: Vec<(f64, f64)> = r
+        .rows
+        .iter()
+        .filter(|row| row.model.starts_with(&agent))
+        .map(|row| point(row.all()))
+        .collect();
+    weights.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let front_auto = r
+        .row(&format!("Front-{m} auto"))
+        .map_or(Vec::new(), |row| vec![point(row.all())]);
+    // Without the curve (`--no-curve`) only the auto rows' points.
+    let mut series = if r.curve.is_empty() {
+        Vec::new()
+    } else {
+        vec![
+            Series::line(format!("Pose-DRL-{m} fixed k"), over_k(0, &|p| p.agent_mm)),
+            Series::line("Random", over_k(1, &|p| p.random_mm)),
+            Series::line("Max-Azim", over_k(2, &|p| p.max_azim_mm)),
+            Series::line(format!("Front-{m}"), over_k(3, &|p| p.front_mm)),
+            Series::line("Oracle", over_k(4, &|p| p.oracle_mm)),
+        ]
+    };
+    series.push(Series::markers(format!("Front-{m} auto"), front_auto));
+    series.push(if weights.len() > 1 {
+        Series::line(format!("{agent}, each weights file"), weights)
+    } else {
+        Series::markers(agent, weights)
+    });
+    LineChart {
+        title: format!("Pose-DRL-{m}: error against flight time (all scenes)"),
+        x_label: "travel per active-view (s)".into(),
+        y_label: "mean error (mm/joint)".into(),
+        series,
+    }
 }
 
 fn curve_chart(r: &EvalReport) -> LineChart {
@@ -347,6 +442,7 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
         .is_none_or(|k| k == crate::app::config::PolicyKind::PoseDrl);
     if flies_agent {
         cfg.control.max_views = cfg.control.max_views.min(agent.config().max_views);
+        crate::app::policy_file::give_travel(&mut agent, &cfg, rig)?;
     }
     let mut cam_cfg = CameraConfig {
         mode: args.flight.clock,

@@ -1,7 +1,6 @@
-//! The vehicle `eval` flies between views (`--vehicle`, `--clock`, `--config`): its
+//! The vehicle `eval` and `train` fly between views (`--vehicle`, `--clock`, `--config`): its
 //! controller config, checked, and the loop's travel times between the rig's cameras.
 
-use crate::algo::motion::{CameraTravel, TravelClock};
 use crate::algo::rig::Rig;
 use crate::app::config::{ControllerConfig, VehicleKind};
 use crate::sim::virtual_camera::{CameraConfig, ClockMode};
@@ -13,8 +12,8 @@ use std::path::PathBuf;
 #[derive(Debug, clap::Args)]
 pub struct VehicleArgs {
     /// Fly the camera between views with this vehicle's planner, limits and settling,
-    /// as the control loop does. Default: the table's camera teleports (the paper's
-    /// setting); `--scene` and `--store` runs fly the gimbal.
+    /// as the control loop does. Default: the camera teleports between views (the
+    /// paper's setting; eval's `--scene` and `--store` runs fly the gimbal).
     #[arg(long, value_enum)]
     pub vehicle: Option<VehicleKind>,
     /// time-freeze: the scene waits while the camera travels; real-time: it moves on,
@@ -81,22 +80,11 @@ impl VehicleArgs {
                 name(vehicle)
             );
         }
-        let mut clock = TravelClock::new(
-            crate::app::flight::orbit_limits(&cfg, rig),
-            1.0 / cfg.control.rate_hz,
-            cfg.control.settle(),
-        )?;
-        let travel = CameraTravel::of_rig(rig, &mut clock).map_err(|(a, b)| {
-            anyhow::anyhow!(
-                "the {} cannot fly from rig camera {a} to camera {b} and settle with these limits",
-                name(vehicle)
-            )
-        })?;
         Ok(Some(Flight::new(
             name(vehicle),
             self.clock,
             CameraConfig::default().fps,
-            travel,
+            crate::app::flight::camera_travel(&cfg, rig)?,
         )))
     }
 }

@@ -522,6 +522,7 @@ fn fly_sampled(
         skeletons: Default::default(),
         out: args.out.clone(),
         json: false,
+        compare: false,
     };
     let bar = ProgressBar::new(requested_s as u64);
     bar.set_style(

@@ -75,10 +75,21 @@ pub struct TrainArgs {
     /// unvisited rig cameras, scored from each camera's encoding. Stored in the weights.
     #[arg(long, value_enum, default_value_t = Viewpoint::Angles)]
     pub viewpoint: Viewpoint,
+    /// The reward's cost of flying, per second of travel to the next view (the
+    /// vehicle's: `--vehicle`, else the built-in gimbal's). Stored in the weights.
+    #[arg(long, default_value_t = 0.0)]
+    pub travel_penalty: f64,
+    /// How the camera moves between views while training (and validating).
+    #[command(flatten)]
+    pub flight: crate::app::eval_vehicle::VehicleArgs,
     /// Keep only weights whose greedy agent takes at most this many views per
     /// active-view on val (on average); by default the best val score at any views.
     #[arg(long)]
     pub keep_views_at_most: Option<f64>,
+    /// Keep only weights whose greedy agent travels no longer per active-view on val
+    /// than the better baseline (Random or Max-Azim) at its views; needs `--vehicle`.
+    #[arg(long, requires = "vehicle")]
+    pub keep_travel_within_baseline: bool,
     /// Threads of the rollouts and the gradient (default: every core).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -114,7 +125,9 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     cfg.agent.same_camera = args.same_camera;
     cfg.agent.view_canvases = args.view_canvases;
     cfg.agent.viewpoint = args.viewpoint;
+    cfg.agent.travel_penalty = args.travel_penalty;
     cfg.keep_views_at_most = args.keep_views_at_most;
+    cfg.keep_travel_within_baseline = args.keep_travel_within_baseline;
     cfg.agent.reward = match args.reward {
         RewardArg::Paper => RewardKind::Paper,
         RewardArg::Code => RewardKind::Code,
@@ -128,8 +141,17 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     if let Some(t) = args.threads {
         cfg.threads = t.max(1);
     }
+    let rig = args.rig.rig()?;
+    cfg.env.flight = args.flight.flight(&rig)?;
+    if cfg.env.flight.is_none() {
+        // The agent plans with the built-in gimbal's travel times while it teleports.
+        cfg.travel = Some(std::sync::Arc::new(crate::app::flight::camera_travel(
+            &crate::app::config::ControllerConfig::default(),
+            &rig,
+        )?));
+    }
     if args.bench {
-        return bench(cfg, args.rig.rig()?, args.json);
+        return bench(cfg, rig, args.json);
     }
     let Some(out) = args.out.as_ref() else {
         anyhow::bail!("--out is required unless --bench");
@@ -138,7 +160,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let started = Instant::now();
-    let mut trainer = Trainer::new(cfg.clone(), args.rig.rig()?, args.resume.as_deref())?;
+    let mut trainer = Trainer::new(cfg.clone(), rig, args.resume.as_deref())?;
     let updates = cfg.updates();
     let command: Vec<String> = std::env::args().collect();
     let mut meta = HashMap::from([
@@ -183,9 +205,9 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
                 "training_time_s".to_string(),
                 format!("{:.0}", started.elapsed().as_secs_f64()),
             );
-            let (e, v, score, _) = trainer.validate_and_keep(out, &meta)?;
+            let val = trainer.validate_and_keep(out, &meta)?;
             trainer.save_checkpoint(&ckpt)?;
-            last_val = (e, v, score);
+            last_val = (val.error_mm, val.views, val.score);
             if args.json {
                 println!(
                     "{}",
@@ -194,9 +216,11 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
                         "reward": reward,
                         "error_mm": error,
                         "views": views,
-                        "val_error_mm": e,
-                        "val_views": v,
-                        "val_score": score,
+                        "val_error_mm": val.error_mm,
+                        "val_views": val.views,
+                        "val_travel_s": val.travel_s,
+                        "val_baseline_travel_s": val.baseline_travel_s,
+                        "val_score": val.score,
                         "best_val_score": trainer.best_val(),
                         "elapsed_s": started.elapsed().as_secs_f64(),
                     })
@@ -213,12 +237,22 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     }
     bar.finish();
     if !trainer.best_val().is_finite() {
-        let why = match cfg.keep_views_at_most {
-            Some(most) => format!(
-                "no validation's greedy agent took at most {most} views per active-view \
-                 (--keep-views-at-most)"
-            ),
-            None => "no validation gave a finite score".to_string(),
+        let mut budgets = Vec::new();
+        if let Some(most) = cfg.keep_views_at_most {
+            budgets.push(format!(
+                "took at most {most} views per active-view (--keep-views-at-most)"
+            ));
+        }
+        if cfg.keep_travel_within_baseline {
+            budgets.push(
+                "travelled no longer than the better baseline (--keep-travel-within-baseline)"
+                    .to_string(),
+            );
+        }
+        let why = if budgets.is_empty() {
+            "no validation gave a finite score".to_string()
+        } else {
+            format!("no validation's greedy agent {}", budgets.join(" and "))
         };
         anyhow::bail!(
             "{why}: nothing was written to {}; the last weights are in the checkpoint {}",

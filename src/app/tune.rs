@@ -244,7 +244,12 @@ fn run_front(args: &TuneFrontArgs) -> anyhow::Result<()> {
         });
         let agent = match &policy {
             Some(p) => {
-                let a = crate::app::policy_file::load_agent(p, &rig, Precision::F32)?;
+                let mut a = crate::app::policy_file::load_agent(p, &rig, Precision::F32)?;
+                crate::app::policy_file::give_travel(
+                    &mut a,
+                    &crate::app::config::ControllerConfig::default(),
+                    &rig,
+                )?;
                 if a.config().mode != mode {
                     bail!(
                         "{} is a {}-mode policy, --mode asks for {}",

@@ -350,6 +350,8 @@ pub struct ActiveViewRecord {
     /// Time the camera travelled between the active-view's views, s (0 without a
     /// [`Flight`]).
     pub travel_s: f64,
+    /// The travel of each move, in order, s (0 each without a [`Flight`]).
+    pub moves_s: Vec<f64>,
 }
 
 impl ActiveViewRecord {
@@ -482,7 +484,7 @@ pub fn play(
         let mut fused = vec![Pose::missing(); n];
         let mut reward_errors = Vec::new();
         let mut new_view = true;
-        let mut travel_s = 0.0;
+        let mut moves_s = Vec::new();
         let mut at = if real_time {
             At::Frame(frame)
         } else {
@@ -575,9 +577,11 @@ pub fn play(
                     revisits.push(visited.contains(&next));
                     let next_at;
                     (next_at, new_view) = next_view(seq, at, cam, next, &visited);
-                    if let Some(flight) = &seq.flight {
-                        travel_s += flight.travel.seconds(cam, next);
-                    }
+                    moves_s.push(
+                        seq.flight
+                            .as_ref()
+                            .map_or(0.0, |f| f.travel.seconds(cam, next)),
+                    );
                     if next_at != at {
                         at = next_at;
                         fr = seq.instant(at);
@@ -609,7 +613,8 @@ pub fn play(
             error_mm,
             forced_stop,
             views_fused,
-            travel_s,
+            travel_s: moves_s.iter().sum(),
+            moves_s,
         });
     }
     out
@@ -681,6 +686,39 @@ mod tests {
             random += r.iter().map(|r| r.error_mm).sum::<f64>();
         }
         assert!(oracle < 0.8 * random, "oracle {oracle} random {random}");
+    }
+
+    #[test]
+    fn a_flight_times_every_move_and_moves_real_time_on() {
+        let rig = Rig::panoptic_hd();
+        let mut clock = crate::algo::motion::test_fixtures::travel_clock(&rig);
+        let travel = crate::algo::motion::CameraTravel::of_rig(&rig, &mut clock).unwrap();
+        let flight = Flight::new(
+            "gimbal",
+            crate::sim::virtual_camera::ClockMode::RealTime,
+            30.0,
+            travel,
+        );
+        let env = EnvSettings {
+            flight: Some(flight.clone()),
+            ..settings(3)
+        };
+        let seq = ActiveSequence::new(spec(SceneKind::Ultimatum, 3), &rig, &env);
+        let ps = PlaySettings {
+            mode: Mode::Multi,
+            max_views: 10,
+            multi_reward: MultiReward::Mean,
+        };
+        let mut policy = RandomPolicy::new(3, 1);
+        let rec = play(&seq, &rig, &mut policy, &ps, &mut Player::new(&env));
+        for r in &rec {
+            assert_eq!(r.moves_s.len(), r.views() - 1);
+            for (i, m) in r.moves_s.iter().enumerate() {
+                assert_eq!(*m, flight.travel.seconds(r.cameras[i], r.cameras[i + 1]));
+            }
+            assert!((r.moves_s.iter().sum::<f64>() - r.travel_s).abs() < 1e-9);
+            assert!(r.travel_s > 0.0);
+        }
     }
 
     #[test]

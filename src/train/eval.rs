@@ -90,6 +90,9 @@ pub struct CurvePoint {
     pub front_mm: f64,
     /// Oracle, mm.
     pub oracle_mm: f64,
+    /// Travel per active-view of each, in the same order (agent, Random, Max-Azim,
+    /// Front, Oracle), s (0 without a flight).
+    pub travel_s: [f64; 5],
 }
 
 /// The evaluation's result.
@@ -309,10 +312,12 @@ pub(super) fn front_seed(sequence_seed: u64) -> u64 {
 }
 
 /// Runs the evaluation of `agent` (its configuration gives the mode and most views);
-/// the Front auto row stops at `front_auto_threshold`. `progress` is told the name of
-/// each row or curve point as it starts.
+/// the Front auto row stops at `front_auto_threshold`; each of `others` (a name and an
+/// agent of the same mode) adds its greedy row "Pose-DRL-M auto (name)" after the
+/// table's. `progress` is told the name of each row or curve point as it starts.
 pub fn evaluate(
     agent: &PoseDrlAgent,
+    others: &[(String, PoseDrlAgent)],
     rig: &Rig,
     cfg: &EvalConfig,
     curve: bool,
@@ -406,6 +411,24 @@ pub fn evaluate(
         )
         .all()
     };
+    let mut rows = rows;
+    for (name, other) in others {
+        let other_ps = PlaySettings {
+            max_views: other.config().max_views,
+            multi_reward: other.config().multi_reward,
+            ..ps
+        };
+        let name = format!("Pose-DRL-{m} auto ({name})");
+        progress(&name);
+        let make = |i: usize| -> Box<dyn Policy> {
+            let mut a = other.clone();
+            a.set_acting(Acting::Greedy);
+            a.reseed(seed_of(i));
+            Box::new(a)
+        };
+        let played = play_every(&seqs, rig, cfg, &other_ps, &make);
+        rows.push(row(name, &seqs, &played, cfg.seeds));
+    }
     let mut equal_time = Vec::new();
     if cfg.env.flight.is_some() {
         let travel_s = rows[0].all().travel_s;
@@ -432,14 +455,23 @@ pub fn evaluate(
     if curve {
         for k in 1..=acfg.max_views {
             progress(&format!("curve k={k}"));
-            let e = |make: &(dyn Fn(usize) -> Box<dyn Policy> + Sync)| all_at(make).error_mm;
+            let e = |make: &(dyn Fn(usize) -> Box<dyn Policy> + Sync)| {
+                let c = all_at(make);
+                [c.error_mm, c.travel_s]
+            };
+            let [agent_mm, agent_s] = e(&agent_with(Acting::Fixed { views: k }));
+            let [random_mm, random_s] = e(&random(k));
+            let [max_azim_mm, max_azim_s] = e(&max_azim(k));
+            let [front_mm, front_s] = e(&front(k));
+            let [oracle_mm, oracle_s] = e(&oracle(k));
             points.push(CurvePoint {
                 k,
-                agent_mm: e(&agent_with(Acting::Fixed { views: k })),
-                random_mm: e(&random(k)),
-                max_azim_mm: e(&max_azim(k)),
-                front_mm: e(&front(k)),
-                oracle_mm: e(&oracle(k)),
+                agent_mm,
+                random_mm,
+                max_azim_mm,
+                front_mm,
+                oracle_mm,
+                travel_s: [agent_s, random_s, max_azim_s, front_s, oracle_s],
             });
         }
     }
@@ -480,7 +512,7 @@ mod tests {
             },
             threads: 2,
         };
-        let r = evaluate(&agent, &rig, &cfg, true, 0.5, &mut |_| {});
+        let r = evaluate(&agent, &[], &rig, &cfg, true, 0.5, &mut |_| {});
         assert_eq!(
             r.curve.iter().map(|p| p.k).collect::<Vec<_>>(),
             [1, 2, 3, 4]
@@ -522,7 +554,7 @@ mod tests {
             threads: 2,
         };
         let mut seen = Vec::new();
-        let r = evaluate(&agent, &rig, &cfg, false, 0.5, &mut |s| {
+        let r = evaluate(&agent, &[], &rig, &cfg, false, 0.5, &mut |s| {
             seen.push(s.to_string())
         });
         assert_eq!(r.rows.len(), 8);

@@ -21,6 +21,7 @@ use super::rewards::{normalise, returns};
 use crate::algo::agent::config::{AgentConfig, Mode};
 use crate::algo::agent::network::{NetShape, PolicyNet};
 use crate::algo::agent::pose_drl::{Acting, PoseDrlAgent, StepSample};
+use crate::algo::motion::CameraTravel;
 use crate::algo::rig::Rig;
 use crate::sim::world::scene::mix64;
 use crate::sim::world::{SceneKind, Split};
@@ -63,6 +64,13 @@ pub struct TrainConfig {
     /// Keep only weights whose greedy val views are at most this (a budget of views
     /// per active-view); none: any.
     pub keep_views_at_most: Option<f64>,
+    /// Keep only weights whose greedy val travel per active-view is at most the
+    /// better baseline's at the same views (with a flight).
+    pub keep_travel_within_baseline: bool,
+    /// The travel times the candidate-scoring agent sees when the environment has no
+    /// [`Flight`](super::flight::Flight) (with one: the flight's).
+    #[serde(skip)]
+    pub travel: Option<Arc<CameraTravel>>,
 }
 
 impl TrainConfig {
@@ -83,7 +91,18 @@ impl TrainConfig {
             seed: 0,
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
             keep_views_at_most: None,
+            keep_travel_within_baseline: false,
+            travel: None,
         }
+    }
+
+    /// The travel times the agent sees: the flight's, else [`Self::travel`].
+    pub fn agent_travel(&self) -> Option<Arc<CameraTravel>> {
+        self.env
+            .flight
+            .as_ref()
+            .map(|f| f.travel.clone())
+            .or_else(|| self.travel.clone())
     }
 
     /// Number of updates.
@@ -155,7 +174,7 @@ pub struct Trainer {
     update: usize,
     best_val: f64,
     val_specs: Vec<SequenceSpec>,
-    val_baseline: Vec<f64>,
+    val_baseline: Vec<(f64, f64)>,
     /// The threads rollouts and gradients run on (`threads` of them), kept across
     /// updates.
     pool: Arc<rayon::ThreadPool>,
@@ -205,6 +224,44 @@ pub fn play_all<T: Send>(
             },
         )
         .collect()
+}
+
+/// One validation of the greedy agent.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Validation {
+    /// Mean error per active-view, mm.
+    pub error_mm: f64,
+    /// Mean views per active-view.
+    pub views: f64,
+    /// Mean travel per active-view, s (0 without a flight).
+    pub travel_s: f64,
+    /// The better baseline's travel at the agent's views rounded up, s.
+    pub baseline_travel_s: f64,
+    /// The error over the better baseline's at those views.
+    pub score: f64,
+    /// Whether these weights were written as the best so far.
+    pub kept: bool,
+}
+
+/// Sums of error (mm), views and travel (s) over `records`, and their count.
+fn mean_cell(records: &[super::env::ActiveViewRecord]) -> [f64; 4] {
+    records.iter().fold([0.0; 4], |[e, v, t, n], r| {
+        [
+            e + r.error_mm,
+            v + r.views() as f64,
+            t + r.travel_s,
+            n + 1.0,
+        ]
+    })
+}
+
+/// Means per active-view of summed cells.
+fn mean_of(cells: &[[f64; 4]]) -> [f64; 3] {
+    let total = cells
+        .iter()
+        .fold([0.0; 4], |a, c| std::array::from_fn(|i| a[i] + c[i]));
+    let n = total[3].max(1.0);
+    [total[0] / n, total[1] / n, total[2] / n]
 }
 
 impl Trainer {
@@ -281,13 +338,12 @@ impl Trainer {
     }
 
     fn agent(&self, acting: Acting) -> Result<PoseDrlAgent> {
-        Ok(PoseDrlAgent::new(
-            self.cfg.agent.clone(),
-            self.policy()?,
-            &self.rig,
-            acting,
-            0,
-        )?)
+        let mut agent =
+            PoseDrlAgent::new(self.cfg.agent.clone(), self.policy()?, &self.rig, acting, 0)?;
+        if let Some(t) = self.cfg.agent_travel() {
+            agent.set_travel(t);
+        }
+        Ok(agent)
     }
 
     fn play_settings(&self) -> PlaySettings {
@@ -515,12 +571,13 @@ impl Trainer {
         Ok(())
     }
 
-    /// Scores the greedy agent on the fixed val sequences: (mean error mm, mean views).
-    pub fn validate(&self) -> Result<(f64, f64)> {
+    /// Scores the greedy agent on the fixed val sequences: mean error (mm), views and
+    /// travel (s) per active-view.
+    pub fn validate(&self) -> Result<[f64; 3]> {
         self.pool.install(|| self.validate_in_pool())
     }
 
-    fn validate_in_pool(&self) -> Result<(f64, f64)> {
+    fn validate_in_pool(&self) -> Result<[f64; 3]> {
         let agent = self.agent(Acting::Greedy)?;
         let ps = self.play_settings();
         let per_seq = play_all(
@@ -528,23 +585,14 @@ impl Trainer {
             &agent,
             &self.rig,
             &self.cfg.env,
-            |a, seq, player, _| {
-                let rec = play(seq, &self.rig, a, &ps, player);
-                let e: f64 = rec.iter().map(|r| r.error_mm).sum();
-                let v: f64 = rec.iter().map(|r| r.views() as f64).sum();
-                (e, v, rec.len() as f64)
-            },
+            |a, seq, player, _| mean_cell(&play(seq, &self.rig, a, &ps, player)),
         );
-        let n: f64 = per_seq.iter().map(|x| x.2).sum::<f64>().max(1.0);
-        Ok((
-            per_seq.iter().map(|x| x.0).sum::<f64>() / n,
-            per_seq.iter().map(|x| x.1).sum::<f64>() / n,
-        ))
+        Ok(mean_of(&per_seq))
     }
 
-    /// The better baseline's val error (min of Random and Max-Azim) for k = 1..=max
-    /// views, on the same val sequences and first views.
-    fn baseline_errors(&self) -> Vec<f64> {
+    /// The better baseline (by error, of Random and Max-Azim) for k = 1..=max views,
+    /// on the same val sequences and first views: its (error mm, travel s).
+    fn baseline_errors(&self) -> Vec<(f64, f64)> {
         let ps = self.play_settings();
         let seqs: Vec<ActiveSequence> = self
             .val_specs
@@ -555,51 +603,66 @@ impl Trainer {
         (1..=self.cfg.agent.max_views)
             .map(|k| {
                 let mut mean = |make: &dyn Fn(u64) -> Box<dyn crate::algo::policy::Policy>| {
-                    let (mut e, mut n) = (0.0, 0.0);
-                    for seq in &seqs {
-                        let mut p = make(seq.spec().seed);
-                        for r in play(seq, &self.rig, p.as_mut(), &ps, &mut player) {
-                            e += r.error_mm;
-                            n += 1.0;
-                        }
-                    }
-                    e / f64::max(n, 1.0)
+                    let cells: Vec<_> = seqs
+                        .iter()
+                        .map(|seq| {
+                            let mut p = make(seq.spec().seed);
+                            mean_cell(&play(seq, &self.rig, p.as_mut(), &ps, &mut player))
+                        })
+                        .collect();
+                    let [e, _, t] = mean_of(&cells);
+                    (e, t)
                 };
                 let random = mean(&|s| Box::new(crate::algo::policy::RandomPolicy::new(k, s)));
                 let max_azim = mean(&|s| Box::new(crate::algo::policy::MaxAzimPolicy::new(k, s)));
-                random.min(max_azim)
+                if random.0 <= max_azim.0 {
+                    random
+                } else {
+                    max_azim
+                }
             })
             .collect()
     }
 
-    /// Validates; writes `out` when the val score is the best so far (among
-    /// validations within `keep_views_at_most`, if set). The score is the greedy
+    /// Validates; writes `out` when the val score is the best so far among the
+    /// validations within the budgets (`keep_views_at_most`, and with
+    /// `keep_travel_within_baseline` the baseline's travel). The score is the greedy
     /// agent's val error over the better baseline's (Random or Max-Azim) at k = its
     /// average views rounded up: the done-when criterion of the method, measured on
-    /// val. Returns (error, views, score, whether it was kept).
+    /// val.
     pub fn validate_and_keep(
         &mut self,
         out: &Path,
         meta: &HashMap<String, String>,
-    ) -> Result<(f64, f64, f64, bool)> {
+    ) -> Result<Validation> {
         if self.val_baseline.is_empty() {
             self.val_baseline = self.baseline_errors();
         }
-        let (e, v) = self.validate()?;
+        let [e, v, travel_s] = self.validate()?;
         let k = ((v - 1e-9).ceil().max(1.0) as usize).min(self.val_baseline.len());
-        let score = e / self.val_baseline[k - 1].max(1e-9);
-        let within = self.cfg.keep_views_at_most.is_none_or(|most| v <= most);
-        let best = within && score < self.best_val;
-        if best {
+        let (base_e, base_travel_s) = self.val_baseline[k - 1];
+        let score = e / base_e.max(1e-9);
+        let within = self.cfg.keep_views_at_most.is_none_or(|most| v <= most)
+            && (!self.cfg.keep_travel_within_baseline || travel_s <= base_travel_s + 1e-9);
+        let kept = within && score < self.best_val;
+        if kept {
             self.best_val = score;
             let mut m = meta.clone();
             m.insert("val_error_mm".into(), format!("{e:.2}"));
             m.insert("val_views".into(), format!("{v:.3}"));
+            m.insert("val_travel_s".into(), format!("{travel_s:.3}"));
             m.insert("val_score".into(), format!("{score:.4}"));
             m.insert("update".into(), self.update.to_string());
             self.save_weights(out, &m)?;
         }
-        Ok((e, v, score, best))
+        Ok(Validation {
+            error_mm: e,
+            views: v,
+            travel_s,
+            baseline_travel_s: base_travel_s,
+            score,
+            kept,
+        })
     }
 
     /// The best validation score so far (error over the better baseline's).
@@ -781,6 +844,8 @@ mod tests {
             c.agent.viewpoint = crate::algo::agent::config::Viewpoint::Candidates;
             let mut t = Trainer::new(c, Rig::panoptic_hd(), None).unwrap();
             let before = t.policy().unwrap();
+            // Both updates: one batch of four active-views may stop at every first view.
+            t.step().unwrap();
             t.step().unwrap();
             (before, t.policy().unwrap())
         };
@@ -808,9 +873,14 @@ mod tests {
             c.keep_views_at_most = Some(most);
             let mut t = Trainer::new(c.clone(), Rig::panoptic_hd(), None).unwrap();
             let out = dir.join(format!("s-{most}.safetensors"));
-            let (_, views, _, best) = t.validate_and_keep(&out, &HashMap::new()).unwrap();
-            assert_eq!(best, kept && views <= most, "budget {most}, views {views}");
-            assert_eq!(out.exists(), best);
+            let val = t.validate_and_keep(&out, &HashMap::new()).unwrap();
+            let views = val.views;
+            assert_eq!(
+                val.kept,
+                kept && views <= most,
+                "budget {most}, views {views}"
+            );
+            assert_eq!(out.exists(), val.kept);
         }
         let _ = std::fs::remove_dir_all(&dir);
     }

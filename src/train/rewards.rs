@@ -4,7 +4,9 @@
 //! With errors err_1..err_k after each view and the end reward E = 1 - err_k / err_1:
 //! - viewpoint: 0 for a new camera, -epsilon for an already visited one, E at the end;
 //! - continue (paper): `1 - min_{j>t} err_j / err_t - tau` on each non-stop step, E at the
-//!   end; (code): a constant `-step_penalty` per non-stop step, E at the end.
+//!   end; (code): a constant `-step_penalty` per non-stop step, E at the end;
+//! - flight: with a `travel_penalty`, both actions of a non-stop step also lose
+//!   `travel_penalty` times the seconds the vehicle flies to the next view.
 //!
 //! Returns are the undiscounted sums of the rewards from a step to the end.
 
@@ -31,23 +33,28 @@ pub fn returns(r: &ActiveViewRecord, cfg: &AgentConfig) -> Vec<DecisionReturn> {
         return Vec::new();
     }
     let end = 1.0 - e[k - 1] / e[0].max(1e-6);
+    let flight = |t: usize| cfg.travel_penalty * r.moves_s.get(t).copied().unwrap_or(0.0);
     // Rewards of the k - 1 "take another view" steps.
     let view_reward: Vec<f64> = (0..k - 1)
         .map(|t| {
-            if r.revisits.get(t).copied().unwrap_or(false) {
+            let revisit = if r.revisits.get(t).copied().unwrap_or(false) {
                 -cfg.revisit_penalty
             } else {
                 0.0
-            }
+            };
+            revisit - flight(t)
         })
         .collect();
     let stop_reward: Vec<f64> = (0..k - 1)
-        .map(|t| match cfg.reward {
-            RewardKind::Paper => {
-                let best_later = e[t + 1..].iter().copied().fold(f64::INFINITY, f64::min);
-                1.0 - best_later / e[t].max(1e-6) - cfg.tau
-            }
-            RewardKind::Code => -cfg.step_penalty,
+        .map(|t| {
+            let step = match cfg.reward {
+                RewardKind::Paper => {
+                    let best_later = e[t + 1..].iter().copied().fold(f64::INFINITY, f64::min);
+                    1.0 - best_later / e[t].max(1e-6) - cfg.tau
+                }
+                RewardKind::Code => -cfg.step_penalty,
+            };
+            step - flight(t)
         })
         .collect();
     let decisions = k - usize::from(r.forced_stop);
@@ -113,6 +120,7 @@ mod tests {
             forced_stop: forced,
             views_fused: errors.len() as f64,
             travel_s: 0.0,
+            moves_s: Vec::new(),
         }
     }
 
@@ -144,6 +152,23 @@ mod tests {
         // A single view that stopped at once: E = 0.
         let r = returns(&record(&[100.0], &[], false), &cfg);
         assert_eq!((r.len(), r[0].stop, r[0].view), (1, 0.0, None));
+    }
+
+    #[test]
+    fn each_move_costs_its_flight_time_in_both_actions() {
+        let mut cfg = AgentConfig::paper(Mode::Multi);
+        cfg.reward = RewardKind::Code;
+        cfg.travel_penalty = 0.1;
+        let mut rec = record(&[100.0, 80.0, 60.0], &[false, false], false);
+        rec.moves_s = vec![2.0, 0.5];
+        rec.travel_s = 2.5;
+        let r = returns(&rec, &cfg);
+        let end = 0.4;
+        assert!((r[0].view.unwrap() - (end - 0.25)).abs() < 1e-12, "{r:?}");
+        assert!((r[1].view.unwrap() - (end - 0.05)).abs() < 1e-12);
+        let step = 0.0625;
+        assert!((r[0].stop - (end - 2.0 * step - 0.25)).abs() < 1e-12);
+        assert!((r[2].stop - end).abs() < 1e-12);
     }
 
     #[test]

@@ -14,7 +14,10 @@
 //!    cameras, in units of pi: 2 values;
 //! 4. what it would add to the views of the people estimated so far in the
 //!    active-view ([`Coverage::candidate`](crate::algo::coverage::Coverage::candidate);
-//!    the target alone in single-target mode): 4 values.
+//!    the target alone in single-target mode): 4 values;
+//! 5. the vehicle's travel time to it from the current camera, in units of the
+//!    vehicle's mean move between two rig cameras ([`CameraTravel`]): 1 value, 0
+//!    without a travel table.
 //!
 //! Parts 2 to 4 are 0 without the people (`seen` of `None`).
 
@@ -22,6 +25,7 @@ use super::config::{ElevationMode, Mode};
 use super::view_canvases::SeenPeople;
 use crate::algo::coverage::COVERAGE_LEN;
 use crate::algo::front::{GEOMETRY_LEN, view_geometry};
+use crate::algo::motion::CameraTravel;
 use crate::algo::rig::Rig;
 use crate::algo::skeleton::Pose;
 use std::f64::consts::{PI, TAU};
@@ -30,8 +34,11 @@ use std::f64::consts::{PI, TAU};
 const DIRECTION_LEN: usize = 7;
 /// Values of a candidate's separation from the visited cameras.
 const SEPARATION_LEN: usize = 2;
+/// Values of a candidate's travel cost.
+const TRAVEL_LEN: usize = 1;
 /// Values of a candidate's encoding.
-pub const CANDIDATE_LEN: usize = DIRECTION_LEN + GEOMETRY_LEN + SEPARATION_LEN + COVERAGE_LEN;
+pub const CANDIDATE_LEN: usize =
+    DIRECTION_LEN + GEOMETRY_LEN + SEPARATION_LEN + COVERAGE_LEN + TRAVEL_LEN;
 
 /// The target of a single-target step whose target no view estimated yet.
 const MISSING: Pose = Pose {
@@ -52,6 +59,8 @@ pub struct CandidateContext<'a> {
     pub mode: Mode,
     /// The elevation action's origin.
     pub elevation: ElevationMode,
+    /// The vehicle's travel times between rig cameras, with their mean move (s, > 0).
+    pub travel: Option<(&'a CameraTravel, f64)>,
 }
 
 /// Writes the encoding of rig camera `candidate` at `at` into `out`; `seen`: the
@@ -79,6 +88,10 @@ pub fn encode_candidate(
     let (direction, rest) = out.split_at_mut(DIRECTION_LEN);
     direction.copy_from_slice(&[sa, ca, se, ce, d.x, d.y, d.z].map(|v| v as f32));
     rest.fill(0.0);
+    let (rest, travel) = rest.split_at_mut(rest.len() - TRAVEL_LEN);
+    if let Some((table, mean_move_s)) = at.travel {
+        travel[0] = (table.seconds(at.current, candidate) / mean_move_s) as f32;
+    }
     let Some(seen) = seen else {
         return;
     };
@@ -118,6 +131,7 @@ mod tests {
             visited: &[4],
             mode: Mode::Single,
             elevation: ElevationMode::Relative,
+            travel: None,
         };
         let mut out = [0.0; CANDIDATE_LEN];
         encode_candidate(&at, None, 4, &mut out);
@@ -147,6 +161,7 @@ mod tests {
             visited: &[4, 9],
             mode: Mode::Multi,
             elevation: ElevationMode::Relative,
+            travel: None,
         };
         let mut out = [0.0; CANDIDATE_LEN];
         encode_candidate(&at, Some(&seen), 9, &mut out);
@@ -155,5 +170,33 @@ mod tests {
         assert!(out[sep].abs() < 1e-6, "{out:?}");
         encode_candidate(&at, Some(&seen), 20, &mut out);
         assert!(out[sep] > 0.0 && out[sep + 1] >= out[sep], "{out:?}");
+    }
+
+    #[test]
+    fn the_travel_slot_is_the_move_in_units_of_the_mean_move() {
+        let rig = Rig::panoptic_hd();
+        let mut clock = crate::algo::motion::test_fixtures::travel_clock(&rig);
+        let table = CameraTravel::of_rig(&rig, &mut clock).unwrap();
+        let mean = table.mean_move_s();
+        let at = CandidateContext {
+            rig: &rig,
+            current: 4,
+            visited: &[4],
+            mode: Mode::Multi,
+            elevation: ElevationMode::Relative,
+            travel: Some((&table, mean)),
+        };
+        let mut out = [0.0; CANDIDATE_LEN];
+        let slot = |c: usize, out: &mut [f32; CANDIDATE_LEN]| {
+            encode_candidate(&at, None, c, out);
+            out[CANDIDATE_LEN - 1]
+        };
+        let near = slot(5, &mut out);
+        let far = (0..rig.len())
+            .map(|c| slot(c, &mut out))
+            .fold(0.0, f32::max);
+        assert!((f64::from(near) - table.seconds(4, 5) / mean).abs() < 1e-6);
+        assert!(far > 1.0 && far > near, "{near} {far}");
+        assert!((slot(4, &mut out) - (0.01 / mean) as f32).abs() < 1e-6);
     }
 }

@@ -178,6 +178,11 @@ pub struct AgentConfig {
     /// What the viewpoint action chooses (absent in older weights: angles).
     #[serde(default)]
     pub viewpoint: Viewpoint,
+    /// The reward's cost of flying: per second of the vehicle's travel to the next
+    /// view, taken from the viewpoint and the continue action of that step (absent in
+    /// older weights: 0, flight is free).
+    #[serde(default)]
+    pub travel_penalty: f64,
 }
 
 impl AgentConfig {
@@ -202,6 +207,7 @@ impl AgentConfig {
             same_camera: SameCamera::Keep,
             view_canvases: false,
             viewpoint: Viewpoint::Angles,
+            travel_penalty: 0.0,
         }
     }
 
@@ -223,6 +229,7 @@ impl AgentConfig {
             ("revisit_penalty", self.revisit_penalty),
             ("tau", self.tau),
             ("step_penalty", self.step_penalty),
+            ("travel_penalty", self.travel_penalty),
         ] {
             if !v.is_finite() || v.abs() > 100.0 {
                 return Err(format!(
@@ -255,6 +262,9 @@ mod tests {
         c.max_views = 8;
         c.tau = f64::NAN;
         assert!(c.validate().unwrap_err().contains("tau"));
+        c.tau = 0.07;
+        c.travel_penalty = f64::INFINITY;
+        assert!(c.validate().unwrap_err().contains("travel_penalty"));
     }
 
     #[test]

@@ -15,11 +15,13 @@ use super::network::{NetShape, PolicyNet};
 use super::state::{DetectionMean, StateEncoder, StepFacts};
 use super::view_canvases::PeopleMemory;
 use super::von_mises;
+use crate::algo::motion::CameraTravel;
 use crate::algo::policy::{Decision, EvidenceNeed, Policy, ViewState};
 use crate::algo::rig::{Rig, ViewAngles};
 use rand::prelude::*;
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
+use std::sync::Arc;
 
 /// How the agent acts.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -81,6 +83,9 @@ pub struct PoseDrlAgent {
     /// Candidate-scoring head: every rig camera's encoding, and their scores.
     candidates: Vec<f32>,
     scores: Vec<f32>,
+    /// Candidate-scoring head: the vehicle's travel times between rig cameras and
+    /// their mean move, s (the candidates' travel slot is 0 without).
+    travel: Option<(Arc<CameraTravel>, f64)>,
     recording: Option<Vec<StepSample>>,
 }
 
@@ -136,6 +141,7 @@ impl PoseDrlAgent {
                 k => vec![0.0; k * rig.len()],
             },
             scores: vec![0.0; if shape.candidate > 0 { rig.len() } else { 0 }],
+            travel: None,
             recording: None,
         })
     }
@@ -167,6 +173,13 @@ impl PoseDrlAgent {
     /// Sets what a greedy agent does on a revisit (overriding the weights' metadata).
     pub fn set_same_camera(&mut self, same_camera: SameCamera) {
         self.cfg.same_camera = same_camera;
+    }
+
+    /// Gives the candidate-scoring head the travel times of the vehicle it flies
+    /// (ignored by the angle head and when no two cameras are apart in time).
+    pub fn set_travel(&mut self, travel: Arc<CameraTravel>) {
+        let mean = travel.mean_move_s();
+        self.travel = (mean > 0.0 && mean.is_finite()).then_some((travel, mean));
     }
 
     /// Re-seeds the action sampler.
@@ -204,6 +217,7 @@ impl PoseDrlAgent {
             visited: s.visited,
             mode: self.cfg.mode,
             elevation: self.cfg.elevation,
+            travel: self.travel.as_ref().map(|(t, mean)| (&**t, *mean)),
         };
         let seen = self.people.seen(self.cfg.mode == Mode::Single);
         for (c, out) in self.candidates.chunks_exact_mut(CANDIDATE_LEN).enumerate() {
@@ -591,6 +605,39 @@ mod tests {
                     assert_eq!(next, Some(&s.chosen));
                 }
             }
+        }
+    }
+
+    #[test]
+    fn a_candidate_agent_sees_each_cameras_travel_time_once_given_its_vehicles() {
+        let rig = Rig::panoptic_hd();
+        let mut cfg = AgentConfig::paper(Mode::Multi);
+        cfg.viewpoint = Viewpoint::Candidates;
+        let shape = PoseDrlAgent::net_shape(&cfg, 128);
+        let (env, seq) = sequence(1, SceneKind::Mafia, Split::Val, 2, &rig);
+        let ps = play_settings(Mode::Multi, 10);
+        let mut clock = crate::algo::motion::test_fixtures::travel_clock(&rig);
+        let travel = Arc::new(CameraTravel::of_rig(&rig, &mut clock).unwrap());
+        let slot = |with: Option<&Arc<CameraTravel>>| {
+            let net = PolicyNet::xavier(shape, 3);
+            let mut a =
+                PoseDrlAgent::new(cfg.clone(), net, &rig, Acting::Fixed { views: 2 }, 9).unwrap();
+            if let Some(t) = with {
+                a.set_travel(t.clone());
+            }
+            a.record(true);
+            let rec = play(&seq, &rig, &mut a, &ps, &mut Player::new(&env));
+            let s = a.take_samples().remove(0);
+            let from = rec[0].cameras[0];
+            (0..rig.len())
+                .map(|c| (from, c, s.candidates[(c + 1) * CANDIDATE_LEN - 1]))
+                .collect::<Vec<_>>()
+        };
+        assert!(slot(None).iter().all(|&(_, _, v)| v == 0.0));
+        let mean = travel.mean_move_s();
+        for (from, c, v) in slot(Some(&travel)) {
+            let expected = (travel.seconds(from, c) / mean) as f32;
+            assert!((v - expected).abs() < 1e-6, "camera {c}: {v} vs {expected}");
         }
     }
 }

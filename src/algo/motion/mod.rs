@@ -50,7 +50,7 @@ pub mod orbit_planner;
 pub mod planner_io;
 pub mod settle;
 #[cfg(test)]
-mod test_fixtures;
+pub(crate) mod test_fixtures;
 pub mod travel;
 
 pub use angles::Angles;

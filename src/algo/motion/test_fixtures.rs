@@ -25,6 +25,22 @@ pub(super) fn limits() -> OrbitLimits {
     }
 }
 
+/// The loop's travel clock over `rig` with [`limits`] (its elevation range widened
+/// to the rig's), a 10 ms cycle and a 0.01 rad, 0.02 rad/s settle tolerance.
+pub(crate) fn travel_clock(rig: &crate::algo::rig::Rig) -> crate::algo::motion::TravelClock {
+    let settle = crate::algo::motion::Settle {
+        angle_rad: 0.01,
+        rate_rad_s: 0.02,
+    };
+    let (lo, hi) = rig.elevation_range();
+    let l = OrbitLimits {
+        elevation_min: lo - 0.02,
+        elevation_max: hi + 0.02,
+        ..limits()
+    };
+    crate::algo::motion::TravelClock::new(l, 0.01, settle).expect("valid limits")
+}
+
 /// Angles (rad).
 pub(super) fn angles(azimuth: f64, elevation: f64) -> Angles {
     Angles { azimuth, elevation }

@@ -104,20 +104,9 @@ impl CameraTravel {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::algo::motion::test_fixtures::limits;
 
     fn clock() -> TravelClock {
-        let settle = Settle {
-            angle_rad: 0.01,
-            rate_rad_s: 0.02,
-        };
-        let (lo, hi) = Rig::panoptic_hd().elevation_range();
-        let l = OrbitLimits {
-            elevation_min: lo - 0.02,
-            elevation_max: hi + 0.02,
-            ..limits()
-        };
-        TravelClock::new(l, 0.01, settle).unwrap()
+        crate::algo::motion::test_fixtures::travel_clock(&Rig::panoptic_hd())
     }
 
     #[test]

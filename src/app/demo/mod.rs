@@ -3,6 +3,7 @@
 //! the controller against it exactly as against real hardware, scores every
 //! active-view against the simulator's ground truth, and writes a report and plots.
 
+mod compare;
 mod report;
 mod session;
 
@@ -19,7 +20,7 @@ use report::write_outputs;
 use std::path::PathBuf;
 
 /// Arguments of `active-pose demo`.
-#[derive(Debug, clap::Args)]
+#[derive(Clone, Debug, clap::Args)]
 pub struct DemoArgs {
     /// Vehicle carrying the camera.
     #[arg(long, value_enum, default_value_t = VehicleKind::Gimbal)]
@@ -67,10 +68,19 @@ pub struct DemoArgs {
     /// Print the report as JSON on stdout instead of the per-active-view lines.
     #[arg(long)]
     pub json: bool,
+    /// Fly the same scene with each policy in turn (the agent, then Random, Max-Azim
+    /// and Front at the agent's mean views rounded up, then Front auto) and compare
+    /// their error, views and travel per active-view: a table, `<out>/compare.json`,
+    /// `<out>/compare.svg`, and each session's outputs in `<out>/<policy>/`.
+    #[arg(long, conflicts_with_all = ["policy", "store"])]
+    pub compare: bool,
 }
 
 /// Runs the demo.
 pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
+    if args.compare {
+        return compare::run(args);
+    }
     let session = fly_session(
         args,
         StopAt::ActiveViews(u64::from(args.active_views)),

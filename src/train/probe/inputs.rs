@@ -143,6 +143,8 @@ impl InputEncoder {
             visited: &self.visited,
             mode: self.cfg.mode,
             elevation: self.cfg.elevation,
+            // The probe's world teleports between cameras.
+            travel: None,
         };
         let seen = self.people.seen(self.cfg.mode == Mode::Single);
         encode_candidate(&at, self.geometry.then_some(&seen), candidate, out);

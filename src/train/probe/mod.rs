@@ -410,7 +410,10 @@ mod tests {
         let mut stages = Vec::new();
         let a = probe(&cfg, &rig, &mut |s| stages.push(s.to_string())).unwrap();
         assert_eq!(stages.len(), cfg.stages());
-        assert_eq!(a.input_len, 362 + 456 + 17);
+        assert_eq!(
+            a.input_len,
+            362 + 456 + crate::algo::agent::candidates::CANDIDATE_LEN
+        );
         assert_eq!(a.selectors.iter().map(|p| p.k).collect::<Vec<_>>(), [2, 3]);
         for p in &a.selectors {
             for r in [&p.probe, &p.random, &p.max_azim, &p.oracle] {
