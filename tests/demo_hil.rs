@@ -363,3 +363,36 @@ fn demo_with_real_skeletons_flies_and_scores_the_recorded_people() {
     assert!(sim.contains(" 0 violations"), "{sim}");
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+/// `demo --compare` flies the same scene with the agent and every baseline, the
+/// fixed-k ones at the agent's views rounded up, and keeps each session's outputs.
+#[test]
+fn demo_compare_flies_every_policy_on_the_same_scene() {
+    let out = out_dir("compare");
+    let report = run_demo(
+        &out,
+        &["--compare", "--scene", "pose", "--active-views", "1"],
+    );
+    let rows = report["rows"].as_array().unwrap();
+    let policies: Vec<&str> = rows.iter().map(|r| r["policy"].as_str().unwrap()).collect();
+    assert_eq!(
+        policies,
+        ["pose-drl", "random", "max-azim", "front", "front-auto"]
+    );
+    let agent_views = rows[0]["views"].as_f64().unwrap();
+    let k = report["k"].as_u64().unwrap();
+    assert_eq!(k, (agent_views - 1e-9).ceil() as u64, "{report}");
+    for r in rows {
+        assert_eq!(r["scored"], 1, "{r}");
+        assert!(r["error_mm"].as_f64().unwrap() > 0.0, "{r}");
+        if ["random", "max-azim", "front"].contains(&r["policy"].as_str().unwrap()) {
+            assert_eq!(r["k"], k, "{r}");
+            assert_eq!(r["views"].as_f64().unwrap(), k as f64, "{r}");
+        }
+        let own = out.join(r["policy"].as_str().unwrap()).join("report.json");
+        assert!(own.is_file(), "{}", own.display());
+    }
+    assert!(out.join("compare.json").is_file());
+    assert!(out.join("compare.svg").is_file());
+    std::fs::remove_dir_all(&out).unwrap();
+}
