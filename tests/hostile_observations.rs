@@ -282,7 +282,7 @@ impl OutputIo for Estimates {
 }
 
 /// The drone's limits as `active-pose run` flies them (`[motion]` of the default
-/// drone config, the loop planning within `flight::orbit_limits`).
+/// drone config, the loop planning within `vehicle_travel::orbit_limits`).
 struct DroneLimits {
     orbit: Orbit,
     cfg: ControllerConfig,
@@ -305,7 +305,7 @@ fn hostile_observations_are_counted_and_never_steer(vehicle: VehicleKind, cycles
     let rig = Rig::panoptic_hd();
     let mut cfg = ControllerConfig::default();
     cfg.motion.vehicle = vehicle;
-    let limits: OrbitLimits = active_pose::app::flight::orbit_limits(&cfg, &rig);
+    let limits: OrbitLimits = active_pose::app::vehicle_travel::orbit_limits(&cfg, &rig);
     let start = rig.angles(0);
     let at = Rc::new(RefCell::new((start, [0.0; 2])));
     let clock = Rc::new(ManualClock::new(LoopNs::new(1_000_000_000)));

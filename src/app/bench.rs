@@ -255,7 +255,7 @@ fn time_trajectory(
     use crate::rt::control_loop::Trajectory;
     let cfg = crate::app::config::ControllerConfig::default();
     let mut planner = crate::algo::motion::OrbitPlanner::new(
-        crate::app::flight::orbit_limits(&cfg, rig),
+        crate::app::vehicle_travel::orbit_limits(&cfg, rig),
         rig.angles(0),
     )?;
     let mut k = 0usize;
@@ -287,7 +287,7 @@ fn time_decisions(
     };
     let mut agent = crate::app::policy_file::load_agent(&args.weights, rig, cfg.policy.precision)
         .with_context(|| format!("loading {}", args.weights.display()))?;
-    crate::app::policy_file::give_travel(&mut agent, &cfg, rig)?;
+    crate::app::vehicle_travel::give_travel(&mut agent, &cfg, rig)?;
     let features: &[f32] = match agent.needs() {
         crate::algo::policy::EvidenceNeed::MultiTarget => &obs.image_map,
         _ => &obs.crop_maps[0],

@@ -431,7 +431,7 @@ impl ControllerConfig {
     /// centre, `centre_altitude_m` above the NED origin (the floor under the subject:
     /// it comes from the rig's sphere, so [`ControllerConfig::load`] cannot know it), at
     /// elevations `elevation_min_rad..=elevation_max_rad` (the planner's range, see
-    /// `app::flight::orbit_limits`); its altitude, centre + radius sin(elevation), is
+    /// `app::vehicle_travel::orbit_limits`); its altitude, centre + radius sin(elevation), is
     /// lowest and highest at the ends of the range and must stay within
     /// `[motion.geofence]` `min_altitude_m..=max_altitude_m`. (A radius inside the
     /// fence's `min_distance_m` is refused by [`ControllerConfig::validate`].) Ok for

@@ -171,7 +171,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
                 agent.set_travel(f.travel.clone());
                 Ok(())
             }
-            _ => crate::app::policy_file::give_travel(agent, &ControllerConfig::default(), &rig),
+            _ => crate::app::vehicle_travel::give_travel(agent, &ControllerConfig::default(), &rig),
         }
     };
     plan_travel(&mut agent)?;
@@ -442,7 +442,7 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
         .is_none_or(|k| k == crate::app::config::PolicyKind::PoseDrl);
     if flies_agent {
         cfg.control.max_views = cfg.control.max_views.min(agent.config().max_views);
-        crate::app::policy_file::give_travel(&mut agent, &cfg, rig)?;
+        crate::app::vehicle_travel::give_travel(&mut agent, &cfg, rig)?;
     }
     let mut cam_cfg = CameraConfig {
         mode: args.flight.clock,
@@ -487,8 +487,10 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
         azimuth: 0.0,
         elevation: 0.0,
     };
-    let planner =
-        crate::algo::motion::OrbitPlanner::new(crate::app::flight::orbit_limits(&cfg, rig), start)?;
+    let planner = crate::algo::motion::OrbitPlanner::new(
+        crate::app::vehicle_travel::orbit_limits(&cfg, rig),
+        start,
+    )?;
     let first = crate::app::flight::first_camera(args.policy_seed, args.scene_seed, rig);
     let policy: Box<dyn crate::algo::policy::Policy> = match args.baseline {
         Some(kind) if !flies_agent => {

@@ -84,7 +84,7 @@ impl VehicleArgs {
             name(vehicle),
             self.clock,
             CameraConfig::default().fps,
-            crate::app::flight::camera_travel(&cfg, rig)?,
+            crate::app::vehicle_travel::camera_travel(&cfg, rig)?,
         )))
     }
 }

@@ -2,10 +2,11 @@
 //! loop with its iceoryx2 I/O, shared by `demo` (against firmware-sim) and `run`
 //! (against real hardware).
 
-use crate::algo::motion::{CameraTravel, NedFrame, Orbit, OrbitLimits, OrbitPlanner, TravelClock};
+use crate::algo::motion::{NedFrame, Orbit, OrbitPlanner};
 use crate::algo::policy::{MaxAzimPolicy, Policy, RandomPolicy};
 use crate::algo::rig::{Rig, ViewAngles};
 use crate::app::config::{ControllerConfig, PolicyKind, VehicleKind};
+use crate::app::vehicle_travel::orbit_limits;
 use crate::io::loop_io::{IceoryxObservations, OutputThread};
 use crate::io::mavlink::{LinkConfig, MavlinkLink, choose_gimbal_manager};
 use crate::io::transport::Transport;
@@ -271,44 +272,6 @@ pub fn fly(
     })
 }
 
-/// The trajectory limits the loop plans with: the configured axes, and for a drone both
-/// angle rates capped so that the orbit speed (rates times radius) stays within
-/// `max_speed_m_s` and no setpoint needs refusing.
-pub fn orbit_limits(cfg: &ControllerConfig, rig: &Rig) -> OrbitLimits {
-    let (lo, hi) = rig.elevation_range();
-    let (mut azimuth, mut elevation) = (cfg.motion.azimuth, cfg.motion.elevation);
-    if cfg.motion.vehicle == VehicleKind::Drone {
-        let cap =
-            0.95 * cfg.motion.max_speed_m_s / (cfg.motion.radius_m * std::f64::consts::SQRT_2);
-        azimuth.max_velocity = azimuth.max_velocity.min(cap);
-        elevation.max_velocity = elevation.max_velocity.min(cap);
-    }
-    OrbitLimits {
-        azimuth,
-        elevation,
-        elevation_min: lo - 0.02,
-        elevation_max: hi + 0.02,
-    }
-}
-
-/// The control loop's travel times between `rig`'s cameras under `cfg`'s `[loop]` rate
-/// and settle tolerance and `[motion]` limits.
-///
-/// Errors: a move between two cameras that the planner refuses or that never settles.
-pub fn camera_travel(cfg: &ControllerConfig, rig: &Rig) -> anyhow::Result<CameraTravel> {
-    let mut clock = TravelClock::new(
-        crate::app::flight::orbit_limits(cfg, rig),
-        1.0 / cfg.control.rate_hz,
-        cfg.control.settle(),
-    )?;
-    CameraTravel::of_rig(rig, &mut clock).map_err(|(a, b)| {
-        anyhow::anyhow!(
-            "the {} cannot fly from rig camera {a} to camera {b} and settle with these limits",
-            crate::app::eval_vehicle::name(cfg.motion.vehicle)
-        )
-    })
-}
-
 /// The configured policy (a Pose-DRL agent loaded from its weights, or a baseline) and
 /// the loop settings for it (the agent's own view cap applies).
 pub fn build_policy(
@@ -336,7 +299,7 @@ pub fn build_policy(
         }
         (PolicyKind::PoseDrl, Some(path)) => {
             let mut agent = crate::app::policy_file::load_agent(path, rig, cfg.policy.precision)?;
-            crate::app::policy_file::give_travel(&mut agent, cfg, rig)?;
+            crate::app::vehicle_travel::give_travel(&mut agent, cfg, rig)?;
             agent.reseed(cfg.policy.seed);
             loop_cfg.max_views = loop_cfg.max_views.min(agent.config().max_views);
             Box::new(agent)

@@ -21,6 +21,7 @@ pub mod train;
 pub mod train_curves;
 pub mod tune;
 pub mod value_enums;
+pub mod vehicle_travel;
 pub mod world;
 
 use clap::{Parser, Subcommand};

@@ -17,22 +17,6 @@ pub fn load_agent(path: &Path, rig: &Rig, precision: Precision) -> anyhow::Resul
     Ok(PoseDrlAgent::new(cfg, net, rig, Acting::Greedy, 0)?)
 }
 
-/// Gives a candidate-scoring agent the travel times of `cfg`'s vehicle between
-/// `rig`'s cameras (the angle head needs none).
-///
-/// Errors: a move the vehicle cannot fly and settle with `cfg`'s limits.
-pub fn give_travel(
-    agent: &mut PoseDrlAgent,
-    cfg: &crate::app::config::ControllerConfig,
-    rig: &Rig,
-) -> anyhow::Result<()> {
-    if agent.config().viewpoint == crate::algo::agent::config::Viewpoint::Candidates {
-        let travel = crate::app::flight::camera_travel(cfg, rig)?;
-        agent.set_travel(std::sync::Arc::new(travel));
-    }
-    Ok(())
-}
-
 /// Loads a Pose-DRL weights file as a bare network with its dense weights stored at
 /// `precision`, with the agent configuration that its metadata records (which fixes
 /// the state layout, so the network's shape).

@@ -145,10 +145,12 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     cfg.env.flight = args.flight.flight(&rig)?;
     if cfg.env.flight.is_none() {
         // The agent plans with the built-in gimbal's travel times while it teleports.
-        cfg.travel = Some(std::sync::Arc::new(crate::app::flight::camera_travel(
-            &crate::app::config::ControllerConfig::default(),
-            &rig,
-        )?));
+        cfg.travel = Some(std::sync::Arc::new(
+            crate::app::vehicle_travel::camera_travel(
+                &crate::app::config::ControllerConfig::default(),
+                &rig,
+            )?,
+        ));
     }
     if args.bench {
         return bench(cfg, rig, args.json);

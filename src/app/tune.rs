@@ -245,7 +245,7 @@ fn run_front(args: &TuneFrontArgs) -> anyhow::Result<()> {
         let agent = match &policy {
             Some(p) => {
                 let mut a = crate::app::policy_file::load_agent(p, &rig, Precision::F32)?;
-                crate::app::policy_file::give_travel(
+                crate::app::vehicle_travel::give_travel(
                     &mut a,
                     &crate::app::config::ControllerConfig::default(),
                     &rig,
