@@ -213,7 +213,8 @@ fn world_probe_writes_its_figures_as_json_and_the_plot() {
     let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap())
         .expect("world probe --json is not JSON");
     assert_eq!(v["mode"], "s");
-    assert_eq!(v["input_len"], 362 + 456 + 17);
+    // The state vector, the pooled feature map, one candidate camera's encoding.
+    assert_eq!(v["input_len"], 362 + 456 + 18);
     assert_eq!(
         (v["geometry"].as_bool(), v["view_canvases"].as_bool()),
         (Some(false), Some(false))

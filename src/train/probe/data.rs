@@ -267,11 +267,12 @@ mod tests {
         let rig = Rig::panoptic_hd();
         let seqs = sequences(&rig, 1);
         let env = EnvSettings::default();
-        // Geometry (4), separation (2) and coverage (4), after the direction.
+        // Geometry (4), separation (2) and coverage (4): after the direction (7),
+        // before the travel slot (1).
         let geometry = |d: &Dataset| -> Vec<[f32; 10]> {
             d.candidates
                 .iter()
-                .map(|c| std::array::from_fn(|i| c.encoding[CANDIDATE_LEN - 10 + i]))
+                .map(|c| std::array::from_fn(|i| c.encoding[CANDIDATE_LEN - 11 + i]))
                 .collect()
         };
         for mode in [Mode::Single, Mode::Multi] {
