@@ -30,6 +30,17 @@ pub struct LoopConfig {
     /// SCHED_FIFO priority of the loop thread, 1..=99, or 0 for the normal scheduler. A
     /// refusal (no CAP_SYS_NICE / rtprio limit) is reported, not fatal.
     pub realtime_priority: u8,
+    /// Lock the deadlines' phase to the camera's frame clock when its frame interval is
+    /// a whole number of periods (or the period a whole number of intervals): a
+    /// deadline lands `frame_lock_margin_us` after a frame's expected publication, so
+    /// the setpoint that follows a frame does not wait for the period.
+    pub frame_lock: bool,
+    /// Where the locked deadline falls after a frame's expected publication (the
+    /// recent frames' 99th percentile of capture -> publish), us, 0..=the period.
+    pub frame_lock_margin_us: u32,
+    /// The most a deadline moves per cycle while locking, as a fraction of the period,
+    /// (0, 0.1]: every period stays within this of the configured one.
+    pub frame_lock_max_slew: f64,
 }
 
 impl Default for LoopConfig {
@@ -46,6 +57,9 @@ impl Default for LoopConfig {
             max_views: 10,
             snap_to_cameras: true,
             realtime_priority: 40,
+            frame_lock: true,
+            frame_lock_margin_us: 250,
+            frame_lock_max_slew: 0.02,
         }
     }
 }
@@ -68,6 +82,16 @@ impl LoopConfig {
         crate::algo::motion::Settle {
             angle_rad: self.settle_angle_rad,
             rate_rad_s: self.settle_rate_rad_s,
+        }
+    }
+
+    /// The frame lock's settings.
+    pub fn phase(&self) -> crate::rt::control_loop::phase::PhaseSettings {
+        crate::rt::control_loop::phase::PhaseSettings {
+            enabled: self.frame_lock,
+            period_ns: (1e9 / self.rate_hz) as u64,
+            margin_ns: u64::from(self.frame_lock_margin_us) * 1000,
+            max_slew_ns: ((1e9 / self.rate_hz) * self.frame_lock_max_slew) as u64,
         }
     }
 
@@ -112,6 +136,20 @@ impl LoopConfig {
                 "cycle_budget_us",
                 f64::from(self.cycle_budget_us),
                 "1..=the period",
+            );
+        }
+        if f64::from(self.frame_lock_margin_us) > period_us {
+            return err(
+                "frame_lock_margin_us",
+                f64::from(self.frame_lock_margin_us),
+                "0..=the period",
+            );
+        }
+        if !(self.frame_lock_max_slew > 0.0 && self.frame_lock_max_slew <= 0.1) {
+            return err(
+                "frame_lock_max_slew",
+                self.frame_lock_max_slew,
+                "(0, 0.1] of the period",
             );
         }
         const STAGE_FIELDS: [&str; STAGES] = [

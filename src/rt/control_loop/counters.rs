@@ -187,6 +187,12 @@ pub struct LoopCounters {
     /// Wakes between deadlines on an event (a new frame, a decision ready), each
     /// served at once.
     pub event_wakes: u64,
+    /// Cycles run while the deadlines were locked to the camera's frame clock
+    /// (`[loop] frame_lock`).
+    pub frame_locked_cycles: u64,
+    /// The deadlines' moves toward the frame clock, summed as magnitudes, ns of the
+    /// loop's clock.
+    pub frame_lock_slew_ns: u64,
 }
 
 impl LoopCounters {

@@ -18,6 +18,7 @@ use crate::rt::control_loop::io::{
 };
 use crate::rt::control_loop::order::{ObservationOrder, OrderVerdict};
 use crate::rt::control_loop::overrun::{LateCycle, SlowDiagnosis};
+use crate::rt::control_loop::phase::FramePhase;
 use crate::rt::control_loop::trajectory::Trajectory;
 use crate::rt::control_loop::view::{
     ActiveView, Phase, ViewUndo, detection_poses, evidence_map, view_confidence,
@@ -71,6 +72,8 @@ pub struct ControlLoop<V, O, S, P, T> {
     /// The observation and decision stages' work in the wakes since the last cycle,
     /// real ns, added to the next cycle's.
     served_ns: [u64; 2],
+    /// The lock of the deadlines to the camera's frame clock.
+    phase: FramePhase,
 }
 
 /// Wakes on events served per period at most; a publisher that notifies more often
@@ -82,6 +85,7 @@ pub const MAX_WAKES_PER_PERIOD: u32 = 8;
 #[derive(Clone, Copy, Debug, Default)]
 struct Seen {
     take_view: bool,
+    sequence: u64,
     capture_ns: LoopNs,
     publish_ns: LoopNs,
     receive_ns: LoopNs,
@@ -112,6 +116,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         let target = rig.angles(first_camera.min(rig.len().saturating_sub(1)));
         Self {
             failsafes: FailsafeWatch::new((cfg.observation_timeout_s * 1e9) as u64),
+            phase: FramePhase::new(cfg.phase()),
             cfg,
             rig,
             vehicle: io.vehicle,
@@ -196,6 +201,11 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         &self.observations
     }
 
+    /// The lock of the deadlines to the camera's frame clock.
+    pub fn frame_phase(&self) -> &FramePhase {
+        &self.phase
+    }
+
     /// Checks the loop's own missed deadlines against the hypervisor's steal count of
     /// its CPU ([`crate::platform::steal`]): a miss during which the count moved is counted in
     /// [`LoopCounters::steal_misses`].
@@ -236,7 +246,7 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             if wakes < MAX_WAKES_PER_PERIOD {
                 if wake.wait(clock, deadline) == Woken::Event && clock.now() < deadline {
                     wakes += 1;
-                    self.serve(clock);
+                    self.serve(clock, deadline);
                     continue;
                 }
             } else {
@@ -250,6 +260,10 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
             let steal_at_wake = self.diagnosis.steal_ticks(cpu);
             self.cycle(clock, deadline);
             deadline += period;
+            // Toward the camera's frame clock, by a bounded slew.
+            let slew = self.phase.slew();
+            deadline = LoopNs::new(deadline.get().saturating_add_signed(slew));
+            self.counters.frame_lock_slew_ns += slew.unsigned_abs();
             let now = clock.now();
             if now > deadline {
                 // Never catch up: skip to the next deadline in the future.
@@ -298,6 +312,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         let now = clock.now();
         let settled = self.update_settled(&tel, now);
         let seen = self.observe(now, settled);
+        self.follow_frame(&seen, deadline);
+        self.counters.frame_locked_cycles += u64::from(self.phase.locked());
         marks[2] = work();
         let stale = self.decide(&tel, now, holding, seen.take_view, true);
         marks[3] = work();
@@ -324,13 +340,14 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
     /// A wake between cycles: the observation and decision stages on the last cycle's
     /// telemetry, without a setpoint (those keep the period). What they took in and
     /// their work are reported with the next cycle's timings.
-    fn serve(&mut self, clock: &dyn Clock) {
+    fn serve(&mut self, clock: &dyn Clock, deadline: LoopNs) {
         self.counters.event_wakes += 1;
         let t0 = monotonic_ns();
         let now = clock.now();
         let tel = self.telemetry;
         let settled = self.update_settled(&tel, now);
         let seen = self.observe(now, settled);
+        self.follow_frame(&seen, deadline);
         let t1 = monotonic_ns();
         self.decide(&tel, now, self.hold_next, seen.take_view, false);
         if seen.receive_ns.get() > 0 {
@@ -338,6 +355,16 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         }
         self.served_ns[0] += t1.saturating_sub(t0);
         self.served_ns[1] += monotonic_ns().saturating_sub(t1);
+    }
+
+    /// Feeds an accepted frame's stamps to the frame lock; `deadline` is one of the
+    /// loop's deadlines as they are now.
+    #[inline]
+    fn follow_frame(&mut self, seen: &Seen, deadline: LoopNs) {
+        if seen.receive_ns.get() > 0 {
+            self.phase
+                .frame(seen.sequence, seen.capture_ns, seen.publish_ns, deadline);
+        }
     }
 
     /// Stage 2: takes in the newest observation, drops it if invalid or out of order,
@@ -359,12 +386,13 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
                 Ok(()) => Some(self.order.check(obs.sequence, cap, now, horizon_ns)),
                 Err(_) => None,
             };
-            (verdict, cap, published, obs.frame)
+            (verdict, cap, published, obs.frame, obs.sequence)
         });
-        if let Some((verdict, cap, published, frame)) = seen {
+        if let Some((verdict, cap, published, frame, sequence)) = seen {
             self.counters.observations += 1;
             if self.accept(verdict) {
                 (out.capture_ns, out.publish_ns, out.receive_ns) = (cap, published, now);
+                out.sequence = sequence;
                 self.last_observation_ns = Some(now);
                 out.take_view = self.view_due(frame, cap, settled);
             }

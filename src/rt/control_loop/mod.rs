@@ -10,7 +10,9 @@
 //! late cycle never tries to catch up: missed deadlines are skipped and counted, and the
 //! next cycle holds the current target instead of deciding. Between deadlines the loop
 //! wakes on a new frame or a decision ready ([`LoopWake`]) and serves it at once (the
-//! observation and decision stages; the setpoint waits for its deadline). No
+//! observation and decision stages; the setpoint waits for its deadline), and, for a
+//! camera whose frame interval is a whole number of periods, moves its deadlines by a
+//! bounded slew until one falls just after each frame's publication ([`FramePhase`]). No
 //! allocation after [`ControlLoop::new`].
 //!
 //! | module | holds |
@@ -24,6 +26,7 @@
 //! | `failsafe` | the [`FailsafeWatch`] that reports failsafes entered and left |
 //! | `overrun` | what a missed deadline or an overrun is put down to |
 //! | `wake` | what the loop waits on between cycles ([`LoopWake`]) |
+//! | `phase` | the [`FramePhase`] lock of the deadlines to the camera's frame clock |
 //! | `cycle` | [`ControlLoop`]: its run on deadlines, its wakes and one cycle's stages |
 //!
 //! [`Decisions`]: crate::rt::decisions::Decisions
@@ -35,6 +38,7 @@ mod failsafe;
 mod io;
 mod order;
 mod overrun;
+mod phase;
 mod trajectory;
 mod view;
 mod wake;
@@ -47,5 +51,6 @@ pub use failsafe::{
 };
 pub use io::{LoopIo, ObservationIo, OrbitSetpoint, OutputIo, Telemetry, VehicleIo};
 pub use order::{ObservationOrder, OrderVerdict};
+pub use phase::{FramePhase, LEAD_WINDOW, PhaseSettings};
 pub use trajectory::Trajectory;
 pub use wake::{Deadlines, LoopWake, Woken};

@@ -281,3 +281,81 @@ fn a_flood_of_events_is_served_a_bounded_number_of_times_per_period() {
         (0..5).map(|k| T0 + k * 10 * MS).collect::<Vec<_>>()
     );
 }
+
+/// The deadlines of the cycles run and the publish times of the frames they reported.
+fn deadlines_and_frames(lp: &WakeLoop) -> (Vec<u64>, Vec<(u64, u64)>) {
+    let t = &lp.outputs().0;
+    let deadlines = t.iter().map(|t| t.deadline_ns).collect();
+    let frames = t
+        .iter()
+        .filter(|t| t.observation_receive_ns > 0)
+        .map(|t| (t.observation_publish_ns, t.deadline_ns))
+        .collect();
+    (deadlines, frames)
+}
+
+#[test]
+fn deadlines_lock_to_a_camera_at_a_whole_number_of_periods_by_a_bounded_slew() {
+    // A 25 fps camera (40 ms, four periods) whose frames are published 6 ms past the
+    // loop's initial deadline grid (captured 1 ms before): the setpoint after each
+    // frame would wait 4 ms for its deadline.
+    let frames: Vec<u64> = (0..60).map(|k| T0 + 6 * MS + k * 40 * MS).collect();
+    let (mut lp, clock) = wake_loop(frames.clone(), 1_000_000 * MS);
+    let mut wake = script(&clock, &frames);
+    lp.run_woken(&*clock, &mut wake, |c| c.cycles >= 230);
+    let (deadlines, taken) = deadlines_and_frames(&lp);
+    let periods: Vec<i64> = deadlines
+        .windows(2)
+        .map(|w| w[1] as i64 - w[0] as i64)
+        .collect();
+    // Every period within 2% (the default slew) of 10 ms.
+    assert!(
+        periods
+            .iter()
+            .all(|p| (p - 10 * MS as i64).abs() <= 200_000),
+        "{periods:?}"
+    );
+    // Locked: each frame's deadline falls the margin (0.25 ms) after its publication
+    // (the lead is the 1 ms capture -> publish), and the period is exactly 10 ms.
+    let waits: Vec<u64> = taken.iter().map(|(p, d)| d - p).collect();
+    assert!(
+        waits[waits.len() - 20..].iter().all(|&w| w == 250_000),
+        "{waits:?}"
+    );
+    assert!(
+        periods[periods.len() - 80..]
+            .iter()
+            .all(|&p| p == 10 * MS as i64)
+    );
+    assert!(waits[0] > 3 * MS, "{waits:?}");
+    // The slew went the short way round: the deadlines moved 4.25 ms earlier in all.
+    let c = lp.counters();
+    assert_eq!(c.frame_lock_slew_ns, 4 * MS - 250_000);
+    assert!(c.frame_locked_cycles > 200, "{c:?}");
+    assert_eq!(c.missed_deadlines, 0);
+    assert_eq!(
+        c.event_wakes,
+        taken.len() as u64,
+        "each frame served by its wake"
+    );
+    // The setpoints follow the moved deadlines, one per cycle.
+    let sent: Vec<u64> = lp.vehicle().sent.iter().map(|(t, _)| t.get()).collect();
+    assert_eq!(sent, deadlines);
+}
+
+#[test]
+fn deadlines_keep_the_period_for_a_camera_the_loop_cannot_lock_to() {
+    // 30 fps: frames at 33.3 ms, not a whole number of 10 ms periods.
+    let frames: Vec<u64> = (0..30).map(|k| T0 + 6 * MS + k * 33_333_333).collect();
+    let (mut lp, clock) = wake_loop(frames.clone(), 1_000_000 * MS);
+    let mut wake = script(&clock, &frames);
+    lp.run_woken(&*clock, &mut wake, |c| c.cycles >= 100);
+    let (deadlines, _) = deadlines_and_frames(&lp);
+    assert_eq!(
+        deadlines,
+        (0..100).map(|k| T0 + k * 10 * MS).collect::<Vec<_>>()
+    );
+    let c = lp.counters();
+    assert_eq!((c.frame_locked_cycles, c.frame_lock_slew_ns), (0, 0));
+    assert!(!lp.frame_phase().locked());
+}
