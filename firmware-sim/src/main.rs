@@ -80,6 +80,20 @@ struct Cli {
     #[arg(long, value_enum, default_value_t = active_pose::sim::virtual_camera::ClockMode::TimeFreeze)]
     clock: active_pose::sim::virtual_camera::ClockMode,
 
+    /// The camera's frame rate, frames per second of simulated time, in (0, 1000]. The
+    /// camera free-runs on its own frame clock; a rate that divides the controller's
+    /// loop rate (25 or 50 for 100 Hz) keeps every frame at one phase of the loop's
+    /// deadlines, which the controller then locks to.
+    #[arg(long, value_name = "FPS", default_value_t = 30.0, value_parser = parse_fps)]
+    fps: f64,
+
+    /// SCHED_FIFO priority of the simulation thread (vehicle and camera), 1..=99, or 0
+    /// for the normal scheduler. Hardware is not slowed by the host's other work; a
+    /// priority keeps the simulated vehicle and camera on time on a busy host. A
+    /// refusal (no CAP_SYS_NICE / rtprio limit) is reported, not fatal.
+    #[arg(long, value_name = "N", default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=99))]
+    realtime_priority: u8,
+
     /// Replays this Panoptic replay store (the directory with store.toml) instead of
     /// the synthetic world: the stored view of the physical camera nearest to the
     /// vehicle's camera pose, and the store's ground truth.
@@ -136,6 +150,14 @@ fn simulate(cli: &Cli) -> Result<ExitCode, ExitCode> {
     let mut transport = open_transport(&cfg, signing.as_ref())?;
     let stop = stop_on_signal()?;
     announce(cli, &cfg, &transport);
+    let priority = cli.realtime_priority;
+    if priority > 0 {
+        if active_pose::platform::clock::set_realtime_priority(priority) {
+            eprintln!("firmware-sim: SCHED_FIFO priority {priority}");
+        } else {
+            eprintln!("firmware-sim: SCHED_FIFO priority {priority} refused: normal scheduler");
+        }
+    }
     let (firmware, stats, frames) = match &cli.prefix {
         None => {
             let (f, s) = sim::run(
@@ -265,6 +287,7 @@ fn start_camera(
     };
     let camera_cfg = active_pose::sim::virtual_camera::CameraConfig {
         mode: cli.clock,
+        fps: cli.fps,
         ..Default::default()
     };
     let source = match &cli.store {
@@ -343,6 +366,14 @@ fn report(
     }
     eprintln!("{line}");
     code
+}
+
+/// `--fps`: a frame rate in (0, 1000].
+fn parse_fps(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v > 0.0 && v <= 1000.0 => Ok(v),
+        _ => Err(format!("{s}: expected frames per second in (0, 1000]")),
+    }
 }
 
 fn fail(code: u8, error: &dyn std::fmt::Display) -> ExitCode {

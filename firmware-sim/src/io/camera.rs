@@ -1,5 +1,7 @@
-//! The simulator's camera: publishes an [`Observation`] per frame (at the configured
-//! frame rate of the scaled clock) for the vehicle's current camera pose, and the
+//! The simulator's camera: publishes an [`Observation`] per frame for the vehicle's
+//! camera pose, on its own frame clock (frames at `start + k / fps` of the scaled
+//! clock, the first at the first physics step; a real camera free-runs the same way,
+//! whatever its controller does), and the
 //! scene's [`GroundTruth`] for the evaluator, over iceoryx2, and notifies the event
 //! service beside the observations after each frame, so the controller takes it in at
 //! once rather than at its next cycle. In time-freeze mode it
@@ -41,6 +43,8 @@ pub struct CameraPublisher {
     fused: Subscriber<ipc::Service, FusedEstimate, ()>,
     period_ns: u64,
     next_frame_ns: Option<u64>,
+    /// The pose of the last physics step, which the next frame shows.
+    pose: Option<CameraPose>,
     last_truth_frame: Option<u64>,
     counters: CameraCounters,
     clock: ScaledClock,
@@ -74,6 +78,7 @@ impl CameraPublisher {
             fused,
             period_ns: (1e9 / cfg.fps) as u64,
             next_frame_ns: None,
+            pose: None,
             last_truth_frame: None,
             counters: CameraCounters::default(),
             clock,
@@ -87,26 +92,27 @@ impl CameraPublisher {
         self.counters
     }
 
-    /// Publishes a frame captured at `now_ns` (simulated time) from `pose` when one is
-    /// due.
-    pub fn tick(&mut self, now_ns: u64, pose: &CameraPose) {
+    /// Captures the frame due at `at_ns` from the last pose and moves the frame clock
+    /// on: frames stay on their grid, and a late capture skips the frames it missed
+    /// rather than bunching them up.
+    fn capture(&mut self, at_ns: u64) {
         while let Ok(Some(_)) = self.fused.receive() {
             if self.camera.advance() {
                 self.counters.advances += 1;
             }
         }
-        let due = *self.next_frame_ns.get_or_insert(now_ns);
-        if now_ns < due {
+        let Some(pose) = self.pose else {
             return;
-        }
-        // Frames on a fixed grid; a late tick does not bunch frames up.
-        let behind = (now_ns - due) / self.period_ns;
+        };
+        let due = self.next_frame_ns.unwrap_or(at_ns);
+        let now = self.clock.now().get().max(at_ns);
+        let behind = now.saturating_sub(due) / self.period_ns;
         self.next_frame_ns = Some(due + (behind + 1) * self.period_ns);
-        self.publish_truth(now_ns);
+        self.publish_truth(at_ns);
         match self.observations.loan_uninit() {
             Ok(mut sample) => {
                 let obs = Observation::init_in_place(sample.payload_mut());
-                self.camera.render(pose, now_ns, obs);
+                self.camera.render(&pose, at_ns, obs);
                 obs.publish_ns = self.clock.now().get().max(obs.capture_ns);
                 // SAFETY: init_in_place initialised the whole payload.
                 let sample = unsafe { sample.assume_init() };
@@ -141,7 +147,23 @@ impl CameraPublisher {
 
 impl CameraSink for CameraPublisher {
     fn on_tick(&mut self, now_ns: u64, pose: &VehiclePose) {
-        let camera = match pose.kind {
+        self.pose = Some(self.camera_pose(pose));
+        self.next_frame_ns.get_or_insert(now_ns);
+    }
+
+    fn next_frame_ns(&self) -> Option<u64> {
+        self.pose.and(self.next_frame_ns)
+    }
+
+    fn on_frame(&mut self, at_ns: u64) {
+        self.capture(at_ns);
+    }
+}
+
+impl CameraPublisher {
+    /// Where the vehicle's pose puts the camera.
+    fn camera_pose(&self, pose: &VehiclePose) -> CameraPose {
+        match pose.kind {
             // The orbital rig: yaw is the azimuth, pitch the elevation.
             VehicleKind::Gimbal => CameraPose::Orbit(ViewAngles {
                 azimuth: pose.gimbal_yaw_rad,
@@ -166,7 +188,6 @@ impl CameraSink for CameraPublisher {
                     target_mm: ahead,
                 }
             }
-        };
-        self.tick(now_ns, &camera);
+        }
     }
 }

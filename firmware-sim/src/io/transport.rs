@@ -201,25 +201,12 @@ impl UdpTransport {
     }
 
     /// Waits up to `timeout` for a datagram to read; true if one is there (or the
-    /// socket has an error to report), false at the timeout. Reads nothing.
+    /// socket has an error to report), false at the timeout. Reads nothing. A `ppoll`
+    /// on the socket, so the timeout is kept to the high-resolution timer's precision
+    /// (a socket receive timeout counts in scheduler ticks: a 1 ms one waits 4-8 ms).
     pub fn wait_readable(&self, timeout: std::time::Duration) -> bool {
-        // Blocking peek with a timeout, then back to non-blocking for `next_message`.
-        let blocking = self.socket.set_nonblocking(false).is_ok()
-            && self.socket.set_read_timeout(Some(timeout)).is_ok();
-        let readable = if blocking {
-            match self.socket.peek(&mut [0u8; 1]) {
-                Ok(_) => true,
-                Err(e) => !matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ),
-            }
-        } else {
-            // Could not switch modes: do not spin, the caller sleeps instead.
-            false
-        };
-        let _ = self.socket.set_nonblocking(true);
-        readable && blocking
+        use std::os::fd::AsRawFd;
+        active_pose::platform::doorbell::wait_readable(&[self.socket.as_raw_fd()], timeout)
     }
 
     /// The next received message, reading at most `budget` more datagrams (decremented);

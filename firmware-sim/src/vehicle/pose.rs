@@ -2,9 +2,11 @@
 //! which the simulation loop hands it over.
 //!
 //! CAMERA HOOK: the loop in `sim.rs` calls [`CameraSink::on_tick`] once after every
-//! physics step with the step's simulated time and the pose. A camera keeps its own
-//! frame schedule (e.g. 30 fps of simulated time) and returns quickly: the call is
-//! inside the fixed-step loop, so its work must be bounded.
+//! physics step with the step's simulated time and the pose, and wakes at the frame
+//! times the camera's own clock names ([`CameraSink::next_frame_ns`]) to call
+//! [`CameraSink::on_frame`]: a camera free-runs on its frame clock (e.g. 25 fps of
+//! simulated time), whatever the physics step and the setpoints do. Both calls are
+//! inside the loop, so their work must be bounded.
 
 use crate::config::VehicleKind;
 use nalgebra::Vector3;
@@ -36,12 +38,25 @@ pub struct VehiclePose {
     pub yaw_rate_rad_s: f64,
 }
 
-/// Receives the pose after every physics step. The default does nothing.
+/// Receives the pose after every physics step and captures frames on its own clock.
+/// The defaults do nothing (no frames).
 pub trait CameraSink {
     /// Called once per physics step, after the step, at simulated time `now_ns`.
     /// Must do a bounded amount of work.
     fn on_tick(&mut self, now_ns: u64, pose: &VehiclePose) {
         let _ = (now_ns, pose);
+    }
+
+    /// When the next frame is due, simulated ns (None: no frames).
+    fn next_frame_ns(&self) -> Option<u64> {
+        None
+    }
+
+    /// Captures the frame due at `at_ns` (the last [`Self::next_frame_ns`]) from the
+    /// pose of the last physics step at or before it; called once per due frame, at or
+    /// after `at_ns`. Must do a bounded amount of work.
+    fn on_frame(&mut self, at_ns: u64) {
+        let _ = at_ns;
     }
 }
 
