@@ -36,6 +36,10 @@ pub struct BenchArgs {
     /// `[policy] precision` applies to the flight and the isolated decision.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// firmware-sim's camera frame rate, frames per second, in (0, 1000] (see `demo
+    /// --camera-fps`): 25, which the loop locks its deadlines to at 100 Hz.
+    #[arg(long, default_value_t = crate::app::demo::LOCKABLE_CAMERA_FPS, value_parser = crate::app::demo::parse_fps)]
+    pub camera_fps: f64,
     /// Iterations of each isolated stage.
     #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(10..))]
     pub iterations: u64,
@@ -85,6 +89,12 @@ pub struct BenchReport {
     pub end_to_end_matched: usize,
     /// Isolated stages, timed in-process on this thread.
     pub isolated: Vec<BudgetRow>,
+    /// The camera's frame rate, frames per second.
+    pub camera_fps: f64,
+    /// Cycles run while the deadlines were locked to the camera's frame clock.
+    pub frame_locked_cycles: u64,
+    /// The deadlines' moves toward the frame clock, summed as magnitudes, us.
+    pub frame_lock_slew_us: f64,
     /// The newest cycle overruns of the flight, each with its stages, CPU time, page
     /// faults, context switches and cause.
     pub overruns: Vec<crate::rt::control_loop::OverrunRecord>,
@@ -348,6 +358,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         },
         time_scale: args.time_scale,
         clock: ClockMode::TimeFreeze,
+        camera_fps: args.camera_fps,
         policy: PolicyKind::PoseDrl,
         weights: args.weights.clone(),
         views: 4,
@@ -384,6 +395,9 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         loop_stages: session.report.budget_table.clone(),
         end_to_end: session.report.end_to_end_table.clone(),
         end_to_end_matched: session.report.end_to_end_matched,
+        camera_fps: args.camera_fps,
+        frame_locked_cycles: session.report.counters.frame_locked_cycles,
+        frame_lock_slew_us: session.report.counters.frame_lock_slew_ns as f64 / 1000.0,
         isolated,
         overruns: session
             .report
@@ -408,6 +422,10 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         report.steal_misses,
         report.vm_stall_misses,
         report.own_missed_deadlines
+    );
+    println!(
+        "frame lock: camera at {} fps, {} of {} cycles locked to its frame clock, deadlines moved {:.0} us in all",
+        report.camera_fps, report.frame_locked_cycles, report.cycles, report.frame_lock_slew_us
     );
     print!("{}", format_table(&report.loop_stages));
     for o in &report.overruns {

@@ -512,6 +512,7 @@ fn fly_sampled(
         world: args.world,
         time_scale: args.time_scale,
         clock: args.clock,
+        camera_fps: crate::app::demo::LOCKABLE_CAMERA_FPS,
         policy: PolicyKind::PoseDrl,
         weights: args.weights.clone(),
         views: 4,

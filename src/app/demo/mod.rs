@@ -33,6 +33,12 @@ pub struct DemoArgs {
     /// Time-freeze (the scene waits while the camera moves) or real time.
     #[arg(long, value_enum, default_value_t = ClockMode::TimeFreeze)]
     pub clock: ClockMode,
+    /// firmware-sim's camera frame rate, frames per second of the (scaled) clock, in
+    /// (0, 1000]; 30, as `eval --vehicle` models it. The camera free-runs on its own
+    /// frame clock; at a rate that divides the loop's (25 or 50 for 100 Hz), the loop
+    /// locks its deadlines to the frames (`[loop] frame_lock`).
+    #[arg(long, default_value_t = crate::sim::virtual_camera::CameraConfig::default().fps, value_parser = parse_fps)]
+    pub camera_fps: f64,
     /// Viewpoint policy: the shipped Pose-DRL agent or a baseline.
     #[arg(long, value_enum, default_value_t = PolicyKind::PoseDrl)]
     pub policy: PolicyKind,
@@ -67,6 +73,18 @@ pub struct DemoArgs {
     /// Print the report as JSON on stdout instead of the per-active-view lines.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The simulated camera's frame rate of `bench` and `soak`: a quarter of the default
+/// loop rate, so the loop locks its deadlines to the frames.
+pub const LOCKABLE_CAMERA_FPS: f64 = 25.0;
+
+/// A frame rate in (0, 1000] (`--camera-fps`).
+pub fn parse_fps(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v > 0.0 && v <= 1000.0 => Ok(v),
+        _ => Err(format!("{s}: expected frames per second in (0, 1000]")),
+    }
 }
 
 /// Runs the demo.

@@ -344,6 +344,12 @@ fn simulator_command(
             ClockMode::TimeFreeze => "time-freeze",
             ClockMode::RealTime => "real-time",
         })
+        .arg("--fps")
+        .arg(args.camera_fps.to_string())
+        // The simulated hardware under SCHED_FIFO just below the loop, so the host's
+        // other work delays neither the vehicle nor the camera.
+        .arg("--realtime-priority")
+        .arg(cfg.control.realtime_priority.saturating_sub(1).to_string())
         .arg("--record")
         .arg(record)
         .args(
