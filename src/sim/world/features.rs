@@ -125,7 +125,8 @@ fn mixture(c: usize) -> [(usize, f32); 3] {
 
 /// Renders the feature map of one view into `out` (C x 23 x 34, row-major, channel
 /// first; C = out.len() / (23 * 34)). `estimates` are all people's detections in this
-/// view, in scene order. Allocation-free.
+/// view, in scene order. Allocation-free; every value of `out` is written once, but
+/// for the few base channels, which are cleared first and then drawn.
 pub fn render(
     camera: &Camera,
     estimates: &[ViewEstimate],
@@ -137,8 +138,8 @@ pub fn render(
         return Err(FeatureError::BadLength { len: out.len() });
     }
     let frame = CropFrame::new(camera, crop, estimates)?;
-    out.fill(0.0);
     let (base, rest) = out.split_at_mut(BASE_CHANNELS * plane);
+    base.fill(0.0);
     let target = match crop {
         Crop::Person(i) => Some(i),
         Crop::WholeImage => None,
@@ -198,10 +199,13 @@ pub fn render(
         }
     }
     for (k, ch) in rest.chunks_exact_mut(plane).enumerate() {
-        let mix = mixture(BASE_CHANNELS + k);
-        for (cell, o) in ch.iter_mut().enumerate() {
-            let s: f32 = mix.iter().map(|&(b, w)| w * base[b * plane + cell]).sum();
-            *o = s.max(0.0);
+        let [(b0, w0), (b1, w1), (b2, w2)] = mixture(BASE_CHANNELS + k);
+        let plane_of = |b: usize| &base[b * plane..(b + 1) * plane];
+        let (x0, x1, x2) = (plane_of(b0), plane_of(b1), plane_of(b2));
+        for (((o, a), b), c) in ch.iter_mut().zip(x0).zip(x1).zip(x2) {
+            // The terms in the order of a sum over the mixture (which starts at -0.0,
+            // so the first term is exact).
+            *o = (w0 * a + w1 * b + w2 * c).max(0.0);
         }
     }
     Ok(())
@@ -326,6 +330,28 @@ mod tests {
             assert!(map.iter().all(|x| x.is_finite() && *x >= 0.0));
         }
         assert!(lit > 0, "no other person in any crop of a mafia scene");
+    }
+
+    #[test]
+    fn mixed_channels_are_the_mixture_sums_of_the_base_channels() {
+        let (rig, v, cam) = views(SceneKind::Mafia);
+        let plane = FEATURE_H * FEATURE_W;
+        // Stale values in the buffer must not show through.
+        let mut map = vec![f32::NAN; FEATURE_C * plane];
+        render(&rig.cameras()[cam], &v, Crop::WholeImage, &mut map).unwrap();
+        let (base, rest) = map.split_at(BASE_CHANNELS * plane);
+        assert!(base.iter().any(|&x| x > 0.0));
+        for (k, ch) in rest.chunks_exact(plane).enumerate() {
+            let mix = mixture(BASE_CHANNELS + k);
+            for (cell, &o) in ch.iter().enumerate() {
+                let s: f32 = mix.iter().map(|&(b, w)| w * base[b * plane + cell]).sum();
+                assert_eq!(
+                    o.to_bits(),
+                    s.max(0.0).to_bits(),
+                    "channel {k}, cell {cell}"
+                );
+            }
+        }
     }
 
     #[test]
