@@ -569,7 +569,7 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
         report.mean_views,
         report.mean_views_fused,
         report.mean_travel_s,
-        crate::app::eval_vehicle::name(vehicle),
+        crate::app::vehicle_travel::name(vehicle),
         clock_name(report.clock)
     );
     if let ReplayedWorld::Synthetic {

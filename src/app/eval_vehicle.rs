@@ -3,6 +3,7 @@
 
 use crate::algo::rig::Rig;
 use crate::app::config::{ControllerConfig, VehicleKind};
+use crate::app::vehicle_travel::name;
 use crate::sim::virtual_camera::{CameraConfig, ClockMode};
 use crate::train::flight::Flight;
 use anyhow::bail;
@@ -86,13 +87,5 @@ impl VehicleArgs {
             CameraConfig::default().fps,
             crate::app::vehicle_travel::camera_travel(&cfg, rig)?,
         )))
-    }
-}
-
-/// The vehicle's name as `--vehicle` spells it.
-pub fn name(v: VehicleKind) -> &'static str {
-    match v {
-        VehicleKind::Gimbal => "gimbal",
-        VehicleKind::Drone => "drone",
     }
 }

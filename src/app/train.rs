@@ -143,7 +143,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     }
     let rig = args.rig.rig()?;
     cfg.env.flight = args.flight.flight(&rig)?;
-    if cfg.env.flight.is_none() {
+    if cfg.env.flight.is_none() && cfg.agent.viewpoint == Viewpoint::Candidates {
         // The agent plans with the built-in gimbal's travel times while it teleports.
         cfg.travel = Some(std::sync::Arc::new(
             crate::app::vehicle_travel::camera_travel(

@@ -41,10 +41,7 @@ pub fn camera_travel(cfg: &ControllerConfig, rig: &Rig) -> anyhow::Result<Camera
     CameraTravel::of_rig(rig, &mut clock).map_err(|(a, b)| {
         anyhow::anyhow!(
             "the {} cannot fly from rig camera {a} to camera {b} and settle with these limits",
-            match cfg.motion.vehicle {
-                VehicleKind::Gimbal => "gimbal",
-                VehicleKind::Drone => "drone",
-            }
+            name(cfg.motion.vehicle)
         )
     })
 }
@@ -63,4 +60,12 @@ pub fn give_travel(
         agent.set_travel(std::sync::Arc::new(travel));
     }
     Ok(())
+}
+
+/// The vehicle's name as `--vehicle` spells it.
+pub fn name(v: VehicleKind) -> &'static str {
+    match v {
+        VehicleKind::Gimbal => "gimbal",
+        VehicleKind::Drone => "drone",
+    }
 }
