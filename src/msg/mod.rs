@@ -269,6 +269,30 @@ impl Observation {
         // pointer comes from a valid, exclusively borrowed MaybeUninit.
         unsafe {
             slot.as_mut_ptr().write_bytes(0, 1);
+            Self::init_header_in_place(slot)
+        }
+    }
+
+    /// Initialises everything before the feature maps as [`Self::init_in_place`] does
+    /// (zeroed, the map shape and an identity orientation), leaving the maps as they
+    /// are: a publisher that writes every map itself writes the 3.6 MB once.
+    ///
+    /// # Safety
+    /// `image_map` and every `crop_maps` entry of `slot` must be initialised.
+    pub unsafe fn init_header_in_place(
+        slot: &mut std::mem::MaybeUninit<Observation>,
+    ) -> &mut Observation {
+        // SAFETY: as in `init_in_place` for the bytes before `image_map` and the tail
+        // padding after `crop_maps` (the maps are the last fields); the caller
+        // initialised the maps.
+        unsafe {
+            let bytes = slot.as_mut_ptr().cast::<u8>();
+            bytes.write_bytes(0, std::mem::offset_of!(Observation, image_map));
+            let end = std::mem::offset_of!(Observation, crop_maps)
+                + std::mem::size_of::<[[f32; MAP_LEN]; MAX_PEOPLE]>();
+            bytes
+                .add(end)
+                .write_bytes(0, std::mem::size_of::<Observation>() - end);
             let obs = slot.assume_init_mut();
             obs.map_channels = FEATURE_C as u32;
             obs.map_height = FEATURE_H as u32;

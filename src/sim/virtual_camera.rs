@@ -16,9 +16,10 @@ use crate::io::replay_store::ReplayStore;
 use crate::msg::{FREE_CAMERA, GroundTruth, Observation};
 use crate::sim::world::body::Body;
 use crate::sim::world::estimator::ViewEstimate;
-use crate::sim::world::features::{Crop, render};
+use crate::sim::world::features::{Crop, render, render_uninit};
 use crate::sim::world::{Estimator, Scene};
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
+use std::mem::MaybeUninit;
 
 /// How scene time relates to the clock.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -97,6 +98,31 @@ pub struct VirtualCamera {
     sequence: u64,
     bodies: Vec<Body>,
     estimates: [ViewEstimate; MAX_PEOPLE],
+}
+
+/// A feature map's place in a sample, as values that may not be initialised.
+///
+/// # Safety
+/// `map` must point into a live, exclusively borrowed observation, and nothing else
+/// may use that map while the slice lives.
+unsafe fn map_slot<'a>(map: *mut [f32; crate::msg::MAP_LEN]) -> &'a mut [MaybeUninit<f32>] {
+    // SAFETY: the caller's; MaybeUninit<f32> has f32's layout.
+    unsafe { std::slice::from_raw_parts_mut(map.cast::<MaybeUninit<f32>>(), crate::msg::MAP_LEN) }
+}
+
+/// Draws one map into `out`, or zeroes it if it cannot be drawn (never for a detected
+/// person's crop or the whole image).
+fn draw_or_clear(
+    camera: &Camera,
+    estimates: &[ViewEstimate],
+    crop: Crop,
+    out: &mut [MaybeUninit<f32>],
+) {
+    if render_uninit(camera, estimates, crop, &mut *out).is_err() {
+        for v in out.iter_mut() {
+            v.write(0.0);
+        }
+    }
 }
 
 impl VirtualCamera {
@@ -284,6 +310,84 @@ impl VirtualCamera {
         );
     }
 
+    /// Renders the frame captured at `capture_ns` from `pose` into `slot` (a loaned
+    /// sample, initialised or not), as [`Self::render`] does into an initialised
+    /// observation, but writing each feature map once: the maps of the detections and
+    /// of the whole image are drawn into the slot, the unused crop maps zeroed, and
+    /// only then the rest of the message initialised. `publish_ns` is stamped by the
+    /// caller.
+    pub fn render_in_place<'a>(
+        &mut self,
+        pose: &CameraPose,
+        capture_ns: u64,
+        slot: &'a mut MaybeUninit<Observation>,
+    ) -> &'a mut Observation {
+        if !matches!(self.source, Source::Synthetic { .. }) {
+            let out = Observation::init_in_place(slot);
+            self.render(pose, capture_ns, out);
+            return out;
+        }
+        let (frame, t) = self.scene_time(capture_ns);
+        let (index, camera) = self.camera_for(pose);
+        let Source::Synthetic { scene, estimator } = &self.source else {
+            unreachable!("a synthetic source, checked above");
+        };
+        scene.bodies_at(t, &mut self.bodies);
+        let n = self.bodies.len().min(MAX_PEOPLE);
+        for p in 0..n {
+            self.estimates[p] = estimator.estimate(&camera, &self.bodies, p, t, &scene.ground);
+        }
+        let obs = slot.as_mut_ptr();
+        let estimates = &self.estimates[..n];
+        let mut k = 0;
+        for p in (0..n).filter(|&p| estimates[p].detected) {
+            // SAFETY: a place inside the exclusively borrowed slot, written only here.
+            let map = unsafe { map_slot(&raw mut (*obs).crop_maps[k]) };
+            draw_or_clear(&camera, estimates, Crop::Person(p), map);
+            k += 1;
+        }
+        for j in k..MAX_PEOPLE {
+            // SAFETY: as above.
+            let map = unsafe { map_slot(&raw mut (*obs).crop_maps[j]) };
+            for v in map.iter_mut() {
+                v.write(0.0);
+            }
+        }
+        // SAFETY: as above.
+        let map = unsafe { map_slot(&raw mut (*obs).image_map) };
+        draw_or_clear(&camera, estimates, Crop::WholeImage, map);
+        // SAFETY: every map was written above.
+        let out = unsafe { Observation::init_header_in_place(slot) };
+        out.sequence = self.sequence;
+        self.sequence += 1;
+        out.frame = frame;
+        out.capture_ns = capture_ns;
+        out.publish_ns = capture_ns;
+        self.stamp_camera(index, &camera, out);
+        out.people = self.write_detections(n, out) as u32;
+        out
+    }
+
+    /// Writes the detected people's detections (in scene order) into `out`; returns
+    /// how many.
+    fn write_detections(&self, n: usize, out: &mut Observation) -> usize {
+        let mut k = 0;
+        for e in self.estimates[..n].iter().filter(|e| e.detected) {
+            let d = &mut out.detections[k];
+            d.bbox = e.bbox;
+            d.confidence = e.confidence;
+            d.joint_confidence = e.joint_confidence;
+            d.occluded = e.occluded;
+            d.truncated = e.truncated;
+            d.feature = e.feature;
+            for (dst, src) in d.pose_mm.iter_mut().zip(e.pose.joints.iter()) {
+                *dst = [src.x, src.y, src.z];
+            }
+            k += 1;
+        }
+        k
+    }
+
     /// Stamps the camera's index, pose and image size.
     fn stamp_camera(&self, index: i32, camera: &Camera, out: &mut Observation) {
         let c = camera.centre_mm;
@@ -359,6 +463,47 @@ mod tests {
         vc.render(&CameraPose::Orbit(off), 2_000, obs);
         assert_eq!(obs.camera_index, FREE_CAMERA);
         assert_eq!(obs.sequence, 1);
+    }
+
+    #[test]
+    fn a_frame_rendered_in_place_equals_one_rendered_into_an_initialised_observation() {
+        let (mut a, mut b) = (camera(ClockMode::RealTime), camera(ClockMode::RealTime));
+        let mut zeroed = Box::new_uninit();
+        // A slot holding garbage, as a reused shared-memory sample does.
+        let mut stale: Box<MaybeUninit<Observation>> = Box::new_uninit();
+        // SAFETY: writes bytes into the slot's own memory.
+        unsafe {
+            stale
+                .as_mut_ptr()
+                .cast::<u8>()
+                .write_bytes(0xA5, size_of::<Observation>())
+        };
+        for (k, pose) in [
+            CameraPose::Orbit(a.rig().angles(3)),
+            CameraPose::Orbit(ViewAngles {
+                azimuth: 0.4,
+                elevation: 0.3,
+            }),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let t = 1_000_000_000 + k as u64 * 40_000_000;
+            let x = Observation::init_in_place(&mut zeroed);
+            a.render(pose, t, x);
+            let y = b.render_in_place(pose, t, &mut stale);
+            assert!(y.people >= 1);
+            // SAFETY: both are fully initialised observations; compared as bytes.
+            let bytes = |o: &Observation| unsafe {
+                std::slice::from_raw_parts(
+                    (o as *const Observation).cast::<u8>(),
+                    size_of::<Observation>(),
+                )
+            };
+            // The detections past `people` are zero in both, as the maps past it.
+            let first = bytes(x).iter().zip(bytes(y)).position(|(p, q)| p != q);
+            assert_eq!(first, None, "pose {k}: the first byte that differs");
+        }
     }
 
     #[test]

@@ -111,10 +111,12 @@ impl CameraPublisher {
         self.publish_truth(at_ns);
         match self.observations.loan_uninit() {
             Ok(mut sample) => {
-                let obs = Observation::init_in_place(sample.payload_mut());
-                self.camera.render(&pose, at_ns, obs);
+                // Each map written once, into the sample.
+                let obs = self
+                    .camera
+                    .render_in_place(&pose, at_ns, sample.payload_mut());
                 obs.publish_ns = self.clock.now().get().max(obs.capture_ns);
-                // SAFETY: init_in_place initialised the whole payload.
+                // SAFETY: render_in_place initialised the whole payload.
                 let sample = unsafe { sample.assume_init() };
                 if sample.send().is_ok() {
                     self.counters.frames += 1;

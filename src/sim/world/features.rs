@@ -12,6 +12,7 @@
 use super::estimator::ViewEstimate;
 use crate::algo::rig::Camera;
 use crate::algo::skeleton::JOINTS;
+use std::mem::MaybeUninit;
 
 pub use crate::msg::{FEATURE_C, FEATURE_H, FEATURE_W};
 /// Channels with a fixed meaning (joint maps, occlusion, extent, truncation, others).
@@ -133,13 +134,56 @@ pub fn render(
     crop: Crop,
     out: &mut [f32],
 ) -> Result<(), FeatureError> {
+    // SAFETY: MaybeUninit<f32> has f32's layout, and `render_uninit` writes only
+    // initialised floats through it.
+    let slots = unsafe { &mut *(out as *mut [f32] as *mut [MaybeUninit<f32>]) };
+    render_uninit(camera, estimates, crop, slots).map(|_| ())
+}
+
+/// [`render`] into a buffer that need not be initialised (a loaned shared-memory
+/// sample): on success every value is written and the map is returned; on an error
+/// nothing is written.
+pub fn render_uninit<'a>(
+    camera: &Camera,
+    estimates: &[ViewEstimate],
+    crop: Crop,
+    out: &'a mut [MaybeUninit<f32>],
+) -> Result<&'a mut [f32], FeatureError> {
     let plane = FEATURE_H * FEATURE_W;
     if !out.len().is_multiple_of(plane) || out.len() / plane < BASE_CHANNELS {
         return Err(FeatureError::BadLength { len: out.len() });
     }
     let frame = CropFrame::new(camera, crop, estimates)?;
     let (base, rest) = out.split_at_mut(BASE_CHANNELS * plane);
-    base.fill(0.0);
+    for v in base.iter_mut() {
+        v.write(0.0);
+    }
+    // SAFETY: every value of `base` was written just above.
+    let base = unsafe { &mut *(base as *mut [MaybeUninit<f32>] as *mut [f32]) };
+    draw_base(camera, estimates, crop, &frame, base);
+    for (k, ch) in rest.chunks_exact_mut(plane).enumerate() {
+        let [(b0, w0), (b1, w1), (b2, w2)] = mixture(BASE_CHANNELS + k);
+        let plane_of = |b: usize| &base[b * plane..(b + 1) * plane];
+        let (x0, x1, x2) = (plane_of(b0), plane_of(b1), plane_of(b2));
+        for (((o, a), b), c) in ch.iter_mut().zip(x0).zip(x1).zip(x2) {
+            // The terms in the order of a sum over the mixture (which starts at -0.0,
+            // so the first term is exact).
+            o.write((w0 * a + w1 * b + w2 * c).max(0.0));
+        }
+    }
+    // SAFETY: the base channels and every mixed channel were written above.
+    Ok(unsafe { &mut *(out as *mut [MaybeUninit<f32>] as *mut [f32]) })
+}
+
+/// Draws the base channels (cleared) of one view's map.
+fn draw_base(
+    camera: &Camera,
+    estimates: &[ViewEstimate],
+    crop: Crop,
+    frame: &CropFrame,
+    base: &mut [f32],
+) {
+    let plane = FEATURE_H * FEATURE_W;
     let target = match crop {
         Crop::Person(i) => Some(i),
         Crop::WholeImage => None,
@@ -182,7 +226,7 @@ pub fn render(
         }
     }
     segmentation(
-        &frame,
+        frame,
         estimates,
         target,
         &mut base[OCCLUSION_CHANNEL * plane..(OCCLUSION_CHANNEL + 1) * plane],
@@ -198,17 +242,6 @@ pub fn render(
             }
         }
     }
-    for (k, ch) in rest.chunks_exact_mut(plane).enumerate() {
-        let [(b0, w0), (b1, w1), (b2, w2)] = mixture(BASE_CHANNELS + k);
-        let plane_of = |b: usize| &base[b * plane..(b + 1) * plane];
-        let (x0, x1, x2) = (plane_of(b0), plane_of(b1), plane_of(b2));
-        for (((o, a), b), c) in ch.iter_mut().zip(x0).zip(x1).zip(x2) {
-            // The terms in the order of a sum over the mixture (which starts at -0.0,
-            // so the first term is exact).
-            *o = (w0 * a + w1 * b + w2 * c).max(0.0);
-        }
-    }
-    Ok(())
 }
 
 /// Draws the occlusion channel from the detections' outlines (see [`OCCLUSION_CHANNEL`]).
