@@ -2,7 +2,7 @@
 //! train split, validated on the val split, the best weights written to `--out`.
 
 use crate::algo::agent::config::{
-    ElevationMode, Mode, PoseFrame, ReturnNorm, RewardKind, SameCamera, Viewpoint,
+    ElevationMode, Mode, PoseFrame, ReturnNorm, RewardKind, SameCamera, ViewReward, Viewpoint,
 };
 use crate::algo::agent::network::Kernel;
 use crate::algo::rig::Rig;
@@ -75,6 +75,15 @@ pub struct TrainArgs {
     /// unvisited rig cameras, scored from each camera's encoding. Stored in the weights.
     #[arg(long, value_enum, default_value_t = Viewpoint::Angles)]
     pub viewpoint: Viewpoint,
+    /// The viewpoint action's reward: the end reward shared by every view of an
+    /// active-view (the paper's), or the fused error's drop each view brings. Stored in
+    /// the weights.
+    #[arg(long, value_enum, default_value_t = ViewReward::End)]
+    pub view_reward: ViewReward,
+    /// The discount of later drops in a `--view-reward gain` return (0 = each view's
+    /// own drop only, 1 = every later drop). Stored in the weights.
+    #[arg(long, default_value_t = 1.0, requires = "view_reward")]
+    pub view_discount: f64,
     /// The reward's cost of flying, per second of travel to the next view (the
     /// vehicle's: `--vehicle`, else the built-in gimbal's). Stored in the weights.
     #[arg(long, default_value_t = 0.0)]
@@ -87,7 +96,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub keep_views_at_most: Option<f64>,
     /// Keep only weights whose greedy agent travels no longer per active-view on val
-    /// than the better baseline (Random or Max-Azim) at its views; needs `--vehicle`.
+    /// than the best baseline (Random, Max-Azim or Front) at its views; needs `--vehicle`.
     #[arg(long, requires = "vehicle")]
     pub keep_travel_within_baseline: bool,
     /// Threads of the rollouts and the gradient (default: every core).
@@ -126,6 +135,8 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     cfg.agent.view_canvases = args.view_canvases;
     cfg.agent.viewpoint = args.viewpoint;
     cfg.agent.travel_penalty = args.travel_penalty;
+    cfg.agent.view_reward = args.view_reward;
+    cfg.agent.view_discount = args.view_discount;
     cfg.keep_views_at_most = args.keep_views_at_most;
     cfg.keep_travel_within_baseline = args.keep_travel_within_baseline;
     cfg.agent.reward = match args.reward {
@@ -247,7 +258,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         }
         if cfg.keep_travel_within_baseline {
             budgets.push(
-                "travelled no longer than the better baseline (--keep-travel-within-baseline)"
+                "travelled no longer than the best baseline (--keep-travel-within-baseline)"
                     .to_string(),
             );
         }
@@ -263,7 +274,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         );
     }
     eprintln!(
-        "trained {updates} updates in {:.0} s; best val score {:.3} (error over the better baseline's) -> {}",
+        "trained {updates} updates in {:.0} s; best val score {:.3} (error over the best baseline's) -> {}",
         started.elapsed().as_secs_f64(),
         trainer.best_val(),
         out.display()

@@ -2,7 +2,7 @@
 //! here, so that clap stays in the application layer and the core types carry no CLI
 //! attributes. Each value is named as on the command line, with its help.
 
-use crate::algo::agent::config::{Mode, PoseFrame, SameCamera, Viewpoint};
+use crate::algo::agent::config::{Mode, PoseFrame, SameCamera, ViewReward, Viewpoint};
 use crate::algo::agent::network::{Kernel, Precision};
 use crate::io::mavlink::signing::SigningMode;
 use crate::sim::virtual_camera::ClockMode;
@@ -44,6 +44,12 @@ value_enum!(SameCamera {
 value_enum!(Viewpoint {
     Angles => "angles": "Two angles relative to the current camera (von Mises draws), flown to the nearest camera (the paper's)",
     Candidates => "candidates": "A score per unvisited rig camera from the step and the camera's encoding (its direction, how it sees the people estimated so far, what it adds to their views); softmax draws",
+});
+
+value_enum!(ViewReward {
+    End => "end": "The end reward 1 - err_k / err_1, shared by every view of the active-view (the paper's)",
+    Gain => "gain": "The fused error's drop each view brings, over the first view's error; returns discounted by --view-discount",
+    Expected => "expected": "Candidate head only: the expected drop over the softmax draw, every unvisited camera's drop from the truth in training; myopic",
 });
 
 value_enum!(Precision {

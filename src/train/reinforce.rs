@@ -17,8 +17,8 @@
 
 use super::env::{ActiveSequence, EnvSettings, PlaySettings, Player, SequenceSpec, play};
 use super::net::TrainNet;
-use super::rewards::{normalise, returns};
-use crate::algo::agent::config::{AgentConfig, Mode};
+use super::rewards::{expected_gain_weights, normalise, returns};
+use crate::algo::agent::config::{AgentConfig, Mode, ViewReward};
 use crate::algo::agent::network::{NetShape, PolicyNet};
 use crate::algo::agent::pose_drl::{Acting, PoseDrlAgent, StepSample};
 use crate::algo::motion::CameraTravel;
@@ -65,7 +65,7 @@ pub struct TrainConfig {
     /// per active-view); none: any.
     pub keep_views_at_most: Option<f64>,
     /// Keep only weights whose greedy val travel per active-view is at most the
-    /// better baseline's at the same views (with a flight).
+    /// best baseline's at the same views (with a flight).
     pub keep_travel_within_baseline: bool,
     /// The travel times the candidate-scoring agent sees when the environment has no
     /// [`Flight`](super::flight::Flight) (with one: the flight's).
@@ -148,7 +148,7 @@ pub struct Progress {
     pub val_error_mm: f64,
     /// The latest validation views.
     pub val_views: f64,
-    /// The best validation score so far (error over the better baseline's).
+    /// The best validation score so far (error over the best baseline's).
     pub best_val_score: f64,
     /// Policy decisions of the batch (each one forward in the rollout, then one
     /// forward and backward in the update).
@@ -185,6 +185,9 @@ struct Scored {
     sample: StepSample,
     view: Option<f64>,
     stop: f64,
+    /// The expected-gain reward's weights on each rig camera's log-probability (with
+    /// `view` 1); empty: the chosen camera's, weighted by `view`.
+    view_weights: Vec<f32>,
 }
 
 fn lerp(a: [f64; 2], b: [f64; 2], f: f64) -> [f64; 2] {
@@ -235,9 +238,9 @@ pub struct Validation {
     pub views: f64,
     /// Mean travel per active-view, s (0 without a flight).
     pub travel_s: f64,
-    /// The better baseline's travel at the agent's views rounded up, s.
+    /// The best baseline's travel at the agent's views rounded up, s.
     pub baseline_travel_s: f64,
-    /// The error over the better baseline's at those views.
+    /// The error over the best baseline's at those views.
     pub score: f64,
     /// Whether these weights were written as the best so far.
     pub kept: bool,
@@ -427,13 +430,29 @@ impl Trainer {
         normalise(&mut view_returns, agent_cfg.return_norm);
         normalise(&mut stop_returns, agent_cfg.return_norm);
         let mut vi = view_returns.into_iter();
+        let expected = agent_cfg.view_reward == ViewReward::Expected;
+        let mut weights = if expected {
+            let draws: Vec<&[_]> = scored.iter().map(|s| &s.1.draws[..]).collect();
+            expected_gain_weights(&draws)
+        } else {
+            Vec::new()
+        }
+        .into_iter();
         let batch: Vec<Scored> = scored
             .into_iter()
             .zip(stop_returns)
-            .map(|((_, sample, view, _), (_, stop))| Scored {
-                view: view.and_then(|_| vi.next().map(|v| v.1)),
-                stop,
-                sample,
+            .map(|((_, sample, view, _), (_, stop))| {
+                let view = view.and_then(|_| vi.next().map(|v| v.1));
+                let view_weights = weights.next().unwrap_or_default();
+                Scored {
+                    view: match expected {
+                        true => (!view_weights.is_empty()).then_some(1.0),
+                        false => view,
+                    },
+                    stop,
+                    sample,
+                    view_weights,
+                }
             })
             .collect();
         self.apply_gradient(&batch)?;
@@ -497,7 +516,8 @@ impl Trainer {
             let f = Tensor::from_vec(feats, (n, s.channels, s.height, s.width), dev)?;
             let v = Tensor::from_vec(vecs, (n, s.vector), dev)?;
             let (log_like_view, p) = if s.candidate > 0 {
-                // log softmax(scores)[chosen] over the cameras that could be chosen.
+                // log softmax(scores) over the cameras that could be chosen, at the chosen
+                // one (or, with the expected-gain reward, weighted per camera).
                 let m = self.rig.len();
                 let mut cands = Vec::with_capacity(n * m * s.candidate);
                 let mut mask = Vec::with_capacity(n * m);
@@ -514,7 +534,11 @@ impl Trainer {
                             .iter()
                             .map(|&a| if a { 0.0f32 } else { -1e9 }),
                     );
-                    chosen.extend((0..m).map(|c| f32::from(u8::from(c == sample.chosen))));
+                    if x.view_weights.len() == m {
+                        chosen.extend_from_slice(&x.view_weights);
+                    } else {
+                        chosen.extend((0..m).map(|c| f32::from(u8::from(c == sample.chosen))));
+                    }
                 }
                 let cands = Tensor::from_vec(cands, (n, m, s.candidate), dev)?;
                 let (scores, p) = self.net.forward_candidates(&f, &v, &cands)?;
@@ -590,7 +614,7 @@ impl Trainer {
         Ok(mean_of(&per_seq))
     }
 
-    /// The better baseline (by error, of Random and Max-Azim) for k = 1..=max views,
+    /// The best baseline (by error, of Random, Max-Azim and Front) for k = 1..=max views,
     /// on the same val sequences and first views: its (error mm, travel s).
     fn baseline_errors(&self) -> Vec<(f64, f64)> {
         let ps = self.play_settings();
@@ -615,11 +639,18 @@ impl Trainer {
                 };
                 let random = mean(&|s| Box::new(crate::algo::policy::RandomPolicy::new(k, s)));
                 let max_azim = mean(&|s| Box::new(crate::algo::policy::MaxAzimPolicy::new(k, s)));
-                if random.0 <= max_azim.0 {
-                    random
-                } else {
-                    max_azim
-                }
+                let front = mean(&|s| {
+                    Box::new(crate::algo::front::FrontPolicy::new(
+                        k,
+                        super::eval::front_seed(s),
+                    ))
+                });
+                [random, max_azim, front]
+                    .into_iter()
+                    .fold(
+                        (f64::INFINITY, 0.0),
+                        |best, b| if b.0 < best.0 { b } else { best },
+                    )
             })
             .collect()
     }
@@ -627,7 +658,7 @@ impl Trainer {
     /// Validates; writes `out` when the val score is the best so far among the
     /// validations within the budgets (`keep_views_at_most`, and with
     /// `keep_travel_within_baseline` the baseline's travel). The score is the greedy
-    /// agent's val error over the better baseline's (Random or Max-Azim) at k = its
+    /// agent's val error over the best baseline's (Random, Max-Azim or Front) at k = its
     /// average views rounded up: the done-when criterion of the method, measured on
     /// val.
     pub fn validate_and_keep(
@@ -665,7 +696,7 @@ impl Trainer {
         })
     }
 
-    /// The best validation score so far (error over the better baseline's).
+    /// The best validation score so far (error over the best baseline's).
     pub fn best_val(&self) -> f64 {
         self.best_val
     }
@@ -835,6 +866,29 @@ mod tests {
         };
         assert_eq!(flat(&a), flat(&b));
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_expected_gain_reward_trains_other_scores_and_needs_the_candidate_head() {
+        let run = |reward: ViewReward| {
+            let mut c = tiny(Mode::Multi);
+            c.agent.viewpoint = crate::algo::agent::config::Viewpoint::Candidates;
+            c.agent.view_reward = reward;
+            let mut t = Trainer::new(c, Rig::panoptic_hd(), None).unwrap();
+            t.step().unwrap();
+            t.step().unwrap();
+            t.policy().unwrap()
+        };
+        let expected = run(ViewReward::Expected);
+        assert_eq!(expected.tensors(), run(ViewReward::Expected).tensors());
+        // view.fc2 gets another gradient than from the chosen cameras' end reward.
+        assert_ne!(expected.tensors()[6], run(ViewReward::End).tensors()[6]);
+        let mut angles = tiny(Mode::Multi);
+        angles.agent.view_reward = ViewReward::Expected;
+        let err = Trainer::new(angles, Rig::panoptic_hd(), None)
+            .err()
+            .unwrap();
+        assert!(format!("{err:#}").contains("candidate"), "{err:#}");
     }
 
     #[test]

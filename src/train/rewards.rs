@@ -3,15 +3,21 @@
 //!
 //! With errors err_1..err_k after each view and the end reward E = 1 - err_k / err_1:
 //! - viewpoint: 0 for a new camera, -epsilon for an already visited one, E at the end;
+//!   or, with the gain reward, the drop `(err_t - err_{t+1}) / err_1` its view brings
+//!   (and the same penalties), its return the later rewards discounted by gamma;
+//!   or, with the expected-gain reward, the drop of every candidate the draw could
+//!   have chosen ([`expected_gain_weights`]);
 //! - continue (paper): `1 - min_{j>t} err_j / err_t - tau` on each non-stop step, E at the
 //!   end; (code): a constant `-step_penalty` per non-stop step, E at the end;
 //! - flight: with a `travel_penalty`, both actions of a non-stop step also lose
 //!   `travel_penalty` times the seconds the vehicle flies to the next view.
 //!
-//! Returns are the undiscounted sums of the rewards from a step to the end.
+//! Returns are the undiscounted sums of the rewards from a step to the end (the gain
+//! reward's viewpoint returns: discounted by `view_discount`).
 
 use super::env::ActiveViewRecord;
-use crate::algo::agent::config::{AgentConfig, ReturnNorm, RewardKind};
+use crate::algo::agent::config::{AgentConfig, ReturnNorm, RewardKind, ViewReward};
+use crate::algo::agent::pose_drl::CandidateDraw;
 
 /// The returns of one decision.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -42,9 +48,21 @@ pub fn returns(r: &ActiveViewRecord, cfg: &AgentConfig) -> Vec<DecisionReturn> {
             } else {
                 0.0
             };
-            revisit - flight(t)
+            let gain = match cfg.view_reward {
+                ViewReward::End => 0.0,
+                ViewReward::Gain | ViewReward::Expected => (e[t] - e[t + 1]) / e[0].max(1e-6),
+            };
+            gain + revisit - flight(t)
         })
         .collect();
+    let view_return = |t: usize| match cfg.view_reward {
+        ViewReward::End => view_reward[t..].iter().sum::<f64>() + end,
+        ViewReward::Expected => view_reward[t],
+        ViewReward::Gain => view_reward[t..]
+            .iter()
+            .rev()
+            .fold(0.0, |later, r| r + cfg.view_discount * later),
+    };
     let stop_reward: Vec<f64> = (0..k - 1)
         .map(|t| {
             let step = match cfg.reward {
@@ -62,10 +80,56 @@ pub fn returns(r: &ActiveViewRecord, cfg: &AgentConfig) -> Vec<DecisionReturn> {
         .map(|t| {
             let later = t.min(k - 1);
             DecisionReturn {
-                view: (t < k - 1).then(|| view_reward[t..].iter().sum::<f64>() + end),
+                view: (t < k - 1).then(|| view_return(t)),
                 stop: stop_reward[later..].iter().sum::<f64>() + end,
                 step: t,
             }
+        })
+        .collect()
+}
+
+/// The expected-gain reward's weights: per decision (its draws, one per rig camera; a
+/// decision without draws gets none), per camera `p_c (g_c - g) / scale`, where `g_c`
+/// is the drop of the fused error adding camera c would bring, `g` its mean under the
+/// draw and `scale` the batch's standard deviation of the drawn drop about that mean.
+/// Their sum with the log-probabilities is the gradient of the expected drop, scaled as
+/// a normalised return.
+pub fn expected_gain_weights(decisions: &[&[CandidateDraw]]) -> Vec<Vec<f32>> {
+    // g_c - g = mean error - error with c.
+    let advantages: Vec<Vec<f64>> = decisions
+        .iter()
+        .map(|draws| {
+            let mean: f64 = draws
+                .iter()
+                .map(|d| f64::from(d.probability) * f64::from(d.error_with))
+                .sum();
+            draws
+                .iter()
+                .map(|d| mean - f64::from(d.error_with))
+                .collect()
+        })
+        .collect();
+    let (mut var, mut n) = (0.0, 0.0);
+    for (draws, adv) in decisions.iter().zip(&advantages) {
+        if !draws.is_empty() {
+            var += draws
+                .iter()
+                .zip(adv)
+                .map(|(d, a)| f64::from(d.probability) * a * a)
+                .sum::<f64>();
+            n += 1.0;
+        }
+    }
+    let scale = (var / f64::max(n, 1.0)).sqrt().max(1e-8);
+    decisions
+        .iter()
+        .zip(&advantages)
+        .map(|(draws, adv)| {
+            draws
+                .iter()
+                .zip(adv)
+                .map(|(d, a)| (f64::from(d.probability) * a / scale) as f32)
+                .collect()
         })
         .collect()
 }
@@ -169,6 +233,54 @@ mod tests {
         let step = 0.0625;
         assert!((r[0].stop - (end - 2.0 * step - 0.25)).abs() < 1e-12);
         assert!((r[2].stop - end).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_gain_reward_credits_each_view_with_its_own_drop() {
+        let mut cfg = AgentConfig::paper(Mode::Multi);
+        cfg.reward = RewardKind::Code;
+        cfg.view_reward = ViewReward::Gain;
+        let rec = record(&[100.0, 70.0, 60.0, 65.0], &[false, false, false], false);
+        // Undiscounted: the drops from a step on, whose first sums to the end reward.
+        let r = returns(&rec, &cfg);
+        assert!((r[0].view.unwrap() - 0.35).abs() < 1e-12, "{r:?}");
+        assert!((r[1].view.unwrap() - 0.05).abs() < 1e-12);
+        assert!((r[2].view.unwrap() - (-0.05)).abs() < 1e-12);
+        assert!((r[0].stop - (0.35 - 3.0 * 0.0625)).abs() < 1e-12);
+        // Discount 0: each view its own drop only.
+        cfg.view_discount = 0.0;
+        let r = returns(&rec, &cfg);
+        assert!((r[0].view.unwrap() - 0.3).abs() < 1e-12);
+        assert!((r[1].view.unwrap() - 0.1).abs() < 1e-12);
+        // Discount 0.5: 0.3 + 0.5 * (0.1 + 0.5 * -0.05).
+        cfg.view_discount = 0.5;
+        let r = returns(&rec, &cfg);
+        assert!((r[0].view.unwrap() - 0.3375).abs() < 1e-12);
+    }
+
+    #[test]
+    fn expected_gain_weights_favour_the_better_cameras_and_sum_to_zero() {
+        let draw = |probability, error_with| CandidateDraw {
+            probability,
+            error_with,
+        };
+        // Camera 1 is visited (probability 0); camera 2 would help most.
+        let a = [
+            draw(0.5, 80.0),
+            draw(0.0, 0.0),
+            draw(0.25, 60.0),
+            draw(0.25, 100.0),
+        ];
+        let b = [draw(1.0, 70.0)];
+        let w = expected_gain_weights(&[&a, &[], &b]);
+        assert_eq!((w[0].len(), w[1].len(), w[2].len()), (4, 0, 1));
+        assert!(w[0][2] > 0.0 && w[0][3] < 0.0 && w[0][1] == 0.0, "{w:?}");
+        assert!(w[0].iter().sum::<f32>().abs() < 1e-6);
+        // A sure draw has nothing to learn.
+        assert_eq!(w[2][0], 0.0);
+        // Scale: mean over the decisions with draws of sum p a^2, a = 80 - error.
+        let var = (0.5 * 0.0 + 0.25 * 400.0 + 0.25 * 400.0) / 2.0;
+        assert!((w[0][2] - 0.25 * 20.0 / f32::sqrt(var)).abs() < 1e-6);
     }
 
     #[test]

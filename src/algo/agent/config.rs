@@ -69,6 +69,25 @@ pub enum RewardKind {
     Code,
 }
 
+/// The viewpoint action's reward.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ViewReward {
+    /// Paper: 0 on each step (or the revisit penalty), the end reward
+    /// `1 - err_k / err_1` at the end; every viewpoint of an active-view shares it.
+    #[default]
+    End,
+    /// Each viewpoint earns the fused error's drop it brings, `(err_t - err_{t+1}) /
+    /// err_1`, and its return sums the later drops discounted by `view_discount` (at 1
+    /// the same total as the end reward, credited to the step that earned it).
+    Gain,
+    /// The candidate-scoring head's exact expected drop over its draw: in training the
+    /// truth gives every unvisited camera's drop (as it gives the chosen one's to the
+    /// other rewards), and the viewpoint's gradient is that of their mean under the
+    /// softmax, with the mean as the baseline. Myopic: later views do not count.
+    Expected,
+}
+
 /// How the multi-target reward combines people.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -183,6 +202,18 @@ pub struct AgentConfig {
     /// older weights: 0, flight is free).
     #[serde(default)]
     pub travel_penalty: f64,
+    /// The viewpoint action's reward (absent in older weights: the end reward).
+    #[serde(default)]
+    pub view_reward: ViewReward,
+    /// The discount of later gains in a [`ViewReward::Gain`] return, 0..=1 (absent in
+    /// older weights: 1).
+    #[serde(default = "undiscounted")]
+    pub view_discount: f64,
+}
+
+/// The discount of weights that predate it.
+fn undiscounted() -> f64 {
+    1.0
 }
 
 impl AgentConfig {
@@ -208,6 +239,8 @@ impl AgentConfig {
             view_canvases: false,
             viewpoint: Viewpoint::Angles,
             travel_penalty: 0.0,
+            view_reward: ViewReward::End,
+            view_discount: 1.0,
         }
     }
 
@@ -236,6 +269,18 @@ impl AgentConfig {
                     "{name} = {v}: expected a finite value within +-100"
                 ));
             }
+        }
+        if self.view_reward == ViewReward::Expected && self.viewpoint != Viewpoint::Candidates {
+            return Err(
+                "view_reward = expected: needs the candidate-scoring head (viewpoint = candidates)"
+                    .into(),
+            );
+        }
+        if !(0.0..=1.0).contains(&self.view_discount) {
+            return Err(format!(
+                "view_discount = {}: expected 0..=1",
+                self.view_discount
+            ));
         }
         Ok(())
     }

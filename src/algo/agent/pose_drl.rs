@@ -10,7 +10,7 @@
 //! training).
 
 use super::candidates::{CANDIDATE_LEN, CandidateContext, encode_candidate};
-use super::config::{AgentConfig, ElevationMode, Mode, SameCamera, Viewpoint};
+use super::config::{AgentConfig, ElevationMode, Mode, SameCamera, ViewReward, Viewpoint};
 use super::network::{NetShape, PolicyNet};
 use super::state::{DetectionMean, StateEncoder, StepFacts};
 use super::view_canvases::PeopleMemory;
@@ -64,6 +64,20 @@ pub struct StepSample {
     pub allowed: Vec<bool>,
     /// Candidate-scoring head: the camera chosen (when not stopping).
     pub chosen: usize,
+    /// Candidate-scoring head sampling with the expected-gain reward
+    /// ([`ViewReward::Expected`]), when it did not stop: per rig camera, the
+    /// probability of its draw and the fused error (mm) the truth gives after adding it
+    /// (the oracle's), both 0 for visited cameras; empty otherwise.
+    pub draws: Vec<CandidateDraw>,
+}
+
+/// One candidate camera of a sampled decision, as the expected-gain reward uses it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct CandidateDraw {
+    /// Probability of drawing it.
+    pub probability: f32,
+    /// Fused error after adding its view, mm (training's oracle).
+    pub error_with: f32,
 }
 
 /// The learned agent.
@@ -243,6 +257,7 @@ impl PoseDrlAgent {
             return Decision::Stop;
         };
         let p_stop = f64::from(p_stop);
+        let mut draws = Vec::new();
         let (stop, chosen) = match self.acting {
             Acting::Greedy => (p_stop >= 0.5, best),
             Acting::Fixed { views } => (s.visited.len() >= views, best),
@@ -252,6 +267,22 @@ impl PoseDrlAgent {
                 let top = self.scores[best];
                 let weight = |c: usize| f64::from(self.scores[c] - top).exp();
                 let total: f64 = (0..rig.len()).filter(allowed).map(weight).sum();
+                if let (Some(oracle), true, ViewReward::Expected, false) = (
+                    s.oracle,
+                    self.recording.is_some(),
+                    self.cfg.view_reward,
+                    stop,
+                ) {
+                    draws = (0..rig.len())
+                        .map(|c| match allowed(&c) {
+                            true => CandidateDraw {
+                                probability: (weight(c) / total) as f32,
+                                error_with: oracle.error_with(c) as f32,
+                            },
+                            false => CandidateDraw::default(),
+                        })
+                        .collect();
+                }
                 let mut draw = self.rng.random::<f64>() * total;
                 let mut chosen = best;
                 for c in (0..rig.len()).filter(allowed) {
@@ -275,6 +306,7 @@ impl PoseDrlAgent {
                 candidates: self.candidates.clone(),
                 allowed: (0..rig.len()).map(|c| allowed(&c)).collect(),
                 chosen,
+                draws,
             });
         }
         if stop {
@@ -384,6 +416,7 @@ impl Policy for PoseDrlAgent {
                 candidates: Vec::new(),
                 allowed: Vec::new(),
                 chosen: 0,
+                draws: Vec::new(),
             });
         }
         if stop {
