@@ -270,7 +270,7 @@ impl Default for PolicyConfig {
             kind: PolicyKind::PoseDrl,
             views: 4,
             seed: 0,
-            weights: Some("models/pose-drl-m.safetensors".into()),
+            weights: Some("models/pose-drl-m-candidates.safetensors".into()),
             precision: crate::algo::agent::network::Precision::F32,
             stop_confidence: None,
             warm_interval_ms: 0.0,

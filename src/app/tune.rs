@@ -146,7 +146,7 @@ pub struct TuneFrontArgs {
     #[arg(long, value_enum)]
     pub mode: Option<Mode>,
     /// The Pose-DRL policy whose mean views on the tuning sequences is the budget
-    /// (default: models/pose-drl-s.safetensors or -m, by mode).
+    /// (default: models/pose-drl-s-candidates.safetensors or -m-, by mode).
     #[arg(long, conflicts_with = "budget")]
     pub policy: Option<PathBuf>,
     /// A views budget instead of a policy's mean views.
@@ -237,7 +237,7 @@ fn run_front(args: &TuneFrontArgs) -> anyhow::Result<()> {
         let policy = args.budget.is_none().then(|| {
             args.policy.clone().unwrap_or_else(|| {
                 PathBuf::from(format!(
-                    "models/pose-drl-{}.safetensors",
+                    "models/pose-drl-{}-candidates.safetensors",
                     mode.letter().to_ascii_lowercase()
                 ))
             })
