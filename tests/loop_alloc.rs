@@ -389,7 +389,7 @@ fn count_allocations(policy: impl Policy + 'static, tag: &str, link: Option<Mavl
         inner: policy,
         window: window.clone(),
     };
-    // Kept warm as in the product: the touches between decisions are counted too.
+    // Kept warm as in the product: the warm-ups before decisions are counted too.
     let decided = Arc::new(Doorbell::new().unwrap());
     let decisions = DecisionWorker::spawn(
         Box::new(counted),

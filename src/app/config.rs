@@ -250,17 +250,17 @@ pub struct PolicyConfig {
     /// the val split for multi-target mode (models/front-auto.toml), as the loop's
     /// front baseline looks at everyone it detects.
     pub stop_confidence: Option<f64>,
-    /// Real-time milliseconds between the decision thread's touches of the policy's
-    /// weights while it waits for a view (0: never), so that a decision after a
-    /// pause runs from cache. 0..=1000.
-    pub warm_interval_ms: f64,
+    /// Real-time milliseconds for which the decision thread keeps the policy warm (its
+    /// forward pass on a blank state, back to back) once the camera has settled at a
+    /// view or an active-view has ended, until the view's request comes (0: never), so
+    /// that the decision runs from cache. 0..=1000.
+    pub warm_ms: f64,
 }
 
 impl PolicyConfig {
-    /// [`Self::warm_interval_ms`] as a duration; None when 0.
-    pub fn warm_interval(&self) -> Option<std::time::Duration> {
-        (self.warm_interval_ms > 0.0)
-            .then(|| std::time::Duration::from_secs_f64(self.warm_interval_ms / 1000.0))
+    /// [`Self::warm_ms`] as a duration; None when 0.
+    pub fn warm_for(&self) -> Option<std::time::Duration> {
+        (self.warm_ms > 0.0).then(|| std::time::Duration::from_secs_f64(self.warm_ms / 1000.0))
     }
 }
 
@@ -273,7 +273,7 @@ impl Default for PolicyConfig {
             weights: Some("models/pose-drl-m.safetensors".into()),
             precision: crate::algo::agent::network::Precision::F32,
             stop_confidence: None,
-            warm_interval_ms: 0.0,
+            warm_ms: 100.0,
         }
     }
 }
@@ -402,10 +402,10 @@ impl ControllerConfig {
                 "[policy] stop_confidence = {c}: expected 0..=2 (above 1: never confident enough)"
             ));
         }
-        let w = self.policy.warm_interval_ms;
+        let w = self.policy.warm_ms;
         if !(w.is_finite() && (0.0..=1000.0).contains(&w)) {
             return Err(format!(
-                "[policy] warm_interval_ms = {w}: expected 0..=1000 (0: off)"
+                "[policy] warm_ms = {w}: expected 0..=1000 (0: off)"
             ));
         }
         if self.policy.kind == PolicyKind::PoseDrl && self.policy.weights.is_none() {
@@ -629,8 +629,8 @@ mod controller_tests {
                 &["stop_confidence", "-0.5", "0..=2"],
             ),
             (
-                "[policy]\nwarm_interval_ms = -1.0".into(),
-                &["warm_interval_ms", "-1", "0..=1000"],
+                "[policy]\nwarm_ms = -1.0".into(),
+                &["warm_ms", "-1", "0..=1000"],
             ),
             (
                 "[policy]\nprecision = \"f8\"".into(),

@@ -171,7 +171,7 @@ pub fn fly(
         policy,
         rig.clone(),
         loop_cfg.realtime_priority.saturating_sub(1),
-        cfg.policy.warm_interval(),
+        cfg.policy.warm_for(),
         Some(decided),
     )?;
     let mut vehicle = vehicle;

@@ -19,9 +19,13 @@
 //! The worker rings the loop's doorbell ([`Doorbell`]) when a decision is ready, so the
 //! loop's next wake takes it at once, not a period later.
 //!
-//! Between decisions the worker keeps the policy warm: every `warm_interval` without a
-//! request it calls [`Policy::keep_warm`] (the network touches its weights), so the
-//! next decision does not start from cold caches.
+//! The loop tells the worker when a view is about to be taken ([`Decisions::prepare`]:
+//! the camera settled at its target, or an active-view ended). From then until the
+//! view's request comes, for at most `warm_for`, the worker calls
+//! [`Policy::keep_warm`] back to back (the network's forward pass on a blank state), so
+//! the decision runs on warm caches: on a loaded machine other work evicts the 7-9 MB of
+//! weights from the shared cache within milliseconds, and a forward pass after a pause
+//! took 3 to 4 times its back-to-back time.
 
 use crate::algo::policy::{
     Decision, EvidenceNeed, POSE_HISTORY, Policy, PoseEvidence, ViewEvidence, ViewState,
@@ -31,7 +35,7 @@ use crate::algo::skeleton::Pose;
 use crate::msg::{MAX_PEOPLE, MAX_VIEWS};
 use crate::platform::doorbell::Doorbell;
 use std::sync::Arc;
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_channel};
 use std::time::Duration;
 
 /// A decision the policy made, with its compute time.
@@ -58,6 +62,9 @@ pub trait Decisions {
     fn request(&mut self, starts: Option<usize>, view: LentView) -> bool;
     /// The decision of the pending request once it is made. Never blocks.
     fn poll(&mut self) -> Option<DecisionDone>;
+    /// A view is about to be taken: the decider may warm its policy up until the
+    /// view's request. Never blocks.
+    fn prepare(&mut self);
 }
 
 /// Decides in the caller's thread: `request` runs the policy, the next `poll` returns
@@ -95,6 +102,9 @@ impl<P: Policy> Decisions for InlineDecisions<P> {
     fn poll(&mut self) -> Option<DecisionDone> {
         self.done.take()
     }
+
+    /// Nothing: the decision runs in the cycle that asks for it.
+    fn prepare(&mut self) {}
 }
 
 fn decide<P: Policy + ?Sized>(
@@ -116,10 +126,14 @@ fn decide<P: Policy + ?Sized>(
     }
 }
 
-/// Whether every value is finite: `v * 0` is 0 for a finite `v` and NaN otherwise, so
-/// the sum is 0 exactly when all are finite (no early exit, so it vectorises).
+/// Whether every value is finite: none has all its exponent bits set. An integer OR
+/// over all values, without an early exit, so it vectorises (a float sum would be one
+/// dependent chain of 100,000 additions).
 fn all_finite(values: &[f32]) -> bool {
-    values.iter().map(|v| v * 0.0).sum::<f32>() == 0.0
+    const EXPONENT: u32 = 0x7f80_0000;
+    values.iter().fold(0u32, |bad, v| {
+        bad | u32::from(v.to_bits() & EXPONENT == EXPONENT)
+    }) == 0
 }
 
 /// A view's state handed to [`Decisions::request`] with its feature map lent: the
@@ -287,16 +301,27 @@ impl Request {
     }
 }
 
+/// What the loop sends the worker.
+enum ToWorker {
+    /// Keep the policy warm until the next request (or for the warm time).
+    Warm,
+    /// Decide on the carried view.
+    Decide(Box<Request>),
+}
+
 /// The policy on its own thread. Dropping it stops and joins the thread.
 pub struct DecisionWorker {
     name: &'static str,
     needs: EvidenceNeed,
     /// The request buffer while no request is pending.
     spare: Option<Box<Request>>,
-    to_worker: Option<SyncSender<Box<Request>>>,
+    to_worker: Option<SyncSender<ToWorker>>,
     from_worker: Receiver<Box<Request>>,
     thread: Option<std::thread::JoinHandle<()>>,
     lost: bool,
+    /// A warm-up hint was sent since the last request (so at most one hint and one
+    /// request are ever queued).
+    hinted: bool,
 }
 
 impl std::fmt::Debug for DecisionWorker {
@@ -312,19 +337,21 @@ impl DecisionWorker {
     /// Starts the worker thread with `policy` and its own copy of `rig`. With
     /// `realtime_priority` > 0 the thread runs under SCHED_FIFO at that priority (give
     /// it one below the loop's, so the loop preempts it on a shared core); a refusal
-    /// is logged and it runs on the normal scheduler. While no request comes it calls
-    /// [`Policy::keep_warm`] every `warm_interval` (never with `None`). It rings
+    /// is logged and it runs on the normal scheduler. After each
+    /// [`Decisions::prepare`] it calls [`Policy::keep_warm`] back to back until the
+    /// next request comes or `warm_for` has passed (never with `None`). It rings
     /// `ready` (if given) after each decision, once the decision can be polled.
     pub fn spawn(
         policy: Box<dyn Policy>,
         rig: Rig,
         realtime_priority: u8,
-        warm_interval: Option<Duration>,
+        warm_for: Option<Duration>,
         ready: Option<Arc<Doorbell>>,
     ) -> std::io::Result<Self> {
         let name = policy.name();
         let needs = policy.needs();
-        let (to_worker, requests) = sync_channel::<Box<Request>>(1);
+        // Room for a request and a warm-up hint: neither send ever waits.
+        let (to_worker, requests) = sync_channel::<ToWorker>(2);
         let (replies, from_worker) = sync_channel::<Box<Request>>(1);
         let thread = std::thread::Builder::new()
             .name("decisions".into())
@@ -332,19 +359,38 @@ impl DecisionWorker {
                 let mut policy = policy;
                 crate::platform::clock::set_realtime_priority(realtime_priority);
                 crate::platform::clock::flush_denormals_to_zero();
+                let warm_ns =
+                    warm_for.map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+                // While warming: when the warm-up ends (monotonic ns).
+                let mut warm_until: Option<u64> = None;
                 loop {
-                    let next = match warm_interval {
-                        Some(interval) => requests.recv_timeout(interval),
-                        None => requests.recv().map_err(|_| RecvTimeoutError::Disconnected),
+                    let next = match warm_until {
+                        Some(until) => match requests.try_recv() {
+                            Err(TryRecvError::Empty) => {
+                                if crate::platform::clock::monotonic_ns().get() < until {
+                                    policy.keep_warm();
+                                } else {
+                                    warm_until = None;
+                                }
+                                continue;
+                            }
+                            next => next.ok(),
+                        },
+                        None => requests.recv().ok(),
                     };
                     let mut req = match next {
-                        Ok(req) => req,
-                        Err(RecvTimeoutError::Timeout) => {
-                            policy.keep_warm();
+                        Some(ToWorker::Warm) => {
+                            warm_until = (warm_ns > 0).then(|| {
+                                crate::platform::clock::monotonic_ns()
+                                    .get()
+                                    .saturating_add(warm_ns)
+                            });
                             continue;
                         }
-                        Err(RecvTimeoutError::Disconnected) => break,
+                        Some(ToWorker::Decide(req)) => req,
+                        None => break,
                     };
+                    warm_until = None;
                     req.decide(policy.as_mut(), &rig);
                     if replies.send(req).is_err() {
                         break;
@@ -362,6 +408,7 @@ impl DecisionWorker {
             from_worker,
             thread: Some(thread),
             lost: false,
+            hinted: false,
         })
     }
 }
@@ -380,14 +427,17 @@ impl Decisions for DecisionWorker {
             return false;
         };
         req.fill(starts, view);
-        match tx.try_send(req) {
-            Ok(()) => true,
-            Err(e) => {
-                // Unreachable while the worker lives (one request, a channel of one).
-                self.spare = Some(match e {
-                    std::sync::mpsc::TrySendError::Full(r)
-                    | std::sync::mpsc::TrySendError::Disconnected(r) => r,
-                });
+        match tx.try_send(ToWorker::Decide(req)) {
+            Ok(()) => {
+                self.hinted = false;
+                true
+            }
+            Err(TrySendError::Full(m) | TrySendError::Disconnected(m)) => {
+                // Unreachable while the worker lives (one request and one hint at most
+                // in a channel of two).
+                if let ToWorker::Decide(r) = m {
+                    self.spare = Some(r);
+                }
                 false
             }
         }
@@ -409,6 +459,14 @@ impl Decisions for DecisionWorker {
                 }
                 None
             }
+        }
+    }
+
+    /// Hands the worker a warm-up hint, once between two requests and only while
+    /// none is pending.
+    fn prepare(&mut self) {
+        if let (Some(tx), Some(_), false) = (&self.to_worker, &self.spare, self.hinted) {
+            self.hinted = tx.try_send(ToWorker::Warm).is_ok();
         }
     }
 }
@@ -513,34 +571,102 @@ mod tests {
         );
     }
 
-    #[test]
-    fn an_idle_worker_keeps_its_policy_warm_and_still_decides() {
-        struct Warmed(std::sync::mpsc::Sender<()>);
-        impl Policy for Warmed {
-            fn name(&self) -> &'static str {
-                "warmed"
-            }
-            fn decide(&mut self, _: &ViewState) -> Decision {
-                Decision::Stop
-            }
-            fn keep_warm(&mut self) {
-                let _ = self.0.send(());
-            }
+    /// Counts its warm-ups; stops at every decision.
+    struct Warmed(Arc<std::sync::atomic::AtomicUsize>);
+
+    impl Policy for Warmed {
+        fn name(&self) -> &'static str {
+            "warmed"
         }
+        fn decide(&mut self, _: &ViewState) -> Decision {
+            Decision::Stop
+        }
+        fn keep_warm(&mut self) {
+            self.0.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        }
+    }
+
+    /// Waits (a watchdog, not a timing) until `count` has reached `n`.
+    fn reaches(count: &std::sync::atomic::AtomicUsize, n: usize) {
+        let until = Instant::now() + Duration::from_secs(10);
+        while count.load(std::sync::atomic::Ordering::SeqCst) < n {
+            assert!(
+                Instant::now() < until,
+                "fewer than {n} warm-ups within 10 s"
+            );
+            std::thread::yield_now();
+        }
+    }
+
+    #[test]
+    fn a_prepared_worker_keeps_its_policy_warm_until_the_request() {
+        use std::sync::atomic::{AtomicUsize, Ordering::SeqCst};
         let rig = Rig::panoptic_hd();
-        let (tx, warmed) = std::sync::mpsc::channel();
+        let count = Arc::new(AtomicUsize::new(0));
         let mut worker = DecisionWorker::spawn(
-            Box::new(Warmed(tx)),
+            Box::new(Warmed(count.clone())),
             rig.clone(),
             0,
-            Some(Duration::from_millis(1)),
+            Some(Duration::from_secs(600)),
             None,
         )
         .unwrap();
-        for _ in 0..3 {
-            warmed
-                .recv_timeout(Duration::from_secs(10))
-                .expect("no touch while idle");
+        let state = ViewState {
+            rig: &rig,
+            current: 0,
+            visited: &[0],
+            evidence: None,
+            oracle: None,
+        };
+        std::thread::sleep(Duration::from_millis(20));
+        assert_eq!(count.load(SeqCst), 0, "no warm-up before a hint");
+        for round in 0..3 {
+            // Hints beyond the first are dropped: the request still finds room.
+            for _ in 0..4 {
+                worker.prepare();
+            }
+            reaches(&count, (round + 1) * 1000);
+            assert!(ask(&mut worker, Some(0), &state), "round {round}");
+            worker.prepare();
+            assert_eq!(wait(&mut worker).decision, Some(Decision::Stop));
+            // The request ended the warm-up, and a hint while it was pending was dropped.
+            let after = count.load(SeqCst);
+            std::thread::sleep(Duration::from_millis(20));
+            assert_eq!(
+                count.load(SeqCst),
+                after,
+                "round {round}: warmed after the request"
+            );
+        }
+    }
+
+    #[test]
+    fn the_warm_up_ends_after_its_time_without_a_request() {
+        use std::sync::atomic::{AtomicUsize, Ordering::SeqCst};
+        let rig = Rig::panoptic_hd();
+        let count = Arc::new(AtomicUsize::new(0));
+        let mut worker = DecisionWorker::spawn(
+            Box::new(Warmed(count.clone())),
+            rig.clone(),
+            0,
+            Some(Duration::from_millis(2)),
+            None,
+        )
+        .unwrap();
+        worker.prepare();
+        reaches(&count, 1);
+        // Past its 2 ms the worker waits for requests again: the count stays.
+        let until = Instant::now() + Duration::from_secs(10);
+        loop {
+            let before = count.load(SeqCst);
+            std::thread::sleep(Duration::from_millis(50));
+            if count.load(SeqCst) == before {
+                break;
+            }
+            assert!(
+                Instant::now() < until,
+                "still warming 10 s after a 2 ms warm-up"
+            );
         }
         let state = ViewState {
             rig: &rig,
@@ -593,6 +719,23 @@ mod tests {
     fn ask(d: &mut impl Decisions, starts: Option<usize>, state: &ViewState) -> bool {
         assert!(state.evidence.is_none());
         d.request(starts, LentView::without_map(state).expect("no map"))
+    }
+
+    #[test]
+    fn a_map_is_finite_unless_a_value_is_nan_or_infinite() {
+        let mut map = vec![0.5f32; crate::msg::MAP_LEN];
+        map[3] = -f32::MAX;
+        map[4] = f32::MIN_POSITIVE / 4.0;
+        map[5] = -0.0;
+        assert!(all_finite(&map));
+        assert!(all_finite(&[]));
+        for bad in [f32::NAN, -f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            for at in [0, 17, crate::msg::MAP_LEN - 1] {
+                let keep = std::mem::replace(&mut map[at], bad);
+                assert!(!all_finite(&map), "{bad} at {at}");
+                map[at] = keep;
+            }
+        }
     }
 
     /// Counts the map's values above zero, so the decision says what it read.

@@ -296,8 +296,21 @@ impl Policy for PoseDrlAgent {
         }
     }
 
+    /// One forward pass on a blank map and the last state vector: the weights, the
+    /// buffers and the code the next decision runs.
     fn keep_warm(&mut self) {
-        std::hint::black_box(self.net.touch());
+        let k = self.net.shape().candidate;
+        if k == 0 {
+            let _ = std::hint::black_box(self.net.forward(&self.zeros, &self.vector));
+        } else {
+            let (c, scores) = (&self.candidates[..k], &mut self.scores[..1]);
+            let _ = std::hint::black_box(self.net.forward_candidates(
+                &self.zeros,
+                &self.vector,
+                c,
+                scores,
+            ));
+        }
     }
 
     fn decide(&mut self, s: &ViewState) -> Decision {
@@ -481,6 +494,41 @@ mod tests {
         features[777] = f32::NAN;
         a.start_active_view(&rig, 3);
         assert_eq!(state(&features, &mut |s| a.decide(s)), Decision::Stop);
+    }
+
+    #[test]
+    fn keeping_warm_changes_no_decision() {
+        let rig = Rig::panoptic_hd();
+        let features: Vec<f32> = (0..crate::msg::MAP_LEN)
+            .map(|i| (i % 13) as f32 / 13.0)
+            .collect();
+        let evidence = crate::algo::policy::ViewEvidence {
+            features: &features,
+            people_detected: 2,
+            people: &[],
+            first_of_sequence: true,
+            pose: None,
+            confidence: None,
+        };
+        let state = ViewState {
+            rig: &rig,
+            current: 3,
+            visited: &[3],
+            evidence: Some(&evidence),
+            oracle: None,
+        };
+        let mut cold = agent(Mode::Multi, Acting::Greedy);
+        let mut warm = cold.clone();
+        for k in 0..3 {
+            for _ in 0..k {
+                warm.keep_warm();
+            }
+            assert_eq!(
+                warm.decide(&state),
+                cold.decide(&state),
+                "after {k} warm-ups"
+            );
+        }
     }
 
     #[test]

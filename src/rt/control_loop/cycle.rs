@@ -626,7 +626,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         }
     }
 
-    /// Updates the settled state from telemetry; returns when the camera settled.
+    /// Updates the settled state from telemetry; returns when the camera settled. The
+    /// moment it settles at a view's target, the decider is told a view is coming.
     #[inline]
     fn update_settled(&mut self, tel: &Telemetry, now: LoopNs) -> Option<LoopNs> {
         let settle = self.cfg.settle();
@@ -636,6 +637,9 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         match &mut self.view.phase {
             Phase::Moving { settled_ns } => {
                 if at_target {
+                    if settled_ns.is_none() {
+                        self.decisions.prepare();
+                    }
                     settled_ns.get_or_insert(now);
                 } else {
                     *settled_ns = None;
@@ -762,6 +766,8 @@ impl<V: VehicleIo, O: ObservationIo, S: OutputIo, P: Decisions, T: Trajectory>
         self.view.phase = Phase::AwaitFirst {
             after_frame: Some(self.view.frame),
         };
+        // The next active-view starts at this camera with the next scene frame.
+        self.decisions.prepare();
     }
 }
 

@@ -172,38 +172,6 @@ impl PolicyNet {
         Ok(())
     }
 
-    /// Reads one value of every cache line of what [`PolicyNet::forward`] reads: the
-    /// kernels' conv weights, every other weight (the dense ones at the precision it
-    /// runs) and the work buffers. A forward pass after a long pause then runs from
-    /// cache. Returns their sum (for `std::hint::black_box`). Allocation-free.
-    pub fn touch(&self) -> f32 {
-        // Values per 64-byte cache line.
-        let lines = |v: &[f32]| v.iter().step_by(16).sum::<f32>();
-        let lines16 = |v: &[half::f16]| v.iter().step_by(32).map(|x| x.to_f32()).sum::<f32>();
-        let mut sum = lines(&self.conv1_t) + lines(&self.conv2_t);
-        for (k, p) in self.params.iter().enumerate() {
-            let dense = DENSE.iter().position(|&(d, _)| d == k);
-            sum += match dense {
-                Some(i) if self.precision == Precision::F16 => lines16(&self.dense16[i]),
-                _ if k == CONV1_W || k == CONV2_W => 0.0,
-                _ => lines(p),
-            };
-        }
-        for b in [
-            &self.conv1,
-            &self.pool,
-            &self.input,
-            &self.hidden1,
-            &self.hidden2,
-            &self.candidate_split[0],
-            &self.candidate_split[1],
-            &self.candidate_base,
-        ] {
-            sum += lines(b);
-        }
-        sum
-    }
-
     /// Makes [`PolicyNet::forward`] run `kernel`, if this CPU can; returns whether it
     /// did (otherwise the kernel is unchanged).
     pub fn set_kernel(&mut self, kernel: Kernel) -> bool {
@@ -247,22 +215,6 @@ mod tests {
         STOP_FC2_W, VIEW_FC1_B, VIEW_FC1_W, VIEW_FC2_W,
     };
     use crate::algo::agent::network::test_support::{SMALL, owned};
-
-    #[test]
-    fn touching_reads_the_weights_at_their_precision_and_changes_nothing() {
-        use crate::algo::agent::network::test_support::inputs;
-        let mut net = PolicyNet::xavier(SMALL, 3);
-        let (f, v) = inputs(&SMALL, 1);
-        let before = net.forward(&f, &v).unwrap();
-        let t32 = net.touch();
-        assert!(t32.is_finite());
-        assert_eq!(net.forward(&f, &v).unwrap(), before);
-        net.set_precision(Precision::F16).unwrap();
-        let t16 = net.touch();
-        assert!(t16.is_finite());
-        // The f16 copies are what it reads now: a different (rounded) sum.
-        assert_ne!(t16, t32);
-    }
 
     #[test]
     fn xavier_is_deterministic_and_bounded() {

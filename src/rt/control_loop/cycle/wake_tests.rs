@@ -96,6 +96,8 @@ struct Later {
     after_ns: u64,
     to: ViewAngles,
     ready_at: Option<LoopNs>,
+    /// When the loop said a view is coming (loop ns).
+    prepared: Vec<u64>,
 }
 
 impl Decisions for Later {
@@ -118,6 +120,9 @@ impl Decisions for Later {
             decision: Some(Decision::Next(self.to)),
             compute_ns: ready.get().min(1),
         })
+    }
+    fn prepare(&mut self) {
+        self.prepared.push(self.clock.now().get());
     }
 }
 
@@ -178,6 +183,7 @@ fn wake_loop(frames: Vec<u64>, decide_after_ns: u64) -> (WakeLoop, Rc<ManualCloc
         after_ns: decide_after_ns,
         to: rig.angles(5),
         ready_at: None,
+        prepared: Vec::new(),
     };
     // Budgets of 10 s: a cycle preempted on a loaded machine must not hold one.
     let cfg = LoopConfig {
@@ -261,6 +267,29 @@ fn a_decision_ready_mid_period_is_taken_by_its_wake_not_the_next_cycle() {
     assert_eq!(decided, [20 * MS]);
     let first_to_target = lp.vehicle().sent.iter().find(|(_, sp)| sp.angles == to);
     assert_eq!(first_to_target.map(|(t, _)| t.get() - T0), Some(20 * MS));
+}
+
+#[test]
+fn the_decider_is_told_once_when_the_camera_settles_at_the_next_view() {
+    // The first view at camera 0 (13 ms) decides in 2 ms to fly to camera 5.
+    let (mut lp, clock) = wake_loop(vec![T0 + 13 * MS], 2 * MS);
+    let mut wake = script(&clock, &[T0 + 13 * MS, T0 + 15 * MS]);
+    lp.run_woken(&*clock, &mut wake, |c| c.cycles >= 4);
+    assert_eq!(lp.counters().views, 1);
+    assert!(
+        lp.decisions.prepared.is_empty(),
+        "the camera is still at camera 0"
+    );
+    // It arrives: the next cycle sees it settled and says a view is coming, once.
+    let arrived = clock.now().get();
+    lp.vehicle_mut().at = lp.rig.angles(5);
+    lp.run_woken(&*clock, &mut wake, |c| c.cycles >= 9);
+    let prepared = &lp.decisions.prepared;
+    assert_eq!(prepared.len(), 1, "{prepared:?}");
+    assert!(
+        (arrived..=arrived + 10 * MS).contains(&prepared[0]),
+        "{prepared:?}"
+    );
 }
 
 #[test]
