@@ -200,13 +200,15 @@ def torch_model(torch, t, vector_len):
 # --- the Rust side -------------------------------------------------------------------
 
 
-def run_ours(binary, weights, mode, precision, fpath, vpath, iterations, workdir, tag):
+def run_ours(binary, weights, mode, precision, fpath, vpath, iterations, workdir, tag, kernel=None):
     out = Path(workdir) / f"ours-{mode}-{precision}-{tag}.json"
     cmd = [
         str(binary), "policy-step", "--weights", str(weights), "--mode", mode,
         "--precision", precision, "--features", str(fpath), "--vector", str(vpath),
         "--iterations", str(iterations), "--json", str(out),
     ]
+    if kernel:
+        cmd += ["--kernel", kernel]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     return json.loads(out.read_text())
 
@@ -298,7 +300,7 @@ def run_variant(args, report, torch, ort, mode, precision, wpath, t, feats, vecs
     samples = {name: [] for name in ["ours", *engines]}
     ours_out = None
     for r in range(args.rounds):
-        rep = run_ours(args.bin, wpath, mode, precision, fpath, vpath, args.iterations, workdir, f"round{r}")
+        rep = run_ours(args.bin, wpath, mode, precision, fpath, vpath, args.iterations, workdir, f"round{r}", args.kernel)
         ours_out = np.asarray(rep["outputs"], dtype=np.float64)
         samples["ours"].extend(rep["samples_ns"])
         ours_meta = {k: rep[k] for k in ("weight_bytes", "conv_flops", "dense_flops", "kernel", "precision", "shape")}
@@ -335,6 +337,8 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-compile", action="store_true", help="skip torch.compile")
     ap.add_argument("--transport-iterations", type=int, default=2000)
+    ap.add_argument("--kernel", choices=["portable", "avx2", "avx512"],
+                    help="our forward pass's kernel (default: the fastest this CPU runs); the bound then uses that kernel's FMA peak")
     ap.add_argument("--json", help="write every figure to this file")
     ap.add_argument("--workdir", help="where the .npy inputs, ONNX files and reports go (a temp dir by default)")
     args = ap.parse_args()
@@ -414,8 +418,11 @@ def main():
     bw = {b["bytes"]: b for b in machine["read_bandwidth"]}
     by_size = sorted(bw)
     dram = bw[by_size[-1]]
-    # The machine's peak: the widest FMA it has (AVX-512 where present).
+    # The machine's peak: the widest FMA it has (AVX-512 where present), or that of the
+    # kernel asked for (the AVX2 kernel's conv1 cannot go past the AVX2/FMA peak).
     peak = max(machine["fma_peak"], key=lambda p: p["best_gflop_s"])
+    if args.kernel in ("avx2", "portable"):
+        peak = next((p for p in machine["fma_peak"] if p["isa"] == "avx2+fma"), peak)
     bound = {
         "llc": llc_line,
         "fma_isa": peak["isa"],
