@@ -129,7 +129,7 @@ fn train_curves_plot_each_log_and_name_a_broken_line() {
 fn the_shipped_candidate_policies_beat_random_and_max_azim_at_a_fixed_k() {
     let s = Scratch::new("candidates");
     // (mode, most agent / Random, most agent / Max-Azim)
-    for (mode, random_at_most, max_azim_at_most) in [("s", 0.85, 0.92), ("m", 0.95, 0.99)] {
+    for (mode, random_at_most, max_azim_at_most) in [("s", 0.85, 0.92), ("m", 0.90, 0.95)] {
         let policy = Path::new(env!("CARGO_MANIFEST_DIR"))
             .join(format!("models/pose-drl-{mode}-candidates.safetensors"));
         let json = s.path(&format!("eval-{mode}.json"));
