@@ -276,30 +276,16 @@ impl VirtualCamera {
         }
         // Detections in scene order, skipping missed people (a detector does not know
         // who it missed); crop maps follow the detections.
-        let mut k = 0;
-        for p in 0..n {
-            let e = &self.estimates[p];
-            if !e.detected {
-                continue;
-            }
-            let d = &mut out.detections[k];
-            d.bbox = e.bbox;
-            d.confidence = e.confidence;
-            d.joint_confidence = e.joint_confidence;
-            d.occluded = e.occluded;
-            d.truncated = e.truncated;
-            d.feature = e.feature;
-            for (dst, src) in d.pose_mm.iter_mut().zip(e.pose.joints.iter()) {
-                *dst = [src.x, src.y, src.z];
-            }
+        let k = self.write_detections(n, out);
+        let detected = (0..n).filter(|&p| self.estimates[p].detected);
+        for (slot, p) in detected.enumerate() {
             // The map buffers have the right length by construction.
             let _ = render(
                 &camera,
                 &self.estimates[..n],
                 Crop::Person(p),
-                &mut out.crop_maps[k],
+                &mut out.crop_maps[slot],
             );
-            k += 1;
         }
         out.people = k as u32;
         let _ = render(
