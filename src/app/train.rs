@@ -37,6 +37,11 @@ pub struct TrainArgs {
     /// Resume from a checkpoint written by an earlier run with the same settings.
     #[arg(long)]
     pub resume: Option<PathBuf>,
+    /// Start from these weights (a policy of the same mode, head and inputs) instead
+    /// of a random initialisation: fine-tuning, e.g. with a travel penalty. With
+    /// `--resume`, the checkpoint's weights win.
+    #[arg(long, value_name = "WEIGHTS")]
+    pub init: Option<PathBuf>,
     /// Adam learning rate (halved at 1/3 and 2/3 of the updates).
     #[arg(long, default_value_t = 1e-4)]
     pub lr: f64,
@@ -84,8 +89,8 @@ pub struct TrainArgs {
     /// own drop only, 1 = every later drop). Stored in the weights.
     #[arg(long, default_value_t = 1.0, requires = "view_reward")]
     pub view_discount: f64,
-    /// The reward's cost of flying, per second of travel to the next view (the
-    /// vehicle's: `--vehicle`, else the built-in gimbal's). Stored in the weights.
+    /// The reward's cost of flying, per second of the vehicle's travel to the next view
+    /// (needs `--vehicle`), in units of the first view's error. Stored in the weights.
     #[arg(long, default_value_t = 0.0)]
     pub travel_penalty: f64,
     /// How the camera moves between views while training (and validating).
@@ -154,6 +159,12 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     }
     let rig = args.rig.rig()?;
     cfg.env.flight = args.flight.flight(&rig)?;
+    if cfg.agent.travel_penalty != 0.0 && cfg.env.flight.is_none() {
+        anyhow::bail!(
+            "--travel-penalty {} needs --vehicle: a teleporting camera flies nothing",
+            cfg.agent.travel_penalty
+        );
+    }
     if cfg.env.flight.is_none() && cfg.agent.viewpoint == Viewpoint::Candidates {
         // The agent plans with the built-in gimbal's travel times while it teleports.
         cfg.travel = Some(std::sync::Arc::new(
@@ -173,7 +184,13 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let started = Instant::now();
-    let mut trainer = Trainer::new(cfg.clone(), rig, args.resume.as_deref())?;
+    let mut trainer = Trainer::new(cfg.clone(), rig, None)?;
+    if let Some(init) = &args.init {
+        trainer.init_from(init)?;
+    }
+    if let Some(resume) = &args.resume {
+        trainer.resume_from(resume)?;
+    }
     let updates = cfg.updates();
     let command: Vec<String> = std::env::args().collect();
     let mut meta = HashMap::from([
@@ -183,6 +200,9 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         ("learning_rate".to_string(), args.lr.to_string()),
         ("train_config".to_string(), serde_json::to_string(&cfg)?),
     ]);
+    if let Some(init) = &args.init {
+        meta.insert("init".to_string(), init.display().to_string());
+    }
     let bar = if args.json {
         ProgressBar::hidden()
     } else {

@@ -89,28 +89,28 @@ pub fn returns(r: &ActiveViewRecord, cfg: &AgentConfig) -> Vec<DecisionReturn> {
 }
 
 /// The expected-gain reward's weights: per decision (its draws, one per rig camera; a
-/// decision without draws gets none), per camera `p_c (g_c - g) / scale`, where `g_c`
-/// is the drop of the fused error adding camera c would bring, `g` its mean under the
-/// draw and `scale` the batch's standard deviation of the drawn drop about that mean.
-/// Their sum with the log-probabilities is the gradient of the expected drop, scaled as
-/// a normalised return.
-pub fn expected_gain_weights(decisions: &[&[CandidateDraw]]) -> Vec<Vec<f32>> {
-    // g_c - g = mean error - error with c.
+/// decision without draws gets none) and its flight cost in mm of fused error per
+/// second of travel, per camera `p_c (u_c - u) / scale`, where `u_c` is what adding
+/// camera c is worth, the drop of the fused error it would bring less its flight cost
+/// (`rate * travel_c`), `u` its mean under the draw and `scale` the batch's standard
+/// deviation of the drawn worth about that mean. Their sum with the log-probabilities
+/// is the gradient of the expected worth, scaled as a normalised return.
+pub fn expected_gain_weights(decisions: &[(&[CandidateDraw], f64)]) -> Vec<Vec<f32>> {
+    // u_c - u = mean cost - cost of c, a camera's cost being the error with it plus its
+    // flight's.
     let advantages: Vec<Vec<f64>> = decisions
         .iter()
-        .map(|draws| {
+        .map(|&(draws, rate)| {
+            let cost = |d: &CandidateDraw| f64::from(d.error_with) + rate * f64::from(d.travel_s);
             let mean: f64 = draws
                 .iter()
-                .map(|d| f64::from(d.probability) * f64::from(d.error_with))
+                .map(|d| f64::from(d.probability) * cost(d))
                 .sum();
-            draws
-                .iter()
-                .map(|d| mean - f64::from(d.error_with))
-                .collect()
+            draws.iter().map(|d| mean - cost(d)).collect()
         })
         .collect();
     let (mut var, mut n) = (0.0, 0.0);
-    for (draws, adv) in decisions.iter().zip(&advantages) {
+    for ((draws, _), adv) in decisions.iter().zip(&advantages) {
         if !draws.is_empty() {
             var += draws
                 .iter()
@@ -124,7 +124,7 @@ pub fn expected_gain_weights(decisions: &[&[CandidateDraw]]) -> Vec<Vec<f32>> {
     decisions
         .iter()
         .zip(&advantages)
-        .map(|(draws, adv)| {
+        .map(|((draws, _), adv)| {
             draws
                 .iter()
                 .zip(adv)
@@ -263,6 +263,7 @@ mod tests {
         let draw = |probability, error_with| CandidateDraw {
             probability,
             error_with,
+            travel_s: 0.0,
         };
         // Camera 1 is visited (probability 0); camera 2 would help most.
         let a = [
@@ -272,7 +273,7 @@ mod tests {
             draw(0.25, 100.0),
         ];
         let b = [draw(1.0, 70.0)];
-        let w = expected_gain_weights(&[&a, &[], &b]);
+        let w = expected_gain_weights(&[(&a, 0.0), (&[], 0.0), (&b, 0.0)]);
         assert_eq!((w[0].len(), w[1].len(), w[2].len()), (4, 0, 1));
         assert!(w[0][2] > 0.0 && w[0][3] < 0.0 && w[0][1] == 0.0, "{w:?}");
         assert!(w[0].iter().sum::<f32>().abs() < 1e-6);
@@ -281,6 +282,22 @@ mod tests {
         // Scale: mean over the decisions with draws of sum p a^2, a = 80 - error.
         let var = (0.5 * 0.0 + 0.25 * 400.0 + 0.25 * 400.0) / 2.0;
         assert!((w[0][2] - 0.25 * 20.0 / f32::sqrt(var)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_flight_cost_turns_the_weights_towards_the_near_camera() {
+        let draw = |error_with, travel_s| CandidateDraw {
+            probability: 0.5,
+            error_with,
+            travel_s,
+        };
+        // Camera 0 errs 2 mm less but flies 3 s longer.
+        let a = [draw(70.0, 4.0), draw(72.0, 1.0)];
+        let free = expected_gain_weights(&[(&a, 0.0)]);
+        assert!(free[0][0] > 0.0 && free[0][1] < 0.0, "{free:?}");
+        // At 1 mm per second the near camera is worth more (72 + 1 < 70 + 4).
+        let costly = expected_gain_weights(&[(&a, 1.0)]);
+        assert!(costly[0][0] < 0.0 && costly[0][1] > 0.0, "{costly:?}");
     }
 
     #[test]

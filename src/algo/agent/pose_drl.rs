@@ -66,8 +66,9 @@ pub struct StepSample {
     pub chosen: usize,
     /// Candidate-scoring head sampling with the expected-gain reward
     /// ([`ViewReward::Expected`]), when it did not stop: per rig camera, the
-    /// probability of its draw and the fused error (mm) the truth gives after adding it
-    /// (the oracle's), both 0 for visited cameras; empty otherwise.
+    /// probability of its draw, the fused error (mm) the truth gives after adding it
+    /// (the oracle's) and the vehicle's travel to it, all 0 for visited cameras; empty
+    /// otherwise.
     pub draws: Vec<CandidateDraw>,
 }
 
@@ -78,6 +79,8 @@ pub struct CandidateDraw {
     pub probability: f32,
     /// Fused error after adding its view, mm (training's oracle).
     pub error_with: f32,
+    /// The vehicle's travel from the current camera to it, s (0 without travel times).
+    pub travel_s: f32,
 }
 
 /// The learned agent.
@@ -278,6 +281,10 @@ impl PoseDrlAgent {
                             true => CandidateDraw {
                                 probability: (weight(c) / total) as f32,
                                 error_with: oracle.error_with(c) as f32,
+                                travel_s: self
+                                    .travel
+                                    .as_ref()
+                                    .map_or(0.0, |(t, _)| t.seconds(s.current, c) as f32),
                             },
                             false => CandidateDraw::default(),
                         })

@@ -1,6 +1,8 @@
-//! The resumable checkpoint: weights, Adam moments and counters.
+//! The resumable checkpoint (weights, Adam moments and counters), and starting from
+//! another run's weights.
 
-use super::Trainer;
+use super::{Trainer, agent_config_of};
+use crate::algo::agent::network::PolicyNet;
 use anyhow::{Context, Result, bail};
 use candle_core::{DType, Tensor};
 use std::collections::HashMap;
@@ -28,7 +30,29 @@ impl Trainer {
             .with_context(|| format!("writing checkpoint {}", path.display()))
     }
 
-    pub(super) fn load_checkpoint(&mut self, path: &Path) -> Result<()> {
+    /// Starts from the weights of `path` (fine-tuning), with fresh Adam moments and
+    /// counters. The file must hold a network of this run's shape, mode and head.
+    pub fn init_from(&mut self, path: &Path) -> Result<()> {
+        let (net, meta) = PolicyNet::load(path, &self.shape)?;
+        let theirs = agent_config_of(&meta, path)?;
+        let ours = &self.cfg.agent;
+        if (theirs.mode, theirs.viewpoint, theirs.aux) != (ours.mode, ours.viewpoint, ours.aux) {
+            bail!(
+                "{}: its agent is {:?} mode, {:?} viewpoint, {:?} aux inputs; this run's is {:?}, {:?}, {:?}",
+                path.display(),
+                theirs.mode,
+                theirs.viewpoint,
+                theirs.aux,
+                ours.mode,
+                ours.viewpoint,
+                ours.aux
+            );
+        }
+        Ok(self.net.load_from(&net)?)
+    }
+
+    /// Restores weights, Adam moments and counters from a checkpoint of [`Self::save_checkpoint`].
+    pub fn resume_from(&mut self, path: &Path) -> Result<()> {
         let t = candle_core::safetensors::load(path, &self.device)
             .with_context(|| format!("reading checkpoint {}", path.display()))?;
         let get = |name: &str| {

@@ -283,7 +283,7 @@ impl Trainer {
             val_baseline: Vec::new(),
         };
         if let Some(path) = resume {
-            t.load_checkpoint(path)?;
+            t.resume_from(path)?;
         }
         Ok(t)
     }
@@ -372,6 +372,10 @@ impl Trainer {
         let started = std::time::Instant::now();
         // Returns, aligned with the recorded decisions.
         let mut scored = Vec::new();
+        // The expected-gain reward's flight cost, mm per second of travel: the travel
+        // penalty is per second in units of the first view's error. A teleporting camera
+        // flies nothing.
+        let flying = self.cfg.env.flight.is_some();
         let (mut reward, mut error, mut views, mut n_av) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
         for (records, samples) in played {
             let mut samples = samples.into_iter();
@@ -385,7 +389,11 @@ impl Trainer {
                     let Some(sample) = samples.next() else {
                         bail!("internal: fewer recorded decisions than the play made");
                     };
-                    scored.push((d.step, sample, d.view, d.stop));
+                    let rate = match flying {
+                        true => agent_cfg.travel_penalty * e[0],
+                        false => 0.0,
+                    };
+                    scored.push((d.step, sample, d.view, d.stop, rate));
                 }
             }
         }
@@ -399,7 +407,7 @@ impl Trainer {
         let mut vi = view_returns.into_iter();
         let expected = agent_cfg.view_reward == ViewReward::Expected;
         let mut weights = if expected {
-            let draws: Vec<&[_]> = scored.iter().map(|s| &s.1.draws[..]).collect();
+            let draws: Vec<(&[_], f64)> = scored.iter().map(|s| (&s.1.draws[..], s.4)).collect();
             expected_gain_weights(&draws)
         } else {
             Vec::new()
@@ -408,7 +416,7 @@ impl Trainer {
         let batch: Vec<Scored> = scored
             .into_iter()
             .zip(stop_returns)
-            .map(|((_, sample, view, _), (_, stop))| {
+            .map(|((_, sample, view, _, _), (_, stop))| {
                 let view = view.and_then(|_| vi.next().map(|v| v.1));
                 let view_weights = weights.next().unwrap_or_default();
                 Scored {
@@ -663,6 +671,34 @@ mod tests {
                 .collect()
         };
         assert_eq!(flat(&a), flat(&b));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_run_started_from_weights_starts_at_them_and_refuses_another_mode() {
+        let dir = std::env::temp_dir().join(format!("ap-init-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("m.safetensors");
+        let mut a = Trainer::new(tiny(Mode::Multi), Rig::panoptic_hd(), None).unwrap();
+        a.step().unwrap();
+        a.save_weights(&path, &HashMap::new()).unwrap();
+        let flat = |t: &Trainer| -> Vec<f32> {
+            t.policy()
+                .unwrap()
+                .tensors()
+                .iter()
+                .flat_map(|t| t.2.iter().copied())
+                .collect()
+        };
+        // Another seed's random start, replaced by the file's weights.
+        let mut c = tiny(Mode::Multi);
+        c.seed = 7;
+        let mut b = Trainer::new(c, Rig::panoptic_hd(), None).unwrap();
+        assert_ne!(flat(&a), flat(&b));
+        b.init_from(&path).unwrap();
+        assert_eq!((flat(&a), b.update()), (flat(&b), 0));
+        let mut s = Trainer::new(tiny(Mode::Single), Rig::panoptic_hd(), None).unwrap();
+        assert!(s.init_from(&path).is_err());
         let _ = std::fs::remove_dir_all(&dir);
     }
 
