@@ -19,7 +19,7 @@ use std::sync::{Mutex, OnceLock};
 /// One HIL run at a time: each is three processes on a 2-core host.
 static SERIAL: Mutex<()> = Mutex::new(());
 
-const POLICY: &str = "models/pose-drl-m-candidates.safetensors";
+const POLICY: &str = "models/pose-drl-m-travel.safetensors";
 const ACTIVE_VIEWS: &str = "2";
 
 fn bin() -> Command {

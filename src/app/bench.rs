@@ -30,7 +30,7 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 1.0)]
     pub time_scale: f64,
     /// Pose-DRL weights the loop flies (the shipped M policy by default).
-    #[arg(long, default_value = "models/pose-drl-m-candidates.safetensors")]
+    #[arg(long, default_value = "models/pose-drl-m-travel.safetensors")]
     pub weights: PathBuf,
     /// Controller config (default: built-in defaults, as in config/gimbal.toml); its
     /// `[policy] precision` applies to the flight and the isolated decision.

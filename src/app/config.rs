@@ -270,7 +270,7 @@ impl Default for PolicyConfig {
             kind: PolicyKind::PoseDrl,
             views: 4,
             seed: 0,
-            weights: Some("models/pose-drl-m-candidates.safetensors".into()),
+            weights: Some("models/pose-drl-m-travel.safetensors".into()),
             precision: crate::algo::agent::network::Precision::F32,
             stop_confidence: None,
             warm_ms: 100.0,

@@ -55,7 +55,7 @@ pub struct SoakArgs {
     #[arg(long, default_value_t = 1024)]
     pub max_growth_kib: u64,
     /// Pose-DRL weights the loop flies (the shipped M policy by default).
-    #[arg(long, default_value = "models/pose-drl-m-candidates.safetensors")]
+    #[arg(long, default_value = "models/pose-drl-m-travel.safetensors")]
     pub weights: PathBuf,
     /// Controller config (default: built-in defaults, as in config/gimbal.toml); its
     /// `[tolerance] max_dropped_frame_fraction` is the dropped-frame criterion.

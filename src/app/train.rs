@@ -93,6 +93,12 @@ pub struct TrainArgs {
     /// (needs `--vehicle`), in units of the first view's error. Stored in the weights.
     #[arg(long, default_value_t = 0.0)]
     pub travel_penalty: f64,
+    /// With `--view-reward expected`: what each candidate is charged per second of its
+    /// move, in `--travel-penalty`'s units, instead of `--travel-penalty` (which then
+    /// prices only the moves flown, in both actions): the viewpoint's price of flight
+    /// apart from the stop's. Needs `--vehicle`. Stored in the weights.
+    #[arg(long, value_name = "P")]
+    pub candidate_travel_penalty: Option<f64>,
     /// How the camera moves between views while training (and validating).
     #[command(flatten)]
     pub flight: crate::app::eval_vehicle::VehicleArgs,
@@ -140,6 +146,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     cfg.agent.view_canvases = args.view_canvases;
     cfg.agent.viewpoint = args.viewpoint;
     cfg.agent.travel_penalty = args.travel_penalty;
+    cfg.agent.candidate_travel_penalty = args.candidate_travel_penalty;
     cfg.agent.view_reward = args.view_reward;
     cfg.agent.view_discount = args.view_discount;
     cfg.keep_views_at_most = args.keep_views_at_most;
@@ -159,11 +166,16 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     }
     let rig = args.rig.rig()?;
     cfg.env.flight = args.flight.flight(&rig)?;
-    if cfg.agent.travel_penalty != 0.0 && cfg.env.flight.is_none() {
-        anyhow::bail!(
-            "--travel-penalty {} needs --vehicle: a teleporting camera flies nothing",
-            cfg.agent.travel_penalty
-        );
+    for (flag, p) in [
+        ("--travel-penalty", cfg.agent.travel_penalty),
+        (
+            "--candidate-travel-penalty",
+            cfg.agent.candidate_travel_penalty.unwrap_or(0.0),
+        ),
+    ] {
+        if p != 0.0 && cfg.env.flight.is_none() {
+            anyhow::bail!("{flag} {p} needs --vehicle: a teleporting camera flies nothing");
+        }
     }
     if cfg.env.flight.is_none() && cfg.agent.viewpoint == Viewpoint::Candidates {
         // The agent plans with the built-in gimbal's travel times while it teleports.

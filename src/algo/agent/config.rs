@@ -202,6 +202,12 @@ pub struct AgentConfig {
     /// older weights: 0, flight is free).
     #[serde(default)]
     pub travel_penalty: f64,
+    /// What the expected-gain reward charges each candidate per second of its move, in
+    /// the units of `travel_penalty`, when it differs from `travel_penalty` (which then
+    /// prices only the steps' actual moves): a viewpoint priced apart from the stop.
+    /// Absent in older weights: `travel_penalty`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub candidate_travel_penalty: Option<f64>,
     /// The viewpoint action's reward (absent in older weights: the end reward).
     #[serde(default)]
     pub view_reward: ViewReward,
@@ -239,9 +245,16 @@ impl AgentConfig {
             view_canvases: false,
             viewpoint: Viewpoint::Angles,
             travel_penalty: 0.0,
+            candidate_travel_penalty: None,
             view_reward: ViewReward::End,
             view_discount: 1.0,
         }
+    }
+
+    /// What the expected-gain reward charges a candidate per second of its move, in
+    /// units of the first view's error.
+    pub fn candidate_travel_cost(&self) -> f64 {
+        self.candidate_travel_penalty.unwrap_or(self.travel_penalty)
     }
 
     /// Whether the state carries pose features.
@@ -263,6 +276,10 @@ impl AgentConfig {
             ("tau", self.tau),
             ("step_penalty", self.step_penalty),
             ("travel_penalty", self.travel_penalty),
+            (
+                "candidate_travel_penalty",
+                self.candidate_travel_penalty.unwrap_or(0.0),
+            ),
         ] {
             if !v.is_finite() || v.abs() > 100.0 {
                 return Err(format!(
@@ -273,6 +290,12 @@ impl AgentConfig {
         if self.view_reward == ViewReward::Expected && self.viewpoint != Viewpoint::Candidates {
             return Err(
                 "view_reward = expected: needs the candidate-scoring head (viewpoint = candidates)"
+                    .into(),
+            );
+        }
+        if self.candidate_travel_penalty.is_some() && self.view_reward != ViewReward::Expected {
+            return Err(
+                "candidate_travel_penalty: prices the candidates of view_reward = expected only"
                     .into(),
             );
         }
@@ -310,6 +333,24 @@ mod tests {
         c.tau = 0.07;
         c.travel_penalty = f64::INFINITY;
         assert!(c.validate().unwrap_err().contains("travel_penalty"));
+        c.travel_penalty = 0.0;
+        // A candidate price needs candidates priced by the expected-gain reward.
+        c.candidate_travel_penalty = Some(0.05);
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .contains("candidate_travel_penalty")
+        );
+        c.viewpoint = Viewpoint::Candidates;
+        c.view_reward = ViewReward::Expected;
+        assert!(c.validate().is_ok());
+        assert_eq!(c.candidate_travel_cost(), 0.05);
+        c.candidate_travel_penalty = Some(f64::NAN);
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .contains("candidate_travel_penalty")
+        );
     }
 
     #[test]

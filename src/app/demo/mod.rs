@@ -45,7 +45,7 @@ pub struct DemoArgs {
     pub policy: PolicyKind,
     /// Pose-DRL weights (for `--policy pose-drl`): the shipped multi-target policy by
     /// default, which estimates everyone in the scene.
-    #[arg(long, default_value = "models/pose-drl-m-candidates.safetensors")]
+    #[arg(long, default_value = "models/pose-drl-m-travel.safetensors")]
     pub weights: PathBuf,
     /// Views per active-view for the fixed-k policies.
     #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=16))]

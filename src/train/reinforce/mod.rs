@@ -390,7 +390,7 @@ impl Trainer {
                         bail!("internal: fewer recorded decisions than the play made");
                     };
                     let rate = match flying {
-                        true => agent_cfg.travel_penalty * e[0],
+                        true => agent_cfg.candidate_travel_cost() * e[0],
                         false => 0.0,
                     };
                     scored.push((d.step, sample, d.view, d.stop, rate));
