@@ -1,5 +1,6 @@
 //! End-to-end tests of training's companions: `train --keep-views-at-most` when no
-//! validation meets it, training with a vehicle and a travel penalty, `train-curves`,
+//! validation meets it, training with a vehicle and a travel penalty, training from a
+//! policy's weights, `train-curves`,
 //! the shipped candidate-scoring policies against the baselines, and eval's trade-off
 //! of error against flight time.
 //!
@@ -90,6 +91,50 @@ fn train_flying_a_vehicle_logs_travel_and_records_the_penalty_in_the_weights() {
             .arg(s.path("never.safetensors")),
     );
     assert_mentions(&err, &["--keep-travel-within-baseline", "--vehicle"]);
+    let err = failure(
+        active_pose()
+            .args(["train", "--mode", "m", "--episodes", "5"])
+            .args(["--travel-penalty", "0.01", "--out"])
+            .arg(s.path("never.safetensors")),
+    );
+    assert_mentions(&err, &["--travel-penalty", "--vehicle", "teleporting"]);
+}
+
+/// `train --init` starts from a policy's weights and records it; a policy of another
+/// mode is refused, naming both.
+#[test]
+fn train_from_a_shipped_policy_records_it_and_refuses_another_mode() {
+    let s = Scratch::new("init");
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let init = models.join("pose-drl-m-candidates.safetensors");
+    let args = |mode: &str| {
+        let mut c = active_pose();
+        c.args(["train", "--mode", mode, "--viewpoint", "candidates"])
+            .args(["--code-variant", "--view-reward", "expected"])
+            .args([
+                "--episodes",
+                "5",
+                "--val-every",
+                "1",
+                "--val-sequences",
+                "1",
+            ])
+            .arg("--init")
+            .arg(&init)
+            .arg("--out")
+            .arg(s.path(&format!("{mode}.safetensors")));
+        c
+    };
+    success(&mut args("m"));
+    let bytes = std::fs::read(s.path("m.safetensors")).unwrap();
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let meta = meta.metadata().clone().unwrap();
+    assert!(
+        meta["init"].ends_with("pose-drl-m-candidates.safetensors"),
+        "{meta:?}"
+    );
+    let err = failure(&mut args("s"));
+    assert_mentions(&err, &["pose-drl-m-candidates.safetensors"]);
 }
 
 /// `train-curves` draws a line per `train --json` log and names a broken line.
