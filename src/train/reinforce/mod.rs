@@ -613,6 +613,16 @@ mod tests {
         c
     }
 
+    /// Every weight of the trainer's network, in tensor order.
+    fn flat(t: &Trainer) -> Vec<f32> {
+        t.policy()
+            .unwrap()
+            .tensors()
+            .iter()
+            .flat_map(|t| t.2.iter().copied())
+            .collect()
+    }
+
     #[test]
     fn training_is_deterministic_for_a_seed_and_changes_the_weights() {
         let run = || {
@@ -640,12 +650,7 @@ mod tests {
             c.threads = threads;
             let mut t = Trainer::new(c, Rig::panoptic_hd(), None).unwrap();
             t.step().unwrap();
-            t.policy()
-                .unwrap()
-                .tensors()
-                .iter()
-                .flat_map(|t| t.2.to_vec())
-                .collect::<Vec<f32>>()
+            flat(&t)
         };
         assert_eq!(run(1), run(2));
     }
@@ -662,14 +667,6 @@ mod tests {
         let mut b = Trainer::new(tiny(Mode::Multi), Rig::panoptic_hd(), Some(&ck)).unwrap();
         assert_eq!(b.update(), 1);
         b.step().unwrap();
-        let flat = |t: &Trainer| -> Vec<f32> {
-            t.policy()
-                .unwrap()
-                .tensors()
-                .iter()
-                .flat_map(|t| t.2.iter().copied())
-                .collect()
-        };
         assert_eq!(flat(&a), flat(&b));
         let _ = std::fs::remove_dir_all(&dir);
     }
@@ -682,14 +679,6 @@ mod tests {
         let mut a = Trainer::new(tiny(Mode::Multi), Rig::panoptic_hd(), None).unwrap();
         a.step().unwrap();
         a.save_weights(&path, &HashMap::new()).unwrap();
-        let flat = |t: &Trainer| -> Vec<f32> {
-            t.policy()
-                .unwrap()
-                .tensors()
-                .iter()
-                .flat_map(|t| t.2.iter().copied())
-                .collect()
-        };
         // Another seed's random start, replaced by the file's weights.
         let mut c = tiny(Mode::Multi);
         c.seed = 7;
