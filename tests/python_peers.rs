@@ -760,10 +760,14 @@ fn python_perception_publisher_feeds_the_controller() {
     assert_eq!(r["alignment"], std::mem::align_of::<Observation>(), "{r}");
     let invalid = count / invalid_every;
     assert_eq!(r["invalid"], invalid, "{r}");
-    assert_eq!(
-        r["echoed"],
-        count - invalid,
-        "every valid one was taken in: {r}"
+    // The echo rides on StageTimings, which the controller publishes once per cycle into a
+    // 2-sample buffer: a publisher descheduled for over 20 ms misses some (it exits 1 below
+    // 90 %). That every observation was taken in is the controller's own count below.
+    let valid = count - invalid;
+    let echoed = r["echoed"].as_u64().expect("echoed is a count");
+    assert!(
+        echoed * 10 >= valid * 9 && echoed <= valid,
+        "{echoed} of {valid} valid echoed: {r}"
     );
     let status = controller.interrupt();
     controller.assert_success(status);
