@@ -395,7 +395,7 @@ fn hostile_observations_are_counted_and_never_steer(vehicle: VehicleKind, cycles
             );
         }
         if vehicle == VehicleKind::Drone {
-            let d = drone.orbit.setpoint(a, sp.rates);
+            let d = drone.orbit.setpoint(a, sp.rates, sp.accelerations);
             let fence = drone.cfg.motion.geofence;
             assert_eq!(
                 fence.check(&d, drone.orbit.centre_ned),
@@ -406,6 +406,11 @@ fn hostile_observations_are_counted_and_never_steer(vehicle: VehicleKind, cycles
                 check_speed(&d, drone.cfg.motion.max_speed_m_s),
                 Ok(()),
                 "cycle {k}: {d:?}"
+            );
+            let accel = d.acceleration_ned.iter().map(|x| x * x).sum::<f64>().sqrt();
+            assert!(
+                accel <= drone.cfg.motion.max_accel_m_s2,
+                "cycle {k}: {accel} m/s² in {d:?}"
             );
         }
     }

@@ -15,7 +15,9 @@
 //! polling, with a wall-clock watchdog that fails the test with what it was waiting
 //! for. Child processes are killed when a test fails (the `Sim` guard's `Drop`).
 
-use active_pose::io::mavlink::{LinkConfig, MavlinkLink, VehicleState, choose_gimbal_manager, px4};
+use active_pose::io::mavlink::{
+    LinkConfig, MavlinkLink, PositionTarget, VehicleState, choose_gimbal_manager, px4,
+};
 use active_pose::platform::clock::{Clock, ScaledClock};
 use mavlink::dialects::common::{MavCmd, MavProtocolCapability, MavResult, MavState, MavType};
 use nalgebra::Vector3;
@@ -308,6 +310,16 @@ impl Client {
     }
 }
 
+/// A setpoint to hold `position_ned_m` facing `yaw_rad`.
+fn at_rest(position_ned_m: Vector3<f64>, yaw_rad: f64) -> PositionTarget {
+    PositionTarget {
+        position_ned_m,
+        velocity_ned_m_s: Vector3::zeros(),
+        acceleration_ned_m_s2: Vector3::zeros(),
+        yaw_rad,
+    }
+}
+
 fn totals(record: &serde_json::Value) -> (u64, u64, u64, u64) {
     let t = &record["totals"];
     let n = |k: &str| t[k].as_u64().unwrap_or(u64::MAX);
@@ -545,7 +557,7 @@ fn drone_offboard_converges_and_the_failsafe_holds_when_the_stream_stops() {
     let stream_start = c.now();
     let stream = |target: Vector3<f64>| {
         move |link: &mut MavlinkLink, now: u64| {
-            link.send_position_target(now, &target, &Vector3::zeros(), 0.5)
+            link.send_position_target(now, &at_rest(target, 0.5))
                 .expect("setpoint")
         }
     };
@@ -583,8 +595,11 @@ fn drone_offboard_converges_and_the_failsafe_holds_when_the_stream_stops() {
         |link, now| {
             let t = (now - leg_start) as f64 * 1e-9;
             let p = target + Vector3::new(0.0, 1.5 * t, 0.0);
-            link.send_position_target(now, &p, &Vector3::new(0.0, 1.5, 0.0), 0.5)
-                .expect("setpoint");
+            let moving = PositionTarget {
+                velocity_ned_m_s: Vector3::new(0.0, 1.5, 0.0),
+                ..at_rest(p, 0.5)
+            };
+            link.send_position_target(now, &moving).expect("setpoint");
         },
         |_, now| now >= leg_start + 2 * SIM_S,
     );
@@ -624,7 +639,7 @@ fn drone_offboard_converges_and_the_failsafe_holds_when_the_stream_stops() {
     assert_eq!(record["summary"]["firmware"]["failsafe_events"], 1);
     let first = &record["setpoints"][0];
     assert_eq!(first["message"], "SET_POSITION_TARGET_LOCAL_NED");
-    assert_eq!(first["type_mask"], 2496);
+    assert_eq!(first["type_mask"], 2048);
 }
 
 #[test]
@@ -633,7 +648,6 @@ fn drone_setpoints_outside_the_geofence_are_flagged() {
     let mut c = Client::connect(&sim, 1, 191);
     c.wait_for("a heartbeat", |s, _| s.autopilot_heartbeat.is_some());
     let now = c.now();
-    let v0 = Vector3::zeros();
     // In the fence, too low (0.3 m < 0.5 m), too close to the subject, then in the fence.
     for p in [
         Vector3::new(-6.0, 0.0, -3.0),
@@ -642,7 +656,7 @@ fn drone_setpoints_outside_the_geofence_are_flagged() {
         Vector3::new(-6.0, 1.0, -3.0),
     ] {
         c.link
-            .send_position_target(now, &p, &v0, 0.0)
+            .send_position_target(now, &at_rest(p, 0.0))
             .expect("setpoint");
     }
     // The sim acknowledges commands in order, so an ACK after the setpoints means

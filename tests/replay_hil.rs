@@ -1,7 +1,7 @@
 //! Hardware-in-the-loop replay: a Panoptic replay store written by `store export`,
 //! replayed by firmware-sim (`demo --store`) to the controller as separate processes on
 //! loopback, for the gimbal and the drone, against the offline twin (`eval --store`) of
-//! the same policy. Also the synthetic gimbal demo against `eval --scene`.
+//! the same policy. Also the synthetic gimbal and drone demos against `eval --scene`.
 //!
 //! The runs go one at a time, in real time (a 10 ms cycle period), so that the three
 //! processes of a run have the 2-core host to themselves. The cycle's work stays
@@ -240,16 +240,16 @@ fn a_store_with_a_bad_array_is_refused_naming_the_file() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// The offline twin's (`eval --scene --vehicle gimbal --clock ...`) run of Max-Azim
+/// The offline twin's (`eval --scene --vehicle VEHICLE --clock ...`) run of Max-Azim
 /// (whose views do not depend on what it sees) on the demo's scene, seed and first
 /// camera, its scene started `start_frame` frames later.
-fn twin_of(clock: &str, start_frame: u64) -> serde_json::Value {
-    let json = temp(&format!("twin-{clock}")).with_extension("json");
+fn twin_of(vehicle: &str, clock: &str, start_frame: u64) -> serde_json::Value {
+    let json = temp(&format!("twin-{vehicle}-{clock}")).with_extension("json");
     let mut c = bin();
     c.args(["eval", "--policy", POLICY, "--mode", "m"])
         .args(["--scene", "ultimatum", "--scene-seed", "1"])
         .args(["--baseline", "max-azim", "--views", "4"])
-        .args(["--vehicle", "gimbal", "--clock", clock])
+        .args(["--vehicle", vehicle, "--clock", clock])
         .args(["--start-frame", &start_frame.to_string()])
         .args(["--active-views", ACTIVE_VIEWS, "--json"])
         .arg(&json);
@@ -291,9 +291,9 @@ fn gimbal_demo_and_its_offline_twin_agree_on_travel_and_error_in_both_clocks() {
         // In real time the demo's scene started when firmware-sim did, before the
         // start-up handshake: the twin starts its scene as much later.
         let first = |v: &serde_json::Value| v["active_views"][0]["first_frame"].as_u64().unwrap();
-        let mut twin = twin_of(clock, 0);
+        let mut twin = twin_of("gimbal", clock, 0);
         if clock == "real-time" {
-            twin = twin_of(clock, first(&report).saturating_sub(first(&twin)));
+            twin = twin_of("gimbal", clock, first(&report).saturating_sub(first(&twin)));
         }
         let cams = |v: &serde_json::Value| v["active_views"].as_array().unwrap().len();
         assert_eq!(cams(&report), cams(&twin), "{clock}");
@@ -356,4 +356,47 @@ fn gimbal_demo_and_its_offline_twin_agree_on_travel_and_error_in_both_clocks() {
     // bounded above instead.
     let [(demo_frozen, twin_frozen), (demo_rt, twin_rt)] = [means[0], means[1]];
     assert!(demo_rt > demo_frozen && twin_rt > twin_frozen, "{means:?}");
+}
+
+#[test]
+fn drone_demo_and_its_offline_twin_agree_on_travel() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let args = [
+        "--mode",
+        "drone",
+        "--scene",
+        "ultimatum",
+        "--seed",
+        "1",
+        "--policy",
+        "max-azim",
+    ];
+    let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_ref()).collect();
+    let (report, _) = demo("twin-drone", &args);
+    let twin = twin_of("drone", "time-freeze", 0);
+    let (demo_t, twin_t) = (
+        per_active_view(&report, "travel_s"),
+        per_active_view(&twin, "travel_s"),
+    );
+    eprintln!("travel demo {demo_t:?} twin {twin_t:?}");
+    assert_eq!(demo_t.len(), twin_t.len());
+    for k in 0..demo_t.len() {
+        assert_eq!(
+            report["active_views"][k]["cameras"], twin["active_views"][k]["cameras"],
+            "the same views"
+        );
+        // The drone tracks the planned trajectory with its acceleration feed-forward
+        // within the planner's limits; it reports its position at 50 Hz and is seen
+        // settled up to a few cycles from the ideal vehicle's instant, either side
+        // (measured -0.03 to +0.02 s per move). Bound: 0.1 s per move.
+        let moves = report["active_views"][k]["views"].as_f64().unwrap() - 1.0;
+        assert!(
+            (demo_t[k] - twin_t[k]).abs() <= 0.1 * moves,
+            "active-view {k}: travel demo {} s, twin {} s",
+            demo_t[k],
+            twin_t[k]
+        );
+    }
+    // The errors are not compared: the drone's camera is a free camera at its point on
+    // the orbit, the twin scores the rig camera nearest to it.
 }

@@ -195,6 +195,9 @@ pub struct MotionConfig {
     pub geofence: crate::algo::motion::Geofence,
     /// Drone only: most speed a setpoint may ask for, m/s.
     pub max_speed_m_s: f64,
+    /// Drone only: the acceleration the vehicle can give, m/s² (PX4: MPC_ACC_HOR); the
+    /// planned trajectory stays within it so that the vehicle can track it.
+    pub max_accel_m_s2: f64,
     /// Drone only: switch to offboard mode at start (never done unless true).
     pub allow_offboard: bool,
     /// Drone only: arm at start (never done unless true).
@@ -223,6 +226,7 @@ impl Default for MotionConfig {
                 min_distance_m: 1.5,
             },
             max_speed_m_s: 3.0,
+            max_accel_m_s2: 3.0,
             allow_offboard: false,
             allow_arm: false,
             reenter_offboard: false,
@@ -387,6 +391,12 @@ impl ControllerConfig {
             return Err(format!(
                 "[motion] max_speed_m_s = {}: expected (0, 30]",
                 m.max_speed_m_s
+            ));
+        }
+        if !(m.max_accel_m_s2 > 0.0 && m.max_accel_m_s2 <= 30.0) {
+            return Err(format!(
+                "[motion] max_accel_m_s2 = {}: expected (0, 30]",
+                m.max_accel_m_s2
             ));
         }
         if !(1..=crate::msg::MAX_VIEWS).contains(&self.policy.views) {
@@ -618,6 +628,10 @@ mod controller_tests {
             (
                 "[motion]\nmax_speed_m_s = -3.0".into(),
                 &["max_speed_m_s", "-3"],
+            ),
+            (
+                "[motion]\nmax_accel_m_s2 = 0.0".into(),
+                &["max_accel_m_s2", "= 0"],
             ),
             (
                 "[motion]\nreenter_offboard = true".into(),

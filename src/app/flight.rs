@@ -2,7 +2,7 @@
 //! loop with its iceoryx2 I/O, shared by `demo` (against firmware-sim) and `run`
 //! (against real hardware).
 
-use crate::algo::motion::{NedFrame, Orbit, OrbitPlanner};
+use crate::algo::motion::{MotionState, NedFrame, Orbit, OrbitPlanner};
 use crate::algo::policy::{MaxAzimPolicy, Policy, RandomPolicy};
 use crate::algo::rig::{Rig, ViewAngles};
 use crate::app::config::{ControllerConfig, PolicyKind, VehicleKind};
@@ -495,7 +495,7 @@ fn enter_offboard(
     loop {
         let now = clock.now();
         drone.mavlink().service(now.get());
-        drone.send_orbit(now.get(), start, [0.0; 2]);
+        drone.send_orbit(now.get(), &MotionState::at_rest(start));
         // Only a heartbeat sent after the stream began tells the mode now.
         let offboard = drone
             .mavlink()

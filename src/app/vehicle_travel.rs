@@ -9,16 +9,23 @@ use crate::algo::rig::Rig;
 use crate::app::config::{ControllerConfig, VehicleKind};
 
 /// The trajectory limits the loop plans with: the configured axes, and for a drone both
-/// angle rates capped so that the orbit speed (rates times radius) stays within
-/// `max_speed_m_s` and no setpoint needs refusing.
+/// angle rates and both angle accelerations capped, so that the vehicle can fly and
+/// track the trajectory. The orbit speed (rates times radius, both axes) stays within
+/// 95 % of `max_speed_m_s`, so that no setpoint needs refusing; the tangential
+/// acceleration (angle accelerations times radius, both axes) within two thirds of
+/// `max_accel_m_s2`, leaving the rest to the centripetal part of flying on the sphere
+/// (the tests check the whole acceleration on every move between the rig's cameras).
 pub fn orbit_limits(cfg: &ControllerConfig, rig: &Rig) -> OrbitLimits {
     let (lo, hi) = rig.elevation_range();
     let (mut azimuth, mut elevation) = (cfg.motion.azimuth, cfg.motion.elevation);
     if cfg.motion.vehicle == VehicleKind::Drone {
-        let cap =
-            0.95 * cfg.motion.max_speed_m_s / (cfg.motion.radius_m * std::f64::consts::SQRT_2);
-        azimuth.max_velocity = azimuth.max_velocity.min(cap);
-        elevation.max_velocity = elevation.max_velocity.min(cap);
+        let per_axis = 1.0 / (cfg.motion.radius_m * std::f64::consts::SQRT_2);
+        let speed = 0.95 * per_axis * cfg.motion.max_speed_m_s;
+        let accel = 2.0 / 3.0 * per_axis * cfg.motion.max_accel_m_s2;
+        for axis in [&mut azimuth, &mut elevation] {
+            axis.max_velocity = axis.max_velocity.min(speed);
+            axis.max_acceleration = axis.max_acceleration.min(accel);
+        }
     }
     OrbitLimits {
         azimuth,
@@ -67,5 +74,42 @@ pub fn name(v: VehicleKind) -> &'static str {
     match v {
         VehicleKind::Gimbal => "gimbal",
         VehicleKind::Drone => "drone",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algo::motion::{Orbit, OrbitPlanner};
+
+    #[test]
+    fn every_drone_move_between_rig_cameras_stays_within_its_speed_and_acceleration() {
+        let mut cfg = ControllerConfig::default();
+        cfg.motion.vehicle = VehicleKind::Drone;
+        let rig = Rig::panoptic_hd();
+        let limits = orbit_limits(&cfg, &rig);
+        let orbit = Orbit::new([0.0, 0.0, -1.5], cfg.motion.radius_m).unwrap();
+        let dt = 1.0 / cfg.control.rate_hz;
+        let (mut top_speed, mut top_accel) = (0.0_f64, 0.0_f64);
+        for from in 0..rig.len() {
+            for to in (0..rig.len()).filter(|&to| to != from) {
+                let mut planner = OrbitPlanner::new(limits, rig.angles(from)).unwrap();
+                for _ in 0..2000 {
+                    let (at, status) = planner.step_toward(rig.angles(to), dt);
+                    let sp = orbit.setpoint(at.angles, at.rates, at.accelerations);
+                    let norm = |v: [f64; 3]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+                    top_speed = top_speed.max(norm(sp.velocity_ned));
+                    top_accel = top_accel.max(norm(sp.acceleration_ned));
+                    if status == crate::algo::motion::StepStatus::Finished {
+                        break;
+                    }
+                }
+            }
+        }
+        let m = &cfg.motion;
+        assert!(top_speed <= m.max_speed_m_s, "{top_speed} m/s");
+        assert!(top_accel <= m.max_accel_m_s2, "{top_accel} m/s²");
+        // The caps leave little unused.
+        assert!(top_accel > 0.8 * m.max_accel_m_s2, "{top_accel} m/s²");
     }
 }

@@ -157,9 +157,9 @@ impl crate::rt::control_loop::VehicleIo for MavlinkGimbal {
 
 /// The drone over MAVLink: it flies the orbit around the subject centre in offboard
 /// mode. Telemetry is LOCAL_POSITION_NED turned into orbit angles. Setpoints are
-/// SET_POSITION_TARGET_LOCAL_NED (position, velocity, yaw facing the subject) and a
-/// gimbal pitch that keeps the subject centred. Every setpoint passes the geofence and
-/// the speed limit first, or is refused and counted.
+/// SET_POSITION_TARGET_LOCAL_NED (position, velocity and acceleration, yaw facing the
+/// subject) and a gimbal pitch that keeps the subject centred. Every setpoint passes the
+/// geofence and the speed limit first, or is refused and counted.
 pub struct MavlinkDrone {
     gimbal: MavlinkGimbal,
     orbit: crate::algo::motion::Orbit,
@@ -295,15 +295,10 @@ impl MavlinkDrone {
         &self.orbit
     }
 
-    /// Checks and sends the setpoint for orbit angles `a` with angle rates `rates`;
-    /// false if refused or not sent.
-    pub fn send_orbit(
-        &mut self,
-        now_ns: u64,
-        a: crate::algo::rig::ViewAngles,
-        rates: [f64; 2],
-    ) -> bool {
-        let sp = self.orbit.setpoint(a, rates);
+    /// Checks and sends the setpoint for the orbit angles, rates and accelerations of
+    /// `at`; false if refused or not sent.
+    pub fn send_orbit(&mut self, now_ns: u64, at: &crate::algo::motion::MotionState) -> bool {
+        let sp = self.orbit.setpoint(at.angles, at.rates, at.accelerations);
         let ok = self.fence.check(&sp, self.orbit.centre_ned).is_ok()
             && crate::algo::motion::check_speed(&sp, self.max_speed_m_s).is_ok();
         if !ok {
@@ -316,12 +311,16 @@ impl MavlinkDrone {
             }
             return false;
         }
-        let pos = nalgebra::Vector3::from(sp.position_ned);
-        let vel = nalgebra::Vector3::from(sp.velocity_ned);
+        let target = crate::io::mavlink::PositionTarget {
+            position_ned_m: sp.position_ned.into(),
+            velocity_ned_m_s: sp.velocity_ned.into(),
+            acceleration_ned_m_s2: sp.acceleration_ned.into(),
+            yaw_rad: sp.yaw,
+        };
         let sent = self
             .gimbal
             .link
-            .send_position_target(now_ns, &pos, &vel, sp.yaw)
+            .send_position_target(now_ns, &target)
             .is_ok();
         // The gimbal pitch keeps the subject centred; yaw is the vehicle's.
         let pitched = self
@@ -380,7 +379,7 @@ impl crate::rt::control_loop::VehicleIo for MavlinkDrone {
     }
 
     fn send(&mut self, now: LoopNs, sp: &crate::rt::control_loop::OrbitSetpoint) -> bool {
-        self.send_orbit(now.get(), sp.angles, sp.rates)
+        self.send_orbit(now.get(), sp)
     }
 
     fn sent_sequence(&self) -> Option<u8> {

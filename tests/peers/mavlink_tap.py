@@ -14,7 +14,7 @@ For --seconds after the controller's first setpoint it checks the controller's s
   YAW_IN_VEHICLE_FRAME, addressed to the gimbal manager, angles within the limits the
   gimbal manager announced (GIMBAL_MANAGER_INFORMATION, decoded from the vehicle's side)
   and rates NaN (not controlled);
-- drone mode: SET_POSITION_TARGET_LOCAL_NED at >= 10 Hz, LOCAL_NED, type_mask 2496
+- drone mode: SET_POSITION_TARGET_LOCAL_NED at >= 10 Hz, LOCAL_NED, type_mask 2048 (position, velocity, acceleration, yaw)
   (position, velocity, yaw), inside the controller's geofence around the subject centre,
   speed within max_speed_m_s, the fields the mask ignores NaN ("not controlled"), and no
   SET_POSITION_TARGET_LOCAL_NED at all in gimbal mode; the camera's pitch goes as
@@ -42,7 +42,7 @@ GIMBAL_FLAGS = (
     | MSG.GIMBAL_MANAGER_FLAGS_PITCH_LOCK
     | MSG.GIMBAL_MANAGER_FLAGS_YAW_IN_VEHICLE_FRAME
 )
-TYPE_MASK = 2496
+TYPE_MASK = 2048
 # What a companion controller may send (commands: gimbal configure, request message,
 # set mode / arm only if its config allows; status texts for a ground station).
 ALLOWED_IDS = {
@@ -229,11 +229,11 @@ def main():
                 link["target_system"],
                 link["target_component"],
             ), m
-            used = [m.x, m.y, m.z, m.vx, m.vy, m.vz, m.yaw]
+            used = [m.x, m.y, m.z, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz, m.yaw]
             assert all(math.isfinite(v) for v in used), f"a controlled field is not finite: {m}"
-            for name in ("afx", "afy", "afz", "yaw_rate"):
-                v = getattr(m, name)
-                assert math.isnan(v), f"ignored field {name} = {v}, not NaN: {m}"
+            assert math.isnan(m.yaw_rate), f"ignored field yaw_rate = {m.yaw_rate}, not NaN: {m}"
+            a = math.hypot(m.afx, m.afy, m.afz)
+            assert a <= motion["max_accel_m_s2"] + 1e-6, f"acceleration {a} m/s^2"
             alt = -m.z
             assert fence["min_altitude_m"] <= alt <= fence["max_altitude_m"], (
                 f"altitude {alt} m outside the geofence {fence}"

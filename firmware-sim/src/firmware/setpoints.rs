@@ -148,13 +148,12 @@ impl Firmware {
         };
         let violations = record::position_violations(drone_cfg, fence, &v);
         let unusable = v.coordinate_frame != record::FRAME_LOCAL_NED
-            || v.type_mask & (record::mask::ACCELERATION | record::mask::FORCE)
-                != record::mask::ACCELERATION
+            || v.type_mask & record::mask::FORCE != 0
             || violations.iter().any(|m| m.contains("is controlled but"));
         let why = if !addressed {
             Some("addressed to another system or component")
         } else if unusable {
-            Some("unsupported frame, acceleration/force, or a non-finite controlled field")
+            Some("unsupported frame, a force, or a non-finite controlled field")
         } else {
             None
         };
@@ -165,6 +164,7 @@ impl Firmware {
                 PositionTarget {
                     position_ned_m: v.position(),
                     velocity_ned_m_s: v.velocity(),
+                    acceleration_ned_m_s2: v.acceleration(),
                     yaw_rad: v.yaw(),
                     yaw_rate_rad_s: v.yaw_rate(),
                 },

@@ -101,6 +101,12 @@ impl PositionValues {
         (self.used(mask::VELOCITY)).then(|| Vector3::from(self.velocity_ned_m_s).cast())
     }
 
+    /// The acceleration feed-forward, if controlled as an acceleration (not a force).
+    pub fn acceleration(&self) -> Option<Vector3<f64>> {
+        (self.used(mask::ACCELERATION) && self.type_mask & mask::FORCE == 0)
+            .then(|| Vector3::from(self.acceleration_ned).cast())
+    }
+
     /// The heading, if controlled.
     pub fn yaw(&self) -> Option<f64> {
         (self.type_mask & mask::YAW == 0).then_some(f64::from(self.yaw_rad))
@@ -149,8 +155,8 @@ pub fn position_violations(d: &DroneConfig, fence: &Geofence, v: &PositionValues
             v.coordinate_frame
         ));
     }
-    if v.used(mask::ACCELERATION) || v.type_mask & mask::FORCE != 0 {
-        out.push("acceleration / force setpoints are not supported".to_string());
+    if v.type_mask & mask::FORCE != 0 {
+        out.push("force setpoints are not supported".to_string());
     }
     let fields = [
         ("x", v.position_ned_m[0], v.used(1)),
@@ -159,6 +165,9 @@ pub fn position_violations(d: &DroneConfig, fence: &Geofence, v: &PositionValues
         ("vx", v.velocity_ned_m_s[0], v.used(8)),
         ("vy", v.velocity_ned_m_s[1], v.used(16)),
         ("vz", v.velocity_ned_m_s[2], v.used(32)),
+        ("afx", v.acceleration_ned[0], v.used(64)),
+        ("afy", v.acceleration_ned[1], v.used(128)),
+        ("afz", v.acceleration_ned[2], v.used(256)),
         ("yaw", v.yaw_rad, v.type_mask & mask::YAW == 0),
         (
             "yaw_rate",
@@ -424,10 +433,20 @@ mod tests {
         assert!(
             position_violations(d, f, &target([-6.0, 0.0, -3.0], [f32::NAN; 3], 2552)).is_empty()
         );
+        // Position, velocity and acceleration feed-forward, yaw (2048): a finite
+        // acceleration is fine, a NaN one is named, a force (512) is refused.
+        let with_acceleration = |a: [f32; 3], mask: u16| PositionValues {
+            acceleration_ned: a,
+            ..target([-6.0, 0.0, -3.0], [0.0; 3], mask)
+        };
+        assert!(position_violations(d, f, &with_acceleration([0.5, -1.0, 0.0], 2048)).is_empty());
         assert_eq!(
-            position_violations(d, f, &target([-6.0, 0.0, -3.0], [0.0; 3], 0)).len(),
-            1,
-            "acceleration used"
+            position_violations(d, f, &with_acceleration([0.0, f32::NAN, 0.0], 2048)),
+            vec!["afy is controlled but NaN".to_string()]
+        );
+        assert_eq!(
+            position_violations(d, f, &with_acceleration([0.0; 3], 2048 | 512)),
+            vec!["force setpoints are not supported".to_string()]
         );
     }
 

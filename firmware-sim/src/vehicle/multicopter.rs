@@ -1,5 +1,6 @@
 //! A multicopter as PX4 flies it in position control: a point mass with speed and
-//! acceleration limits tracking position / velocity / yaw setpoints, the OFFBOARD mode
+//! acceleration limits tracking position / velocity / yaw setpoints (velocity and
+//! acceleration as feed-forward of the position), the OFFBOARD mode
 //! rules (a setpoint stream of more than 2 Hz for 1 s before the switch) and the
 //! offboard-loss failsafe (Hold where it happened after COM_OF_LOSS_T without
 //! setpoints). The body stays level (roll = pitch = 0). Pure: time is passed in.
@@ -26,6 +27,8 @@ pub struct PositionTarget {
     pub position_ned_m: Option<Vector3<f64>>,
     /// Velocity (feed-forward when a position is set), m/s, local NED.
     pub velocity_ned_m_s: Option<Vector3<f64>>,
+    /// Acceleration feed-forward, m/s², local NED.
+    pub acceleration_ned_m_s2: Option<Vector3<f64>>,
     /// Heading, rad.
     pub yaw_rad: Option<f64>,
     /// Heading rate, rad/s (used when no heading is set).
@@ -225,13 +228,17 @@ impl Multicopter {
             self.velocity = Vector3::zeros();
             return event;
         }
-        let (target_position, feed_forward) = match (self.mode, self.setpoint) {
-            (FlightMode::Offboard, Some(sp)) => {
-                (sp.position_ned_m, sp.velocity_ned_m_s.unwrap_or_default())
-            }
-            (FlightMode::Hold(p), _) => (Some(p), Vector3::zeros()),
+        let (target_position, feed_forward, accel_feed_forward) = match (self.mode, self.setpoint) {
+            (FlightMode::Offboard, Some(sp)) => (
+                sp.position_ned_m,
+                sp.velocity_ned_m_s.unwrap_or_default(),
+                sp.acceleration_ned_m_s2.unwrap_or_default(),
+            ),
+            (FlightMode::Hold(p), _) => (Some(p), Vector3::zeros(), Vector3::zeros()),
             // Not reachable (OFFBOARD needs a setpoint stream); hold where it is.
-            (FlightMode::Offboard, None) => (Some(self.position), Vector3::zeros()),
+            (FlightMode::Offboard, None) => {
+                (Some(self.position), Vector3::zeros(), Vector3::zeros())
+            }
         };
         let mut desired_velocity = feed_forward;
         if let Some(p) = target_position {
@@ -241,7 +248,8 @@ impl Multicopter {
         if speed > self.cfg.max_speed_m_s {
             desired_velocity *= self.cfg.max_speed_m_s / speed;
         }
-        let mut accel = self.cfg.velocity_gain_1_s * (desired_velocity - self.velocity);
+        let mut accel =
+            accel_feed_forward + self.cfg.velocity_gain_1_s * (desired_velocity - self.velocity);
         let a = accel.norm();
         if a > self.cfg.max_accel_m_s2 {
             accel *= self.cfg.max_accel_m_s2 / a;
@@ -288,6 +296,7 @@ mod tests {
         PositionTarget {
             position_ned_m: Some(Vector3::new(x, 0.0, -3.0)),
             velocity_ned_m_s: Some(Vector3::new(vx, 0.0, 0.0)),
+            acceleration_ned_m_s2: None,
             yaw_rad: Some(0.5),
             yaw_rate_rad_s: None,
         }
@@ -376,6 +385,37 @@ mod tests {
             "it stopped instead of flying on: {held}"
         );
         assert_eq!(d.failsafe_events(), 1);
+    }
+
+    /// The largest distance from a setpoint stream (every 10 ms) of constant acceleration
+    /// along x, 1 m/s² from rest for 2 s, with or without its acceleration feed-forward,
+    /// each setpoint compared with the position when it arrives.
+    fn tracking_error(feed_forward: bool) -> f64 {
+        let (mut d, mut t) = (drone(), 0);
+        fly(&mut d, &mut t, 1200, Some(target(0.0, 0.0)));
+        assert_eq!(d.set_mode(6, 0, t), MavResult::MAV_RESULT_ACCEPTED);
+        let mut worst: f64 = 0.0;
+        for i in 1..=200 {
+            let s = f64::from(i) * 0.01;
+            let sp = PositionTarget {
+                acceleration_ned_m_s2: feed_forward.then(|| Vector3::new(1.0, 0.0, 0.0)),
+                ..target(0.5 * s * s, s)
+            };
+            d.on_setpoint(sp, t);
+            worst = worst.max((d.position() - sp.position_ned_m.unwrap()).norm());
+            for _ in 0..2 {
+                t += 5 * MS;
+                d.step(DT, t);
+            }
+        }
+        worst
+    }
+
+    #[test]
+    fn acceleration_feed_forward_lets_it_track_a_trajectory_within_its_limits() {
+        let (with, without) = (tracking_error(true), tracking_error(false));
+        assert!(with < 0.01, "{with} m behind with the feed-forward");
+        assert!(without > 0.1, "{without} m behind without it");
     }
 
     #[test]

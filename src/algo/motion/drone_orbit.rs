@@ -45,6 +45,9 @@ pub struct DroneSetpoint {
     pub position_ned: [f64; 3],
     /// Velocity (NED, m/s).
     pub velocity_ned: [f64; 3],
+    /// Acceleration (NED, m/s²): the feed-forward that lets the vehicle track the
+    /// trajectory instead of lagging it.
+    pub acceleration_ned: [f64; 3],
     /// Heading (rad, NED convention: 0 = north, +pi/2 = east), in (-pi, pi]; faces the
     /// subject centre.
     pub yaw: f64,
@@ -80,21 +83,32 @@ impl Orbit {
         Self::new(frame.world_to_ned(centre_mm), radius_mm / MM_PER_M)
     }
 
-    /// The setpoint at angles `pos` (rad) moving at angle rates `vel` (rad/s,
-    /// `[azimuth, elevation]`): position on the orbit, velocity by the chain rule, yaw
-    /// facing the centre (pi - azimuth, wrapped) and gimbal pitch -elevation.
-    pub fn setpoint(&self, pos: Angles, vel: [f64; 2]) -> DroneSetpoint {
+    /// The setpoint at angles `pos` (rad) moving at angle rates `vel` (rad/s) with angle
+    /// accelerations `acc` (rad/s², both `[azimuth, elevation]`): position on the orbit,
+    /// velocity and acceleration by the chain rule, yaw facing the centre (pi - azimuth,
+    /// wrapped) and gimbal pitch -elevation.
+    pub fn setpoint(&self, pos: Angles, vel: [f64; 2], acc: [f64; 2]) -> DroneSetpoint {
         let (se, ce) = pos.elevation.sin_cos();
         let (sa, ca) = pos.azimuth.sin_cos();
         let r = self.radius_m;
         let u = Vector3::new(ce * ca, -ce * sa, -se);
         let du_daz = Vector3::new(-ce * sa, -ce * ca, 0.0);
         let du_del = Vector3::new(-se * ca, se * sa, -ce);
+        let d2u_daz2 = Vector3::new(-ce * ca, ce * sa, 0.0);
+        let d2u_del2 = Vector3::new(-ce * ca, ce * sa, se);
+        let d2u_dazdel = Vector3::new(se * sa, se * ca, 0.0);
         let p = Vector3::from(self.centre_ned) + u * r;
         let v = (du_daz * vel[0] + du_del * vel[1]) * r;
+        let a = (du_daz * acc[0]
+            + du_del * acc[1]
+            + d2u_daz2 * (vel[0] * vel[0])
+            + d2u_dazdel * (2.0 * vel[0] * vel[1])
+            + d2u_del2 * (vel[1] * vel[1]))
+            * r;
         DroneSetpoint {
             position_ned: p.into(),
             velocity_ned: v.into(),
+            acceleration_ned: a.into(),
             yaw: wrap_angle(PI - pos.azimuth),
             gimbal_pitch: -pos.elevation,
         }
@@ -141,7 +155,7 @@ mod tests {
         for _ in 0..5000 {
             let orbit = random_orbit(&mut rng);
             let a = angles(rng.random_range(-PI..=PI), rng.random_range(-1.5..1.5));
-            let sp = orbit.setpoint(a, [0.0; 2]);
+            let sp = orbit.setpoint(a, [0.0; 2], [0.0; 2]);
             let p = Vector3::from(sp.position_ned);
             let to_centre = Vector3::from(orbit.centre_ned) - p;
             assert!((to_centre.norm() - orbit.radius_m).abs() < 1e-9);
@@ -171,11 +185,38 @@ mod tests {
             let rate = [rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0)];
             let at = |t: f64| {
                 let b = angles(a.azimuth + rate[0] * t, a.elevation + rate[1] * t);
-                Vector3::from(orbit.setpoint(b, rate).position_ned)
+                Vector3::from(orbit.setpoint(b, rate, [0.0; 2]).position_ned)
             };
             let fd = (at(h) - at(-h)) / (2.0 * h);
-            let v = Vector3::from(orbit.setpoint(a, rate).velocity_ned);
+            let v = Vector3::from(orbit.setpoint(a, rate, [0.0; 2]).velocity_ned);
             assert!((fd - v).norm() < 1e-6 * (1.0 + v.norm()), "{fd} vs {v}");
+        }
+    }
+
+    #[test]
+    fn drone_setpoint_acceleration_is_the_derivative_of_its_velocity() {
+        let mut rng = ChaCha8Rng::seed_from_u64(14);
+        let h = 1e-5;
+        for _ in 0..5000 {
+            let orbit = random_orbit(&mut rng);
+            let a = angles(rng.random_range(-PI..=PI), rng.random_range(-1.5..1.5));
+            let rate = [rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0)];
+            let acc = [rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0)];
+            // Angles and rates at time t along the motion of constant `acc`.
+            let at = |t: f64| {
+                let b = angles(
+                    a.azimuth + rate[0] * t + 0.5 * acc[0] * t * t,
+                    a.elevation + rate[1] * t + 0.5 * acc[1] * t * t,
+                );
+                let w = [rate[0] + acc[0] * t, rate[1] + acc[1] * t];
+                Vector3::from(orbit.setpoint(b, w, acc).velocity_ned)
+            };
+            let fd = (at(h) - at(-h)) / (2.0 * h);
+            let got = Vector3::from(orbit.setpoint(a, rate, acc).acceleration_ned);
+            assert!(
+                (fd - got).norm() < 1e-5 * (1.0 + got.norm()),
+                "{fd} vs {got}"
+            );
         }
     }
 
@@ -190,14 +231,18 @@ mod tests {
             target: angles(-2.0, 1.0),
         };
         let bound = orbit.radius_m * l.azimuth.max_velocity.hypot(l.elevation.max_velocity);
-        let mut prev = orbit.setpoint(out.position, out.velocity);
+        let mut prev = orbit.setpoint(out.position, out.velocity, out.acceleration);
         let dt = 0.001;
         loop {
             let s = planner.update(&input, dt, &mut out).unwrap();
-            let sp = orbit.setpoint(out.position, out.velocity);
+            let sp = orbit.setpoint(out.position, out.velocity, out.acceleration);
             let fd = (Vector3::from(sp.position_ned) - Vector3::from(prev.position_ned)) / dt;
             let mean = (Vector3::from(sp.velocity_ned) + Vector3::from(prev.velocity_ned)) / 2.0;
             assert!((fd - mean).norm() < 1e-3, "{fd} {mean}");
+            let fd_v = (Vector3::from(sp.velocity_ned) - Vector3::from(prev.velocity_ned)) / dt;
+            let mean_a =
+                (Vector3::from(sp.acceleration_ned) + Vector3::from(prev.acceleration_ned)) / 2.0;
+            assert!((fd_v - mean_a).norm() < 1e-2, "{fd_v} {mean_a}");
             assert!(check_speed(&sp, bound * (1.0 + EPS)).is_ok());
             prev = sp;
             if s.finished {
@@ -212,7 +257,7 @@ mod tests {
         for _ in 0..5000 {
             let orbit = random_orbit(&mut rng);
             let a = angles(rng.random_range(-PI..=PI), rng.random_range(-1.5..1.5));
-            let (b, r) = orbit.angles_of(orbit.setpoint(a, [0.0; 2]).position_ned);
+            let (b, r) = orbit.angles_of(orbit.setpoint(a, [0.0; 2], [0.0; 2]).position_ned);
             assert!(wrap_angle(b.azimuth - a.azimuth).abs() < 1e-9);
             assert!((b.elevation - a.elevation).abs() < 1e-9);
             assert!((r - orbit.radius_m).abs() < 1e-9);
@@ -250,7 +295,7 @@ mod tests {
             let orbit = Orbit::from_sphere(&frame, &centre_mm, radius_mm).unwrap();
             let a = angles(rng.random_range(-PI..=PI), rng.random_range(-1.5..1.5));
             let rig_p = rig_point_on_sphere(&centre_mm, radius_mm, a);
-            let ned = orbit.setpoint(a, [0.0; 2]).position_ned;
+            let ned = orbit.setpoint(a, [0.0; 2], [0.0; 2]).position_ned;
             let p = Vector3::from(ned);
             assert!((p - Vector3::from(frame.world_to_ned(&rig_p))).norm() < 1e-9);
             assert!((frame.ned_to_world(ned) - rig_p).norm() < 1e-6);

@@ -204,6 +204,7 @@ mod tests {
         DroneSetpoint {
             position_ned,
             velocity_ned: [0.0; 3],
+            acceleration_ned: [0.0; 3],
             yaw: 0.0,
             gimbal_pitch: 0.0,
         }

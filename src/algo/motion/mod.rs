@@ -61,6 +61,6 @@ pub use limits::{AxisLimits, LimitsError, OrbitLimits};
 pub use motion_error::{MotionError, PlannerFailure};
 pub use ned_frame::NedFrame;
 pub use orbit_planner::{MAX_DT_S, OrbitPlanner};
-pub use planner_io::{MotionStatus, OrbitInput, OrbitOutput, StepStatus};
+pub use planner_io::{MotionState, MotionStatus, OrbitInput, OrbitOutput, StepStatus};
 pub use settle::Settle;
 pub use travel::{CameraTravel, TravelClock};

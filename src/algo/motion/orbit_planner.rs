@@ -4,7 +4,9 @@
 use crate::algo::motion::angles::{Angles, wrap_angle};
 use crate::algo::motion::limits::OrbitLimits;
 use crate::algo::motion::motion_error::{MotionError, PlannerFailure};
-use crate::algo::motion::planner_io::{MotionStatus, OrbitInput, OrbitOutput, StepStatus};
+use crate::algo::motion::planner_io::{
+    MotionState, MotionStatus, OrbitInput, OrbitOutput, StepStatus,
+};
 use rsruckig::prelude::{
     DataArrayOrVec, InputParameter, OutputParameter, Ruckig, RuckigError, RuckigErrorHandler,
     RuckigResult,
@@ -249,13 +251,20 @@ impl OrbitPlanner {
     /// the position (rad) and angle rates (rad/s) to command with the step's status. When
     /// the planner refuses the step ([`StepStatus::Error`]) its state is unchanged and the
     /// command holds: the current position, at rest.
-    pub fn step_toward(&mut self, target: Angles, dt_s: f64) -> (Angles, [f64; 2], StepStatus) {
+    pub fn step_toward(&mut self, target: Angles, dt_s: f64) -> (MotionState, StepStatus) {
         let mut out = OrbitOutput::at_rest(self.position());
         let result = self.update(&OrbitInput { target }, dt_s, &mut out);
         let status = StepStatus::of(&result);
         match result {
-            Ok(_) => (out.position, out.velocity, status),
-            Err(_) => (self.position(), [0.0; 2], status),
+            Ok(_) => (
+                MotionState {
+                    angles: out.position,
+                    rates: out.velocity,
+                    accelerations: out.acceleration,
+                },
+                status,
+            ),
+            Err(_) => (MotionState::at_rest(self.position()), status),
         }
     }
 
@@ -794,9 +803,12 @@ mod tests {
         let mut out = OrbitOutput::at_rest(start);
         let input = OrbitInput { target };
         for _ in 0..10_000 {
-            let (position, rates, status) = planner.step_toward(target, 0.01);
+            let (state, status) = planner.step_toward(target, 0.01);
             let s = twin.update(&input, 0.01, &mut out).unwrap();
-            assert_eq!((position, rates), (out.position, out.velocity));
+            assert_eq!(
+                (state.angles, state.rates, state.accelerations),
+                (out.position, out.velocity, out.acceleration)
+            );
             assert_eq!(status, StepStatus::of(&Ok(s)));
             if s.finished {
                 assert_eq!(status, StepStatus::Finished);
@@ -816,7 +828,7 @@ mod tests {
         assert!(planner.velocity()[0] > 0.1);
         let state = |p: &OrbitPlanner| (p.position(), p.velocity(), p.acceleration());
         let before = state(&planner);
-        let (position, rates, status) = planner.step_toward(angles(f64::NAN, 0.1), 0.01);
+        let (held, status) = planner.step_toward(angles(f64::NAN, 0.1), 0.01);
         assert!(
             matches!(
                 status,
@@ -825,7 +837,7 @@ mod tests {
             "{status:?}"
         );
         assert!(status.is_error() && !StepStatus::Working.is_error());
-        assert_eq!((position, rates), (before.0, [0.0; 2]));
+        assert_eq!(held, MotionState::at_rest(before.0));
         assert_eq!(state(&planner), before);
     }
 }

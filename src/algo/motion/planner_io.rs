@@ -32,6 +32,28 @@ pub struct OrbitInput {
     pub target: Angles,
 }
 
+/// Where a trajectory is in one cycle: angles, their rates and their accelerations.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct MotionState {
+    /// Viewpoint angles, rad.
+    pub angles: Angles,
+    /// Angle rates (rad/s): `[azimuth, elevation]`.
+    pub rates: [f64; 2],
+    /// Angle accelerations (rad/s²): `[azimuth, elevation]`.
+    pub accelerations: [f64; 2],
+}
+
+impl MotionState {
+    /// At rest at `angles`.
+    pub fn at_rest(angles: Angles) -> Self {
+        Self {
+            angles,
+            rates: [0.0; 2],
+            accelerations: [0.0; 2],
+        }
+    }
+}
+
 /// The output of one
 /// [`OrbitPlanner::update`](crate::algo::motion::OrbitPlanner::update): the state
 /// to command this cycle.

@@ -44,11 +44,11 @@ impl TravelClock {
     pub fn travel_s(&mut self, from: ViewAngles, to: ViewAngles) -> Option<f64> {
         self.planner.reset(from).ok()?;
         for n in 1..=MAX_CYCLES {
-            let (at, rates, status) = self.planner.step_toward(to, self.period_s);
+            let (at, status) = self.planner.step_toward(to, self.period_s);
             if status.is_error() {
                 return None;
             }
-            if self.settle.holds(at, rates, to) {
+            if self.settle.holds(at.angles, at.rates, to) {
                 return Some(f64::from(n) * self.period_s);
             }
         }

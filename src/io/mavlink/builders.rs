@@ -16,13 +16,25 @@ const HEARTBEAT_MAVLINK_VERSION: u8 = 3;
 
 /// The SET_POSITION_TARGET_LOCAL_NED type mask of
 /// [`MavlinkLink::send_position_target`](super::MavlinkLink::send_position_target):
-/// position, velocity and yaw used; acceleration (64 + 128 + 256) and yaw rate (2048)
-/// ignored; the force bit (512) clear. Equals 2496.
-pub const POSITION_VELOCITY_YAW_TYPE_MASK: PositionTargetTypemask =
-    PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
-        .union(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE)
-        .union(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE)
-        .union(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE);
+/// position, velocity, acceleration and yaw used (PX4 and ArduPilot take the velocity
+/// and the acceleration as feed-forward of the position); yaw rate (2048) ignored; the
+/// force bit (512) clear, so `afx..afz` are accelerations. Equals 2048.
+pub const POSITION_TARGET_TYPE_MASK: PositionTargetTypemask =
+    PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE;
+
+/// One offboard setpoint: where the vehicle should be, how fast it should be moving
+/// there and how it should be accelerating (local NED), and its heading.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PositionTarget {
+    /// Position, m.
+    pub position_ned_m: Vector3<f64>,
+    /// Velocity feed-forward, m/s.
+    pub velocity_ned_m_s: Vector3<f64>,
+    /// Acceleration feed-forward, m/s².
+    pub acceleration_ned_m_s2: Vector3<f64>,
+    /// Heading, rad.
+    pub yaw_rad: f64,
+}
 
 /// The gimbal manager flags of
 /// [`MavlinkLink::send_gimbal_pitch_yaw`](super::MavlinkLink::send_gimbal_pitch_yaw).
@@ -108,38 +120,45 @@ pub(super) fn gimbal_pitch_yaw_message(
 pub(super) fn position_target_message(
     ids: &LinkIds,
     now_ns: u64,
-    position_ned_m: &Vector3<f64>,
-    velocity_ned_m_s: &Vector3<f64>,
-    yaw_rad: f64,
+    target: &PositionTarget,
 ) -> Result<MavMessage, SendError> {
-    for (field, v) in [
-        ("position_ned_m.x", position_ned_m.x),
-        ("position_ned_m.y", position_ned_m.y),
-        ("position_ned_m.z", position_ned_m.z),
-        ("velocity_ned_m_s.x", velocity_ned_m_s.x),
-        ("velocity_ned_m_s.y", velocity_ned_m_s.y),
-        ("velocity_ned_m_s.z", velocity_ned_m_s.z),
+    let PositionTarget {
+        position_ned_m: p,
+        velocity_ned_m_s: v,
+        acceleration_ned_m_s2: a,
+        yaw_rad,
+    } = *target;
+    for (field, value) in [
+        ("position_ned_m.x", p.x),
+        ("position_ned_m.y", p.y),
+        ("position_ned_m.z", p.z),
+        ("velocity_ned_m_s.x", v.x),
+        ("velocity_ned_m_s.y", v.y),
+        ("velocity_ned_m_s.z", v.z),
+        ("acceleration_ned_m_s2.x", a.x),
+        ("acceleration_ned_m_s2.y", a.y),
+        ("acceleration_ned_m_s2.z", a.z),
         ("yaw_rad", yaw_rad),
     ] {
-        finite(field, v)?;
+        finite(field, value)?;
     }
     Ok(MavMessage::SET_POSITION_TARGET_LOCAL_NED(
         SET_POSITION_TARGET_LOCAL_NED_DATA {
             // time_boot_ms wraps after 49.7 days, as on every autopilot.
             time_boot_ms: (now_ns / 1_000_000) as u32,
-            x: position_ned_m.x as f32,
-            y: position_ned_m.y as f32,
-            z: position_ned_m.z as f32,
-            vx: velocity_ned_m_s.x as f32,
-            vy: velocity_ned_m_s.y as f32,
-            vz: velocity_ned_m_s.z as f32,
-            // Ignored by the type mask; NaN says "not controlled" as well.
-            afx: f32::NAN,
-            afy: f32::NAN,
-            afz: f32::NAN,
+            x: p.x as f32,
+            y: p.y as f32,
+            z: p.z as f32,
+            vx: v.x as f32,
+            vy: v.y as f32,
+            vz: v.z as f32,
+            afx: a.x as f32,
+            afy: a.y as f32,
+            afz: a.z as f32,
             yaw: yaw_rad as f32,
+            // Ignored by the type mask; NaN says "not controlled" as well.
             yaw_rate: f32::NAN,
-            type_mask: POSITION_VELOCITY_YAW_TYPE_MASK,
+            type_mask: POSITION_TARGET_TYPE_MASK,
             target_system: ids.vehicle_system,
             target_component: ids.autopilot_component,
             coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
@@ -165,12 +184,11 @@ mod tests {
     fn position_target_type_mask_follows_the_px4_bit_values() {
         // Ignore bits (PX4): pos 1/2/4, vel 8/16/32, acc 64/128/256, force 512,
         // yaw 1024, yaw rate 2048.
-        assert_eq!(
-            POSITION_VELOCITY_YAW_TYPE_MASK.bits(),
-            64 + 128 + 256 + 2048
-        );
-        assert_eq!(POSITION_VELOCITY_YAW_TYPE_MASK.bits(), 2496);
-        let position_and_yaw = POSITION_VELOCITY_YAW_TYPE_MASK
+        assert_eq!(POSITION_TARGET_TYPE_MASK.bits(), 2048);
+        let position_and_yaw = POSITION_TARGET_TYPE_MASK
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE
             | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
             | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VY_IGNORE
             | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE;
@@ -184,37 +202,46 @@ mod tests {
     #[test]
     fn position_target_message_carries_frame_mask_and_values() {
         let ids = ids();
-        let m = position_target_message(
-            &ids,
-            12_345_678_901,
-            &Vector3::new(1.0, -2.0, -5.0),
-            &Vector3::new(0.5, 0.0, 0.0),
-            0.25,
-        )
-        .unwrap();
+        let target = PositionTarget {
+            position_ned_m: Vector3::new(1.0, -2.0, -5.0),
+            velocity_ned_m_s: Vector3::new(0.5, 0.0, 0.0),
+            acceleration_ned_m_s2: Vector3::new(0.0, -1.5, 0.25),
+            yaw_rad: 0.25,
+        };
+        let m = position_target_message(&ids, 12_345_678_901, &target).unwrap();
         let M::SET_POSITION_TARGET_LOCAL_NED(d) = m else {
             panic!("wrong message {m:?}");
         };
         assert_eq!(d.coordinate_frame, MavFrame::MAV_FRAME_LOCAL_NED);
-        assert_eq!(d.type_mask.bits(), 2496);
+        assert_eq!(d.type_mask.bits(), 2048);
         assert_eq!((d.x, d.y, d.z, d.vx, d.yaw), (1.0, -2.0, -5.0, 0.5, 0.25));
+        assert_eq!((d.afx, d.afy, d.afz), (0.0, -1.5, 0.25));
+        assert!(d.yaw_rate.is_nan());
         assert_eq!(
             (d.target_system, d.target_component, d.time_boot_ms),
             (1, 1, 12_345)
         );
-        let bad = position_target_message(
-            &ids,
-            0,
-            &Vector3::new(f64::NAN, 0.0, 0.0),
-            &Vector3::zeros(),
-            0.0,
-        );
-        assert_eq!(
-            bad,
-            Err(SendError::NonFinite {
-                field: "position_ned_m.x"
-            })
-        );
+        for (bad, field) in [
+            (
+                PositionTarget {
+                    position_ned_m: Vector3::new(f64::NAN, 0.0, 0.0),
+                    ..target
+                },
+                "position_ned_m.x",
+            ),
+            (
+                PositionTarget {
+                    acceleration_ned_m_s2: Vector3::new(0.0, 0.0, f64::INFINITY),
+                    ..target
+                },
+                "acceleration_ned_m_s2.z",
+            ),
+        ] {
+            assert_eq!(
+                position_target_message(&ids, 0, &bad),
+                Err(SendError::NonFinite { field })
+            );
+        }
     }
 
     #[test]

@@ -34,8 +34,8 @@
 //!   loop's injected clock, see [`crate::platform::clock`]).
 
 use super::builders::{
-    command_long, gimbal_configure_command, gimbal_pitch_yaw_message, heartbeat_message,
-    position_target_message, request_message_command,
+    PositionTarget, command_long, gimbal_configure_command, gimbal_pitch_yaw_message,
+    heartbeat_message, position_target_message, request_message_command,
 };
 use super::config::{LinkConfig, LinkIds};
 use super::counters::{LinkCounters, RxCounters, TxCounters};
@@ -51,7 +51,6 @@ use super::transport::Transport;
 use super::vehicle_state::VehicleState;
 use mavlink::dialects::common::{MavCmd, MavMessage, MavModeFlag, MavSeverity};
 use mavlink::{MAVLinkV2MessageRaw, MavHeader};
-use nalgebra::Vector3;
 use std::io::{self, Read, Write};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, PoisonError};
@@ -307,21 +306,18 @@ impl MavlinkLink {
     }
 
     /// Streams one offboard setpoint (SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED)
-    /// with position (m), velocity feed-forward (m/s) and yaw (rad) controlled and
-    /// acceleration, force and yaw rate ignored
-    /// ([`POSITION_VELOCITY_YAW_TYPE_MASK`](super::POSITION_VELOCITY_YAW_TYPE_MASK)), their
-    /// fields NaN ("not controlled"). `now_ns` fills `time_boot_ms`. Non-finite values are
-    /// refused. PX4 needs this stream at more than 2 Hz (DESIGN: 10 Hz or more) to enter
-    /// and stay in offboard.
+    /// with position (m), velocity and acceleration feed-forward (m/s, m/s²) and yaw (rad)
+    /// controlled and yaw rate ignored
+    /// ([`POSITION_TARGET_TYPE_MASK`](super::POSITION_TARGET_TYPE_MASK)), its field NaN
+    /// ("not controlled"). `now_ns` fills `time_boot_ms`. Non-finite values are refused.
+    /// PX4 needs this stream at more than 2 Hz (DESIGN: 10 Hz or more) to enter and stay
+    /// in offboard.
     pub fn send_position_target(
         &mut self,
         now_ns: u64,
-        position_ned_m: &Vector3<f64>,
-        velocity_ned_m_s: &Vector3<f64>,
-        yaw_rad: f64,
+        target: &PositionTarget,
     ) -> Result<(), SendError> {
-        let msg =
-            position_target_message(&self.ids, now_ns, position_ned_m, velocity_ned_m_s, yaw_rad);
+        let msg = position_target_message(&self.ids, now_ns, target);
         match msg {
             Ok(msg) => self.send(&msg),
             Err(e) => self.count_error(e),

@@ -38,7 +38,7 @@ mod status_text;
 mod transport;
 mod vehicle_state;
 
-pub use builders::POSITION_VELOCITY_YAW_TYPE_MASK;
+pub use builders::{POSITION_TARGET_TYPE_MASK, PositionTarget};
 pub use config::{LinkConfig, LinkConfigError, LinkIds};
 pub use counters::LinkCounters;
 pub use discovery::{

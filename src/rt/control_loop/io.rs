@@ -24,14 +24,8 @@ pub struct Telemetry {
     pub following: bool,
 }
 
-/// The setpoint the loop commands: a viewpoint and its rates (from the trajectory).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct OrbitSetpoint {
-    /// Viewpoint angles, rad.
-    pub angles: ViewAngles,
-    /// (azimuth, elevation) rates, rad/s.
-    pub rates: [f64; 2],
-}
+/// The setpoint the loop commands: the trajectory's viewpoint, rates and accelerations.
+pub type OrbitSetpoint = crate::algo::motion::MotionState;
 
 /// The vehicle side: MAVLink in the product, an in-process model in tests.
 pub trait VehicleIo {

@@ -21,7 +21,6 @@ impl Trajectory for crate::algo::motion::OrbitPlanner {
     }
 
     fn step(&mut self, target: ViewAngles, dt_s: f64) -> (OrbitSetpoint, StepStatus) {
-        let (angles, rates, status) = self.step_toward(target, dt_s);
-        (OrbitSetpoint { angles, rates }, status)
+        self.step_toward(target, dt_s)
     }
 }

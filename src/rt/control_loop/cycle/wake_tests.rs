@@ -81,10 +81,7 @@ struct Jump;
 impl Trajectory for Jump {
     fn reset(&mut self, _: ViewAngles) {}
     fn step(&mut self, target: ViewAngles, _: f64) -> (OrbitSetpoint, StepStatus) {
-        let sp = OrbitSetpoint {
-            angles: target,
-            rates: [0.0; 2],
-        };
+        let sp = OrbitSetpoint::at_rest(target);
         (sp, StepStatus::Finished)
     }
 }
