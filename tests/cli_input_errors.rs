@@ -1,5 +1,5 @@
 //! End-to-end tests of the `active-pose` binary on bad input files (calibration,
-//! skeleton frames, world config, policy weights): each must make it exit with a
+//! skeleton frames, world config, policy weights, `policy-step` inputs): each must make it exit with a
 //! non-zero status, without a panic, and with one `error: ...` message on stderr that
 //! names the file and the field or position that is wrong.
 //!
@@ -13,7 +13,7 @@ mod cli;
 
 use cli::{
     Scratch, active_pose, assert_mentions, bodies_fixture_dir, calibration_fixture, eval_failure,
-    failure, fixtures, shown, success, tiny_policy,
+    failure, fixtures, shown, success, tiny_policy, write_npy,
 };
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -618,4 +618,68 @@ fn skeletons_whose_time_runs_backwards_name_the_frames_and_times_in_every_comman
             ],
         );
     }
+}
+
+// ---------------------------------------------------------------------------------
+// `policy-step` inputs that do not fit the weights.
+// ---------------------------------------------------------------------------------
+
+#[test]
+fn policy_step_refuses_candidate_inputs_that_do_not_fit_the_weights() {
+    let s = Scratch::new("policy_step_inputs");
+    let models = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
+    let scoring = models.join("pose-drl-m-travel.safetensors");
+    let angles = models.join("pose-drl-m.safetensors");
+    let features = write_npy(&s, "features.npy", &[2, 128, 23, 34], 1);
+    let vectors = write_npy(&s, "vector.npy", &[2, 94], 2);
+    let good = write_npy(&s, "candidates.npy", &[2, 31, 18], 3);
+    let short = write_npy(&s, "short.npy", &[2, 31, 17], 4);
+    let fewer = write_npy(&s, "fewer.npy", &[3, 31, 18], 5);
+    let step = |weights: &Path, candidates: Option<&Path>| {
+        let mut cmd = active_pose();
+        cmd.args([
+            "policy-step",
+            "--mode",
+            "m",
+            "--iterations",
+            "1",
+            "--weights",
+        ])
+        .arg(weights)
+        .arg("--features")
+        .arg(&features)
+        .arg("--vector")
+        .arg(&vectors);
+        if let Some(c) = candidates {
+            cmd.arg("--candidates").arg(c);
+        }
+        failure(&mut cmd)
+    };
+    assert_mentions(
+        &step(&scoring, Some(&short)),
+        &[
+            &shown(&short),
+            "--candidates",
+            "[2, 31, 17]",
+            "(N, M, 18)",
+            "view.fc2.weight",
+        ],
+    );
+    assert_mentions(
+        &step(&scoring, None),
+        &[
+            &shown(&scoring),
+            "viewpoint = candidates",
+            "--candidates",
+            "(N, M, 18)",
+        ],
+    );
+    assert_mentions(
+        &step(&angles, Some(&good)),
+        &[&shown(&good), "--candidates", &shown(&angles), "angle head"],
+    );
+    assert_mentions(
+        &step(&scoring, Some(&fewer)),
+        &[&shown(&features), "2 inputs", &shown(&fewer), "holds 3"],
+    );
 }

@@ -160,3 +160,19 @@ pub fn tiny_policy(s: &Scratch, mode: &str) -> PathBuf {
     assert!(out.exists(), "train wrote no {}", out.display());
     out
 }
+
+/// Writes a little-endian f32 `.npy` of `shape` named `name` in the scratch directory,
+/// its values deterministic in [-1, 1] (a sine of the index and `seed`).
+#[allow(dead_code)] // used by some of the test binaries that include this module
+pub fn write_npy(s: &Scratch, name: &str, shape: &[usize], seed: u32) -> PathBuf {
+    use ndarray_npy::WriteNpyExt;
+    let len = shape.iter().product::<usize>();
+    let values = (0..len)
+        .map(|i| ((i as f32) * 0.618 + seed as f32 * 1.7).sin())
+        .collect();
+    let a = ndarray::ArrayD::from_shape_vec(ndarray::IxDyn(shape), values).unwrap();
+    let path = s.path(name);
+    let file = std::fs::File::create(&path).unwrap();
+    a.write_npy(std::io::BufWriter::new(file)).unwrap();
+    path
+}
