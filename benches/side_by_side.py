@@ -1,17 +1,23 @@
 #!/usr/bin/env python3
 """Side by side, in one run: the Pose-DRL policy network with the same safetensors
-weights (S and M) and the same input bytes in our hand-written Rust forward pass
-(`active-pose policy-step`), PyTorch (eager, and torch.compile where it works), ONNX
-Runtime and NumPy, all on one thread, batch 1; then the machine bound of the network
-(`active-pose machine`: read bandwidth and FMA peak of one core) and a raw iceoryx2
-ping-pong beside our observation path.
+weights (S and M, each with the angle head and with the candidate-scoring head) and
+the same input bytes in our hand-written Rust forward pass (`active-pose
+policy-step`), PyTorch (eager, and torch.compile where it works), ONNX Runtime and
+NumPy, all on one thread, batch 1; then the machine bound of the network (`active-pose
+machine`: read bandwidth and FMA peak of one core) and a raw iceoryx2 ping-pong beside
+our observation path.
+
+The angle head outputs two tanh values and P(stop) per input; the candidate head one
+score (a logit) per candidate camera, scored from the step's context and the
+candidate's encoding (an extra input of shape (M, K) per step, M = 31 rig cameras),
+and P(stop).
 
 Run it through `benches/side_by_side`, which makes the venv and builds the binary.
 Outputs are compared with ours (max abs difference, pass at 1e-5); step times are
 per call on one thread (median, p10, min), pooled over rounds that alternate the
 engines, so a slow spell of a shared machine hits all of them.
 
-Each mode runs twice: with the file's f32 weights, and with its dense layers' weight
+Each policy runs twice: with the file's f32 weights, and with its dense layers' weight
 matrices rounded to f16 (ours: `policy-step --precision f16`; the other engines: the
 same f16 values widened back to f32, which is how one deploys f16 weights on a CPU), so
 every engine computes the same network with the same weights in both.
@@ -139,15 +145,32 @@ def np_pool_ceil(x):
     return p.reshape(c, ph, 2, pw, 2).max(axis=(2, 4))
 
 
-def np_forward(t, f, v):
-    """The network in NumPy, in the dtype of `t` and the inputs."""
+def candidate_len(t):
+    """K, the floats of a candidate's encoding, for a candidate-scoring viewpoint head
+    (its view.fc3 has one output, view.fc2 takes the context and the encoding); 0 for
+    the angle head."""
+    if t["view.fc3.weight"].shape[0] != 1:
+        return 0
+    return t["view.fc2.weight"].shape[1] - t["view.fc1.weight"].shape[0]
+
+
+def np_forward(t, f, v, c=None):
+    """The network in NumPy, in the dtype of `t` and the inputs: the viewpoint head's
+    outputs (two tanh values, or the scores of the candidates `c`, (M, K)), then
+    P(stop)."""
     x = np.maximum(np_conv3x3(f, t["conv1.weight"], t["conv1.bias"]), 0)
     x = np_pool_ceil(x)
     x = np.maximum(np_conv3x3(x, t["conv2.weight"], t["conv2.bias"]), 0)
     x = np.concatenate([x.ravel(), v])
     a = np.tanh(t["view.fc1.weight"] @ x + t["view.fc1.bias"])
-    a = np.tanh(t["view.fc2.weight"] @ a + t["view.fc2.bias"])
-    a = np.tanh(t["view.fc3.weight"] @ a + t["view.fc3.bias"])
+    if c is None:
+        a = np.tanh(t["view.fc2.weight"] @ a + t["view.fc2.bias"])
+        a = np.tanh(t["view.fc3.weight"] @ a + t["view.fc3.bias"])
+    else:
+        # view.fc2 on [context; candidate] for every candidate at once: (hidden, M).
+        w2, n = t["view.fc2.weight"], a.shape[0]
+        h = np.tanh((w2[:, :n] @ a + t["view.fc2.bias"])[:, None] + w2[:, n:] @ c.T)
+        a = (t["view.fc3.weight"] @ h)[0] + t["view.fc3.bias"][0]
     s = np.tanh(t["stop.fc1.weight"] @ x + t["stop.fc1.bias"])
     s = np.tanh(t["stop.fc2.weight"] @ s + t["stop.fc2.bias"])
     s = t["stop.fc3.weight"] @ s + t["stop.fc3.bias"]
@@ -158,34 +181,41 @@ def np_forward(t, f, v):
 # --- PyTorch -------------------------------------------------------------------------
 
 
-def torch_model(torch, t, vector_len):
+def torch_model(torch, t):
     nn = torch.nn
+    scores = candidate_len(t) > 0
+
+    def linear(name):
+        out, inputs = t[f"{name}.weight"].shape
+        return nn.Linear(inputs, out)
 
     class PoseDrlNet(nn.Module):
         """conv 3x3x8, ReLU, max-pool 2x2 (ceil), conv 3x3x4, ReLU, concat with the
-        vector; viewpoint head 1024-512-2 tanh, stop head 512-512-1 sigmoid."""
+        vector; viewpoint head 1024-512-2 tanh (angles), or 256 tanh (context) then per
+        candidate 128 tanh on [context; candidate] and 1 (its score); stop head
+        512-512-1 sigmoid. The layers' sizes are those of the tensors `t`."""
 
         def __init__(self):
             super().__init__()
             self.conv1 = nn.Conv2d(C, 8, 3)
             self.conv2 = nn.Conv2d(8, 4, 3)
             self.pool = nn.MaxPool2d(2, 2, ceil_mode=True)
-            inputs = 4 * 9 * 14 + vector_len
-            self.view = nn.ModuleDict(
-                {"fc1": nn.Linear(inputs, 1024), "fc2": nn.Linear(1024, 512), "fc3": nn.Linear(512, 2)}
-            )
-            self.stop = nn.ModuleDict(
-                {"fc1": nn.Linear(inputs, 512), "fc2": nn.Linear(512, 512), "fc3": nn.Linear(512, 1)}
-            )
+            self.view = nn.ModuleDict({k: linear(f"view.{k}") for k in ("fc1", "fc2", "fc3")})
+            self.stop = nn.ModuleDict({k: linear(f"stop.{k}") for k in ("fc1", "fc2", "fc3")})
 
-        def forward(self, features, vector):
+        def forward(self, features, vector, candidates=None):
             x = torch.relu(self.conv1(features))
             x = self.pool(x)
             x = torch.relu(self.conv2(x))
             x = torch.cat([torch.flatten(x, 1), vector], 1)
             a = torch.tanh(self.view["fc1"](x))
-            a = torch.tanh(self.view["fc2"](a))
-            a = torch.tanh(self.view["fc3"](a))
+            if scores:
+                context = a.unsqueeze(1).expand(-1, candidates.shape[1], -1)
+                a = torch.tanh(self.view["fc2"](torch.cat([context, candidates], 2)))
+                a = self.view["fc3"](a).squeeze(2)
+            else:
+                a = torch.tanh(self.view["fc2"](a))
+                a = torch.tanh(self.view["fc3"](a))
             s = torch.tanh(self.stop["fc1"](x))
             s = torch.tanh(self.stop["fc2"](s))
             s = torch.sigmoid(self.stop["fc3"](s))
@@ -200,13 +230,16 @@ def torch_model(torch, t, vector_len):
 # --- the Rust side -------------------------------------------------------------------
 
 
-def run_ours(binary, weights, mode, precision, fpath, vpath, iterations, workdir, tag, kernel=None):
-    out = Path(workdir) / f"ours-{mode}-{precision}-{tag}.json"
+def run_ours(binary, weights, key, precision, paths, iterations, workdir, tag, kernel=None):
+    """`policy-step` of policy `key` (its mode is the first letter) on the `.npy` inputs
+    `paths` (features, vector and, for a candidate head, candidates): its report."""
+    out = Path(workdir) / f"ours-{key}-{precision}-{tag}.json"
     cmd = [
-        str(binary), "policy-step", "--weights", str(weights), "--mode", mode,
-        "--precision", precision, "--features", str(fpath), "--vector", str(vpath),
-        "--iterations", str(iterations), "--json", str(out),
+        str(binary), "policy-step", "--weights", str(weights), "--mode", key[0],
+        "--precision", precision, "--iterations", str(iterations), "--json", str(out),
     ]
+    for flag, path in zip(("--features", "--vector", "--candidates"), paths):
+        cmd += [flag, str(path)]
     if kernel:
         cmd += ["--kernel", kernel]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
@@ -231,22 +264,25 @@ def fmt_us(ns):
     return f"{ns / 1e3:9.1f}"
 
 
-def run_variant(args, report, torch, ort, mode, precision, wpath, t, feats, vecs, fpath, vpath, workdir):
-    """Every engine on one mode's inputs with the tensors `t` (ours at `precision`):
-    outputs, their differences, and the pooled step times."""
-    vector_len = vecs.shape[1]
-    tag = f"{mode}, {precision}"
-    model = torch_model(torch, t, vector_len)
-    tf = [torch.from_numpy(feats[k:k + 1]) for k in range(args.inputs)]
-    tv = [torch.from_numpy(vecs[k:k + 1]) for k in range(args.inputs)]
+def run_variant(args, report, torch, ort, key, precision, wpath, t, arrays, paths, workdir):
+    """Every engine on one policy's inputs `arrays` (features, vectors and, for a
+    candidate head, candidates; saved at `paths`) with the tensors `t` (ours at
+    `precision`): outputs, their differences, and the pooled step times."""
+    vector_len = arrays[1].shape[1]
+    tag = f"{key}, {precision}"
+    model = torch_model(torch, t)
+    # Per input: the arrays of one step (batch 1), for NumPy and for torch.
+    steps = [[a[k] for a in arrays] for k in range(args.inputs)]
+    batch1 = [[a[k:k + 1] for a in arrays] for k in range(args.inputs)]
+    targs = [[torch.from_numpy(a) for a in b] for b in batch1]
     engines = {}
     # f64 reference, for each engine's own error.
     t64 = {k: v.astype(np.float64) for k, v in t.items()}
-    ref64 = np.stack([np_forward(t64, feats[k].astype(np.float64), vecs[k].astype(np.float64)) for k in range(args.inputs)])
+    ref64 = np.stack([np_forward(t64, *(a.astype(np.float64) for a in step)) for step in steps])
 
     def eager(k):
         with torch.inference_mode():
-            return model(tf[k], tv[k])
+            return model(*targs[k])
 
     engines["PyTorch eager"] = {"fn": eager, "out": lambda k: eager(k).numpy()[0]}
 
@@ -255,24 +291,25 @@ def run_variant(args, report, torch, ort, mode, precision, wpath, t, feats, vecs
             compiled = torch.compile(model)
             t0 = time.perf_counter()
             with torch.inference_mode():
-                compiled(tf[0], tv[0])
+                compiled(*targs[0])
             report["notes"].append(f"torch.compile ({tag}): first call (compilation) {time.perf_counter() - t0:.1f} s")
 
             def comp(k, compiled=compiled):
                 with torch.inference_mode():
-                    return compiled(tf[k], tv[k])
+                    return compiled(*targs[k])
 
             engines["torch.compile"] = {"fn": comp, "out": lambda k, comp=comp: comp(k).numpy()[0]}
         except Exception as e:  # noqa: BLE001 - report whatever stopped it
             report["notes"].append(f"torch.compile ({tag}) failed: {type(e).__name__}: {str(e).splitlines()[0][:300]}")
 
     if ort is not None:
-        onnx_path = workdir / f"pose-drl-{mode}-{precision}.onnx"
+        onnx_path = workdir / f"pose-drl-{key}-{precision}.onnx"
+        input_names = ["features", "vector", "candidates"][:len(arrays)]
         exported = None
         for dynamo in (True, False):
             try:
                 torch.onnx.export(
-                    model, (tf[0], tv[0]), str(onnx_path), input_names=["features", "vector"],
+                    model, tuple(targs[0]), str(onnx_path), input_names=input_names,
                     output_names=["out"], dynamo=dynamo,
                 )
                 exported = "dynamo" if dynamo else "torchscript"
@@ -287,7 +324,7 @@ def run_variant(args, report, torch, ort, mode, precision, wpath, t, feats, vecs
             so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
             sess = ort.InferenceSession(str(onnx_path), so, providers=["CPUExecutionProvider"])
             names = [i.name for i in sess.get_inputs()]
-            feeds = [{names[0]: feats[k:k + 1], names[1]: vecs[k:k + 1]} for k in range(args.inputs)]
+            feeds = [dict(zip(names, b)) for b in batch1]
             report["notes"].append(f"ONNX export ({tag}): {exported} exporter, inputs {names}")
 
             def ort_run(k, sess=sess, feeds=feeds):
@@ -295,15 +332,18 @@ def run_variant(args, report, torch, ort, mode, precision, wpath, t, feats, vecs
 
             engines["ONNX Runtime"] = {"fn": ort_run, "out": lambda k, r=ort_run: r(k)[0][0]}
 
-    engines["NumPy"] = {"fn": lambda k: np_forward(t, feats[k], vecs[k]), "out": lambda k: np_forward(t, feats[k], vecs[k])}
+    engines["NumPy"] = {"fn": lambda k: np_forward(t, *steps[k]), "out": lambda k: np_forward(t, *steps[k])}
 
     samples = {name: [] for name in ["ours", *engines]}
     ours_out = None
     for r in range(args.rounds):
-        rep = run_ours(args.bin, wpath, mode, precision, fpath, vpath, args.iterations, workdir, f"round{r}", args.kernel)
+        rep = run_ours(args.bin, wpath, key, precision, paths, args.iterations, workdir, f"round{r}", args.kernel)
         ours_out = np.asarray(rep["outputs"], dtype=np.float64)
         samples["ours"].extend(rep["samples_ns"])
-        ours_meta = {k: rep[k] for k in ("weight_bytes", "conv_flops", "dense_flops", "kernel", "precision", "shape")}
+        ours_meta = {
+            k: rep[k]
+            for k in ("weight_bytes", "conv_flops", "dense_flops", "kernel", "precision", "shape", "head", "candidates")
+        }
         for name, e in engines.items():
             samples[name].extend(time_calls(e["fn"], args.inputs, args.iterations, 20))
     results = {}
@@ -331,6 +371,11 @@ def main():
     ap.add_argument("--bin", default=str(root / "target/release/active-pose"), help="the active-pose binary")
     ap.add_argument("--weights-s", default=str(root / "models/pose-drl-s.safetensors"))
     ap.add_argument("--weights-m", default=str(root / "models/pose-drl-m.safetensors"))
+    ap.add_argument("--weights-s-candidates", default=str(root / "models/pose-drl-s-candidates.safetensors"))
+    ap.add_argument("--weights-m-candidates", default=str(root / "models/pose-drl-m-travel.safetensors"))
+    ap.add_argument("--policies", default="s,m,s-candidates,m-candidates",
+                    help="which of the four weights to run, comma-separated")
+    ap.add_argument("--candidates", type=int, default=31, help="candidate cameras a candidate head scores per input")
     ap.add_argument("--iterations", type=int, default=600, help="timed calls per engine and round")
     ap.add_argument("--rounds", type=int, default=3, help="rounds alternating the engines")
     ap.add_argument("--inputs", type=int, default=8, help="random inputs per mode")
@@ -373,38 +418,55 @@ def main():
         report["numpy_blas"] = None
 
     rng = np.random.default_rng(args.seed)
-    modes = {"s": args.weights_s, "m": args.weights_m}
+    weights = {
+        "s": args.weights_s,
+        "m": args.weights_m,
+        "s-candidates": args.weights_s_candidates,
+        "m-candidates": args.weights_m_candidates,
+    }
+    chosen = args.policies.split(",")
+    unknown = [p for p in chosen if p not in weights]
+    if unknown:
+        raise SystemExit(f"--policies: {unknown} are not among {list(weights)}")
     per_mode = {}
-    for mode, wpath in modes.items():
+    for policy in chosen:
+        wpath = weights[policy]
         t32 = read_safetensors(wpath)
+        k = candidate_len(t32)
+        if (k > 0) != policy.endswith("-candidates"):
+            head = "candidate-scoring" if k else "angle"
+            raise SystemExit(f"{wpath} (--policies {policy}): its viewpoint head is the {head} head")
         vector_len = t32["view.fc1.weight"].shape[1] - 4 * 9 * 14
-        # ReLU'd features (about a quarter zeros), vector in [-1, 1).
+        # ReLU'd features (about a quarter zeros), vector and candidates in [-1, 1).
         feats = np.maximum(rng.uniform(-0.3, 1.0, (args.inputs, C, H, W)), 0).astype("<f4")
         vecs = rng.uniform(-1.0, 1.0, (args.inputs, vector_len)).astype("<f4")
-        fpath, vpath = workdir / f"features-{mode}.npy", workdir / f"vector-{mode}.npy"
-        np.save(fpath, feats)
-        np.save(vpath, vecs)
+        arrays = [feats, vecs]
+        if k:
+            arrays.append(rng.uniform(-1.0, 1.0, (args.inputs, args.candidates, k)).astype("<f4"))
+        paths = [workdir / f"{name}-{policy}.npy" for name in ("features", "vector", "candidates")[:len(arrays)]]
+        for path, a in zip(paths, arrays):
+            np.save(path, a)
         for precision in ("f32", "f16"):
             t = t32 if precision == "f32" else rounded_to_f16(t32, wpath)
-            key = mode if precision == "f32" else f"{mode}-f16"
-            per_mode[key] = run_variant(
-                args, report, torch, ort, mode, precision, wpath, t, feats, vecs, fpath, vpath, workdir
-            )
+            key = policy if precision == "f32" else f"{policy}-f16"
+            per_mode[key] = run_variant(args, report, torch, ort, policy, precision, wpath, t, arrays, paths, workdir)
             per_mode[key]["precision"] = precision
             if precision == "f16":
                 per_mode[key]["max_abs_diff_vs_f32"] = {
                     name: float(np.abs(
-                        np.asarray(r["outputs"]) - np.asarray(per_mode[mode]["engines"][name]["outputs"])
+                        np.asarray(r["outputs"]) - np.asarray(per_mode[policy]["engines"][name]["outputs"])
                     ).max())
                     for name, r in per_mode[key]["engines"].items()
-                    if name in per_mode[mode]["engines"]
+                    if name in per_mode[policy]["engines"]
                 }
     report["engines"] = per_mode
 
 
     # --- the machine bound and the transport --------------------------------------
-    # Buffers the size of the S weights in f16 and in f32, beside L2 and DRAM sizes.
-    weights_mib = [round(per_mode[k]["net"]["weight_bytes"] / 1048576, 2) for k in ("s-f16", "s")]
+    # Buffers the size of the largest weights run (S's angle head by default) in f16 and
+    # in f32, beside L2 and DRAM sizes.
+    largest = max(chosen, key=lambda p: per_mode[p]["net"]["weight_bytes"])
+    weights_mib = [round(per_mode[k]["net"]["weight_bytes"] / 1048576, 2) for k in (f"{largest}-f16", largest)]
     mpath = workdir / "machine.json"
     sizes = [1.0, *weights_mib, 64.0, 2048.0]
     subprocess.run(
@@ -465,9 +527,12 @@ def main():
 
     # --- the table -------------------------------------------------------------------
     print(f"side by side: {args.rounds} rounds x {args.iterations} calls per engine, {args.inputs} inputs, one thread, batch 1")
+    print("outputs: angle head: two tanh values and P(stop); candidate head: a score per candidate and P(stop)")
     print(f"versions: {', '.join(f'{k} {v}' for k, v in report['versions'].items())}")
     for mode, m in per_mode.items():
-        print(f"\n{mode.upper()} ({m['weights']}, kernel {m['net']['kernel']}, {m['precision']} weights):")
+        scored = m["net"]["candidates"]
+        head = "angle head" if scored is None else f"{scored[0]} candidates x {scored[1]}"
+        print(f"\n{mode.upper()} ({m['weights']}, {head}, kernel {m['net']['kernel']}, {m['precision']} weights):")
         print(f"{'engine':<16} {'median us':>9} {'p10 us':>9} {'min us':>9} {'x ours':>7} {'max|d| ours':>12} {'max|d| f64':>11}  equal")
         for name, r in m["engines"].items():
             t = r["time"]
