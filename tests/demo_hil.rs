@@ -57,6 +57,11 @@ fn gimbal_demo_takes_control_flies_within_limits_and_scores_every_active_view() 
     );
     let c = &report["counters"];
     assert_eq!(c["active_views"], 3, "{c}");
+    assert_eq!(
+        report["weights"],
+        serde_json::Value::Null,
+        "a baseline flies no weights"
+    );
     // At time scale 3 a period is 3.3 ms of real time: printed, not asserted (a stolen
     // vCPU charged to the loop thread would count as its own work; tests/replay_hil.rs
     // asserts at time scale 1).
@@ -144,6 +149,10 @@ fn drone_demo_flies_the_shipped_policy_in_offboard_within_the_geofence() {
         ],
     );
     assert_eq!(report["counters"]["active_views"], 2);
+    assert_eq!(
+        report["weights"], "models/pose-drl-m-travel.safetensors",
+        "time-freeze: the policy trained in time-freeze"
+    );
     // At time scale 3 a period is 3.3 ms of real time: printed, not asserted (a stolen
     // vCPU charged to the loop thread would count as its own work; tests/replay_hil.rs
     // asserts at time scale 1).
@@ -185,6 +194,10 @@ fn real_time_demo_scores_every_active_view_of_the_default_policy_on_both_vehicle
             ],
         );
         assert_eq!(report["policy"], "pose-drl", "{mode}");
+        assert_eq!(
+            report["weights"], "models/pose-drl-m-realtime.safetensors",
+            "{mode}: the policy trained in real time"
+        );
         assert_eq!(report["counters"]["active_views"], 2, "{mode}");
         let views = report["active_views"].as_array().unwrap();
         assert_eq!(views.len(), 2, "{mode}");

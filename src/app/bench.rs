@@ -353,7 +353,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         clock: ClockMode::TimeFreeze,
         camera_fps: args.camera_fps,
         policy: PolicyKind::PoseDrl,
-        weights: args.weights.clone(),
+        weights: Some(args.weights.clone()),
         views: 4,
         active_views: 1,
         config: args.config.clone(),

@@ -234,6 +234,12 @@ impl Default for MotionConfig {
     }
 }
 
+/// The shipped multi-target policy trained in time-freeze, flying the gimbal.
+pub const TIME_FREEZE_WEIGHTS: &str = "models/pose-drl-m-travel.safetensors";
+/// The shipped multi-target policy trained in real time, flying the gimbal: the
+/// default of `[policy] weights` (a real vehicle flies in real time).
+pub const REAL_TIME_WEIGHTS: &str = "models/pose-drl-m-realtime.safetensors";
+
 /// `[policy]`: the viewpoint policy.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -274,7 +280,7 @@ impl Default for PolicyConfig {
             kind: PolicyKind::PoseDrl,
             views: 4,
             seed: 0,
-            weights: Some("models/pose-drl-m-travel.safetensors".into()),
+            weights: Some(REAL_TIME_WEIGHTS.into()),
             precision: crate::algo::agent::network::Precision::F32,
             stop_confidence: None,
             warm_ms: 100.0,

@@ -514,7 +514,7 @@ fn fly_sampled(
         clock: args.clock,
         camera_fps: crate::app::demo::LOCKABLE_CAMERA_FPS,
         policy: PolicyKind::PoseDrl,
-        weights: args.weights.clone(),
+        weights: Some(args.weights.clone()),
         views: 4,
         active_views: 1,
         config: args.config.clone(),

@@ -13,7 +13,7 @@ pub use session::{
     Session, SessionOptions, SessionProgress, StopAt, fly_session, fly_session_with,
 };
 
-use crate::app::config::{PolicyKind, VehicleKind};
+use crate::app::config::{PolicyKind, REAL_TIME_WEIGHTS, TIME_FREEZE_WEIGHTS, VehicleKind};
 use crate::sim::virtual_camera::ClockMode;
 use anyhow::bail;
 use report::write_outputs;
@@ -43,10 +43,12 @@ pub struct DemoArgs {
     /// Viewpoint policy: the shipped Pose-DRL agent or a baseline.
     #[arg(long, value_enum, default_value_t = PolicyKind::PoseDrl)]
     pub policy: PolicyKind,
-    /// Pose-DRL weights (for `--policy pose-drl`): the shipped multi-target policy by
-    /// default, which estimates everyone in the scene.
-    #[arg(long, default_value = "models/pose-drl-m-travel.safetensors")]
-    pub weights: PathBuf,
+    /// Pose-DRL weights (for `--policy pose-drl`). Default: the shipped multi-target
+    /// policy trained in the demo's clock, which estimates everyone in the scene
+    /// (models/pose-drl-m-travel.safetensors in time-freeze,
+    /// models/pose-drl-m-realtime.safetensors in real time).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
     /// Views per active-view for the fixed-k policies.
     #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=16))]
     pub views: u32,
@@ -80,6 +82,18 @@ pub struct DemoArgs {
     /// `<out>/compare.svg`, and each session's outputs in `<out>/<policy>/`.
     #[arg(long, conflicts_with_all = ["policy", "store"])]
     pub compare: bool,
+}
+
+impl DemoArgs {
+    /// The Pose-DRL weights flown: `--weights`, or the shipped policy of the clock.
+    pub fn weights(&self) -> PathBuf {
+        self.weights.clone().unwrap_or_else(|| {
+            PathBuf::from(match self.clock {
+                ClockMode::TimeFreeze => TIME_FREEZE_WEIGHTS,
+                ClockMode::RealTime => REAL_TIME_WEIGHTS,
+            })
+        })
+    }
 }
 
 /// The simulated camera's frame rate of `bench` and `soak`: a quarter of the default

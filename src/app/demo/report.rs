@@ -61,6 +61,8 @@ pub struct DemoReport {
     pub time_scale: f64,
     /// Policy name.
     pub policy: String,
+    /// The Pose-DRL weights flown (none for a baseline).
+    pub weights: Option<std::path::PathBuf>,
     /// The observation publisher monitor's findings.
     pub observation_publisher: crate::io::loop_io::PublisherStatus,
     /// The iceoryx2 service prefix the run used (removed at exit).

@@ -233,7 +233,7 @@ fn demo_config(args: &DemoArgs) -> anyhow::Result<ControllerConfig> {
         None => ControllerConfig::default(),
     };
     cfg.policy.kind = args.policy;
-    cfg.policy.weights = Some(args.weights.clone());
+    cfg.policy.weights = Some(args.weights());
     // `--mode` picks the vehicle; the simulator is ours, so the demo may switch it to
     // offboard, and back to it after a failsafe Hold (a real vehicle only does so when
     // its config says allow_offboard and reenter_offboard).
@@ -493,6 +493,9 @@ fn build_report(
         clock: args.clock,
         time_scale: args.time_scale,
         policy: flight.policy,
+        weights: (cfg.policy.kind == crate::app::config::PolicyKind::PoseDrl)
+            .then(|| cfg.policy.weights.clone())
+            .flatten(),
         observation_publisher: flight.publisher,
         prefix,
         realtime: flight.realtime,
