@@ -271,11 +271,14 @@ const MIDDLE_KINDS: [Frame; 4] = [
 fn broken_frames_slipped_into_a_flight_are_counted_exactly_in_the_run_report() {
     // `active-pose run` flies firmware-sim's rig through a relay of the test's own on
     // loopback, which forwards every datagram both ways, checks every gimbal setpoint
-    // the controller sends, and once the loop streams setpoints slips one frame of
+    // the controller sends, and once the loop streams setpoints slips five frames of
     // each broken kind after each of the vehicle's datagrams, 25 of each in all, from
-    // the vehicle's address as seen by the controller. The run's report must count
-    // exactly those, by reason, and the flight must finish within its limits.
+    // the vehicle's address as seen by the controller (within the first few of its
+    // datagrams, so a policy that stops early still flies long enough). The run's
+    // report must count exactly those, by reason, and the flight must finish within its
+    // limits.
     const PER_KIND: u64 = 25;
+    const PER_DATAGRAM: u64 = 5;
     let dir = scratch("middle");
     let free_port = || {
         UdpSocket::bind("127.0.0.1:0")
@@ -322,7 +325,10 @@ fn broken_frames_slipped_into_a_flight_are_counted_exactly_in_the_run_report() {
                 if from == sim_addr {
                     let Some(to) = controller else { continue };
                     let _ = relay.send_to(&buf[..n], to);
-                    if m.setpoints > 0 && m.injected[0] < PER_KIND {
+                    for _ in 0..PER_DATAGRAM {
+                        if m.setpoints == 0 || m.injected[0] == PER_KIND {
+                            break;
+                        }
                         for (k, kind) in MIDDLE_KINDS.iter().enumerate() {
                             relay.send_to(&hostile_frame(*kind, &mut rng), to).unwrap();
                             m.injected[k] += 1;
