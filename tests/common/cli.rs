@@ -1,8 +1,9 @@
 //! Helpers of the `cli_*` test binaries, which run the real `active-pose` binary:
 //! the fixture paths, a scratch directory per test, running the binary and checking
 //! how it succeeded or failed, and a tiny trained policy. Included with `#[path]` by
-//! `tests/cli_input_errors.rs`, `tests/cli_commands.rs` and `tests/cli_training.rs`
-//! (not from `mod.rs`: the other test binaries do not run the CLI).
+//! `tests/cli_input_errors.rs`, `tests/cli_commands.rs`, `tests/cli_policy_step.rs` and
+//! `tests/cli_training.rs` (not from `mod.rs`: the other test binaries do not run the
+//! CLI).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
