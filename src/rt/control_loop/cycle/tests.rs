@@ -3,7 +3,7 @@
 
 use super::*;
 use crate::algo::motion::StepStatus;
-use crate::algo::policy::RandomPolicy;
+use crate::algo::policy::{Decision, RandomPolicy, ViewState};
 use crate::msg::Observation;
 use crate::platform::clock::ManualClock;
 use crate::rt::decisions::InlineDecisions;

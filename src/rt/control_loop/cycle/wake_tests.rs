@@ -3,9 +3,10 @@
 
 use super::*;
 use crate::algo::motion::StepStatus;
+use crate::algo::policy::Decision;
 use crate::msg::Observation;
 use crate::platform::clock::ManualClock;
-use crate::rt::decisions::DecisionDone;
+use crate::rt::decisions::{DecisionDone, LentView};
 use std::mem::MaybeUninit;
 use std::rc::Rc;
 
