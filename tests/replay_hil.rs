@@ -359,7 +359,7 @@ fn gimbal_demo_and_its_offline_twin_agree_on_travel_and_error_in_both_clocks() {
 }
 
 #[test]
-fn drone_demo_and_its_offline_twin_agree_on_travel() {
+fn drone_demo_and_its_offline_twin_agree_on_travel_and_error() {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let args = [
         "--mode",
@@ -397,6 +397,17 @@ fn drone_demo_and_its_offline_twin_agree_on_travel() {
             twin_t[k]
         );
     }
-    // The errors are not compared: the drone's camera is a free camera at its point on
-    // the orbit, the twin scores the rig camera nearest to it.
+    // Both see the scene from the drone's orbit cameras. Each view's error is not held
+    // to the gimbal's 2 %: the world's estimator draws its noise from the camera's
+    // centre to the mm, and the drone settles a few cm from its orbit point (measured
+    // 0.6 and 4.8 % in the two active-views, the means 2.9 %; over four active-views
+    // 0-9 %, the means 3 %). Bound: the means within 8 %.
+    let (demo_e, twin_e) = (errors(&report), errors(&twin));
+    eprintln!("error demo {demo_e:?} twin {twin_e:?}");
+    let mean = |e: &[f64]| e.iter().sum::<f64>() / e.len() as f64;
+    let (demo_m, twin_m) = (mean(&demo_e), mean(&twin_e));
+    assert!(
+        (demo_m - twin_m).abs() <= 0.08 * twin_m,
+        "mean error demo {demo_m} mm, twin {twin_m} mm"
+    );
 }

@@ -419,6 +419,30 @@ impl Rig {
         self.nearest_camera_to_point(&self.point_on_sphere(a))
     }
 
+    /// The rig a camera orbiting the sphere centre at `radius_mm` sees from, as a drone
+    /// does: at each camera's angles, a camera `radius_mm` from the centre looking at it
+    /// with camera 0's lens (firmware-sim renders a drone's camera so). Same order and
+    /// names; the same angles up to rounding.
+    ///
+    /// Errors: a radius that is not finite and > 0 (the centres do not span a sphere).
+    pub fn orbit_rig(&self, radius_mm: f64) -> Result<Rig, RigError> {
+        let centre = self.sphere.centre_mm;
+        let up = Vector3::new(0.0, -1.0, 0.0);
+        let template = &self.cameras[0];
+        let cameras = self
+            .cameras
+            .iter()
+            .zip(&self.angles)
+            .map(|(c, &a)| {
+                let (se, ce) = a.elevation.sin_cos();
+                let (sa, ca) = a.azimuth.sin_cos();
+                let at = centre + Vector3::new(ce * ca, -se, ce * sa) * radius_mm;
+                Camera::look_at(&c.name, at, centre, up, template)
+            })
+            .collect();
+        Rig::from_cameras(cameras)
+    }
+
     /// The lowest and highest camera elevation (rad).
     pub fn elevation_range(&self) -> (f64, f64) {
         (self.elevation_min, self.elevation_max)
@@ -591,6 +615,35 @@ mod tests {
             }
         }
         Rig::from_cameras(cams).unwrap()
+    }
+
+    #[test]
+    fn an_orbit_rig_looks_at_the_centre_from_the_cameras_angles_at_its_radius() {
+        let rig = Rig::panoptic_hd();
+        let orbit = rig.orbit_rig(2750.0).unwrap();
+        assert_eq!(orbit.len(), rig.len());
+        let c = rig.sphere().centre_mm;
+        assert!((orbit.sphere().centre_mm - c).norm() < 1e-6);
+        assert!((orbit.sphere().radius_mm - 2750.0).abs() < 1e-6);
+        for i in 0..rig.len() {
+            let (a, b) = (rig.angles(i), orbit.angles(i));
+            assert!(
+                (a.azimuth - b.azimuth).abs() < 1e-9 && (a.elevation - b.elevation).abs() < 1e-9
+            );
+            let cam = &orbit.cameras()[i];
+            assert_eq!(cam.name, rig.cameras()[i].name);
+            assert_eq!(cam.k, rig.cameras()[0].k);
+            assert!(((cam.centre_mm - c).norm() - 2750.0).abs() < 1e-6);
+            // The centre is on the optical axis.
+            let px = cam.project(&c).expect("in front of the camera");
+            let principal = Vector2::new(cam.k[(0, 2)], cam.k[(1, 2)]);
+            assert!(
+                (px - principal).norm() < 1.0,
+                "camera {i}: {px} against {principal}"
+            );
+        }
+        assert!(rig.orbit_rig(0.0).is_err());
+        assert!(rig.orbit_rig(f64::NAN).is_err());
     }
 
     #[test]

@@ -60,6 +60,19 @@ impl VehicleArgs {
         Ok(cfg)
     }
 
+    /// The rig the camera sees the synthetic world from: for a drone its orbit cameras
+    /// (at `[motion] radius_m` about the rig's centre, looking at it, as firmware-sim
+    /// renders them: [`Rig::orbit_rig`]), else the rig itself.
+    pub fn flown_rig(&self, rig: &Rig) -> anyhow::Result<Rig> {
+        match self.vehicle {
+            Some(VehicleKind::Drone) => {
+                let cfg = self.controller_config(VehicleKind::Drone, rig)?;
+                Ok(rig.orbit_rig(cfg.motion.radius_m * 1000.0)?)
+            }
+            _ => Ok(rig.clone()),
+        }
+    }
+
     /// The Table-1 evaluation's flight: `None` (teleport in frozen time) without
     /// `--vehicle`.
     pub fn flight(&self, rig: &Rig) -> anyhow::Result<Option<Flight>> {
@@ -81,11 +94,15 @@ impl VehicleArgs {
                 name(vehicle)
             );
         }
-        Ok(Some(Flight::new(
+        let flight = Flight::new(
             name(vehicle),
             self.clock,
             CameraConfig::default().fps,
             crate::app::vehicle_travel::camera_travel(&cfg, rig)?,
-        )))
+        );
+        Ok(Some(match vehicle {
+            VehicleKind::Drone => flight.seeing_from(self.flown_rig(rig)?.cameras().to_vec()),
+            VehicleKind::Gimbal => flight,
+        }))
     }
 }

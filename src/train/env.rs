@@ -201,6 +201,11 @@ impl ActiveSequence {
         let start_s = rng.random_range(0.5..30.0);
         let target = rng.random_range(0..people.max(1));
         let first_camera = rng.random_range(0..rig.len());
+        // What the camera sees from: the rig's cameras, or the flown vehicle's.
+        let cameras: Vec<Camera> = match settings.flight.as_ref().and_then(|f| f.cameras.as_ref()) {
+            Some(c) => c.to_vec(),
+            None => rig.cameras().to_vec(),
+        };
         let mut bodies: Vec<Body> = Vec::new();
         // Appearance models from instants outside [start - 2, start + span + 2].
         let mut models = vec![[0.0f32; FEATURE_DIM]; people];
@@ -216,7 +221,7 @@ impl ActiveSequence {
                     start_s + span + 2.0 + rng.random_range(0.0..30.0)
                 };
                 scene.bodies_at(t, &mut bodies);
-                let cam = &rig.cameras()[rng.random_range(0..rig.len())];
+                let cam = &cameras[rng.random_range(0..cameras.len())];
                 let e = estimator.estimate(cam, &bodies, p, t, &scene.ground);
                 if e.detected {
                     samples.push(e.feature);
@@ -236,7 +241,7 @@ impl ActiveSequence {
             target,
             first_camera,
             start_s,
-            cameras: rig.cameras().to_vec(),
+            cameras,
             estimator,
             ground: scene.ground,
             models,
@@ -522,8 +527,7 @@ pub fn play(
                 Mode::Single => cv.matched[seq.target].map(|d| Crop::Person(d as usize)),
             };
             let features = &mut player.features;
-            let drawn =
-                crop.is_some_and(|c| render(&rig.cameras()[cam], view, c, features).is_ok());
+            let drawn = crop.is_some_and(|c| render(&seq.cameras[cam], view, c, features).is_ok());
             if !drawn {
                 features.fill(0.0);
             }

@@ -3,6 +3,7 @@
 //! meanwhile (time-freeze) or moves on (real time).
 
 use crate::algo::motion::CameraTravel;
+use crate::algo::rig::Camera;
 use crate::sim::virtual_camera::ClockMode;
 use std::sync::Arc;
 
@@ -22,6 +23,12 @@ pub struct Flight {
     /// Travel time between every pair of rig cameras.
     #[serde(skip)]
     pub travel: Arc<CameraTravel>,
+    /// The cameras the vehicle sees the world from at each rig camera's angles, when
+    /// they are not the rig's own (a drone's orbit cameras, [`Rig::orbit_rig`]).
+    ///
+    /// [`Rig::orbit_rig`]: crate::algo::rig::Rig::orbit_rig
+    #[serde(skip)]
+    pub cameras: Option<Arc<Vec<Camera>>>,
 }
 
 impl Flight {
@@ -33,7 +40,14 @@ impl Flight {
             fps,
             mean_move_s: travel.mean_move_s(),
             travel: Arc::new(travel),
+            cameras: None,
         }
+    }
+
+    /// This flight seeing the world from `cameras`, one per rig camera.
+    pub fn seeing_from(mut self, cameras: Vec<Camera>) -> Self {
+        self.cameras = Some(Arc::new(cameras));
+        self
     }
 
     /// Whether the scene moves on while the camera travels.
