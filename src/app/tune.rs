@@ -126,7 +126,8 @@ impl FrontAutoFile {
              # `budget_views`, the Pose-DRL agent's mean views on the same sequences.\n\
              # Deterministic: the sequences are seeds 0..seeds-1 of the split's stream, and every\n\
              # draw (scenes, first views, the baseline's tie-breaks) derives from them.\n\
-             # Retune both modes with: active-pose tune front --out models/front-auto.toml\n\n{}",
+             # Retune an entry with its `command`; `budget_policy` is the policy whose views\n\
+             # are its budget (`tune front` without `--policy` takes the mode's shipped one).\n\n{}",
             toml::to_string(self)?
         ))
     }
