@@ -726,6 +726,50 @@ mod tests {
     }
 
     #[test]
+    fn a_flight_seeing_from_orbit_cameras_scores_their_views() {
+        let rig = Rig::panoptic_hd();
+        let mut clock = crate::algo::motion::test_fixtures::travel_clock(&rig);
+        let travel = crate::algo::motion::CameraTravel::of_rig(&rig, &mut clock).unwrap();
+        let frozen = crate::sim::virtual_camera::ClockMode::TimeFreeze;
+        let flight = Flight::new("drone", frozen, 30.0, travel);
+        let ps = PlaySettings {
+            mode: Mode::Multi,
+            max_views: 10,
+            multi_reward: MultiReward::Mean,
+        };
+        let play_with = |flight: Flight| {
+            let env = EnvSettings {
+                flight: Some(flight),
+                ..settings(3)
+            };
+            let seq = ActiveSequence::new(spec(SceneKind::Ultimatum, 3), &rig, &env);
+            play(
+                &seq,
+                &rig,
+                &mut RandomPolicy::new(3, 1),
+                &ps,
+                &mut Player::new(&env),
+            )
+        };
+        let own = play_with(flight.clone());
+        let same = play_with(flight.clone().seeing_from(rig.cameras().to_vec()));
+        let orbit = rig.orbit_rig(2750.0).unwrap();
+        let far = play_with(flight.seeing_from(orbit.cameras().to_vec()));
+        for ((o, s), f) in own.iter().zip(&same).zip(&far) {
+            // The rig's own cameras given explicitly: the same play.
+            assert_eq!(
+                (o.cameras.clone(), o.error_mm),
+                (s.cameras.clone(), s.error_mm)
+            );
+            // Other cameras at the same angles: the same moves, other views.
+            assert_eq!(o.cameras, f.cameras);
+            assert_eq!(o.travel_s, f.travel_s);
+        }
+        let errors = |r: &[ActiveViewRecord]| r.iter().map(|r| r.error_mm).collect::<Vec<_>>();
+        assert_ne!(errors(&own), errors(&far));
+    }
+
+    #[test]
     fn the_most_views_force_a_stop() {
         let rig = Rig::panoptic_hd();
         let env = settings(1);
