@@ -456,11 +456,6 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
         split: args.split,
         skeletons: recording.as_ref().map(|r| r.summary()),
     };
-    // A store serves its rig's cameras; the synthetic world renders the vehicle's.
-    let flown = match &args.store {
-        Some(_) => rig.clone(),
-        None => args.flight.flown_rig(rig)?,
-    };
     let camera = match &args.store {
         Some(dir) => {
             let store = crate::io::replay_store::ReplayStore::open(dir)?;
@@ -485,7 +480,8 @@ fn run_scene(args: &EvalArgs, mut agent: PoseDrlAgent, rig: &Rig) -> anyhow::Res
                 scene = scene.with_recording(rec);
             }
             let estimator = Estimator::new(&scene, EstimatorParams::default());
-            VirtualCamera::new(flown.clone(), scene, estimator, &cam_cfg)
+            // A store serves its rig's cameras; the synthetic world renders the vehicle's.
+            VirtualCamera::new(args.flight.flown_rig(rig)?, scene, estimator, &cam_cfg)
         }
     };
     let start = ViewAngles {

@@ -101,7 +101,10 @@ impl VehicleArgs {
             crate::app::vehicle_travel::camera_travel(&cfg, rig)?,
         );
         Ok(Some(match vehicle {
-            VehicleKind::Drone => flight.seeing_from(self.flown_rig(rig)?.cameras().to_vec()),
+            VehicleKind::Drone => {
+                let orbit = rig.orbit_rig(cfg.motion.radius_m * 1000.0)?;
+                flight.seeing_from(orbit.cameras().to_vec())
+            }
             VehicleKind::Gimbal => flight,
         }))
     }
